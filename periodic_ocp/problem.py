@@ -1,0 +1,311 @@
+"""The Problem data type: what a periodic stochastic optimal control problem *is*.
+
+A problem is the controlled Ito diffusion and its cost (paper eqs. 1-2)::
+
+    dx = a(x) dt + B(x) (u dt + sigma dw),      cost rate  q(x) + |u|^2 / (2 sigma^2)
+
+stored as immutable data: CasADi Functions for ``a``, ``B`` and ``q``, the noise scale, names of
+the state components, a default ring size and period, a generator of initial guesses, and the
+periodic closure ``x_N = P x_0 + c`` (identity and zero by default; a rotating angle or a mirrored
+gait is a ring too). Problem modules are pure factories ``make_problem(**params) -> Problem``;
+:func:`load_problem` finds them by name (``problems.<name>`` or the ``periodic_ocp.problems`` entry
+point group) or by file path (``path/to/mine.py`` or ``path/to/mine.py:factory``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import importlib.util
+import math
+import pkgutil
+import sys
+from pathlib import Path
+from typing import Any, Callable, Mapping, Optional
+
+import casadi as ca
+import numpy as np
+
+from .errors import InputError, ProblemNotFoundError
+
+InitialGuess = Callable[[int, float, np.random.Generator], np.ndarray]
+
+
+def _as_function(name: str, fn, x: ca.SX | None) -> ca.Function:
+    if isinstance(fn, ca.Function):
+        return fn
+    if x is None:
+        raise InputError(name, "give a casadi.Function, or expressions together with the symbol x")
+    expr = fn if isinstance(fn, (ca.SX, ca.MX)) else type(x)(ca.DM(fn))
+    return ca.Function(name, [x], [expr], ["x"], [name])
+
+
+@dataclasses.dataclass(frozen=True)
+class Problem:
+    """A periodic stochastic optimal control problem (immutable).
+
+    Fields:
+        name: short identifier, e.g. ``"oscillator"``.
+        drift: ``casadi.Function`` x (n,) -> a(x) (n,).
+        noise: ``casadi.Function`` x (n,) -> B(x) (n, m); m noise/control channels.
+        cost: ``casadi.Function`` x (n,) -> q(x) scalar.
+        sigma: noise scale (finite, > 0).
+        state_names: n names.
+        N: default ring size (>= 3).
+        period: default period T (> 0); the Euler step is ``h = T / N``.
+        initial_guess: ``f(N, period, rng) -> (N, n)`` array of node states; None means zeros.
+        closure_P: (n, n) matrix and closure_c: (n,) offset, ``x_N = P x_0 + c``.
+        noise_perp: optional ``casadi.Function`` x -> (n, n - m) orthonormal basis of the complement
+            of range B(x); needed by the exact singular-noise mode only when B depends on x.
+        params: the factory parameters (JSON-able), kept in result files' metadata.
+    """
+
+    name: str
+    drift: ca.Function
+    noise: ca.Function
+    cost: ca.Function
+    sigma: float
+    state_names: tuple
+    N: int = 100
+    period: float = 1.0
+    initial_guess: Optional[InitialGuess] = None
+    closure_P: Optional[np.ndarray] = None
+    closure_c: Optional[np.ndarray] = None
+    noise_perp: Optional[ca.Function] = None
+    params: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+
+    def __post_init__(self):
+        for field in ("drift", "noise", "cost"):
+            f = getattr(self, field)
+            if not isinstance(f, ca.Function):
+                raise InputError(field, f"must be a casadi.Function, got {type(f).__name__}")
+            if f.n_in() != 1 or f.n_out() != 1:
+                raise InputError(field, f"must map one input x to one output, got "
+                                        f"{f.n_in()} inputs and {f.n_out()} outputs")
+        n = self.drift.size1_in(0)
+        if self.drift.size2_in(0) != 1 or n < 1:
+            raise InputError("drift", f"input must be a column x of shape (n, 1), got {self.drift.size_in(0)}")
+        if self.drift.size_out(0) != (n, 1):
+            raise InputError("drift", f"a(x) must have shape ({n}, 1) to match x, got {self.drift.size_out(0)}")
+        for field in ("noise", "cost"):
+            if getattr(self, field).size_in(0) != (n, 1):
+                raise InputError(field, f"input must be x of shape ({n}, 1), got "
+                                        f"{getattr(self, field).size_in(0)}")
+        n_rows, m = self.noise.size_out(0)
+        if n_rows != n or m < 1 or m > n:
+            raise InputError("noise", f"B(x) must have shape ({n}, m) with 1 <= m <= {n}, got {(n_rows, m)}")
+        if self.cost.size_out(0) != (1, 1):
+            raise InputError("cost", f"q(x) must be a scalar, got shape {self.cost.size_out(0)}")
+        sigma = _finite_float("sigma", self.sigma)
+        if sigma <= 0:
+            raise InputError("sigma", f"must be > 0, got {sigma}")
+        object.__setattr__(self, "sigma", sigma)
+        names = tuple(str(s) for s in self.state_names)
+        if len(names) != n:
+            raise InputError("state_names", f"need {n} names (one per state), got {len(names)}")
+        object.__setattr__(self, "state_names", names)
+        object.__setattr__(self, "N", validate_N(self.N))
+        object.__setattr__(self, "period", validate_period(self.period))
+        P = np.eye(n) if self.closure_P is None else np.array(self.closure_P, dtype=float)
+        c = np.zeros(n) if self.closure_c is None else np.array(self.closure_c, dtype=float).reshape(-1)
+        if P.shape != (n, n) or not np.all(np.isfinite(P)):
+            raise InputError("closure_P", f"must be a finite ({n}, {n}) matrix, got shape {P.shape}")
+        if c.shape != (n,) or not np.all(np.isfinite(c)):
+            raise InputError("closure_c", f"must be a finite vector of length {n}, got shape {c.shape}")
+        P.setflags(write=False)
+        c.setflags(write=False)
+        object.__setattr__(self, "closure_P", P)
+        object.__setattr__(self, "closure_c", c)
+        if self.noise_perp is not None:
+            if not isinstance(self.noise_perp, ca.Function) or self.noise_perp.size_in(0) != (n, 1):
+                raise InputError("noise_perp", f"must be a casadi.Function of x ({n}, 1)")
+            if self.noise_perp.size_out(0) != (n, n - m):
+                raise InputError("noise_perp", f"must return shape ({n}, {n - m}), got "
+                                               f"{self.noise_perp.size_out(0)}")
+        if self.initial_guess is not None and not callable(self.initial_guess):
+            raise InputError("initial_guess", "must be callable as f(N, period, rng) -> (N, n) array")
+        object.__setattr__(self, "params", dict(self.params))
+
+    # ---- sizes -------------------------------------------------------------------------------
+    @property
+    def n(self) -> int:
+        """State dimension."""
+        return self.drift.size1_in(0)
+
+    @property
+    def m(self) -> int:
+        """Number of noise (and control) channels: the columns of B."""
+        return self.noise.size2_out(0)
+
+    @property
+    def noise_is_constant(self) -> bool:
+        """True when B does not depend on x (then its log-determinant term is constant)."""
+        x = ca.SX.sym("x", self.n)
+        return not ca.depends_on(self.noise(x), x)
+
+    @property
+    def has_identity_closure(self) -> bool:
+        return bool(np.array_equal(self.closure_P, np.eye(self.n)) and not np.any(self.closure_c))
+
+    # ---- numeric evaluation, batched over rows -----------------------------------------------
+    def eval_drift(self, X: np.ndarray) -> np.ndarray:
+        """a(x) for each row of X: (R, n) -> (R, n)."""
+        X = np.atleast_2d(X)
+        return np.asarray(self.drift(X.T)).T.reshape(X.shape[0], self.n)
+
+    def eval_noise(self, X: np.ndarray) -> np.ndarray:
+        """B(x) for each row of X: (R, n) -> (R, n, m)."""
+        X = np.atleast_2d(X)
+        R = X.shape[0]
+        B = np.asarray(self.noise(X.T))  # (n, m*R), CasADi repeats the output horizontally
+        if B.shape == (self.n, self.m):  # constant B: CasADi may not repeat it
+            return np.broadcast_to(B, (R, self.n, self.m)).copy()
+        return B.reshape(self.n, R, self.m).transpose(1, 0, 2)
+
+    def eval_cost(self, X: np.ndarray) -> np.ndarray:
+        """q(x) for each row of X: (R, n) -> (R,)."""
+        X = np.atleast_2d(X)
+        return np.asarray(self.cost(X.T)).reshape(-1)[: X.shape[0]] if X.shape[0] else np.zeros(0)
+
+    def make_initial_guess(self, N: int, period: float, seed: int | None = None) -> np.ndarray:
+        """An (N, n) initial guess of the node states from the problem's generator."""
+        rng = np.random.default_rng(seed)
+        if self.initial_guess is None:
+            return np.zeros((N, self.n))
+        return np.asarray(self.initial_guess(N, period, rng), dtype=float)
+
+    def with_options(self, **changes) -> "Problem":
+        """A copy with some fields replaced (validated again)."""
+        return dataclasses.replace(self, **changes)
+
+
+def problem_from_expressions(name: str, x: ca.SX, drift, noise, cost, **fields) -> Problem:
+    """Build a :class:`Problem` from CasADi expressions in the symbol ``x`` (n, 1)."""
+    return Problem(
+        name=name,
+        drift=_as_function("drift", drift, x),
+        noise=_as_function("noise", noise, x),
+        cost=_as_function("cost", cost, x),
+        **fields,
+    )
+
+
+# ---- validation helpers shared with options and the solvers ---------------------------------
+def _finite_float(field: str, value) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise InputError(field, f"must be a number, got {value!r}") from None
+    if not math.isfinite(v):
+        raise InputError(field, f"must be finite, got {v}")
+    return v
+
+
+def validate_N(N) -> int:
+    if isinstance(N, bool) or not isinstance(N, (int, np.integer)):
+        raise InputError("N", f"ring size must be an integer, got {N!r}")
+    if N < 3:
+        raise InputError("N", f"ring size must be at least 3 (a ring needs three nodes), got {N}")
+    return int(N)
+
+
+def validate_period(period) -> float:
+    T = _finite_float("period", period)
+    if T <= 0:
+        raise InputError("period", f"must be > 0, got {T}")
+    return T
+
+
+def validate_guess(X0, N: int, n: int, field: str = "initial_guess") -> np.ndarray:
+    """Check an initial guess of node states; returns a float (N, n) copy."""
+    try:
+        X = np.array(X0, dtype=float)
+    except (TypeError, ValueError):
+        raise InputError(field, "must be a numeric array of shape (N, n)") from None
+    if X.shape != (N, n):
+        raise InputError(field, f"must have shape (N, n) = ({N}, {n}), got {X.shape}")
+    bad = ~np.isfinite(X)
+    if bad.any():
+        i, j = np.argwhere(bad)[0]
+        raise InputError(field, f"has {int(bad.sum())} non-finite entries (first at node {i}, state {j}); "
+                                "give finite numbers")
+    return X
+
+
+# ---- loading by name or path -----------------------------------------------------------------
+ENTRY_POINT_GROUP = "periodic_ocp.problems"
+
+
+def available_problems() -> list[str]:
+    """Names of the problems loadable by name: modules of ``problems`` and entry points."""
+    names = set()
+    try:
+        pkg = importlib.import_module("problems")
+        names.update(m.name for m in pkgutil.iter_modules(pkg.__path__) if not m.name.startswith("_"))
+    except ImportError:
+        pass
+    names.update(ep.name for ep in _entry_points())
+    return sorted(names)
+
+
+def _entry_points():
+    from importlib.metadata import entry_points
+    try:
+        return list(entry_points(group=ENTRY_POINT_GROUP))
+    except TypeError:  # Python < 3.10 API
+        return list(entry_points().get(ENTRY_POINT_GROUP, []))
+
+
+def _looks_like_path(spec: str) -> bool:
+    return spec.endswith(".py") or ".py:" in spec or "/" in spec or "\\" in spec
+
+
+def load_factory(spec: str) -> Callable[..., Problem]:
+    """Resolve a problem name or ``path.py[:factory]`` to its factory callable."""
+    if not isinstance(spec, str) or not spec:
+        raise ProblemNotFoundError("problem", f"give a problem name or a path to a .py file, got {spec!r}")
+    if _looks_like_path(spec):
+        path_str, _, attr = spec.partition(".py:")
+        path = Path(path_str if not attr else path_str + ".py")
+        attr = attr or "make_problem"
+        if not path.is_file():
+            raise ProblemNotFoundError("problem", f"no such problem file {str(path)!r}")
+        mod_name = f"periodic_ocp_user_problem_{abs(hash(str(path.resolve())))}"
+        spec_obj = importlib.util.spec_from_file_location(mod_name, path)
+        if spec_obj is None or spec_obj.loader is None:
+            raise ProblemNotFoundError("problem", f"cannot import {str(path)!r} as a Python module")
+        module = importlib.util.module_from_spec(spec_obj)
+        sys.modules[mod_name] = module
+        spec_obj.loader.exec_module(module)
+        factory = getattr(module, attr, None)
+        if not callable(factory):
+            raise ProblemNotFoundError("problem", f"{str(path)!r} defines no callable {attr!r}; "
+                                                  "define make_problem(**params) -> Problem")
+        return factory
+    for ep in _entry_points():
+        if ep.name == spec:
+            return ep.load()
+    if not spec.isidentifier():
+        raise ProblemNotFoundError("problem", f"unknown problem {spec!r}; available: "
+                                              f"{', '.join(available_problems()) or 'none'}")
+    try:
+        module = importlib.import_module(f"problems.{spec}")
+    except ModuleNotFoundError as exc:
+        if exc.name not in (f"problems.{spec}", "problems"):
+            raise
+        raise ProblemNotFoundError("problem", f"unknown problem {spec!r}; available: "
+                                              f"{', '.join(available_problems()) or 'none'}, "
+                                              "or give a path to a .py file defining make_problem") from None
+    factory = getattr(module, "make_problem", None)
+    if not callable(factory):
+        raise ProblemNotFoundError("problem", f"module problems.{spec} defines no make_problem")
+    return factory
+
+
+def load_problem(spec: str, **params) -> Problem:
+    """Build a problem by name (``"oscillator"``) or file path, passing ``params`` to its factory."""
+    problem = load_factory(spec)(**params)
+    if not isinstance(problem, Problem):
+        raise ProblemNotFoundError("problem", f"factory for {spec!r} returned {type(problem).__name__}, "
+                                              "expected a periodic_ocp.Problem")
+    return problem
