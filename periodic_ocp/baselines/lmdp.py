@@ -1,0 +1,368 @@
+"""The grid baseline: the average-cost linearly-solvable MDP on a 2-D grid (paper section 5.1, Fig. 2a-d).
+
+The continuous problem ``dx = a(x) dt + B(x) (u dt + sigma dw)`` with cost rate
+``q(x) + |u|^2 / (2 sigma^2)`` is the h -> 0 limit of the discrete LMDP with passive dynamics
+``p(x'|x) = N(x + h a(x), h sigma^2 B B^T)`` and state cost ``h q(x)`` (paper section 3.1, eq. 3).
+On a grid the average-cost LMDP is the Perron eigenproblem::
+
+    lambda z = G z,        G = diag(exp(-h q)) P          (P row-stochastic, S x S)
+
+with ``z`` the right principal eigenvector (the desirability ``exp(-v)``), ``r`` the left one (the
+forward filtering density), the stationary density of the optimally controlled chain
+``mu ~ z * r`` and the optimal average cost rate ``-log(lambda) / h``. The optimally controlled
+transition is ``pi(x'|x) ~ p(x'|x) z(x')``.
+
+Supported problems: ``n = 2`` states, ``m = 1`` channel and noise entering the second state only
+(``B(x)[0] == 0`` at every grid node), like the paper's oscillator. Then
+
+* the x1 transition is deterministic, ``x1' = x1 + h a1(x)``; it is interpolated linearly onto the
+  two neighbouring nodes of the x1 axis (exact in the mean). A target outside ``bounds`` is
+  clamped to the edge node (the x1 mass never leaves the grid);
+* the x2 transition is ``N(x2 + h a2(x), h sigma^2 B2(x)^2)``, discretised on the x2 grid by
+  integrating the density over each node's cell ``[x2_j - d/2, x2_j + d/2]`` (normal CDF
+  differences), truncated symmetrically at ``truncate`` standard deviations of the mean (a cell
+  cut by the cutoff keeps only its part inside). The mass outside -- the Gaussian tails beyond
+  ``truncate`` sd and whatever falls beyond the outer cell edges ``lo - d/2``, ``hi + d/2`` -- is
+  *truncated*: dropped and each row renormalised
+  to sum 1 (so the edges of the grid act like a reflecting wall, not an absorbing one). Where
+  ``B2(x) = 0`` the x2 step is deterministic too and is interpolated like x1. A row whose whole
+  Gaussian lies off the grid sends its mass to the nearest edge node.
+
+Index convention: the state index is row-major, ``i = i1 * grid + i2`` for the node
+``(x1[i1], x2[i2])``, so a length-S vector reshaped to ``(grid, grid)`` is indexed
+``z[i1, i2]``. The two axes are the same ``linspace(lo, hi, grid)``.
+
+The eigenvectors are found with ARPACK in shift-invert mode: the spectral gap of G is O(h), so
+plain Arnoldi converges slowly, while ``(G - s I)^{-1}`` with ``s`` just above the bound
+``exp(-h min q) >= rho(G)`` has a well-separated dominant eigenvalue (the Perron root is the
+eigenvalue of G nearest to any ``s >= rho(G)``). One sparse LU factorisation serves both the right
+and (transposed) the left eigenvector.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+from scipy.special import ndtr
+
+from ..errors import InputError
+from ..problem import Problem
+
+__all__ = ["GridLMDP", "LMDPResult", "build_lmdp", "solve_lmdp"]
+
+
+# ---- validation -------------------------------------------------------------------------------
+def _validate_grid(grid) -> int:
+    if isinstance(grid, bool) or not isinstance(grid, (int, np.integer)):
+        raise InputError("grid", f"must be an integer number of nodes per axis (>= 3), got {grid!r}")
+    if grid < 3:
+        raise InputError("grid", f"must be at least 3 nodes per axis, got {grid}")
+    return int(grid)
+
+
+def _validate_positive(field: str, value) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise InputError(field, f"must be a finite number > 0, got {value!r}") from None
+    if not math.isfinite(v) or v <= 0:
+        raise InputError(field, f"must be a finite number > 0, got {v}")
+    return v
+
+
+def _validate_bounds(bounds) -> tuple[float, float]:
+    try:
+        lo, hi = (float(b) for b in bounds)
+    except (TypeError, ValueError):
+        raise InputError("bounds", f"must be a pair (lo, hi) of finite numbers, got {bounds!r}") from None
+    if not (math.isfinite(lo) and math.isfinite(hi)):
+        raise InputError("bounds", f"must be finite, got ({lo}, {hi})")
+    if not lo < hi:
+        raise InputError("bounds", f"need lo < hi, got ({lo}, {hi})")
+    return lo, hi
+
+
+def _validate_problem(problem) -> None:
+    supported = ("the grid LMDP supports 2-D problems (n = 2) with one noise/control channel "
+                 "(m = 1) entering the second state only, B(x) = [0, b(x)]^T")
+    if not isinstance(problem, Problem):
+        raise InputError("problem", f"must be a periodic_ocp.Problem, got {type(problem).__name__}")
+    if problem.n != 2:
+        raise InputError("problem", f"{problem.name!r} has n = {problem.n} states; {supported}")
+    if problem.m != 1:
+        raise InputError("problem", f"{problem.name!r} has m = {problem.m} noise channels; {supported}")
+
+
+# ---- the discrete model -----------------------------------------------------------------------
+@dataclasses.dataclass(frozen=True, eq=False)
+class GridLMDP:
+    """The discretised passive dynamics and state cost on the grid (S = grid^2 states).
+
+    Fields:
+        grid: nodes per axis G.
+        dt: the Euler step h.
+        bounds: (lo, hi), the same for both axes.
+        x1, x2: (G,) the axes.
+        states: (S, 2) node coordinates, row i = (x1[i // G], x2[i % G]).
+        P: (S, S) CSR row-stochastic passive transition matrix.
+        q: (S,) state cost rate q(x) at the nodes.
+        drift: (S, 2) a(x) at the nodes.
+        noise: (S, 2, 1) B(x) at the nodes.
+    """
+
+    grid: int
+    dt: float
+    bounds: tuple
+    x1: np.ndarray
+    x2: np.ndarray
+    states: np.ndarray
+    P: sp.csr_matrix
+    q: np.ndarray
+    drift: np.ndarray
+    noise: np.ndarray
+
+    @property
+    def G(self) -> sp.csr_matrix:
+        """(S, S) CSR ``diag(exp(-h q)) P``, the matrix whose Perron pair solves the LMDP."""
+        return sp.csr_matrix(sp.diags(np.exp(-self.dt * self.q)) @ self.P)
+
+
+def build_lmdp(problem: Problem, grid: int = 201, bounds=(-4.0, 4.0), dt: float = 0.05,
+               truncate: float = 4.0) -> GridLMDP:
+    """Discretise ``problem`` on a ``grid x grid`` grid over ``bounds^2`` with Euler step ``dt``.
+
+    Vectorised over all S = grid^2 states (no Python loop over states). See the module docstring
+    for the scheme, the truncation at the grid edges and the index convention. Raises
+    :class:`~periodic_ocp.errors.InputError` naming the field for unsupported input.
+    """
+    _validate_problem(problem)
+    G = _validate_grid(grid)
+    h = _validate_positive("dt", dt)
+    lo, hi = _validate_bounds(bounds)
+    T = _validate_positive("truncate", truncate)
+
+    x = np.linspace(lo, hi, G)
+    d = (hi - lo) / (G - 1)
+    X1, X2 = np.meshgrid(x, x, indexing="ij")
+    states = np.column_stack([X1.ravel(), X2.ravel()])  # row-major: i = i1 * G + i2
+    S = G * G
+
+    a = problem.eval_drift(states)
+    B = problem.eval_noise(states)
+    q = problem.eval_cost(states)
+    for name, arr in (("drift", a), ("noise", B), ("cost", q)):
+        bad = ~np.isfinite(arr)
+        if bad.any():
+            k = int(np.argwhere(bad.reshape(S, -1).any(axis=1))[0, 0])
+            raise InputError("problem", f"{name} is not finite at the grid node {tuple(states[k])}; "
+                                        "the grid LMDP needs finite a, B, q on the whole grid")
+    if np.any(B[:, 0, 0] != 0):
+        k = int(np.flatnonzero(B[:, 0, 0] != 0)[0])
+        raise InputError("problem", f"noise enters the first state (B(x)[0] = {B[k, 0, 0]:g} at "
+                                    f"{tuple(states[k])}); the grid LMDP supports noise on the second "
+                                    "state only, B(x) = [0, b(x)]^T")
+
+    # x1: deterministic step, linear interpolation onto nodes j1 and j1 + 1 (clamped to the grid).
+    f1 = np.clip((states[:, 0] + h * a[:, 0] - lo) / d, 0.0, G - 1.0)
+    j1 = np.minimum(np.floor(f1).astype(np.intp), G - 2)
+    t1 = f1 - j1
+    w1 = np.stack([1.0 - t1, t1], axis=1)              # (S, 2)
+    c1 = np.stack([j1, j1 + 1], axis=1)                # (S, 2)
+
+    # x2: Gaussian cell masses on a window of 2K+1 nodes around the (clamped) nearest node.
+    mean2 = states[:, 1] + h * a[:, 1]
+    sd = np.sqrt(h) * problem.sigma * np.abs(B[:, 1, 0])
+    K = int(math.ceil(T * float(sd.max()) / d)) + 1
+    K = min(K, G - 1)
+    centre = np.clip(np.rint((mean2 - lo) / d), 0, G - 1).astype(np.intp)
+    j2 = centre[:, None] + np.arange(-K, K + 1)[None, :]   # (S, 2K+1)
+    inside = (j2 >= 0) & (j2 < G)
+    node = lo + d * j2
+    det = sd == 0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        sdn = np.where(det, 1.0, sd)[:, None]
+        # standardised cell edges, clipped to [-T, T]: the Gaussian truncated symmetrically at
+        # +-T sd, integrated over each cell (cells entirely beyond T sd get exactly 0)
+        zhi = np.clip((node + 0.5 * d - mean2[:, None]) / sdn, -T, T)
+        zlo = np.clip((node - 0.5 * d - mean2[:, None]) / sdn, -T, T)
+        w2 = ndtr(zhi) - ndtr(zlo)
+    if det.any():  # B2 = 0: deterministic x2 step, linear interpolation
+        hat = np.maximum(0.0, 1.0 - np.abs(node - mean2[:, None]) / d)
+        w2 = np.where(det[:, None], hat, w2)
+    w2 = np.where(inside, w2, 0.0)
+    mass = w2.sum(axis=1)
+    empty = mass <= 0  # the whole Gaussian is off the grid: all mass to the nearest edge node
+    if empty.any():
+        w2[empty, K] = 1.0
+        mass[empty] = 1.0
+    w2 /= mass[:, None]
+
+    # Assemble CSR directly: row i has entries (c1[i, a], j2[i, b]) for a in {0,1}, b in window,
+    # already sorted by column because c1[:, 0] < c1[:, 1] and j2 increases along the window.
+    data = (w1[:, :, None] * w2[:, None, :]).reshape(S, -1)
+    cols = (c1[:, :, None] * G + j2[:, None, :]).reshape(S, -1)
+    keep = data > 0
+    indptr = np.concatenate([[0], np.cumsum(keep.sum(axis=1))]).astype(np.int64)
+    P = sp.csr_matrix((data[keep], cols[keep].astype(np.int64), indptr), shape=(S, S))
+    P.has_sorted_indices = True
+
+    for arr in (x, states, q, a, B):
+        arr.setflags(write=False)
+    return GridLMDP(grid=G, dt=h, bounds=(lo, hi), x1=x, x2=x, states=states, P=P, q=q,
+                    drift=a, noise=B)
+
+
+# ---- the solution -----------------------------------------------------------------------------
+@dataclasses.dataclass(frozen=True, eq=False)
+class LMDPResult:
+    """The grid LMDP solution (G = ``grid`` nodes per axis, m = 1 control channel).
+
+    Index convention: ``z[i1, i2]`` is the value at ``(x1[i1], x2[i2])``; the same for r, mu, u.
+
+    Fields:
+        grid: G.
+        dt: the Euler step h.
+        bounds: (lo, hi) of both axes.
+        x1, x2: (G,) the axes.
+        z: (G, G) desirability exp(-v), the right Perron eigenvector, scaled to max 1.
+        r: (G, G) forward filtering density, the left Perron eigenvector, scaled to sum 1.
+        mu: (G, G) stationary density of the optimally controlled chain, z * r normalised to sum 1.
+        u: (G, G, m) optimal control at the nodes.
+        eigenvalue: the Perron root lambda of G = diag(exp(-h q)) P.
+        cost_rate: the optimal average cost rate -log(lambda) / h.
+        nnz: nonzeros of the passive transition matrix P.
+        build_seconds: wall time to evaluate the problem and assemble P.
+        eig_seconds: wall time of the LU factorisation, both eigensolves and the control.
+    """
+
+    grid: int
+    dt: float
+    bounds: tuple
+    x1: np.ndarray
+    x2: np.ndarray
+    z: np.ndarray
+    r: np.ndarray
+    mu: np.ndarray
+    u: np.ndarray
+    eigenvalue: float
+    cost_rate: float
+    nnz: int
+    build_seconds: float
+    eig_seconds: float
+
+    def policy(self, X: np.ndarray) -> np.ndarray:
+        """The grid policy at arbitrary states: (R, 2) -> (R, m).
+
+        Bilinear interpolation of ``u`` on the grid; states outside ``bounds`` are clamped to the
+        edge, so the policy is defined everywhere (for closed-loop simulation).
+        """
+        X = np.atleast_2d(np.asarray(X, dtype=float))
+        if X.ndim != 2 or X.shape[1] != 2:
+            raise InputError("X", f"states must have shape (R, 2), got {X.shape}")
+        lo, hi = self.bounds
+        G = self.grid
+        d = (hi - lo) / (G - 1)
+        f = np.clip((X - lo) / d, 0.0, G - 1.0)
+        i = np.minimum(np.floor(f).astype(np.intp), G - 2)
+        t = f - i
+        i1, i2 = i[:, 0], i[:, 1]
+        t1, t2 = t[:, :1], t[:, 1:]
+        u = self.u
+        return ((1 - t1) * (1 - t2) * u[i1, i2] + (1 - t1) * t2 * u[i1, i2 + 1]
+                + t1 * (1 - t2) * u[i1 + 1, i2] + t1 * t2 * u[i1 + 1, i2 + 1])
+
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON-able scalars of the result."""
+        return {
+            "grid": self.grid,
+            "dt": self.dt,
+            "cost_rate": self.cost_rate,
+            "eigenvalue": self.eigenvalue,
+            "nnz": self.nnz,
+            "eig_seconds": self.eig_seconds,
+            "build_seconds": self.build_seconds,
+        }
+
+
+def _perron(A: sp.spmatrix, shift: float, OPinv: spla.LinearOperator) -> tuple[float, np.ndarray]:
+    """Perron root and a nonnegative eigenvector of the nonnegative matrix A by shift-invert ARPACK."""
+    S = A.shape[0]
+    vals, vecs = spla.eigs(A, k=1, sigma=shift, OPinv=OPinv, which="LM", v0=np.ones(S))
+    lam = float(vals[0].real)
+    v = vecs[:, 0]
+    v = v * np.exp(-1j * np.angle(v[np.argmax(np.abs(v))]))  # undo ARPACK's arbitrary phase
+    v = np.maximum(v.real, 0.0)  # the Perron vector is >= 0; drop round-off of the tiny entries
+    v = A @ v / lam              # one power step keeps v >= 0 and removes the clipping error
+    return lam, v
+
+
+def solve_lmdp(problem: Problem, grid: int = 201, bounds=(-4.0, 4.0), dt: float = 0.05,
+               truncate: float = 4.0) -> LMDPResult:
+    """Solve the average-cost LMDP of ``problem`` on a ``grid x grid`` grid (see module docstring).
+
+    Args:
+        problem: a 2-D problem with one channel entering the second state, B(x) = [0, b(x)]^T.
+        grid: nodes per axis (>= 3); S = grid^2 states.
+        bounds: (lo, hi), the grid is ``linspace(lo, hi, grid)`` on both axes.
+        dt: the Euler step h (> 0).
+        truncate: the x2 Gaussian is kept within this many standard deviations (> 0).
+
+    Returns:
+        :class:`LMDPResult`. The optimal control is the mean shift of the controlled over the
+        passive transition, ``u = B^+ (E_pi[x'] - E_p[x']) / h``: in the interior
+        ``E_p[x'] = x + h a(x)`` (the discretisation preserves the mean), so this is
+        ``B^+ ((E_pi[x'] - x) / h - a(x))``; using the discrete passive mean keeps the truncated
+        rows at the grid edges from showing a spurious control.
+
+    Raises:
+        InputError: naming ``problem``, ``grid``, ``dt``, ``bounds`` or ``truncate``.
+    """
+    t0 = time.perf_counter()
+    m = build_lmdp(problem, grid=grid, bounds=bounds, dt=dt, truncate=truncate)
+    t1 = time.perf_counter()
+
+    h, G, S = m.dt, m.grid, m.grid ** 2
+    A = m.G
+    # rho(A) <= max row sum = exp(-h min q); a shift at or above it makes the Perron root the
+    # eigenvalue nearest the shift. The small slack keeps A - shift I nonsingular when lambda = 1.
+    shift = float(np.exp(-h * m.q.min())) * (1.0 + 1e-6)
+    # A - shift I is strictly row diagonally dominant (row sums of A <= exp(-h min q) < shift),
+    # so LU needs no pivoting for stability. The natural (row-major) order is a band of width
+    # ~grid + K, and banded LU fills less and runs faster here than COLAMD or minimum degree
+    # (201^2 oscillator: 1.6 s and 1.6e7 factor nonzeros vs 3.0 s and 1.8e7 with COLAMD).
+    lu = spla.splu(sp.csc_matrix(A - shift * sp.identity(S, format="csr")), permc_spec="NATURAL")
+    op = spla.LinearOperator((S, S), matvec=lu.solve, dtype=float)
+    opT = spla.LinearOperator((S, S), matvec=lambda b: lu.solve(b, trans="T"), dtype=float)
+    lam, z = _perron(A, shift, op)
+    lam_left, r = _perron(sp.csr_matrix(A.T), shift, opT)
+    if not (lam > 0 and np.isfinite(lam)) or abs(lam_left - lam) > 1e-8 * lam:
+        raise RuntimeError(f"eigensolver failed: right lambda {lam}, left lambda {lam_left}")
+
+    z = z / z.max()
+    r = r / r.sum()
+    mu = z * r
+    mu = mu / mu.sum()
+
+    # optimal control: B^+ (E_pi[x'] - E_p[x']) / h with pi(x'|x) ~ p(x'|x) z(x')
+    P = m.P
+    Pz = P @ z
+    with np.errstate(divide="ignore", invalid="ignore"):
+        Epi2 = (P @ (z * m.states[:, 1])) / Pz
+    Ep2 = P @ m.states[:, 1]
+    b = m.noise[:, 1, 0]
+    binv = np.divide(1.0, b, out=np.zeros_like(b), where=b != 0)  # B^+ = B^T / |B|^2, 0 where B = 0
+    u = np.where(Pz > 0, binv * (Epi2 - Ep2) / h, 0.0)
+    t2 = time.perf_counter()
+
+    arrays = dict(z=z.reshape(G, G), r=r.reshape(G, G), mu=mu.reshape(G, G), u=u.reshape(G, G, 1))
+    for arr in arrays.values():
+        arr.setflags(write=False)
+    return LMDPResult(grid=G, dt=h, bounds=m.bounds, x1=m.x1, x2=m.x2, **arrays,
+                      eigenvalue=lam, cost_rate=float(-np.log(lam) / h), nnz=int(P.nnz),
+                      build_seconds=t1 - t0, eig_seconds=t2 - t1)

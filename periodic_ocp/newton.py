@@ -1,0 +1,276 @@
+"""The custom damped Newton back end (paper eq. 7) for the ring's posterior mean.
+
+Floor mode: each iteration factors the block-cyclic Hessian as a banded matrix (see
+:mod:`periodic_ocp.banded`); when the Cholesky factorisation fails the Hessian is not positive
+definite and a diagonal shift ``delta I`` is added and grown until it succeeds (inertia correction,
+as in Ipopt), so every step is a descent direction and Newton is not drawn to saddles. A
+backtracking Armijo line search on ``l`` globalises the step. It stops when the largest gradient
+component is below ``gtol`` and the largest step component below ``xtol (1 + max|x|)``.
+
+Exact singular-noise mode: a Newton-SQP iteration on the KKT system of ``min l s.t. c(X) = 0``,
+reordered per node so that it is block-cyclic too (blocks of size n + r), factored by the block
+LDL^T of :mod:`periodic_ocp.posterior`, whose pivots give the inertia; the line search uses the
+l1 merit function ``l + nu |c|_1``.
+
+A non-finite value or derivative stops the loop cleanly with ``numerical_error`` and the last
+good iterate.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from typing import Callable, Optional
+
+import numpy as np
+from threadpoolctl import threadpool_limits
+
+from .banded import CyclicBanded
+from .options import Options
+from .result_types import MeanSolution, Status
+from .ring import Ring, RingDerivatives
+
+log = logging.getLogger("periodic_ocp")
+
+_HEADER = f"{'iter':>4} {'cost':>16} {'|grad|':>10} {'|step|':>10} {'alpha':>8} {'reg':>8} {'|c|':>9}"
+
+
+def _log_row(h: dict):
+    log.info(f"{h['iter']:4d} {h['cost']:16.9e} {h['grad_inf']:10.3e} {h['step_inf']:10.3e} "
+             f"{h['alpha']:8.2e} {h['reg']:8.1e} {h['cons_inf']:9.2e}")
+
+
+def newton_solve(ring: Ring, X0: np.ndarray, options: Options,
+                 callback: Optional[Callable[[dict], None]] = None,
+                 period: Optional[float] = None) -> MeanSolution:
+    """Find the ring's posterior mean from X0 (N, n) at ``period`` (default: the ring's).
+
+    Returns a :class:`MeanSolution`. ``callback(info)`` is called once per iteration with the
+    history entry and the current iterate ``X`` (a copy).
+    """
+    with threadpool_limits(1):  # tiny blocks: BLAS threads cost more than they give
+        if ring.exact_constraints:
+            return _sqp(ring, X0, options, callback, period)
+        return _newton(ring, X0, options, callback, period)
+
+
+def gradient_tolerance(d: RingDerivatives, X: np.ndarray, gtol: float) -> float:
+    """``gtol``, or the roundoff floor of the gradient if that is larger.
+
+    The gradient is a sum of Hessian-sized terms times states, so it cannot be computed more
+    accurately than ``eps |H| |x|``; a stiff noise floor (|H| ~ 1/(eps h)) makes that floor
+    larger than a fixed tolerance, and Newton would then stall instead of stopping.
+    """
+    rows = np.abs(d.diag).sum(axis=2).max() + np.abs(d.sub).sum(axis=2).max() + np.abs(d.sub).sum(axis=1).max()
+    return max(gtol, 10 * np.finfo(float).eps * float(rows) * (1 + float(np.abs(X).max())))
+
+
+def _finite(d: RingDerivatives) -> bool:
+    return bool(np.isfinite(d.value) and np.all(np.isfinite(d.grad)) and np.all(np.isfinite(d.diag))
+                and np.all(np.isfinite(d.sub)))
+
+
+class _Regularizer:
+    """The diagonal shift of the inertia correction: grows by 8x until the factorisation
+    succeeds, and starts each iteration from a third of the last shift that worked."""
+
+    def __init__(self, options: Options):
+        self.lo, self.hi, self.ridge, self.last = options.reg_min, options.reg_max, options.ridge, 0.0
+
+    def attempts(self, scale: float):
+        """Shifts to try, absolute: first the ridge alone (``ridge * scale``, always present: it
+        pins the near-null phase direction, method notes 5), then growing corrections."""
+        base = self.ridge * scale
+        yield base
+        delta = max(self.lo, self.last / 3) if self.last else self.lo
+        while delta <= self.hi:
+            yield base + delta
+            delta *= 8
+
+    def accept(self, shift: float, scale: float):
+        self.last = max(shift - self.ridge * scale, 0.0)
+
+    def corrected(self, shift: float, scale: float) -> bool:
+        """True when the shift went beyond the ridge: the Hessian was not positive definite."""
+        return shift > self.ridge * scale * (1 + 1e-12)
+
+
+def _newton(ring: Ring, X0, options: Options, callback, period) -> MeanSolution:
+    band = CyclicBanded(ring.N, ring.n)
+    X = X0.copy()
+    history = []
+    reg = _Regularizer(options)
+    t0 = time.perf_counter()
+    log.info(_HEADER)
+    d = ring.derivatives(X, period=period)
+    if not _finite(d):
+        return MeanSolution(Status.NUMERICAL_ERROR, X, None, 0, (), "non-finite value or derivatives "
+                                                                     "at the initial guess")
+    for it in range(1, options.max_iter + 1):
+        ab = band.assemble(d.diag, d.sub)
+        scale = max(1.0, float(np.abs(ab[0]).max()))
+        chol = shift = None
+        for shift in reg.attempts(scale):
+            try:
+                chol = band.cholesky(_shifted(ab, shift))
+                break
+            except np.linalg.LinAlgError:
+                continue
+        if chol is None:
+            return MeanSolution(Status.REGULARIZATION_FAILED, X, None, it - 1, tuple(history),
+                                f"Hessian not made positive definite by shifts up to {options.reg_max:g}")
+        reg.accept(shift, scale)
+        corrected = reg.corrected(shift, scale)
+        gtol = gradient_tolerance(d, X, options.gtol)
+        step = -band.solve(chol, d.grad)
+        grad_inf = float(np.abs(d.grad).max())
+        step_inf = float(np.abs(step).max())
+        slope = float(np.sum(d.grad * step))
+        # line search (Armijo backtracking)
+        alpha, accepted = 1.0, False
+        while alpha >= options.min_step:
+            trial = X + alpha * step
+            v = ring.value(trial, period)
+            if np.isfinite(v) and v <= d.value + options.armijo * alpha * slope:
+                accepted = True
+                break
+            alpha *= 0.5
+        small_step = step_inf <= options.xtol * (1 + float(np.abs(X).max()))
+        entry = dict(iter=it, cost=d.value, grad_inf=grad_inf, step_inf=step_inf,
+                     alpha=alpha if accepted else 0.0, reg=shift, cons_inf=0.0,
+                     time=time.perf_counter() - t0)
+        history.append(entry)
+        _log_row(entry)
+        if callback is not None:
+            callback(dict(entry, X=X.copy()))
+        if grad_inf <= gtol and small_step and not corrected:
+            return MeanSolution(Status.CONVERGED, X, None, it, tuple(history), "gradient and step below tolerance")
+        if not accepted:
+            if grad_inf <= gtol and not corrected:
+                # roundoff floor: no decrease possible and the gradient is already negligible
+                return MeanSolution(Status.CONVERGED, X, None, it, tuple(history),
+                                    "gradient below tolerance; no further decrease possible")
+            return MeanSolution(Status.LINE_SEARCH_FAILED, X, None, it, tuple(history),
+                                f"no sufficient decrease down to step {options.min_step:g}")
+        d_new = ring.derivatives(trial, period=period)
+        if not _finite(d_new):
+            return MeanSolution(Status.NUMERICAL_ERROR, X, None, it, tuple(history),
+                                "non-finite derivatives at the accepted step; last good iterate kept")
+        X, d = trial, d_new
+    return MeanSolution(Status.MAX_ITERATIONS, X, None, options.max_iter, tuple(history),
+                        f"no convergence in {options.max_iter} iterations")
+
+
+def _shifted(ab, shift):
+    ab = ab.copy()
+    ab[0] += shift
+    return ab
+
+
+# ---- exact singular noise: SQP on the per-node KKT system ---------------------------------------
+def kkt_blocks(d: RingDerivatives, shift: float = 0.0):
+    """Block-cyclic KKT matrix of the ring in per-node order ``z_i = (x_i, lam_i)``.
+
+    Returns ``diag (N, n+r, n+r)``, ``sub (N, n+r, n+r)`` with the layout of
+    :mod:`periodic_ocp.posterior`: ``diag[i] = [[W_ii + shift I, A_i^T], [A_i, 0]]`` with
+    ``A_i = dc_i/dx_i``, and ``sub[i] = K[z_{i+1}, z_i] = [[W_{i+1,i}, B_i^T], [0, 0]]`` with
+    ``B_i = dc_i/dx_{i+1}`` (c_i couples x_i and x_{i+1} only, so the KKT matrix stays block-cyclic).
+    """
+    N, n = d.grad.shape
+    r = d.constraints.shape[1]
+    k = n + r
+    diag = np.zeros((N, k, k))
+    sub = np.zeros((N, k, k))
+    diag[:, :n, :n] = d.diag + shift * np.eye(n)
+    diag[:, n:, :n] = d.jac_self
+    diag[:, :n, n:] = d.jac_self.transpose(0, 2, 1)
+    sub[:, :n, :n] = d.sub
+    sub[:, :n, n:] = d.jac_next.transpose(0, 2, 1)
+    return diag, sub
+
+
+def lagrangian_gradient(d: RingDerivatives, lam: np.ndarray) -> np.ndarray:
+    """``grad l + J^T lam`` per node: (N, n)."""
+    jt_self = np.einsum("irn,ir->in", d.jac_self, lam)
+    jt_next = np.einsum("irn,ir->in", d.jac_next, lam)
+    return d.grad + jt_self + np.roll(jt_next, 1, axis=0)
+
+
+def _sqp(ring: Ring, X0, options: Options, callback, period) -> MeanSolution:
+    from . import posterior
+
+    N, n, r = ring.N, ring.n, ring.r
+    X = X0.copy()
+    lam = np.zeros((N, r))
+    nu = 1.0
+    history = []
+    reg = _Regularizer(options)
+    t0 = time.perf_counter()
+    log.info(_HEADER)
+    d = ring.derivatives(X, lam, period)
+    if not (_finite(d) and np.all(np.isfinite(d.constraints))):
+        return MeanSolution(Status.NUMERICAL_ERROR, X, lam, 0, (), "non-finite value or derivatives "
+                                                                       "at the initial guess")
+    for it in range(1, options.max_iter + 1):
+        scale = max(1.0, float(np.abs(d.diag).max()))
+        fact = shift = None
+        for shift in reg.attempts(scale):
+            kd, ks = kkt_blocks(d, shift)
+            try:
+                f = posterior.factorize(kd, ks)
+            except np.linalg.LinAlgError:
+                continue
+            pos, neg, zero = f.inertia()
+            if pos == N * n and neg == N * r and zero == 0:
+                fact = f
+                break
+        if fact is None:
+            return MeanSolution(Status.REGULARIZATION_FAILED, X, lam, it - 1, tuple(history),
+                                "KKT inertia not corrected by shifts up to "
+                                f"{options.reg_max:g} (constraints may be dependent)")
+        reg.accept(shift, scale)
+        corrected = reg.corrected(shift, scale)
+        gtol = gradient_tolerance(d, X, options.gtol)
+        rhs = np.concatenate([-d.grad, -d.constraints], axis=1)
+        sol = fact.solve(rhs)
+        step, lam_new = sol[:, :n], sol[:, n:]
+        grad_L = lagrangian_gradient(d, lam)
+        grad_inf = float(np.abs(grad_L).max())
+        cons_l1 = float(np.abs(d.constraints).sum())
+        cons_inf = float(np.abs(d.constraints).max())
+        step_inf = float(np.abs(step).max())
+        nu = max(nu, 1.1 * float(np.abs(lam_new).max()))
+        merit = d.value + nu * cons_l1
+        slope = float(np.sum(d.grad * step)) - nu * cons_l1
+        alpha, accepted = 1.0, False
+        while alpha >= options.min_step:
+            trial = X + alpha * step
+            v = ring.value(trial, period) + nu * float(np.abs(ring.constraints(trial, period)).sum())
+            if np.isfinite(v) and v <= merit + options.armijo * alpha * min(slope, 0.0):
+                accepted = True
+                break
+            alpha *= 0.5
+        small_step = step_inf <= options.xtol * (1 + float(np.abs(X).max()))
+        entry = dict(iter=it, cost=d.value, grad_inf=grad_inf, step_inf=step_inf,
+                     alpha=alpha if accepted else 0.0, reg=shift, cons_inf=cons_inf,
+                     time=time.perf_counter() - t0)
+        history.append(entry)
+        _log_row(entry)
+        if callback is not None:
+            callback(dict(entry, X=X.copy()))
+        if grad_inf <= gtol and cons_inf <= gtol and small_step and not corrected:
+            return MeanSolution(Status.CONVERGED, X, lam, it, tuple(history), "KKT conditions satisfied")
+        if not accepted:
+            if grad_inf <= gtol and cons_inf <= gtol and not corrected:
+                return MeanSolution(Status.CONVERGED, X, lam, it, tuple(history),
+                                    "KKT conditions satisfied; no further decrease possible")
+            return MeanSolution(Status.LINE_SEARCH_FAILED, X, lam, it, tuple(history),
+                                f"no sufficient decrease of the merit function down to step {options.min_step:g}")
+        lam_trial = lam + alpha * (lam_new - lam)
+        d_new = ring.derivatives(trial, lam_trial, period)
+        if not (_finite(d_new) and np.all(np.isfinite(d_new.constraints))):
+            return MeanSolution(Status.NUMERICAL_ERROR, X, lam, it, tuple(history),
+                                "non-finite derivatives at the accepted step; last good iterate kept")
+        X, lam, d = trial, lam_trial, d_new
+    return MeanSolution(Status.MAX_ITERATIONS, X, lam, options.max_iter, tuple(history),
+                        f"no convergence in {options.max_iter} iterations")

@@ -1,0 +1,165 @@
+"""Solver options as validated, immutable data.
+
+An unknown or misspelled option is an error that suggests the closest valid name, never silently
+ignored; every value is checked on construction, so a bad option fails before any work is done.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import math
+from typing import Any, Mapping
+
+from .errors import InputError
+
+BACKENDS = ("newton", "ipopt")
+HESSIANS = ("exact", "gauss-newton")
+SINGULAR_NOISE = ("floor", "exact")
+GAIN_SOURCES = ("ring", "chain")
+CONTINUATION = ("period", "none")
+
+
+@dataclasses.dataclass(frozen=True)
+class Options:
+    """Options of :func:`periodic_ocp.solve`.
+
+    Ring model:
+        hessian: ``"exact"`` (CasADi's exact Hessian, the paper's quadratic dynamics model, eq. 9)
+            or ``"gauss-newton"`` (drops the second-order dynamics term U: eq. 8).
+        singular_noise: ``"floor"`` (Sigma + noise_floor * h * I, a proper Gaussian) or
+            ``"exact"`` (residual components outside range B are equality constraints).
+        noise_floor: eps of the floor treatment, in the units of sigma^2 B B^T.
+    Solver:
+        backend: ``"newton"`` (the custom damped Newton loop, eq. 7) or ``"ipopt"``.
+        max_iter: iteration limit.
+        gtol: stop when the largest gradient component of the negative log-likelihood is below
+            this (the likelihood is dimensionless, so an absolute tolerance is meaningful) ...
+        xtol: ... and the largest Newton step component is below ``xtol * (1 + max|x|)``.
+        armijo: sufficient-decrease constant of the backtracking line search.
+        min_step: line search gives up below this step length.
+        reg_min, reg_max: range of the extra diagonal shift added when the Hessian is not
+            positive definite (inertia correction, absolute, grown 8x per try as in Ipopt).
+        ridge: a diagonal shift ``ridge * max|diag H|`` always present in the Newton matrix and
+            in the posterior precision. The ring's phase direction has a curvature at roundoff
+            level (the sum over a smooth periodic cycle is spectrally insensitive to sliding it),
+            so H is numerically singular there; the ridge pins that mode (variance 1/shift)
+            and changes the other curvatures by about ``ridge * cond``; see method notes 5.
+        continuation: ``"period"`` (solve first at ``continuation_start * T``, then bring the
+            period down to T in geometric stages of ratio at most ``continuation_ratio``; see
+            :mod:`periodic_ocp.solver` for why) or ``"none"``.
+    Posterior and policy:
+        gains: default source of feedback gains: ``"ring"`` (the ring's own pairwise
+            conditional) or ``"chain"`` (the local model unrolled into an open chain; see
+            :mod:`periodic_ocp.policy` for why this is the default).
+        chain_periods: periods in the unrolled chain (odd, >= 3).
+    Ipopt:
+        ipopt: extra Ipopt options (name -> number or string), passed through.
+    """
+
+    backend: str = "newton"
+    hessian: str = "exact"
+    singular_noise: str = "floor"
+    noise_floor: float = 1e-6
+    max_iter: int = 200
+    gtol: float = 1e-7
+    xtol: float = 1e-9
+    armijo: float = 1e-4
+    min_step: float = 1e-10
+    reg_min: float = 1e-8
+    reg_max: float = 1e10
+    ridge: float = 1e-14
+    continuation: str = "period"
+    continuation_start: float = 1.6
+    continuation_ratio: float = 1.3
+    gains: str = "chain"
+    chain_periods: int = 5
+    ipopt: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+
+    def __post_init__(self):
+        _choice("backend", self.backend, BACKENDS)
+        _choice("hessian", self.hessian, HESSIANS)
+        _choice("singular_noise", self.singular_noise, SINGULAR_NOISE)
+        _choice("gains", self.gains, GAIN_SOURCES)
+        _choice("continuation", self.continuation, CONTINUATION)
+        start = _positive("continuation_start", self.continuation_start)
+        if start < 1:
+            raise InputError("continuation_start", f"must be >= 1 (a factor on the period), got {start}")
+        ratio = _positive("continuation_ratio", self.continuation_ratio)
+        if ratio <= 1:
+            raise InputError("continuation_ratio", f"must be > 1, got {ratio}")
+        object.__setattr__(self, "continuation_start", start)
+        object.__setattr__(self, "continuation_ratio", ratio)
+        for name in ("noise_floor", "gtol", "xtol", "min_step", "reg_min", "reg_max", "ridge"):
+            object.__setattr__(self, name, _positive(name, getattr(self, name)))
+        armijo = _positive("armijo", self.armijo)
+        if armijo >= 0.5:
+            raise InputError("armijo", f"must be in (0, 0.5), got {armijo}")
+        object.__setattr__(self, "armijo", armijo)
+        if self.reg_min >= self.reg_max:
+            raise InputError("reg_min", f"must be below reg_max ({self.reg_max}), got {self.reg_min}")
+        object.__setattr__(self, "max_iter", _int("max_iter", self.max_iter, 1))
+        cp = _int("chain_periods", self.chain_periods, 3)
+        if cp % 2 == 0:
+            raise InputError("chain_periods", f"must be odd (the middle period is used), got {cp}")
+        object.__setattr__(self, "chain_periods", cp)
+        if not isinstance(self.ipopt, Mapping):
+            raise InputError("ipopt", "must be a mapping of Ipopt option names to values")
+        for k, v in self.ipopt.items():
+            if not isinstance(k, str) or not isinstance(v, (int, float, str)) or isinstance(v, bool):
+                raise InputError("ipopt", f"option {k!r}: names are strings, values numbers or strings")
+        object.__setattr__(self, "ipopt", dict(self.ipopt))
+        if self.backend == "ipopt" and self.hessian != "exact":
+            raise InputError("hessian", "the ipopt backend uses exact Hessians; use backend='newton' "
+                                        "for the Gauss-Newton comparison")
+
+    @classmethod
+    def from_mapping(cls, values: Mapping[str, Any] | None = None, **overrides) -> "Options":
+        """Build from a mapping (e.g. a result file's metadata); unknown names are errors."""
+        merged = dict(values or {})
+        merged.update(overrides)
+        known = {f.name for f in dataclasses.fields(cls)}
+        for key in merged:
+            if key not in known:
+                close = difflib.get_close_matches(key, sorted(known), n=1)
+                hint = f"; did you mean {close[0]!r}?" if close else f"; valid options: {', '.join(sorted(known))}"
+                raise InputError(key, f"unknown option{hint}")
+        return cls(**merged)
+
+    def replace(self, **changes) -> "Options":
+        return Options.from_mapping(self.to_dict(), **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["ipopt"] = dict(self.ipopt)
+        return d
+
+
+def _choice(name, value, allowed):
+    if value not in allowed:
+        raise InputError(name, f"must be one of {', '.join(map(repr, allowed))}, got {value!r}")
+
+
+def _positive(name, value) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise InputError(name, f"must be a number, got {value!r}") from None
+    if not math.isfinite(v) or v <= 0:
+        raise InputError(name, f"must be finite and > 0, got {value!r}")
+    return v
+
+
+def _int(name, value, lowest) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        try:
+            import numpy as np
+            if isinstance(value, np.integer):
+                value = int(value)
+            else:
+                raise TypeError
+        except TypeError:
+            raise InputError(name, f"must be an integer, got {value!r}") from None
+    if value < lowest:
+        raise InputError(name, f"must be >= {lowest}, got {value}")
+    return int(value)

@@ -1,0 +1,222 @@
+"""Feedback laws from the ring posterior (method notes 4 and 4b).
+
+The conditional mean of the next node given the current one is
+``E[x_{i+1} | x_i = x] = xbar_{i+1} + K_i (x - xbar_i)``, ``K_i = S_{i+1,i} S_i^-1``, and the control
+is the one that makes the Euler step produce it::
+
+    u(x) = B(x)^+ ((E[x' | x] - x) / h - a(x))
+
+(the paper's printed eq. 10 drops both the 1/h and the current state). With the closure
+``x_N = P x_0 + c`` the successor of node N-1 is ``P xbar_0 + c`` and its gain is ``P K_{N-1}``.
+
+Two sources of gains:
+
+* ``"ring"``: the ring's own pairwise conditional. The ring must return to x_i after exactly one
+  period, so this is the mean of a *bridge*: on a system whose phase is free it spends control to
+  keep the cycle on the ring's clock.
+* ``"chain"``: the same local quadratic model (the Hessian blocks at the converged mean) unrolled
+  into an open chain of ``chain_periods`` periods and conditioned in the middle period: the
+  stationary (infinite-horizon) controller. The end nodes keep their ring diagonal blocks, a mild
+  prior at the chain's ends whose effect on the middle period decays with the number of periods.
+
+Which is the default is decided by closed-loop cost (see the README's results and
+``benchmarks/bench_policy.py``); ``Options.gains`` holds it.
+
+Time-invariant policies choose which node's law applies: the nearest mean (Euclidean or
+Mahalanobis) or the Gaussian-mixture conditional over all pairwise joints ``p(x_i, x_{i+1})``.
+The marginals S_i have an (almost) unbounded variance along the cycle's tangent (the phase
+direction, method notes 5), which would make a Mahalanobis distance or a mixture weight blind
+along the cycle. For node selection only, the precision is therefore completed along the unit
+tangent t_i with the node spacing s_i: ``Lambda_i = S_i^+ + t_i t_i^T / s_i^2``, i.e. each component
+covers its own stretch of the cycle and the mixture covers the cycle once. The gains themselves
+are untouched.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Optional
+
+import numpy as np
+
+from . import posterior
+from .errors import InputError
+from .problem import Problem
+
+
+# ---- gains --------------------------------------------------------------------------------
+def conditional_gains(S: np.ndarray, C: np.ndarray, P: Optional[np.ndarray] = None) -> np.ndarray:
+    """``K_i = C_i S_i^-1`` for marginals S (N, n, n) and ``C_i = cov(x_{i+1}, x_i)`` (N, n, n).
+
+    The last gain is mapped through the closure (``P K_{N-1}``). Uses solves, not inverses:
+    S_i is ill-conditioned along the phase direction.
+    """
+    K = np.linalg.solve(S, C.transpose(0, 2, 1)).transpose(0, 2, 1)
+    if P is not None:
+        K[-1] = P @ K[-1]
+    return K
+
+
+def chain_gains(diag: np.ndarray, sub: np.ndarray, periods: int, P: Optional[np.ndarray], n: int) -> np.ndarray:
+    """Stationary gains (N, n, n) from the ring's Hessian blocks unrolled into an open chain.
+
+    ``diag``, ``sub``: the ring's block-cyclic precision (N, k, k) (k = n, or n + r for the KKT
+    matrix of the exact singular-noise mode, whose leading n x n parts are the states).
+    """
+    N = diag.shape[0]
+    L = N * periods
+    dc = np.tile(diag, (periods, 1, 1))
+    sc = np.tile(sub, (periods, 1, 1))
+    sc[-1] = 0.0  # open the chain
+    S, C = posterior.selected_inverse(dc, sc)
+    mid = slice((periods // 2) * N, (periods // 2 + 1) * N)
+    return conditional_gains(S[mid, :n, :n], C[mid, :n, :n], P)
+
+
+def control_from_target(problem: Problem, X: np.ndarray, target: np.ndarray, h: float) -> np.ndarray:
+    """``u = B(x)^+ ((target - x)/h - a(x))`` for each row: X, target (R, n) -> (R, m)."""
+    A = problem.eval_drift(X)
+    B = problem.eval_noise(X)
+    rhs = (target - X) / h - A
+    # least squares per row: B^+ rhs (B has full column rank)
+    BtB = np.einsum("rnm,rnk->rmk", B, B)
+    Btr = np.einsum("rnm,rn->rm", B, rhs)
+    return np.linalg.solve(BtB, Btr[..., None])[..., 0]
+
+
+def feedforward_controls(problem: Problem, X: np.ndarray, X_next: np.ndarray, h: float) -> np.ndarray:
+    """Open-loop controls along the cycle: ``u_i = B^+((xbar_{i+1} - xbar_i)/h - a(xbar_i))`` (N, m)."""
+    return control_from_target(problem, X, X_next, h)
+
+
+# ---- the feedback law and its policies ----------------------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class FeedbackLaw:
+    """Per-node affine laws ``x -> next_means[i] + gains[i] (x - means[i])`` and what selects i.
+
+    means, next_means: (N, n); gains: (N, n, n); cov: (N, n, n) marginals; h: the Euler step.
+    """
+
+    problem: Problem
+    means: np.ndarray
+    next_means: np.ndarray
+    gains: np.ndarray
+    cov: np.ndarray
+    h: float
+
+    @classmethod
+    def from_result(cls, result, problem: Problem, gains: str = "default") -> "FeedbackLaw":
+        if not result.converged or result.cov is None:
+            raise InputError("result", f"has status {result.status.value!r}: no posterior, no feedback law")
+        if gains == "default":
+            gains = result.options.get("gains", "chain")
+        if gains not in ("ring", "chain"):
+            raise InputError("gains", f"must be 'default', 'ring' or 'chain', got {gains!r}")
+        if problem.n != result.n or problem.m != result.m:
+            raise InputError("problem", f"has n={problem.n}, m={problem.m}; the result has n={result.n}, m={result.m}")
+        K = result.gains_ring if gains == "ring" else result.gains_chain
+        return cls(problem, result.means, result.next_means, K, result.cov, result.h)
+
+    @property
+    def N(self) -> int:
+        return self.means.shape[0]
+
+    def targets(self, X: np.ndarray, idx: np.ndarray) -> np.ndarray:
+        """Conditional means for states X (R, n) under node laws idx (R,): (R, n)."""
+        dx = X - self.means[idx]
+        return self.next_means[idx] + np.einsum("rij,rj->ri", self.gains[idx], dx)
+
+    def controls(self, X: np.ndarray, targets: np.ndarray) -> np.ndarray:
+        return control_from_target(self.problem, X, targets, self.h)
+
+    def selection_precisions(self) -> np.ndarray:
+        """Lambda_i = S_i^+ + t_i t_i^T / s_i^2 (N, n, n): see the module docstring."""
+        w, V = np.linalg.eigh(self.cov)
+        cutoff = w.max(axis=1, keepdims=True) * 1e-12
+        winv = np.where(w > cutoff, 1.0 / np.maximum(w, cutoff), 0.0)
+        Lam = np.einsum("nij,nj,nkj->nik", V, winv, V)
+        chord = np.roll(self.means, -1, axis=0) - np.roll(self.means, 1, axis=0)
+        s = 0.5 * np.linalg.norm(chord, axis=1)
+        s = np.where(s > 0, s, 1.0)
+        t = chord / (2 * s[:, None])
+        return Lam + np.einsum("ni,nj->nij", t, t) / s[:, None, None] ** 2
+
+
+class ClockPolicy:
+    """The time-varying law: node ``k mod N`` at step k (the ring's own clock)."""
+
+    name = "clock"
+
+    def __init__(self, law: FeedbackLaw, offset: int = 0):
+        self.law, self.offset = law, offset
+
+    def __call__(self, X: np.ndarray, k: int) -> np.ndarray:
+        idx = np.full(X.shape[0], (k + self.offset) % self.law.N)
+        return self.law.controls(X, self.law.targets(X, idx))
+
+
+class NearestMeanPolicy:
+    """Time-invariant: the law of the nearest mean, Euclidean or Mahalanobis."""
+
+    def __init__(self, law: FeedbackLaw, metric: str = "euclidean"):
+        if metric not in ("euclidean", "mahalanobis"):
+            raise InputError("metric", f"must be 'euclidean' or 'mahalanobis', got {metric!r}")
+        self.law, self.metric = law, metric
+        self.name = "nearest" if metric == "euclidean" else "nearest-mahalanobis"
+        self._Lam = law.selection_precisions() if metric == "mahalanobis" else None
+
+    def select(self, X: np.ndarray) -> np.ndarray:
+        D = X[:, None, :] - self.law.means[None, :, :]  # (R, N, n)
+        if self._Lam is None:
+            return np.argmin(np.einsum("rni,rni->rn", D, D), axis=1)
+        return np.argmin(np.einsum("rni,nij,rnj->rn", D, self._Lam, D), axis=1)
+
+    def __call__(self, X: np.ndarray, k: int = 0) -> np.ndarray:
+        return self.law.controls(X, self.law.targets(X, self.select(X)))
+
+
+class MixturePolicy:
+    """Time-invariant: the conditional mean under the Gaussian mixture of the pairwise joints.
+
+    ``E[x' | x] = sum_i w_i(x) (xbar_{i+1} + K_i (x - xbar_i))`` with ``w_i`` proportional to
+    ``N(x; xbar_i, Lambda_i^-1)`` (equal mixture weights: the ring's nodes are equally likely).
+    """
+
+    name = "mixture"
+
+    def __init__(self, law: FeedbackLaw):
+        self.law = law
+        self._Lam = law.selection_precisions()
+        sign, logdet = np.linalg.slogdet(self._Lam)
+        self._half_logdet = 0.5 * logdet
+
+    def weights(self, X: np.ndarray) -> np.ndarray:
+        """Mixture responsibilities (R, N), rows sum to 1."""
+        D = X[:, None, :] - self.law.means[None, :, :]
+        logw = -0.5 * np.einsum("rni,nij,rnj->rn", D, self._Lam, D) + self._half_logdet[None, :]
+        logw -= logw.max(axis=1, keepdims=True)
+        w = np.exp(logw)
+        return w / w.sum(axis=1, keepdims=True)
+
+    def __call__(self, X: np.ndarray, k: int = 0) -> np.ndarray:
+        W = self.weights(X)
+        D = X[:, None, :] - self.law.means[None, :, :]
+        T = self.law.next_means[None, :, :] + np.einsum("nij,rnj->rni", self.law.gains, D)
+        return self.law.controls(X, np.einsum("rn,rni->ri", W, T))
+
+
+POLICIES = ("nearest", "nearest-mahalanobis", "mixture", "clock")
+
+
+def make_policy(result, problem: Problem, kind: str = "nearest", gains: str = "default"):
+    """A policy ``u = pi(X, k)`` (X (R, n) -> U (R, m)) from a converged result."""
+    law = FeedbackLaw.from_result(result, problem, gains)
+    if kind == "nearest":
+        return NearestMeanPolicy(law, "euclidean")
+    if kind == "nearest-mahalanobis":
+        return NearestMeanPolicy(law, "mahalanobis")
+    if kind == "mixture":
+        return MixturePolicy(law)
+    if kind == "clock":
+        return ClockPolicy(law)
+    raise InputError("policy", f"unknown policy {kind!r}; choose one of {', '.join(POLICIES)}")

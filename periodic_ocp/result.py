@@ -1,0 +1,229 @@
+"""The result object of a solve, and its file format (``.npz`` without pickle, JSON metadata).
+
+File format, version 1: a numpy ``.npz`` archive holding the arrays below plus ``metadata``, a
+0-d unicode array with a JSON object: ``format`` ("periodic_ocp.result"), ``version``, the scalar
+fields, the problem's name, parameters and state names, the options, and the SHA-256 of every
+array (dtype, shape and bytes), so a truncated or edited file is refused rather than half-read.
+Files are written to a temporary name and renamed, so a failed save never leaves a partial file.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import io
+import json
+import os
+import zipfile
+from pathlib import Path
+from typing import Any, Optional
+
+import numpy as np
+
+from .errors import ResultFileError
+from .result_types import Status
+
+FORMAT = "periodic_ocp.result"
+VERSION = 1
+HISTORY_KEYS = ("iter", "cost", "grad_inf", "step_inf", "alpha", "reg", "cons_inf", "time", "stage", "period")
+_ARRAYS = ("means", "controls", "cov", "cov_next", "gains_ring", "gains_chain", "multipliers",
+           "closure_P", "closure_c")
+_SCALARS = ("message", "iterations", "cost", "cost_rate", "N", "period", "n", "m", "problem_name",
+            "problem_params", "state_names", "options", "continuation_periods", "hessian_nnz",
+            "hessian_shape", "build_seconds", "solve_seconds", "posterior_seconds", "ridge_shift")
+
+
+@dataclasses.dataclass(frozen=True)
+class RingResult:
+    """Everything a solve produced. Arrays are read-only.
+
+    status: :class:`Status`; ``converged`` is True only for ``Status.CONVERGED``.
+    means: (N, n) the limit cycle (posterior means). controls: (N, m) feed-forward controls.
+    cov: (N, n, n) marginals ``S_i``; cov_next: (N, n, n) ``S_{i+1,i} = cov(x_{i+1}, x_i)`` (node
+    N's coordinates are node 0's, before the closure). gains_ring, gains_chain: (N, n, n) feedback
+    gains (ring conditional / unrolled chain), already mapped through the closure. These four are
+    None unless converged. multipliers: (N, r) in the exact singular-noise mode, else None.
+    history: one dict per Newton/Ipopt iteration (keys ``HISTORY_KEYS``).
+    cost: l at the means; cost_rate: ``cost / period`` (the mean cycle's rate, *not* the
+    stochastic average cost, which comes from :mod:`periodic_ocp.simulate`).
+    """
+
+    status: Status
+    message: str
+    iterations: int
+    history: tuple
+    means: np.ndarray
+    controls: np.ndarray
+    cost: float
+    cost_rate: float
+    N: int
+    period: float
+    n: int
+    m: int
+    problem_name: str
+    problem_params: dict
+    state_names: tuple
+    options: dict
+    closure_P: np.ndarray
+    closure_c: np.ndarray
+    continuation_periods: tuple = ()
+    hessian_nnz: int = 0
+    hessian_shape: tuple = (0, 0)
+    build_seconds: float = 0.0
+    solve_seconds: float = 0.0
+    posterior_seconds: float = 0.0
+    ridge_shift: float = 0.0
+    multipliers: Optional[np.ndarray] = None
+    cov: Optional[np.ndarray] = None
+    cov_next: Optional[np.ndarray] = None
+    gains_ring: Optional[np.ndarray] = None
+    gains_chain: Optional[np.ndarray] = None
+
+    def __post_init__(self):
+        object.__setattr__(self, "status", Status(self.status))
+        for name in _ARRAYS:
+            a = getattr(self, name)
+            if a is not None:
+                a = np.array(a, dtype=float)
+                a.setflags(write=False)
+                object.__setattr__(self, name, a)
+        object.__setattr__(self, "state_names", tuple(self.state_names))
+        object.__setattr__(self, "hessian_shape", tuple(int(s) for s in self.hessian_shape))
+        object.__setattr__(self, "continuation_periods", tuple(float(t) for t in self.continuation_periods))
+
+    # ---- derived ------------------------------------------------------------------------------
+    @property
+    def converged(self) -> bool:
+        return self.status is Status.CONVERGED
+
+    @property
+    def h(self) -> float:
+        return self.period / self.N
+
+    @property
+    def next_means(self) -> np.ndarray:
+        """Successor means (N, n): ``xbar_{i+1}``, with ``P xbar_0 + c`` after the last node."""
+        nxt = np.roll(self.means, -1, axis=0)
+        nxt[-1] = self.closure_P @ self.means[0] + self.closure_c
+        return nxt
+
+    @property
+    def gains(self) -> Optional[np.ndarray]:
+        """The default gains (``options["gains"]``), (N, n, n)."""
+        return self.gains_chain if self.options.get("gains", "chain") == "chain" else self.gains_ring
+
+    def history_array(self, key: str) -> np.ndarray:
+        """One history column over iterations: (iterations,)."""
+        return np.array([h[key] for h in self.history], dtype=float)
+
+    def summary(self) -> dict[str, Any]:
+        """JSON-able scalars, as ``periodic-ocp solve --json`` prints them."""
+        return dict(
+            status=self.status.value, converged=self.converged, message=self.message,
+            iterations=self.iterations, solve_seconds=self.solve_seconds,
+            build_seconds=self.build_seconds, posterior_seconds=self.posterior_seconds,
+            cost=self.cost, cost_rate=self.cost_rate, period=self.period, N=self.N, n=self.n,
+            m=self.m, h=self.h, hessian_nnz=self.hessian_nnz, hessian_shape=list(self.hessian_shape),
+            problem=self.problem_name, backend=self.options.get("backend"),
+            hessian=self.options.get("hessian"), singular_noise=self.options.get("singular_noise"),
+            continuation_periods=list(self.continuation_periods),
+        )
+
+    # ---- files --------------------------------------------------------------------------------
+    def save(self, path) -> Path:
+        """Write to ``path`` (``.npz``); returns the path. Atomic: all or nothing."""
+        path = Path(path)
+        arrays = {k: getattr(self, k) for k in _ARRAYS if getattr(self, k) is not None}
+        hist = np.array([[float(h.get(k, np.nan)) for k in HISTORY_KEYS] for h in self.history],
+                        dtype=float).reshape(len(self.history), len(HISTORY_KEYS))
+        arrays["history"] = hist
+        meta = {k: _jsonable(getattr(self, k)) for k in _SCALARS}
+        meta.update(format=FORMAT, version=VERSION, status=self.status.value,
+                    history_keys=list(HISTORY_KEYS),
+                    checksums={k: _digest(v) for k, v in arrays.items()})
+        arrays["metadata"] = np.array(json.dumps(meta))
+        tmp = path.with_name(path.name + ".tmp")
+        try:
+            with open(tmp, "wb") as fh:
+                np.savez(fh, **arrays)
+            os.replace(tmp, path)
+        finally:
+            if tmp.exists():
+                tmp.unlink()
+        return path
+
+    @classmethod
+    def load(cls, path) -> "RingResult":
+        """Read a file written by :meth:`save`; raises :class:`ResultFileError` if it is not one."""
+        path = Path(path)
+        if not path.is_file():
+            raise ResultFileError(path, "no such result file")
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                arrays = {k: data[k] for k in data.files}
+        except (OSError, ValueError, zipfile.BadZipFile, EOFError, KeyError) as exc:
+            raise ResultFileError(path, f"not a readable .npz result file ({exc.__class__.__name__}: {exc})") from None
+        if "metadata" not in arrays:
+            raise ResultFileError(path, "no 'metadata' entry: not a periodic_ocp result file")
+        try:
+            meta = json.loads(str(arrays.pop("metadata")))
+        except (json.JSONDecodeError, TypeError) as exc:
+            raise ResultFileError(path, f"metadata is not valid JSON ({exc})") from None
+        if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+            raise ResultFileError(path, f"metadata 'format' is {meta.get('format') if isinstance(meta, dict) else None!r}, "
+                                        f"expected {FORMAT!r}")
+        if meta.get("version") != VERSION:
+            raise ResultFileError(path, f"unknown format version {meta.get('version')!r}; this periodic_ocp "
+                                        f"reads version {VERSION}: re-solve or upgrade periodic_ocp")
+        sums = meta.get("checksums")
+        if not isinstance(sums, dict) or set(sums) != set(arrays):
+            raise ResultFileError(path, "array list does not match the metadata's checksums: file tampered with")
+        for k, v in arrays.items():
+            if _digest(v) != sums[k]:
+                raise ResultFileError(path, f"array {k!r} fails its checksum: file corrupt or tampered with")
+        missing = [k for k in _SCALARS + ("status",) if k not in meta]
+        if missing or "means" not in arrays:
+            raise ResultFileError(path, f"missing fields: {', '.join(missing or ['means'])}")
+        try:
+            status = Status(meta["status"])
+        except ValueError:
+            raise ResultFileError(path, f"unknown status {meta['status']!r}") from None
+        hist = arrays.pop("history", np.zeros((0, len(HISTORY_KEYS))))
+        keys = meta.get("history_keys", list(HISTORY_KEYS))
+        history = tuple(dict(zip(keys, (float(v) for v in row))) for row in hist)
+        fields = {k: meta[k] for k in _SCALARS}
+        fields["hessian_shape"] = tuple(fields["hessian_shape"])
+        fields["continuation_periods"] = tuple(fields["continuation_periods"])
+        fields.update({k: arrays.get(k) for k in _ARRAYS})
+        res = cls(status=status, history=history, **fields)
+        N, n = res.N, res.n
+        expect = {"means": (N, n), "controls": (N, res.m), "cov": (N, n, n), "cov_next": (N, n, n),
+                  "gains_ring": (N, n, n), "gains_chain": (N, n, n), "closure_P": (n, n), "closure_c": (n,)}
+        for k, shape in expect.items():
+            a = getattr(res, k)
+            if a is not None and a.shape != shape:
+                raise ResultFileError(path, f"array {k!r} has shape {a.shape}, expected {shape}")
+        if res.converged and res.cov is None:
+            raise ResultFileError(path, "status is converged but the covariance blocks are missing")
+        return res
+
+
+def _digest(a: np.ndarray) -> str:
+    a = np.ascontiguousarray(a)
+    h = hashlib.sha256()
+    h.update(str(a.dtype).encode())
+    h.update(str(a.shape).encode())
+    h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def _jsonable(v):
+    if isinstance(v, dict):
+        return {str(k): _jsonable(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_jsonable(x) for x in v]
+    if isinstance(v, np.generic):
+        return v.item()
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    return v

@@ -1,0 +1,256 @@
+"""The ring likelihood: per-edge CasADi Functions, the periodic closure, the block-cyclic Hessian.
+
+For node states ``X = (x_0, ..., x_{N-1})`` with step ``h = T / N`` the negative log-likelihood is
+(method notes, section 1)::
+
+    l(X) = sum_i  h q(x_i) + 1/2 d_i^T Sigma_i^-1 d_i + 1/2 log det Sigma_i
+    d_i  = x_i + h a(x_i) - x_{i+1},        x_N = P x_0 + c   (the closure, folded into the graph)
+    Sigma_i = h sigma^2 B(x_i) B(x_i)^T
+
+The log-determinant is kept only when B depends on x (otherwise it is a constant and dropped, so
+``l`` is the control cost plus the state cost). Singular noise (B tall) is treated either with a
+*noise floor*, ``Sigma + eps h I``, or *exactly*: ``d_i`` splits into its part in range B, penalised
+by ``|B^+ d_i|^2 / (2 h sigma^2)``, and the rest, ``N_perp^T d_i = 0``, an equality constraint.
+
+Each edge ``(x_i, x_{i+1})`` is one CasADi Function returning its value, gradient and Hessian
+(exact by AD, or Gauss-Newton: the state-cost Hessian plus ``J_d^T Sigma^-1 J_d`` without the
+second-order dynamics term U); it is ``map``-ped over the N edges and the results are scattered
+into the block-cyclic-tridiagonal layout ``diag (N, n, n)``, ``sub (N, n, n)`` with
+``sub[i] = H[(i+1) % N, i]`` (``sub[N-1]`` is the corner block that closes the ring).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Optional
+
+import casadi as ca
+import numpy as np
+
+from .errors import InputError
+from .fastcall import BufferedFunction
+from .problem import Problem, validate_N, validate_period
+
+
+@dataclasses.dataclass(frozen=True)
+class RingDerivatives:
+    """Value, gradient and Hessian blocks of the ring at one X (and constraint data in exact mode).
+
+    value: l(X). grad: (N, n). diag, sub: (N, n, n) block-cyclic Hessian (of the Lagrangian in
+    exact mode). In exact mode also constraints (N, r), jac_self (N, r, n) = dc_i/dx_i and
+    jac_next (N, r, n) = dc_i/dx_{i+1} (for i = N-1 already taken through the closure to x_0).
+    """
+
+    value: float
+    grad: np.ndarray
+    diag: np.ndarray
+    sub: np.ndarray
+    constraints: Optional[np.ndarray] = None
+    jac_self: Optional[np.ndarray] = None
+    jac_next: Optional[np.ndarray] = None
+
+
+class Ring:
+    """The ring likelihood of one problem at one ring size and period; build once, evaluate often.
+
+    Args:
+        problem: the Problem.
+        N: ring size (>= 3); period: T > 0; ``h = T / N``.
+        hessian: ``"exact"`` or ``"gauss-newton"``.
+        singular_noise: ``"floor"`` or ``"exact"``; noise_floor: eps of the floor.
+    """
+
+    def __init__(self, problem: Problem, N: int, period: float, *, hessian: str = "exact",
+                 singular_noise: str = "floor", noise_floor: float = 1e-6):
+        self.problem = problem
+        self.N = validate_N(N)
+        self.period = validate_period(period)
+        if hessian not in ("exact", "gauss-newton"):
+            raise InputError("hessian", f"must be 'exact' or 'gauss-newton', got {hessian!r}")
+        if singular_noise not in ("floor", "exact"):
+            raise InputError("singular_noise", f"must be 'floor' or 'exact', got {singular_noise!r}")
+        self.hessian = hessian
+        self.singular_noise = singular_noise
+        self.noise_floor = float(noise_floor)
+        self.h = self.period / self.N  # the default step; methods accept another period
+        self.n = problem.n
+        self.m = problem.m
+        self.P = np.asarray(problem.closure_P, dtype=float)
+        self.c = np.asarray(problem.closure_c, dtype=float)
+        self._closure_is_identity = problem.has_identity_closure
+        self._build()
+
+    # ---- construction ---------------------------------------------------------------------------
+    def _build(self):
+        # The step h is an input of every edge Function, so period continuation (and any caller
+        # that changes T at fixed N) reuses one build.
+        p, n, sigma2 = self.problem, self.n, self.problem.sigma ** 2
+        xi, xj, h = ca.SX.sym("x_i", n), ca.SX.sym("x_next", n), ca.SX.sym("h")
+        ai, Bi = p.drift(xi), p.noise(xi)
+        d = xi + h * ai - xj
+        Jd = ca.jacobian(d, ca.vertcat(xi, xj))  # used by Gauss-Newton
+        state_cost = h * p.cost(xi)
+        const_B = p.noise_is_constant
+        self.exact_constraints = self.singular_noise == "exact" and self.m < n
+        self.r = n - self.m if self.exact_constraints else 0
+        constraint = None
+        if not self.exact_constraints:
+            floor = np.eye(n) * self.noise_floor if self.singular_noise == "floor" else 0
+            if const_B:
+                Bn = np.asarray(ca.DM(p.noise(np.zeros(n))))
+                # Sigma = h (sigma^2 B B^T + eps I): a constant matrix over h, inverted once
+                W1 = ca.DM(np.linalg.inv(sigma2 * Bn @ Bn.T + floor))
+                gn_weight = W1 / h
+                logdet = 0
+            else:
+                S1 = sigma2 * ca.mtimes(Bi, Bi.T) + floor
+                gn_weight = ca.inv(S1) / h
+                logdet = 0.5 * ca.log(ca.det(h * S1))
+            quad = 0.5 * ca.dot(d, ca.mtimes(gn_weight, d))
+        else:
+            if const_B:
+                Bn = np.asarray(ca.DM(p.noise(np.zeros(n))))
+                U_, s_, _ = np.linalg.svd(Bn)
+                if s_.min() <= 1e-12 * s_.max():
+                    raise InputError("noise", "B has dependent columns; exact singular noise needs full column rank")
+                Bplus = ca.DM(np.linalg.pinv(Bn))
+                Nperp = ca.DM(U_[:, self.m:])
+                logdet = 0
+            else:
+                if p.noise_perp is None:
+                    raise InputError("noise_perp", "B depends on x: the exact singular-noise mode needs "
+                                                   "Problem.noise_perp (an orthonormal basis of the complement "
+                                                   "of range B(x)); or use singular_noise='floor'")
+                Bplus = ca.solve(ca.mtimes(Bi.T, Bi), Bi.T)
+                Nperp = p.noise_perp(xi)
+                logdet = 0.5 * ca.log(ca.det(ca.mtimes(Bi.T, Bi)))
+            e = ca.mtimes(Bplus, d)
+            quad = ca.dot(e, e) / (2 * h * sigma2)
+            gn_weight = ca.mtimes(Bplus.T, Bplus) / (h * sigma2)
+            constraint = ca.mtimes(Nperp.T, d)
+        le = state_cost + quad + logdet
+        z = ca.vertcat(xi, xj)
+        ge = ca.densify(ca.gradient(le, z))
+        lam = ca.SX.sym("lam", self.r)
+        if self.hessian == "exact":
+            lag = le + (ca.dot(lam, constraint) if self.exact_constraints else 0)
+            He = ca.hessian(lag, z)[0]
+        else:
+            Hq = ca.hessian(state_cost, xi)[0]
+            He = ca.diagcat(Hq, ca.SX.zeros(n, n)) + ca.mtimes([Jd.T, gn_weight, Jd])
+        He = ca.densify(He)
+        names = ["x_i", "x_next", "h"]
+        self.edge_value = ca.Function("edge_value", [xi, xj, h], [le], names, ["l"])
+        ins, in_names = [xi, xj, h], list(names)
+        outs, out_names = [le, ge, He], ["l", "g", "H"]
+        if self.exact_constraints:
+            ins.append(lam)
+            in_names.append("lam")
+            outs += [ca.densify(constraint), ca.densify(ca.jacobian(constraint, z))]
+            out_names += ["c", "J"]
+            self.edge_constraint = ca.Function("edge_constraint", [xi, xj, h], [ca.densify(constraint)],
+                                               names, ["c"])
+            self._constraint_fast = BufferedFunction(self.edge_constraint.map(self.N))
+        self.edge_derivs = ca.Function("edge_derivs", ins, outs, in_names, out_names)
+        self._value_map = self.edge_value.map(self.N)
+        self._derivs_map = self.edge_derivs.map(self.N)
+        self._value_fast = BufferedFunction(self._value_map)
+        self._derivs_fast = BufferedFunction(self._derivs_map)
+        self._full = {}
+
+    def _h_row(self, period):
+        T = self.period if period is None else validate_period(period)
+        return np.full((1, self.N), T / self.N)
+
+    # ---- numeric evaluation ---------------------------------------------------------------------
+    def next_states(self, X: np.ndarray) -> np.ndarray:
+        """The successor of each node, ``x_{i+1}``, with ``x_N = P x_0 + c``: (N, n) -> (N, n)."""
+        Xn = np.empty_like(X)
+        Xn[:-1] = X[1:]
+        Xn[-1] = self.P @ X[0] + self.c
+        return Xn
+
+    # Every numeric method takes an optional ``period``: None means the ring's own.
+    def value(self, X: np.ndarray, period: Optional[float] = None) -> float:
+        """l(X) for node states X (N, n)."""
+        return float(np.sum(self._value_fast(X.T, self.next_states(X).T, self._h_row(period))[0]))
+
+    def edge_values(self, X: np.ndarray, period: Optional[float] = None) -> np.ndarray:
+        """Per-edge terms of l: (N,)."""
+        return self._value_fast(X.T, self.next_states(X).T, self._h_row(period))[0].reshape(-1).copy()
+
+    def constraints(self, X: np.ndarray, period: Optional[float] = None) -> np.ndarray:
+        """Exact-mode equality constraints ``N_perp^T d_i``: (N, r); empty (N, 0) in floor mode."""
+        if not self.exact_constraints:
+            return np.zeros((self.N, 0))
+        out = self._constraint_fast(X.T, self.next_states(X).T, self._h_row(period))[0]
+        return out.T.reshape(self.N, self.r).copy()
+
+    def residuals(self, X: np.ndarray, period: Optional[float] = None) -> np.ndarray:
+        """Dynamic discrepancies ``d_i = x_i + h a(x_i) - x_{i+1}``: (N, n)."""
+        h = self._h_row(period)[0, 0]
+        return X + h * self.problem.eval_drift(X) - self.next_states(X)
+
+    def derivatives(self, X: np.ndarray, lam: Optional[np.ndarray] = None,
+                    period: Optional[float] = None) -> RingDerivatives:
+        """Value, gradient (N, n) and block-cyclic Hessian of l at X (N, n).
+
+        In exact mode ``lam`` (N, r) are the constraint multipliers and the Hessian is that of the
+        Lagrangian ``l + sum_i lam_i^T c_i``; the gradient is that of l alone.
+        """
+        N, n = self.N, self.n
+        args = [X.T, self.next_states(X).T, self._h_row(period)]
+        if self.exact_constraints:
+            args.append(np.zeros((self.r, N)) if lam is None else np.asarray(lam).T)
+        out = self._derivs_fast(*args)  # buffers: copy what is kept
+        value = float(np.sum(out[0]))
+        ge = out[1].T  # (N, 2n)
+        He = out[2].reshape(2 * n, N, 2 * n).transpose(1, 0, 2)  # (N, 2n, 2n)
+        g_self, g_next = ge[:, :n], ge[:, n:].copy()
+        H_ss, H_nn, H_ns = He[:, :n, :n], He[:, n:, n:].copy(), He[:, n:, :n].copy()
+        if not self._closure_is_identity:
+            # the last edge's successor is P x_0 + c: chain rule onto x_0
+            P = self.P
+            g_next[-1] = P.T @ g_next[-1]
+            H_nn[-1] = P.T @ H_nn[-1] @ P
+            H_ns[-1] = P.T @ H_ns[-1]
+        grad = g_self + np.roll(g_next, 1, axis=0)
+        diag = H_ss + np.roll(H_nn, 1, axis=0)
+        sub = np.ascontiguousarray(H_ns)
+        if not self.exact_constraints:
+            return RingDerivatives(value, grad, diag, sub)
+        r = self.r
+        cons = out[3].T.reshape(N, r).copy()
+        J = out[4].reshape(r, N, 2 * n).transpose(1, 0, 2).copy()
+        jac_self, jac_next = J[:, :, :n], J[:, :, n:].copy()
+        if not self._closure_is_identity:
+            jac_next[-1] = jac_next[-1] @ self.P
+        return RingDerivatives(value, grad, diag, sub, cons, jac_self, jac_next)
+
+    # ---- the whole ring as one CasADi Function (tests, sparsity, Ipopt) -------------------------
+    def full(self, period: Optional[float] = None) -> dict:
+        """Symbolic whole-ring objects over the stacked node-major vector ``x = vec(X^T)`` (N n,):
+        ``{"x": MX, "l": MX, "g": MX constraints (N r,) or empty, "function": Function x -> (l, grad, H)}``.
+        """
+        T = self.period if period is None else validate_period(period)
+        if T not in self._full:
+            N, n = self.N, self.n
+            x = ca.MX.sym("x", n * N)
+            Xs = ca.reshape(x, n, N)  # column i is node i
+            last = ca.mtimes(ca.DM(self.P), Xs[:, 0]) + ca.DM(self.c)
+            Xn = ca.horzcat(Xs[:, 1:], last)
+            hrow = ca.DM(self._h_row(T))
+            l = ca.sum2(self._value_map(Xs, Xn, hrow))
+            g = (ca.vec(self.edge_constraint.map(N)(Xs, Xn, hrow)) if self.exact_constraints
+                 else ca.MX(0, 1))
+            H, grad = ca.hessian(l, x)
+            fn = ca.Function("ring", [x], [l, grad, H], ["x"], ["l", "grad", "H"])
+            self._full[T] = {"x": x, "l": l, "g": g, "function": fn}
+        return self._full[T]
+
+    def hessian_nnz(self) -> int:
+        """Structural nonzeros of the full ring Hessian of l, from CasADi's sparsity."""
+        return int(self.full()["function"].sparsity_out(2).nnz())
+
+    def hessian_shape(self) -> tuple[int, int]:
+        return (self.n * self.N, self.n * self.N)

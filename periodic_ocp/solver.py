@@ -1,0 +1,192 @@
+"""``solve``: problem -> ring -> mean (Newton or Ipopt) -> posterior -> gains -> one result object.
+
+Globalisation by period continuation (method notes 6). The collapsed fixed point (all nodes at
+one equilibrium) is a stationary point of every ring. On the oscillator it is a *strict local
+minimum* at the default period: linearised at the origin the drift is a double integrator and
+the cost curvature ``q''(0) = -2.05``, so a Fourier mode of frequency w = 2 pi / T lowers l only if
+``w^2 < -q''(0) sigma^2``, i.e. T > 8.8 (7.5 is below). Newton from random starts then collapses
+onto it for most seeds (we measured 3 of 15 reaching the cycle without continuation). At a longer
+period the fixed point is a saddle, which the inertia-corrected Newton leaves. So by default the
+ring is first solved at ``continuation_start * T`` and the period is then brought down to T in
+geometric stages of ratio at most ``continuation_ratio``, each warm-started from the last, with
+the same N (one build: the step h is an input of the ring's Functions). ``continuation="none"``
+solves at T directly.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from typing import Callable, Optional
+
+import numpy as np
+from threadpoolctl import threadpool_limits
+
+from . import posterior
+from .banded import CyclicBanded
+from .errors import InputError
+from .newton import kkt_blocks, newton_solve
+from .options import Options
+from .policy import chain_gains, conditional_gains, feedforward_controls
+from .problem import Problem, validate_N, validate_guess, validate_period
+from .result import RingResult
+from .result_types import MeanSolution, Status
+from .ring import Ring
+
+
+def build_ring(problem: Problem, N: Optional[int] = None, period: Optional[float] = None,
+               options: Optional[Options] = None) -> Ring:
+    """Build the ring likelihood (CasADi Functions) once, for reuse across solves."""
+    options = _options(options)
+    return Ring(problem, problem.N if N is None else N, problem.period if period is None else period,
+                hessian=options.hessian, singular_noise=options.singular_noise,
+                noise_floor=options.noise_floor)
+
+
+def continuation_periods(period: float, options: Options) -> list[float]:
+    """The periods of the continuation stages, ending at ``period``."""
+    if options.continuation == "none" or options.continuation_start == 1.0:
+        return [period]
+    start = period * options.continuation_start
+    stages = 1 + math.ceil(math.log(options.continuation_start) / math.log(options.continuation_ratio) - 1e-12)
+    return [float(t) for t in np.geomspace(start, period, stages)]
+
+
+def solve(problem: Problem, N: Optional[int] = None, period: Optional[float] = None, *,
+          X0: Optional[np.ndarray] = None, seed: Optional[int] = None,
+          options: Optional[Options | dict] = None, ring: Optional[Ring] = None,
+          callback: Optional[Callable[[dict], None]] = None, **option_overrides) -> RingResult:
+    """Find the limit cycle, its posterior covariance and feedback gains.
+
+    Args:
+        problem: the :class:`~periodic_ocp.problem.Problem`.
+        N, period: ring size and period (default: the problem's); ``h = period / N``.
+        X0: initial node states (N, n); default: the problem's generator with ``seed``.
+        options: :class:`~periodic_ocp.options.Options` or a dict; ``option_overrides`` on top.
+        ring: a ring from :func:`build_ring` to reuse (its N and ring options must match).
+        callback: called every iteration with the history entry plus ``X`` and ``stage``.
+
+    Returns:
+        A :class:`~periodic_ocp.result.RingResult`; check ``result.status`` / ``result.converged``.
+    """
+    options = _options(options, **option_overrides)
+    N = validate_N(problem.N if N is None else N)
+    period = validate_period(problem.period if period is None else period)
+    build_seconds = 0.0
+    if ring is None:
+        t0 = time.perf_counter()
+        ring = build_ring(problem, N, period, options)
+        build_seconds = time.perf_counter() - t0
+    else:
+        _check_ring(ring, problem, N, options)
+    periods = continuation_periods(period, options)
+    if X0 is None:
+        X0 = problem.make_initial_guess(N, periods[0], seed)
+    X = validate_guess(X0, N, problem.n)
+
+    history: list[dict] = []
+    total_iters = 0
+    sol: Optional[MeanSolution] = None
+    t0 = time.perf_counter()
+    for stage, T in enumerate(periods):
+        def stage_callback(info, stage=stage, T=T):
+            if callback is not None:
+                callback(dict(info, stage=stage, period=T))
+        sol = _mean(ring, X, options, stage_callback, T)
+        history.extend(dict(h, stage=stage, period=T) for h in sol.history)
+        total_iters += sol.iterations
+        X = sol.X
+        if sol.status is Status.NUMERICAL_ERROR:
+            break
+    solve_seconds = time.perf_counter() - t0
+
+    status, message = sol.status, sol.message
+    if len(periods) > 1 and sol.status is not Status.CONVERGED:
+        message = f"stage {len(history) and history[-1]['stage']} at period {periods[-1]:g}: {message}"
+    t0 = time.perf_counter()
+    post = None
+    if status is Status.CONVERGED:
+        post = _posterior(ring, X, sol.lam, period, options)
+        if post["status"] is not Status.CONVERGED:
+            status, message = post["status"], post["message"]
+            post = None
+    posterior_seconds = time.perf_counter() - t0
+
+    value = ring.value(X, period)
+    fields = dict(
+        status=status, message=message, iterations=total_iters, history=tuple(history),
+        means=X, multipliers=sol.lam, cost=value, cost_rate=value / period,
+        N=N, period=period, problem_name=problem.name, problem_params=dict(problem.params),
+        state_names=problem.state_names, n=problem.n, m=problem.m,
+        closure_P=np.asarray(problem.closure_P), closure_c=np.asarray(problem.closure_c),
+        options=options.to_dict(), continuation_periods=tuple(periods),
+        hessian_nnz=ring.hessian_nnz(), hessian_shape=ring.hessian_shape(),
+        build_seconds=build_seconds, solve_seconds=solve_seconds, posterior_seconds=posterior_seconds,
+        controls=feedforward_controls(problem, X, ring.next_states(X), period / N),
+    )
+    if post is not None:
+        fields.update(cov=post["cov"], cov_next=post["cov_next"], gains_ring=post["gains_ring"],
+                      gains_chain=post["gains_chain"], ridge_shift=post["shift"])
+    return RingResult(**fields)
+
+
+def _options(options, **overrides) -> Options:
+    if options is None:
+        return Options.from_mapping({}, **overrides)
+    if isinstance(options, Options):
+        return options.replace(**overrides) if overrides else options
+    if isinstance(options, dict):
+        return Options.from_mapping(options, **overrides)
+    raise InputError("options", f"must be an Options or a dict, got {type(options).__name__}")
+
+
+def _check_ring(ring: Ring, problem: Problem, N: int, options: Options):
+    if ring.problem is not problem:
+        raise InputError("ring", "was built for another problem; build it with build_ring(problem, ...)")
+    if ring.N != N:
+        raise InputError("ring", f"was built for N = {ring.N}, not N = {N}")
+    for name in ("hessian", "singular_noise", "noise_floor"):
+        if getattr(ring, name) != getattr(options, name):
+            raise InputError("ring", f"was built with {name} = {getattr(ring, name)!r}, options say "
+                                     f"{getattr(options, name)!r}; rebuild it or match the options")
+
+
+def _mean(ring, X, options, callback, period) -> MeanSolution:
+    if options.backend == "newton":
+        return newton_solve(ring, X, options, callback, period)
+    from .ipopt import ipopt_solve
+    return ipopt_solve(ring, X, options, callback, period)
+
+
+def _posterior(ring: Ring, X: np.ndarray, lam, period: float, options: Options) -> dict:
+    """Covariance blocks and gains at a converged mean, after checking it is a minimum."""
+    N, n = ring.N, ring.n
+    with threadpool_limits(1):
+        d = ring.derivatives(X, lam, period)
+        scale = max(1.0, float(np.abs(d.diag).max()))
+        shift = options.ridge * scale
+        if not ring.exact_constraints:
+            band = CyclicBanded(N, n)
+            try:
+                band.cholesky(band.assemble(d.diag, d.sub, shift))
+            except np.linalg.LinAlgError:
+                return dict(status=Status.SADDLE_POINT, message=(
+                    "stationary point with an indefinite Hessian: a saddle, not a posterior mode; "
+                    "try another initial guess or continuation"))
+            S, C = posterior.selected_inverse(d.diag + shift * np.eye(n), d.sub)
+        else:
+            kd, ks = kkt_blocks(d, shift)
+            fact = posterior.factorize(kd, ks)
+            pos, neg, zero = fact.inertia()
+            if (pos, neg, zero) != (N * n, N * ring.r, 0):
+                return dict(status=Status.SADDLE_POINT, message=(
+                    f"KKT inertia {(pos, neg, zero)} instead of {(N * n, N * ring.r, 0)}: the reduced "
+                    "Hessian is not positive definite (a saddle on the constraint manifold)"))
+            Sk, Ck = posterior.selected_inverse(kd, ks, fact)
+            S, C = Sk[:, :n, :n], Ck[:, :n, :n]
+        gains_ring = conditional_gains(S, C, ring.P)
+        blocks = (kd, ks) if ring.exact_constraints else (d.diag + shift * np.eye(n), d.sub)
+        gains_chain = chain_gains(*blocks, options.chain_periods, ring.P, n)
+    return dict(status=Status.CONVERGED, message="", cov=S, cov_next=C, gains_ring=gains_ring,
+                gains_chain=gains_chain, shift=shift)
