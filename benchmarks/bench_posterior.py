@@ -112,8 +112,10 @@ def main(argv=None) -> None:
         rows = []
         for n in ns:
             d, s = random_spd_blocks(n, k)
-            full = measure(lambda: selected_inverse(d, s), warmup=1, repeat=repeat)
-            fact = measure(lambda: factorize(d, s), warmup=1, repeat=repeat)
+            # Small sizes are cheap and the most sensitive to a noisy machine: more runs there.
+            reps = repeat if n > 1000 else 3 * repeat
+            full = measure(lambda: selected_inverse(d, s), warmup=1, repeat=reps)
+            fact = measure(lambda: factorize(d, s), warmup=1, repeat=reps)
             assert np.all(np.isfinite(full["last"][0])), "selected inverse produced non-finite"
             rows.append({"N": n, "k": k, "selected_inverse": full, "factorize": fact,
                          "median_s": full["median_s"],
@@ -148,7 +150,7 @@ def main(argv=None) -> None:
         "what": "selected_inverse(diag, sub) = factorize + Takahashi selected inversion, "
                 "random SPD block-cyclic matrices; median of timed runs",
         "quick": args.quick,
-        "repeat": repeat,
+        "repeat": f"{repeat} runs for N > 1000, {3 * repeat} for N <= 1000",
         "blas": [{key: lib.get(key) for key in ("internal_api", "num_threads", "version")}
                  for lib in threadpool_info() if lib.get("user_api") == "blas"],
         "sweep": sweep,

@@ -9,8 +9,16 @@ inertia correction. The index arrays are built once per (N, k).
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import scipy.linalg as sla
+
+
+@functools.lru_cache(maxsize=32)
+def cyclic_banded(N: int, k: int) -> "CyclicBanded":
+    """A shared :class:`CyclicBanded` for (N, k): its index arrays are built once."""
+    return CyclicBanded(N, k)
 
 
 class CyclicBanded:

@@ -23,9 +23,9 @@ import time
 from typing import Callable, Optional
 
 import numpy as np
-from threadpoolctl import threadpool_limits
+from ._threads import single_blas_thread
 
-from .banded import CyclicBanded
+from .banded import cyclic_banded
 from .options import Options
 from .result_types import MeanSolution, Status
 from .ring import Ring, RingDerivatives
@@ -48,7 +48,7 @@ def newton_solve(ring: Ring, X0: np.ndarray, options: Options,
     Returns a :class:`MeanSolution`. ``callback(info)`` is called once per iteration with the
     history entry and the current iterate ``X`` (a copy).
     """
-    with threadpool_limits(1):  # tiny blocks: BLAS threads cost more than they give
+    with single_blas_thread():  # tiny blocks: BLAS threads cost more than they give
         if ring.exact_constraints:
             return _sqp(ring, X0, options, callback, period)
         return _newton(ring, X0, options, callback, period)
@@ -65,9 +65,32 @@ def gradient_tolerance(d: RingDerivatives, X: np.ndarray, gtol: float) -> float:
     return max(gtol, 10 * np.finfo(float).eps * float(rows) * (1 + float(np.abs(X).max())))
 
 
+def _rounding_level(ring: Ring, X: np.ndarray, period) -> float:
+    """How accurately l can be evaluated: 10 eps times the sum of its terms' magnitudes. A Newton
+    decrement below this promises a decrease no line search could see."""
+    return 10 * np.finfo(float).eps * float(np.abs(ring.edge_values(X, period)).sum())
+
+
 def _finite(d: RingDerivatives) -> bool:
     return bool(np.isfinite(d.value) and np.all(np.isfinite(d.grad)) and np.all(np.isfinite(d.diag))
                 and np.all(np.isfinite(d.sub)))
+
+
+def ridge_shift(ring: Ring, X: np.ndarray, d: RingDerivatives, period, ridge: float) -> float:
+    """The diagonal shift that pins the ring's phase direction (method notes 5).
+
+    Sliding the cycle along itself changes l only by an exponentially small amount (a sum over
+    a smooth periodic cycle is spectrally insensitive to a shift), so H has an eigenvalue that is
+    zero up to that amount and to rounding, of either sign. The shift is ``ridge`` times the
+    curvature of the control cost, ``1 / (h sigma^2 lambda_min(B^T B))`` (the physical scale of
+    the Hessian), but at least ``1000 eps max|diag H|``, above the rounding level of a stiff noise
+    floor. It acts as a weak Gaussian prior on the states (the paper's optional leaf prior).
+    """
+    h = (ring.period if period is None else period) / ring.N
+    B = ring.problem.eval_noise(X)
+    lam_min = np.linalg.eigvalsh(np.einsum("rnm,rnk->rmk", B, B))[:, 0].min()
+    physical = 1.0 / (h * ring.problem.sigma ** 2 * max(lam_min, 1e-300))
+    return max(ridge * physical, 1e3 * np.finfo(float).eps * float(np.abs(d.diag).max()))
 
 
 class _Regularizer:
@@ -75,28 +98,27 @@ class _Regularizer:
     succeeds, and starts each iteration from a third of the last shift that worked."""
 
     def __init__(self, options: Options):
-        self.lo, self.hi, self.ridge, self.last = options.reg_min, options.reg_max, options.ridge, 0.0
+        self.lo, self.hi, self.last = options.reg_min, options.reg_max, 0.0
 
-    def attempts(self, scale: float):
-        """Shifts to try, absolute: first the ridge alone (``ridge * scale``, always present: it
-        pins the near-null phase direction, method notes 5), then growing corrections."""
-        base = self.ridge * scale
+    def attempts(self, base: float):
+        """Shifts to try, absolute: first the ridge alone (``base``, always present: it pins the
+        near-null phase direction, see :func:`ridge_shift`), then growing corrections."""
         yield base
         delta = max(self.lo, self.last / 3) if self.last else self.lo
         while delta <= self.hi:
             yield base + delta
             delta *= 8
 
-    def accept(self, shift: float, scale: float):
-        self.last = max(shift - self.ridge * scale, 0.0)
+    def accept(self, shift: float, base: float):
+        self.last = max(shift - base, 0.0)
 
-    def corrected(self, shift: float, scale: float) -> bool:
+    def corrected(self, shift: float, base: float) -> bool:
         """True when the shift went beyond the ridge: the Hessian was not positive definite."""
-        return shift > self.ridge * scale * (1 + 1e-12)
+        return shift > base * (1 + 1e-12)
 
 
 def _newton(ring: Ring, X0, options: Options, callback, period) -> MeanSolution:
-    band = CyclicBanded(ring.N, ring.n)
+    band = cyclic_banded(ring.N, ring.n)
     X = X0.copy()
     history = []
     reg = _Regularizer(options)
@@ -108,9 +130,9 @@ def _newton(ring: Ring, X0, options: Options, callback, period) -> MeanSolution:
                                                                      "at the initial guess")
     for it in range(1, options.max_iter + 1):
         ab = band.assemble(d.diag, d.sub)
-        scale = max(1.0, float(np.abs(ab[0]).max()))
+        base = ridge_shift(ring, X, d, period, options.ridge)
         chol = shift = None
-        for shift in reg.attempts(scale):
+        for shift in reg.attempts(base):
             try:
                 chol = band.cholesky(_shifted(ab, shift))
                 break
@@ -119,8 +141,8 @@ def _newton(ring: Ring, X0, options: Options, callback, period) -> MeanSolution:
         if chol is None:
             return MeanSolution(Status.REGULARIZATION_FAILED, X, None, it - 1, tuple(history),
                                 f"Hessian not made positive definite by shifts up to {options.reg_max:g}")
-        reg.accept(shift, scale)
-        corrected = reg.corrected(shift, scale)
+        reg.accept(shift, base)
+        corrected = reg.corrected(shift, base)
         gtol = gradient_tolerance(d, X, options.gtol)
         step = -band.solve(chol, d.grad)
         grad_inf = float(np.abs(d.grad).max())
@@ -143,10 +165,15 @@ def _newton(ring: Ring, X0, options: Options, callback, period) -> MeanSolution:
         _log_row(entry)
         if callback is not None:
             callback(dict(entry, X=X.copy()))
-        if grad_inf <= gtol and small_step and not corrected:
+        # Stationarity is decided here; whether it is a minimum is checked on the exact Hessian
+        # by the posterior (a saddle is reported there), so a corrected H does not block it.
+        if grad_inf <= gtol and small_step:
             return MeanSolution(Status.CONVERGED, X, None, it, tuple(history), "gradient and step below tolerance")
+        if -slope <= _rounding_level(ring, X, period) and not corrected:
+            return MeanSolution(Status.CONVERGED, X, None, it, tuple(history),
+                                "Newton decrement below the rounding level of l")
         if not accepted:
-            if grad_inf <= gtol and not corrected:
+            if grad_inf <= gtol:
                 # roundoff floor: no decrease possible and the gradient is already negligible
                 return MeanSolution(Status.CONVERGED, X, None, it, tuple(history),
                                     "gradient below tolerance; no further decrease possible")
@@ -212,9 +239,9 @@ def _sqp(ring: Ring, X0, options: Options, callback, period) -> MeanSolution:
         return MeanSolution(Status.NUMERICAL_ERROR, X, lam, 0, (), "non-finite value or derivatives "
                                                                        "at the initial guess")
     for it in range(1, options.max_iter + 1):
-        scale = max(1.0, float(np.abs(d.diag).max()))
+        base = ridge_shift(ring, X, d, period, options.ridge)
         fact = shift = None
-        for shift in reg.attempts(scale):
+        for shift in reg.attempts(base):
             kd, ks = kkt_blocks(d, shift)
             try:
                 f = posterior.factorize(kd, ks)
@@ -228,8 +255,8 @@ def _sqp(ring: Ring, X0, options: Options, callback, period) -> MeanSolution:
             return MeanSolution(Status.REGULARIZATION_FAILED, X, lam, it - 1, tuple(history),
                                 "KKT inertia not corrected by shifts up to "
                                 f"{options.reg_max:g} (constraints may be dependent)")
-        reg.accept(shift, scale)
-        corrected = reg.corrected(shift, scale)
+        reg.accept(shift, base)
+        corrected = reg.corrected(shift, base)
         gtol = gradient_tolerance(d, X, options.gtol)
         rhs = np.concatenate([-d.grad, -d.constraints], axis=1)
         sol = fact.solve(rhs)
@@ -258,10 +285,11 @@ def _sqp(ring: Ring, X0, options: Options, callback, period) -> MeanSolution:
         _log_row(entry)
         if callback is not None:
             callback(dict(entry, X=X.copy()))
-        if grad_inf <= gtol and cons_inf <= gtol and small_step and not corrected:
+        kkt_ok = grad_inf <= gtol and cons_inf <= gtol
+        if kkt_ok and (small_step or -slope <= _rounding_level(ring, X, period)):
             return MeanSolution(Status.CONVERGED, X, lam, it, tuple(history), "KKT conditions satisfied")
         if not accepted:
-            if grad_inf <= gtol and cons_inf <= gtol and not corrected:
+            if grad_inf <= gtol and cons_inf <= gtol:
                 return MeanSolution(Status.CONVERGED, X, lam, it, tuple(history),
                                     "KKT conditions satisfied; no further decrease possible")
             return MeanSolution(Status.LINE_SEARCH_FAILED, X, lam, it, tuple(history),

@@ -40,11 +40,14 @@ class Options:
         min_step: line search gives up below this step length.
         reg_min, reg_max: range of the extra diagonal shift added when the Hessian is not
             positive definite (inertia correction, absolute, grown 8x per try as in Ipopt).
-        ridge: a diagonal shift ``ridge * max|diag H|`` always present in the Newton matrix and
-            in the posterior precision. The ring's phase direction has a curvature at roundoff
-            level (the sum over a smooth periodic cycle is spectrally insensitive to sliding it),
-            so H is numerically singular there; the ridge pins that mode (variance 1/shift)
-            and changes the other curvatures by about ``ridge * cond``; see method notes 5.
+        ridge: relative size of the diagonal shift always present in the Newton matrix and in
+            the posterior precision, in units of the control-cost curvature
+            ``1 / (h sigma^2 lambda_min(B^T B))`` (at least 1000 eps max|diag H|). The ring's
+            phase direction has an exponentially small curvature of either sign (a sum over a
+            smooth periodic cycle is spectrally insensitive to sliding it), so H is singular
+            there to working precision; the shift pins that mode (variance 1/shift) and moves
+            the physical curvatures by a relative ``ridge``. See
+            :func:`periodic_ocp.newton.ridge_shift`.
         continuation: ``"period"`` (solve first at ``continuation_start * T``, then bring the
             period down to T in geometric stages of ratio at most ``continuation_ratio``; see
             :mod:`periodic_ocp.solver` for why) or ``"none"``.
@@ -68,7 +71,7 @@ class Options:
     min_step: float = 1e-10
     reg_min: float = 1e-8
     reg_max: float = 1e10
-    ridge: float = 1e-14
+    ridge: float = 1e-8
     continuation: str = "period"
     continuation_start: float = 1.6
     continuation_ratio: float = 1.3

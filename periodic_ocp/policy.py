@@ -75,8 +75,7 @@ def chain_gains(diag: np.ndarray, sub: np.ndarray, periods: int, P: Optional[np.
 
 def control_from_target(problem: Problem, X: np.ndarray, target: np.ndarray, h: float) -> np.ndarray:
     """``u = B(x)^+ ((target - x)/h - a(x))`` for each row: X, target (R, n) -> (R, m)."""
-    A = problem.eval_drift(X)
-    B = problem.eval_noise(X)
+    A, B, _ = problem.evaluate(X)
     rhs = (target - X) / h - A
     # least squares per row: B^+ rhs (B has full column rank)
     BtB = np.einsum("rnm,rnk->rmk", B, B)

@@ -36,8 +36,8 @@ inertia the eigenvalue signs of ``A`` are those of the symmetric blocks ``D_j``.
 Selected inversion (Takahashi et al., 1973). ``Z = A^{-1}``, permuted to elimination order,
 satisfies ``Z = D^{-1} L^{-1} + (I - L^T) Z``; since ``L^{-1}`` is unit lower triangular, the
 blocks of Z on L's pattern (plus the diagonal) close under this recursion when it is run
-backwards in the elimination order. With ``s(j)`` the later nodes coupled to j (``{j+1, 0}``; ``{0}`` for
-j = N-1)::
+backwards in the elimination order. With ``s(j)`` the later nodes coupled to j (``{j+1, 0}``;
+``{0}`` for j = N-1)::
 
     Z[0, 0] = D_0^{-1}
     Z[i, j] = - sum_{m in s(j)} Z[i, m] L[m, j]            for i in s(j)

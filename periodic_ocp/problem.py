@@ -17,6 +17,7 @@ from __future__ import annotations
 import dataclasses
 import importlib
 import importlib.util
+import inspect
 import math
 import pkgutil
 import sys
@@ -73,6 +74,8 @@ class Problem:
     closure_c: Optional[np.ndarray] = None
     noise_perp: Optional[ca.Function] = None
     params: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    # compiled batch evaluators, keyed by batch size; not part of the problem's identity
+    _batch: dict = dataclasses.field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self):
         for field in ("drift", "noise", "cost"):
@@ -148,24 +151,41 @@ class Problem:
         return bool(np.array_equal(self.closure_P, np.eye(self.n)) and not np.any(self.closure_c))
 
     # ---- numeric evaluation, batched over rows -----------------------------------------------
+    def evaluate(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """a, B and q for each row of X (R, n): returns (R, n), (R, n, m), (R,) (fresh arrays).
+
+        One mapped CasADi Function evaluated through preallocated buffers, built once per R:
+        rollouts call this every step.
+        """
+        from .fastcall import BufferedFunction
+
+        X = np.atleast_2d(np.asarray(X, dtype=float))
+        R, n, m = X.shape[0], self.n, self.m
+        if X.shape[1] != n:
+            raise InputError("X", f"states must have {n} columns, got shape {X.shape}")
+        f = self._batch.get(R)
+        if f is None:
+            x = ca.SX.sym("x", n)
+            F = ca.Function("aBq", [x], [ca.densify(self.drift(x)), ca.densify(ca.vec(self.noise(x))),
+                                         ca.densify(self.cost(x))])
+            f = BufferedFunction(F.map(R))
+            if len(self._batch) > 16:
+                self._batch.clear()
+            self._batch[R] = f
+        a, b, q = f(X.T)
+        return a.T.copy(), b.reshape(m, n, R, order="C").transpose(2, 1, 0).copy(), q.reshape(-1).copy()
+
     def eval_drift(self, X: np.ndarray) -> np.ndarray:
         """a(x) for each row of X: (R, n) -> (R, n)."""
-        X = np.atleast_2d(X)
-        return np.asarray(self.drift(X.T)).T.reshape(X.shape[0], self.n)
+        return self.evaluate(X)[0]
 
     def eval_noise(self, X: np.ndarray) -> np.ndarray:
         """B(x) for each row of X: (R, n) -> (R, n, m)."""
-        X = np.atleast_2d(X)
-        R = X.shape[0]
-        B = np.asarray(self.noise(X.T))  # (n, m*R), CasADi repeats the output horizontally
-        if B.shape == (self.n, self.m):  # constant B: CasADi may not repeat it
-            return np.broadcast_to(B, (R, self.n, self.m)).copy()
-        return B.reshape(self.n, R, self.m).transpose(1, 0, 2)
+        return self.evaluate(X)[1]
 
     def eval_cost(self, X: np.ndarray) -> np.ndarray:
         """q(x) for each row of X: (R, n) -> (R,)."""
-        X = np.atleast_2d(X)
-        return np.asarray(self.cost(X.T)).reshape(-1)[: X.shape[0]] if X.shape[0] else np.zeros(0)
+        return self.evaluate(X)[2]
 
     def make_initial_guess(self, N: int, period: float, seed: int | None = None) -> np.ndarray:
         """An (N, n) initial guess of the node states from the problem's generator."""
@@ -304,7 +324,18 @@ def load_factory(spec: str) -> Callable[..., Problem]:
 
 def load_problem(spec: str, **params) -> Problem:
     """Build a problem by name (``"oscillator"``) or file path, passing ``params`` to its factory."""
-    problem = load_factory(spec)(**params)
+    factory = load_factory(spec)
+    try:
+        sig = inspect.signature(factory)
+    except (TypeError, ValueError):
+        sig = None
+    if sig is not None:
+        try:
+            sig.bind(**params)
+        except TypeError as exc:
+            accepted = ", ".join(p for p in sig.parameters if not p.startswith("_")) or "none"
+            raise InputError("param", f"{exc}; the factory for {spec!r} accepts: {accepted}") from None
+    problem = factory(**params)
     if not isinstance(problem, Problem):
         raise ProblemNotFoundError("problem", f"factory for {spec!r} returned {type(problem).__name__}, "
                                               "expected a periodic_ocp.Problem")

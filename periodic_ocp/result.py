@@ -29,7 +29,7 @@ HISTORY_KEYS = ("iter", "cost", "grad_inf", "step_inf", "alpha", "reg", "cons_in
 _ARRAYS = ("means", "controls", "cov", "cov_next", "gains_ring", "gains_chain", "multipliers",
            "closure_P", "closure_c")
 _SCALARS = ("message", "iterations", "cost", "cost_rate", "N", "period", "n", "m", "problem_name",
-            "problem_params", "state_names", "options", "continuation_periods", "hessian_nnz",
+            "problem_params", "state_names", "options", "continuation_periods", "problem_spec", "hessian_nnz",
             "hessian_shape", "build_seconds", "solve_seconds", "posterior_seconds", "ridge_shift")
 
 
@@ -61,12 +61,13 @@ class RingResult:
     n: int
     m: int
     problem_name: str
-    problem_params: dict
+    problem_params: dict  # problem_spec (below): the name or path it was loaded by, if known
     state_names: tuple
     options: dict
     closure_P: np.ndarray
     closure_c: np.ndarray
     continuation_periods: tuple = ()
+    problem_spec: str = ""
     hessian_nnz: int = 0
     hessian_shape: tuple = (0, 0)
     build_seconds: float = 0.0

@@ -105,7 +105,11 @@ class Ring:
             else:
                 S1 = sigma2 * ca.mtimes(Bi, Bi.T) + floor
                 gn_weight = ca.inv(S1) / h
+                # 1/2 log det Sigma less the X-independent floor part 1/2 (n-m) log(eps h), so
+                # that l(floor) -> l(exact) as eps -> 0, normaliser included
                 logdet = 0.5 * ca.log(ca.det(h * S1))
+                if self.singular_noise == "floor" and self.m < n:
+                    logdet -= 0.5 * (n - self.m) * ca.log(self.noise_floor * h)
             quad = 0.5 * ca.dot(d, ca.mtimes(gn_weight, d))
         else:
             if const_B:
@@ -123,7 +127,8 @@ class Ring:
                                                    "of range B(x)); or use singular_noise='floor'")
                 Bplus = ca.solve(ca.mtimes(Bi.T, Bi), Bi.T)
                 Nperp = p.noise_perp(xi)
-                logdet = 0.5 * ca.log(ca.det(ca.mtimes(Bi.T, Bi)))
+                # 1/2 log pdet Sigma = 1/2 (m log(h sigma^2) + log det B^T B)
+                logdet = 0.5 * (self.m * ca.log(h * sigma2) + ca.log(ca.det(ca.mtimes(Bi.T, Bi))))
             e = ca.mtimes(Bplus, d)
             quad = ca.dot(e, e) / (2 * h * sigma2)
             gn_weight = ca.mtimes(Bplus.T, Bplus) / (h * sigma2)
@@ -132,30 +137,36 @@ class Ring:
         z = ca.vertcat(xi, xj)
         ge = ca.densify(ca.gradient(le, z))
         lam = ca.SX.sym("lam", self.r)
+        lag = le + (ca.dot(lam, constraint) if self.exact_constraints else 0)
+        He_exact = ca.densify(ca.hessian(lag, z)[0])
         if self.hessian == "exact":
-            lag = le + (ca.dot(lam, constraint) if self.exact_constraints else 0)
-            He = ca.hessian(lag, z)[0]
+            He = He_exact
         else:
             Hq = ca.hessian(state_cost, xi)[0]
-            He = ca.diagcat(Hq, ca.SX.zeros(n, n)) + ca.mtimes([Jd.T, gn_weight, Jd])
-        He = ca.densify(He)
+            He = ca.densify(ca.diagcat(Hq, ca.SX.zeros(n, n)) + ca.mtimes([Jd.T, gn_weight, Jd]))
         names = ["x_i", "x_next", "h"]
         self.edge_value = ca.Function("edge_value", [xi, xj, h], [le], names, ["l"])
         ins, in_names = [xi, xj, h], list(names)
-        outs, out_names = [le, ge, He], ["l", "g", "H"]
+        extra, extra_names = [], []
         if self.exact_constraints:
             ins.append(lam)
             in_names.append("lam")
-            outs += [ca.densify(constraint), ca.densify(ca.jacobian(constraint, z))]
-            out_names += ["c", "J"]
+            extra = [ca.densify(constraint), ca.densify(ca.jacobian(constraint, z))]
+            extra_names = ["c", "J"]
             self.edge_constraint = ca.Function("edge_constraint", [xi, xj, h], [ca.densify(constraint)],
                                                names, ["c"])
             self._constraint_fast = BufferedFunction(self.edge_constraint.map(self.N))
-        self.edge_derivs = ca.Function("edge_derivs", ins, outs, in_names, out_names)
+        self.edge_derivs = ca.Function("edge_derivs", ins, [le, ge, He] + extra, in_names,
+                                       ["l", "g", "H"] + extra_names)
         self._value_map = self.edge_value.map(self.N)
-        self._derivs_map = self.edge_derivs.map(self.N)
         self._value_fast = BufferedFunction(self._value_map)
-        self._derivs_fast = BufferedFunction(self._derivs_map)
+        self._derivs_fast = BufferedFunction(self.edge_derivs.map(self.N))
+        if self.hessian == "exact":
+            self._derivs_exact_fast = self._derivs_fast
+        else:  # the posterior and its definiteness check always use the exact Hessian
+            exact_fn = ca.Function("edge_derivs_exact", ins, [le, ge, He_exact] + extra, in_names,
+                                   ["l", "g", "H"] + extra_names)
+            self._derivs_exact_fast = BufferedFunction(exact_fn.map(self.N))
         self._full = {}
 
     def _h_row(self, period):
@@ -192,17 +203,19 @@ class Ring:
         return X + h * self.problem.eval_drift(X) - self.next_states(X)
 
     def derivatives(self, X: np.ndarray, lam: Optional[np.ndarray] = None,
-                    period: Optional[float] = None) -> RingDerivatives:
+                    period: Optional[float] = None, exact_hessian: bool = False) -> RingDerivatives:
         """Value, gradient (N, n) and block-cyclic Hessian of l at X (N, n).
 
-        In exact mode ``lam`` (N, r) are the constraint multipliers and the Hessian is that of the
-        Lagrangian ``l + sum_i lam_i^T c_i``; the gradient is that of l alone.
+        The Hessian is the ring's iteration Hessian (exact or Gauss-Newton), or the exact one with
+        ``exact_hessian=True``. In exact mode ``lam`` (N, r) are the constraint multipliers and
+        the Hessian is that of the Lagrangian ``l + sum_i lam_i^T c_i``; the gradient is that of l.
         """
         N, n = self.N, self.n
         args = [X.T, self.next_states(X).T, self._h_row(period)]
         if self.exact_constraints:
             args.append(np.zeros((self.r, N)) if lam is None else np.asarray(lam).T)
-        out = self._derivs_fast(*args)  # buffers: copy what is kept
+        fast = self._derivs_exact_fast if exact_hessian else self._derivs_fast
+        out = fast(*args)  # buffers: copy what is kept
         value = float(np.sum(out[0]))
         ge = out[1].T  # (N, 2n)
         He = out[2].reshape(2 * n, N, 2 * n).transpose(1, 0, 2)  # (N, 2n, 2n)

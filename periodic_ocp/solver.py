@@ -21,12 +21,12 @@ import time
 from typing import Callable, Optional
 
 import numpy as np
-from threadpoolctl import threadpool_limits
+from ._threads import single_blas_thread
 
 from . import posterior
-from .banded import CyclicBanded
+from .banded import cyclic_banded
 from .errors import InputError
-from .newton import kkt_blocks, newton_solve
+from .newton import kkt_blocks, newton_solve, ridge_shift
 from .options import Options
 from .policy import chain_gains, conditional_gains, feedforward_controls
 from .problem import Problem, validate_N, validate_guess, validate_period
@@ -162,12 +162,11 @@ def _mean(ring, X, options, callback, period) -> MeanSolution:
 def _posterior(ring: Ring, X: np.ndarray, lam, period: float, options: Options) -> dict:
     """Covariance blocks and gains at a converged mean, after checking it is a minimum."""
     N, n = ring.N, ring.n
-    with threadpool_limits(1):
-        d = ring.derivatives(X, lam, period)
-        scale = max(1.0, float(np.abs(d.diag).max()))
-        shift = options.ridge * scale
+    with single_blas_thread():
+        d = ring.derivatives(X, lam, period, exact_hessian=True)
+        shift = ridge_shift(ring, X, d, period, options.ridge)
         if not ring.exact_constraints:
-            band = CyclicBanded(N, n)
+            band = cyclic_banded(N, n)
             try:
                 band.cholesky(band.assemble(d.diag, d.sub, shift))
             except np.linalg.LinAlgError:

@@ -11,7 +11,8 @@ period 7.5 (h = 0.05) is our choice, documented here, and both are parameters.
 import casadi as ca
 import numpy as np
 
-from periodic_ocp.problem import Problem, problem_from_expressions
+from periodic_ocp.errors import InputError
+from periodic_ocp.problem import Problem, _finite_float, problem_from_expressions
 
 
 def make_problem(c_x: float = 4.0, sigma2: float = 0.25, N: int = 150, period: float = 7.5,
@@ -27,7 +28,14 @@ def make_problem(c_x: float = 4.0, sigma2: float = 0.25, N: int = 150, period: f
             through the two cost wells, a start near the cycle).
     """
     if guess not in ("random", "circle"):
-        raise ValueError(f"guess: must be 'random' or 'circle', got {guess!r}")
+        raise InputError("guess", f"must be 'random' or 'circle', got {guess!r}")
+    c_x = _finite_float("c_x", c_x)
+    sigma2 = _finite_float("sigma2", sigma2)
+    guess_range = _finite_float("guess_range", guess_range)
+    if sigma2 <= 0:
+        raise InputError("sigma2", f"noise variance must be > 0, got {sigma2}")
+    if guess_range <= 0:
+        raise InputError("guess_range", f"must be > 0, got {guess_range}")
     x = ca.SX.sym("x", 2)
     drift = ca.vertcat(x[1], -(x[0] ** 3 + x[1] ** 3) / 6)
     noise = ca.DM([[0.0], [1.0]])

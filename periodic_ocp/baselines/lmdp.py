@@ -339,15 +339,28 @@ def solve_lmdp(problem: Problem, grid: int = 201, bounds=(-4.0, 4.0), dt: float 
     lu = spla.splu(sp.csc_matrix(A - shift * sp.identity(S, format="csr")), permc_spec="NATURAL")
     op = spla.LinearOperator((S, S), matvec=lu.solve, dtype=float)
     opT = spla.LinearOperator((S, S), matvec=lambda b: lu.solve(b, trans="T"), dtype=float)
-    lam, z = _perron(A, shift, op)
+    lam_right, z = _perron(A, shift, op)
     lam_left, r = _perron(sp.csr_matrix(A.T), shift, opT)
-    if not (lam > 0 and np.isfinite(lam)) or abs(lam_left - lam) > 1e-8 * lam:
-        raise RuntimeError(f"eigensolver failed: right lambda {lam}, left lambda {lam_left}")
-
+    d = (m.bounds[1] - m.bounds[0]) / (G - 1)
+    sd_cells = float(np.median(np.sqrt(h) * problem.sigma * np.abs(m.noise[:, 1, 0]))) / d
+    advice = (f"the {G} x {G} grid on {list(m.bounds)} does not resolve the per-step noise at "
+              f"dt = {h:g} (noise sd sqrt(dt) sigma |b| = {sd_cells:.3g} cells); refine the grid or "
+              "increase dt so the sd is at least about one cell")
+    if not (lam_right > 0 and np.isfinite(lam_right)) or abs(lam_left - lam_right) > 1e-8 * lam_right:
+        # the Perron root is not separated from the rest of the spectrum (a nearly reducible chain)
+        raise InputError("grid", f"the eigensolver found no unique Perron root (right {lam_right!r}, "
+                                 f"left {lam_left!r}): {advice}")
     z = z / z.max()
     r = r / r.sum()
-    mu = z * r
-    mu = mu / mu.sum()
+    zr = float(z @ r)
+    if not zr > 1e-300:
+        # a reducible chain whose Perron root belongs to several classes: z and r live on
+        # different states and there is no unique stationary density
+        raise InputError("grid", f"the discrete chain splits into disconnected parts (z . r = 0): {advice}")
+    # the two-sided Rayleigh quotient is accurate to O(residual^2): it keeps -log(lambda) / h
+    # precise when lambda is near 1 (small dt)
+    lam = float(r @ (A @ z)) / zr
+    mu = z * r / zr
 
     # optimal control: B^+ (E_pi[x'] - E_p[x']) / h with pi(x'|x) ~ p(x'|x) z(x')
     P = m.P

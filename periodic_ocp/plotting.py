@@ -1,0 +1,131 @@
+"""Figures (matplotlib, Agg-safe). Every function draws into a given or new Axes and returns it;
+:func:`save_result_figures` writes the standard set of PNG files for a result."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+
+
+def _axes(ax):
+    if ax is None:
+        import matplotlib.pyplot as plt
+        _, ax = plt.subplots(figsize=(5, 4))
+    return ax
+
+
+def covariance_ellipse(mean, cov, nsig: float = 2.0, points: int = 60) -> np.ndarray:
+    """Points (points, 2) of the ``nsig``-sigma ellipse of a 2-D Gaussian."""
+    w, V = np.linalg.eigh(np.asarray(cov)[:2, :2])
+    t = np.linspace(0, 2 * np.pi, points)
+    circle = np.stack([np.cos(t), np.sin(t)])
+    return (np.asarray(mean)[:2, None] + V @ (nsig * np.sqrt(np.maximum(w, 0))[:, None] * circle)).T
+
+
+def plot_cycle(result, ax=None, dims=(0, 1), ellipses: int = 12, marginal_cov=None, label="ring means"):
+    """The limit cycle in the plane of two state components, with covariance ellipses.
+
+    ``marginal_cov`` (N, n, n) overrides the result's covariance for the ellipses (for example
+    the phase-completed selection covariance); by default the part of each S_i orthogonal to the
+    cycle's tangent is drawn, since the tangent variance is the (unbounded) phase mode.
+    """
+    ax = _axes(ax)
+    i, j = dims
+    X = result.means
+    ax.plot(np.append(X[:, i], X[0, i]), np.append(X[:, j], X[0, j]), "r-", lw=2, label=label)
+    if result.cov is not None and ellipses:
+        covs = marginal_cov if marginal_cov is not None else _normal_covariances(result)
+        for k in np.linspace(0, result.N, ellipses, endpoint=False).astype(int):
+            sub = covs[k][np.ix_([i, j], [i, j])]
+            e = covariance_ellipse(X[k, [i, j]], sub)
+            ax.plot(e[:, 0], e[:, 1], "k-", lw=0.6, alpha=0.7)
+    names = result.state_names
+    ax.set_xlabel(names[i])
+    ax.set_ylabel(names[j])
+    ax.set_title(f"{result.problem_name}: limit cycle (N={result.N}, T={result.period:g})")
+    return ax
+
+
+def _normal_covariances(result) -> np.ndarray:
+    """S_i with the tangent (phase) component removed: (I - t t^T) S_i (I - t t^T)."""
+    X = result.means
+    chord = np.roll(X, -1, axis=0) - np.roll(X, 1, axis=0)
+    t = chord / np.maximum(np.linalg.norm(chord, axis=1, keepdims=True), 1e-300)
+    Pi = np.eye(result.n)[None] - np.einsum("ni,nj->nij", t, t)
+    return np.einsum("nij,njk,nlk->nil", Pi, result.cov, Pi)
+
+
+def plot_controls(result, ax=None):
+    """Feed-forward controls against phase."""
+    ax = _axes(ax)
+    phase = np.arange(result.N) / result.N
+    for k in range(result.m):
+        ax.plot(phase, result.controls[:, k], label=f"u{k}")
+    ax.set_xlabel("phase (fraction of the period)")
+    ax.set_ylabel("feed-forward control")
+    ax.legend(fontsize=7)
+    return ax
+
+
+def plot_gains(result, ax=None, source: str = "both"):
+    """Entries of the feedback gains ``K_i - I`` against phase, ring and/or chain."""
+    ax = _axes(ax)
+    if result.gains_ring is None:
+        ax.text(0.5, 0.5, f"no gains: status {result.status.value}", ha="center", transform=ax.transAxes)
+        return ax
+    phase = np.arange(result.N) / result.N
+    eye = np.eye(result.n)
+    for name, K, style in (("ring", result.gains_ring, "-"), ("chain", result.gains_chain, "--")):
+        if source not in ("both", name):
+            continue
+        for a in range(result.n):
+            for b in range(result.n):
+                ax.plot(phase, (K - eye)[:, a, b] / result.h, style, lw=1,
+                        label=f"{name} ({a},{b})" if result.n <= 3 else None)
+    ax.set_xlabel("phase")
+    ax.set_ylabel("(K_i - I) / h")
+    ax.set_title("feedback gains: ring (solid), chain (dashed)")
+    if result.n <= 3:
+        ax.legend(fontsize=6, ncol=2)
+    return ax
+
+
+def plot_convergence(result, ax=None):
+    """Gradient norm and cost change per iteration (log scale)."""
+    ax = _axes(ax)
+    g = result.history_array("grad_inf")
+    ax.semilogy(np.arange(1, len(g) + 1), g, "b.-", label="max |gradient|")
+    c = result.history_array("cost")
+    if len(c) > 1:
+        ax.semilogy(np.arange(1, len(c) + 1), np.maximum(c - c.min(), 1e-16), "g.-", label="cost - final")
+    stages = result.history_array("stage")
+    for k in np.nonzero(np.diff(stages))[0]:
+        ax.axvline(k + 1.5, color="0.7", lw=0.8)
+    ax.set_xlabel("iteration (grey lines: continuation stages)")
+    ax.legend(fontsize=7)
+    ax.set_title(f"convergence: {result.status.value}")
+    return ax
+
+
+def save_result_figures(result, out_dir, prefix: Optional[str] = None) -> list[Path]:
+    """Write cycle, controls, gains and convergence PNGs to ``out_dir``; returns the paths."""
+    import matplotlib
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    prefix = prefix or result.problem_name
+    paths = []
+    for name, fn in (("cycle", plot_cycle), ("controls", plot_controls), ("gains", plot_gains),
+                     ("convergence", plot_convergence)):
+        fig, ax = plt.subplots(figsize=(6, 4.5))
+        fn(result, ax=ax)
+        fig.tight_layout()
+        path = out_dir / f"{prefix}_{name}.png"
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        paths.append(path)
+    return paths

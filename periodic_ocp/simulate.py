@@ -1,0 +1,135 @@
+"""Closed-loop Euler-Maruyama rollouts and their average cost rate.
+
+``x_{k+1} = x_k + h (a(x_k) + B(x_k) u_k) + sqrt(h) sigma B(x_k) w_k``, ``w_k ~ N(0, I_m)``, the
+same discretisation as the ring, vectorised over rollouts. The reported rate is the time average of
+``q(x_k) + |u_k|^2 / (2 sigma^2)`` over steps ``k >= burn_in`` and all rollouts: the stochastic
+average cost that compares with the grid optimum (method notes 8), unlike the mean cycle's
+``l / T``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Callable, Optional
+
+import numpy as np
+
+from .errors import InputError
+from .problem import Problem
+
+Policy = Callable[[np.ndarray, int], np.ndarray]
+
+
+@dataclasses.dataclass(frozen=True)
+class Rollouts:
+    """Simulated trajectories.
+
+    states: (K, R, n) states recorded every ``record_every`` steps (K = steps // record_every + 1);
+    cost_rate: average cost rate over steps >= burn_in and all rollouts; cost_rate_stderr: its
+    standard error across rollouts; per_rollout: (R,) each rollout's rate; control_cost_rate and
+    state_cost_rate: the two parts; diverged: (R,) rollouts that left the finite range.
+    """
+
+    policy: str
+    steps: int
+    rollouts: int
+    h: float
+    burn_in: int
+    seed: Optional[int]
+    states: np.ndarray
+    cost_rate: float
+    cost_rate_stderr: float
+    state_cost_rate: float
+    control_cost_rate: float
+    per_rollout: np.ndarray
+    diverged: np.ndarray
+
+    def summary(self) -> dict:
+        return dict(policy=self.policy, steps=self.steps, rollouts=self.rollouts, h=self.h,
+                    burn_in=self.burn_in, seed=self.seed, cost_rate=self.cost_rate,
+                    cost_rate_stderr=self.cost_rate_stderr, state_cost_rate=self.state_cost_rate,
+                    control_cost_rate=self.control_cost_rate, diverged=int(self.diverged.sum()))
+
+
+def simulate(problem: Problem, policy: Policy, x0: np.ndarray, *, steps: int, h: float,
+             rollouts: int = 1, seed: Optional[int] = None, burn_in: int = 0,
+             record_every: int = 1, progress: bool = False, name: str = "") -> Rollouts:
+    """Roll the closed loop ``u_k = policy(x_k, k)`` forward.
+
+    Args:
+        x0: (n,) start for every rollout, or (R, n) one per rollout.
+        steps: number of Euler steps; h: step length.
+        rollouts: R (ignored when x0 is (R, n)); seed: noise seed (reproducible runs).
+        burn_in: steps excluded from the cost average (the transient from x0).
+        record_every: keep every this-many states; progress: show a tqdm progress bar.
+    """
+    n, m, sigma = problem.n, problem.m, problem.sigma
+    steps = _pos_int("steps", steps)
+    record_every = _pos_int("record_every", record_every)
+    if not (isinstance(burn_in, (int, np.integer)) and 0 <= burn_in < steps):
+        raise InputError("burn_in", f"must be an integer in [0, steps) = [0, {steps}), got {burn_in!r}")
+    h = float(h)
+    if not np.isfinite(h) or h <= 0:
+        raise InputError("h", f"must be finite and > 0, got {h}")
+    x0 = np.asarray(x0, dtype=float)
+    if x0.ndim == 1:
+        R = _pos_int("rollouts", rollouts)
+        X = np.tile(x0, (R, 1))
+    else:
+        X = x0.copy()
+        R = X.shape[0]
+    if X.shape != (R, n) or not np.all(np.isfinite(X)):
+        raise InputError("x0", f"must be finite with shape ({n},) or (R, {n}), got {x0.shape}")
+    rng = np.random.default_rng(seed)
+    keep = [X.copy()]
+    total = np.zeros(R)
+    q_total = np.zeros(R)
+    alive = np.ones(R, dtype=bool)
+    iterator = range(steps)
+    if progress:
+        from tqdm.auto import tqdm
+        iterator = tqdm(iterator, desc=f"simulate {name or ''}".strip(), unit="step", leave=False)
+    for k in iterator:
+        U = np.asarray(policy(X, k), dtype=float).reshape(R, m)
+        A, B, q = problem.evaluate(X)
+        if k >= burn_in:
+            uc = np.einsum("rm,rm->r", U, U) / (2 * sigma ** 2)
+            total += np.where(alive, q + uc, 0.0)
+            q_total += np.where(alive, q, 0.0)
+        W = rng.standard_normal((R, m))
+        X = X + h * (A + np.einsum("rnm,rm->rn", B, U)) + np.sqrt(h) * sigma * np.einsum("rnm,rm->rn", B, W)
+        bad = ~np.all(np.isfinite(X), axis=1) | (np.abs(X).max(axis=1) > 1e8)
+        if bad.any():
+            alive &= ~bad
+            X[bad] = keep[-1][bad] if keep else 0.0  # freeze diverged rollouts
+        if (k + 1) % record_every == 0:
+            keep.append(X.copy())
+    count = steps - burn_in
+    per = total / count
+    ok = alive if alive.any() else np.ones(R, dtype=bool)
+    rate = float(per[ok].mean())
+    stderr = float(per[ok].std(ddof=1) / np.sqrt(ok.sum())) if ok.sum() > 1 else float("nan")
+    qrate = float((q_total / count)[ok].mean())
+    return Rollouts(policy=name, steps=steps, rollouts=R, h=h, burn_in=int(burn_in), seed=seed,
+                    states=np.array(keep), cost_rate=rate, cost_rate_stderr=stderr,
+                    state_cost_rate=qrate, control_cost_rate=rate - qrate, per_rollout=per,
+                    diverged=~alive)
+
+
+def simulate_result(result, problem: Problem, policy: str = "nearest", *, steps: int = 20000,
+                    rollouts: int = 20, seed: Optional[int] = 0, gains: str = "default",
+                    burn_in: Optional[int] = None, progress: bool = False, record_every: int = 1) -> Rollouts:
+    """Simulate a converged ring result's policy from its first mean, at the ring's step."""
+    from .policy import make_policy
+    pol = make_policy(result, problem, policy, gains)
+    if burn_in is None:
+        burn_in = min(result.N, steps // 2)
+    return simulate(problem, pol, result.means[0], steps=steps, h=result.h, rollouts=rollouts,
+                    seed=seed, burn_in=burn_in, record_every=record_every, progress=progress,
+                    name=pol.name)
+
+
+def _pos_int(name, v) -> int:
+    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+        raise InputError(name, f"must be a positive integer, got {v!r}")
+    return int(v)

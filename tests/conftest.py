@@ -1,0 +1,68 @@
+"""Shared fixtures and small test problems."""
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from periodic_ocp import load_problem, problem_from_expressions
+
+
+@pytest.fixture(scope="session")
+def oscillator():
+    return load_problem("oscillator")
+
+
+@pytest.fixture(scope="session")
+def oscillator_result(oscillator):
+    from periodic_ocp.solver import solve
+    result = solve(oscillator, seed=0)
+    assert result.converged, result.message
+    return result
+
+
+def rotor_problem(state_dependent_noise: bool = False):
+    """A damped rotor driven around one full turn per period: closure c = (2 pi, 0).
+
+    dtheta = omega dt, domega = (-0.5 omega + sin(theta)) dt + b(x) (u dt + sigma dw),
+    q = (omega - 1)^2 + 0.1 cos(theta).
+    """
+    x = ca.SX.sym("x", 2)
+    drift = ca.vertcat(x[1], -0.5 * x[1] + ca.sin(x[0]))
+    b = ca.vertcat(0, 1 + 0.3 * ca.sin(x[0]) ** 2) if state_dependent_noise else ca.DM([[0], [1]])
+    cost = (x[1] - 1) ** 2 + 0.1 * ca.cos(x[0])
+    noise_perp = None
+    if state_dependent_noise:
+        noise_perp = ca.Function("noise_perp", [x], [ca.DM([[1], [0]])])
+
+    def guess(N, period, rng):
+        th = 2 * np.pi * np.arange(N) / N
+        return np.column_stack([th, np.full(N, 2 * np.pi / period)]) + 0.05 * rng.standard_normal((N, 2))
+
+    return problem_from_expressions("rotor", x, drift, b, cost, sigma=0.7, state_names=("theta", "omega"),
+                                    N=40, period=2 * np.pi, initial_guess=guess,
+                                    closure_c=np.array([2 * np.pi, 0.0]), noise_perp=noise_perp)
+
+
+def coupled_problem():
+    """n = 3, m = 2, state-dependent B: exercises the log-determinant and dense blocks."""
+    x = ca.SX.sym("x", 3)
+    drift = ca.vertcat(x[1] - 0.1 * x[0] ** 3, -x[0] + 0.2 * x[2] * x[1], -0.5 * x[2] + x[0] * x[1])
+    B = ca.horzcat(ca.vertcat(0, 1 + 0.2 * x[0] ** 2, 0.1), ca.vertcat(0.2, 0, 1 + 0.1 * ca.cos(x[1])))
+    cost = (x[0] ** 2 + x[1] ** 2 - 1) ** 2 + 0.1 * x[2] ** 2
+
+    def guess(N, period, rng):
+        t = 2 * np.pi * np.arange(N) / N
+        return np.column_stack([np.cos(t), -np.sin(t), 0.1 * np.ones(N)]) + 0.05 * rng.standard_normal((N, 3))
+
+    return problem_from_expressions("coupled", x, drift, B, cost, sigma=0.8, state_names=("a", "b", "c"),
+                                    N=30, period=2 * np.pi, initial_guess=guess)
+
+
+@pytest.fixture(scope="session")
+def rotor():
+    return rotor_problem()
+
+
+@pytest.fixture(scope="session")
+def coupled():
+    return coupled_problem()

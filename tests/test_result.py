@@ -1,0 +1,311 @@
+"""Tests of RingResult and its file format: round trips, atomic saves, refused files."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+
+import numpy as np
+import pytest
+
+from periodic_ocp import load_problem
+from periodic_ocp.errors import ResultFileError
+from periodic_ocp.result import _ARRAYS, _SCALARS, HISTORY_KEYS, RingResult
+from periodic_ocp.result_types import Status
+from periodic_ocp.solver import solve
+
+
+@pytest.fixture(scope="module")
+def osc():
+    return load_problem("oscillator")
+
+
+@pytest.fixture(scope="module")
+def converged(osc):
+    r = solve(osc, seed=0)
+    assert r.status is Status.CONVERGED, r.message
+    return r
+
+
+@pytest.fixture(scope="module")
+def unconverged(osc):
+    r = solve(osc, seed=0, max_iter=2, continuation="none")
+    assert r.status is Status.MAX_ITERATIONS
+    return r
+
+
+@pytest.fixture(scope="module")
+def saved(converged, tmp_path_factory):
+    path = tmp_path_factory.mktemp("saved") / "osc.npz"
+    assert converged.save(path) == path
+    return path
+
+
+def _arrays(path):
+    with np.load(path, allow_pickle=False) as z:
+        return {k: z[k] for k in z.files}
+
+
+def _rewrite(path, out, **changes):
+    """Copy the npz at ``path`` to ``out`` with entries replaced (None deletes one)."""
+    arrays = _arrays(path)
+    for k, v in changes.items():
+        if v is None:
+            del arrays[k]
+        else:
+            arrays[k] = v
+    with open(out, "wb") as fh:
+        np.savez(fh, **arrays)
+    return out
+
+
+def _metadata(path):
+    return json.loads(str(_arrays(path)["metadata"]))
+
+
+def _refused(path, *fragments):
+    with pytest.raises(ResultFileError) as info:
+        RingResult.load(path)
+    msg = str(info.value)
+    assert info.value.path == str(path)
+    assert msg.startswith(str(path))
+    for f in fragments:
+        assert f in msg, msg
+    return info.value
+
+
+# ---- the in-memory object --------------------------------------------------------------------
+def test_converged_result_shapes(converged):
+    r = converged
+    N, n, m = 150, 2, 1
+    assert (r.N, r.n, r.m) == (N, n, m) and r.converged
+    assert r.means.shape == (N, n) and r.controls.shape == (N, m)
+    for k in ("cov", "cov_next", "gains_ring", "gains_chain"):
+        assert getattr(r, k).shape == (N, n, n)
+    assert r.multipliers is None
+    assert r.h == pytest.approx(0.05, rel=1e-15)
+    assert r.cost_rate == pytest.approx(r.cost / r.period, rel=1e-15)
+    assert r.iterations == len(r.history)
+    for k in _ARRAYS:
+        a = getattr(r, k)
+        if a is not None:
+            assert not a.flags.writeable, k
+    assert r.gains is r.gains_chain  # default options: gains = "chain"
+    assert r.history_array("iter").shape == (r.iterations,)
+
+
+def test_next_means_identity_closure(converged):
+    nxt = converged.next_means
+    assert np.array_equal(nxt[:-1], converged.means[1:])
+    assert np.array_equal(nxt[-1], converged.means[0])
+
+
+# ---- round trip ------------------------------------------------------------------------------
+def test_round_trip_everything_equal(converged, saved):
+    r2 = RingResult.load(saved)
+    assert r2.status is converged.status is Status.CONVERGED
+    for k in _ARRAYS:
+        a, b = getattr(converged, k), getattr(r2, k)
+        if a is None:
+            assert b is None, k
+        else:
+            assert b.dtype == a.dtype and b.shape == a.shape, k
+            assert np.array_equal(a, b), k
+            assert not b.flags.writeable, k
+    for k in _SCALARS:
+        assert getattr(r2, k) == getattr(converged, k), k
+        assert type(getattr(r2, k)) is type(getattr(converged, k)), k
+    assert r2.summary() == converged.summary()
+
+
+def test_round_trip_history(converged, saved):
+    r2 = RingResult.load(saved)
+    assert len(r2.history) == len(converged.history) == converged.iterations
+    for h1, h2 in zip(converged.history, r2.history):
+        assert set(h2) == set(HISTORY_KEYS)
+        for k in HISTORY_KEYS:
+            assert float(h1[k]) == h2[k] or (math.isnan(h2[k]) and math.isnan(float(h1[k]))), k
+    for k in ("cost", "grad_inf", "stage", "period"):
+        np.testing.assert_array_equal(r2.history_array(k), converged.history_array(k))
+    assert sorted(set(r2.history_array("period"))) == sorted(converged.continuation_periods)
+
+
+def test_round_trip_non_identity_closure(converged, tmp_path):
+    P = np.array([[0.0, 1.0], [-1.0, 0.0]])
+    c = np.array([0.25, -2.0])
+    r = dataclasses.replace(converged, closure_P=P, closure_c=c)
+    expect_last = P @ converged.means[0] + c
+    np.testing.assert_allclose(r.next_means[-1], expect_last, rtol=1e-15, atol=1e-15)
+    np.testing.assert_array_equal(r.next_means[:-1], converged.means[1:])
+    r2 = RingResult.load(r.save(tmp_path / "closure.npz"))
+    np.testing.assert_array_equal(r2.closure_P, P)
+    np.testing.assert_array_equal(r2.closure_c, c)
+    np.testing.assert_array_equal(r2.next_means, r.next_means)
+
+
+def test_round_trip_unconverged(unconverged, tmp_path):
+    path = unconverged.save(tmp_path / "unconverged.npz")
+    r2 = RingResult.load(path)
+    assert r2.status is Status.MAX_ITERATIONS and not r2.converged
+    assert r2.cov is None and r2.cov_next is None and r2.gains_ring is None and r2.gains_chain is None
+    assert r2.gains is None
+    assert r2.iterations == 2 and len(r2.history) == 2
+    np.testing.assert_array_equal(r2.means, unconverged.means)
+    assert r2.message == unconverged.message
+    assert r2.continuation_periods == (7.5,)
+    assert set(_arrays(path)) == {"means", "controls", "closure_P", "closure_c", "history", "metadata"}
+
+
+def test_round_trip_str_path_and_custom_suffix(converged, tmp_path):
+    path = tmp_path / "result.data"
+    converged.save(str(path))
+    assert path.is_file() and not (tmp_path / "result.data.npz").exists()
+    assert RingResult.load(str(path)).cost == converged.cost
+
+
+def test_no_object_arrays(saved):
+    arrays = _arrays(saved)  # allow_pickle=False: would raise on object arrays
+    assert "metadata" in arrays and "means" in arrays and "history" in arrays
+    for k, a in arrays.items():
+        assert a.dtype.kind != "O", k
+    assert arrays["metadata"].shape == () and arrays["metadata"].dtype.kind == "U"
+    assert arrays["history"].shape == (RingResult.load(saved).iterations, len(HISTORY_KEYS))
+    meta = _metadata(saved)
+    assert meta["format"] == "periodic_ocp.result" and meta["version"] == 1
+    assert meta["status"] == "converged"
+    assert set(meta["checksums"]) == set(arrays) - {"metadata"}
+
+
+# ---- saving is atomic ------------------------------------------------------------------------
+def test_save_to_missing_directory(converged, tmp_path):
+    target = tmp_path / "no" / "such" / "dir" / "r.npz"
+    with pytest.raises(OSError):
+        converged.save(target)
+    assert not target.exists() and not target.parent.exists()
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_failed_save_keeps_old_file(converged, unconverged, tmp_path, monkeypatch):
+    path = unconverged.save(tmp_path / "r.npz")
+    before = path.read_bytes()
+    import periodic_ocp.result as result_mod
+
+    def broken_savez(fh, **arrays):
+        fh.write(b"PK\x03\x04 partial bytes")
+        raise RuntimeError("disk full")
+
+    monkeypatch.setattr(result_mod.np, "savez", broken_savez)
+    with pytest.raises(RuntimeError, match="disk full"):
+        converged.save(path)
+    monkeypatch.undo()
+    assert path.read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["r.npz"]
+    assert RingResult.load(path).status is Status.MAX_ITERATIONS
+
+
+# ---- refused files ---------------------------------------------------------------------------
+def test_load_missing_file(tmp_path):
+    _refused(tmp_path / "nope.npz", "no such result file")
+    _refused(tmp_path, "no such result file")  # a directory is not a result file
+
+
+def test_load_text_file(tmp_path):
+    path = tmp_path / "notes.npz"
+    path.write_text("these are not the arrays you are looking for\n")
+    _refused(path, "not a readable .npz result file")
+
+
+def test_load_random_bytes(tmp_path):
+    path = tmp_path / "random.npz"
+    path.write_bytes(np.random.default_rng(1).bytes(4096))
+    _refused(path, "not a readable .npz result file")
+
+
+@pytest.mark.parametrize("fraction", [0.5, 0.1, 0.95])
+def test_load_truncated(saved, tmp_path, fraction):
+    data = saved.read_bytes()
+    path = tmp_path / "truncated.npz"
+    path.write_bytes(data[: int(len(data) * fraction)])
+    _refused(path, "not a readable .npz result file")
+
+
+def test_load_flipped_byte(saved, tmp_path):
+    data = bytearray(saved.read_bytes())
+    data[len(data) // 3] ^= 0xFF
+    path = tmp_path / "flipped.npz"
+    path.write_bytes(bytes(data))
+    with pytest.raises(ResultFileError):
+        RingResult.load(path)
+
+
+def test_load_tampered_array(saved, tmp_path):
+    means = _arrays(saved)["means"].copy()
+    means[0, 0] += 1e-3
+    path = _rewrite(saved, tmp_path / "tampered.npz", means=means)
+    _refused(path, "'means'", "checksum")
+
+
+def test_load_extra_or_missing_array(saved, tmp_path):
+    path = _rewrite(saved, tmp_path / "extra.npz", extra=np.zeros(3))
+    _refused(path, "checksums", "tampered")
+    path = _rewrite(saved, tmp_path / "dropped.npz", cov=None)
+    _refused(path, "checksums", "tampered")
+
+
+def test_load_unknown_version(saved, tmp_path):
+    # the checksums cover the arrays, not the metadata: this file passes them, and the version
+    # check is what must refuse it
+    meta = dict(_metadata(saved), version=99)
+    path = _rewrite(saved, tmp_path / "v99.npz", metadata=np.array(json.dumps(meta)))
+    _refused(path, "version 99", "version 1")
+
+
+def test_load_metadata_not_json(saved, tmp_path):
+    path = _rewrite(saved, tmp_path / "badjson.npz", metadata=np.array("{this is not: json"))
+    _refused(path, "metadata is not valid JSON")
+
+
+@pytest.mark.parametrize("meta", [{"format": "something.else"}, {"format": None}, [1, 2, 3], "a string"])
+def test_load_wrong_format(saved, tmp_path, meta):
+    if isinstance(meta, dict):
+        meta = dict(_metadata(saved), **meta)
+    path = _rewrite(saved, tmp_path / "fmt.npz", metadata=np.array(json.dumps(meta)))
+    _refused(path, "'format'", "periodic_ocp.result")
+
+
+def test_load_without_metadata(saved, tmp_path):
+    path = _rewrite(saved, tmp_path / "nometa.npz", metadata=None)
+    _refused(path, "no 'metadata' entry")
+
+
+def test_load_plain_npz(tmp_path):
+    path = tmp_path / "plain.npz"
+    np.savez(path, means=np.zeros((3, 2)))
+    _refused(path, "no 'metadata' entry")
+
+
+def test_load_unknown_status(saved, tmp_path):
+    meta = dict(_metadata(saved), status="wonderful")
+    path = _rewrite(saved, tmp_path / "status.npz", metadata=np.array(json.dumps(meta)))
+    _refused(path, "unknown status", "wonderful")
+
+
+def test_load_missing_scalar_field(saved, tmp_path):
+    meta = _metadata(saved)
+    del meta["cost_rate"]
+    path = _rewrite(saved, tmp_path / "missing.npz", metadata=np.array(json.dumps(meta)))
+    _refused(path, "missing fields", "cost_rate")
+
+
+def test_load_converged_without_covariance(unconverged, tmp_path):
+    path = unconverged.save(tmp_path / "u.npz")
+    meta = dict(_metadata(path), status="converged")
+    bad = _rewrite(path, tmp_path / "claims_converged.npz", metadata=np.array(json.dumps(meta)))
+    _refused(bad, "covariance")
+
+
+def test_load_shape_mismatch(saved, tmp_path):
+    meta = dict(_metadata(saved), N=149)
+    path = _rewrite(saved, tmp_path / "shape.npz", metadata=np.array(json.dumps(meta)))
+    _refused(path, "shape")

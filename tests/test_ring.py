@@ -1,0 +1,170 @@
+"""The ring likelihood: value, exact derivatives (against finite differences and against CasADi's
+whole-ring Hessian), Gauss-Newton, closures, sparsity."""
+
+import numpy as np
+import pytest
+
+from periodic_ocp.ring import Ring
+
+from conftest import coupled_problem, rotor_problem
+
+
+def dense_hessian(d, N, n):
+    H = np.zeros((N * n, N * n))
+    for i in range(N):
+        j = (i + 1) % N
+        H[i * n:(i + 1) * n, i * n:(i + 1) * n] += d.diag[i]
+        H[j * n:(j + 1) * n, i * n:(i + 1) * n] += d.sub[i]
+        H[i * n:(i + 1) * n, j * n:(j + 1) * n] += d.sub[i].T
+    return H
+
+
+def reference_value(problem, X, period, eps):
+    """l(X) written out directly from method notes section 1, for a constant or varying B."""
+    N, n = X.shape
+    h = period / N
+    Xn = np.roll(X, -1, axis=0)
+    Xn[-1] = problem.closure_P @ X[0] + problem.closure_c
+    a, B, q = problem.evaluate(X)
+    total = 0.0
+    for i in range(N):
+        d = X[i] + h * a[i] - Xn[i]
+        S = h * (problem.sigma ** 2 * B[i] @ B[i].T + eps * np.eye(n))
+        total += h * q[i] + 0.5 * d @ np.linalg.solve(S, d)
+        if not problem.noise_is_constant:
+            # normaliser, less the X-independent floor constant (see periodic_ocp.ring)
+            total += 0.5 * np.linalg.slogdet(S)[1] - 0.5 * (n - problem.m) * np.log(eps * h)
+    return total
+
+
+CASES = [("oscillator", 1e-2), ("rotor", 1e-3), ("coupled", 1e-2)]
+
+
+def make(name, oscillator):
+    return {"oscillator": oscillator, "rotor": rotor_problem(), "coupled": coupled_problem()}[name]
+
+
+@pytest.mark.parametrize("name,eps", CASES)
+def test_value_matches_direct_formula(name, eps, oscillator):
+    p = make(name, oscillator)
+    N, T = 9, 3.0
+    ring = Ring(p, N, T, noise_floor=eps)
+    X = np.random.default_rng(1).normal(size=(N, p.n))
+    assert ring.value(X) == pytest.approx(reference_value(p, X, T, eps), rel=1e-12)
+    assert ring.value(X, period=5.0) == pytest.approx(reference_value(p, X, 5.0, eps), rel=1e-12)
+
+
+@pytest.mark.parametrize("name,eps", CASES)
+def test_gradient_and_hessian_against_finite_differences(name, eps, oscillator):
+    p = make(name, oscillator)
+    N, T = 7, 3.0
+    ring = Ring(p, N, T, noise_floor=eps)
+    rng = np.random.default_rng(2)
+    X = 0.8 * rng.normal(size=(N, p.n))
+    d = ring.derivatives(X)
+    step = 1e-6
+    g_fd = np.zeros_like(X)
+    H_fd = np.zeros((N * p.n, N * p.n))
+    for k in range(N * p.n):
+        E = np.zeros(N * p.n)
+        E[k] = step
+        E = E.reshape(N, p.n)
+        g_fd.flat[k] = (ring.value(X + E) - ring.value(X - E)) / (2 * step)
+        H_fd[:, k] = (ring.derivatives(X + E).grad - ring.derivatives(X - E).grad).reshape(-1) / (2 * step)
+    scale_g = max(1.0, np.abs(d.grad).max())
+    assert np.abs(g_fd - d.grad).max() <= 1e-6 * scale_g * max(1, np.abs(ring.value(X)))
+    H = dense_hessian(d, N, p.n)
+    assert np.abs(H - H_fd).max() <= 1e-5 * np.abs(H).max()
+    assert np.allclose(H, H.T, atol=1e-12 * np.abs(H).max())
+
+
+@pytest.mark.parametrize("name,eps", CASES)
+def test_blocks_equal_casadi_whole_ring_hessian(name, eps, oscillator):
+    p = make(name, oscillator)
+    N = 6
+    ring = Ring(p, N, 2.5, noise_floor=eps)
+    X = np.random.default_rng(3).normal(size=(N, p.n))
+    l, g, H = ring.full()["function"](X.reshape(-1))
+    d = ring.derivatives(X)
+    assert float(l) == pytest.approx(d.value, rel=1e-12)
+    assert np.allclose(np.asarray(g).reshape(N, p.n), d.grad, rtol=1e-10, atol=1e-10 * np.abs(d.grad).max())
+    Hd = np.asarray(H.full())
+    assert np.abs(Hd - dense_hessian(d, N, p.n)).max() <= 1e-10 * np.abs(Hd).max()
+
+
+def test_gauss_newton_drops_exactly_the_second_order_dynamics_term(oscillator):
+    """GN Hessian = h q'' + J_d^T Sigma^-1 J_d; the exact one adds U = sum_k d_k (Sigma^-1 a_xx)_k."""
+    N, T, eps = 8, 4.0, 1e-2
+    exact = Ring(oscillator, N, T, noise_floor=eps)
+    gn = Ring(oscillator, N, T, hessian="gauss-newton", noise_floor=eps)
+    X = np.random.default_rng(4).normal(size=(N, 2))
+    de, dg = exact.derivatives(X), gn.derivatives(X)
+    assert np.allclose(de.grad, dg.grad, rtol=1e-13, atol=1e-9)  # the gradient is exact in both
+    h = T / N
+    W = np.linalg.inv(np.diag([eps, oscillator.sigma ** 2 + eps])) / h
+    for i in range(N):
+        x1, x2 = X[i]
+        a_x = np.array([[0, 1], [-x1 ** 2 / 2, -x2 ** 2 / 2]])
+        dvec = exact.residuals(X)[i]
+        # second derivatives of a_2 = -(x1^3 + x2^3)/6: diag(-x1, -x2)
+        U = (W @ dvec)[1] * h * np.diag([-x1, -x2])
+        diff = de.diag[i] - dg.diag[i]
+        assert np.allclose(diff, U, rtol=1e-9, atol=1e-9 * max(1, np.abs(U).max()))
+        Jd = np.hstack([np.eye(2) + h * a_x, -np.eye(2)])
+        assert np.allclose(dg.sub[i], (Jd.T @ W @ Jd)[2:, :2], rtol=1e-10)
+
+
+def test_hessian_nonzeros_as_in_the_paper(oscillator):
+    ring = Ring(oscillator, 150, 7.5)
+    assert ring.hessian_shape() == (300, 300)
+    assert ring.hessian_nnz() == 1800  # the paper's 300 x 300 with 1800 nonzeros
+
+
+def test_affine_closure_is_folded_into_the_graph():
+    p = rotor_problem()
+    N = 10
+    ring = Ring(p, N, 2 * np.pi, noise_floor=1e-3)
+    X = p.make_initial_guess(N, 2 * np.pi, seed=0)
+    nxt = ring.next_states(X)
+    assert np.allclose(nxt[-1], X[0] + [2 * np.pi, 0])
+    # shifting every angle by a full turn is a symmetry of the rotor ring: value unchanged
+    assert ring.value(X + [2 * np.pi, 0]) == pytest.approx(ring.value(X), rel=1e-12)
+
+
+def test_mirror_closure_half_ring_reproduces_full_cycle(oscillator):
+    """The oscillator is odd: its cycle satisfies x(t + T/2) = -x(t). A half-period ring with the
+    closure P = -I must then find the same cycle at half the cost."""
+    from periodic_ocp.solver import solve
+    full = solve(oscillator, seed=0)
+    half_problem = oscillator.with_options(closure_P=-np.eye(2))
+    # started on the full cycle (no continuation, which would let the phase slide) it stays there
+    half = solve(half_problem, N=75, period=3.75, X0=full.means[:75], continuation="none")
+    assert full.converged and half.converged
+    assert half.cost == pytest.approx(full.cost / 2, rel=1e-9)
+    assert np.allclose(half.means, full.means[:75], atol=1e-6)
+    assert np.allclose(half.next_means[-1], -half.means[0])
+
+
+def test_exact_singular_noise_constraints(oscillator):
+    ring = Ring(oscillator, 12, 3.0, singular_noise="exact")
+    assert ring.r == 1
+    X = np.random.default_rng(5).normal(size=(12, 2))
+    c = ring.constraints(X)
+    # N_perp spans the x1 direction: the constraint is the x1 residual (up to sign)
+    assert np.allclose(np.abs(c[:, 0]), np.abs(ring.residuals(X)[:, 0]))
+    d = ring.derivatives(X, lam=np.zeros((12, 1)))
+    step = 1e-6
+    for i in (0, 11):
+        for j in range(2):
+            E = np.zeros_like(X)
+            E[i, j] = step
+            fd = (ring.constraints(X + E) - ring.constraints(X - E)) / (2 * step)
+            assert np.isclose(fd[i, 0], d.jac_self[i, 0, j], atol=1e-8)
+            assert np.isclose(fd[(i - 1) % 12, 0], d.jac_next[(i - 1) % 12, 0, j], atol=1e-8)
+
+
+def test_state_dependent_noise_exact_mode_needs_noise_perp(coupled):
+    from periodic_ocp.errors import InputError
+    with pytest.raises(InputError) as err:
+        Ring(coupled, 10, 1.0, singular_noise="exact")
+    assert err.value.field == "noise_perp"

@@ -1,0 +1,165 @@
+"""The mean solvers end to end: random starts, quadratic convergence, back ends, statuses."""
+
+import numpy as np
+import pytest
+
+from periodic_ocp.result_types import Status
+from periodic_ocp.ring import Ring
+from periodic_ocp.solver import build_ring, solve
+
+CYCLE_COST = None
+
+
+def test_fifteen_random_starts_reach_the_same_cycle(oscillator):
+    """Acceptance 1: seeds 0..14, means uniform on [-4, 4]^2, N = 150, T = 7.5."""
+    ring = build_ring(oscillator)
+    costs, amplitudes = [], []
+    for seed in range(15):
+        r = solve(oscillator, seed=seed, ring=ring)
+        assert r.status is Status.CONVERGED, (seed, r.message)
+        costs.append(r.cost)
+        amplitudes.append(np.abs(r.means).max(axis=0))
+    costs = np.array(costs)
+    assert (costs.max() - costs.min()) / costs.min() < 1e-6
+    # none is the collapsed fixed point (all nodes at the origin, cost T * q(0) = 28.9)
+    assert np.all(np.array(amplitudes) > 1.0)
+    assert costs.max() < 7.5 * oscillator.eval_cost(np.zeros((1, 2)))[0] / 2
+
+
+def test_without_continuation_random_starts_collapse(oscillator):
+    """Why continuation is the default: at T = 7.5 the collapsed fixed point is a local minimum
+    that catches most random starts (the solver module's docstring derives it)."""
+    ring = build_ring(oscillator)
+    collapsed = 0
+    for seed in range(8):
+        r = solve(oscillator, seed=seed, ring=ring, continuation="none", max_iter=300)
+        collapsed += np.abs(r.means).max() < 0.1
+    assert collapsed >= 4
+
+
+def test_final_iterations_converge_quadratically(oscillator):
+    iterates = []
+    r = solve(oscillator, seed=3, callback=lambda info: iterates.append((info["stage"], info["X"])))
+    last_stage = max(s for s, _ in iterates)
+    X_final = r.means
+    err = np.array([np.abs(X - X_final).max() for s, X in iterates if s == last_stage])
+    err = err[err > 1e-11]  # below this the error is roundoff
+    assert len(err) >= 3
+    ratios = err[1:] / err[:-1] ** 2
+    # quadratic: e_{k+1} <= C e_k^2 with a moderate C over the last steps, and superlinear
+    assert np.all(ratios[-2:] < 50), (err, ratios)
+    assert err[-1] / err[-2] < 0.05
+
+
+def test_newton_and_ipopt_agree(oscillator):
+    rn = solve(oscillator, seed=1)
+    ri = solve(oscillator, seed=1, backend="ipopt")
+    assert rn.converged and ri.converged, ri.message
+    assert ri.cost == pytest.approx(rn.cost, rel=1e-8)
+    # the phase along the cycle is free, so compare points, not indices: Ipopt's answer is a
+    # stationary point of the Newton back end's objective (Newton barely moves from it)
+    polish = solve(oscillator, X0=ri.means, continuation="none")
+    assert polish.converged and polish.iterations <= 3
+    assert np.abs(polish.means - ri.means).max() < 1e-5
+
+
+@pytest.mark.parametrize("backend", ["newton", "ipopt"])
+def test_exact_singular_noise_is_the_limit_of_the_floor(oscillator, backend):
+    exact = solve(oscillator, seed=0, singular_noise="exact", backend=backend)
+    assert exact.converged, exact.message
+    assert exact.multipliers.shape == (150, 1)
+    gaps = []
+    for eps in (1e-2, 1e-4, 1e-6):
+        r = solve(oscillator, seed=0, noise_floor=eps, backend=backend)
+        assert r.converged
+        gaps.append(abs(r.cost - exact.cost) / exact.cost)
+    assert gaps[0] > gaps[1] > gaps[2]
+    assert gaps[2] < 1e-5
+
+
+def test_gauss_newton_reaches_the_same_cycle(oscillator):
+    exact = solve(oscillator, seed=2)
+    gn = solve(oscillator, seed=2, hessian="gauss-newton", max_iter=500)
+    assert gn.converged, gn.message
+    assert gn.cost == pytest.approx(exact.cost, rel=1e-8)
+
+
+def test_max_iterations_status_and_no_posterior(oscillator):
+    r = solve(oscillator, seed=0, max_iter=3, continuation="none")
+    assert r.status is Status.MAX_ITERATIONS and not r.converged
+    assert r.iterations == 3 and len(r.history) == 3
+    assert r.cov is None and r.gains_ring is None
+
+
+def test_saddle_is_reported_not_passed_off_as_posterior(oscillator):
+    """At T = 12 the collapsed fixed point is a saddle; started exactly on it the gradient is zero
+    and Newton stops there, so the solver must say so."""
+    r = solve(oscillator, N=60, period=12.0, X0=np.zeros((60, 2)), continuation="none")
+    assert r.status is Status.SADDLE_POINT and not r.converged
+    assert r.cov is None
+    assert "saddle" in r.message
+
+
+def test_numerical_error_keeps_last_good_iterate(oscillator):
+    """A NaN appearing mid-solve (injected into the third derivative evaluation) stops the loop
+    cleanly with the last finite iterate."""
+    ring = build_ring(oscillator)
+    real = ring.derivatives
+    calls = {"n": 0}
+
+    def faulty(X, lam=None, period=None):
+        calls["n"] += 1
+        d = real(X, lam, period)
+        if calls["n"] == 3:
+            d.grad[0, 0] = np.nan
+        return d
+
+    ring.derivatives = faulty
+    seen = []
+    r = solve(oscillator, seed=0, ring=ring, continuation="none", callback=lambda i: seen.append(i["X"]))
+    assert r.status is Status.NUMERICAL_ERROR and not r.converged
+    assert np.all(np.isfinite(r.means))
+    assert np.array_equal(r.means, seen[-1])
+
+
+def test_nan_initial_guess_is_rejected(oscillator):
+    from periodic_ocp.errors import InputError
+    X0 = np.zeros((150, 2))
+    X0[4, 1] = np.nan
+    with pytest.raises(InputError) as err:
+        solve(oscillator, X0=X0)
+    assert err.value.field == "initial_guess" and "node 4" in str(err.value)
+
+
+def test_line_search_failure_status(oscillator):
+    r = solve(oscillator, seed=0, min_step=0.99, continuation="none")
+    assert r.status is Status.LINE_SEARCH_FAILED and not r.converged
+
+
+def test_general_problems_converge(rotor, coupled):
+    for p in (rotor, coupled):
+        r = solve(p, seed=0, continuation="none")
+        assert r.converged, (p.name, r.message)
+        assert r.cov.shape == (p.N, p.n, p.n)
+        # the posterior blocks are symmetric positive definite
+        assert np.allclose(r.cov, r.cov.transpose(0, 2, 1))
+        assert np.all(np.linalg.eigvalsh(r.cov) > 0)
+
+
+def test_rotor_exact_mode_with_state_dependent_noise():
+    from conftest import rotor_problem
+    p = rotor_problem(state_dependent_noise=True)
+    exact = solve(p, seed=0, singular_noise="exact", continuation="none")
+    floor = solve(p, seed=0, noise_floor=1e-7, continuation="none")
+    assert exact.converged and floor.converged
+    assert floor.cost == pytest.approx(exact.cost, rel=1e-4)
+
+
+def test_ring_reuse_must_match(oscillator, rotor):
+    from periodic_ocp.errors import InputError
+    ring = build_ring(oscillator)
+    with pytest.raises(InputError) as err:
+        solve(rotor, ring=ring)
+    assert err.value.field == "ring"
+    with pytest.raises(InputError):
+        solve(oscillator, ring=ring, hessian="gauss-newton")
