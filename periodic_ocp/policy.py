@@ -17,7 +17,9 @@ Two sources of gains:
 * ``"chain"``: the same local quadratic model (the Hessian blocks at the converged mean) unrolled
   into an open chain of ``chain_periods`` periods and conditioned in the middle period: the
   stationary (infinite-horizon) controller. The end nodes keep their ring diagonal blocks, a mild
-  prior at the chain's ends whose effect on the middle period decays with the number of periods.
+  prior at the chain's ends. Its effect on the middle period decays geometrically in the
+  directions across the cycle, but only like 1 / periods along it: the phase direction is
+  neutral (on the oscillator the gains change by 0.38%, 0.14%, 0.07% from 3 to 5, 7, 9 periods).
 
 Which is the default is decided by closed-loop cost (see the README's results and
 ``benchmarks/bench_policy.py``); ``Options.gains`` holds it.

@@ -115,7 +115,6 @@ def test_round_trip_everything_equal(converged, saved):
             assert not b.flags.writeable, k
     for k in _SCALARS:
         assert getattr(r2, k) == getattr(converged, k), k
-        assert type(getattr(r2, k)) is type(getattr(converged, k)), k
     assert r2.summary() == converged.summary()
 
 

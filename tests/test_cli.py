@@ -1,0 +1,279 @@
+"""Tests of the ``periodic-ocp`` command, run as a real subprocess.
+
+Exit codes: 0 converged / ok, 1 a solve that did not converge, 2 bad usage or bad input (a message
+naming the field on stderr, no traceback). ``--json`` prints exactly one JSON object on stdout.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+SOLVE_KEYS = {"status", "converged", "iterations", "solve_seconds", "build_seconds", "cost", "cost_rate",
+              "period", "N", "n", "hessian_nnz"}
+
+
+def run_cli(*args, cwd=None, script=False, timeout=180):
+    """Run the command; ``script=True`` uses the installed ``periodic-ocp`` entry point."""
+    if script:
+        exe = shutil.which("periodic-ocp")
+        assert exe is not None, "the periodic-ocp console script is not on PATH"
+        cmd = [exe]
+    else:
+        cmd = [sys.executable, "-m", "periodic_ocp.cli"]
+    return subprocess.run(cmd + [str(a) for a in args], cwd=cwd, capture_output=True, text=True,
+                          timeout=timeout)
+
+
+def one_json(proc) -> dict:
+    out = proc.stdout.strip()
+    assert out, f"no stdout; stderr: {proc.stderr}"
+    assert len(out.splitlines()) == 1, f"stdout is not one line: {proc.stdout!r}"
+    payload = json.loads(out)
+    assert isinstance(payload, dict)
+    return payload
+
+
+def bad_input(proc, *fragments):
+    """Exit status 2, no traceback, nothing on stdout, and the fragments named on stderr."""
+    assert proc.returncode == 2, (proc.returncode, proc.stdout, proc.stderr)
+    assert "Traceback" not in proc.stderr, proc.stderr
+    assert proc.stdout == ""
+    for f in fragments:
+        assert f in proc.stderr, proc.stderr
+    return proc.stderr
+
+
+USER_PROBLEM = textwrap.dedent('''
+    import casadi as ca
+    import numpy as np
+    from periodic_ocp import problem_from_expressions
+
+
+    def make_problem(k: float = 1.0):
+        x = ca.SX.sym("x", 2)
+        drift = ca.vertcat(x[1], -k * x[0] - x[1] ** 3)
+        cost = 1 - ca.exp(-(x[0] ** 2 + x[1] ** 2 - 1) ** 2)
+
+        def guess(N, period, rng):
+            t = 2 * np.pi * np.arange(N) / N
+            return np.column_stack([np.cos(t), -np.sin(t)])
+
+        return problem_from_expressions("my_user_problem", x, drift, ca.DM([[0.0], [1.0]]), cost,
+                                        sigma=0.5, state_names=("p", "v"), N=40, period=6.0,
+                                        initial_guess=guess, params=dict(k=k))
+''')
+
+
+@pytest.fixture(scope="module")
+def workdir(tmp_path_factory):
+    return tmp_path_factory.mktemp("cli")
+
+
+@pytest.fixture(scope="module")
+def solved(workdir):
+    """``periodic-ocp solve oscillator --json --out F`` through the console script."""
+    out = workdir / "osc.npz"
+    proc = run_cli("solve", "oscillator", "--json", "--out", out, script=True, cwd=workdir)
+    return proc, out
+
+
+@pytest.fixture(scope="module")
+def unconverged(workdir):
+    out = workdir / "unconverged.npz"
+    proc = run_cli("solve", "oscillator", "--max-iter", "2", "--continuation", "none", "--json",
+                   "--out", out, cwd=workdir)
+    return proc, out
+
+
+# ---- solve -----------------------------------------------------------------------------------
+def test_solve_json(solved):
+    proc, out = solved
+    assert proc.returncode == 0, proc.stderr
+    assert "Traceback" not in proc.stderr
+    s = one_json(proc)
+    assert SOLVE_KEYS <= set(s)
+    assert s["status"] == "converged" and s["converged"] is True
+    assert (s["N"], s["n"], s["m"], s["period"]) == (150, 2, 1, 7.5)
+    assert s["hessian_nnz"] == 1800 and s["hessian_shape"] == [300, 300]
+    assert s["problem"] == "oscillator"
+    assert isinstance(s["iterations"], int) and s["iterations"] >= 1
+    assert s["solve_seconds"] >= 0 and s["build_seconds"] >= 0
+    assert math.isfinite(s["cost"]) and s["cost_rate"] == pytest.approx(s["cost"] / 7.5, rel=1e-12)
+    assert out.is_file() and s["out"] == str(out)
+
+
+def test_solve_file_matches_json(solved):
+    from periodic_ocp.result import RingResult
+    proc, out = solved
+    s = one_json(proc)
+    r = RingResult.load(out)
+    assert r.converged and r.cost == s["cost"] and r.iterations == s["iterations"]
+    assert r.problem_spec == "oscillator"
+
+
+def test_solve_text_output(workdir):
+    proc = run_cli("solve", "oscillator", "--N", "40", cwd=workdir)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.startswith("converged")
+    with pytest.raises(json.JSONDecodeError):
+        json.loads(proc.stdout)
+
+
+def test_solve_not_converged(unconverged):
+    proc, out = unconverged
+    assert proc.returncode == 1, proc.stderr
+    assert "Traceback" not in proc.stderr
+    s = one_json(proc)
+    assert s["converged"] is False and s["status"] == "max_iterations"
+    assert s["iterations"] == 2 and s["continuation_periods"] == [7.5]
+    assert out.is_file()  # the result is still written, with its status
+
+
+def test_solve_user_problem_file(workdir):
+    path = workdir / "my_problem.py"
+    path.write_text(USER_PROBLEM)
+    proc = run_cli("solve", path, "--json", "--param", "k=1.5", cwd=workdir)
+    assert proc.returncode in (0, 1), proc.stderr
+    assert "Traceback" not in proc.stderr
+    s = one_json(proc)
+    assert s["problem"] == "my_user_problem"
+    assert (s["N"], s["n"], s["m"], s["period"]) == (40, 2, 1, 6.0)
+    assert s["converged"] is (proc.returncode == 0)
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "cli._solve stores problem_spec=args.problem verbatim; a relative problem path is then "
+    "resolved against the cwd of `simulate`, not of `solve`, so the result cannot be simulated "
+    "from another directory"))
+def test_simulate_user_problem_from_other_directory(tmp_path):
+    a = tmp_path / "a"
+    a.mkdir()
+    (a / "mine.py").write_text(USER_PROBLEM)
+    proc = run_cli("solve", "mine.py", "--out", "r.npz", "--json", cwd=a)
+    assert proc.returncode == 0, proc.stderr
+    proc = run_cli("simulate", a / "r.npz", "--steps", "200", "--rollouts", "2", "--json", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+
+
+# ---- simulate --------------------------------------------------------------------------------
+def test_simulate_json_reproducible(solved):
+    _, out = solved
+    args = ("simulate", out, "--steps", "2000", "--rollouts", "4", "--seed", "3", "--json")
+    first, second = run_cli(*args), run_cli(*args)
+    for proc in (first, second):
+        assert proc.returncode == 0, proc.stderr
+    s1, s2 = one_json(first), one_json(second)
+    assert {"policy", "steps", "rollouts", "cost_rate"} <= set(s1)
+    assert (s1["policy"], s1["steps"], s1["rollouts"], s1["seed"]) == ("nearest", 2000, 4, 3)
+    assert math.isfinite(s1["cost_rate"]) and s1["cost_rate"] > 0
+    assert s1["cost_rate"] == s2["cost_rate"]
+    assert s1 == s2
+    other = run_cli("simulate", out, "--steps", "2000", "--rollouts", "4", "--seed", "4", "--json")
+    assert other.returncode == 0, other.stderr
+    assert one_json(other)["cost_rate"] != s1["cost_rate"]
+
+
+def test_simulate_mixture_policy(solved):
+    _, out = solved
+    proc = run_cli("simulate", out, "--steps", "2000", "--rollouts", "4", "--policy", "mixture", "--json")
+    assert proc.returncode == 0, proc.stderr
+    s = one_json(proc)
+    assert s["policy"] == "mixture" and (s["steps"], s["rollouts"]) == (2000, 4)
+    assert math.isfinite(s["cost_rate"]) and s["cost_rate"] > 0
+    assert s["diverged"] == 0
+
+
+# ---- lmdp and plot ---------------------------------------------------------------------------
+def test_lmdp_json(workdir):
+    proc = run_cli("lmdp", "oscillator", "--grid", "41", "--json", cwd=workdir)
+    assert proc.returncode == 0, proc.stderr
+    s = one_json(proc)
+    assert {"grid", "dt", "cost_rate", "eig_seconds"} <= set(s)
+    assert s["grid"] == 41 and s["dt"] == 0.05
+    assert math.isfinite(s["cost_rate"]) and s["cost_rate"] > 0
+    assert s["eig_seconds"] >= 0
+
+
+def test_plot_writes_pngs(solved, workdir):
+    _, out = solved
+    figs = workdir / "figures"
+    proc = run_cli("plot", out, "--out-dir", figs, "--json")
+    assert proc.returncode == 0, proc.stderr
+    listed = one_json(proc)["figures"]
+    pngs = sorted(figs.glob("*.png"))
+    assert len(pngs) >= 1
+    assert sorted(str(p) for p in pngs) == sorted(listed)
+    for p in pngs:
+        assert p.read_bytes()[:8] == PNG_MAGIC, p
+
+
+# ---- bad input: exit 2, the field named, no traceback ----------------------------------------
+def test_unknown_problem_name(workdir):
+    bad_input(run_cli("solve", "no_such_problem", cwd=workdir), "problem", "no_such_problem", "oscillator")
+
+
+def test_missing_problem_file(workdir):
+    bad_input(run_cli("solve", workdir / "missing.py", "--json", cwd=workdir), "problem", "missing.py")
+
+
+@pytest.mark.parametrize("args, fragments", [
+    (("--N", "2"), ("N:", "at least 3")),
+    (("--period", "0"), ("period:", "> 0")),
+    (("--period", "nan"), ("period:", "finite")),
+    (("--param", "foo=1"), ("param:", "foo", "c_x")),
+    (("--param", "c_x=nan"), ("c_x:", "finite")),
+    (("--param", "guess=bogus"), ("guess:",)),
+])
+def test_solve_bad_input(workdir, args, fragments):
+    bad_input(run_cli("solve", "oscillator", "--json", *args, cwd=workdir), *fragments)
+
+
+def test_simulate_missing_file(workdir):
+    bad_input(run_cli("simulate", workdir / "missing.npz", "--json"), "missing.npz", "no such result file")
+
+
+def test_simulate_corrupt_file(workdir):
+    path = workdir / "corrupt.npz"
+    path.write_bytes(np.random.default_rng(7).bytes(3000))
+    bad_input(run_cli("simulate", path, "--json"), "corrupt.npz", "not a readable")
+
+
+def test_simulate_unconverged_file(unconverged):
+    proc, out = unconverged
+    assert proc.returncode == 1
+    bad_input(run_cli("simulate", out, "--steps", "100", "--json"), "file:", "max_iterations", "unconverged")
+
+
+def test_plot_tampered_file(solved, workdir):
+    _, out = solved
+    with np.load(out, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays["means"] = arrays["means"].copy()
+    arrays["means"][0, 0] += 1.0
+    path = workdir / "tampered.npz"
+    with open(path, "wb") as fh:
+        np.savez(fh, **arrays)
+    bad_input(run_cli("plot", path, "--out-dir", workdir / "tampered_figs"), "tampered.npz", "checksum")
+    assert list((workdir / "tampered_figs").glob("*.png")) == []  # nothing drawn from a refused file
+
+
+@pytest.mark.parametrize("args, fragment", [
+    (("frobnicate",), "invalid choice"),
+    ((), "required"),
+    (("solve",), "problem"),
+    (("simulate",), "file"),
+    (("solve", "oscillator", "--N", "ten"), "--N"),
+    (("solve", "oscillator", "--param", "novalue"), "--param"),
+    (("simulate", "x.npz", "--policy", "psychic"), "--policy"),
+])
+def test_usage_errors(workdir, args, fragment):
+    bad_input(run_cli(*args, cwd=workdir), fragment, "usage")

@@ -1,0 +1,140 @@
+"""Feedback laws: the conditional formula against the joint Gaussian, the control formula, the
+mixture, the unrolled chain, and closed-loop quality against the grid optimum."""
+
+import numpy as np
+import pytest
+
+from periodic_ocp.errors import InputError
+from periodic_ocp.newton import ridge_shift
+from periodic_ocp.policy import FeedbackLaw, MixturePolicy, chain_gains, make_policy
+from periodic_ocp.posterior import dense_from_blocks
+from periodic_ocp.solver import build_ring, solve
+
+
+@pytest.fixture(scope="module")
+def small(oscillator):
+    """A converged small ring (N = 40) and its dense posterior covariance (the reference).
+
+    A larger floor and ridge than the defaults keep H well enough conditioned (about 1e6) for
+    the dense inverse to be an accurate reference.
+    """
+    opts = dict(noise_floor=1e-2, ridge=1e-4)
+    r = solve(oscillator, N=40, period=7.5, seed=0, **opts)
+    assert r.converged
+    ring = build_ring(oscillator, N=40, options=opts)
+    d = ring.derivatives(r.means, exact_hessian=True)
+    shift = ridge_shift(ring, r.means, d, None, r.options["ridge"])
+    assert shift == pytest.approx(r.ridge_shift)
+    H = dense_from_blocks(d.diag + shift * np.eye(2), d.sub)
+    return r, np.linalg.inv(H), np.linalg.cond(H)
+
+
+def test_covariance_blocks_equal_dense_inverse(small):
+    r, S, cond = small
+    assert cond < 1e8
+    N, n = r.N, r.n
+    for i in range(N):
+        j = (i + 1) % N
+        Sii = S[i * n:(i + 1) * n, i * n:(i + 1) * n]
+        Sji = S[j * n:(j + 1) * n, i * n:(i + 1) * n]
+        scale = np.abs(S).max()
+        tol = max(1e-10, 10 * cond * np.finfo(float).eps)  # the inverse's own accuracy
+        assert np.abs(r.cov[i] - Sii).max() <= tol * scale
+        assert np.abs(r.cov_next[i] - Sji).max() <= tol * scale
+
+
+def test_ring_conditional_equals_joint_gaussian_conditional(oscillator, small):
+    """E[x_{i+1} | x_i = x] computed directly from the dense joint covariance."""
+    r, S, _ = small
+    law = FeedbackLaw.from_result(r, oscillator, gains="ring")
+    rng = np.random.default_rng(0)
+    n = 2
+    for i in (0, 7, 39):
+        j = (i + 1) % r.N
+        x = r.means[i] + 0.1 * rng.standard_normal(n)
+        Sii = S[i * n:(i + 1) * n, i * n:(i + 1) * n]
+        Sji = S[j * n:(j + 1) * n, i * n:(i + 1) * n]
+        direct = r.means[j] + Sji @ np.linalg.solve(Sii, x - r.means[i])
+        got = law.targets(x[None], np.array([i]))[0]
+        assert np.allclose(got, direct, rtol=1e-8, atol=1e-10)
+
+
+def test_control_makes_the_euler_step_hit_the_conditional_mean(oscillator, oscillator_result):
+    """u = B^+((E[x'|x] - x)/h - a(x)): the controlled Euler mean equals the target wherever
+    noise can reach (x2), and the paper's printed eq. 10 (no 1/h, no -x) would not."""
+    r = oscillator_result
+    law = FeedbackLaw.from_result(r, oscillator)
+    rng = np.random.default_rng(1)
+    X = r.means[:20] + 0.05 * rng.standard_normal((20, 2))
+    idx = np.arange(20)
+    T = law.targets(X, idx)
+    U = law.controls(X, T)
+    a, B, _ = oscillator.evaluate(X)
+    nxt = X + r.h * (a + np.einsum("rnm,rm->rn", B, U))
+    assert np.allclose(nxt[:, 1], T[:, 1], atol=1e-12)
+    printed = (T - a)[:, 1]  # eq. 10 as printed: B^-1 (E[x'|x] - a(xbar))
+    assert not np.allclose(printed, U[:, 0], rtol=0.1)
+
+
+def test_mixture_weights_and_conditional(oscillator, oscillator_result):
+    r = oscillator_result
+    pol = MixturePolicy(FeedbackLaw.from_result(r, oscillator))
+    X = r.means[::15] + 0.02
+    W = pol.weights(X)
+    assert W.shape == (X.shape[0], r.N)
+    assert np.allclose(W.sum(axis=1), 1.0)
+    # the weight peaks at (or next to) the node the state sits by
+    nearest = np.argmin(((X[:, None] - r.means[None]) ** 2).sum(-1), axis=1)
+    peak = np.argmax(W, axis=1)
+    assert np.all(np.minimum((peak - nearest) % r.N, (nearest - peak) % r.N) <= 2)
+    # against a direct loop over the components
+    law = pol.law
+    Lam = law.selection_precisions()
+    for k in range(X.shape[0]):
+        logw = np.array([-0.5 * (X[k] - law.means[i]) @ Lam[i] @ (X[k] - law.means[i])
+                         + 0.5 * np.linalg.slogdet(Lam[i])[1] for i in range(r.N)])
+        w = np.exp(logw - logw.max())
+        w /= w.sum()
+        target = sum(w[i] * (law.next_means[i] + law.gains[i] @ (X[k] - law.means[i])) for i in range(r.N))
+        u_direct = law.controls(X[k:k + 1], target[None])
+        assert np.allclose(pol(X[k:k + 1]), u_direct, rtol=1e-10, atol=1e-12)
+
+
+def test_chain_gains_converge_with_the_number_of_periods(oscillator, oscillator_result):
+    ring = build_ring(oscillator)
+    r = oscillator_result
+    d = ring.derivatives(r.means, exact_hessian=True)
+    blocks = (d.diag + r.ridge_shift * np.eye(2), d.sub)
+    K = {k: chain_gains(*blocks, k, ring.P, 2) for k in (3, 5, 7, 9)}
+    assert np.allclose(K[5], r.gains_chain)
+    rel = lambda A, B: np.linalg.norm(A - B) / np.linalg.norm(B)
+    steps = [rel(K[a], K[b]) for a, b in ((3, 5), (5, 7), (7, 9))]
+    # the phase direction is neutral, so its end effect decays like 1/periods, not geometrically
+    # (see periodic_ocp.policy); the changes shrink steadily and are already small at 5 periods
+    assert steps[0] > steps[1] > steps[2]
+    assert steps[1] < 5e-3
+
+
+def test_policy_errors(oscillator, oscillator_result):
+    with pytest.raises(InputError) as err:
+        make_policy(oscillator_result, oscillator, "bogus")
+    assert err.value.field == "policy"
+    with pytest.raises(InputError) as err:
+        make_policy(oscillator_result, oscillator, "nearest", gains="bogus")
+    assert err.value.field == "gains"
+    unconverged = solve(oscillator, seed=0, max_iter=2, continuation="none")
+    with pytest.raises(InputError) as err:
+        make_policy(unconverged, oscillator)
+    assert err.value.field == "result"
+
+
+def test_nearest_mean_policy_within_five_percent_of_grid_optimum(oscillator, oscillator_result):
+    """Acceptance 4 (the correctness half): the ring's nearest-mean policy in closed loop costs
+    within 5% of the optimal average cost rate of the 201 x 201 grid LMDP at the same step."""
+    from periodic_ocp.baselines.lmdp import solve_lmdp
+    from periodic_ocp.simulate import simulate_result
+    grid = solve_lmdp(oscillator, grid=201, dt=oscillator_result.h)
+    roll = simulate_result(oscillator_result, oscillator, "nearest", steps=20000, rollouts=16, seed=3)
+    assert roll.diverged.sum() == 0
+    assert roll.cost_rate >= grid.cost_rate - 3 * roll.cost_rate_stderr  # nobody beats the optimum
+    assert roll.cost_rate <= 1.05 * grid.cost_rate

@@ -1,0 +1,79 @@
+"""Closed-loop Euler-Maruyama rollouts."""
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from periodic_ocp import problem_from_expressions
+from periodic_ocp.errors import InputError
+from periodic_ocp.simulate import simulate
+
+
+def ou_problem(sigma=0.8):
+    x = ca.SX.sym("x", 1)
+    return problem_from_expressions("ou", x, -x, ca.DM([[1.0]]), x ** 2, sigma=sigma, state_names=("x",),
+                                    N=10, period=1.0)
+
+
+def zero_policy(X, k):
+    return np.zeros((X.shape[0], 1))
+
+
+def test_one_step_is_euler_maruyama():
+    p = ou_problem()
+    roll = simulate(p, zero_policy, np.array([0.5]), steps=1, h=0.1, rollouts=3, seed=7)
+    w = np.random.default_rng(7).standard_normal((3, 1))
+    expect = 0.5 + 0.1 * (-0.5) + np.sqrt(0.1) * 0.8 * w[:, 0]
+    assert np.allclose(roll.states[1, :, 0], expect)
+
+
+def test_stationary_cost_of_an_ou_process():
+    """Euler-discretised OU: stationary variance h sigma^2 / (1 - (1 - h)^2) = sigma^2 / (2 - h)."""
+    p, h, sigma = ou_problem(), 0.05, 0.8
+    roll = simulate(p, zero_policy, np.array([0.0]), steps=40000, h=h, rollouts=16, seed=1, burn_in=2000)
+    expect = sigma ** 2 / (2 - h)
+    assert abs(roll.cost_rate - expect) < 4 * roll.cost_rate_stderr
+    assert roll.control_cost_rate == pytest.approx(0.0, abs=1e-15)
+
+
+def test_control_cost_is_counted():
+    p = ou_problem(sigma=0.5)
+    roll = simulate(p, lambda X, k: np.full((X.shape[0], 1), 0.3), np.array([0.0]), steps=10, h=0.1, seed=0)
+    assert roll.control_cost_rate == pytest.approx(0.3 ** 2 / (2 * 0.25))
+
+
+def test_seeded_runs_are_reproducible(oscillator, oscillator_result):
+    from periodic_ocp.simulate import simulate_result
+    a = simulate_result(oscillator_result, oscillator, "nearest", steps=500, rollouts=3, seed=11)
+    b = simulate_result(oscillator_result, oscillator, "nearest", steps=500, rollouts=3, seed=11)
+    c = simulate_result(oscillator_result, oscillator, "nearest", steps=500, rollouts=3, seed=12)
+    assert a.cost_rate == b.cost_rate and np.array_equal(a.states, b.states)
+    assert a.cost_rate != c.cost_rate
+    assert a.states.shape == (501, 3, 2)
+
+
+def test_diverging_rollouts_are_flagged():
+    x = ca.SX.sym("x", 1)
+    p = problem_from_expressions("blowup", x, x ** 3, ca.DM([[1.0]]), x ** 2, sigma=0.1, state_names=("x",))
+    roll = simulate(p, zero_policy, np.array([[0.0], [50.0]]), steps=20, h=0.1, seed=0)
+    assert list(roll.diverged) == [False, True]
+    assert np.isfinite(roll.cost_rate)
+
+
+@pytest.mark.parametrize("kwargs,field", [
+    (dict(steps=0), "steps"), (dict(steps=10, burn_in=10), "burn_in"), (dict(steps=10, h=0.0), "h"),
+    (dict(steps=10, h=float("nan")), "h"), (dict(steps=10, rollouts=0), "rollouts"),
+])
+def test_bad_input(kwargs, field):
+    p = ou_problem()
+    args = dict(h=0.1, rollouts=2)
+    args.update(kwargs)
+    with pytest.raises(InputError) as err:
+        simulate(p, zero_policy, np.array([0.0]), **args)
+    assert err.value.field == field
+
+
+def test_bad_start_state():
+    with pytest.raises(InputError) as err:
+        simulate(ou_problem(), zero_policy, np.array([0.0, 1.0, 2.0]).reshape(1, 3), steps=5, h=0.1)
+    assert err.value.field == "x0"
