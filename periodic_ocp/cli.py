@@ -110,6 +110,17 @@ def _load(spec, params):
         raise InputError("param", str(exc)) from None
 
 
+def _portable_spec(spec: str) -> str:
+    """A problem file path made absolute (keeping any ``:factory``), so that ``simulate`` finds
+    the problem again from another working directory; names are kept as they are."""
+    from .problem import _looks_like_path
+    if not _looks_like_path(spec):
+        return spec
+    path, sep, factory = spec.partition(".py:")
+    resolved = str(Path(path + (".py" if sep else "")).resolve())
+    return resolved + (":" + factory if sep else "")
+
+
 def _solve(args) -> int:
     from .options import Options
     from .solver import solve
@@ -124,7 +135,7 @@ def _solve(args) -> int:
         overrides["continuation"] = args.continuation
     options = Options.from_mapping(overrides)
     result = solve(problem, args.N, args.period, seed=args.seed, options=options)
-    result = dataclasses.replace(result, problem_spec=args.problem)
+    result = dataclasses.replace(result, problem_spec=_portable_spec(args.problem))
     summary = result.summary()
     if args.out is not None:
         summary["out"] = str(result.save(args.out))

@@ -281,7 +281,9 @@ def _looks_like_path(spec: str) -> bool:
 
 
 def load_factory(spec: str) -> Callable[..., Problem]:
-    """Resolve a problem name or ``path.py[:factory]`` to its factory callable."""
+    """Resolve a problem name or ``path.py[:factory]`` (str or path-like) to its factory callable."""
+    if isinstance(spec, Path):
+        spec = str(spec)
     if not isinstance(spec, str) or not spec:
         raise ProblemNotFoundError("problem", f"give a problem name or a path to a .py file, got {spec!r}")
     if _looks_like_path(spec):
@@ -322,7 +324,7 @@ def load_factory(spec: str) -> Callable[..., Problem]:
     return factory
 
 
-def load_problem(spec: str, **params) -> Problem:
+def load_problem(spec, **params) -> Problem:
     """Build a problem by name (``"oscillator"``) or file path, passing ``params`` to its factory."""
     factory = load_factory(spec)
     try:

@@ -150,11 +150,9 @@ def test_solve_user_problem_file(workdir):
     assert s["converged"] is (proc.returncode == 0)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "cli._solve stores problem_spec=args.problem verbatim; a relative problem path is then "
-    "resolved against the cwd of `simulate`, not of `solve`, so the result cannot be simulated "
-    "from another directory"))
 def test_simulate_user_problem_from_other_directory(tmp_path):
+    """The result file records the problem file's absolute path, so simulate finds it from
+    another working directory."""
     a = tmp_path / "a"
     a.mkdir()
     (a / "mine.py").write_text(USER_PROBLEM)

@@ -1,0 +1,75 @@
+"""Benchmark: closed-loop average cost rates of the ring's policies against the grid optimum.
+
+The oscillator at N = 150, T = 7.5 (h = 0.05). The grid optimum is the 201 x 201 LMDP's
+``-log(lambda) / h`` at the same step (and its policy simulated, as a check of the simulator).
+Every policy is rolled out with the same seeds (common random numbers, so differences between
+policies are measured more precisely than each rate), ``ROLLOUTS`` rollouts of ``STEPS`` Euler
+steps from the cycle's first mean, the first period left out. Rates are
+``q + |u|^2 / (2 sigma^2)`` averaged over time and rollouts, with the standard error across
+rollouts. Gains: the ring's own conditional ("ring", a bridge) and the unrolled chain's
+("chain", stationary); policies: nearest mean (Euclidean, Mahalanobis), the Gaussian-mixture
+conditional, and the time-indexed clock law.
+
+Run from the repository root: ``python -m benchmarks.bench_policy`` (``--quick``: fewer steps).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from benchmarks.harness import write_results
+from periodic_ocp import load_problem
+from periodic_ocp.baselines.lmdp import solve_lmdp
+from periodic_ocp.policy import make_policy
+from periodic_ocp.simulate import simulate
+from periodic_ocp.solver import solve
+
+PAPER = {"source": "Tassa, Erez & Todorov, section 5.1 / Fig. 2(d)-(f)",
+         "note": "the paper shows the policies but reports no closed-loop cost rate"}
+
+
+def main(quick: bool = False) -> dict:
+    steps, rollouts = (4000, 6) if quick else (20000, 20)
+    problem = load_problem("oscillator")
+    result = solve(problem, seed=0)
+    assert result.converged, result.message
+    grid = solve_lmdp(problem, grid=201, bounds=(-4, 4), dt=result.h)
+    burn = result.N
+
+    def run(name, pol):
+        t0 = time.perf_counter()
+        roll = simulate(problem, pol, result.means[0], steps=steps, h=result.h, rollouts=rollouts,
+                        seed=2024, burn_in=burn, name=name)
+        return roll, time.perf_counter() - t0
+
+    rows = []
+    grid_roll, secs = run("grid", lambda X, k: grid.policy(X))
+    rows.append(dict(policy="grid optimal policy (simulated)", gains="-", rate=grid_roll.cost_rate,
+                     stderr=grid_roll.cost_rate_stderr, diverged=int(grid_roll.diverged.sum()), seconds=secs))
+    for kind in ("nearest", "nearest-mahalanobis", "mixture", "clock"):
+        for gains in ("ring", "chain"):
+            roll, secs = run(kind, make_policy(result, problem, kind, gains))
+            paired = roll.per_rollout - grid_roll.per_rollout
+            rows.append(dict(policy=kind, gains=gains, rate=roll.cost_rate, stderr=roll.cost_rate_stderr,
+                             diverged=int(roll.diverged.sum()), seconds=secs,
+                             vs_grid_optimum=roll.cost_rate / grid.cost_rate - 1,
+                             paired_difference_vs_grid_policy=float(paired.mean()),
+                             paired_stderr=float(paired.std(ddof=1) / np.sqrt(len(paired)))))
+    out = dict(N=result.N, period=result.period, h=result.h, steps=steps, rollouts=rollouts,
+               burn_in=burn, seed=2024, grid=201, grid_optimum=grid.cost_rate,
+               mean_cycle_rate=result.cost_rate, rows=rows, quick=quick)
+    path = write_results("policy" if not quick else "policy_quick", out, paper=PAPER)
+    print(f"wrote {path}; grid optimum {grid.cost_rate:.4f}")
+    for r in rows:
+        extra = f" {100 * r['vs_grid_optimum']:+6.2f}% vs optimum" if "vs_grid_optimum" in r else ""
+        print(f"  {r['policy']:32s} {r['gains']:6s} {r['rate']:10.4f} +- {r['stderr']:.4f}{extra}")
+    return out
+
+
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--quick", action="store_true")
+    main(ap.parse_args().quick)
