@@ -156,6 +156,21 @@ class ClockPolicy:
         return self.law.controls(X, self.law.targets(X, idx))
 
 
+def _quadratic_forms(Lam: np.ndarray, means: np.ndarray):
+    """Precompute ``(x - m_i)^T Lam_i (x - m_i)`` for all nodes as three matrix products
+    (vectorised over states and nodes; the policies call this every simulation step)."""
+    N, n = means.shape
+    quad = Lam.reshape(N, n * n).T                      # (n^2, N)
+    lin = -2 * np.einsum("nij,nj->ni", Lam, means).T    # (n, N)
+    const = np.einsum("ni,nij,nj->n", means, Lam, means)
+
+    def forms(X: np.ndarray) -> np.ndarray:
+        XX = np.einsum("ri,rj->rij", X, X).reshape(X.shape[0], n * n)
+        return XX @ quad + X @ lin + const[None, :]     # (R, N)
+
+    return forms
+
+
 class NearestMeanPolicy:
     """Time-invariant: the law of the nearest mean, Euclidean or Mahalanobis."""
 
@@ -164,13 +179,13 @@ class NearestMeanPolicy:
             raise InputError("metric", f"must be 'euclidean' or 'mahalanobis', got {metric!r}")
         self.law, self.metric = law, metric
         self.name = "nearest" if metric == "euclidean" else "nearest-mahalanobis"
-        self._Lam = law.selection_precisions() if metric == "mahalanobis" else None
+        n = law.means.shape[1]
+        Lam = law.selection_precisions() if metric == "mahalanobis" else np.broadcast_to(np.eye(n), law.cov.shape)
+        self._forms = _quadratic_forms(np.ascontiguousarray(Lam), law.means)
 
     def select(self, X: np.ndarray) -> np.ndarray:
-        D = X[:, None, :] - self.law.means[None, :, :]  # (R, N, n)
-        if self._Lam is None:
-            return np.argmin(np.einsum("rni,rni->rn", D, D), axis=1)
-        return np.argmin(np.einsum("rni,nij,rnj->rn", D, self._Lam, D), axis=1)
+        """Index (R,) of the selected node for each state of X (R, n)."""
+        return np.argmin(self._forms(X), axis=1)
 
     def __call__(self, X: np.ndarray, k: int = 0) -> np.ndarray:
         return self.law.controls(X, self.law.targets(X, self.select(X)))
@@ -190,20 +205,25 @@ class MixturePolicy:
         self._Lam = law.selection_precisions()
         sign, logdet = np.linalg.slogdet(self._Lam)
         self._half_logdet = 0.5 * logdet
+        self._forms = _quadratic_forms(self._Lam, law.means)
+        N, n = law.means.shape
+        self._K = law.gains.reshape(N, n * n)
+        # E[x'|x] = (sum_i w_i K_i) x + sum_i w_i b_i with b_i = xbar_{i+1} - K_i xbar_i
+        self._b = law.next_means - np.einsum("nij,nj->ni", law.gains, law.means)
 
     def weights(self, X: np.ndarray) -> np.ndarray:
         """Mixture responsibilities (R, N), rows sum to 1."""
-        D = X[:, None, :] - self.law.means[None, :, :]
-        logw = -0.5 * np.einsum("rni,nij,rnj->rn", D, self._Lam, D) + self._half_logdet[None, :]
+        logw = -0.5 * self._forms(X) + self._half_logdet[None, :]
         logw -= logw.max(axis=1, keepdims=True)
         w = np.exp(logw)
         return w / w.sum(axis=1, keepdims=True)
 
     def __call__(self, X: np.ndarray, k: int = 0) -> np.ndarray:
         W = self.weights(X)
-        D = X[:, None, :] - self.law.means[None, :, :]
-        T = self.law.next_means[None, :, :] + np.einsum("nij,rnj->rni", self.law.gains, D)
-        return self.law.controls(X, np.einsum("rn,rni->ri", W, T))
+        R, n = X.shape
+        Kbar = (W @ self._K).reshape(R, n, n)
+        target = np.einsum("rij,rj->ri", Kbar, X) + W @ self._b
+        return self.law.controls(X, target)
 
 
 POLICIES = ("nearest", "nearest-mahalanobis", "mixture", "clock")

@@ -316,3 +316,13 @@ def test_bad_arguments(lq, kwargs, field):
     with pytest.raises(InputError) as ei:
         solve_lmdp(lq, **{"grid": 11, **kwargs})
     assert _field(ei) == field
+
+
+def test_unresolved_noise_warns(oscillator):
+    # dt = 1e-4: the per-step sd 0.005 is 1/40 of a cell of the 41 grid; the x2 steps round to the
+    # nearest node and the chain gets stuck (an artefact), so the solver says so
+    with pytest.warns(RuntimeWarning, match="does not resolve"):
+        try:
+            solve_lmdp(oscillator, grid=41, dt=1e-4)
+        except InputError as exc:   # or it finds no unique Perron root at all
+            assert exc.field == "grid"

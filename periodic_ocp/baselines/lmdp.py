@@ -23,8 +23,8 @@ Supported problems: ``n = 2`` states, ``m = 1`` channel and noise entering the s
   differences), truncated symmetrically at ``truncate`` standard deviations of the mean (a cell
   cut by the cutoff keeps only its part inside). The mass outside -- the Gaussian tails beyond
   ``truncate`` sd and whatever falls beyond the outer cell edges ``lo - d/2``, ``hi + d/2`` -- is
-  *truncated*: dropped and each row renormalised
-  to sum 1 (so the edges of the grid act like a reflecting wall, not an absorbing one). Where
+  *truncated*: dropped and each row renormalised to sum 1 (so the chain never leaves the grid: the
+  mass that would cross an edge is given to the kept cells in proportion). Where
   ``B2(x) = 0`` the x2 step is deterministic too and is interpolated like x1. A row whose whole
   Gaussian lies off the grid sends its mass to the nearest edge node.
 
@@ -32,11 +32,21 @@ Index convention: the state index is row-major, ``i = i1 * grid + i2`` for the n
 ``(x1[i1], x2[i2])``, so a length-S vector reshaped to ``(grid, grid)`` is indexed
 ``z[i1, i2]``. The two axes are the same ``linspace(lo, hi, grid)``.
 
+Resolution: the cell width ``d = (hi - lo) / (grid - 1)`` should not exceed the per-step noise sd
+``sqrt(h) sigma |b(x)|`` by much (the cell integration adds ``d^2 / 12`` to the step variance, and
+the x1 interpolation a numerical diffusion ~ ``d |a1|``); both errors vanish as the grid refines
+at fixed h, leaving the O(h) error of the Euler LMDP itself. Where the grid does not resolve the
+noise the x2 steps round to the nearest node: :func:`solve_lmdp` warns (``RuntimeWarning``)
+when the median noise sd is under half a cell, and where the chain becomes (nearly) reducible, with
+no unique Perron root, raises ``InputError("grid", ...)`` with that advice.
+
 The eigenvectors are found with ARPACK in shift-invert mode: the spectral gap of G is O(h), so
 plain Arnoldi converges slowly, while ``(G - s I)^{-1}`` with ``s`` just above the bound
 ``exp(-h min q) >= rho(G)`` has a well-separated dominant eigenvalue (the Perron root is the
 eigenvalue of G nearest to any ``s >= rho(G)``). One sparse LU factorisation serves both the right
-and (transposed) the left eigenvector.
+and (transposed) the left eigenvector; the reported eigenvalue is the two-sided Rayleigh quotient
+``r^T G z / r^T z`` of the two (second-order accurate, so ``-log(lambda) / h`` stays precise for
+small h).
 """
 
 from __future__ import annotations
@@ -44,6 +54,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+import warnings
 from typing import Any
 
 import numpy as np
@@ -321,7 +332,9 @@ def solve_lmdp(problem: Problem, grid: int = 201, bounds=(-4.0, 4.0), dt: float 
         rows at the grid edges from showing a spurious control.
 
     Raises:
-        InputError: naming ``problem``, ``grid``, ``dt``, ``bounds`` or ``truncate``.
+        InputError: naming ``problem``, ``grid``, ``dt``, ``bounds`` or ``truncate`` for an
+            unsupported problem or invalid argument; ``grid`` also when the grid is too coarse
+            for the per-step noise (no unique Perron root).
     """
     t0 = time.perf_counter()
     m = build_lmdp(problem, grid=grid, bounds=bounds, dt=dt, truncate=truncate)
@@ -346,6 +359,9 @@ def solve_lmdp(problem: Problem, grid: int = 201, bounds=(-4.0, 4.0), dt: float 
     advice = (f"the {G} x {G} grid on {list(m.bounds)} does not resolve the per-step noise at "
               f"dt = {h:g} (noise sd sqrt(dt) sigma |b| = {sd_cells:.3g} cells); refine the grid or "
               "increase dt so the sd is at least about one cell")
+    if sd_cells < 0.5:
+        warnings.warn(f"{advice}; the x2 steps round to the nearest node and the solution is a "
+                      "discretisation artefact", RuntimeWarning, stacklevel=2)
     if not (lam_right > 0 and np.isfinite(lam_right)) or abs(lam_left - lam_right) > 1e-8 * lam_right:
         # the Perron root is not separated from the rest of the spectrum (a nearly reducible chain)
         raise InputError("grid", f"the eigensolver found no unique Perron root (right {lam_right!r}, "
