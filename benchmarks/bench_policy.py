@@ -45,7 +45,7 @@ def main(quick: bool = False) -> dict:
                         seed=2024, burn_in=burn, name=name)
         return roll, time.perf_counter() - t0
 
-    rows = []
+    rows, per = [], {}
     grid_roll, secs = run("grid", lambda X, k: grid.policy(X))
     rows.append(dict(policy="grid optimal policy (simulated)", gains="-", rate=grid_roll.cost_rate,
                      stderr=grid_roll.cost_rate_stderr, diverged=int(grid_roll.diverged.sum()), seconds=secs))
@@ -53,19 +53,29 @@ def main(quick: bool = False) -> dict:
         for gains in ("ring", "chain"):
             roll, secs = run(kind, make_policy(result, problem, kind, gains))
             paired = roll.per_rollout - grid_roll.per_rollout
+            per[(kind, gains)] = roll.per_rollout
             rows.append(dict(policy=kind, gains=gains, rate=roll.cost_rate, stderr=roll.cost_rate_stderr,
                              diverged=int(roll.diverged.sum()), seconds=secs,
                              vs_grid_optimum=roll.cost_rate / grid.cost_rate - 1,
                              paired_difference_vs_grid_policy=float(paired.mean()),
                              paired_stderr=float(paired.std(ddof=1) / np.sqrt(len(paired)))))
+    def paired(a, b):
+        d = per[a] - per[b]
+        return dict(a=list(a), b=list(b), mean_difference=float(d.mean()),
+                    stderr=float(d.std(ddof=1) / np.sqrt(len(d))))
+
+    comparisons = [paired(("mixture", g), ("nearest", g)) for g in ("ring", "chain")]
+    comparisons += [paired((k, "chain"), (k, "ring")) for k in ("nearest", "nearest-mahalanobis", "mixture")]
     out = dict(N=result.N, period=result.period, h=result.h, steps=steps, rollouts=rollouts,
                burn_in=burn, seed=2024, grid=201, grid_optimum=grid.cost_rate,
-               mean_cycle_rate=result.cost_rate, rows=rows, quick=quick)
+               mean_cycle_rate=result.cost_rate, rows=rows, paired_comparisons=comparisons, quick=quick)
     path = write_results("policy" if not quick else "policy_quick", out, paper=PAPER)
     print(f"wrote {path}; grid optimum {grid.cost_rate:.4f}")
     for r in rows:
         extra = f" {100 * r['vs_grid_optimum']:+6.2f}% vs optimum" if "vs_grid_optimum" in r else ""
         print(f"  {r['policy']:32s} {r['gains']:6s} {r['rate']:10.4f} +- {r['stderr']:.4f}{extra}")
+    for c in comparisons:
+        print(f"  paired {c['a']} - {c['b']}: {c['mean_difference']:+.4f} +- {c['stderr']:.4f}")
     return out
 
 

@@ -44,7 +44,8 @@ def plot_cycle(result, ax=None, dims=(0, 1), ellipses: int = 12, marginal_cov=No
     names = result.state_names
     ax.set_xlabel(names[i])
     ax.set_ylabel(names[j])
-    ax.set_title(f"{result.problem_name}: limit cycle (N={result.N}, T={result.period:g})")
+    ax.set_title(f"{result.problem_name}: limit cycle (N={result.N}, T={result.period:g})\n"
+                 "black: 2-sigma posterior spread across the cycle", fontsize=10)
     return ax
 
 
