@@ -8,10 +8,10 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
-import math
 from typing import Any, Mapping
 
 from .errors import InputError
+from .validation import choice as _choice, integer as _integer, positive_float as _positive
 
 BACKENDS = ("newton", "ipopt")
 HESSIANS = ("exact", "gauss-newton")
@@ -101,8 +101,8 @@ class Options:
         object.__setattr__(self, "armijo", armijo)
         if self.reg_min >= self.reg_max:
             raise InputError("reg_min", f"must be below reg_max ({self.reg_max}), got {self.reg_min}")
-        object.__setattr__(self, "max_iter", _int("max_iter", self.max_iter, 1))
-        cp = _int("chain_periods", self.chain_periods, 3)
+        object.__setattr__(self, "max_iter", _integer("max_iter", self.max_iter, 1))
+        cp = _integer("chain_periods", self.chain_periods, 3)
         if cp % 2 == 0:
             raise InputError("chain_periods", f"must be odd (the middle period is used), got {cp}")
         object.__setattr__(self, "chain_periods", cp)
@@ -136,33 +136,3 @@ class Options:
         d = dataclasses.asdict(self)
         d["ipopt"] = dict(self.ipopt)
         return d
-
-
-def _choice(name, value, allowed):
-    if value not in allowed:
-        raise InputError(name, f"must be one of {', '.join(map(repr, allowed))}, got {value!r}")
-
-
-def _positive(name, value) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise InputError(name, f"must be a number, got {value!r}") from None
-    if not math.isfinite(v) or v <= 0:
-        raise InputError(name, f"must be finite and > 0, got {value!r}")
-    return v
-
-
-def _int(name, value, lowest) -> int:
-    if isinstance(value, bool) or not isinstance(value, int):
-        try:
-            import numpy as np
-            if isinstance(value, np.integer):
-                value = int(value)
-            else:
-                raise TypeError
-        except TypeError:
-            raise InputError(name, f"must be an integer, got {value!r}") from None
-    if value < lowest:
-        raise InputError(name, f"must be >= {lowest}, got {value}")
-    return int(value)

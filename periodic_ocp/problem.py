@@ -18,7 +18,6 @@ import dataclasses
 import importlib
 import importlib.util
 import inspect
-import math
 import pkgutil
 import sys
 from pathlib import Path
@@ -28,6 +27,7 @@ import casadi as ca
 import numpy as np
 
 from .errors import InputError, ProblemNotFoundError
+from .validation import finite_float
 
 InitialGuess = Callable[[int, float, np.random.Generator], np.ndarray]
 
@@ -99,7 +99,7 @@ class Problem:
             raise InputError("noise", f"B(x) must have shape ({n}, m) with 1 <= m <= {n}, got {(n_rows, m)}")
         if self.cost.size_out(0) != (1, 1):
             raise InputError("cost", f"q(x) must be a scalar, got shape {self.cost.size_out(0)}")
-        sigma = _finite_float("sigma", self.sigma)
+        sigma = finite_float("sigma", self.sigma)
         if sigma <= 0:
             raise InputError("sigma", f"must be > 0, got {sigma}")
         object.__setattr__(self, "sigma", sigma)
@@ -211,16 +211,6 @@ def problem_from_expressions(name: str, x: ca.SX, drift, noise, cost, **fields) 
 
 
 # ---- validation helpers shared with options and the solvers ---------------------------------
-def _finite_float(field: str, value) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise InputError(field, f"must be a number, got {value!r}") from None
-    if not math.isfinite(v):
-        raise InputError(field, f"must be finite, got {v}")
-    return v
-
-
 def validate_N(N) -> int:
     if isinstance(N, bool) or not isinstance(N, (int, np.integer)):
         raise InputError("N", f"ring size must be an integer, got {N!r}")
@@ -229,8 +219,9 @@ def validate_N(N) -> int:
     return int(N)
 
 
+
 def validate_period(period) -> float:
-    T = _finite_float("period", period)
+    T = finite_float("period", period)
     if T <= 0:
         raise InputError("period", f"must be > 0, got {T}")
     return T

@@ -16,6 +16,7 @@ import numpy as np
 
 from .errors import InputError
 from .problem import Problem
+from .validation import integer, positive_float
 
 Policy = Callable[[np.ndarray, int], np.ndarray]
 
@@ -64,16 +65,14 @@ def simulate(problem: Problem, policy: Policy, x0: np.ndarray, *, steps: int, h:
         record_every: keep every this-many states; progress: show a tqdm progress bar.
     """
     n, m, sigma = problem.n, problem.m, problem.sigma
-    steps = _pos_int("steps", steps)
-    record_every = _pos_int("record_every", record_every)
+    steps = integer("steps", steps, 1)
+    record_every = integer("record_every", record_every, 1)
     if not (isinstance(burn_in, (int, np.integer)) and 0 <= burn_in < steps):
         raise InputError("burn_in", f"must be an integer in [0, steps) = [0, {steps}), got {burn_in!r}")
-    h = float(h)
-    if not np.isfinite(h) or h <= 0:
-        raise InputError("h", f"must be finite and > 0, got {h}")
+    h = positive_float("h", h)
     x0 = np.asarray(x0, dtype=float)
     if x0.ndim == 1:
-        R = _pos_int("rollouts", rollouts)
+        R = integer("rollouts", rollouts, 1)
         X = np.tile(x0, (R, 1))
     else:
         X = x0.copy()
@@ -127,9 +126,3 @@ def simulate_result(result, problem: Problem, policy: str = "nearest", *, steps:
     return simulate(problem, pol, result.means[0], steps=steps, h=result.h, rollouts=rollouts,
                     seed=seed, burn_in=burn_in, record_every=record_every, progress=progress,
                     name=pol.name)
-
-
-def _pos_int(name, v) -> int:
-    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
-        raise InputError(name, f"must be a positive integer, got {v!r}")
-    return int(v)

@@ -12,7 +12,8 @@ import casadi as ca
 import numpy as np
 
 from periodic_ocp.errors import InputError
-from periodic_ocp.problem import Problem, _finite_float, problem_from_expressions
+from periodic_ocp.problem import Problem, problem_from_expressions
+from periodic_ocp.validation import finite_float
 
 
 def make_problem(c_x: float = 4.0, sigma2: float = 0.25, N: int = 150, period: float = 7.5,
@@ -29,9 +30,9 @@ def make_problem(c_x: float = 4.0, sigma2: float = 0.25, N: int = 150, period: f
     """
     if guess not in ("random", "circle"):
         raise InputError("guess", f"must be 'random' or 'circle', got {guess!r}")
-    c_x = _finite_float("c_x", c_x)
-    sigma2 = _finite_float("sigma2", sigma2)
-    guess_range = _finite_float("guess_range", guess_range)
+    c_x = finite_float("c_x", c_x)
+    sigma2 = finite_float("sigma2", sigma2)
+    guess_range = finite_float("guess_range", guess_range)
     if sigma2 <= 0:
         raise InputError("sigma2", f"noise variance must be > 0, got {sigma2}")
     if guess_range <= 0:

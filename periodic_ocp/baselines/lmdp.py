@@ -64,29 +64,12 @@ from scipy.special import ndtr
 
 from ..errors import InputError
 from ..problem import Problem
+from ..validation import integer, positive_float
 
 __all__ = ["GridLMDP", "LMDPResult", "build_lmdp", "solve_lmdp"]
 
 
 # ---- validation -------------------------------------------------------------------------------
-def _validate_grid(grid) -> int:
-    if isinstance(grid, bool) or not isinstance(grid, (int, np.integer)):
-        raise InputError("grid", f"must be an integer number of nodes per axis (>= 3), got {grid!r}")
-    if grid < 3:
-        raise InputError("grid", f"must be at least 3 nodes per axis, got {grid}")
-    return int(grid)
-
-
-def _validate_positive(field: str, value) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise InputError(field, f"must be a finite number > 0, got {value!r}") from None
-    if not math.isfinite(v) or v <= 0:
-        raise InputError(field, f"must be a finite number > 0, got {v}")
-    return v
-
-
 def _validate_bounds(bounds) -> tuple[float, float]:
     try:
         lo, hi = (float(b) for b in bounds)
@@ -153,10 +136,10 @@ def build_lmdp(problem: Problem, grid: int = 201, bounds=(-4.0, 4.0), dt: float 
     :class:`~periodic_ocp.errors.InputError` naming the field for unsupported input.
     """
     _validate_problem(problem)
-    G = _validate_grid(grid)
-    h = _validate_positive("dt", dt)
+    G = integer("grid", grid, 3)
+    h = positive_float("dt", dt)
     lo, hi = _validate_bounds(bounds)
-    T = _validate_positive("truncate", truncate)
+    T = positive_float("truncate", truncate)
 
     x = np.linspace(lo, hi, G)
     d = (hi - lo) / (G - 1)
