@@ -86,8 +86,8 @@ def ipopt_solve(ring: Ring, X0: np.ndarray, options: Options,
         if callback is not None:
             callback(dict(history[-1], X=None))
     ret = stats.get("return_status", "unknown")
-    status = _STATUS.get(ret, Status.CONVERGED if stats.get("success") and ret == "Solve_Succeeded"
-                         else Status.SOLVER_FAILED)
+    # anything else, "Solved_To_Acceptable_Level" included, is not convergence to our tolerance
+    status = _STATUS.get(ret, Status.SOLVER_FAILED)
     if not np.all(np.isfinite(X)):
         return MeanSolution(Status.NUMERICAL_ERROR, X0.copy(), None, int(stats.get("iter_count", k)),
                             tuple(history), f"Ipopt returned non-finite states ({ret})")

@@ -20,6 +20,8 @@ Two sources of gains:
   prior at the chain's ends. Its effect on the middle period decays geometrically in the
   directions across the cycle, but only like 1 / periods along it: the phase direction is
   neutral (on the oscillator the gains change by 0.38%, 0.14%, 0.07% from 3 to 5, 7, 9 periods).
+  By the Markov property the conditional in the middle depends only on the chain to its right,
+  so this is a finite-horizon Riccati (DDP-like) backward pass of 2 to 3 periods.
 
 Which is the default is decided by closed-loop cost (see the README's results and
 ``benchmarks/bench_policy.py``); ``Options.gains`` holds it.

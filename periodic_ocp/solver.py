@@ -39,9 +39,11 @@ def build_ring(problem: Problem, N: Optional[int] = None, period: Optional[float
                options: Optional[Options] = None) -> Ring:
     """Build the ring likelihood (CasADi Functions) once, for reuse across solves."""
     options = _options(options)
-    return Ring(problem, problem.N if N is None else N, problem.period if period is None else period,
+    ring = Ring(problem, problem.N if N is None else N, problem.period if period is None else period,
                 hessian=options.hessian, singular_noise=options.singular_noise,
                 noise_floor=options.noise_floor)
+    ring.hessian_nnz()  # the whole-ring sparsity is part of the one-time build, not of a solve
+    return ring
 
 
 def continuation_periods(period: float, options: Options) -> list[float]:
@@ -98,12 +100,12 @@ def solve(problem: Problem, N: Optional[int] = None, period: Optional[float] = N
         total_iters += sol.iterations
         X = sol.X
         if sol.status is Status.NUMERICAL_ERROR:
-            break
+            break  # an unconverged earlier stage is only a warm start; a NaN is final
     solve_seconds = time.perf_counter() - t0
 
     status, message = sol.status, sol.message
     if len(periods) > 1 and sol.status is not Status.CONVERGED:
-        message = f"stage {len(history) and history[-1]['stage']} at period {periods[-1]:g}: {message}"
+        message = f"continuation stage {stage + 1} of {len(periods)} (period {T:g}): {message}"
     t0 = time.perf_counter()
     post = None
     if status is Status.CONVERGED:
