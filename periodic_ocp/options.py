@@ -48,6 +48,8 @@ class Options:
             there to working precision; the shift pins that mode (variance 1/shift) and moves
             the physical curvatures by a relative ``ridge``. See
             :func:`periodic_ocp.newton.ridge_shift`.
+        compile: generate and compile C for the ring's Functions (cached on disk); worth it for
+            large models, where it is several times faster than CasADi's virtual machine.
         continuation: ``"period"`` (solve first at ``continuation_start * T``, then bring the
             period down to T in geometric stages of ratio at most ``continuation_ratio``; see
             :mod:`periodic_ocp.solver` for why) or ``"none"``.
@@ -72,6 +74,7 @@ class Options:
     reg_min: float = 1e-8
     reg_max: float = 1e10
     ridge: float = 1e-8
+    compile: bool = False
     continuation: str = "period"
     continuation_start: float = 1.6
     continuation_ratio: float = 1.3
@@ -85,6 +88,8 @@ class Options:
         _choice("singular_noise", self.singular_noise, SINGULAR_NOISE)
         _choice("gains", self.gains, GAIN_SOURCES)
         _choice("continuation", self.continuation, CONTINUATION)
+        if not isinstance(self.compile, bool):
+            raise InputError("compile", f"must be True or False, got {self.compile!r}")
         start = _positive("continuation_start", self.continuation_start)
         if start < 1:
             raise InputError("continuation_start", f"must be >= 1 (a factor on the period), got {start}")

@@ -30,7 +30,8 @@ _ARRAYS = ("means", "controls", "cov", "cov_next", "gains_ring", "gains_chain", 
            "closure_P", "closure_c")
 _SCALARS = ("message", "iterations", "cost", "cost_rate", "N", "period", "n", "m", "problem_name",
             "problem_params", "state_names", "options", "continuation_periods", "problem_spec", "hessian_nnz",
-            "hessian_shape", "build_seconds", "solve_seconds", "posterior_seconds", "ridge_shift")
+            "hessian_shape", "build_seconds", "solve_seconds", "posterior_seconds", "compile_seconds",
+            "ridge_shift")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -73,6 +74,7 @@ class RingResult:
     build_seconds: float = 0.0
     solve_seconds: float = 0.0
     posterior_seconds: float = 0.0
+    compile_seconds: float = 0.0  # part of build_seconds spent compiling C (0: from the cache)
     ridge_shift: float = 0.0
     multipliers: Optional[np.ndarray] = None
     cov: Optional[np.ndarray] = None
@@ -122,7 +124,8 @@ class RingResult:
         return dict(
             status=self.status.value, converged=self.converged, message=self.message,
             iterations=self.iterations, solve_seconds=self.solve_seconds,
-            build_seconds=self.build_seconds, posterior_seconds=self.posterior_seconds,
+            build_seconds=self.build_seconds, compile_seconds=self.compile_seconds,
+            posterior_seconds=self.posterior_seconds,
             cost=self.cost, cost_rate=self.cost_rate, period=self.period, N=self.N, n=self.n,
             m=self.m, h=self.h, hessian_nnz=self.hessian_nnz, hessian_shape=list(self.hessian_shape),
             problem=self.problem_name, backend=self.options.get("backend"),

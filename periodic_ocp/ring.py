@@ -58,10 +58,12 @@ class Ring:
         N: ring size (>= 3); period: T > 0; ``h = T / N``.
         hessian: ``"exact"`` or ``"gauss-newton"``.
         singular_noise: ``"floor"`` or ``"exact"``; noise_floor: eps of the floor.
+        compile: generate C for the mapped edge Functions and load them compiled (cached on
+            disk by a hash of the Functions, see :mod:`periodic_ocp.codegen`).
     """
 
     def __init__(self, problem: Problem, N: int, period: float, *, hessian: str = "exact",
-                 singular_noise: str = "floor", noise_floor: float = 1e-6):
+                 singular_noise: str = "floor", noise_floor: float = 1e-6, compile: bool = False):
         self.problem = problem
         self.N = validate_N(N)
         self.period = validate_period(period)
@@ -78,6 +80,8 @@ class Ring:
         self.P = np.asarray(problem.closure_P, dtype=float)
         self.c = np.asarray(problem.closure_c, dtype=float)
         self._closure_is_identity = problem.has_identity_closure
+        self.compile = bool(compile)
+        self.compile_info: list[dict] = []
         self._build()
 
     # ---- construction ---------------------------------------------------------------------------
@@ -155,19 +159,31 @@ class Ring:
             extra_names = ["c", "J"]
             self.edge_constraint = ca.Function("edge_constraint", [xi, xj, h], [ca.densify(constraint)],
                                                names, ["c"])
-            self._constraint_fast = BufferedFunction(self.edge_constraint.map(self.N))
+            self._constraint_fast = self._fast(self.edge_constraint.map(self.N))
         self.edge_derivs = ca.Function("edge_derivs", ins, [le, ge, He] + extra, in_names,
                                        ["l", "g", "H"] + extra_names)
         self._value_map = self.edge_value.map(self.N)
-        self._value_fast = BufferedFunction(self._value_map)
-        self._derivs_fast = BufferedFunction(self.edge_derivs.map(self.N))
+        self._value_fast = self._fast(self._value_map)
+        self._derivs_fast = self._fast(self.edge_derivs.map(self.N))
         if self.hessian == "exact":
             self._derivs_exact_fast = self._derivs_fast
         else:  # the posterior and its definiteness check always use the exact Hessian
             exact_fn = ca.Function("edge_derivs_exact", ins, [le, ge, He_exact] + extra, in_names,
                                    ["l", "g", "H"] + extra_names)
-            self._derivs_exact_fast = BufferedFunction(exact_fn.map(self.N))
+            self._derivs_exact_fast = self._fast(exact_fn.map(self.N))
         self._full = {}
+
+    def _fast(self, f: ca.Function) -> BufferedFunction:
+        if self.compile:
+            from .codegen import compiled
+            f, info = compiled(f)
+            self.compile_info.append(info)
+        return BufferedFunction(f)
+
+    @property
+    def compile_seconds(self) -> float:
+        """Time spent compiling C in this build (0 when every library came from the cache)."""
+        return float(sum(i["compile_seconds"] for i in self.compile_info))
 
     def _h_row(self, period):
         T = self.period if period is None else validate_period(period)

@@ -41,7 +41,7 @@ def build_ring(problem: Problem, N: Optional[int] = None, period: Optional[float
     options = _options(options)
     ring = Ring(problem, problem.N if N is None else N, problem.period if period is None else period,
                 hessian=options.hessian, singular_noise=options.singular_noise,
-                noise_floor=options.noise_floor)
+                noise_floor=options.noise_floor, compile=options.compile)
     ring.hessian_nnz()  # the whole-ring sparsity is part of the one-time build, not of a solve
     return ring
 
@@ -125,6 +125,7 @@ def solve(problem: Problem, N: Optional[int] = None, period: Optional[float] = N
         options=options.to_dict(), continuation_periods=tuple(periods),
         hessian_nnz=ring.hessian_nnz(), hessian_shape=ring.hessian_shape(),
         build_seconds=build_seconds, solve_seconds=solve_seconds, posterior_seconds=posterior_seconds,
+        compile_seconds=ring.compile_seconds if build_seconds else 0.0,
         controls=feedforward_controls(problem, X, ring.next_states(X), period / N),
     )
     if post is not None:

@@ -168,3 +168,21 @@ def test_state_dependent_noise_exact_mode_needs_noise_perp(coupled):
     with pytest.raises(InputError) as err:
         Ring(coupled, 10, 1.0, singular_noise="exact")
     assert err.value.field == "noise_perp"
+
+
+def test_compiled_ring_matches_and_is_cached(oscillator, tmp_path, monkeypatch):
+    """compile=True evaluates generated C; the second build loads it from the cache."""
+    monkeypatch.setenv("PERIODIC_OCP_CACHE", str(tmp_path))
+    vm = Ring(oscillator, 20, 2.0)
+    first = Ring(oscillator, 20, 2.0, compile=True)
+    assert first.compile_info and not any(i["cached"] for i in first.compile_info)
+    second = Ring(oscillator, 20, 2.0, compile=True)
+    assert all(i["cached"] for i in second.compile_info) and second.compile_seconds == 0.0
+    X = np.random.default_rng(6).normal(size=(20, 2))
+    a, b = vm.derivatives(X), second.derivatives(X)
+    assert a.value == b.value
+    assert np.array_equal(a.grad, b.grad) and np.array_equal(a.diag, b.diag) and np.array_equal(a.sub, b.sub)
+    # another problem (a different c_x) gets another library
+    from periodic_ocp import load_problem
+    other = Ring(load_problem("oscillator", c_x=3.0), 20, 2.0, compile=True)
+    assert not any(i["cached"] for i in other.compile_info)
