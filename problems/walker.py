@@ -1,0 +1,153 @@
+"""The paper's 23-dimensional planar walker (section 5.2, Figs. 3-4) as a ring problem.
+
+State (23): the base height z and trunk pitch, the six joint angles (left hip, knee, ankle, right
+hip, knee, ankle) -- 8 positions, the horizontal position x dropped since nothing depends on it --
+their 9 velocities (x included) and 6 first-order activations c with time constant 0.025 driven
+by the 6 controls: ``dc = (u - c) / tau dt``, and the noise enters with the controls, so
+``B = [0; I / tau]`` has rank 6. Joint torques are ``gain * c`` plus smooth joint-range torques
+and a light viscous damping. Rigid-body dynamics come from the pinocchio model of
+:mod:`problems.walker_model` through :class:`periodic_ocp.dynamics.RigidBodyDynamics`; ground
+contact at heel and toe uses the smoothed stochastic complementarity of
+:mod:`periodic_ocp.dynamics.contact`, evaluated at the ring's own step h.
+
+Cost (eq. 11): ``q = (v_x - 2)^2 - 0.1 h_T + 0.01 |c|^2`` with v_x the centre-of-mass horizontal
+velocity and h_T the height of the trunk's upper tip.
+
+Ring reading of "a step period of 1": by default one *step* per ring (N = 80, h = 1/80, T = 1),
+closed by the mirror map of the general closure: after one step the state is the previous one
+with the legs swapped (``x_N = P x_0``, P swaps left and right). This halves the ring (the
+paper's Hessian is 1840 x 1840 = 80 nodes x 23) and makes the gait left-right symmetric by
+construction; :func:`unfold` gives the two-step stride. ``closure="stride"`` is the other reading:
+a full two-step stride per ring (N = 160, T = 2) with the identity closure.
+
+Choices the paper leaves open, ours: ``gain`` (torque per unit activation), ``sigma`` (noise and
+control-cost scale), joint ranges, damping and the contact parameters; defaults below.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+from periodic_ocp.errors import InputError
+from periodic_ocp.problem import Problem, problem_from_expressions
+from periodic_ocp.validation import finite_float, positive_float
+
+from . import walker_model as wm
+
+POSITION_NAMES = ("z", "pitch", "left_hip", "left_knee", "left_ankle", "right_hip", "right_knee", "right_ankle")
+VELOCITY_NAMES = ("vx", "vz", "pitch_rate", "left_hip_rate", "left_knee_rate", "left_ankle_rate",
+                  "right_hip_rate", "right_knee_rate", "right_ankle_rate")
+ACTIVATION_NAMES = ("c_left_hip", "c_left_knee", "c_left_ankle", "c_right_hip", "c_right_knee", "c_right_ankle")
+STATE_NAMES = POSITION_NAMES + VELOCITY_NAMES + ACTIVATION_NAMES
+# joint ranges (rad), our convention (see walker_model): hip > 0 swings the leg back, knee < 0
+# is flexion (no hyperextension beyond a few degrees), ankle bounded both ways
+JOINT_RANGES = {"hip": (-1.6, 0.8), "knee": (-2.4, 0.05), "ankle": (-0.7, 0.7)}
+CONTACT_FRAMES = ("left_heel", "left_toe", "right_heel", "right_toe")
+
+
+def mirror_matrix() -> np.ndarray:
+    """P (23, 23): swap the left and right legs (angles, rates and activations)."""
+    n = len(STATE_NAMES)
+    perm = np.arange(n)
+    for names in (POSITION_NAMES, VELOCITY_NAMES, ACTIVATION_NAMES):
+        for side_a, side_b in (("left", "right"),):
+            for i, name in enumerate(names):
+                if side_a in name:
+                    j = names.index(name.replace(side_a, side_b))
+                    a, b = STATE_NAMES.index(name), STATE_NAMES.index(names[j])
+                    perm[a], perm[b] = b, a
+    P = np.eye(n)[perm]
+    return P
+
+
+def _soft_range(theta, lo, hi, stiffness, width):
+    """A C-infinity joint-range torque: zero inside [lo, hi], growing linearly with slope
+    ``stiffness`` beyond, smoothed over ``width`` (softplus)."""
+    def softplus(t):
+        return width * ca.log1p(ca.exp(t / width))
+    return -stiffness * (softplus(theta - hi) - softplus(lo - theta))
+
+
+def make_problem(N: int = 80, period: float = 1.0, closure: str = "mirror", speed: float = 2.0,
+                 gain: float = 20.0, sigma: float = 3.0, tau: float = 0.025, damping: float = 0.5,
+                 limit_stiffness: float = 400.0, limit_width: float = 0.05,
+                 contact_s: float = None, friction: float = 1.0, guess: str = "standing") -> Problem:
+    """The walker (see the module docstring). ``closure``: ``"mirror"`` (one step per ring) or
+    ``"stride"`` (two steps, identity closure; give N and period for the stride)."""
+    from periodic_ocp.dynamics import RigidBodyDynamics
+    from periodic_ocp.dynamics.contact import ContactParams, contact_impulses
+
+    if closure not in ("mirror", "stride"):
+        raise InputError("closure", f"must be 'mirror' or 'stride', got {closure!r}")
+    if guess not in ("standing", "neutral"):
+        raise InputError("guess", f"must be 'standing' or 'neutral', got {guess!r}")
+    speed = finite_float("speed", speed)
+    gain, sigma, tau = positive_float("gain", gain), positive_float("sigma", sigma), positive_float("tau", tau)
+    damping = finite_float("damping", damping)
+    h = positive_float("period", period) / N
+    model = wm.build_model()
+    rb = RigidBodyDynamics(model)
+    x = ca.SX.sym("x", len(STATE_NAMES))
+    qr, v, c = x[:8], x[8:17], x[17:23]
+    q = ca.vertcat(0, qr)  # x position dropped: nothing depends on it
+    joints = qr[2:]
+    rates = v[3:]
+    tau_joint = gain * c - damping * rates
+    for k, name in enumerate(("hip", "knee", "ankle") * 2):
+        lo, hi = JOINT_RANGES[name]
+        tau_joint[k] += _soft_range(joints[k], lo, hi, limit_stiffness, limit_width)
+    tau_gen = ca.vertcat(0, 0, 0, tau_joint)
+    nle = rb.nonlinear_effects(q, v)
+    # contact points: position, velocity, Jacobian (x and z rows); one factorisation of M serves
+    # the free acceleration and M^-1 J^T
+    Js = [rb.frame_jacobian(q, frame)[[0, 2], :] for frame in CONTACT_FRAMES]
+    Jall = ca.vertcat(*Js)  # (8, 9): rows x, z of each contact
+    sol = rb.mass_solve(q, ca.horzcat(tau_gen - nle, Jall.T))
+    a_free, Minv_Jt = sol[:, 0], sol[:, 1:]
+    pos, vel, acc = [], [], []
+    for frame, J in zip(CONTACT_FRAMES, Js):
+        p = rb.frame_position(q, frame)[[0, 2]]
+        pdot = ca.mtimes(J, v)
+        # d/dt (J v) = J a + (dJ/dt) v, and nothing depends on x, so dJ/dt = (d(J v)/d qr) qr-dot
+        Jdot_v = ca.mtimes(ca.jacobian(pdot, qr), v[1:])
+        pos.append(p)
+        vel.append(pdot)
+        acc.append(ca.mtimes(J, a_free) + Jdot_v)
+    delassus = ca.mtimes(Jall, Minv_Jt)
+    # the ring's edges are explicit Euler steps, so the contact aims at the gap two steps ahead
+    params = ContactParams(s=contact_s if contact_s is not None else 0.3, mu=friction, eps=0.02,
+                           integrator="explicit")
+    z = ca.vertcat(*[p[1] for p in pos])
+    vn = ca.vertcat(*[w[1] for w in vel])
+    vt = ca.vertcat(*[w[0] for w in vel])
+    an = ca.vertcat(*[a[1] for a in acc])
+    at = ca.vertcat(*[a[0] for a in acc])
+    A_n = ca.vertcat(*[delassus[2 * k + 1, 2 * k + 1] for k in range(4)])
+    A_t = ca.vertcat(*[delassus[2 * k, 2 * k] for k in range(4)])
+    lam_n, lam_t = contact_impulses(z, vn, vt, an, at, A_n, A_t, h, params)
+    lam = ca.vertcat(*[ca.vertcat(lam_t[k], lam_n[k]) for k in range(4)])  # (8,) x, z per contact
+    vdot = a_free + ca.mtimes(Minv_Jt, lam) / h
+    drift = ca.vertcat(v[1:], vdot, -c / tau)
+    noise = ca.DM(np.vstack([np.zeros((17, 6)), np.eye(6) / tau]))
+    com_v = rb.center_of_mass_velocity(q, v)
+    tip = rb.frame_position(q, "trunk_tip")
+    cost = (com_v[0] - speed) ** 2 - 0.1 * tip[2] + 0.01 * ca.sumsqr(c)
+
+    standing = wm.standing_configuration()
+
+    def initial_guess(N_, period_, rng):
+        x0 = np.zeros(len(STATE_NAMES))
+        x0[:8] = standing[1:]
+        if guess == "standing":
+            x0[8] = speed  # moving at the target speed
+        return np.tile(x0, (N_, 1))
+
+    P = mirror_matrix() if closure == "mirror" else None
+    return problem_from_expressions(
+        "walker", x, drift, noise, cost, sigma=sigma, state_names=STATE_NAMES, N=N, period=period,
+        initial_guess=initial_guess, closure_P=P,
+        params=dict(N=N, period=period, closure=closure, speed=speed, gain=gain, sigma=sigma, tau=tau,
+                    damping=damping, limit_stiffness=limit_stiffness, limit_width=limit_width,
+                    contact_s=params.s, friction=friction, guess=guess),
+    )

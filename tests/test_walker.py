@@ -1,0 +1,117 @@
+"""The walker problem: model data, the mirror closure, and its full drift (rigid-body dynamics,
+joint torques, contacts) against an independent numeric evaluation with pinocchio."""
+
+import numpy as np
+import pytest
+
+pin = pytest.importorskip("pinocchio")
+
+from periodic_ocp.dynamics.contact import ContactParams, contact_impulses  # noqa: E402
+from problems import walker, walker_model  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def problem():
+    return walker.make_problem()
+
+
+def test_model_matches_the_paper():
+    model = walker_model.build_model()
+    assert (model.nq, model.nv) == (9, 9)
+    masses = sorted(round(i.mass, 6) for i in model.inertias[1:] if i.mass > 0)
+    assert masses == [0.1, 0.1, 0.4, 0.4, 1.0, 1.0, 4.0]
+    data = model.createData()
+    q = walker_model.standing_configuration()
+    pin.forwardKinematics(model, data, q)
+    pin.updateFramePlacements(model, data)
+    tip = data.oMf[model.getFrameId("trunk_tip")].translation
+    assert np.allclose(tip, [0, 0, 6])  # legs 2 + 2, trunk 2
+    for side in ("left", "right"):
+        heel = data.oMf[model.getFrameId(f"{side}_heel")].translation
+        toe = data.oMf[model.getFrameId(f"{side}_toe")].translation
+        assert heel[2] == pytest.approx(0) and toe[2] == pytest.approx(0)
+        assert toe[0] - heel[0] == pytest.approx(1.0)  # foot length 1
+
+
+def test_problem_shapes_and_singular_noise(problem):
+    assert (problem.n, problem.m) == (23, 6)
+    B = problem.eval_noise(np.zeros((1, 23)))[0]
+    assert np.linalg.matrix_rank(B) == 6
+    assert np.allclose(B[17:], np.eye(6) / 0.025) and not B[:17].any()
+
+
+def test_mirror_closure_swaps_legs(problem):
+    P = problem.closure_P
+    assert np.allclose(P @ P, np.eye(23))
+    names = walker.STATE_NAMES
+    x = np.arange(23.0)
+    y = P @ x
+    for i, name in enumerate(names):
+        other = name.replace("left", "@").replace("right", "left").replace("@", "right")
+        assert y[i] == x[names.index(other)]
+
+
+def test_problem_factory_is_pure():
+    a, b = walker.make_problem(), walker.make_problem()
+    X = np.random.default_rng(0).normal(size=(5, 23))
+    assert np.array_equal(a.eval_drift(X), b.eval_drift(X))
+    assert np.array_equal(a.eval_cost(X), b.eval_cost(X))
+
+
+def _reference_drift(x, h, gain=20.0, tau_c=0.025, damping=0.5, stiffness=400.0, width=0.05, s=0.3, mu=1.0):
+    """The walker's drift recomputed with pinocchio's numeric algorithms and the numpy contact model."""
+    model = walker_model.build_model()
+    data = model.createData()
+    q = np.concatenate([[0.0], x[:8]])
+    v = x[8:17]
+    c = x[17:23]
+    joints, rates = q[3:], v[3:]
+
+    def softplus(t):
+        return width * np.log1p(np.exp(t / width))
+
+    tau_j = gain * c - damping * rates
+    for k, name in enumerate(("hip", "knee", "ankle") * 2):
+        lo, hi = walker.JOINT_RANGES[name]
+        tau_j[k] += -stiffness * (softplus(joints[k] - hi) - softplus(lo - joints[k]))
+    tau = np.concatenate([np.zeros(3), tau_j])
+    M = pin.crba(model, data, q)
+    M = np.triu(M) + np.triu(M, 1).T
+    nle = pin.rnea(model, data, q, v, np.zeros(9))
+    a_free = np.linalg.solve(M, tau - nle)
+    pin.forwardKinematics(model, data, q, v, np.zeros(9))
+    pin.updateFramePlacements(model, data)
+    rows, z, vn, vt, an, at = [], [], [], [], [], []
+    for frame in walker.CONTACT_FRAMES:
+        fid = model.getFrameId(frame)
+        J = pin.computeFrameJacobian(model, data, q, fid, pin.LOCAL_WORLD_ALIGNED)[[0, 2]]
+        drift_acc = pin.getFrameClassicalAcceleration(model, data, fid, pin.LOCAL_WORLD_ALIGNED).linear[[0, 2]]
+        p = data.oMf[fid].translation[[0, 2]]
+        pv = J @ v
+        pa = J @ a_free + drift_acc
+        rows.append(J)
+        z.append(p[1]); vn.append(pv[1]); vt.append(pv[0]); an.append(pa[1]); at.append(pa[0])
+    Jall = np.vstack(rows)
+    W = Jall @ np.linalg.solve(M, Jall.T)
+    params = ContactParams(s=s, mu=mu, eps=0.02, integrator="explicit")
+    lam_n, lam_t = contact_impulses(np.array(z), np.array(vn), np.array(vt), np.array(an), np.array(at),
+                                    np.diag(W)[1::2], np.diag(W)[0::2], h, params)
+    lam = np.empty(8)
+    lam[0::2], lam[1::2] = lam_t, lam_n
+    vdot = a_free + np.linalg.solve(M, Jall.T @ lam) / h
+    return np.concatenate([v[1:], vdot, -c / tau_c])
+
+
+def test_drift_matches_pinocchio_numerics(problem):
+    rng = np.random.default_rng(3)
+    h = problem.period / problem.N
+    stand = walker_model.standing_configuration()
+    for _ in range(20):
+        x = np.zeros(23)
+        x[:8] = stand[1:] + rng.normal(scale=0.3, size=8)
+        x[0] = stand[1] + rng.uniform(-0.3, 0.3)  # feet near the ground, some in contact
+        x[8:17] = rng.normal(size=9)
+        x[17:] = rng.normal(size=6)
+        ref = _reference_drift(x, h)
+        got = problem.eval_drift(x[None])[0]
+        assert np.abs(got - ref).max() <= 1e-8 * max(1.0, np.abs(ref).max())
