@@ -42,7 +42,7 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--singular-noise", choices=("floor", "exact"), default="floor")
     s.add_argument("--noise-floor", type=float, default=None)
     s.add_argument("--max-iter", type=int, default=None)
-    s.add_argument("--continuation", choices=("period", "none"), default=None)
+    s.add_argument("--continuation", choices=("period", "floor", "both", "none"), default=None)
     s.add_argument("--param", type=_param, action="append", default=[], metavar="NAME=VALUE",
                    help="a parameter of the problem factory (repeatable)")
     s.add_argument("--out", type=Path, default=None, help="result file (.npz) to write")

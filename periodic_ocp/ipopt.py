@@ -36,14 +36,14 @@ def _nlp(ring: Ring, options: Options) -> dict:
     if key not in cache:
         N, n = ring.N, ring.n
         x = ca.MX.sym("x", n * N)
-        h = ca.MX.sym("h")
+        par = ca.MX.sym("p", 2)  # h and the noise floor
         Xs = ca.reshape(x, n, N)
         Xn = ca.horzcat(Xs[:, 1:], ca.mtimes(ca.DM(ring.P), Xs[:, 0]) + ca.DM(ring.c))
-        hrow = ca.repmat(h, 1, N)
-        f = ca.sum2(ring.edge_value.map(N)(Xs, Xn, hrow))
-        nlp = {"x": x, "p": h, "f": f}
+        hrow, erow = ca.repmat(par[0], 1, N), ca.repmat(par[1], 1, N)
+        f = ca.sum2(ring.edge_value.map(N)(Xs, Xn, hrow, erow))
+        nlp = {"x": x, "p": par, "f": f}
         if ring.exact_constraints:
-            nlp["g"] = ca.vec(ring.edge_constraint.map(N)(Xs, Xn, hrow))
+            nlp["g"] = ca.vec(ring.edge_constraint.map(N)(Xs, Xn, hrow, erow))
         ipopt_opts = {"hessian_approximation": "exact", "max_iter": options.max_iter,
                       "tol": options.gtol, "print_level": 0, "sb": "yes"}
         ipopt_opts.update(options.ipopt)
@@ -54,7 +54,7 @@ def _nlp(ring: Ring, options: Options) -> dict:
 
 def ipopt_solve(ring: Ring, X0: np.ndarray, options: Options,
                 callback: Optional[Callable[[dict], None]] = None,
-                period: Optional[float] = None) -> MeanSolution:
+                period: Optional[float] = None, noise_floor: Optional[float] = None) -> MeanSolution:
     """Solve for the ring's mean with Ipopt from X0 (N, n). Returns a :class:`MeanSolution`.
 
     ``callback`` is called after the solve once per Ipopt iteration with its history entry
@@ -64,7 +64,8 @@ def ipopt_solve(ring: Ring, X0: np.ndarray, options: Options,
     entry = _nlp(ring, options)
     solver, ng = entry["solver"], entry["ng"]
     t0 = time.perf_counter()
-    args = {"x0": X0.reshape(-1), "p": T / ring.N}
+    eps = ring.noise_floor if noise_floor is None else noise_floor
+    args = {"x0": X0.reshape(-1), "p": [T / ring.N, eps]}
     if ng:
         args.update(lbg=np.zeros(ng), ubg=np.zeros(ng))
     try:

@@ -42,16 +42,17 @@ def _log_row(h: dict):
 
 def newton_solve(ring: Ring, X0: np.ndarray, options: Options,
                  callback: Optional[Callable[[dict], None]] = None,
-                 period: Optional[float] = None) -> MeanSolution:
-    """Find the ring's posterior mean from X0 (N, n) at ``period`` (default: the ring's).
+                 period: Optional[float] = None, noise_floor: Optional[float] = None) -> MeanSolution:
+    """Find the ring's posterior mean from X0 (N, n) at ``period`` and ``noise_floor`` (default:
+    the ring's).
 
     Returns a :class:`MeanSolution`. ``callback(info)`` is called once per iteration with the
     history entry and the current iterate ``X`` (a copy).
     """
     with single_blas_thread():  # tiny blocks: BLAS threads cost more than they give
         if ring.exact_constraints:
-            return _sqp(ring, X0, options, callback, period)
-        return _newton(ring, X0, options, callback, period)
+            return _sqp(ring, X0, options, callback, period, noise_floor)
+        return _newton(ring, X0, options, callback, period, noise_floor)
 
 
 def gradient_tolerance(d: RingDerivatives, X: np.ndarray, gtol: float) -> float:
@@ -65,10 +66,10 @@ def gradient_tolerance(d: RingDerivatives, X: np.ndarray, gtol: float) -> float:
     return max(gtol, 10 * np.finfo(float).eps * float(rows) * (1 + float(np.abs(X).max())))
 
 
-def _rounding_level(ring: Ring, X: np.ndarray, period) -> float:
+def _rounding_level(ring: Ring, X: np.ndarray, period, noise_floor) -> float:
     """How accurately l can be evaluated: 10 eps times the sum of its terms' magnitudes. A Newton
     decrement below this promises a decrease no line search could see."""
-    return 10 * np.finfo(float).eps * float(np.abs(ring.edge_values(X, period)).sum())
+    return 10 * np.finfo(float).eps * float(np.abs(ring.edge_values(X, period, noise_floor)).sum())
 
 
 def _finite(d: RingDerivatives) -> bool:
@@ -100,12 +101,13 @@ class _Regularizer:
     def __init__(self, options: Options):
         self.lo, self.hi, self.last = options.reg_min, options.reg_max, 0.0
 
-    def attempts(self, base: float):
-        """Shifts to try, absolute: first the ridge alone (``base``, always present: it pins the
-        near-null phase direction, see :func:`ridge_shift`), then growing corrections."""
+    def attempts(self, base: float, scale: float = 1.0):
+        """Shifts to try: first the ridge alone (``base``, always present: it pins the near-null
+        phase direction, see :func:`ridge_shift`), then growing corrections from ``reg_min``
+        (absolute) up to ``reg_max * scale``, scale being ``max(1, max|diag H|)``."""
         yield base
         delta = max(self.lo, self.last / 3) if self.last else self.lo
-        while delta <= self.hi:
+        while delta <= self.hi * scale:
             yield base + delta
             delta *= 8
 
@@ -117,14 +119,14 @@ class _Regularizer:
         return shift > base * (1 + 1e-12)
 
 
-def _newton(ring: Ring, X0, options: Options, callback, period) -> MeanSolution:
+def _newton(ring: Ring, X0, options: Options, callback, period, noise_floor) -> MeanSolution:
     band = cyclic_banded(ring.N, ring.n)
     X = X0.copy()
     history = []
     reg = _Regularizer(options)
     t0 = time.perf_counter()
     log.info(_HEADER)
-    d = ring.derivatives(X, period=period)
+    d = ring.derivatives(X, period=period, noise_floor=noise_floor)
     if not _finite(d):
         return MeanSolution(Status.NUMERICAL_ERROR, X, None, 0, (), "non-finite value or derivatives "
                                                                      "at the initial guess")
@@ -132,7 +134,7 @@ def _newton(ring: Ring, X0, options: Options, callback, period) -> MeanSolution:
         ab = band.assemble(d.diag, d.sub)
         base = ridge_shift(ring, X, d, period, options.ridge)
         chol = shift = None
-        for shift in reg.attempts(base):
+        for shift in reg.attempts(base, max(1.0, float(np.abs(ab[0]).max()))):
             try:
                 chol = band.cholesky(_shifted(ab, shift))
                 break
@@ -140,7 +142,7 @@ def _newton(ring: Ring, X0, options: Options, callback, period) -> MeanSolution:
                 continue
         if chol is None:
             return MeanSolution(Status.REGULARIZATION_FAILED, X, None, it - 1, tuple(history),
-                                f"Hessian not made positive definite by shifts up to {options.reg_max:g}")
+                                f"Hessian not made positive definite by shifts up to {options.reg_max:g} x max|diag H|")
         reg.accept(shift, base)
         corrected = reg.corrected(shift, base)
         gtol = gradient_tolerance(d, X, options.gtol)
@@ -152,7 +154,7 @@ def _newton(ring: Ring, X0, options: Options, callback, period) -> MeanSolution:
         alpha, accepted = 1.0, False
         while alpha >= options.min_step:
             trial = X + alpha * step
-            v = ring.value(trial, period)
+            v = ring.value(trial, period, noise_floor)
             if np.isfinite(v) and v <= d.value + options.armijo * alpha * slope:
                 accepted = True
                 break
@@ -169,7 +171,7 @@ def _newton(ring: Ring, X0, options: Options, callback, period) -> MeanSolution:
         # by the posterior (a saddle is reported there), so a corrected H does not block it.
         if grad_inf <= gtol and small_step:
             return MeanSolution(Status.CONVERGED, X, None, it, tuple(history), "gradient and step below tolerance")
-        if -slope <= _rounding_level(ring, X, period) and not corrected:
+        if -slope <= _rounding_level(ring, X, period, noise_floor) and not corrected:
             return MeanSolution(Status.CONVERGED, X, None, it, tuple(history),
                                 "Newton decrement below the rounding level of l")
         if not accepted:
@@ -179,7 +181,7 @@ def _newton(ring: Ring, X0, options: Options, callback, period) -> MeanSolution:
                                     "gradient below tolerance; no further decrease possible")
             return MeanSolution(Status.LINE_SEARCH_FAILED, X, None, it, tuple(history),
                                 f"no sufficient decrease down to step {options.min_step:g}")
-        d_new = ring.derivatives(trial, period=period)
+        d_new = ring.derivatives(trial, period=period, noise_floor=noise_floor)
         if not _finite(d_new):
             return MeanSolution(Status.NUMERICAL_ERROR, X, None, it, tuple(history),
                                 "non-finite derivatives at the accepted step; last good iterate kept")
@@ -223,7 +225,7 @@ def lagrangian_gradient(d: RingDerivatives, lam: np.ndarray) -> np.ndarray:
     return d.grad + jt_self + np.roll(jt_next, 1, axis=0)
 
 
-def _sqp(ring: Ring, X0, options: Options, callback, period) -> MeanSolution:
+def _sqp(ring: Ring, X0, options: Options, callback, period, noise_floor) -> MeanSolution:
     from . import posterior
 
     N, n, r = ring.N, ring.n, ring.r
@@ -241,7 +243,7 @@ def _sqp(ring: Ring, X0, options: Options, callback, period) -> MeanSolution:
     for it in range(1, options.max_iter + 1):
         base = ridge_shift(ring, X, d, period, options.ridge)
         fact = shift = None
-        for shift in reg.attempts(base):
+        for shift in reg.attempts(base, max(1.0, float(np.abs(d.diag).max()))):
             kd, ks = kkt_blocks(d, shift)
             try:
                 f = posterior.factorize(kd, ks)
@@ -254,7 +256,7 @@ def _sqp(ring: Ring, X0, options: Options, callback, period) -> MeanSolution:
         if fact is None:
             return MeanSolution(Status.REGULARIZATION_FAILED, X, lam, it - 1, tuple(history),
                                 "KKT inertia not corrected by shifts up to "
-                                f"{options.reg_max:g} (constraints may be dependent)")
+                                f"{options.reg_max:g} x max|diag H| (constraints may be dependent)")
         reg.accept(shift, base)
         corrected = reg.corrected(shift, base)
         gtol = gradient_tolerance(d, X, options.gtol)
@@ -272,7 +274,7 @@ def _sqp(ring: Ring, X0, options: Options, callback, period) -> MeanSolution:
         alpha, accepted = 1.0, False
         while alpha >= options.min_step:
             trial = X + alpha * step
-            v = ring.value(trial, period) + nu * float(np.abs(ring.constraints(trial, period)).sum())
+            v = ring.value(trial, period, noise_floor) + nu * float(np.abs(ring.constraints(trial, period)).sum())
             if np.isfinite(v) and v <= merit + options.armijo * alpha * min(slope, 0.0):
                 accepted = True
                 break
@@ -286,7 +288,7 @@ def _sqp(ring: Ring, X0, options: Options, callback, period) -> MeanSolution:
         if callback is not None:
             callback(dict(entry, X=X.copy()))
         kkt_ok = grad_inf <= gtol and cons_inf <= gtol
-        if kkt_ok and (small_step or -slope <= _rounding_level(ring, X, period)):
+        if kkt_ok and (small_step or -slope <= _rounding_level(ring, X, period, noise_floor)):
             return MeanSolution(Status.CONVERGED, X, lam, it, tuple(history), "KKT conditions satisfied")
         if not accepted:
             if grad_inf <= gtol and cons_inf <= gtol:

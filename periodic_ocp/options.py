@@ -17,7 +17,7 @@ BACKENDS = ("newton", "ipopt")
 HESSIANS = ("exact", "gauss-newton")
 SINGULAR_NOISE = ("floor", "exact")
 GAIN_SOURCES = ("ring", "chain")
-CONTINUATION = ("period", "none")
+CONTINUATION = ("period", "floor", "both", "none")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -39,7 +39,9 @@ class Options:
         armijo: sufficient-decrease constant of the backtracking line search.
         min_step: line search gives up below this step length.
         reg_min, reg_max: range of the extra diagonal shift added when the Hessian is not
-            positive definite (inertia correction, absolute, grown 8x per try as in Ipopt).
+            positive definite (inertia correction, grown 8x per try as in Ipopt): from
+            ``reg_min`` (absolute) to ``reg_max * max(1, max|diag H|)`` (relative, so that it
+            suits problems of any scale).
         ridge: relative size of the diagonal shift always present in the Newton matrix and in
             the posterior precision, in units of the control-cost curvature
             ``1 / (h sigma^2 lambda_min(B^T B))`` (at least 1000 eps max|diag H|). The ring's
@@ -52,7 +54,9 @@ class Options:
             large models, where it is several times faster than CasADi's virtual machine.
         continuation: ``"period"`` (solve first at ``continuation_start * T``, then bring the
             period down to T in geometric stages of ratio at most ``continuation_ratio``; see
-            :mod:`periodic_ocp.solver` for why) or ``"none"``.
+            :mod:`periodic_ocp.solver` for why), ``"floor"`` (the noise floor brought down from
+            ``floor_start`` by at most ``floor_ratio`` per stage), ``"both"``, or ``"none"``;
+            see :func:`periodic_ocp.solver.continuation_stages`.
     Posterior and policy:
         gains: default source of feedback gains: ``"ring"`` (the ring's own pairwise
             conditional) or ``"chain"`` (the local model unrolled into an open chain; see
@@ -72,12 +76,14 @@ class Options:
     armijo: float = 1e-4
     min_step: float = 1e-10
     reg_min: float = 1e-8
-    reg_max: float = 1e10
+    reg_max: float = 10.0
     ridge: float = 1e-8
     compile: bool = False
     continuation: str = "period"
     continuation_start: float = 1.6
     continuation_ratio: float = 1.3
+    floor_start: float = 1e-1
+    floor_ratio: float = 10.0
     gains: str = "chain"
     chain_periods: int = 5
     ipopt: Mapping[str, Any] = dataclasses.field(default_factory=dict)
@@ -96,6 +102,11 @@ class Options:
         ratio = _positive("continuation_ratio", self.continuation_ratio)
         if ratio <= 1:
             raise InputError("continuation_ratio", f"must be > 1, got {ratio}")
+        object.__setattr__(self, "floor_start", _positive("floor_start", self.floor_start))
+        fr = _positive("floor_ratio", self.floor_ratio)
+        if fr <= 1:
+            raise InputError("floor_ratio", f"must be > 1, got {fr}")
+        object.__setattr__(self, "floor_ratio", fr)
         object.__setattr__(self, "continuation_start", start)
         object.__setattr__(self, "continuation_ratio", ratio)
         for name in ("noise_floor", "gtol", "xtol", "min_step", "reg_min", "reg_max", "ridge"):

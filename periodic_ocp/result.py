@@ -29,7 +29,8 @@ HISTORY_KEYS = ("iter", "cost", "grad_inf", "step_inf", "alpha", "reg", "cons_in
 _ARRAYS = ("means", "controls", "cov", "cov_next", "gains_ring", "gains_chain", "multipliers",
            "closure_P", "closure_c")
 _SCALARS = ("message", "iterations", "cost", "cost_rate", "N", "period", "n", "m", "problem_name",
-            "problem_params", "state_names", "options", "continuation_periods", "problem_spec", "hessian_nnz",
+            "problem_params", "state_names", "options", "continuation_periods", "continuation_floors",
+            "problem_spec", "hessian_nnz",
             "hessian_shape", "build_seconds", "solve_seconds", "posterior_seconds", "compile_seconds",
             "ridge_shift")
 
@@ -68,6 +69,7 @@ class RingResult:
     closure_P: np.ndarray
     closure_c: np.ndarray
     continuation_periods: tuple = ()
+    continuation_floors: tuple = ()
     problem_spec: str = ""
     hessian_nnz: int = 0
     hessian_shape: tuple = (0, 0)
@@ -93,6 +95,7 @@ class RingResult:
         object.__setattr__(self, "state_names", tuple(self.state_names))
         object.__setattr__(self, "hessian_shape", tuple(int(s) for s in self.hessian_shape))
         object.__setattr__(self, "continuation_periods", tuple(float(t) for t in self.continuation_periods))
+        object.__setattr__(self, "continuation_floors", tuple(float(t) for t in self.continuation_floors))
 
     # ---- derived ------------------------------------------------------------------------------
     @property
@@ -198,6 +201,7 @@ class RingResult:
         fields = {k: meta[k] for k in _SCALARS}
         fields["hessian_shape"] = tuple(fields["hessian_shape"])
         fields["continuation_periods"] = tuple(fields["continuation_periods"])
+        fields["continuation_floors"] = tuple(fields["continuation_floors"])
         fields.update({k: arrays.get(k) for k in _ARRAYS})
         res = cls(status=status, history=history, **fields)
         N, n = res.N, res.n

@@ -86,10 +86,11 @@ class Ring:
 
     # ---- construction ---------------------------------------------------------------------------
     def _build(self):
-        # The step h is an input of every edge Function, so period continuation (and any caller
-        # that changes T at fixed N) reuses one build.
+        # The step h and the noise floor eps are inputs of every edge Function, so continuation
+        # in the period or the floor (and any caller that changes them at fixed N) reuses one build.
         p, n, sigma2 = self.problem, self.n, self.problem.sigma ** 2
         xi, xj, h = ca.SX.sym("x_i", n), ca.SX.sym("x_next", n), ca.SX.sym("h")
+        eps = ca.SX.sym("eps")  # the noise floor, an input too: floor continuation reuses the build
         ai, Bi = p.drift(xi), p.noise(xi)
         d = xi + h * ai - xj
         Jd = ca.jacobian(d, ca.vertcat(xi, xj))  # used by Gauss-Newton
@@ -99,21 +100,24 @@ class Ring:
         self.r = n - self.m if self.exact_constraints else 0
         constraint = None
         if not self.exact_constraints:
-            floor = np.eye(n) * self.noise_floor if self.singular_noise == "floor" else 0
+            floor = eps if self.singular_noise == "floor" else 0
             if const_B:
                 Bn = np.asarray(ca.DM(p.noise(np.zeros(n))))
-                # Sigma = h (sigma^2 B B^T + eps I): a constant matrix over h, inverted once
-                W1 = ca.DM(np.linalg.inv(sigma2 * Bn @ Bn.T + floor))
+                # Sigma = h (sigma^2 B B^T + eps I) = h U diag(sigma^2 lam + eps) U^T, with the
+                # eigen-decomposition of the constant B B^T done once, numerically
+                lam_B, U = np.linalg.eigh(Bn @ Bn.T)
+                lam_B = np.where(lam_B > 1e-12 * max(lam_B.max(), 1e-300), lam_B, 0.0)
+                W1 = ca.mtimes([ca.DM(U), ca.diag(1 / (sigma2 * ca.DM(lam_B) + floor)), ca.DM(U.T)])
                 gn_weight = W1 / h
                 logdet = 0
             else:
-                S1 = sigma2 * ca.mtimes(Bi, Bi.T) + floor
+                S1 = sigma2 * ca.mtimes(Bi, Bi.T) + floor * ca.SX.eye(n)
                 gn_weight = ca.inv(S1) / h
                 # 1/2 log det Sigma less the X-independent floor part 1/2 (n-m) log(eps h), so
                 # that l(floor) -> l(exact) as eps -> 0, normaliser included
                 logdet = 0.5 * ca.log(ca.det(h * S1))
                 if self.singular_noise == "floor" and self.m < n:
-                    logdet -= 0.5 * (n - self.m) * ca.log(self.noise_floor * h)
+                    logdet -= 0.5 * (n - self.m) * ca.log(eps * h)
             quad = 0.5 * ca.dot(d, ca.mtimes(gn_weight, d))
         else:
             if const_B:
@@ -148,16 +152,16 @@ class Ring:
         else:
             Hq = ca.hessian(state_cost, xi)[0]
             He = ca.densify(ca.diagcat(Hq, ca.SX.zeros(n, n)) + ca.mtimes([Jd.T, gn_weight, Jd]))
-        names = ["x_i", "x_next", "h"]
-        self.edge_value = ca.Function("edge_value", [xi, xj, h], [le], names, ["l"])
-        ins, in_names = [xi, xj, h], list(names)
+        names = ["x_i", "x_next", "h", "eps"]
+        self.edge_value = ca.Function("edge_value", [xi, xj, h, eps], [le], names, ["l"])
+        ins, in_names = [xi, xj, h, eps], list(names)
         extra, extra_names = [], []
         if self.exact_constraints:
             ins.append(lam)
             in_names.append("lam")
             extra = [ca.densify(constraint), ca.densify(ca.jacobian(constraint, z))]
             extra_names = ["c", "J"]
-            self.edge_constraint = ca.Function("edge_constraint", [xi, xj, h], [ca.densify(constraint)],
+            self.edge_constraint = ca.Function("edge_constraint", [xi, xj, h, eps], [ca.densify(constraint)],
                                                names, ["c"])
             self._constraint_fast = self._fast(self.edge_constraint.map(self.N))
         self.edge_derivs = ca.Function("edge_derivs", ins, [le, ge, He] + extra, in_names,
@@ -185,9 +189,13 @@ class Ring:
         """Time spent compiling C in this build (0 when every library came from the cache)."""
         return float(sum(i["compile_seconds"] for i in self.compile_info))
 
-    def _h_row(self, period):
+    def _rows(self, period, noise_floor):
+        """The (1, N) rows of h and eps that the mapped Functions take."""
         T = self.period if period is None else validate_period(period)
-        return np.full((1, self.N), T / self.N)
+        eps = self.noise_floor if noise_floor is None else float(noise_floor)
+        if not (np.isfinite(eps) and eps > 0):
+            raise InputError("noise_floor", f"must be finite and > 0, got {noise_floor!r}")
+        return np.full((1, self.N), T / self.N), np.full((1, self.N), eps)
 
     # ---- numeric evaluation ---------------------------------------------------------------------
     def next_states(self, X: np.ndarray) -> np.ndarray:
@@ -197,29 +205,32 @@ class Ring:
         Xn[-1] = self.P @ X[0] + self.c
         return Xn
 
-    # Every numeric method takes an optional ``period``: None means the ring's own.
-    def value(self, X: np.ndarray, period: Optional[float] = None) -> float:
+    # Every numeric method takes an optional ``period`` and ``noise_floor``: None means the ring's.
+    def value(self, X: np.ndarray, period: Optional[float] = None, noise_floor: Optional[float] = None) -> float:
         """l(X) for node states X (N, n)."""
-        return float(np.sum(self._value_fast(X.T, self.next_states(X).T, self._h_row(period))[0]))
+        return float(np.sum(self._value_fast(X.T, self.next_states(X).T, *self._rows(period, noise_floor))[0]))
 
-    def edge_values(self, X: np.ndarray, period: Optional[float] = None) -> np.ndarray:
+    def edge_values(self, X: np.ndarray, period: Optional[float] = None,
+                    noise_floor: Optional[float] = None) -> np.ndarray:
         """Per-edge terms of l: (N,)."""
-        return self._value_fast(X.T, self.next_states(X).T, self._h_row(period))[0].reshape(-1).copy()
+        return self._value_fast(X.T, self.next_states(X).T, *self._rows(period, noise_floor))[0].reshape(-1).copy()
 
-    def constraints(self, X: np.ndarray, period: Optional[float] = None) -> np.ndarray:
+    def constraints(self, X: np.ndarray, period: Optional[float] = None,
+                    noise_floor: Optional[float] = None) -> np.ndarray:
         """Exact-mode equality constraints ``N_perp^T d_i``: (N, r); empty (N, 0) in floor mode."""
         if not self.exact_constraints:
             return np.zeros((self.N, 0))
-        out = self._constraint_fast(X.T, self.next_states(X).T, self._h_row(period))[0]
+        out = self._constraint_fast(X.T, self.next_states(X).T, *self._rows(period, noise_floor))[0]
         return out.T.reshape(self.N, self.r).copy()
 
     def residuals(self, X: np.ndarray, period: Optional[float] = None) -> np.ndarray:
         """Dynamic discrepancies ``d_i = x_i + h a(x_i) - x_{i+1}``: (N, n)."""
-        h = self._h_row(period)[0, 0]
+        h = (self.period if period is None else validate_period(period)) / self.N
         return X + h * self.problem.eval_drift(X) - self.next_states(X)
 
     def derivatives(self, X: np.ndarray, lam: Optional[np.ndarray] = None,
-                    period: Optional[float] = None, exact_hessian: bool = False) -> RingDerivatives:
+                    period: Optional[float] = None, exact_hessian: bool = False,
+                    noise_floor: Optional[float] = None) -> RingDerivatives:
         """Value, gradient (N, n) and block-cyclic Hessian of l at X (N, n).
 
         The Hessian is the ring's iteration Hessian (exact or Gauss-Newton), or the exact one with
@@ -227,7 +238,7 @@ class Ring:
         the Hessian is that of the Lagrangian ``l + sum_i lam_i^T c_i``; the gradient is that of l.
         """
         N, n = self.N, self.n
-        args = [X.T, self.next_states(X).T, self._h_row(period)]
+        args = [X.T, self.next_states(X).T, *self._rows(period, noise_floor)]
         if self.exact_constraints:
             args.append(np.zeros((self.r, N)) if lam is None else np.asarray(lam).T)
         fast = self._derivs_exact_fast if exact_hessian else self._derivs_fast
@@ -268,9 +279,9 @@ class Ring:
             Xs = ca.reshape(x, n, N)  # column i is node i
             last = ca.mtimes(ca.DM(self.P), Xs[:, 0]) + ca.DM(self.c)
             Xn = ca.horzcat(Xs[:, 1:], last)
-            hrow = ca.DM(self._h_row(T))
-            l = ca.sum2(self._value_map(Xs, Xn, hrow))
-            g = (ca.vec(self.edge_constraint.map(N)(Xs, Xn, hrow)) if self.exact_constraints
+            hrow, erow = (ca.DM(r) for r in self._rows(T, None))
+            l = ca.sum2(self._value_map(Xs, Xn, hrow, erow))
+            g = (ca.vec(self.edge_constraint.map(N)(Xs, Xn, hrow, erow)) if self.exact_constraints
                  else ca.MX(0, 1))
             H, grad = ca.hessian(l, x)
             fn = ca.Function("ring", [x], [l, grad, H], ["x"], ["l", "grad", "H"])

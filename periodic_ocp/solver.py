@@ -46,13 +46,39 @@ def build_ring(problem: Problem, N: Optional[int] = None, period: Optional[float
     return ring
 
 
+def _geometric(start: float, end: float, ratio: float) -> list[float]:
+    if start == end:
+        return [float(end)]
+    stages = 1 + math.ceil(abs(math.log(start / end)) / math.log(ratio) - 1e-12)
+    return [float(t) for t in np.geomspace(start, end, stages)]
+
+
 def continuation_periods(period: float, options: Options) -> list[float]:
     """The periods of the continuation stages, ending at ``period``."""
-    if options.continuation == "none" or options.continuation_start == 1.0:
+    if options.continuation not in ("period", "both"):
         return [period]
-    start = period * options.continuation_start
-    stages = 1 + math.ceil(math.log(options.continuation_start) / math.log(options.continuation_ratio) - 1e-12)
-    return [float(t) for t in np.geomspace(start, period, stages)]
+    return _geometric(period * options.continuation_start, period, options.continuation_ratio)
+
+
+def continuation_stages(period: float, options: Options) -> list[tuple[float, float]]:
+    """``(period, noise_floor)`` of every continuation stage; the last is ``(period, noise_floor)``.
+
+    ``"period"``: the period comes down from ``continuation_start * T`` at the final floor.
+    ``"floor"``: the noise floor comes down from ``floor_start`` by at most ``floor_ratio`` per
+    stage at the final period (a penalty continuation: a large floor makes the noiseless
+    dynamics soft, so early iterates may violate them cheaply). ``"both"``: the period stages at
+    ``floor_start``, then the floor stages. ``"none"``: one stage.
+    """
+    eps = options.noise_floor
+    mode = options.continuation
+    floors = _geometric(max(options.floor_start, eps), eps, options.floor_ratio)
+    if mode == "none":
+        return [(period, eps)]
+    if mode == "period":
+        return [(T, eps) for T in continuation_periods(period, options)]
+    if mode == "floor":
+        return [(period, e) for e in floors]
+    return [(T, floors[0]) for T in continuation_periods(period, options)[:-1]] + [(period, e) for e in floors]
 
 
 def solve(problem: Problem, N: Optional[int] = None, period: Optional[float] = None, *,
@@ -82,7 +108,8 @@ def solve(problem: Problem, N: Optional[int] = None, period: Optional[float] = N
         build_seconds = time.perf_counter() - t0
     else:
         _check_ring(ring, problem, N, options)
-    periods = continuation_periods(period, options)
+    stages = continuation_stages(period, options)
+    periods = [T for T, _ in stages]
     if X0 is None:
         X0 = problem.make_initial_guess(N, periods[0], seed)
     X = validate_guess(X0, N, problem.n)
@@ -91,11 +118,11 @@ def solve(problem: Problem, N: Optional[int] = None, period: Optional[float] = N
     total_iters = 0
     sol: Optional[MeanSolution] = None
     t0 = time.perf_counter()
-    for stage, T in enumerate(periods):
-        def stage_callback(info, stage=stage, T=T):
+    for stage, (T, eps) in enumerate(stages):
+        def stage_callback(info, stage=stage, T=T, eps=eps):
             if callback is not None:
-                callback(dict(info, stage=stage, period=T))
-        sol = _mean(ring, X, options, stage_callback, T)
+                callback(dict(info, stage=stage, period=T, noise_floor=eps))
+        sol = _mean(ring, X, options, stage_callback, T, eps)
         history.extend(dict(h, stage=stage, period=T) for h in sol.history)
         total_iters += sol.iterations
         X = sol.X
@@ -105,7 +132,7 @@ def solve(problem: Problem, N: Optional[int] = None, period: Optional[float] = N
 
     status, message = sol.status, sol.message
     if len(periods) > 1 and sol.status is not Status.CONVERGED:
-        message = f"continuation stage {stage + 1} of {len(periods)} (period {T:g}): {message}"
+        message = f"continuation stage {stage + 1} of {len(stages)} (period {T:g}, floor {eps:g}): {message}"
     t0 = time.perf_counter()
     post = None
     if status is Status.CONVERGED:
@@ -123,6 +150,7 @@ def solve(problem: Problem, N: Optional[int] = None, period: Optional[float] = N
         state_names=problem.state_names, n=problem.n, m=problem.m,
         closure_P=np.asarray(problem.closure_P), closure_c=np.asarray(problem.closure_c),
         options=options.to_dict(), continuation_periods=tuple(periods),
+        continuation_floors=tuple(e for _, e in stages),
         hessian_nnz=ring.hessian_nnz(), hessian_shape=ring.hessian_shape(),
         build_seconds=build_seconds, solve_seconds=solve_seconds, posterior_seconds=posterior_seconds,
         compile_seconds=ring.compile_seconds if build_seconds else 0.0,
@@ -155,11 +183,11 @@ def _check_ring(ring: Ring, problem: Problem, N: int, options: Options):
                                      f"{getattr(options, name)!r}; rebuild it or match the options")
 
 
-def _mean(ring, X, options, callback, period) -> MeanSolution:
+def _mean(ring, X, options, callback, period, noise_floor) -> MeanSolution:
     if options.backend == "newton":
-        return newton_solve(ring, X, options, callback, period)
+        return newton_solve(ring, X, options, callback, period, noise_floor)
     from .ipopt import ipopt_solve
-    return ipopt_solve(ring, X, options, callback, period)
+    return ipopt_solve(ring, X, options, callback, period, noise_floor)
 
 
 def _posterior(ring: Ring, X: np.ndarray, lam, period: float, options: Options) -> dict:

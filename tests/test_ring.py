@@ -52,6 +52,7 @@ def test_value_matches_direct_formula(name, eps, oscillator):
     X = np.random.default_rng(1).normal(size=(N, p.n))
     assert ring.value(X) == pytest.approx(reference_value(p, X, T, eps), rel=1e-12)
     assert ring.value(X, period=5.0) == pytest.approx(reference_value(p, X, 5.0, eps), rel=1e-12)
+    assert ring.value(X, noise_floor=3 * eps) == pytest.approx(reference_value(p, X, T, 3 * eps), rel=1e-12)
 
 
 @pytest.mark.parametrize("name,eps", CASES)

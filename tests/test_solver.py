@@ -107,9 +107,9 @@ def test_numerical_error_keeps_last_good_iterate(oscillator):
     real = ring.derivatives
     calls = {"n": 0}
 
-    def faulty(X, lam=None, period=None):
+    def faulty(X, lam=None, period=None, **kw):
         calls["n"] += 1
-        d = real(X, lam, period)
+        d = real(X, lam, period, **kw)
         if calls["n"] == 3:
             d.grad[0, 0] = np.nan
         return d
@@ -163,3 +163,25 @@ def test_ring_reuse_must_match(oscillator, rotor):
     assert err.value.field == "ring"
     with pytest.raises(InputError):
         solve(oscillator, ring=ring, hessian="gauss-newton")
+
+
+def test_continuation_stages_schedules():
+    from periodic_ocp.options import Options
+    from periodic_ocp.solver import continuation_stages
+    T = 7.5
+    floor = continuation_stages(T, Options(continuation="floor", floor_start=1e-1, noise_floor=1e-6))
+    assert [t for t, _ in floor] == [T] * 6
+    assert [e for _, e in floor] == pytest.approx([1e-1, 1e-2, 1e-3, 1e-4, 1e-5, 1e-6])
+    both = continuation_stages(T, Options(continuation="both", floor_start=1e-2))
+    assert both[0] == (pytest.approx(1.6 * T), pytest.approx(1e-2)) and both[-1] == (T, 1e-6)
+    assert all(e == pytest.approx(1e-2) for t, e in both if t > T)
+    assert continuation_stages(T, Options(continuation="none")) == [(T, 1e-6)]
+
+
+@pytest.mark.parametrize("mode", ["floor", "both"])
+def test_floor_continuation_reaches_the_same_cycle(oscillator, mode):
+    ref = solve(oscillator, seed=4)
+    r = solve(oscillator, seed=4, continuation=mode)
+    assert r.converged, r.message
+    assert r.cost == pytest.approx(ref.cost, rel=1e-8)
+    assert r.continuation_floors[-1] == 1e-6
