@@ -43,6 +43,7 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--noise-floor", type=float, default=None)
     s.add_argument("--max-iter", type=int, default=None)
     s.add_argument("--continuation", choices=("period", "floor", "both", "none"), default=None)
+    s.add_argument("--compile", action="store_true", help="generate and compile C (cached on disk)")
     s.add_argument("--param", type=_param, action="append", default=[], metavar="NAME=VALUE",
                    help="a parameter of the problem factory (repeatable)")
     s.add_argument("--out", type=Path, default=None, help="result file (.npz) to write")
@@ -133,6 +134,8 @@ def _solve(args) -> int:
         overrides["max_iter"] = args.max_iter
     if args.continuation is not None:
         overrides["continuation"] = args.continuation
+    if args.compile:
+        overrides["compile"] = True
     options = Options.from_mapping(overrides)
     result = solve(problem, args.N, args.period, seed=args.seed, options=options)
     result = dataclasses.replace(result, problem_spec=_portable_spec(args.problem))
@@ -141,7 +144,8 @@ def _solve(args) -> int:
         summary["out"] = str(result.save(args.out))
     text = (f"{result.status.value}: {result.message}\n"
             f"  iterations {result.iterations}, solve {result.solve_seconds * 1e3:.1f} ms, "
-            f"build {result.build_seconds * 1e3:.1f} ms, posterior {result.posterior_seconds * 1e3:.1f} ms\n"
+            f"build {result.build_seconds * 1e3:.1f} ms (compile {result.compile_seconds * 1e3:.1f} ms), "
+            f"posterior {result.posterior_seconds * 1e3:.1f} ms\n"
             f"  cost {result.cost:.10g}, mean-cycle cost rate {result.cost_rate:.6g}, "
             f"Hessian {result.hessian_shape[0]}x{result.hessian_shape[1]} with {result.hessian_nnz} nonzeros"
             + (f"\n  wrote {args.out}" if args.out is not None else ""))
