@@ -22,6 +22,15 @@ a full two-step stride per ring (N = 160, T = 2) with the identity closure.
 
 Choices the paper leaves open, ours: ``gain`` (torque per unit activation), ``sigma`` (noise and
 control-cost scale), joint ranges, damping and the contact parameters; defaults below.
+
+Found while solving (issue 3 is in progress): with a *noise floor* the walker's likelihood is
+unbounded below. Hovering at any height violates only the (noiseless) velocity dynamics, by the
+same ``h g`` per step whatever the height, while ``-0.1 h_T`` rewards height linearly; so
+``l -> -inf`` as the body rises, for every eps > 0, and the floor formulation has local minima at
+best (at eps = 1 Newton converged in 1450 iterations to a "skating" pose with the feet sliding
+just above the ground, the position dynamics violated cheaply). In the *exact* singular-noise
+mode the noiseless dynamics are constraints and the likelihood is bounded by physics; that is
+the formulation to use for the walker.
 """
 
 from __future__ import annotations
@@ -65,7 +74,9 @@ def _soft_range(theta, lo, hi, stiffness, width):
     """A C-infinity joint-range torque: zero inside [lo, hi], growing linearly with slope
     ``stiffness`` beyond, smoothed over ``width`` (softplus)."""
     def softplus(t):
-        return width * ca.log1p(ca.exp(t / width))
+        # width * log(1 + exp(t / width)), written so that neither branch overflows
+        u = t / width
+        return width * ca.if_else(u > 0, u + ca.log1p(ca.exp(-u)), ca.log1p(ca.exp(u)), True)
     return -stiffness * (softplus(theta - hi) - softplus(lo - theta))
 
 

@@ -68,7 +68,7 @@ def _reference_drift(x, h, gain=20.0, tau_c=0.025, damping=0.5, stiffness=400.0,
     joints, rates = q[3:], v[3:]
 
     def softplus(t):
-        return width * np.log1p(np.exp(t / width))
+        return width * np.logaddexp(0.0, t / width)
 
     tau_j = gain * c - damping * rates
     for k, name in enumerate(("hip", "knee", "ankle") * 2):
@@ -100,6 +100,19 @@ def _reference_drift(x, h, gain=20.0, tau_c=0.025, damping=0.5, stiffness=400.0,
     lam[0::2], lam[1::2] = lam_t, lam_n
     vdot = a_free + np.linalg.solve(M, Jall.T @ lam) / h
     return np.concatenate([v[1:], vdot, -c / tau_c])
+
+
+def test_joint_range_torques_are_finite_far_outside_the_range(problem):
+    """The soft joint range must not overflow (exp of a large argument) far from the range."""
+    x = np.zeros(23)
+    x[:8] = walker_model.standing_configuration()[1:]
+    for angle in (-60.0, 60.0):
+        x[2:8] = angle
+        assert np.all(np.isfinite(problem.eval_drift(x[None])))
+    import casadi as ca
+    xs = ca.SX.sym("x", 23)
+    J = ca.Function("J", [xs], [ca.jacobian(problem.drift(xs), xs)])
+    assert np.all(np.isfinite(np.asarray(J(x))))
 
 
 def test_drift_matches_pinocchio_numerics(problem):
