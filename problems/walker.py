@@ -11,7 +11,11 @@ contact at heel and toe uses the smoothed stochastic complementarity of
 :mod:`periodic_ocp.dynamics.contact`, evaluated at the ring's own step h.
 
 Cost (eq. 11): ``q = (v_x - 2)^2 - 0.1 h_T + 0.01 |c|^2`` with v_x the centre-of-mass horizontal
-velocity and h_T the height of the trunk's upper tip.
+velocity and h_T the height of the trunk's upper tip -- with one change: the height reward is
+saturated smoothly above ``height_cap`` (6.25, a quarter above the standing tip height of 6), so
+``h_T`` is replaced by ``h_T - w softplus((h_T - cap) / w)``. Below the cap (every posture with a
+foot on the ground) this is eq. 11 to within ``w exp(-(cap - h_T)/w)``; above it the reward is
+flat. Without it the ring likelihood is unbounded below (next paragraph).
 
 Ring reading of "a step period of 1": by default one *step* per ring (N = 80, h = 1/80, T = 1),
 closed by the mirror map of the general closure: after one step the state is the previous one
@@ -30,7 +34,9 @@ same ``h g`` per step whatever the height, while ``-0.1 h_T`` rewards height lin
 best (at eps = 1 Newton converged in 1450 iterations to a "skating" pose with the feet sliding
 just above the ground, the position dynamics violated cheaply). In the *exact* singular-noise
 mode the noiseless dynamics are constraints and the likelihood is bounded by physics; that is
-the formulation to use for the walker.
+the formulation to use for the walker. Even there an optimiser's *infeasible* iterates can ride
+the unbounded direction (Ipopt reached an objective of -1.9e9 with the constraints still
+violated), hence the saturated height reward.
 """
 
 from __future__ import annotations
@@ -70,20 +76,24 @@ def mirror_matrix() -> np.ndarray:
     return P
 
 
+def _softplus_unit(u):
+    """log(1 + exp(u)), written so that neither branch overflows."""
+    return ca.if_else(u > 0, u + ca.log1p(ca.exp(-u)), ca.log1p(ca.exp(u)), True)
+
+
 def _soft_range(theta, lo, hi, stiffness, width):
     """A C-infinity joint-range torque: zero inside [lo, hi], growing linearly with slope
     ``stiffness`` beyond, smoothed over ``width`` (softplus)."""
     def softplus(t):
-        # width * log(1 + exp(t / width)), written so that neither branch overflows
-        u = t / width
-        return width * ca.if_else(u > 0, u + ca.log1p(ca.exp(-u)), ca.log1p(ca.exp(u)), True)
+        return width * _softplus_unit(t / width)
     return -stiffness * (softplus(theta - hi) - softplus(lo - theta))
 
 
 def make_problem(N: int = 80, period: float = 1.0, closure: str = "mirror", speed: float = 2.0,
                  gain: float = 20.0, sigma: float = 3.0, tau: float = 0.025, damping: float = 0.5,
                  limit_stiffness: float = 400.0, limit_width: float = 0.05,
-                 contact_s: float = None, friction: float = 1.0, guess: str = "standing") -> Problem:
+                 contact_s: float = None, friction: float = 1.0, guess: str = "standing",
+                 height_cap: float = 6.25, height_width: float = 0.1) -> Problem:
     """The walker (see the module docstring). ``closure``: ``"mirror"`` (one step per ring) or
     ``"stride"`` (two steps, identity closure; give N and period for the stride)."""
     from periodic_ocp.dynamics import RigidBodyDynamics
@@ -142,8 +152,10 @@ def make_problem(N: int = 80, period: float = 1.0, closure: str = "mirror", spee
     drift = ca.vertcat(v[1:], vdot, -c / tau)
     noise = ca.DM(np.vstack([np.zeros((17, 6)), np.eye(6) / tau]))
     com_v = rb.center_of_mass_velocity(q, v)
-    tip = rb.frame_position(q, "trunk_tip")
-    cost = (com_v[0] - speed) ** 2 - 0.1 * tip[2] + 0.01 * ca.sumsqr(c)
+    tip = rb.frame_position(q, "trunk_tip")[2]
+    # eq. 11's height reward, saturated smoothly above `height_cap` (see the module docstring)
+    tip_reward = tip - height_width * _softplus_unit((tip - height_cap) / height_width)
+    cost = (com_v[0] - speed) ** 2 - 0.1 * tip_reward + 0.01 * ca.sumsqr(c)
 
     standing = wm.standing_configuration()
 
@@ -160,5 +172,6 @@ def make_problem(N: int = 80, period: float = 1.0, closure: str = "mirror", spee
         initial_guess=initial_guess, closure_P=P,
         params=dict(N=N, period=period, closure=closure, speed=speed, gain=gain, sigma=sigma, tau=tau,
                     damping=damping, limit_stiffness=limit_stiffness, limit_width=limit_width,
-                    contact_s=params.s, friction=friction, guess=guess),
+                    contact_s=params.s, friction=friction, guess=guess, height_cap=height_cap,
+                    height_width=height_width),
     )

@@ -128,3 +128,13 @@ def test_drift_matches_pinocchio_numerics(problem):
         ref = _reference_drift(x, h)
         got = problem.eval_drift(x[None])[0]
         assert np.abs(got - ref).max() <= 1e-8 * max(1.0, np.abs(ref).max())
+
+
+def test_height_reward_is_eq11_below_the_cap_and_flat_above(problem):
+    x = np.zeros(23)
+    x[:8] = walker_model.standing_configuration()[1:]  # tip at 6
+    x[8] = 2.0  # v_x = 2: the speed term vanishes
+    assert problem.eval_cost(x[None])[0] == pytest.approx(-0.1 * 6.0, abs=1e-3)
+    high = x.copy()
+    high[0] += 50.0  # hovering 50 above: no more reward than at the cap
+    assert problem.eval_cost(high[None])[0] == pytest.approx(-0.1 * 6.25, abs=1e-6)
