@@ -84,14 +84,17 @@ def ridge_shift(ring: Ring, X: np.ndarray, d: RingDerivatives, period, ridge: fl
     a smooth periodic cycle is spectrally insensitive to a shift), so H has an eigenvalue that is
     zero up to that amount and to rounding, of either sign. The shift is ``ridge`` times the
     curvature of the control cost, ``1 / (h sigma^2 lambda_min(B^T B))`` (the physical scale of
-    the Hessian), but at least ``1000 eps max|diag H|``, above the rounding level of a stiff noise
-    floor. It acts as a weak Gaussian prior on the states (the paper's optional leaf prior).
+    the Hessian), but at least ``1000 k eps max|diag H|`` (k the block size, n + r with exact
+    singular noise), above both the rounding level of a stiff noise floor and the zero tolerance
+    of the pivots' inertia count. It acts as a weak Gaussian prior on the states (the paper's
+    optional leaf prior).
     """
     h = (ring.period if period is None else period) / ring.N
     B = ring.problem.eval_noise(X)
     lam_min = np.linalg.eigvalsh(np.einsum("rnm,rnk->rmk", B, B))[:, 0].min()
     physical = 1.0 / (h * ring.problem.sigma ** 2 * max(lam_min, 1e-300))
-    return max(ridge * physical, 1e3 * np.finfo(float).eps * float(np.abs(d.diag).max()))
+    k = ring.n + ring.r
+    return max(ridge * physical, 1e3 * k * np.finfo(float).eps * float(np.abs(d.diag).max()))
 
 
 class _Regularizer:

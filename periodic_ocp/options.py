@@ -44,7 +44,7 @@ class Options:
             suits problems of any scale).
         ridge: relative size of the diagonal shift always present in the Newton matrix and in
             the posterior precision, in units of the control-cost curvature
-            ``1 / (h sigma^2 lambda_min(B^T B))`` (at least 1000 eps max|diag H|). The ring's
+            ``1 / (h sigma^2 lambda_min(B^T B))`` (at least 1000 k eps max|diag H|). The ring's
             phase direction has an exponentially small curvature of either sign (a sum over a
             smooth periodic cycle is spectrally insensitive to sliding it), so H is singular
             there to working precision; the shift pins that mode (variance 1/shift) and moves
