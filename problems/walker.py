@@ -6,7 +6,7 @@ their 9 velocities (x included) and 6 first-order activations c with time consta
 by the 6 controls: ``dc = (u - c) / tau dt``, and the noise enters with the controls, so
 ``B = [0; I / tau]`` has rank 6. Joint torques are ``gain * c`` plus smooth joint-range torques
 and a light viscous damping. Rigid-body dynamics come from the pinocchio model of
-:mod:`problems.walker_model` through :class:`periodic_ocp.dynamics.RigidBodyDynamics`; ground
+:mod:`problems._walker_model` through :class:`periodic_ocp.dynamics.RigidBodyDynamics`; ground
 contact at heel and toe uses the smoothed stochastic complementarity of
 :mod:`periodic_ocp.dynamics.contact`, evaluated at the ring's own step h.
 
@@ -48,14 +48,14 @@ from periodic_ocp.errors import InputError
 from periodic_ocp.problem import Problem, problem_from_expressions
 from periodic_ocp.validation import finite_float, positive_float
 
-from . import walker_model as wm
+from . import _walker_model as wm
 
 POSITION_NAMES = ("z", "pitch", "left_hip", "left_knee", "left_ankle", "right_hip", "right_knee", "right_ankle")
 VELOCITY_NAMES = ("vx", "vz", "pitch_rate", "left_hip_rate", "left_knee_rate", "left_ankle_rate",
                   "right_hip_rate", "right_knee_rate", "right_ankle_rate")
 ACTIVATION_NAMES = ("c_left_hip", "c_left_knee", "c_left_ankle", "c_right_hip", "c_right_knee", "c_right_ankle")
 STATE_NAMES = POSITION_NAMES + VELOCITY_NAMES + ACTIVATION_NAMES
-# joint ranges (rad), our convention (see walker_model): hip > 0 swings the leg back, knee < 0
+# joint ranges (rad), our convention (see _walker_model): hip > 0 swings the leg back, knee < 0
 # is flexion (no hyperextension beyond a few degrees), ankle bounded both ways
 JOINT_RANGES = {"hip": (-1.6, 0.8), "knee": (-2.4, 0.05), "ankle": (-0.7, 0.7)}
 CONTACT_FRAMES = ("left_heel", "left_toe", "right_heel", "right_toe")

@@ -146,9 +146,16 @@ def random_configurations(model, rng, n):
     return Q
 
 
+def paper_walker_model():
+    """The walker of problems/walker.py itself (issue 3's model)."""
+    from problems._walker_model import build_model
+    return build_model()
+
+
 MODELS = {
     "double_pendulum": double_pendulum,
     "walker": walker_model,
+    "paper_walker": paper_walker_model,
     "unaligned": unaligned_model,
     "freeflyer": freeflyer_model,
     "mixed": mixed_model,
@@ -410,7 +417,7 @@ def test_mass_solve_shares_one_factorisation_and_solves():
     import numpy as np
     import pinocchio as pin
     from periodic_ocp.dynamics import RigidBodyDynamics
-    from problems.walker_model import build_model
+    from problems._walker_model import build_model
 
     model = build_model()
     rb = RigidBodyDynamics(model)

@@ -7,7 +7,7 @@ import pytest
 pin = pytest.importorskip("pinocchio")
 
 from periodic_ocp.dynamics.contact import ContactParams, contact_impulses  # noqa: E402
-from problems import walker, walker_model  # noqa: E402
+from problems import _walker_model as walker_model, walker  # noqa: E402
 
 
 @pytest.fixture(scope="module")
