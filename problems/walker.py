@@ -76,6 +76,44 @@ def mirror_matrix() -> np.ndarray:
     return P
 
 
+def gait_guess(N: int, period: float, speed: float, one_step: bool = True) -> np.ndarray:
+    """A kinematic walking guess (N, 23): legs swinging in antiphase, the swing knee bent, the
+    stance foot kept flat and on the ground, the trunk upright, velocities by central differences
+    around the cycle, activations zero. With ``one_step`` the ring holds one step of period T and
+    ends on the mirrored start (left and right swapped); otherwise one stride of period T."""
+    L1, L2 = wm.SEGMENTS["thigh"][1], wm.SEGMENTS["shin"][1]
+    stride = 2 * period if one_step else period
+    t = np.arange(N) * period / N
+    phase = 2 * np.pi * t / stride
+    step_length = speed * stride / 2
+    amp = np.arcsin(min(0.9, step_length / (2 * (L1 + L2))))
+
+    def leg(ph):
+        # hip < 0 swings the leg forward; it moves forward (swing) while sin(ph) > 0
+        hip = -amp * np.cos(ph)
+        swing = np.clip(np.sin(ph), 0, None) ** 2
+        knee = -0.9 * swing
+        return hip, knee
+
+    hl, kl = leg(phase)
+    hr, kr = leg(phase + np.pi)
+    ext_l = L1 * np.cos(hl) + L2 * np.cos(hl + kl)
+    ext_r = L1 * np.cos(hr) + L2 * np.cos(hr + kr)
+    z = np.maximum(ext_l, ext_r)
+    X = np.zeros((N, len(STATE_NAMES)))
+    X[:, 0] = z
+    X[:, 2:5] = np.column_stack([hl, kl, -(hl + kl)])  # ankle keeps the foot flat
+    X[:, 5:8] = np.column_stack([hr, kr, -(hr + kr)])
+    P = mirror_matrix() if one_step else np.eye(len(STATE_NAMES))
+    pos = X[:, :8]
+    nxt = np.vstack([pos[1:], (P @ np.concatenate([pos[0], np.zeros(15)]))[:8]])
+    prv = np.vstack([(np.linalg.inv(P) @ np.concatenate([pos[-1], np.zeros(15)]))[:8], pos[:-1]])
+    h = period / N
+    X[:, 9:17] = (nxt - prv) / (2 * h)
+    X[:, 8] = speed
+    return X
+
+
 def _softplus_unit(u):
     """log(1 + exp(u)), written so that neither branch overflows."""
     return ca.if_else(u > 0, u + ca.log1p(ca.exp(-u)), ca.log1p(ca.exp(u)), True)
@@ -101,8 +139,8 @@ def make_problem(N: int = 80, period: float = 1.0, closure: str = "mirror", spee
 
     if closure not in ("mirror", "stride"):
         raise InputError("closure", f"must be 'mirror' or 'stride', got {closure!r}")
-    if guess not in ("standing", "neutral"):
-        raise InputError("guess", f"must be 'standing' or 'neutral', got {guess!r}")
+    if guess not in ("standing", "neutral", "gait"):
+        raise InputError("guess", f"must be 'standing', 'neutral' or 'gait', got {guess!r}")
     speed = finite_float("speed", speed)
     gain, sigma, tau = positive_float("gain", gain), positive_float("sigma", sigma), positive_float("tau", tau)
     damping = finite_float("damping", damping)
@@ -160,6 +198,8 @@ def make_problem(N: int = 80, period: float = 1.0, closure: str = "mirror", spee
     standing = wm.standing_configuration()
 
     def initial_guess(N_, period_, rng):
+        if guess == "gait":
+            return gait_guess(N_, period_, speed, one_step=closure == "mirror")
         x0 = np.zeros(len(STATE_NAMES))
         x0[:8] = standing[1:]
         if guess == "standing":
