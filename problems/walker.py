@@ -89,8 +89,16 @@ def gait_guess(N: int, period: float, speed: float, one_step: bool = True) -> np
     amp = np.arcsin(min(0.9, step_length / (2 * (L1 + L2))))
 
     def leg(ph):
-        # hip < 0 swings the leg forward; it moves forward (swing) while sin(ph) > 0
-        hip = -amp * np.cos(ph)
+        # hip < 0 is forward. Stance (sin(ph) < 0): the foot stays put while the hip moves
+        # on at `speed`, so the leg angle follows arcsin of the foot's offset; swing
+        # (sin(ph) > 0): from back to front along a cosine, the knee bent.
+        ph = np.mod(ph, 2 * np.pi)
+        L = L1 + L2
+        stance = ph >= np.pi
+        s = np.where(stance, (ph - np.pi) / np.pi, 0.0)
+        hip_stance = -np.arcsin(np.clip((step_length / 2 - s * step_length) / L, -0.99, 0.99))
+        hip_swing = amp * np.cos(ph)
+        hip = np.where(stance, hip_stance, hip_swing)
         swing = np.clip(np.sin(ph), 0, None) ** 2
         knee = -0.9 * swing
         return hip, knee
