@@ -344,17 +344,20 @@ class RigidBodyDynamics:
             X.append((R, p))
         return X
 
+    def _joints_to(self, upto: Optional[int]):
+        """Joint ids from the root to ``upto`` in order (all joints when None)."""
+        if upto is None:
+            return range(1, self.njoints)
+        chain = []
+        j = upto
+        while j > 0:
+            chain.append(j)
+            j = self._parents[j]
+        return reversed(chain)
+
     def _world_transforms(self, X, upto: Optional[int] = None) -> Dict[int, Tuple[Any, Any]]:
         """oMi for joint ``upto`` and its ancestors (all joints when None)."""
-        if upto is None:
-            needed = range(1, self.njoints)
-        else:
-            chain = []
-            j = upto
-            while j > 0:
-                chain.append(j)
-                j = self._parents[j]
-            needed = reversed(chain)
+        needed = self._joints_to(upto)
         oM: Dict[int, Tuple[Any, Any]] = {0: (ca.DM.eye(3), ca.DM.zeros(3, 1))}
         for i in needed:
             R, p = X[i]
@@ -368,15 +371,7 @@ class RigidBodyDynamics:
 
     def _velocities(self, X, v, upto: Optional[int] = None) -> Dict[int, Tuple[Any, Any]]:
         """Local spatial velocities (lin, ang) of joint ``upto`` and its ancestors (all when None)."""
-        if upto is None:
-            needed = range(1, self.njoints)
-        else:
-            chain = []
-            j = upto
-            while j > 0:
-                chain.append(j)
-                j = self._parents[j]
-            needed = reversed(chain)
+        needed = self._joints_to(upto)
         vel: Dict[int, Tuple[Any, Any]] = {}
         for i in needed:
             J = self._joints[i]
