@@ -37,6 +37,11 @@ mode the noiseless dynamics are constraints and the likelihood is bounded by phy
 the formulation to use for the walker. Even there an optimiser's *infeasible* iterates can ride
 the unbounded direction (Ipopt reached an objective of -1.9e9 with the constraints still
 violated), hence the saturated height reward.
+
+Known limitation (next step of issue 3): with the decoupled (Jacobi) contacts, heel and toe of
+one light foot each act as if alone; the best iterate found so far (from ``guess="gait"``, floor
+continuation to 1e-6, dynamics consistent to 1e-5, speed 1.99, trunk at 99% height) has a
+chattering stance foot 5-20 cm below the ground, so the foot's contacts must be solved coupled.
 """
 
 from __future__ import annotations
