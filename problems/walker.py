@@ -38,10 +38,12 @@ the formulation to use for the walker. Even there an optimiser's *infeasible* it
 the unbounded direction (Ipopt reached an objective of -1.9e9 with the constraints still
 violated), hence the saturated height reward.
 
-Known limitation (next step of issue 3): with the decoupled (Jacobi) contacts, heel and toe of
-one light foot each act as if alone; the best iterate found so far (from ``guess="gait"``, floor
-continuation to 1e-6, dynamics consistent to 1e-5, speed 1.99, trunk at 99% height) has a
-chattering stance foot 5-20 cm below the ground, so the foot's contacts must be solved coupled.
+Contacts: with decoupled (Jacobi) contacts, heel and toe of one light foot each act as if alone;
+the best iterate found that way (from ``guess="gait"``, floor continuation to 1e-6, dynamics
+consistent to 1e-5, speed 1.99, trunk at 99% height) had a chattering stance foot 5-20 cm below
+the ground. So by default the four contacts' normal impulses are solved coupled, by
+``contact_iterations`` Newton steps on the smoothed fixed point with the full Delassus matrix
+(``contact_coupling="newton"``).
 """
 
 from __future__ import annotations
@@ -144,7 +146,8 @@ def make_problem(N: int = 80, period: float = 1.0, closure: str = "mirror", spee
                  gain: float = 20.0, sigma: float = 3.0, tau: float = 0.025, damping: float = 0.5,
                  limit_stiffness: float = 400.0, limit_width: float = 0.05,
                  contact_s: float = None, friction: float = 1.0, guess: str = "standing",
-                 height_cap: float = 6.25, height_width: float = 0.1) -> Problem:
+                 height_cap: float = 6.25, height_width: float = 0.1,
+                 contact_coupling: str = "newton", contact_iterations: int = 4) -> Problem:
     """The walker (see the module docstring). ``closure``: ``"mirror"`` (one step per ring) or
     ``"stride"`` (two steps, identity closure; give N and period for the stride)."""
     from periodic_ocp.dynamics import RigidBodyDynamics
@@ -152,6 +155,8 @@ def make_problem(N: int = 80, period: float = 1.0, closure: str = "mirror", spee
 
     if closure not in ("mirror", "stride"):
         raise InputError("closure", f"must be 'mirror' or 'stride', got {closure!r}")
+    if contact_coupling not in ("decoupled", "newton"):
+        raise InputError("contact_coupling", f"must be 'decoupled' or 'newton', got {contact_coupling!r}")
     if guess not in ("standing", "neutral", "gait"):
         raise InputError("guess", f"must be 'standing', 'neutral' or 'gait', got {guess!r}")
     speed = finite_float("speed", speed)
@@ -189,7 +194,8 @@ def make_problem(N: int = 80, period: float = 1.0, closure: str = "mirror", spee
     delassus = ca.mtimes(Jall, Minv_Jt)
     # the ring's edges are explicit Euler steps, so the contact aims at the gap two steps ahead
     params = ContactParams(s=contact_s if contact_s is not None else 0.3, mu=friction, eps=0.02,
-                           integrator="explicit")
+                           integrator="explicit", decoupled=contact_coupling == "decoupled",
+                           sweeps=int(contact_iterations), coupled_solver="newton")
     z = ca.vertcat(*[p[1] for p in pos])
     vn = ca.vertcat(*[w[1] for w in vel])
     vt = ca.vertcat(*[w[0] for w in vel])
@@ -197,7 +203,9 @@ def make_problem(N: int = 80, period: float = 1.0, closure: str = "mirror", spee
     at = ca.vertcat(*[a[0] for a in acc])
     A_n = ca.vertcat(*[delassus[2 * k + 1, 2 * k + 1] for k in range(4)])
     A_t = ca.vertcat(*[delassus[2 * k, 2 * k] for k in range(4)])
-    lam_n, lam_t = contact_impulses(z, vn, vt, an, at, A_n, A_t, h, params)
+    order = [2 * k + 1 for k in range(4)] + [2 * k for k in range(4)]  # (n_1..n_4, t_1..t_4)
+    lam_n, lam_t = contact_impulses(z, vn, vt, an, at, A_n, A_t, h, params,
+                                    delassus=None if params.decoupled else delassus[order, order])
     lam = ca.vertcat(*[ca.vertcat(lam_t[k], lam_n[k]) for k in range(4)])  # (8,) x, z per contact
     vdot = a_free + ca.mtimes(Minv_Jt, lam) / h
     drift = ca.vertcat(v[1:], vdot, -c / tau)
@@ -226,5 +234,6 @@ def make_problem(N: int = 80, period: float = 1.0, closure: str = "mirror", spee
         params=dict(N=N, period=period, closure=closure, speed=speed, gain=gain, sigma=sigma, tau=tau,
                     damping=damping, limit_stiffness=limit_stiffness, limit_width=limit_width,
                     contact_s=params.s, friction=friction, guess=guess, height_cap=height_cap,
-                    height_width=height_width),
+                    height_width=height_width, contact_coupling=contact_coupling,
+                    contact_iterations=contact_iterations),
     )

@@ -333,6 +333,8 @@ def test_casadi_matches_numpy():
     for params, DD in ((C.ContactParams(s=S, mu=MU, eps=EPS), None),
                        (C.ContactParams(s=S, mu=MU, eps=EPS, friction="sqrt"), None),
                        (C.ContactParams(s=S, mu=MU, eps=EPS, decoupled=False, sweeps=3), D),
+                       (C.ContactParams(s=S, mu=MU, eps=EPS, decoupled=False, sweeps=3,
+                                        coupled_solver="newton"), D),
                        (C.ContactParams(s=S, mu=MU, eps=EPS, integrator="explicit"), None)):
         f, A_n, A_t = contact_sx(params, 2, DD)
         for _ in range(5):
@@ -342,11 +344,11 @@ def test_casadi_matches_numpy():
 
 
 @pytest.mark.parametrize("model", ["gaussian", "sqrt"])
-@pytest.mark.parametrize("decoupled", [True, False])
-def test_hessians_finite_everywhere(model, decoupled):
+@pytest.mark.parametrize("decoupled,solver", [(True, "gauss_seidel"), (False, "gauss_seidel"), (False, "newton")])
+def test_hessians_finite_everywhere(model, decoupled, solver):
     D = np.array([[4.0, -2.0, 0.0, 0.0], [-2.0, 4.0, 0.0, 0.0], [0.0, 0.0, 1.0, 1.0], [0.0, 0.0, 1.0, 1.0]]) \
         if not decoupled else None
-    params = C.ContactParams(s=S, mu=MU, eps=EPS, decoupled=decoupled, friction=model)
+    params = C.ContactParams(s=S, mu=MU, eps=EPS, decoupled=decoupled, friction=model, coupled_solver=solver)
     K = 2 if not decoupled else 1
     f, *_ = contact_sx(params, K, D)
     grid = [(z, vn, vt) for z in (-0.05, 0.0, 1e-4, 0.1, 10.0) for vn in (-3.0, 0.0, 2.0)
@@ -379,3 +381,16 @@ def test_params_are_validated():
     s = ca.SX.sym("s")
     ln, _ = C.contact_impulses(0.0, 0.0, 0.0, -G0, 0.0, 1.0, 1.0, H, C.ContactParams(s=s, mu=1.0, eps=0.01))
     assert float(ca.Function("f", [s], [ln])(S)) == pytest.approx(float(C.normal_impulse(-H * G0, 1.0, S)))
+
+
+def test_newton_coupled_solver_matches_many_gauss_seidel_sweeps_in_few_iterations():
+    """Newton on the smoothed normal fixed point: 4 iterations reach what 200 Gauss-Seidel
+    sweeps reach for the heel-and-toe foot, and the rod lands as with 10 sweeps."""
+    kw = dict(theta0=0.0, y0=0.2, T=2.0, inertia=1.0, r=0.1)
+    exact = rod(C.ContactParams(s=S, mu=MU, eps=EPS, decoupled=False, sweeps=200), **kw)
+    newton = rod(C.ContactParams(s=S, mu=MU, eps=EPS, decoupled=False, sweeps=4, coupled_solver="newton"), **kw)
+    assert newton["v_end"] < 1e-6 and newton["penetration"] < 1e-4
+    assert np.allclose(newton["z_end"], exact["z_end"], atol=2e-4)
+    flat = rod(C.ContactParams(s=S, mu=MU, eps=EPS, decoupled=False, sweeps=4, coupled_solver="newton"),
+               theta0=0.0, y0=1.0, T=2.0)
+    assert flat["penetration"] < 1e-3 and np.all(flat["z_end"] > 0)

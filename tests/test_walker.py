@@ -58,7 +58,8 @@ def test_problem_factory_is_pure():
     assert np.array_equal(a.eval_cost(X), b.eval_cost(X))
 
 
-def _reference_drift(x, h, gain=20.0, tau_c=0.025, damping=0.5, stiffness=400.0, width=0.05, s=0.3, mu=1.0):
+def _reference_drift(x, h, gain=20.0, tau_c=0.025, damping=0.5, stiffness=400.0, width=0.05, s=0.3, mu=1.0,
+                     coupling="newton"):
     """The walker's drift recomputed with pinocchio's numeric algorithms and the numpy contact model."""
     model = walker_model.build_model()
     data = model.createData()
@@ -93,9 +94,12 @@ def _reference_drift(x, h, gain=20.0, tau_c=0.025, damping=0.5, stiffness=400.0,
         z.append(p[1]); vn.append(pv[1]); vt.append(pv[0]); an.append(pa[1]); at.append(pa[0])
     Jall = np.vstack(rows)
     W = Jall @ np.linalg.solve(M, Jall.T)
-    params = ContactParams(s=s, mu=mu, eps=0.02, integrator="explicit")
+    params = ContactParams(s=s, mu=mu, eps=0.02, integrator="explicit", decoupled=coupling == "decoupled",
+                           sweeps=4, coupled_solver="newton")
+    order = [1, 3, 5, 7, 0, 2, 4, 6]
     lam_n, lam_t = contact_impulses(np.array(z), np.array(vn), np.array(vt), np.array(an), np.array(at),
-                                    np.diag(W)[1::2], np.diag(W)[0::2], h, params)
+                                    np.diag(W)[1::2], np.diag(W)[0::2], h, params,
+                                    delassus=None if coupling == "decoupled" else W[np.ix_(order, order)])
     lam = np.empty(8)
     lam[0::2], lam[1::2] = lam_t, lam_n
     vdot = a_free + np.linalg.solve(M, Jall.T @ lam) / h
@@ -115,7 +119,9 @@ def test_joint_range_torques_are_finite_far_outside_the_range(problem):
     assert np.all(np.isfinite(np.asarray(J(x))))
 
 
-def test_drift_matches_pinocchio_numerics(problem):
+@pytest.mark.parametrize("coupling", ["newton", "decoupled"])
+def test_drift_matches_pinocchio_numerics(coupling):
+    problem = walker.make_problem(contact_coupling=coupling)
     rng = np.random.default_rng(3)
     h = problem.period / problem.N
     stand = walker_model.standing_configuration()
@@ -125,7 +131,7 @@ def test_drift_matches_pinocchio_numerics(problem):
         x[0] = stand[1] + rng.uniform(-0.3, 0.3)  # feet near the ground, some in contact
         x[8:17] = rng.normal(size=9)
         x[17:] = rng.normal(size=6)
-        ref = _reference_drift(x, h)
+        ref = _reference_drift(x, h, coupling=coupling)
         got = problem.eval_drift(x[None])[0]
         assert np.abs(got - ref).max() <= 1e-8 * max(1.0, np.abs(ref).max())
 

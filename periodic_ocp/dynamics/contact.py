@@ -209,7 +209,13 @@ class ContactParams:
     decoupled: True: Jacobi (each contact alone with its own diagonal Delassus entries).
         False: ``sweeps`` smoothed Gauss-Seidel sweeps with the full Delassus matrix (pass
         ``delassus=`` to :func:`contact_impulses`).
-    sweeps: number of Gauss-Seidel sweeps when ``decoupled`` is False (>= 1).
+    sweeps: number of Gauss-Seidel sweeps (or Newton iterations) when ``decoupled`` is False.
+    coupled_solver: ``"gauss_seidel"`` (default) or ``"newton"``: Newton's method on the
+        smoothed fixed point of the normal impulses ``lam_i = (s/W_ii) g(-(b_i + sum_j W_ij
+        lam_j)/s)`` with the full normal Delassus block W, started from the decoupled impulses;
+        each iteration is smooth and converges quadratically, which Gauss-Seidel does not for a
+        light foot's heel and toe (rate about 0.96 per sweep). Friction then follows each
+        contact's own tangential demand, including the normal impulses' coupling.
     friction: ``"gaussian"`` (default) or ``"sqrt"``, see :func:`friction_impulse`.
     integrator: ``"semi_implicit"`` (``z+ = z + h v+``, the default) or ``"explicit"``
         (``z+ = z + h v``, the ring's Euler edge): which gap the contact aims at, see module doc.
@@ -221,6 +227,7 @@ class ContactParams:
     eps: Any
     decoupled: bool = True
     sweeps: int = 4
+    coupled_solver: str = "gauss_seidel"
     friction: str = "gaussian"
     integrator: str = "semi_implicit"
 
@@ -232,6 +239,8 @@ class ContactParams:
             raise InputError("decoupled", f"must be True or False, got {self.decoupled!r}")
         if isinstance(self.sweeps, bool) or not isinstance(self.sweeps, int) or self.sweeps < 1:
             raise InputError("sweeps", f"must be an integer >= 1, got {self.sweeps!r}")
+        if self.coupled_solver not in ("gauss_seidel", "newton"):
+            raise InputError("coupled_solver", f"use 'gauss_seidel' or 'newton', got {self.coupled_solver!r}")
         if self.friction not in ("gaussian", "sqrt"):
             raise InputError("friction", f"use 'gaussian' or 'sqrt', got {self.friction!r}")
         if self.integrator not in ("semi_implicit", "explicit"):
@@ -312,6 +321,9 @@ def contact_impulses(z, vn, vt, an_free, at_free, A_n, A_t, h, params: ContactPa
                 total = total + Dn[row][K + j] * lt[j]
         return total
 
+    if p.coupled_solver == "newton":
+        return _newton_coupled(bn_, bt_, an_, at_, ln, lt, Dn, K, s, mu, eps, p, cas)
+
     for _ in range(p.sweeps):
         for i in range(K):
             ln[i] = normal_impulse(bn_[i] + coupling(i, i), an_[i], s)
@@ -320,6 +332,36 @@ def contact_impulses(z, vn, vt, an_free, at_free, A_n, A_t, h, params: ContactPa
     if cas:
         return ca.vertcat(*ln), ca.vertcat(*lt)
     return np.array(ln, dtype=float), np.array(lt, dtype=float)
+
+
+def _newton_coupled(bn, bt, An, At, ln, lt, D, K, s, mu, eps, p, cas):
+    """Newton iterations on ``F(lam) = lam - Phi(lam)`` for the normal impulses (see
+    :class:`ContactParams`), friction held at its decoupled value in the normal demand."""
+    cdf = (lambda t: 0.5 * (1 + ca.erf(t / np.sqrt(2)))) if cas else (lambda t: 0.5 * (1 + _erf(t / np.sqrt(2))))
+    fric_n = [sum(D[i][K + j] * lt[j] for j in range(K)) for i in range(K)]
+    for _ in range(p.sweeps):
+        beta = [bn[i] + fric_n[i] + sum(D[i][j] * ln[j] for j in range(K) if j != i) for i in range(K)]
+        phi = [normal_impulse(beta[i], An[i], s) for i in range(K)]
+        slope = [cdf(-beta[i] / s) / An[i] for i in range(K)]  # -dPhi_i/dbeta_i
+        # Jacobian of F: I + diag(slope) W_offdiag
+        rows = [[(1.0 if i == j else slope[i] * D[i][j]) for j in range(K)] for i in range(K)]
+        resid = [ln[i] - phi[i] for i in range(K)]
+        if cas:
+            Jm = ca.vertcat(*[ca.horzcat(*r) for r in rows])
+            step = ca.solve(Jm, ca.vertcat(*resid))
+            ln = [ln[i] - step[i] for i in range(K)]
+        else:
+            step = np.linalg.solve(np.array(rows, dtype=float), np.array(resid, dtype=float))
+            ln = [ln[i] - step[i] for i in range(K)]
+    lt = [friction_impulse(bt[i] + sum(D[K + i][j] * ln[j] for j in range(K)), At[i], ln[i], mu, eps, p.friction)
+          for i in range(K)]
+    if cas:
+        return ca.vertcat(*ln), ca.vertcat(*lt)
+    return np.array(ln, dtype=float), np.array(lt, dtype=float)
+
+
+def _erf(x):
+    return _special.erf(x)
 
 
 def delassus_matrix(J_n, J_t, M):
