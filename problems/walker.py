@@ -237,3 +237,45 @@ def make_problem(N: int = 80, period: float = 1.0, closure: str = "mirror", spee
                     height_width=height_width, contact_coupling=contact_coupling,
                     contact_iterations=contact_iterations),
     )
+
+
+def gait_metrics(X: np.ndarray, period: float, contact_height: float = 0.01) -> dict:
+    """Physical measures of a walker cycle X (N, 23) of one step (mirror ring) of ``period``.
+
+    Returns the centre-of-mass speed (mean, min, max), the trunk tip's mean height relative to
+    standing straight, for each contact point its lowest height (negative: penetration) and its
+    stance fraction (height below ``contact_height``), the slip of the stance foot (horizontal
+    distance its contact points travel while in stance, over one step) relative to the step
+    length, and the swing foot's highest lift.
+    """
+    from periodic_ocp.dynamics import RigidBodyDynamics
+
+    X = np.asarray(X, dtype=float)
+    N = X.shape[0]
+    h = period / N
+    rb = RigidBodyDynamics(wm.build_model())
+    q, v = ca.SX.sym("q", 9), ca.SX.sym("v", 9)
+    outs = [rb.center_of_mass_velocity(q, v)[0], rb.frame_position(q, "trunk_tip")[2]]
+    for frame in CONTACT_FRAMES:
+        outs += [rb.frame_position(q, frame)[2], rb.frame_velocity(q, v, frame)[0]]
+    f = ca.Function("gait", [q, v], [ca.vertcat(*outs)]).map(N)
+    Q = np.column_stack([np.zeros(N), X[:, :8]])
+    R = np.asarray(f(Q.T, X[:, 8:17].T)).T  # (N, 2 + 2 * 4)
+    com_vx, tip = R[:, 0], R[:, 1]
+    z = R[:, 2::2]
+    vx = R[:, 3::2]
+    low = z < contact_height
+    step_length = float(np.mean(com_vx) * period)
+    slip = np.sum(np.abs(vx) * low, axis=0) * h
+    standing_tip = wm.SEGMENTS["trunk"][1] + wm.SEGMENTS["thigh"][1] + wm.SEGMENTS["shin"][1]
+    return {
+        "com_speed_mean": float(com_vx.mean()), "com_speed_min": float(com_vx.min()),
+        "com_speed_max": float(com_vx.max()),
+        "tip_height_ratio": float(tip.mean() / standing_tip),
+        "lowest_height": dict(zip(CONTACT_FRAMES, z.min(axis=0).tolist())),
+        "stance_fraction": dict(zip(CONTACT_FRAMES, low.mean(axis=0).tolist())),
+        "slip_over_step_length": dict(zip(CONTACT_FRAMES, (slip / max(step_length, 1e-12)).tolist())),
+        "max_lift": dict(zip(CONTACT_FRAMES, z.max(axis=0).tolist())),
+        "step_length": step_length,
+        "max_penetration_over_leg_length": float(max(0.0, -z.min()) / (wm.SEGMENTS["thigh"][1] + wm.SEGMENTS["shin"][1])),
+    }

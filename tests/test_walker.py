@@ -144,3 +144,16 @@ def test_height_reward_is_eq11_below_the_cap_and_flat_above(problem):
     high = x.copy()
     high[0] += 50.0  # hovering 50 above: no more reward than at the cap
     assert problem.eval_cost(high[None])[0] == pytest.approx(-0.1 * 6.25, abs=1e-6)
+
+
+def test_gait_metrics_on_the_kinematic_guess():
+    """The kinematic guess walks at the set speed with the trunk upright, the right foot in
+    stance (the ring is the left leg's swing) and the left foot lifted."""
+    p = walker.make_problem(guess="gait")
+    X = p.make_initial_guess(80, 1.0, 0)
+    m = walker.gait_metrics(X, 1.0)
+    assert m["com_speed_mean"] == pytest.approx(2.0, abs=0.02)
+    assert m["tip_height_ratio"] > 0.97
+    assert m["stance_fraction"]["right_heel"] > 0.9 and m["stance_fraction"]["left_toe"] < 0.5
+    assert m["max_lift"]["left_toe"] > 0.3
+    assert m["max_penetration_over_leg_length"] < 1e-6
