@@ -261,7 +261,6 @@ def _sqp(ring: Ring, X0, options: Options, callback, period, noise_floor) -> Mea
                                 "KKT inertia not corrected by shifts up to "
                                 f"{options.reg_max:g} x max|diag H| (constraints may be dependent)")
         reg.accept(shift, base)
-        corrected = reg.corrected(shift, base)
         gtol = gradient_tolerance(d, X, options.gtol)
         rhs = np.concatenate([-d.grad, -d.constraints], axis=1)
         sol = fact.solve(rhs)

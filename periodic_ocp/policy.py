@@ -68,7 +68,6 @@ def chain_gains(diag: np.ndarray, sub: np.ndarray, periods: int, P: Optional[np.
     matrix of the exact singular-noise mode, whose leading n x n parts are the states).
     """
     N = diag.shape[0]
-    L = N * periods
     dc = np.tile(diag, (periods, 1, 1))
     sc = np.tile(sub, (periods, 1, 1))
     sc[-1] = 0.0  # open the chain

@@ -15,7 +15,6 @@ solves at T directly.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
 from typing import Callable, Optional

@@ -1,6 +1,5 @@
 """The notebooks run headless, top to bottom, as a user would run them."""
 
-import os
 from pathlib import Path
 
 import pytest

@@ -4,7 +4,6 @@ import numpy as np
 import pytest
 
 from periodic_ocp.result_types import Status
-from periodic_ocp.ring import Ring
 from periodic_ocp.solver import build_ring, solve
 
 CYCLE_COST = None
