@@ -37,9 +37,9 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--N", type=int, default=None, help="ring size (default: the problem's)")
     s.add_argument("--period", type=float, default=None, help="period T (default: the problem's)")
     s.add_argument("--seed", type=int, default=0, help="seed of the initial guess (default 0)")
-    s.add_argument("--backend", choices=("newton", "ipopt"), default="newton")
-    s.add_argument("--hessian", choices=("exact", "gauss-newton"), default="exact")
-    s.add_argument("--singular-noise", choices=("floor", "exact"), default="floor")
+    s.add_argument("--backend", choices=("newton", "ipopt"), default=None, help="default newton")
+    s.add_argument("--hessian", choices=("exact", "gauss-newton"), default=None, help="default exact")
+    s.add_argument("--singular-noise", choices=("floor", "exact"), default=None, help="default floor")
     s.add_argument("--noise-floor", type=float, default=None)
     s.add_argument("--max-iter", type=int, default=None)
     s.add_argument("--continuation", choices=("period", "floor", "both", "none"), default=None)
@@ -123,11 +123,12 @@ def _portable_spec(spec: str) -> str:
 
 
 def _solve(args) -> int:
-    from .options import Options
     from .solver import solve
 
     problem = _load(args.problem, dict(args.param))
-    overrides = dict(backend=args.backend, hessian=args.hessian, singular_noise=args.singular_noise)
+    # only what the user set: the problem's solver_defaults fill in the rest
+    overrides = {k: v for k, v in (("backend", args.backend), ("hessian", args.hessian),
+                                   ("singular_noise", args.singular_noise)) if v is not None}
     if args.noise_floor is not None:
         overrides["noise_floor"] = args.noise_floor
     if args.max_iter is not None:
@@ -136,8 +137,7 @@ def _solve(args) -> int:
         overrides["continuation"] = args.continuation
     if args.compile:
         overrides["compile"] = True
-    options = Options.from_mapping(overrides)
-    result = solve(problem, args.N, args.period, seed=args.seed, options=options)
+    result = solve(problem, args.N, args.period, seed=args.seed, options=overrides)
     result = dataclasses.replace(result, problem_spec=_portable_spec(args.problem))
     summary = result.summary()
     if args.out is not None:

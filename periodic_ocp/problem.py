@@ -59,6 +59,8 @@ class Problem:
         noise_perp: optional ``casadi.Function`` x -> (n, n - m) orthonormal basis of the complement
             of range B(x); needed by the exact singular-noise mode only when B depends on x.
         params: the factory parameters (JSON-able), kept in result files' metadata.
+        solver_defaults: option values this problem is best solved with (names of
+            :class:`periodic_ocp.options.Options`), applied by ``solve`` under the user's own.
     """
 
     name: str
@@ -74,6 +76,7 @@ class Problem:
     closure_c: Optional[np.ndarray] = None
     noise_perp: Optional[ca.Function] = None
     params: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    solver_defaults: Mapping[str, Any] = dataclasses.field(default_factory=dict)
     # compiled batch evaluators, keyed by batch size; not part of the problem's identity
     _batch: dict = dataclasses.field(default_factory=dict, init=False, repr=False, compare=False)
 
@@ -128,6 +131,11 @@ class Problem:
         if self.initial_guess is not None and not callable(self.initial_guess):
             raise InputError("initial_guess", "must be callable as f(N, period, rng) -> (N, n) array")
         object.__setattr__(self, "params", dict(self.params))
+        if not isinstance(self.solver_defaults, Mapping):
+            raise InputError("solver_defaults", "must be a mapping of option names to values")
+        from .options import Options
+        Options.from_mapping(dict(self.solver_defaults))  # unknown names and bad values fail here
+        object.__setattr__(self, "solver_defaults", dict(self.solver_defaults))
 
     # ---- sizes -------------------------------------------------------------------------------
     @property

@@ -37,7 +37,7 @@ from .ring import Ring
 def build_ring(problem: Problem, N: Optional[int] = None, period: Optional[float] = None,
                options: Optional[Options] = None) -> Ring:
     """Build the ring likelihood (CasADi Functions) once, for reuse across solves."""
-    options = _options(options)
+    options = _options(options, problem.solver_defaults)
     ring = Ring(problem, problem.N if N is None else N, problem.period if period is None else period,
                 hessian=options.hessian, singular_noise=options.singular_noise,
                 noise_floor=options.noise_floor, compile=options.compile)
@@ -90,14 +90,15 @@ def solve(problem: Problem, N: Optional[int] = None, period: Optional[float] = N
         problem: the :class:`~periodic_ocp.problem.Problem`.
         N, period: ring size and period (default: the problem's); ``h = period / N``.
         X0: initial node states (N, n); default: the problem's generator with ``seed``.
-        options: :class:`~periodic_ocp.options.Options` or a dict; ``option_overrides`` on top.
+        options: :class:`~periodic_ocp.options.Options` (used as it is) or a dict, applied over
+            the problem's ``solver_defaults``; ``option_overrides`` on top.
         ring: a ring from :func:`build_ring` to reuse (its N and ring options must match).
         callback: called every iteration with the history entry plus ``X`` and ``stage``.
 
     Returns:
         A :class:`~periodic_ocp.result.RingResult`; check ``result.status`` / ``result.converged``.
     """
-    options = _options(options, **option_overrides)
+    options = _options(options, problem.solver_defaults, **option_overrides)
     N = validate_N(problem.N if N is None else N)
     period = validate_period(problem.period if period is None else period)
     build_seconds = 0.0
@@ -161,13 +162,15 @@ def solve(problem: Problem, N: Optional[int] = None, period: Optional[float] = N
     return RingResult(**fields)
 
 
-def _options(options, **overrides) -> Options:
-    if options is None:
-        return Options.from_mapping({}, **overrides)
+def _options(options, defaults=None, **overrides) -> Options:
+    """Options from the problem's ``solver_defaults``, then ``options`` (a dict on top of the
+    defaults; an ``Options`` object as it is), then keyword overrides."""
     if isinstance(options, Options):
         return options.replace(**overrides) if overrides else options
-    if isinstance(options, dict):
-        return Options.from_mapping(options, **overrides)
+    if options is None or isinstance(options, dict):
+        merged = dict(defaults or {})
+        merged.update(options or {})
+        return Options.from_mapping(merged, **overrides)
     raise InputError("options", f"must be an Options or a dict, got {type(options).__name__}")
 
 

@@ -231,6 +231,10 @@ def make_problem(N: int = 80, period: float = 1.0, closure: str = "mirror", spee
     return problem_from_expressions(
         "walker", x, drift, noise, cost, sigma=sigma, state_names=STATE_NAMES, N=N, period=period,
         initial_guess=initial_guess, closure_P=P,
+        # the recipe of benchmarks/bench_walker.py in one call: compiled C, and the noise floor
+        # brought down from 1 (soft dynamics) to 1e-6; not yet enough to converge (issue 3)
+        solver_defaults=dict(compile=True, continuation="floor", floor_start=1.0, floor_ratio=10.0,
+                             max_iter=2000),
         params=dict(N=N, period=period, closure=closure, speed=speed, gain=gain, sigma=sigma, tau=tau,
                     damping=damping, limit_stiffness=limit_stiffness, limit_width=limit_width,
                     contact_s=params.s, friction=friction, guess=guess, height_cap=height_cap,

@@ -184,3 +184,17 @@ def test_floor_continuation_reaches_the_same_cycle(oscillator, mode):
     assert r.converged, r.message
     assert r.cost == pytest.approx(ref.cost, rel=1e-8)
     assert r.continuation_floors[-1] == 1e-6
+
+
+def test_problem_solver_defaults_apply_under_the_users_options(oscillator):
+    from periodic_ocp.errors import InputError
+    p = oscillator.with_options(solver_defaults={"continuation": "none", "max_iter": 2})
+    r = solve(p, seed=0)
+    assert r.options["continuation"] == "none" and r.options["max_iter"] == 2 and not r.converged
+    r = solve(p, seed=0, max_iter=200, continuation="period")  # the user's keywords win
+    assert r.converged and r.options["max_iter"] == 200
+    r = solve(p, seed=0, options={"max_iter": 200})  # a dict goes over the defaults
+    assert r.options["continuation"] == "none" and r.options["max_iter"] == 200
+    with pytest.raises(InputError) as err:
+        oscillator.with_options(solver_defaults={"max_iters": 3})
+    assert err.value.field == "max_iters"
