@@ -58,6 +58,8 @@ def _parser() -> argparse.ArgumentParser:
     m.add_argument("--rollouts", type=int, default=20)
     m.add_argument("--seed", type=int, default=0)
     m.add_argument("--burn-in", type=int, default=None, help="steps left out of the average (default N)")
+    m.add_argument("--integrator", choices=("euler", "rk4"), default="euler")
+    m.add_argument("--substeps", type=int, default=1, help="sub-steps per control step (e.g. 4 with rk4)")
     m.add_argument("--json", action="store_true")
     m.add_argument("--progress", action="store_true", help="progress bar on stderr")
 
@@ -164,10 +166,11 @@ def _simulate(args) -> int:
                                  "no feedback law to simulate; re-solve first")
     problem = _load(result.problem_spec or result.problem_name, result.problem_params)
     roll = simulate_result(result, problem, args.policy, steps=args.steps, rollouts=args.rollouts,
-                           seed=args.seed, gains=args.gains, burn_in=args.burn_in, progress=args.progress)
+                           seed=args.seed, gains=args.gains, burn_in=args.burn_in, progress=args.progress,
+                           integrator=args.integrator, substeps=args.substeps)
     summary = roll.summary()
     summary.pop("h")
-    summary["gains"] = args.gains
+    summary.update(gains=args.gains, integrator=args.integrator, substeps=args.substeps)
     text = (f"{args.policy} policy ({args.gains} gains), {roll.rollouts} rollouts x {roll.steps} steps: "
             f"average cost rate {roll.cost_rate:.5g} +- {roll.cost_rate_stderr:.2g}"
             f" ({int(roll.diverged.sum())} diverged)")

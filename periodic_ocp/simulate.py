@@ -54,18 +54,26 @@ class Rollouts:
 
 def simulate(problem: Problem, policy: Policy, x0: np.ndarray, *, steps: int, h: float,
              rollouts: int = 1, seed: Optional[int] = None, burn_in: int = 0,
-             record_every: int = 1, progress: bool = False, name: str = "") -> Rollouts:
+             record_every: int = 1, progress: bool = False, name: str = "",
+             integrator: str = "euler", substeps: int = 1) -> Rollouts:
     """Roll the closed loop ``u_k = policy(x_k, k)`` forward.
 
     Args:
         x0: (n,) start for every rollout, or (R, n) one per rollout.
-        steps: number of Euler steps; h: step length.
+        steps: number of control steps; h: step length (the policy's step).
+        integrator, substeps: ``"euler"`` (Euler-Maruyama, the ring's own model) or ``"rk4"``
+            (the drift ``a + B u`` by classical Runge-Kutta), each over ``substeps`` sub-steps of
+            ``h / substeps`` with the control held over the step and the noise added at every
+            sub-step (``sqrt(h / substeps) sigma B w``); the state cost is averaged over them.
         rollouts: R (ignored when x0 is (R, n)); seed: noise seed (reproducible runs).
         burn_in: steps excluded from the cost average (the transient from x0).
         record_every: keep every this-many states; progress: show a tqdm progress bar.
     """
     n, m, sigma = problem.n, problem.m, problem.sigma
     steps = integer("steps", steps, 1)
+    substeps = integer("substeps", substeps, 1)
+    if integrator not in ("euler", "rk4"):
+        raise InputError("integrator", f"must be 'euler' or 'rk4', got {integrator!r}")
     record_every = integer("record_every", record_every, 1)
     if not (isinstance(burn_in, (int, np.integer)) and 0 <= burn_in < steps):
         raise InputError("burn_in", f"must be an integer in [0, steps) = [0, {steps}), got {burn_in!r}")
@@ -88,15 +96,32 @@ def simulate(problem: Problem, policy: Policy, x0: np.ndarray, *, steps: int, h:
     if progress:
         from tqdm.auto import tqdm
         iterator = tqdm(iterator, desc=f"simulate {name or ''}".strip(), unit="step", leave=False)
+    dt = h / substeps
+
+    def f(Y, U):
+        A, B, _ = problem.evaluate(Y)
+        return A + np.einsum("rnm,rm->rn", B, U)
+
     for k in iterator:
         U = np.asarray(policy(X, k), dtype=float).reshape(R, m)
-        A, B, q = problem.evaluate(X)
+        q_step = np.zeros(R)
+        for _ in range(substeps):
+            A, B, q = problem.evaluate(X)
+            q_step += q / substeps
+            W = rng.standard_normal((R, m))
+            noise = np.sqrt(dt) * sigma * np.einsum("rnm,rm->rn", B, W)
+            if integrator == "euler":
+                X = X + dt * (A + np.einsum("rnm,rm->rn", B, U)) + noise
+            else:
+                k1 = A + np.einsum("rnm,rm->rn", B, U)
+                k2 = f(X + 0.5 * dt * k1, U)
+                k3 = f(X + 0.5 * dt * k2, U)
+                k4 = f(X + dt * k3, U)
+                X = X + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4) + noise
         if k >= burn_in:
             uc = np.einsum("rm,rm->r", U, U) / (2 * sigma ** 2)
-            total += np.where(alive, q + uc, 0.0)
-            q_total += np.where(alive, q, 0.0)
-        W = rng.standard_normal((R, m))
-        X = X + h * (A + np.einsum("rnm,rm->rn", B, U)) + np.sqrt(h) * sigma * np.einsum("rnm,rm->rn", B, W)
+            total += np.where(alive, q_step + uc, 0.0)
+            q_total += np.where(alive, q_step, 0.0)
         bad = ~np.all(np.isfinite(X), axis=1) | (np.abs(X).max(axis=1) > 1e8)
         if bad.any():
             alive &= ~bad
@@ -117,7 +142,8 @@ def simulate(problem: Problem, policy: Policy, x0: np.ndarray, *, steps: int, h:
 
 def simulate_result(result, problem: Problem, policy: str = "nearest", *, steps: int = 20000,
                     rollouts: int = 20, seed: Optional[int] = 0, gains: str = "default",
-                    burn_in: Optional[int] = None, progress: bool = False, record_every: int = 1) -> Rollouts:
+                    burn_in: Optional[int] = None, progress: bool = False, record_every: int = 1,
+                    integrator: str = "euler", substeps: int = 1) -> Rollouts:
     """Simulate a converged ring result's policy from its first mean, at the ring's step."""
     from .policy import make_policy
     pol = make_policy(result, problem, policy, gains)
@@ -125,4 +151,4 @@ def simulate_result(result, problem: Problem, policy: str = "nearest", *, steps:
         burn_in = min(result.N, steps // 2)
     return simulate(problem, pol, result.means[0], steps=steps, h=result.h, rollouts=rollouts,
                     seed=seed, burn_in=burn_in, record_every=record_every, progress=progress,
-                    name=pol.name)
+                    name=pol.name, integrator=integrator, substeps=substeps)

@@ -77,3 +77,36 @@ def test_bad_start_state():
     with pytest.raises(InputError) as err:
         simulate(ou_problem(), zero_policy, np.array([0.0, 1.0, 2.0]).reshape(1, 3), steps=5, h=0.1)
     assert err.value.field == "x0"
+
+
+def test_rk4_converges_at_fourth_order():
+    """Noise negligible (sigma 1e-12): the harmonic oscillator dx1 = x2, dx2 = -x1 from (1, 0)
+    is at (cos t, -sin t); RK4's error falls 16-fold per halved sub-step, Euler's 2-fold."""
+    x = ca.SX.sym("x", 2)
+    p = problem_from_expressions("rotation", x, ca.vertcat(x[1], -x[0]), ca.DM([[0.0], [1.0]]), x[0] ** 2,
+                                 sigma=1e-12, state_names=("x1", "x2"))
+    T, h = 2.0, 0.2
+    exact = np.array([np.cos(T), -np.sin(T)])
+    errs = {}
+    for integrator, sub in (("rk4", 1), ("rk4", 2), ("euler", 4), ("euler", 8)):
+        roll = simulate(p, zero_policy, np.array([1.0, 0.0]), steps=int(round(T / h)), h=h, seed=0,
+                        integrator=integrator, substeps=sub)
+        errs[integrator, sub] = np.abs(roll.states[-1, 0] - exact).max()
+    assert errs["rk4", 1] / errs["rk4", 2] == pytest.approx(16, rel=0.2)
+    assert errs["euler", 4] / errs["euler", 8] == pytest.approx(2, rel=0.2)
+    assert errs["rk4", 1] < 1e-2 * errs["euler", 8]
+
+
+def test_substeps_keep_the_stationary_statistics():
+    """Finer Euler sub-steps of the OU process approach the continuous variance sigma^2 / 2."""
+    p, h, sigma = ou_problem(), 0.05, 0.8
+    roll = simulate(p, zero_policy, np.array([0.0]), steps=20000, h=h, rollouts=16, seed=2, burn_in=1000,
+                    substeps=4)
+    expect = sigma ** 2 / (2 - h / 4)
+    assert abs(roll.cost_rate - expect) < 4 * roll.cost_rate_stderr
+
+
+def test_bad_integrator():
+    with pytest.raises(InputError) as err:
+        simulate(ou_problem(), zero_policy, np.array([0.0]), steps=5, h=0.1, integrator="rk45")
+    assert err.value.field == "integrator"
