@@ -283,3 +283,103 @@ def gait_metrics(X: np.ndarray, period: float, contact_height: float = 0.01) -> 
         "step_length": step_length,
         "max_penetration_over_leg_length": float(max(0.0, -z.min()) / (wm.SEGMENTS["thigh"][1] + wm.SEGMENTS["shin"][1])),
     }
+
+
+def unfold(X: np.ndarray, steps: int = 2) -> np.ndarray:
+    """The mirror ring's one step (N, 23) unfolded into ``steps`` steps (steps N, 23): each next
+    step is the previous one with the legs swapped (``P x``)."""
+    P = mirror_matrix()
+    out = [np.asarray(X, dtype=float)]
+    for _ in range(steps - 1):
+        out.append(out[-1] @ P.T)
+    return np.vstack(out)
+
+
+def stick_points(X: np.ndarray, period: float) -> dict:
+    """World (x, z) of the walker's joints and contact points for each node of X (K, 23), with
+    the horizontal position integrated from v_x (``x_0 = 0``). Returns arrays (K, 2) keyed by
+    ``hip``, ``trunk_tip``, ``{left,right}_{knee,ankle,heel,toe}``."""
+    import pinocchio as pin
+
+    X = np.asarray(X, dtype=float)
+    model = wm.build_model()
+    data = model.createData()
+    h = period / (X.shape[0] if X.shape[0] else 1)
+    x_base = np.concatenate([[0.0], np.cumsum(X[:-1, 8]) * h])
+    names = {"hip": ("joint", "left_hip"), "trunk_tip": ("frame", "trunk_tip")}
+    for leg in wm.LEGS:
+        names[f"{leg}_knee"] = ("joint", f"{leg}_knee")
+        names[f"{leg}_ankle"] = ("joint", f"{leg}_ankle")
+        names[f"{leg}_heel"] = ("frame", f"{leg}_heel")
+        names[f"{leg}_toe"] = ("frame", f"{leg}_toe")
+    pts = {k: np.zeros((X.shape[0], 2)) for k in names}
+    for i, x in enumerate(X):
+        q = np.concatenate([[x_base[i]], x[:8]])
+        pin.forwardKinematics(model, data, q)
+        pin.updateFramePlacements(model, data)
+        for key, (kind, name) in names.items():
+            if kind == "joint":
+                p = data.oMi[model.getJointId(name)].translation
+            else:
+                p = data.oMf[model.getFrameId(name)].translation
+            pts[key][i] = p[[0, 2]]
+    return pts
+
+
+def draw_gait(X: np.ndarray, period: float, png=None, gif=None, frames: int = 8, steps: int = 2):
+    """Fig. 3: stick-figure frames of the unfolded gait as a PNG strip and an animated GIF.
+
+    X: (N, 23) one step of the mirror ring. Returns the paths written."""
+    import matplotlib
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+    from matplotlib import animation
+
+    Xs = unfold(X, steps)
+    pts = stick_points(Xs, period * steps)
+    K = Xs.shape[0]
+
+    def draw(ax, k, alpha=1.0):
+        for leg, color in (("left", "tab:blue"), ("right", "tab:red")):
+            chain = [pts["hip"][k], pts[f"{leg}_knee"][k], pts[f"{leg}_ankle"][k]]
+            xs, zs = zip(*chain)
+            ax.plot(xs, zs, "-", color=color, lw=2, alpha=alpha)
+            foot = np.array([pts[f"{leg}_heel"][k], pts[f"{leg}_toe"][k]])
+            ax.plot(foot[:, 0], foot[:, 1], "-", color=color, lw=3, alpha=alpha)
+            ax.plot([pts[f"{leg}_ankle"][k][0], foot[0, 0]], [pts[f"{leg}_ankle"][k][1], foot[0, 1]], "-",
+                    color=color, lw=1, alpha=alpha)
+        trunk = np.array([pts["hip"][k], pts["trunk_tip"][k]])
+        ax.plot(trunk[:, 0], trunk[:, 1], "k-", lw=3, alpha=alpha)
+
+    written = []
+    x_lo = min(p[:, 0].min() for p in pts.values()) - 1
+    x_hi = max(p[:, 0].max() for p in pts.values()) + 1
+    if png is not None:
+        fig, ax = plt.subplots(figsize=(12, 3.5))
+        for j, k in enumerate(np.linspace(0, K - 1, frames).astype(int)):
+            draw(ax, k, alpha=0.35 + 0.65 * j / max(frames - 1, 1))
+        ax.axhline(0, color="0.3", lw=1)
+        ax.set_xlim(x_lo, x_hi)
+        ax.set_aspect("equal")
+        ax.set_title(f"walker gait: {frames} frames over {steps} steps (blue left, red right)")
+        fig.tight_layout()
+        fig.savefig(png, dpi=100)
+        plt.close(fig)
+        written.append(str(png))
+    if gif is not None:
+        fig, ax = plt.subplots(figsize=(6, 4))
+
+        def update(k):
+            ax.clear()
+            draw(ax, k)
+            ax.axhline(0, color="0.3", lw=1)
+            cx = pts["hip"][k][0]
+            ax.set_xlim(cx - 4, cx + 4)
+            ax.set_ylim(-0.5, 7)
+            ax.set_aspect("equal")
+            ax.set_title(f"t = {k * period / X.shape[0]:.3f}")
+        anim = animation.FuncAnimation(fig, update, frames=range(0, K, 2))
+        anim.save(gif, writer=animation.PillowWriter(fps=20))
+        plt.close(fig)
+        written.append(str(gif))
+    return written

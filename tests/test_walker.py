@@ -157,3 +157,18 @@ def test_gait_metrics_on_the_kinematic_guess():
     assert m["stance_fraction"]["right_heel"] > 0.9 and m["stance_fraction"]["left_toe"] < 0.5
     assert m["max_lift"]["left_toe"] > 0.3
     assert m["max_penetration_over_leg_length"] < 1e-6
+
+
+def test_unfold_and_draw_gait(tmp_path):
+    p = walker.make_problem(guess="gait")
+    X = p.make_initial_guess(80, 1.0, 0)
+    S = walker.unfold(X, 2)
+    assert S.shape == (160, 23)
+    assert np.allclose(S[80:], X @ walker.mirror_matrix().T)
+    pts = walker.stick_points(S, 2.0)
+    # the stance toe of step 1 (right) stays near one place on the ground
+    assert np.ptp(pts["right_toe"][:60, 0]) < 0.5 and np.abs(pts["right_toe"][:60, 1]).max() < 0.05
+    paths = walker.draw_gait(X, 1.0, png=tmp_path / "gait.png", gif=tmp_path / "gait.gif", frames=6)
+    assert (tmp_path / "gait.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert (tmp_path / "gait.gif").read_bytes()[:6] in (b"GIF89a", b"GIF87a")
+    assert len(paths) == 2
