@@ -66,14 +66,37 @@ def chain_gains(diag: np.ndarray, sub: np.ndarray, periods: int, P: Optional[np.
 
     ``diag``, ``sub``: the ring's block-cyclic precision (N, k, k) (k = n, or n + r for the KKT
     matrix of the exact singular-noise mode, whose leading n x n parts are the states).
+
+    With state blocks (k = n) the conditional of the chain's middle period is computed by the
+    backward (Riccati) recursion of the Markov property: eliminating the chain from its right end,
+    ``M_{L-1} = D_{L-1}``, ``M_j = D_j - S_j^T M_{j+1}^-1 S_j`` (``S_j = H[j+1, j]``), and
+    ``E[x_{j+1} | x_j] - xbar_{j+1} = -M_{j+1}^-1 S_j (x_j - xbar_j)``; the left part of the chain
+    does not enter. With KKT blocks the conditional is on the states alone, not on the
+    multipliers, so it comes from the selected inverse's state blocks instead.
     """
     N = diag.shape[0]
+    mid = (periods // 2) * N
+    if diag.shape[1] == n:
+        from ._threads import single_blas_thread
+        L = periods * N
+        K = np.empty((N, n, n))
+        with single_blas_thread():
+            M = diag[(L - 1) % N]
+            for j in range(L - 2, mid - 1, -1):
+                Sj = sub[j % N]
+                X = np.linalg.solve(M, Sj)  # M_{j+1}^-1 S_j
+                if j < mid + N:
+                    K[j - mid] = -X
+                M = diag[j % N] - Sj.T @ X
+        if P is not None:
+            K[-1] = P @ K[-1]
+        return K
     dc = np.tile(diag, (periods, 1, 1))
     sc = np.tile(sub, (periods, 1, 1))
     sc[-1] = 0.0  # open the chain
     S, C = posterior.selected_inverse(dc, sc)
-    mid = slice((periods // 2) * N, (periods // 2 + 1) * N)
-    return conditional_gains(S[mid, :n, :n], C[mid, :n, :n], P)
+    sel = slice(mid, mid + N)
+    return conditional_gains(S[sel, :n, :n], C[sel, :n, :n], P)
 
 
 def control_from_target(problem: Problem, X: np.ndarray, target: np.ndarray, h: float) -> np.ndarray:

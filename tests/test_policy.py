@@ -138,3 +138,22 @@ def test_nearest_mean_policy_within_five_percent_of_grid_optimum(oscillator, osc
     assert roll.diverged.sum() == 0
     assert roll.cost_rate >= grid.cost_rate - 3 * roll.cost_rate_stderr  # nobody beats the optimum
     assert roll.cost_rate <= 1.05 * grid.cost_rate
+
+
+def test_chain_recursion_equals_the_chain_posterior_conditional(oscillator, oscillator_result):
+    """The backward recursion gives the same gains as conditioning the selected inverse of the
+    whole unrolled chain (the Markov property), to rounding."""
+    from periodic_ocp import posterior
+    from periodic_ocp.policy import conditional_gains
+    ring = build_ring(oscillator)
+    r = oscillator_result
+    d = ring.derivatives(r.means, exact_hessian=True)
+    diag, sub = d.diag + r.ridge_shift * np.eye(2), d.sub
+    N, periods = r.N, 5
+    dc, sc = np.tile(diag, (periods, 1, 1)), np.tile(sub, (periods, 1, 1))
+    sc[-1] = 0.0
+    S, C = posterior.selected_inverse(dc, sc)
+    mid = slice(2 * N, 3 * N)
+    reference = conditional_gains(S[mid], C[mid], ring.P)
+    got = chain_gains(diag, sub, periods, ring.P, 2)
+    assert np.abs(got - reference).max() <= 1e-9 * np.abs(reference).max()  # measured 1e-10
