@@ -227,7 +227,6 @@ def validate_N(N) -> int:
     return int(N)
 
 
-
 def validate_period(period) -> float:
     T = finite_float("period", period)
     if T <= 0:

@@ -23,7 +23,6 @@ import numpy as np
 from ._threads import single_blas_thread
 
 from . import posterior
-from .banded import cyclic_banded
 from .errors import InputError
 from .newton import kkt_blocks, newton_solve, ridge_shift
 from .options import Options
@@ -193,32 +192,32 @@ def _mean(ring, X, options, callback, period, noise_floor) -> MeanSolution:
 
 
 def _posterior(ring: Ring, X: np.ndarray, lam, period: float, options: Options) -> dict:
-    """Covariance blocks and gains at a converged mean, after checking it is a minimum."""
-    N, n = ring.N, ring.n
+    """Covariance blocks and gains at a converged mean, after checking it is a minimum.
+
+    One block LDL^T of the precision (the KKT matrix in the exact singular-noise mode) gives
+    both the definiteness check, by its pivots' inertia, and the selected inverse.
+    """
+    N, n, r = ring.N, ring.n, ring.r
     with single_blas_thread():
         d = ring.derivatives(X, lam, period, exact_hessian=True)
         shift = ridge_shift(ring, X, d, period, options.ridge)
-        if not ring.exact_constraints:
-            band = cyclic_banded(N, n)
-            try:
-                band.cholesky(band.assemble(d.diag, d.sub, shift))
-            except np.linalg.LinAlgError:
-                return dict(status=Status.SADDLE_POINT, message=(
-                    "stationary point with an indefinite Hessian: a saddle, not a posterior mode; "
-                    "try another initial guess or continuation"))
-            S, C = posterior.selected_inverse(d.diag + shift * np.eye(n), d.sub)
-        else:
-            kd, ks = kkt_blocks(d, shift)
-            fact = posterior.factorize(kd, ks)
-            pos, neg, zero = fact.inertia()
-            if (pos, neg, zero) != (N * n, N * ring.r, 0):
-                return dict(status=Status.SADDLE_POINT, message=(
-                    f"KKT inertia {(pos, neg, zero)} instead of {(N * n, N * ring.r, 0)}: the reduced "
-                    "Hessian is not positive definite (a saddle on the constraint manifold)"))
-            Sk, Ck = posterior.selected_inverse(kd, ks, fact)
-            S, C = Sk[:, :n, :n], Ck[:, :n, :n]
+        blocks = kkt_blocks(d, shift) if ring.exact_constraints else (d.diag + shift * np.eye(n), d.sub)
+        try:
+            fact = posterior.factorize(*blocks)
+            inertia = fact.inertia()
+        except np.linalg.LinAlgError:
+            inertia = None
+        if inertia != (N * n, N * r, 0):
+            if ring.exact_constraints:
+                message = (f"KKT inertia {inertia} instead of {(N * n, N * r, 0)}: the reduced Hessian is "
+                           "not positive definite (a saddle on the constraint manifold)")
+            else:
+                message = ("stationary point with an indefinite Hessian: a saddle, not a posterior mode; "
+                           "try another initial guess or continuation")
+            return dict(status=Status.SADDLE_POINT, message=message)
+        Sk, Ck = posterior.selected_inverse(*blocks, fact)
+        S, C = Sk[:, :n, :n], Ck[:, :n, :n]
         gains_ring = conditional_gains(S, C, ring.P)
-        blocks = (kd, ks) if ring.exact_constraints else (d.diag + shift * np.eye(n), d.sub)
         gains_chain = chain_gains(*blocks, options.chain_periods, ring.P, n)
     return dict(status=Status.CONVERGED, message="", cov=S, cov_next=C, gains_ring=gains_ring,
                 gains_chain=gains_chain, shift=shift)
