@@ -27,7 +27,7 @@ import casadi as ca
 import numpy as np
 
 from .errors import InputError, ProblemNotFoundError
-from .validation import finite_float
+from .validation import finite_float, positive_float
 
 InitialGuess = Callable[[int, float, np.random.Generator], np.ndarray]
 
@@ -102,10 +102,7 @@ class Problem:
             raise InputError("noise", f"B(x) must have shape ({n}, m) with 1 <= m <= {n}, got {(n_rows, m)}")
         if self.cost.size_out(0) != (1, 1):
             raise InputError("cost", f"q(x) must be a scalar, got shape {self.cost.size_out(0)}")
-        sigma = finite_float("sigma", self.sigma)
-        if sigma <= 0:
-            raise InputError("sigma", f"must be > 0, got {sigma}")
-        object.__setattr__(self, "sigma", sigma)
+        object.__setattr__(self, "sigma", positive_float("sigma", self.sigma))
         names = tuple(str(s) for s in self.state_names)
         if len(names) != n:
             raise InputError("state_names", f"need {n} names (one per state), got {len(names)}")

@@ -30,6 +30,7 @@ import numpy as np
 from .errors import InputError
 from .fastcall import BufferedFunction
 from .problem import Problem, validate_N, validate_period
+from .validation import choice, positive_float
 
 
 @dataclasses.dataclass(frozen=True)
@@ -67,13 +68,9 @@ class Ring:
         self.problem = problem
         self.N = validate_N(N)
         self.period = validate_period(period)
-        if hessian not in ("exact", "gauss-newton"):
-            raise InputError("hessian", f"must be 'exact' or 'gauss-newton', got {hessian!r}")
-        if singular_noise not in ("floor", "exact"):
-            raise InputError("singular_noise", f"must be 'floor' or 'exact', got {singular_noise!r}")
-        self.hessian = hessian
-        self.singular_noise = singular_noise
-        self.noise_floor = float(noise_floor)
+        self.hessian = choice("hessian", hessian, ("exact", "gauss-newton"))
+        self.singular_noise = choice("singular_noise", singular_noise, ("floor", "exact"))
+        self.noise_floor = positive_float("noise_floor", noise_floor)
         self.h = self.period / self.N  # the default step; methods accept another period
         self.n = problem.n
         self.m = problem.m
@@ -192,9 +189,7 @@ class Ring:
     def _rows(self, period, noise_floor):
         """The (1, N) rows of h and eps that the mapped Functions take."""
         T = self.period if period is None else validate_period(period)
-        eps = self.noise_floor if noise_floor is None else float(noise_floor)
-        if not (np.isfinite(eps) and eps > 0):
-            raise InputError("noise_floor", f"must be finite and > 0, got {noise_floor!r}")
+        eps = self.noise_floor if noise_floor is None else positive_float("noise_floor", noise_floor)
         return np.full((1, self.N), T / self.N), np.full((1, self.N), eps)
 
     # ---- numeric evaluation ---------------------------------------------------------------------
