@@ -9,7 +9,6 @@ import math
 import numpy as np
 import pytest
 
-from periodic_ocp import load_problem
 from periodic_ocp.errors import ResultFileError
 from periodic_ocp.result import _ARRAYS, _SCALARS, HISTORY_KEYS, RingResult
 from periodic_ocp.result_types import Status
@@ -17,15 +16,14 @@ from periodic_ocp.solver import solve
 
 
 @pytest.fixture(scope="module")
-def osc():
-    return load_problem("oscillator")
+def osc(oscillator):
+    return oscillator  # the session's (conftest.py)
 
 
 @pytest.fixture(scope="module")
-def converged(osc):
-    r = solve(osc, seed=0)
-    assert r.status is Status.CONVERGED, r.message
-    return r
+def converged(oscillator_result):
+    assert oscillator_result.status is Status.CONVERGED
+    return oscillator_result
 
 
 @pytest.fixture(scope="module")
