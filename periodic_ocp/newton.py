@@ -66,10 +66,10 @@ def gradient_tolerance(d: RingDerivatives, X: np.ndarray, gtol: float) -> float:
     return max(gtol, 10 * np.finfo(float).eps * float(rows) * (1 + float(np.abs(X).max())))
 
 
-def _rounding_level(ring: Ring, X: np.ndarray, period, noise_floor) -> float:
+def _rounding_level(d: RingDerivatives) -> float:
     """How accurately l can be evaluated: 10 eps times the sum of its terms' magnitudes. A Newton
     decrement below this promises a decrease no line search could see."""
-    return 10 * np.finfo(float).eps * float(np.abs(ring.edge_values(X, period, noise_floor)).sum())
+    return 10 * np.finfo(float).eps * d.value_abs
 
 
 def _finite(d: RingDerivatives) -> bool:
@@ -174,7 +174,7 @@ def _newton(ring: Ring, X0, options: Options, callback, period, noise_floor) -> 
         # by the posterior (a saddle is reported there), so a corrected H does not block it.
         if grad_inf <= gtol and small_step:
             return MeanSolution(Status.CONVERGED, X, None, it, tuple(history), "gradient and step below tolerance")
-        if -slope <= _rounding_level(ring, X, period, noise_floor) and not corrected:
+        if -slope <= _rounding_level(d) and not corrected:
             return MeanSolution(Status.CONVERGED, X, None, it, tuple(history),
                                 "Newton decrement below the rounding level of l")
         if not accepted:
@@ -290,7 +290,7 @@ def _sqp(ring: Ring, X0, options: Options, callback, period, noise_floor) -> Mea
         if callback is not None:
             callback(dict(entry, X=X.copy()))
         kkt_ok = grad_inf <= gtol and cons_inf <= gtol
-        if kkt_ok and (small_step or -slope <= _rounding_level(ring, X, period, noise_floor)):
+        if kkt_ok and (small_step or -slope <= _rounding_level(d)):
             return MeanSolution(Status.CONVERGED, X, lam, it, tuple(history), "KKT conditions satisfied")
         if not accepted:
             if grad_inf <= gtol and cons_inf <= gtol:

@@ -40,6 +40,7 @@ class RingDerivatives:
     value: l(X). grad: (N, n). diag, sub: (N, n, n) block-cyclic Hessian (of the Lagrangian in
     exact mode). In exact mode also constraints (N, r), jac_self (N, r, n) = dc_i/dx_i and
     jac_next (N, r, n) = dc_i/dx_{i+1} (for i = N-1 already taken through the closure to x_0).
+    value_abs: the sum of the edge terms' magnitudes (the scale of l's rounding error).
     """
 
     value: float
@@ -49,6 +50,7 @@ class RingDerivatives:
     constraints: Optional[np.ndarray] = None
     jac_self: Optional[np.ndarray] = None
     jac_next: Optional[np.ndarray] = None
+    value_abs: float = 0.0
 
 
 class Ring:
@@ -239,6 +241,7 @@ class Ring:
         fast = self._derivs_exact_fast if exact_hessian else self._derivs_fast
         out = fast(*args)  # buffers: copy what is kept
         value = float(np.sum(out[0]))
+        value_abs = float(np.abs(out[0]).sum())
         ge = out[1].T  # (N, 2n)
         He = out[2].reshape(2 * n, N, 2 * n).transpose(1, 0, 2)  # (N, 2n, 2n)
         g_self, g_next = ge[:, :n], ge[:, n:].copy()
@@ -253,14 +256,14 @@ class Ring:
         diag = H_ss + np.roll(H_nn, 1, axis=0)
         sub = np.ascontiguousarray(H_ns)
         if not self.exact_constraints:
-            return RingDerivatives(value, grad, diag, sub)
+            return RingDerivatives(value, grad, diag, sub, value_abs=value_abs)
         r = self.r
         cons = out[3].T.reshape(N, r).copy()
         J = out[4].reshape(r, N, 2 * n).transpose(1, 0, 2).copy()
         jac_self, jac_next = J[:, :, :n], J[:, :, n:].copy()
         if not self._closure_is_identity:
             jac_next[-1] = jac_next[-1] @ self.P
-        return RingDerivatives(value, grad, diag, sub, cons, jac_self, jac_next)
+        return RingDerivatives(value, grad, diag, sub, cons, jac_self, jac_next, value_abs)
 
     # ---- the whole ring as one CasADi Function (tests, sparsity, Ipopt) -------------------------
     def full(self, period: Optional[float] = None) -> dict:
