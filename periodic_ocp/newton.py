@@ -122,7 +122,161 @@ class _Regularizer:
         return shift > base * (1 + 1e-12)
 
 
+def _hessian_quadratic(d: RingDerivatives, S: np.ndarray) -> float:
+    """``s^T H s`` for a step S (N, n) with the block-cyclic H of d (diag and sub blocks)."""
+    return float(np.einsum("ni,nij,nj->", S, d.diag, S)
+                 + 2 * np.einsum("ni,nij,nj->", np.roll(S, -1, axis=0), d.sub, S))
+
+
+def _trust_region(ring: Ring, X0, options: Options, callback, period, noise_floor) -> MeanSolution:
+    """Trust-region Newton (More and Sorensen): the step minimises the exact quadratic model
+    ``g^T s + s^T H s / 2`` within ``|s|_2 <= Delta``, i.e. solves ``(H + mu I) s = -g`` with the
+    smallest ``mu >= 0`` that makes the matrix positive definite and the step fit. ``mu`` comes
+    from a few Newton iterations on the secular equation ``1/|s(mu)| = 1/Delta``, each one banded
+    Cholesky factorisation and two solves, and ``Delta`` adapts to how well the model predicted
+    the actual decrease.
+
+    Why it exists: a line search behind a fixed inertia correction damps *every* direction by the
+    shift needed for the most negative curvature. On the walker the soft directions (activations
+    and the trajectories they drive: curvature 1e-3 to 1e-2, set by the cheap control cost) carry
+    most of the gradient, while contact events make the Hessian indefinite by up to 1e2 from
+    iterate to iterate; each line-search step then moved them by grad / shift, and Newton crept
+    for thousands of iterations with consecutive steps parallel. The trust region only restricts
+    the step when the model is wrong, and uses the negative curvature instead of hiding it.
+    """
+    band = cyclic_banded(ring.N, ring.n)
+    X = X0.copy()
+    history = []
+    t0 = time.perf_counter()
+    log.info(_HEADER)
+    d = ring.derivatives(X, period=period, noise_floor=noise_floor)
+    if not _finite(d):
+        return MeanSolution(Status.NUMERICAL_ERROR, X, None, 0, (), "non-finite value or derivatives "
+                                                                     "at the initial guess")
+    radius = options.tr_radius
+    mu = 0.0
+    for it in range(1, options.max_iter + 1):
+        ab = band.assemble(d.diag, d.sub)
+        base = ridge_shift(ring, X, d, period, options.ridge)
+        gtol = gradient_tolerance(d, X, options.gtol)
+        grad_inf = float(np.abs(d.grad).max())
+        step, mu, corrected = _tr_step(band, ab, d.grad, base, radius, mu, options)
+        if step is None:
+            return MeanSolution(Status.REGULARIZATION_FAILED, X, None, it - 1, tuple(history),
+                                "trust-region subproblem: no positive definite shift found")
+        step_inf = float(np.abs(step).max())
+        step_norm = float(np.linalg.norm(step))
+        predicted = -(float(np.sum(d.grad * step)) + 0.5 * _hessian_quadratic(d, step))
+        trial = X + step
+        v = ring.value(trial, period, noise_floor)
+        actual = d.value - v if np.isfinite(v) else -np.inf
+        rho = actual / predicted if predicted > 0 else (-np.inf if actual < 0 else 0.0)
+        accepted = bool(np.isfinite(v) and actual > 0 and rho > options.tr_accept)
+        small_step = step_inf <= options.xtol * (1 + float(np.abs(X).max()))
+        entry = dict(iter=it, cost=d.value, grad_inf=grad_inf, step_inf=step_inf,
+                     alpha=float(rho) if np.isfinite(rho) else -1.0, reg=mu + base, cons_inf=0.0,
+                     radius=radius, time=time.perf_counter() - t0)
+        history.append(entry)
+        _log_row(entry)
+        if callback is not None:
+            callback(dict(entry, X=X.copy()))
+        if grad_inf <= gtol and small_step:
+            return MeanSolution(Status.CONVERGED, X, None, it, tuple(history), "gradient and step below tolerance")
+        if predicted <= _rounding_level(d) and not corrected and mu == 0.0:
+            return MeanSolution(Status.CONVERGED, X, None, it, tuple(history),
+                                "Newton decrement below the rounding level of l")
+        if rho < 0.25 or not accepted:
+            radius = 0.25 * min(radius, step_norm) if step_norm > 0 else 0.25 * radius
+        elif rho > 0.75 and step_norm >= 0.8 * radius:
+            radius = min(2.0 * radius, options.tr_radius_max)
+        if radius < options.min_step * (1 + float(np.abs(X).max())):
+            if grad_inf <= gtol:
+                return MeanSolution(Status.CONVERGED, X, None, it, tuple(history),
+                                    "gradient below tolerance; no further decrease possible")
+            return MeanSolution(Status.LINE_SEARCH_FAILED, X, None, it, tuple(history),
+                                "trust region collapsed: the model predicts no decrease the function shows")
+        if accepted:
+            d_new = ring.derivatives(trial, period=period, noise_floor=noise_floor)
+            if not _finite(d_new):
+                radius *= 0.25
+                continue
+            X, d = trial, d_new
+    return MeanSolution(Status.MAX_ITERATIONS, X, None, options.max_iter, tuple(history),
+                        f"no convergence in {options.max_iter} iterations")
+
+
+def _row_sum_bound(ab: np.ndarray) -> float:
+    """Largest absolute row sum of the symmetric matrix in lower banded storage ``ab``."""
+    A = np.abs(ab)
+    rows = A.sum(axis=0)  # column sums of the lower triangle (diagonal included)
+    for k in range(1, A.shape[0]):
+        rows[k:] += A[k, :-k]  # row r gets |H[r, r-k]| from the lower band's column r-k
+    return float(rows.max())
+
+
+def _tr_step(band, ab, grad, base, radius, mu_prev, options: Options):
+    """Solve the trust-region subproblem approximately: the step of ``(H + mu I) s = -g`` with
+    ``|s|`` in ``[0.8, 1.25] radius`` (More-Sorensen: Newton on the secular equation
+    ``1/|s(mu)| = 1/radius`` inside a bracket ``(mu_lo, mu_hi)`` that keeps the shifted matrix
+    definite; a failed factorisation raises ``mu_lo``), or the unshifted Newton step when it is
+    definite and fits. Returns (step, mu, corrected) or (None, mu, True)."""
+    def factor(mu):
+        try:
+            return band.cholesky(_shifted(ab, base + mu))
+        except np.linalg.LinAlgError:
+            return None
+
+    chol = factor(0.0)
+    if chol is not None:
+        step = -band.solve(chol, grad)
+        if np.linalg.norm(step) <= 1.25 * radius:
+            return step, 0.0, False
+    mu_lo, mu_hi = 0.0, np.inf
+    # Gershgorin: any shift above the largest absolute row sum makes the matrix definite
+    cap = 2.0 * _row_sum_bound(ab) + 1.0
+    mu = 0.0 if chol is not None else min(max(options.reg_min, mu_prev / 4), cap)
+    best = (None, mu) if chol is None else (step, 0.0)
+    if chol is None:
+        chol = factor(mu)
+        if chol is not None:
+            step = -band.solve(chol, grad)
+    for _ in range(options.tr_subproblem_iter + 40):
+        if chol is None:
+            if mu >= cap:
+                break
+            mu_lo = max(mu_lo, mu)
+            mu = min(8 * mu, cap) if not np.isfinite(mu_hi) else 0.5 * (mu_lo + mu_hi)
+            chol = factor(mu)
+            if chol is not None:
+                step = -band.solve(chol, grad)
+            continue
+        norm = float(np.linalg.norm(step))
+        best = (step, mu)
+        if 0.8 * radius <= norm <= 1.25 * radius:
+            break
+        if norm > radius:
+            mu_lo = max(mu_lo, mu)
+        else:
+            mu_hi = mu
+        if np.isfinite(mu_hi) and mu_hi - mu_lo <= 1e-10 * max(1.0, mu_hi):
+            break  # the hard case: the bracket has closed on -lambda_min
+        w = band.solve(chol, step)
+        trial = mu + (norm / radius - 1.0) * norm ** 2 / float(np.sum(step * w))
+        if not (mu_lo < trial < mu_hi):
+            trial = 0.5 * (mu_lo + mu_hi) if np.isfinite(mu_hi) else max(2 * mu_lo, trial)
+        mu = trial
+        chol = factor(mu)
+        if chol is not None:
+            step = -band.solve(chol, grad)
+    step, mu = best
+    if step is None:
+        return None, mu, True
+    return step, mu, True
+
+
 def _newton(ring: Ring, X0, options: Options, callback, period, noise_floor) -> MeanSolution:
+    if options.globalization == "trust-region":
+        return _trust_region(ring, X0, options, callback, period, noise_floor)
     band = cyclic_banded(ring.N, ring.n)
     X = X0.copy()
     history = []

@@ -18,6 +18,7 @@ HESSIANS = ("exact", "gauss-newton")
 SINGULAR_NOISE = ("floor", "exact")
 GAIN_SOURCES = ("ring", "chain")
 CONTINUATION = ("period", "floor", "both", "none")
+GLOBALIZATIONS = ("line-search", "trust-region")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -50,6 +51,13 @@ class Options:
             there to working precision; the shift pins that mode (variance 1/shift) and moves
             the physical curvatures by a relative ``ridge``. See
             :func:`periodic_ocp.newton.ridge_shift`.
+        globalization: how the floor-mode Newton loop is kept on course far from the solution:
+            ``"line-search"`` (inertia correction by a diagonal shift, then Armijo backtracking)
+            or ``"trust-region"`` (More-Sorensen: the exact model minimised in a ball of radius
+            ``tr_radius``, adapted between ``0`` and ``tr_radius_max``; a step is taken when the
+            actual decrease is at least ``tr_accept`` of the predicted one; ``tr_subproblem_iter``
+            secular-equation iterations per step). See :func:`periodic_ocp.newton._trust_region`
+            for when the trust region pays.
         compile: generate and compile C for the ring's Functions (cached on disk); worth it for
             large models, where it is several times faster than CasADi's virtual machine.
         continuation: ``"period"`` (solve first at ``continuation_start * T``, then bring the
@@ -78,6 +86,11 @@ class Options:
     reg_min: float = 1e-8
     reg_max: float = 10.0
     ridge: float = 1e-8
+    globalization: str = "line-search"
+    tr_radius: float = 1.0
+    tr_radius_max: float = 1e3
+    tr_accept: float = 1e-4
+    tr_subproblem_iter: int = 10
     compile: bool = False
     continuation: str = "period"
     continuation_start: float = 1.6
@@ -94,6 +107,16 @@ class Options:
         _choice("singular_noise", self.singular_noise, SINGULAR_NOISE)
         _choice("gains", self.gains, GAIN_SOURCES)
         _choice("continuation", self.continuation, CONTINUATION)
+        _choice("globalization", self.globalization, GLOBALIZATIONS)
+        for name in ("tr_radius", "tr_radius_max"):
+            object.__setattr__(self, name, _positive(name, getattr(self, name)))
+        if self.tr_radius > self.tr_radius_max:
+            raise InputError("tr_radius", f"must be at most tr_radius_max ({self.tr_radius_max}), got {self.tr_radius}")
+        tra = _positive("tr_accept", self.tr_accept)
+        if tra >= 0.25:
+            raise InputError("tr_accept", f"must be in (0, 0.25), got {tra}")
+        object.__setattr__(self, "tr_accept", tra)
+        object.__setattr__(self, "tr_subproblem_iter", _integer("tr_subproblem_iter", self.tr_subproblem_iter, 1))
         if not isinstance(self.compile, bool):
             raise InputError("compile", f"must be True or False, got {self.compile!r}")
         start = _positive("continuation_start", self.continuation_start)

@@ -130,3 +130,41 @@ def save_result_figures(result, out_dir, prefix: Optional[str] = None) -> list[P
         plt.close(fig)
         paths.append(path)
     return paths
+
+
+def plot_robustness(study, path=None, max_runs: int = 10):
+    """Fig. 4: recovered fraction against perturbation size for every policy and integrator
+    (left) and the runs projected on the cycle's two leading principal directions (right; the
+    largest magnitude, ``max_runs`` runs per policy, green recovered, red failed, grey other).
+    Writes ``path`` (PNG) when given; returns the figure."""
+    import matplotlib
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    keys = list(study.outcome)
+    fig, axes = plt.subplots(1, 1 + len(keys), figsize=(4.2 * (1 + len(keys)), 3.8))
+    ax = axes[0]
+    for key in keys:
+        style = "-" if key.startswith("feedback") else "--"
+        ax.plot(study.magnitudes, study.fraction(key), style, marker="o", label=key)
+    ax.set_xscale("log")
+    ax.set_ylim(-0.05, 1.05)
+    ax.set_xlabel("perturbation size (cycle spreads)")
+    ax.set_ylabel("fraction recovered")
+    ax.legend(fontsize=8)
+    ax.set_title(f"{study.settings['runs']} runs, {study.settings['periods']} periods", fontsize=10)
+    colors = {"recovered": "tab:green", "failed": "tab:red", "other": "0.5"}
+    for ax, key in zip(axes[1:], keys):
+        P = study.projections[key][-1]
+        for r in range(min(max_runs, P.shape[0])):
+            ax.plot(P[r, :, 0], P[r, :, 1], "-", lw=0.7, color=colors[study.outcome[key][-1, r]])
+        C = study.cycle_projection
+        ax.plot(np.append(C[:, 0], C[0, 0]), np.append(C[:, 1], C[0, 1]), "k-", lw=2)
+        ax.set_title(f"{key}, size {study.magnitudes[-1]:g}", fontsize=10)
+        ax.set_xlabel("PC 1")
+        ax.set_ylabel("PC 2")
+    fig.tight_layout()
+    if path is not None:
+        fig.savefig(path, dpi=100)
+        plt.close(fig)
+    return fig

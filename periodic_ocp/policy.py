@@ -26,6 +26,12 @@ Two sources of gains:
 Which is the default is decided by closed-loop cost (see the README's results and
 ``benchmarks/bench_policy.py``); ``Options.gains`` holds it.
 
+With a closure other than the identity (the walker's mirror map: one step per ring, the next step
+the same with the legs swapped) one ring is only part of the orbit in state space: the law is
+unfolded over ``T^j`` of the ring, ``T(x) = P x + c``, until ``T^k`` is the identity (k = 2 for a
+mirror), with means ``T^j xbar_i``, gains ``P^j K_i P^-j`` and marginals ``P^j S_i P^-jT``, so that
+a time-invariant policy finds the state's node in any copy (see :func:`unfold_law`).
+
 Time-invariant policies choose which node's law applies: the nearest mean (Euclidean or
 Mahalanobis) or the Gaussian-mixture conditional over all pairwise joints ``p(x_i, x_{i+1})``.
 The marginals S_i have an (almost) unbounded variance along the cycle's tangent (the phase
@@ -140,7 +146,9 @@ class FeedbackLaw:
         if problem.n != result.n or problem.m != result.m:
             raise InputError("problem", f"has n={problem.n}, m={problem.m}; the result has n={result.n}, m={result.m}")
         K = result.gains_ring if gains == "ring" else result.gains_chain
-        return cls(problem, result.means, result.next_means, K, result.cov, result.h)
+        means, nxt, K, cov = unfold_law(result.means, result.next_means, K, result.cov,
+                                        result.closure_P, result.closure_c)
+        return cls(problem, means, nxt, K, cov, result.h)
 
     @property
     def N(self) -> int:
@@ -165,6 +173,37 @@ class FeedbackLaw:
         s = np.where(s > 0, s, 1.0)
         t = chord / (2 * s[:, None])
         return Lam + np.einsum("ni,nj->nij", t, t) / s[:, None, None] ** 2
+
+
+def closure_order(P: np.ndarray, c: np.ndarray, max_order: int = 8) -> int:
+    """Smallest k <= max_order with ``T^k = id`` for ``T(x) = P x + c``; raises InputError if none."""
+    n = P.shape[0]
+    A, b = np.eye(n), np.zeros(n)
+    scale = 1.0 + np.abs(c).max()
+    for k in range(1, max_order + 1):
+        A, b = P @ A, P @ b + c
+        if np.allclose(A, np.eye(n), atol=1e-12) and np.abs(b).max() <= 1e-12 * scale:
+            return k
+    raise InputError("closure_P", f"the closure map x -> P x + c is not periodic of order <= {max_order}: "
+                                  "a time-invariant law cannot be unfolded over it")
+
+
+def unfold_law(means, next_means, gains, cov, P, c):
+    """The per-node law over the whole orbit of the closure ``T(x) = P x + c`` (module docstring).
+
+    means, next_means (N, n), gains, cov (N, n, n) -> the same with k N rows, k the order of T
+    (unchanged for the identity closure)."""
+    k = closure_order(np.asarray(P, dtype=float), np.asarray(c, dtype=float))
+    out = [[means], [next_means], [gains], [cov]]
+    Pj, Pj_inv = np.eye(P.shape[0]), np.eye(P.shape[0])
+    for _ in range(1, k):
+        m, nx = out[0][-1], out[1][-1]
+        out[0].append(m @ P.T + c)
+        out[1].append(nx @ P.T + c)
+        Pj, Pj_inv = P @ Pj, Pj_inv @ np.linalg.inv(P)
+        out[2].append(np.einsum("ij,njk,kl->nil", Pj, gains, Pj_inv))
+        out[3].append(np.einsum("ij,njk,lk->nil", Pj, cov, Pj))
+    return tuple(np.concatenate(parts, axis=0) for parts in out)
 
 
 class ClockPolicy:

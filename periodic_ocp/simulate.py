@@ -55,7 +55,7 @@ class Rollouts:
 def simulate(problem: Problem, policy: Policy, x0: np.ndarray, *, steps: int, h: float,
              rollouts: int = 1, seed: Optional[int] = None, burn_in: int = 0,
              record_every: int = 1, progress: bool = False, name: str = "",
-             integrator: str = "euler", substeps: int = 1) -> Rollouts:
+             integrator: str = "euler", substeps: int = 1, noise_scale: float = 1.0) -> Rollouts:
     """Roll the closed loop ``u_k = policy(x_k, k)`` forward.
 
     Args:
@@ -68,6 +68,8 @@ def simulate(problem: Problem, policy: Policy, x0: np.ndarray, *, steps: int, h:
         rollouts: R (ignored when x0 is (R, n)); seed: noise seed (reproducible runs).
         burn_in: steps excluded from the cost average (the transient from x0).
         record_every: keep every this-many states; progress: show a tqdm progress bar.
+        noise_scale: multiplies the noise (0: deterministic closed loop, as in perturbation
+            studies; 1: the model's noise).
     """
     n, m, sigma = problem.n, problem.m, problem.sigma
     steps = integer("steps", steps, 1)
@@ -78,6 +80,9 @@ def simulate(problem: Problem, policy: Policy, x0: np.ndarray, *, steps: int, h:
     if not (isinstance(burn_in, (int, np.integer)) and 0 <= burn_in < steps):
         raise InputError("burn_in", f"must be an integer in [0, steps) = [0, {steps}), got {burn_in!r}")
     h = positive_float("h", h)
+    noise_scale = float(noise_scale)
+    if not (np.isfinite(noise_scale) and noise_scale >= 0):
+        raise InputError("noise_scale", f"must be a finite number >= 0, got {noise_scale!r}")
     x0 = np.asarray(x0, dtype=float)
     if x0.ndim == 1:
         R = integer("rollouts", rollouts, 1)
@@ -109,7 +114,7 @@ def simulate(problem: Problem, policy: Policy, x0: np.ndarray, *, steps: int, h:
             A, B, q = problem.evaluate(X)
             q_step += q / substeps
             W = rng.standard_normal((R, m))
-            noise = np.sqrt(dt) * sigma * np.einsum("rnm,rm->rn", B, W)
+            noise = (noise_scale * np.sqrt(dt) * sigma) * np.einsum("rnm,rm->rn", B, W)
             if integrator == "euler":
                 X = X + dt * (A + np.einsum("rnm,rm->rn", B, U)) + noise
             else:

@@ -147,7 +147,8 @@ def make_problem(N: int = 80, period: float = 1.0, closure: str = "mirror", spee
                  limit_stiffness: float = 400.0, limit_width: float = 0.05,
                  contact_s: float = None, friction: float = 1.0, guess: str = "standing",
                  height_cap: float = 6.25, height_width: float = 0.1,
-                 contact_coupling: str = "newton", contact_iterations: int = 4) -> Problem:
+                 contact_coupling: str = "newton", contact_iterations: int = 4,
+                 friction_smoothing: float = 0.02) -> Problem:
     """The walker (see the module docstring). ``closure``: ``"mirror"`` (one step per ring) or
     ``"stride"`` (two steps, identity closure; give N and period for the stride)."""
     from periodic_ocp.dynamics import RigidBodyDynamics
@@ -193,7 +194,8 @@ def make_problem(N: int = 80, period: float = 1.0, closure: str = "mirror", spee
         acc.append(ca.mtimes(J, a_free) + Jdot_v)
     delassus = ca.mtimes(Jall, Minv_Jt)
     # the ring's edges are explicit Euler steps, so the contact aims at the gap two steps ahead
-    params = ContactParams(s=contact_s if contact_s is not None else 0.3, mu=friction, eps=0.02,
+    params = ContactParams(s=contact_s if contact_s is not None else 0.3, mu=friction,
+                           eps=positive_float("friction_smoothing", friction_smoothing),
                            integrator="explicit", decoupled=contact_coupling == "decoupled",
                            sweeps=int(contact_iterations), coupled_solver="newton")
     z = ca.vertcat(*[p[1] for p in pos])
@@ -239,7 +241,7 @@ def make_problem(N: int = 80, period: float = 1.0, closure: str = "mirror", spee
                     damping=damping, limit_stiffness=limit_stiffness, limit_width=limit_width,
                     contact_s=params.s, friction=friction, guess=guess, height_cap=height_cap,
                     height_width=height_width, contact_coupling=contact_coupling,
-                    contact_iterations=contact_iterations),
+                    contact_iterations=contact_iterations, friction_smoothing=params.eps),
     )
 
 

@@ -157,3 +157,48 @@ def test_chain_recursion_equals_the_chain_posterior_conditional(oscillator, osci
     reference = conditional_gains(S[mid], C[mid], ring.P)
     got = chain_gains(diag, sub, periods, ring.P, 2)
     assert np.abs(got - reference).max() <= 1e-9 * np.abs(reference).max()  # measured 1e-10
+
+
+@pytest.fixture(scope="module")
+def half_ring(oscillator):
+    """The oscillator's cycle is point-symmetric, x(t + T/2) = -x(t): a ring of half the period
+    closed by P = -I holds it (the walker's mirror closure in miniature)."""
+    import dataclasses
+    half = dataclasses.replace(oscillator, closure_P=-np.eye(2), name="half-oscillator")
+    r = solve(half, N=75, period=3.75, seed=0)
+    assert r.converged, r.message
+    return half, r
+
+
+def test_mirror_closure_law_is_unfolded_over_the_orbit(oscillator, oscillator_result, half_ring):
+    half, r = half_ring
+    assert r.cost == pytest.approx(oscillator_result.cost / 2, rel=1e-8)
+    law = FeedbackLaw.from_result(r, half)
+    assert law.N == 150
+    np.testing.assert_allclose(law.next_means, np.roll(law.means, -1, axis=0), atol=1e-12)
+    np.testing.assert_allclose(law.means[75:], -law.means[:75], atol=0)
+    np.testing.assert_allclose(law.gains[75:], law.gains[:75], atol=1e-15)  # (-I) K (-I) = K
+    # the unfolded means trace the full ring's cycle
+    full = oscillator_result.means
+    gap = np.min(np.linalg.norm(law.means[:, None] - full[None], axis=2), axis=1)
+    assert gap.max() < 0.05 * np.abs(full).max()
+
+
+def test_half_ring_policy_controls_the_whole_cycle(oscillator, oscillator_result, half_ring):
+    """Closed loop with the unfolded half-ring law costs what the full ring's law costs."""
+    from periodic_ocp.simulate import simulate_result
+    half, r = half_ring
+    a = simulate_result(r, half, steps=4000, rollouts=10, seed=5)
+    b = simulate_result(oscillator_result, oscillator, steps=4000, rollouts=10, seed=5)
+    assert abs(a.cost_rate - b.cost_rate) < 3 * np.hypot(a.cost_rate_stderr, b.cost_rate_stderr)
+
+
+def test_closure_that_never_returns_is_an_error():
+    from periodic_ocp.policy import closure_order
+    assert closure_order(np.eye(3), np.zeros(3)) == 1
+    assert closure_order(np.array([[0.0, 1.0], [1.0, 0.0]]), np.zeros(2)) == 2
+    with pytest.raises(InputError) as e:
+        closure_order(2 * np.eye(2), np.zeros(2))
+    assert e.value.field == "closure_P"
+    with pytest.raises(InputError):
+        closure_order(np.eye(2), np.array([1.0, 0.0]))  # a shift: T^k x = x + k c, never back

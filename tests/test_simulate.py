@@ -110,3 +110,17 @@ def test_bad_integrator():
     with pytest.raises(InputError) as err:
         simulate(ou_problem(), zero_policy, np.array([0.0]), steps=5, h=0.1, integrator="rk45")
     assert err.value.field == "integrator"
+
+
+def test_noise_scale_zero_is_deterministic(oscillator, oscillator_result):
+    from periodic_ocp.policy import make_policy
+    pol = make_policy(oscillator_result, oscillator, "nearest")
+    x0 = oscillator_result.means[0] + 0.3
+    runs = [simulate(oscillator, pol, x0, steps=200, h=oscillator_result.h, seed=s, noise_scale=0.0).states
+            for s in (1, 2)]
+    np.testing.assert_array_equal(runs[0], runs[1])
+    noisy = simulate(oscillator, pol, x0, steps=200, h=oscillator_result.h, seed=1).states
+    assert np.abs(noisy - runs[0]).max() > 1e-3
+    with pytest.raises(InputError) as e:
+        simulate(oscillator, pol, x0, steps=10, h=0.05, noise_scale=-1.0)
+    assert e.value.field == "noise_scale"

@@ -97,8 +97,9 @@ def _reference_drift(x, h, gain=20.0, tau_c=0.025, damping=0.5, stiffness=400.0,
     params = ContactParams(s=s, mu=mu, eps=0.02, integrator="explicit", decoupled=coupling == "decoupled",
                            sweeps=4, coupled_solver="newton")
     order = [1, 3, 5, 7, 0, 2, 4, 6]
+    A_n, A_t = np.diag(W)[1::2], np.diag(W)[0::2]
     lam_n, lam_t = contact_impulses(np.array(z), np.array(vn), np.array(vt), np.array(an), np.array(at),
-                                    np.diag(W)[1::2], np.diag(W)[0::2], h, params,
+                                    A_n, A_t, h, params,
                                     delassus=None if coupling == "decoupled" else W[np.ix_(order, order)])
     lam = np.empty(8)
     lam[0::2], lam[1::2] = lam_t, lam_n
@@ -172,3 +173,20 @@ def test_unfold_and_draw_gait(tmp_path):
     assert (tmp_path / "gait.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert (tmp_path / "gait.gif").read_bytes()[:6] in (b"GIF89a", b"GIF87a")
     assert len(paths) == 2
+
+
+def test_coupled_contacts_stop_a_flat_foot_landing_and_jacobi_does_not():
+    """The whole body falling at 1 m/s onto flat feet at ground level. Rigid contact with the
+    explicit-Euler look-ahead must end the *next* step on the ground, so the vertical velocity
+    jumps from -1 to +1 in one step: vz_dot = 2 / h = 160. The coupled (Newton) solve gets it; the
+    decoupled (Jacobi) impulses do not, because each contact alone sees the light foot rotating
+    about a free ankle -- why the coupled solve is the default."""
+    x = np.zeros(23)
+    x[:8] = walker_model.standing_configuration()[1:]
+    x[9] = -1.0
+    coupled = walker.make_problem(contact_coupling="newton")
+    h = coupled.period / coupled.N
+    vz_dot = coupled.eval_drift(x[None])[0][9]
+    assert abs(vz_dot - 2.0 / h) <= 1e-6 * (2.0 / h)
+    jacobi = walker.make_problem(contact_coupling="decoupled").eval_drift(x[None])[0][9]
+    assert jacobi < 0.1 * (2.0 / h)
