@@ -144,10 +144,14 @@ def plot_robustness(study, path=None, max_runs: int = 10):
     keys = list(study.outcome)
     fig, axes = plt.subplots(1, 1 + len(keys), figsize=(4.2 * (1 + len(keys)), 3.8))
     ax = axes[0]
-    for key in keys:
+    for j, key in enumerate(keys):
         style = "-" if key.startswith("feedback") else "--"
-        ax.plot(study.magnitudes, study.fraction(key), style, marker="o", label=key)
+        ax.plot(study.magnitudes, study.fraction(key), style, marker="osv^"[j % 4], label=key,
+                alpha=0.8)
     ax.set_xscale("log")
+    ax.set_xticks(study.magnitudes)
+    ax.set_xticklabels([f"{m:g}" for m in study.magnitudes])
+    ax.minorticks_off()
     ax.set_ylim(-0.05, 1.05)
     ax.set_xlabel("perturbation size (cycle spreads)")
     ax.set_ylabel("fraction recovered")
@@ -160,6 +164,10 @@ def plot_robustness(study, path=None, max_runs: int = 10):
             ax.plot(P[r, :, 0], P[r, :, 1], "-", lw=0.7, color=colors[study.outcome[key][-1, r]])
         C = study.cycle_projection
         ax.plot(np.append(C[:, 0], C[0, 0]), np.append(C[:, 1], C[0, 1]), "k-", lw=2)
+        # frame the starts and the cycle; diverging runs leave the frame instead of squashing it
+        lim = 1.3 * max(np.abs(P[:, 0]).max(), np.abs(C).max())
+        ax.set_xlim(-lim, lim)
+        ax.set_ylim(-lim, lim)
         ax.set_title(f"{key}, size {study.magnitudes[-1]:g}", fontsize=10)
         ax.set_xlabel("PC 1")
         ax.set_ylabel("PC 2")

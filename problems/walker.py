@@ -43,7 +43,11 @@ the best iterate found that way (from ``guess="gait"``, floor continuation to 1e
 consistent to 1e-5, speed 1.99, trunk at 99% height) had a chattering stance foot 5-20 cm below
 the ground. So by default the four contacts' normal impulses are solved coupled, by
 ``contact_iterations`` Newton steps on the smoothed fixed point with the full Delassus matrix
-(``contact_coupling="newton"``).
+(``contact_coupling="newton"``). The coupled solve is what stops a flat foot: each contact
+alone sees the light foot rotating about a free ankle, and a flat-foot landing at 1 m/s gets a
+tenth of the rigid impulse from Jacobi contacts (``tests/test_walker.py``). Its price is a very
+stiff likelihood (huge third derivatives; the README's Status has the measurements), which is
+why Newton has not converged on this problem yet.
 """
 
 from __future__ import annotations
