@@ -6,6 +6,8 @@ definite and a diagonal shift ``delta I`` is added and grown until it succeeds (
 as in Ipopt), so every step is a descent direction and Newton is not drawn to saddles. A
 backtracking Armijo line search on ``l`` globalises the step. It stops when the largest gradient
 component is below ``gtol`` and the largest step component below ``xtol (1 + max|x|)``.
+``Options.globalization="trust-region"`` replaces shift-and-backtrack by a More-Sorensen trust
+region on the exact model (:func:`_trust_region`).
 
 Exact singular-noise mode: a Newton-SQP iteration on the KKT system of ``min l s.t. c(X) = 0``,
 reordered per node so that it is block-cyclic too (blocks of size n + r), factored by the block
