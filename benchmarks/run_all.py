@@ -97,11 +97,12 @@ def main():
     ap.add_argument("--summary-only", action="store_true")
     args = ap.parse_args()
     if not args.summary_only:
-        from benchmarks import bench_lmdp, bench_policy, bench_posterior, bench_solve
+        from benchmarks import bench_lmdp, bench_policy, bench_posterior, bench_robustness, bench_solve
         bench_solve.main()
         bench_policy.main()
         bench_lmdp.main()
         bench_posterior.main([])
+        bench_robustness.main()  # its table is written into the README by hand (see its docstring)
     print(summary())
 
 
