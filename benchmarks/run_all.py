@@ -102,7 +102,7 @@ def main():
         bench_policy.main()
         bench_lmdp.main()
         bench_posterior.main([])
-        bench_robustness.main()  # its table is written into the README by hand (see its docstring)
+        bench_robustness.main()  # quoted in the README beside its figure, not in summary.md
     print(summary())
 
 
