@@ -1,62 +1,110 @@
-"""Benchmark (issue 3, work in progress): the walker's gait by the current recipe.
+"""Benchmark (issue 3): the walker's gait, its posterior, exact against Gauss-Newton, and the
+Fig. 4 perturbation study.
 
-Recipe: the kinematic walking guess (``guess="gait"``), compiled ring Functions, stage A at
-noise floor 1 (``max_iter`` A iterations), then floor continuation from 0.3 down to 1e-6
-(``max_iter`` B iterations per stage). Writes the solve statistics and the gait metrics of
-:func:`problems.walker.gait_metrics` to ``benchmarks/results/walker.json``. Slow: about 12 minutes
-and a one-time compile of about 95 s on the 2-core machine (measured 2026-12-14 with the
-equivalent ad hoc script; neither stage converged to tolerance).
+1. Solve: the walker's ``solver_recipe`` (:data:`problems.walker.GAIT_RECIPE`, run by
+   :func:`periodic_ocp.solver.solve_recipe`) from the kinematic walking guess (``guess="gait"``):
+   two budgeted soft-dynamics Newton stages, Ipopt on the exact singular-noise problem, a
+   floor-mode Newton at eps = 1e-6 (stage times, iterations, compile time reported apart).
+2. The last stage timed by the harness (1 warm-up, 5 runs, median): the floor-mode Newton from
+   the Ipopt stage's means, with the exact Hessian and with Gauss-Newton (same start, same
+   tolerance, iterations and time side by side), and both on a fixed budget of 600 iterations
+   from the kinematic guess at eps = 1 (cost reached).
+3. Perturbation study (the paper's Fig. 4): 20 runs per size, positions and velocities pushed off
+   the cycle by m times their spread over the cycle, 5 strides (10 rings), deterministic closed
+   loop, Euler at the ring's step and RK4 at a quarter step; fallen: trunk tip below half its
+   standing height; recovered: within 0.25 spreads of the cycle over the last stride. Feedback is
+   the time-invariant mixture law of the posterior.
+4. Figures: ``docs/figures/walker_gait.png`` (frames), ``walker_gait.gif``, ``walker_robustness.png``.
 
-Run from the repository root: ``python -m benchmarks.bench_walker [--iters-a 2000] [--iters-b 1500]``.
+Writes ``benchmarks/results/walker.json``, the converged result to
+``benchmarks/results/walker_gait.npz`` (not in git), and the Ipopt stage's means to
+``notebooks/data/walker_kkt_means.npz`` (the walker notebook's start). About 10 minutes on the 2-core machine,
+plus about 95 s of one-time compiles per ring variant.
+
+Run from the repository root: ``python -m benchmarks.bench_walker``.
 """
 
 from __future__ import annotations
 
-import argparse
+import datetime
+import json
 import time
+from pathlib import Path
 
 import numpy as np
 
-from benchmarks.harness import write_results
+from benchmarks.harness import measure, write_results
+from periodic_ocp.plotting import plot_robustness
 from periodic_ocp.ring import Ring
+from periodic_ocp.robustness import perturbation_study
 from periodic_ocp.solver import build_ring, solve
-from problems.walker import gait_metrics, make_problem
+from periodic_ocp.solver import solve_recipe
+from problems.walker import GAIT_RECIPE, draw_gait, fallen, gait_metrics, make_problem
 
 PAPER = {"source": "Tassa, Erez & Todorov, section 5.2", "hessian": "1840 x 1840, 105840 nonzeros",
          "iterations": "about 300 at 0.2 s each"}
+ROOT = Path(__file__).resolve().parents[1]
+MAGNITUDES = [0.01, 0.03, 0.1, 0.3]
 
 
-def main(iters_a: int = 2000, iters_b: int = 1500) -> dict:
+def main() -> dict:
     problem = make_problem(guess="gait")
     t0 = time.perf_counter()
-    opts_a = dict(compile=True, continuation="none", noise_floor=1.0, max_iter=iters_a)
-    ring_a = build_ring(problem, options=opts_a)
-    build_a = time.perf_counter() - t0
-    a = solve(problem, ring=ring_a, **opts_a)
-    opts_b = dict(compile=True, continuation="floor", floor_start=0.3, max_iter=iters_b)
+    result, stages = solve_recipe(problem, log=print)
+    recipe_s = time.perf_counter() - t0
+    X_ipopt = stages[2]["means"]  # the Ipopt stage's KKT point
+    np.savez_compressed(ROOT / "notebooks" / "data" / "walker_kkt_means.npz", means=X_ipopt,
+                        meta=json.dumps(dict(made_by="benchmarks/bench_walker.py", stage=stages[2]["stage"],
+                                             date=datetime.date.today().isoformat())))
+    stages = [{k: v for k, v in st.items() if k != "means"} for st in stages]
+    out = dict(recipe=dict(stages=stages, wall_s=recipe_s, status=result.status.value, cost=result.cost,
+                           iterations=int(sum(s["iterations"] for s in stages))))
+    if not result.converged:
+        out["gait"] = gait_metrics(result.means, problem.period)
+        path = write_results("walker", out, paper=PAPER)
+        print(f"wrote {path}: the recipe did not converge ({result.message})")
+        return out
+    result.save(ROOT / "benchmarks" / "results" / "walker_gait.npz")
+    residual = np.abs(Ring(problem, problem.N, problem.period).residuals(result.means)[:, :17]).max()
+    out.update(hessian=dict(shape=list(result.hessian_shape), nnz=result.hessian_nnz),
+               max_noiseless_residual=float(residual), gait=gait_metrics(result.means, problem.period),
+               posterior_s=result.posterior_seconds)
+
+    # 2. the last stage timed; exact against Gauss-Newton
+    last_opts = dict(GAIT_RECIPE[3][1])
+    comparison = {}
+    for hessian in ("exact", "gauss-newton"):
+        opts = dict(last_opts, hessian=hessian, max_iter=2000)
+        ring = build_ring(problem, options=opts)
+        timing = measure(lambda: solve(problem, X0=X_ipopt, ring=ring, **opts), warmup=1, repeat=5)
+        r = timing["last"]
+        comparison[hessian] = dict(status=r.status.value, iterations=r.iterations, cost=r.cost,
+                                   median_s=timing["median_s"], solve_s=r.solve_seconds,
+                                   posterior_s=r.posterior_seconds)
+        budget = solve(problem, ring=build_ring(problem, options=dict(opts, noise_floor=1.0)),
+                       **dict(opts, noise_floor=1.0, max_iter=600))
+        comparison[hessian]["budget_600_from_guess"] = dict(status=budget.status.value, cost=budget.cost,
+                                                            solve_s=budget.solve_seconds)
+    out["last_stage"] = comparison
+
+    # 3. perturbation study
+    mask = np.r_[np.ones(17, bool), np.zeros(6, bool)]
     t1 = time.perf_counter()
-    ring_b = build_ring(problem, options=opts_b)
-    build_b = time.perf_counter() - t1
-    b = solve(problem, ring=ring_b, X0=a.means, **opts_b)
-    residual = np.abs(Ring(problem, problem.N, problem.period).residuals(b.means)[:, :17]).max()
-    out = dict(
-        stage_a=dict(status=a.status.value, iterations=a.iterations, cost=a.cost, solve_s=a.solve_seconds,
-                     build_s=build_a, compile_s=ring_a.compile_seconds),
-        stage_b=dict(status=b.status.value, message=b.message, iterations=b.iterations, cost=b.cost,
-                     solve_s=b.solve_seconds, build_s=build_b, compile_s=ring_b.compile_seconds,
-                     floors=list(b.continuation_floors)),
-        hessian=dict(shape=list(b.hessian_shape), nnz=b.hessian_nnz),
-        max_noiseless_residual=float(residual),
-        gait=gait_metrics(b.means, problem.period),
-    )
+    study = perturbation_study(result, problem, magnitudes=MAGNITUDES, runs=20, periods=5, feedback="mixture",
+                               integrators=(("euler", 1), ("rk4", 4)), failure=fallen, mask=mask, seed=0)
+    out["robustness"] = dict(study.summary(), seconds=time.perf_counter() - t1,
+                             median_final_distance={k: np.median(v, axis=1).tolist()
+                                                    for k, v in study.final_distance.items()})
+    figs = ROOT / "docs" / "figures"
+    plot_robustness(study, figs / "walker_robustness.png")
+    draw_gait(result.means, problem.period, png=figs / "walker_gait.png", gif=figs / "walker_gait.gif")
     path = write_results("walker", out, paper=PAPER)
-    print(f"wrote {path}: stage B {b.status.value} after {b.iterations} iterations, gait {out['gait']}")
+    print(f"wrote {path}")
+    for row in study.table():
+        print({k: round(v, 3) for k, v in row.items()})
+    print({k: v for k, v in comparison.items()})
     return out
 
 
 if __name__ == "__main__":
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--iters-a", type=int, default=2000)
-    ap.add_argument("--iters-b", type=int, default=1500)
-    args = ap.parse_args()
-    main(args.iters_a, args.iters_b)
+    main()

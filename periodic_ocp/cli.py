@@ -44,6 +44,9 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--max-iter", type=int, default=None)
     s.add_argument("--continuation", choices=("period", "floor", "both", "none"), default=None)
     s.add_argument("--compile", action="store_true", help="generate and compile C (cached on disk)")
+    s.add_argument("--no-recipe", action="store_true",
+                   help="one solve with the options, even if the problem declares a staged recipe "
+                        "(by default its stages run in turn and the options apply to the last)")
     s.add_argument("--param", type=_param, action="append", default=[], metavar="NAME=VALUE",
                    help="a parameter of the problem factory (repeatable)")
     s.add_argument("--out", type=Path, default=None, help="result file (.npz) to write")
@@ -139,9 +142,18 @@ def _solve(args) -> int:
         overrides["continuation"] = args.continuation
     if args.compile:
         overrides["compile"] = True
-    result = solve(problem, args.N, args.period, seed=args.seed, options=overrides)
+    stages = None
+    if problem.solver_recipe and not args.no_recipe:
+        from .solver import solve_recipe
+        log = (lambda line: print(line, file=sys.stderr, flush=True)) if not args.json else None
+        result, stages = solve_recipe(problem, N=args.N, period=args.period, seed=args.seed,
+                                      final_options=overrides, log=log)
+    else:
+        result = solve(problem, args.N, args.period, seed=args.seed, options=overrides)
     result = dataclasses.replace(result, problem_spec=_portable_spec(args.problem))
     summary = result.summary()
+    if stages is not None:
+        summary["recipe"] = [{k: v for k, v in st.items() if k != "means"} for st in stages]
     if args.out is not None:
         summary["out"] = str(result.save(args.out))
     text = (f"{result.status.value}: {result.message}\n"

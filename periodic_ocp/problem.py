@@ -61,6 +61,9 @@ class Problem:
         params: the factory parameters (JSON-able), kept in result files' metadata.
         solver_defaults: option values this problem is best solved with (names of
             :class:`periodic_ocp.options.Options`), applied by ``solve`` under the user's own.
+        solver_recipe: optional stages ``((label, options), ...)`` for
+            :func:`periodic_ocp.solver.solve_recipe` (and the CLI's ``solve``): solves in turn,
+            each warm-started from the last, for problems one continuation cannot carry.
     """
 
     name: str
@@ -77,6 +80,7 @@ class Problem:
     noise_perp: Optional[ca.Function] = None
     params: Mapping[str, Any] = dataclasses.field(default_factory=dict)
     solver_defaults: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    solver_recipe: tuple = ()
     # compiled batch evaluators, keyed by batch size; not part of the problem's identity
     _batch: dict = dataclasses.field(default_factory=dict, init=False, repr=False, compare=False)
 
@@ -133,6 +137,17 @@ class Problem:
         from .options import Options
         Options.from_mapping(dict(self.solver_defaults))  # unknown names and bad values fail here
         object.__setattr__(self, "solver_defaults", dict(self.solver_defaults))
+        recipe = []
+        for k, stage in enumerate(self.solver_recipe or ()):
+            if not (isinstance(stage, (tuple, list)) and len(stage) == 2 and isinstance(stage[0], str)
+                    and isinstance(stage[1], Mapping)):
+                raise InputError("solver_recipe", f"stage {k} must be a (label, options mapping) pair")
+            try:
+                Options.from_mapping({**self.solver_defaults, **stage[1]})
+            except InputError as e:
+                raise InputError("solver_recipe", f"stage {k} ({stage[0]!r}): {e}") from None
+            recipe.append((stage[0], dict(stage[1])))
+        object.__setattr__(self, "solver_recipe", tuple(recipe))
 
     # ---- sizes -------------------------------------------------------------------------------
     @property

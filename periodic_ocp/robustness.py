@@ -17,8 +17,9 @@ restricts the perturbed components (the walker perturbs positions and velocities
 activation filters). The same (node, w) draws are used at every magnitude and for every policy, so
 the comparison is paired.
 
-Policies. ``"feedback"``: the time-invariant law of the posterior (nearest mean by default, any
-of :data:`periodic_ocp.policy.POLICIES`); ``"feedforward"``: the cycle's open-loop controls
+Policies. ``"feedback"``: the law of the posterior, time-invariant (nearest mean by default, or
+Mahalanobis nearest, or the mixture) or ``"clock"`` (node ``start + k``, the time-indexed law from
+each run's start node); ``"feedforward"``: the cycle's open-loop controls
 ``u_i = B^+((xbar_{i+1} - xbar_i)/h - a(xbar_i))`` played on the ring's clock from the start node,
 no state feedback. Simulations are deterministic by default (``noise=0``): the question is
 whether the law brings a perturbed state back, not the stationary spread; ``noise=1`` adds the
@@ -83,6 +84,20 @@ class RobustnessStudy:
                     table=self.table())
 
 
+class StartClockPolicy:
+    """The clock-indexed feedback law from per-run start nodes: node ``(start + k) mod N``."""
+
+    name = "clock"
+
+    def __init__(self, law: FeedbackLaw, start_nodes: np.ndarray):
+        self.law = law
+        self.start = np.asarray(start_nodes, dtype=int)
+
+    def __call__(self, X: np.ndarray, k: int) -> np.ndarray:
+        idx = (self.start + k) % self.law.N
+        return self.law.controls(X, self.law.targets(X, idx))
+
+
 class FeedforwardPolicy:
     """Open-loop cycle controls on the ring's clock from per-run start nodes (no feedback)."""
 
@@ -133,7 +148,7 @@ def perturbation_study(result, problem: Problem, *, magnitudes: Sequence[float],
     if not (np.isfinite(noise) and noise >= 0):
         raise InputError("noise", f"must be a finite number >= 0, got {noise!r}")
     law = FeedbackLaw.from_result(result, problem, gains)
-    fb = make_policy(result, problem, feedback, gains)
+    fb = None if feedback == "clock" else make_policy(result, problem, feedback, gains)
     n = law.means.shape[1]
     if mask is None:
         mask = np.ones(n, dtype=bool)
@@ -162,6 +177,8 @@ def perturbation_study(result, problem: Problem, *, magnitudes: Sequence[float],
         return best.reshape(K, RR)
 
     outcome, final_distance, projections = {}, {}, {}
+    if fb is None:  # the clock must start at each run's own node
+        fb = StartClockPolicy(law, start_nodes)
     policies = (("feedback", fb), ("feedforward", FeedforwardPolicy(law, start_nodes)))
     for integrator, substeps in integrators:
         for pname, pol in policies:

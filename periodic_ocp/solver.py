@@ -161,6 +161,39 @@ def solve(problem: Problem, N: Optional[int] = None, period: Optional[float] = N
     return RingResult(**fields)
 
 
+def solve_recipe(problem: Problem, recipe=None, *, N: Optional[int] = None, period: Optional[float] = None,
+                 X0: Optional[np.ndarray] = None, seed: Optional[int] = None,
+                 final_options: Optional[dict] = None, log: Optional[Callable[[str], None]] = None):
+    """Solve in stages: one :func:`solve` per ``(label, options)`` of ``recipe`` (default: the
+    problem's ``solver_recipe``), each from the last stage's means.
+
+    Earlier stages are warm starts: their status does not stop the recipe (an unconverged stage
+    hands on its last iterate) unless their means are non-finite. ``final_options`` (the user's
+    own, e.g. from the command line) apply on top of the *last* stage only. Returns ``(result,
+    stages)``: the last stage's :class:`RingResult` (its status is the recipe's) and a JSON-ready
+    dict per stage (label, status, iterations, cost, solve, build and compile seconds).
+    ``log(line)`` is called after each stage (progress on long recipes)."""
+    recipe = problem.solver_recipe if recipe is None else tuple(recipe)
+    if not recipe:
+        raise InputError("solver_recipe", f"problem {problem.name!r} has no solver recipe; use solve()")
+    X, stages, result = X0, [], None
+    for k, (label, opts) in enumerate(recipe):
+        opts = dict(opts)
+        if k == len(recipe) - 1 and final_options:
+            opts.update(final_options)
+        result = solve(problem, N, period, X0=X, seed=seed, options=opts)
+        stages.append(dict(stage=label, status=result.status.value, iterations=result.iterations,
+                           cost=result.cost, solve_s=result.solve_seconds, build_s=result.build_seconds,
+                           compile_s=result.compile_seconds, means=result.means))
+        if log is not None:
+            log(f"stage {k + 1}/{len(recipe)} {label}: {result.status.value} after {result.iterations} "
+                f"iterations, cost {result.cost:.8g}, {result.solve_seconds:.1f} s")
+        if not np.all(np.isfinite(result.means)):
+            break
+        X = result.means
+    return result, stages
+
+
 def _options(options, defaults=None, **overrides) -> Options:
     """Options from the problem's ``solver_defaults``, then ``options`` (a dict on top of the
     defaults; an ``Options`` object as it is), then keyword overrides."""

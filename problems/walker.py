@@ -237,10 +237,9 @@ def make_problem(N: int = 80, period: float = 1.0, closure: str = "mirror", spee
     return problem_from_expressions(
         "walker", x, drift, noise, cost, sigma=sigma, state_names=STATE_NAMES, N=N, period=period,
         initial_guess=initial_guess, closure_P=P,
-        # the recipe of benchmarks/bench_walker.py in one call: compiled C, and the noise floor
-        # brought down from 1 (soft dynamics) to 1e-6; not yet enough to converge (issue 3)
-        solver_defaults=dict(compile=True, continuation="floor", floor_start=1.0, floor_ratio=10.0,
-                             max_iter=2000),
+        # the final stage alone (from a converged neighbour); the whole recipe is the solver_recipe
+        solver_defaults=dict(compile=True, continuation="none", noise_floor=1e-6, max_iter=200),
+        solver_recipe=GAIT_RECIPE,
         params=dict(N=N, period=period, closure=closure, speed=speed, gain=gain, sigma=sigma, tau=tau,
                     damping=damping, limit_stiffness=limit_stiffness, limit_width=limit_width,
                     contact_s=params.s, friction=friction, guess=guess, height_cap=height_cap,
@@ -389,3 +388,53 @@ def draw_gait(X: np.ndarray, period: float, png=None, gif=None, frames: int = 8,
         plt.close(fig)
         written.append(str(gif))
     return written
+
+
+GAIT_RECIPE = (
+    # (label, options): each stage warm-starts from the last. The soft stages shape a walking
+    # iterate cheaply (noise floors 1 and 0.1: the dynamics are penalties), Ipopt on the exact
+    # singular-noise problem (dynamics as constraints, interior-point globalisation) finds the
+    # KKT point that the floor-mode Newton loops only creep towards, and a last floor-mode Newton
+    # at eps = 1e-6 from there converges in a few steps and gives the posterior (an SPD
+    # factorisation; the block LDL of the exact mode's KKT matrix is not reliable at this
+    # conditioning, see the README).
+    ("soft dynamics, eps = 1", dict(continuation="none", noise_floor=1.0, max_iter=600, compile=True)),
+    ("soft dynamics, eps = 0.1", dict(continuation="none", noise_floor=0.1, max_iter=1000, compile=True)),
+    ("exact dynamics, Ipopt", dict(backend="ipopt", singular_noise="exact", continuation="none", max_iter=1500,
+                                   ipopt={"print_level": 0})),
+    ("noise floor 1e-6, Newton", dict(continuation="none", noise_floor=1e-6, max_iter=200, compile=True)),
+)
+
+
+def trunk_tip_height(X: np.ndarray) -> np.ndarray:
+    """Height of the trunk's upper tip for states X (R, 23): (R,)."""
+    X = np.atleast_2d(np.asarray(X, dtype=float))
+    f = _tip_function()
+    return np.asarray(f(np.column_stack([np.zeros(len(X)), X[:, :8]]).T)).reshape(-1)
+
+
+_TIP = {}
+
+
+def _tip_function():
+    if "f" not in _TIP:
+        from periodic_ocp.dynamics import RigidBodyDynamics
+        rb = RigidBodyDynamics(wm.build_model())
+        q = ca.SX.sym("q", 9)
+        _TIP["f"] = ca.Function("tip", [q], [rb.frame_position(q, "trunk_tip")[2]])
+    f = _TIP["f"]
+    return lambda Q: f.map(Q.shape[1])(Q)
+
+
+STANDING_TIP = wm.SEGMENTS["trunk"][1] + wm.SEGMENTS["thigh"][1] + wm.SEGMENTS["shin"][1]
+
+
+def fallen(X: np.ndarray, fraction: float = 0.5) -> np.ndarray:
+    """The robustness study's failure test: the trunk tip below ``fraction`` of its standing
+    height (6), or the state non-finite. X (R, 23) -> (R,) bool."""
+    X = np.atleast_2d(np.asarray(X, dtype=float))
+    ok = np.all(np.isfinite(X), axis=1)
+    out = ~ok
+    if ok.any():
+        out[ok] = trunk_tip_height(X[ok]) < fraction * STANDING_TIP
+    return out

@@ -275,3 +275,31 @@ def test_plot_tampered_file(solved, workdir):
 ])
 def test_usage_errors(workdir, args, fragment):
     bad_input(run_cli(*args, cwd=workdir), fragment, "usage")
+
+
+RECIPE_PROBLEM = textwrap.dedent('''
+    import dataclasses
+    from periodic_ocp import load_problem
+
+    def make_problem():
+        osc = load_problem("oscillator")
+        return dataclasses.replace(osc, name="staged", solver_recipe=(
+            ("coarse", dict(max_iter=3, continuation="none")), ("final", dict())))
+''')
+
+
+def test_solve_runs_a_declared_recipe_unless_told_not_to(workdir):
+    path = workdir / "staged.py"
+    path.write_text(RECIPE_PROBLEM)
+    proc = run_cli("solve", path, "--json", cwd=workdir)
+    assert proc.returncode == 0, proc.stderr
+    s = one_json(proc)
+    assert [st["stage"] for st in s["recipe"]] == ["coarse", "final"]
+    assert s["recipe"][0]["iterations"] == 3
+    # the user's options reach the last stage: one iteration there cannot converge
+    proc = run_cli("solve", path, "--json", "--max-iter", "1", "--continuation", "none", cwd=workdir)
+    assert proc.returncode == 1
+    assert one_json(proc)["recipe"][1]["iterations"] == 1
+    proc = run_cli("solve", path, "--json", "--no-recipe", cwd=workdir)
+    assert proc.returncode == 0
+    assert "recipe" not in one_json(proc)

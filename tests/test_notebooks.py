@@ -10,8 +10,11 @@ nbclient = pytest.importorskip("nbclient")
 NOTEBOOKS = Path(__file__).resolve().parent.parent / "notebooks"
 
 
-@pytest.mark.parametrize("name", ["oscillator.ipynb"])
-def test_notebook_executes(name, tmp_path, monkeypatch):
+@pytest.mark.parametrize("name, expected", [
+    ("oscillator.ipynb", "15 of 15 converged"),
+    ("walker.ipynb", "converged - gradient"),
+])
+def test_notebook_executes(name, expected, tmp_path, monkeypatch):
     nb = nbformat.read(NOTEBOOKS / name, as_version=4)
     monkeypatch.setenv("PERIODIC_OCP_FIG_DIR", str(tmp_path))
     monkeypatch.setenv("MPLBACKEND", "Agg")
@@ -24,4 +27,4 @@ def test_notebook_executes(name, tmp_path, monkeypatch):
     figures = list(tmp_path.glob("*.png"))
     assert figures and all(f.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for f in figures)
     text = "".join(o.get("text", "") for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", []))
-    assert "15 of 15 converged" in text
+    assert expected in text

@@ -80,3 +80,11 @@ def test_unconverged_result_is_refused(oscillator):
     with pytest.raises(InputError) as e:
         perturbation_study(r, oscillator, magnitudes=[1.0])
     assert e.value.field == "result"
+
+
+def test_clock_feedback_starts_at_each_runs_node(oscillator, oscillator_result):
+    """Unperturbed starts (tiny m) under the clock law stay on the cycle from any start node."""
+    st = perturbation_study(oscillator_result, oscillator, magnitudes=[1e-6], runs=6, periods=2,
+                            feedback="clock", integrators=(("euler", 1),))
+    assert np.all(st.fraction("feedback/euler") == 1.0)
+    assert np.max(st.final_distance["feedback/euler"]) < 1e-3

@@ -198,3 +198,32 @@ def test_problem_solver_defaults_apply_under_the_users_options(oscillator):
     with pytest.raises(InputError) as err:
         oscillator.with_options(solver_defaults={"max_iters": 3})
     assert err.value.field == "max_iters"
+
+
+def test_solve_recipe_runs_the_stages_in_turn(oscillator):
+    """Two stages: a coarse budget, then the default solve from its means; the user's final
+    options reach the last stage only."""
+    import dataclasses
+    from periodic_ocp.solver import solve_recipe
+    recipe = (("coarse", dict(max_iter=3, continuation="none")), ("final", dict()))
+    problem = dataclasses.replace(oscillator, solver_recipe=recipe)
+    lines = []
+    result, stages = solve_recipe(problem, seed=0, final_options=dict(gtol=1e-8), log=lines.append)
+    assert [s["stage"] for s in stages] == ["coarse", "final"]
+    assert stages[0]["status"] == "max_iterations" and stages[0]["iterations"] == 3
+    assert result.converged and result.options["gtol"] == 1e-8
+    assert result.cost == pytest.approx(solve(oscillator, seed=0).cost, rel=1e-9)
+    assert len(lines) == 2 and lines[0].startswith("stage 1/2 coarse")
+
+
+def test_bad_recipes_are_refused(oscillator):
+    import dataclasses
+    from periodic_ocp.errors import InputError
+    from periodic_ocp.solver import solve_recipe
+    with pytest.raises(InputError) as e:
+        solve_recipe(oscillator)
+    assert e.value.field == "solver_recipe"
+    for bad in ((("x", dict(max_itr=3)),), (("x",),), ((3, dict()),)):
+        with pytest.raises(InputError) as e:
+            dataclasses.replace(oscillator, solver_recipe=bad)
+        assert e.value.field == "solver_recipe"

@@ -190,3 +190,29 @@ def test_coupled_contacts_stop_a_flat_foot_landing_and_jacobi_does_not():
     assert abs(vz_dot - 2.0 / h) <= 1e-6 * (2.0 / h)
     jacobi = walker.make_problem(contact_coupling="decoupled").eval_drift(x[None])[0][9]
     assert jacobi < 0.1 * (2.0 / h)
+
+
+def test_fallen_is_the_trunk_below_half_its_standing_height():
+    x = np.zeros(23)
+    x[:8] = walker_model.standing_configuration()[1:]
+    assert walker.trunk_tip_height(x[None])[0] == pytest.approx(walker.STANDING_TIP, abs=1e-9)
+    lying = x.copy()
+    lying[1] = np.pi / 2  # trunk pitched flat
+    lying[0] = 0.3
+    bad = x.copy()
+    bad[3] = np.nan
+    assert walker.fallen(np.vstack([x, lying, bad])).tolist() == [False, True, True]
+
+
+@pytest.mark.slow
+def test_gait_recipe_converges_to_a_walking_gait():
+    """The full recipe (minutes, compiled C): a converged posterior and the gait bars that hold."""
+    from periodic_ocp.solver import solve_recipe
+    problem = walker.make_problem(guess="gait")
+    result, stages = solve_recipe(problem)
+    assert result.converged, result.message
+    assert len(stages) == len(walker.GAIT_RECIPE)
+    m = walker.gait_metrics(result.means, problem.period)
+    assert abs(m["com_speed_mean"] - 2.0) <= 0.1
+    assert m["tip_height_ratio"] >= 0.9
+    assert m["max_penetration_over_leg_length"] < 0.02
