@@ -47,24 +47,32 @@ ROOT = Path(__file__).resolve().parents[1]
 MAGNITUDES = [0.01, 0.03, 0.1, 0.3]
 
 
-def main() -> dict:
+def main(reuse: bool = False) -> dict:
     problem = make_problem(guess="gait")
-    t0 = time.perf_counter()
-    result, stages = solve_recipe(problem, log=print)
-    recipe_s = time.perf_counter() - t0
-    X_ipopt = stages[2]["means"]  # the Ipopt stage's KKT point
-    np.savez_compressed(ROOT / "notebooks" / "data" / "walker_kkt_means.npz", means=X_ipopt,
-                        meta=json.dumps(dict(made_by="benchmarks/bench_walker.py", stage=stages[2]["stage"],
-                                             date=datetime.date.today().isoformat())))
-    stages = [{k: v for k, v in st.items() if k != "means"} for st in stages]
-    out = dict(recipe=dict(stages=stages, wall_s=recipe_s, status=result.status.value, cost=result.cost,
-                           iterations=int(sum(s["iterations"] for s in stages))))
+    kkt_file = ROOT / "notebooks" / "data" / "walker_kkt_means.npz"
+    gait_file = ROOT / "benchmarks" / "results" / "walker_gait.npz"
+    if reuse:  # the recipe's outputs from the last full run (its JSON keeps the recipe section)
+        from periodic_ocp.result import RingResult
+        result, X_ipopt = RingResult.load(gait_file), np.load(kkt_file)["means"]
+        out = dict(recipe=json.loads((ROOT / "benchmarks" / "results" / "walker.json").read_text())["results"]["recipe"])
+    else:
+        t0 = time.perf_counter()
+        result, stages = solve_recipe(problem, log=print)
+        recipe_s = time.perf_counter() - t0
+        X_ipopt = stages[2]["means"]  # the Ipopt stage's KKT point
+        np.savez_compressed(kkt_file, means=X_ipopt,
+                            meta=json.dumps(dict(made_by="benchmarks/bench_walker.py", stage=stages[2]["stage"],
+                                                 date=datetime.date.today().isoformat())))
+        stages = [{k: v for k, v in st.items() if k != "means"} for st in stages]
+        out = dict(recipe=dict(stages=stages, wall_s=recipe_s, status=result.status.value, cost=result.cost,
+                               iterations=int(sum(s["iterations"] for s in stages))))
     if not result.converged:
         out["gait"] = gait_metrics(result.means, problem.period)
         path = write_results("walker", out, paper=PAPER)
         print(f"wrote {path}: the recipe did not converge ({result.message})")
         return out
-    result.save(ROOT / "benchmarks" / "results" / "walker_gait.npz")
+    if not reuse:
+        result.save(gait_file)
     residual = np.abs(Ring(problem, problem.N, problem.period).residuals(result.means)[:, :17]).max()
     out.update(hessian=dict(shape=list(result.hessian_shape), nnz=result.hessian_nnz),
                max_noiseless_residual=float(residual), gait=gait_metrics(result.means, problem.period),
@@ -91,10 +99,13 @@ def main() -> dict:
     mask = np.r_[np.ones(17, bool), np.zeros(6, bool)]
     t1 = time.perf_counter()
     study = perturbation_study(result, problem, magnitudes=MAGNITUDES, runs=20, periods=5, feedback="mixture",
-                               integrators=(("euler", 1), ("rk4", 4)), failure=fallen, mask=mask, seed=0)
+                               integrators=(("euler", 1), ("rk4", 4)), failure=fallen, mask=mask,
+                               distance_mask=mask, tol=0.5, seed=0)
     out["robustness"] = dict(study.summary(), seconds=time.perf_counter() - t1,
+                             upright={k: (1.0 - study.fraction(k, "failed")).tolist() for k in study.outcome},
                              median_final_distance={k: np.median(v, axis=1).tolist()
-                                                    for k, v in study.final_distance.items()})
+                                                    for k, v in study.final_distance.items()},
+                             last_stride_speed=_last_stride_speeds(study, problem))
     figs = ROOT / "docs" / "figures"
     plot_robustness(study, figs / "walker_robustness.png")
     draw_gait(result.means, problem.period, png=figs / "walker_gait.png", gif=figs / "walker_gait.gif")
@@ -106,5 +117,21 @@ def main() -> dict:
     return out
 
 
+def _last_stride_speeds(study, problem) -> dict:
+    """Median forward speed over the last recorded stride of the runs that did not fall, per key
+    and magnitude (None where all fell): whether the survivors still walk."""
+    vx = problem.state_names.index("vx")
+    out = {}
+    for k in study.outcome:
+        alive = study.outcome[k] != "failed"
+        speeds = study.last_period_mean[k][..., vx]
+        out[k] = [float(np.median(speeds[m][alive[m]])) if alive[m].any() else None
+                  for m in range(len(study.magnitudes))]
+    return out
+
+
 if __name__ == "__main__":
-    main()
+    import argparse
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--reuse", action="store_true", help="reuse the last full run's gait (skip the recipe)")
+    main(ap.parse_args().reuse)

@@ -133,8 +133,8 @@ def save_result_figures(result, out_dir, prefix: Optional[str] = None) -> list[P
 
 
 def plot_robustness(study, path=None, max_runs: int = 10):
-    """Fig. 4: recovered fraction against perturbation size for every policy and integrator
-    (left) and the runs projected on the cycle's two leading principal directions (right; the
+    """Fig. 4: the fractions of runs back on the cycle (solid) and not failed (dotted) against
+    perturbation size for every policy and integrator (left), and the runs projected on the cycle's two leading principal directions (right; the
     largest magnitude, ``max_runs`` runs per policy, green recovered, red failed, grey other).
     Writes ``path`` (PNG) when given; returns the figure."""
     import matplotlib
@@ -145,17 +145,18 @@ def plot_robustness(study, path=None, max_runs: int = 10):
     fig, axes = plt.subplots(1, 1 + len(keys), figsize=(4.2 * (1 + len(keys)), 3.8))
     ax = axes[0]
     for j, key in enumerate(keys):
-        style = "-" if key.startswith("feedback") else "--"
-        ax.plot(study.magnitudes, study.fraction(key), style, marker="osv^"[j % 4], label=key,
-                alpha=0.8)
+        line, = ax.plot(study.magnitudes, study.fraction(key), "-", marker="osv^"[j % 4],
+                        label=f"{key}: on the cycle", alpha=0.8)
+        ax.plot(study.magnitudes, 1.0 - study.fraction(key, "failed"), ":", marker="osv^"[j % 4],
+                color=line.get_color(), label=f"{key}: not failed", alpha=0.8)
     ax.set_xscale("log")
     ax.set_xticks(study.magnitudes)
     ax.set_xticklabels([f"{m:g}" for m in study.magnitudes])
     ax.minorticks_off()
     ax.set_ylim(-0.05, 1.05)
     ax.set_xlabel("perturbation size (cycle spreads)")
-    ax.set_ylabel("fraction recovered")
-    ax.legend(fontsize=8)
+    ax.set_ylabel("fraction of runs")
+    ax.legend(fontsize=6)
     ax.set_title(f"{study.settings['runs']} runs, {study.settings['periods']} periods", fontsize=10)
     colors = {"recovered": "tab:green", "failed": "tab:red", "other": "0.5"}
     for ax, key in zip(axes[1:], keys):

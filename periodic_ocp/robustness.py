@@ -59,6 +59,7 @@ class RobustnessStudy:
     projections: dict
     cycle_projection: np.ndarray
     scale: np.ndarray
+    last_period_mean: dict
     settings: dict
 
     def fraction(self, key: str, outcome: str = "recovered") -> np.ndarray:
@@ -124,7 +125,8 @@ def perturbation_study(result, problem: Problem, *, magnitudes: Sequence[float],
                        periods: int = 5, feedback: str = "nearest", gains: str = "default",
                        integrators: Sequence[tuple[str, int]] = (("euler", 1), ("rk4", 4)),
                        failure: Optional[Callable[[np.ndarray], np.ndarray]] = None,
-                       mask: Optional[np.ndarray] = None, tol: float = 0.25, noise: float = 0.0,
+                       mask: Optional[np.ndarray] = None, distance_mask: Optional[np.ndarray] = None,
+                       tol: float = 0.25, noise: float = 0.0,
                        seed: int = 0, record_every: int = 1, progress: bool = False) -> RobustnessStudy:
     """Run the study (module docstring) for the feedback and the feed-forward policy.
 
@@ -135,6 +137,9 @@ def perturbation_study(result, problem: Problem, *, magnitudes: Sequence[float],
             mirror ring, one period is two rings: a stride).
         failure: ``failure(X (R, n)) -> (R,) bool``, true where a state counts as failed.
         mask: (n,) bool, the components to perturb (default all).
+        distance_mask: (n,) bool, the components the distance to the cycle is measured on
+            (default all; the walker uses its positions and velocities: its activation filters,
+            tau = 2 h, are integrated differently by a finer integrator).
         tol: recovered when the scaled distance to the cycle stays below this over the last period.
         integrators: (name, substeps) pairs for :func:`periodic_ocp.simulate.simulate`; the
             substep is ``h / substeps``.
@@ -155,6 +160,9 @@ def perturbation_study(result, problem: Problem, *, magnitudes: Sequence[float],
     mask = np.asarray(mask, dtype=bool)
     if mask.shape != (n,) or not mask.any():
         raise InputError("mask", f"must be a boolean array of shape ({n},) with at least one True")
+    dmask = np.ones(n, dtype=bool) if distance_mask is None else np.asarray(distance_mask, dtype=bool)
+    if dmask.shape != (n,) or not dmask.any():
+        raise InputError("distance_mask", f"must be a boolean array of shape ({n},) with at least one True")
     spread = law.means.std(axis=0)
     scale = np.maximum(spread, 1e-3 * spread.max() if spread.max() > 0 else 1.0)
     rng = np.random.default_rng(seed)
@@ -169,14 +177,14 @@ def perturbation_study(result, problem: Problem, *, magnitudes: Sequence[float],
 
     def distance(S):  # S (K, RR, n) -> (K, RR) scaled nearest-node distance
         K, RR, _ = S.shape
-        Z = (S / scale).reshape(K * RR, n)
-        Mz = law.means / scale
+        Z = (S / scale)[..., dmask].reshape(K * RR, int(dmask.sum()))
+        Mz = (law.means / scale)[:, dmask]
         best = np.full(K * RR, np.inf)
         for i in range(law.N):  # nodes in a loop keep memory at O(K R n)
             best = np.minimum(best, np.abs(Z - Mz[i]).max(axis=1))
         return best.reshape(K, RR)
 
-    outcome, final_distance, projections = {}, {}, {}
+    outcome, final_distance, projections, last_mean = {}, {}, {}, {}
     if fb is None:  # the clock must start at each run's own node
         fb = StartClockPolicy(law, start_nodes)
     policies = (("feedback", fb), ("feedforward", FeedforwardPolicy(law, start_nodes)))
@@ -196,9 +204,10 @@ def perturbation_study(result, problem: Problem, *, magnitudes: Sequence[float],
             out = np.where(failed, "failed", np.where(dist <= tol, "recovered", "other"))
             outcome[key] = out.reshape(M, R)
             final_distance[key] = dist.reshape(M, R)
+            last_mean[key] = S[-last:].mean(axis=0).reshape(M, R, n)
             projections[key] = (((S / scale) - centre) @ V.T).transpose(1, 0, 2).reshape(M, R, S.shape[0], 2)
     settings = dict(runs=R, periods=periods, feedback=feedback, gains=gains, tol=tol, noise=noise,
                     seed=seed, integrators=[list(i) for i in integrators], steps=steps, h=law.h,
-                    perturbed=int(mask.sum()), nodes_in_orbit=law.N)
+                    perturbed=int(mask.sum()), distance_on=int(dmask.sum()), nodes_in_orbit=law.N)
     return RobustnessStudy(mags, outcome, final_distance, projections,
-                           ((law.means / scale) - centre) @ V.T, scale, settings)
+                           ((law.means / scale) - centre) @ V.T, scale, last_mean, settings)

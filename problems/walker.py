@@ -25,9 +25,12 @@ construction; :func:`unfold` gives the two-step stride. ``closure="stride"`` is 
 a full two-step stride per ring (N = 160, T = 2) with the identity closure.
 
 Choices the paper leaves open, ours: ``gain`` (torque per unit activation), ``sigma`` (noise and
-control-cost scale), joint ranges, damping and the contact parameters; defaults below.
+control-cost scale), joint ranges, damping and the contact parameters; defaults below. The
+default initial guess is the kinematic walking guess (``guess="gait"``): it is the start from
+which the staged recipe (:data:`GAIT_RECIPE`, the problem's ``solver_recipe``) is measured to
+converge; the ``"standing"`` and ``"neutral"`` starts are kept for experiments.
 
-Found while solving (issue 3 is in progress): with a *noise floor* the walker's likelihood is
+Found while solving: with a *noise floor* the walker's likelihood is
 unbounded below. Hovering at any height violates only the (noiseless) velocity dynamics, by the
 same ``h g`` per step whatever the height, while ``-0.1 h_T`` rewards height linearly; so
 ``l -> -inf`` as the body rises, for every eps > 0, and the floor formulation has local minima at
@@ -149,7 +152,7 @@ def _soft_range(theta, lo, hi, stiffness, width):
 def make_problem(N: int = 80, period: float = 1.0, closure: str = "mirror", speed: float = 2.0,
                  gain: float = 20.0, sigma: float = 3.0, tau: float = 0.025, damping: float = 0.5,
                  limit_stiffness: float = 400.0, limit_width: float = 0.05,
-                 contact_s: float = None, friction: float = 1.0, guess: str = "standing",
+                 contact_s: float = None, friction: float = 1.0, guess: str = "gait",
                  height_cap: float = 6.25, height_width: float = 0.1,
                  contact_coupling: str = "newton", contact_iterations: int = 4,
                  friction_smoothing: float = 0.02) -> Problem:

@@ -88,3 +88,22 @@ def test_clock_feedback_starts_at_each_runs_node(oscillator, oscillator_result):
                             feedback="clock", integrators=(("euler", 1),))
     assert np.all(st.fraction("feedback/euler") == 1.0)
     assert np.max(st.final_distance["feedback/euler"]) < 1e-3
+
+
+def test_distance_mask_measures_only_those_components(oscillator, oscillator_result):
+    kw = dict(magnitudes=[2.0], runs=4, periods=1, integrators=(("euler", 1),))
+    full = perturbation_study(oscillator_result, oscillator, **kw)
+    first = perturbation_study(oscillator_result, oscillator, distance_mask=np.array([True, False]), **kw)
+    assert first.settings["distance_on"] == 1
+    assert np.all(first.final_distance["feedback/euler"] <= full.final_distance["feedback/euler"] + 1e-12)
+    with pytest.raises(InputError) as e:
+        perturbation_study(oscillator_result, oscillator, distance_mask=np.array([False, False]), **kw)
+    assert e.value.field == "distance_mask"
+
+
+def test_last_period_mean_is_the_average_state(study, oscillator_result):
+    """On the cycle the last-period average of each run is the cycle's own average."""
+    key = "feedback/euler"
+    lm = study.last_period_mean[key]
+    assert lm.shape == (3, 8, 2)
+    np.testing.assert_allclose(lm[0], np.broadcast_to(oscillator_result.means.mean(axis=0), (8, 2)), atol=0.05)
