@@ -50,8 +50,11 @@ x = np.zeros(23); x[:8] = wm.standing_configuration()[1:]
 print("standing: trunk tip at", walker.trunk_tip_height(x[None])[0], "(segments 2 + 2 + 2)")""")
 md("## The last stage of the recipe: Newton at noise floor 1e-6 from the saved KKT point")
 code("""start = np.load(os.path.join("data", "walker_kkt_means.npz"))["means"]
-ring = build_ring(problem, options=dict(noise_floor=1e-6))
-result = solve(problem, X0=start, ring=ring, continuation="none", noise_floor=1e-6, max_iter=200)
+# CasADi's virtual machine here (compile=False): no C compiler needed, and 13 iterations are cheap;
+# the recipe itself uses compiled C (compile=True, cached on disk)
+opts = dict(continuation="none", noise_floor=1e-6, max_iter=200, compile=False)
+ring = build_ring(problem, options=opts)
+result = solve(problem, X0=start, ring=ring, **opts)
 print(result.status.value, "-", result.message)
 print(f"{result.iterations} Newton iterations in {result.solve_seconds:.2f} s; posterior {result.posterior_seconds:.2f} s")
 print(f"cost {result.cost:.8f}; Hessian {result.hessian_shape} with {result.hessian_nnz} nonzeros")
