@@ -75,7 +75,7 @@ def main(reuse: bool = False) -> dict:
         result.save(gait_file)
     residual = np.abs(Ring(problem, problem.N, problem.period).residuals(result.means)[:, :17]).max()
     out.update(hessian=dict(shape=list(result.hessian_shape), nnz=result.hessian_nnz),
-               max_noiseless_residual=float(residual), gait=gait_metrics(result.means, problem.period),
+               max_noiseless_residual=float(residual), gait=gait_metrics(result.means, problem.period, problem=problem),
                posterior_s=result.posterior_seconds)
 
     # 2. the last stage timed; exact against Gauss-Newton
@@ -108,7 +108,8 @@ def main(reuse: bool = False) -> dict:
                              last_stride_speed=_last_stride_speeds(study, problem))
     figs = ROOT / "docs" / "figures"
     plot_robustness(study, figs / "walker_robustness.png")
-    draw_gait(result.means, problem.period, png=figs / "walker_gait.png", gif=figs / "walker_gait.gif")
+    draw_gait(result.means, problem.period, png=figs / "walker_gait.png", gif=figs / "walker_gait.gif",
+              problem=problem)
     path = write_results("walker", out, paper=PAPER)
     print(f"wrote {path}")
     for row in study.table():

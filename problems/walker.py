@@ -216,6 +216,7 @@ def make_problem(N: int = 80, period: float = 1.0, closure: str = "mirror", spee
     lam_n, lam_t = contact_impulses(z, vn, vt, an, at, A_n, A_t, h, params,
                                     delassus=None if params.decoupled else delassus[order, order])
     lam = ca.vertcat(*[ca.vertcat(lam_t[k], lam_n[k]) for k in range(4)])  # (8,) x, z per contact
+    contact_force = ca.Function("contact_force", [x], [ca.reshape(lam / h, 2, 4).T])  # (4, 2) per state
     vdot = a_free + ca.mtimes(Minv_Jt, lam) / h
     drift = ca.vertcat(v[1:], vdot, -c / tau)
     noise = ca.DM(np.vstack([np.zeros((17, 6)), np.eye(6) / tau]))
@@ -237,7 +238,7 @@ def make_problem(N: int = 80, period: float = 1.0, closure: str = "mirror", spee
         return np.tile(x0, (N_, 1))
 
     P = mirror_matrix() if closure == "mirror" else None
-    return problem_from_expressions(
+    problem = problem_from_expressions(
         "walker", x, drift, noise, cost, sigma=sigma, state_names=STATE_NAMES, N=N, period=period,
         initial_guess=initial_guess, closure_P=P,
         # the final stage alone (from a converged neighbour); the whole recipe is the solver_recipe
@@ -249,9 +250,32 @@ def make_problem(N: int = 80, period: float = 1.0, closure: str = "mirror", spee
                     height_width=height_width, contact_coupling=contact_coupling,
                     contact_iterations=contact_iterations, friction_smoothing=params.eps),
     )
+    _CONTACT_FORCES[_params_key(problem.params)] = contact_force
+    return problem
 
 
-def gait_metrics(X: np.ndarray, period: float, contact_height: float = 0.01) -> dict:
+_CONTACT_FORCES: dict = {}
+
+
+def _params_key(params: dict) -> str:
+    import json
+    return json.dumps(params, sort_keys=True)
+
+
+def contact_forces(problem: Problem, X: np.ndarray) -> np.ndarray:
+    """The contact model's forces at states X (K, 23): (K, 4, 2), per contact point of
+    :data:`CONTACT_FRAMES` its (tangential, normal) force, the impulse over the ring's step / h."""
+    key = _params_key(problem.params)
+    if key not in _CONTACT_FORCES:
+        make_problem(**problem.params)
+    f = _CONTACT_FORCES[key]
+    X = np.atleast_2d(np.asarray(X, dtype=float))
+    out = np.asarray(f.map(X.shape[0])(X.T))  # (4, 2 K)
+    return out.reshape(4, X.shape[0], 2).transpose(1, 0, 2)
+
+
+def gait_metrics(X: np.ndarray, period: float, contact_height: float = 0.01, problem: Problem = None,
+                 load_fraction: float = 0.1) -> dict:
     """Physical measures of a walker cycle X (N, 23) of one step (mirror ring) of ``period``.
 
     Returns the centre-of-mass speed (mean, min, max), the trunk tip's mean height relative to
@@ -259,6 +283,13 @@ def gait_metrics(X: np.ndarray, period: float, contact_height: float = 0.01) -> 
     stance fraction (height below ``contact_height``), the slip of the stance foot (horizontal
     distance its contact points travel while in stance, over one step) relative to the step
     length, and the swing foot's highest lift.
+
+    With ``problem`` (the walker the cycle was solved for) also the contact model's forces
+    (:func:`contact_forces`): per contact point the fraction of the step it carries at least
+    ``load_fraction`` of the body weight (``loaded_fraction``), the slip while so loaded
+    (``loaded_slip_over_step_length``: the height-based stance also counts a foot skimming the
+    ground unloaded), the peak normal force over the body weight, and the largest normal force
+    while the point is above ``contact_height`` (the smoothing's force at a distance).
     """
     from periodic_ocp.dynamics import RigidBodyDynamics
 
@@ -280,6 +311,20 @@ def gait_metrics(X: np.ndarray, period: float, contact_height: float = 0.01) -> 
     step_length = float(np.mean(com_vx) * period)
     slip = np.sum(np.abs(vx) * low, axis=0) * h
     standing_tip = wm.SEGMENTS["trunk"][1] + wm.SEGMENTS["thigh"][1] + wm.SEGMENTS["shin"][1]
+    extra = {}
+    if problem is not None:
+        weight = sum(inertia.mass for inertia in wm.build_model().inertias) * 9.81
+        F = contact_forces(problem, X)  # (N, 4, 2)
+        Fn = F[:, :, 1]
+        loaded = Fn >= load_fraction * weight
+        extra = {
+            "loaded_fraction": dict(zip(CONTACT_FRAMES, loaded.mean(axis=0).tolist())),
+            "loaded_slip_over_step_length": dict(zip(CONTACT_FRAMES, (np.sum(np.abs(vx) * loaded, axis=0) * h
+                                                                       / max(step_length, 1e-12)).tolist())),
+            "peak_normal_force_over_weight": float(Fn.max() / weight),
+            "max_force_at_a_distance_over_weight": float(np.max(np.where(z > contact_height, Fn, 0.0)) / weight),
+            "load_fraction": load_fraction,
+        }
     return {
         "com_speed_mean": float(com_vx.mean()), "com_speed_min": float(com_vx.min()),
         "com_speed_max": float(com_vx.max()),
@@ -290,6 +335,7 @@ def gait_metrics(X: np.ndarray, period: float, contact_height: float = 0.01) -> 
         "max_lift": dict(zip(CONTACT_FRAMES, z.max(axis=0).tolist())),
         "step_length": step_length,
         "max_penetration_over_leg_length": float(max(0.0, -z.min()) / (wm.SEGMENTS["thigh"][1] + wm.SEGMENTS["shin"][1])),
+        **extra,
     }
 
 
@@ -334,10 +380,13 @@ def stick_points(X: np.ndarray, period: float) -> dict:
     return pts
 
 
-def draw_gait(X: np.ndarray, period: float, png=None, gif=None, frames: int = 8, steps: int = 2):
+def draw_gait(X: np.ndarray, period: float, png=None, gif=None, frames: int = 8, steps: int = 2,
+              problem: Problem = None, force_scale: float = None):
     """Fig. 3: stick-figure frames of the unfolded gait as a PNG strip and an animated GIF.
 
-    X: (N, 23) one step of the mirror ring. Returns the paths written."""
+    X: (N, 23) one step of the mirror ring. With ``problem`` the contact forces of its contact
+    model are drawn as arrows at the contact points (green; length ``force / force_scale``,
+    default: the body weight per unit length). Returns the paths written."""
     import matplotlib
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
@@ -346,6 +395,11 @@ def draw_gait(X: np.ndarray, period: float, png=None, gif=None, frames: int = 8,
     Xs = unfold(X, steps)
     pts = stick_points(Xs, period * steps)
     K = Xs.shape[0]
+    forces = None
+    if problem is not None:
+        forces = contact_forces(problem, Xs)  # (K, 4, 2)
+        if force_scale is None:
+            force_scale = sum(inertia.mass for inertia in wm.build_model().inertias) * 9.81
 
     def draw(ax, k, alpha=1.0):
         for leg, color in (("left", "tab:blue"), ("right", "tab:red")):
@@ -358,6 +412,13 @@ def draw_gait(X: np.ndarray, period: float, png=None, gif=None, frames: int = 8,
                     color=color, lw=1, alpha=alpha)
         trunk = np.array([pts["hip"][k], pts["trunk_tip"][k]])
         ax.plot(trunk[:, 0], trunk[:, 1], "k-", lw=3, alpha=alpha)
+        if forces is not None:
+            for j, frame in enumerate(CONTACT_FRAMES):
+                f = forces[k, j] / force_scale
+                if np.hypot(*f) > 0.02:
+                    p = pts[frame][k]
+                    ax.annotate("", xy=(p[0] + f[0], p[1] + f[1]), xytext=(p[0], p[1]),
+                                arrowprops=dict(arrowstyle="->", color="tab:green", lw=1.2, alpha=alpha))
 
     written = []
     x_lo = min(p[:, 0].min() for p in pts.values()) - 1
@@ -369,7 +430,8 @@ def draw_gait(X: np.ndarray, period: float, png=None, gif=None, frames: int = 8,
         ax.axhline(0, color="0.3", lw=1)
         ax.set_xlim(x_lo, x_hi)
         ax.set_aspect("equal")
-        ax.set_title(f"walker gait: {frames} frames over {steps} steps (blue left, red right)")
+        ax.set_title(f"walker gait: {frames} frames over {steps} steps (blue left, red right"
+                     + (", green: contact forces, body weight = 1)" if forces is not None else ")"))
         fig.tight_layout()
         fig.savefig(png, dpi=100)
         plt.close(fig)

@@ -216,3 +216,30 @@ def test_gait_recipe_converges_to_a_walking_gait():
     assert abs(m["com_speed_mean"] - 2.0) <= 0.1
     assert m["tip_height_ratio"] >= 0.9
     assert m["max_penetration_over_leg_length"] < 0.02
+
+
+def test_contact_forces_carry_the_weight_standing_and_stop_a_landing():
+    problem = walker.make_problem()
+    x = np.zeros(23)
+    x[:8] = walker_model.standing_configuration()[1:]
+    falling = x.copy()
+    falling[9] = -1.0
+    F = walker.contact_forces(problem, np.vstack([x, falling]))
+    assert F.shape == (2, 4, 2)
+    weight = 7.0 * 9.81
+    h = problem.period / problem.N
+    assert F[0, :, 1].sum() == pytest.approx(weight, rel=1e-6)  # at rest on the ground
+    assert F[1, :, 1].sum() == pytest.approx(weight + 7.0 * 2.0 / h, rel=1e-6)  # -1 -> +1 m/s in one step
+    assert np.all(F[:, :, 1] >= 0)
+    assert np.all(np.abs(F[:, :, 0]) <= F[:, :, 1] + 1e-9)  # inside the friction cone (mu = 1)
+
+
+def test_gait_metrics_with_forces_on_the_kinematic_guess():
+    problem = walker.make_problem()
+    X = walker.gait_guess(problem.N, problem.period, 2.0)
+    m = walker.gait_metrics(X, problem.period, problem=problem)
+    for key in ("loaded_fraction", "loaded_slip_over_step_length"):
+        assert set(m[key]) == set(walker.CONTACT_FRAMES)
+        assert all(v >= 0 for v in m[key].values())
+    assert m["peak_normal_force_over_weight"] > 0
+    assert max(m["loaded_fraction"].values()) > 0.3  # the guess keeps a flat stance foot on the ground

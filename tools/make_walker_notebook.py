@@ -60,12 +60,16 @@ print(f"{result.iterations} Newton iterations in {result.solve_seconds:.2f} s; p
 print(f"cost {result.cost:.8f}; Hessian {result.hessian_shape} with {result.hessian_nnz} nonzeros")
 assert result.converged""")
 md("## The gait (Fig. 3): physical measures and frames over two steps")
-code("""m = walker.gait_metrics(result.means, problem.period)
+code("""m = walker.gait_metrics(result.means, problem.period, problem=problem)
 print(f"centre-of-mass speed {m['com_speed_mean']:.3f} (target 2), trunk tip at {100 * m['tip_height_ratio']:.1f}% of standing")
 print(f"largest penetration {100 * m['max_penetration_over_leg_length']:.2f}% of the leg length")
 print("stance fraction per contact:", {k: round(v, 2) for k, v in m["stance_fraction"].items()})
 print("slip over the step length:", {k: round(v, 3) for k, v in m["slip_over_step_length"].items()})
-walker.draw_gait(result.means, problem.period, png=os.path.join(FIG_DIR, "walker_gait.png"), frames=10)""")
+print("slip while carrying >= 10% of the weight:", {k: round(v, 3) for k, v in m["loaded_slip_over_step_length"].items()})
+print(f"peak normal force {m['peak_normal_force_over_weight']:.2f} body weights; "
+      f"largest force at a distance (above 1 cm) {m['max_force_at_a_distance_over_weight']:.2f}")
+walker.draw_gait(result.means, problem.period, png=os.path.join(FIG_DIR, "walker_gait.png"), frames=10,
+                 problem=problem)""")
 md("""## The feedback law
 
 The law is unfolded over the mirror closure (two rings make the stride), so the time-invariant
