@@ -19,6 +19,7 @@ class Status(str, enum.Enum):
     SADDLE_POINT = "saddle_point"          # stationary, but the Hessian is indefinite there
     REGULARIZATION_FAILED = "regularization_failed"
     SOLVER_FAILED = "solver_failed"        # the external solver (Ipopt) gave up; see message
+    POSTERIOR_FAILED = "posterior_failed"  # a minimum, but its covariance could not be computed reliably
 
     @property
     def converged(self) -> bool:

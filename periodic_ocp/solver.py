@@ -224,6 +224,30 @@ def _mean(ring, X, options, callback, period, noise_floor) -> MeanSolution:
     return ipopt_solve(ring, X, options, callback, period, noise_floor)
 
 
+DENSE_CHECK_MAX = 4000  # states up to which the exact mode's minimum check may go dense
+
+
+def reduced_hessian_min_eig(d, shift: float = 0.0) -> float:
+    """Smallest eigenvalue of ``Z^T (W + shift I) Z``, Z an orthonormal basis of the null space of
+    the ring's constraint Jacobian: the second-order test of a constrained minimum, done densely
+    (O((N n)^3)) with an SVD, which is reliable where the block LDL^T of the KKT matrix is not."""
+    from .posterior import dense_from_blocks
+    N, n = d.grad.shape
+    r = d.constraints.shape[1]
+    W = dense_from_blocks(d.diag, d.sub) + shift * np.eye(N * n)
+    A = np.zeros((N * r, N * n))
+    for i in range(N):
+        j = (i + 1) % N
+        A[i * r:(i + 1) * r, i * n:(i + 1) * n] += d.jac_self[i]
+        A[i * r:(i + 1) * r, j * n:(j + 1) * n] += d.jac_next[i]
+    _, sv, Vt = np.linalg.svd(A)
+    rank = int(np.sum(sv > sv.max() * max(A.shape) * np.finfo(float).eps))
+    Z = Vt[rank:].T
+    if Z.shape[1] == 0:
+        return float("inf")
+    return float(np.linalg.eigvalsh(Z.T @ W @ Z)[0])
+
+
 def _posterior(ring: Ring, X: np.ndarray, lam, period: float, options: Options) -> dict:
     """Covariance blocks and gains at a converged mean, after checking it is a minimum.
 
@@ -242,8 +266,21 @@ def _posterior(ring: Ring, X: np.ndarray, lam, period: float, options: Options) 
             inertia = None
         if inertia != (N * n, N * r, 0):
             if ring.exact_constraints:
-                message = (f"KKT inertia {inertia} instead of {(N * n, N * r, 0)}: the reduced Hessian is "
-                           "not positive definite (a saddle on the constraint manifold)")
+                lam_min = reduced_hessian_min_eig(d, shift) if N * n <= DENSE_CHECK_MAX else None
+                if lam_min is not None and lam_min > 0:
+                    return dict(status=Status.POSTERIOR_FAILED, message=(
+                        f"a minimum (the reduced Hessian, checked densely, is positive definite: smallest "
+                        f"eigenvalue {lam_min:.3g}), but the block LDL^T of the KKT matrix is unreliable at "
+                        f"this conditioning (inertia {inertia} instead of {(N * n, N * r, 0)}): no covariance; "
+                        "solve again from these means with singular_noise='floor' for the posterior"))
+                detail = (f"smallest reduced-Hessian eigenvalue {lam_min:.3g}" if lam_min is not None
+                          else "too large for the dense check")
+                message = (f"KKT inertia {inertia} instead of {(N * n, N * r, 0)} ({detail}): the reduced "
+                           "Hessian is not positive definite (a saddle on the constraint manifold)")
+                if lam_min is None:
+                    return dict(status=Status.POSTERIOR_FAILED, message=message.replace(
+                        "the reduced Hessian is not positive definite (a saddle on the constraint manifold)",
+                        "inconclusive: the block LDL^T may be unreliable here; no covariance"))
             else:
                 message = ("stationary point with an indefinite Hessian: a saddle, not a posterior mode; "
                            "try another initial guess or continuation")

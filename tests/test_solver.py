@@ -227,3 +227,30 @@ def test_bad_recipes_are_refused(oscillator):
         with pytest.raises(InputError) as e:
             dataclasses.replace(oscillator, solver_recipe=bad)
         assert e.value.field == "solver_recipe"
+
+
+def test_reduced_hessian_check_sees_curvature_on_the_constraint_manifold_only():
+    """W = diag(1, -1) per node and zero coupling: constraining the second component leaves the
+    positive curvature (a minimum), constraining the first leaves the negative one (a saddle)."""
+    from types import SimpleNamespace
+    from periodic_ocp.solver import reduced_hessian_min_eig
+    N, n = 5, 2
+    diag = np.tile(np.diag([1.0, -1.0]), (N, 1, 1))
+    sub = np.zeros((N, n, n))
+    for fixed, expected in ((1, 1.0), (0, -1.0)):
+        jac = np.zeros((N, 1, n))
+        jac[:, 0, fixed] = 1.0
+        d = SimpleNamespace(grad=np.zeros((N, n)), constraints=np.zeros((N, 1)), diag=diag, sub=sub,
+                            jac_self=jac, jac_next=np.zeros((N, 1, n)))
+        assert reduced_hessian_min_eig(d) == pytest.approx(expected)
+        assert reduced_hessian_min_eig(d, shift=0.5) == pytest.approx(expected + 0.5)
+
+
+def test_exact_mode_minimum_has_a_positive_reduced_hessian(oscillator):
+    from periodic_ocp.newton import ridge_shift
+    from periodic_ocp.solver import reduced_hessian_min_eig
+    r = solve(oscillator, seed=0, singular_noise="exact", backend="ipopt")
+    assert r.converged
+    ring = build_ring(oscillator, options=dict(singular_noise="exact"))
+    d = ring.derivatives(r.means, r.multipliers, None, exact_hessian=True)
+    assert reduced_hessian_min_eig(d, ridge_shift(ring, r.means, d, None, 1e-8)) > 0
