@@ -394,3 +394,30 @@ def test_newton_coupled_solver_matches_many_gauss_seidel_sweeps_in_few_iteration
     flat = rod(C.ContactParams(s=S, mu=MU, eps=EPS, decoupled=False, sweeps=4, coupled_solver="newton"),
                theta0=0.0, y0=1.0, T=2.0)
     assert flat["penetration"] < 1e-3 and np.all(flat["z_end"] > 0)
+
+
+def test_coupled_friction_stops_a_sliding_rigid_foot():
+    """Heel and toe of one rigid foot (a 1 kg slab, contacts 0.2 apart) resting on the ground and
+    sliding at 0.05 m/s: stopping it takes an impulse of 0.05, inside the cone (mu m g h = 0.12),
+    so rigid friction stops the foot in one step. Jacobi friction (each contact sized to stop the
+    foot alone) overshoots to about -0.05 m/s; the coupled Newton friction lands on 0."""
+    import numpy as np
+    from periodic_ocp.dynamics.contact import ContactParams, contact_impulses, delassus_matrix
+    m, I, r, h, g0 = 1.0, 0.1, 0.1, 1 / 80, 9.81
+    M = np.diag([m, m, I])
+    sg = np.array([-1.0, 1.0])
+    Jn = np.stack([np.zeros(2), np.ones(2), sg * r], 1)
+    Jt = np.stack([np.ones(2), np.zeros(2), np.zeros(2)], 1)
+    v = np.array([0.05, 0.0, 0.0])
+    a_free = np.array([0.0, -g0, 0.0])
+    D = delassus_matrix(Jn, Jt, M)
+    out = {}
+    for coupled in (False, True):
+        p = ContactParams(s=0.3, mu=1.0, eps=0.02, decoupled=False, sweeps=6, coupled_solver="newton",
+                          integrator="explicit", friction_coupling=coupled)
+        ln, lt = contact_impulses(np.zeros(2), Jn @ v, Jt @ v, Jn @ a_free, Jt @ a_free,
+                                  np.diag(D)[:2], np.diag(D)[2:], h, p, delassus=D)
+        v_next = v + h * a_free + np.linalg.solve(M, Jn.T @ ln + Jt.T @ lt)
+        out[coupled] = v_next[0]
+    assert abs(out[True]) < 1e-4
+    assert out[False] < -0.04

@@ -217,6 +217,15 @@ class ContactParams:
         light foot's heel and toe (rate about 0.96 per sweep). Friction then follows each
         contact's own tangential demand, including the normal impulses' coupling.
     friction: ``"gaussian"`` (default) or ``"sqrt"``, see :func:`friction_impulse`.
+    friction_coupling: with ``coupled_solver="newton"`` and Gaussian friction: True runs
+        ``sweeps`` Newton iterations on the friction impulses' own fixed point
+        ``lam_t,i = Psi_i(bt_i + (D_tn lam_n)_i + sum_{j != i} D_tt,ij lam_t,j)`` too, after the
+        normal ones. False (the default, for compatibility) sets each friction impulse from its
+        own demand alone (Jacobi). That is wrong for heel and toe of one foot: their tangential
+        rows of D are nearly equal (the foot's translation), each impulse is sized to stop the
+        foot by itself, and in an optimised gait the stance foot then creeps inside the cone
+        (measured on the walker: the heel slides up to 0.2 m/s under a load of 50 N with
+        |F_t| / F_n below 0.1).
     integrator: ``"semi_implicit"`` (``z+ = z + h v+``, the default) or ``"explicit"``
         (``z+ = z + h v``, the ring's Euler edge): which gap the contact aims at, see module doc.
     s, mu and eps may be CasADi symbols (e.g. for a continuation in s).
@@ -230,6 +239,7 @@ class ContactParams:
     coupled_solver: str = "gauss_seidel"
     friction: str = "gaussian"
     integrator: str = "semi_implicit"
+    friction_coupling: bool = False
 
     def __post_init__(self):
         _check_positive("s", self.s)
@@ -243,6 +253,10 @@ class ContactParams:
             raise InputError("coupled_solver", f"use 'gauss_seidel' or 'newton', got {self.coupled_solver!r}")
         if self.friction not in ("gaussian", "sqrt"):
             raise InputError("friction", f"use 'gaussian' or 'sqrt', got {self.friction!r}")
+        if not isinstance(self.friction_coupling, bool):
+            raise InputError("friction_coupling", f"must be True or False, got {self.friction_coupling!r}")
+        if self.friction_coupling and self.friction != "gaussian":
+            raise InputError("friction_coupling", "needs friction='gaussian' (its slope is used in Newton)")
         if self.integrator not in ("semi_implicit", "explicit"):
             raise InputError("integrator",
                              f"use 'semi_implicit' or 'explicit', got {self.integrator!r}")
@@ -353,8 +367,24 @@ def _newton_coupled(bn, bt, An, At, ln, lt, D, K, s, mu, eps, p, cas):
         else:
             step = np.linalg.solve(np.array(rows, dtype=float), np.array(resid, dtype=float))
             ln = [ln[i] - step[i] for i in range(K)]
-    lt = [friction_impulse(bt[i] + sum(D[K + i][j] * ln[j] for j in range(K)), At[i], ln[i], mu, eps, p.friction)
-          for i in range(K)]
+    bt_n = [bt[i] + sum(D[K + i][j] * ln[j] for j in range(K)) for i in range(K)]
+    lt = [friction_impulse(bt_n[i], At[i], ln[i], mu, eps, p.friction) for i in range(K)]
+    if p.friction_coupling:
+        for _ in range(p.sweeps):
+            beta = [bt_n[i] + sum(D[K + i][K + j] * lt[j] for j in range(K) if j != i) for i in range(K)]
+            psi = [friction_impulse(beta[i], At[i], ln[i], mu, eps, p.friction) for i in range(K)]
+            # dPsi_i/dbeta_i = -(Phi((c - y)/sig) - Phi(-(c + y)/sig)) / At, y = beta/At, sig = eps/At
+            slope = []
+            for i in range(K):
+                y, c, sig = beta[i] / At[i], mu * ln[i], eps / At[i]
+                slope.append(-(cdf((c - y) / sig) - cdf(-(c + y) / sig)) / At[i])
+            rows = [[(1.0 if i == j else -slope[i] * D[K + i][K + j]) for j in range(K)] for i in range(K)]
+            resid = [lt[i] - psi[i] for i in range(K)]
+            if cas:
+                step = ca.solve(ca.vertcat(*[ca.horzcat(*r) for r in rows]), ca.vertcat(*resid))
+            else:
+                step = np.linalg.solve(np.array(rows, dtype=float), np.array(resid, dtype=float))
+            lt = [lt[i] - step[i] for i in range(K)]
     if cas:
         return ca.vertcat(*ln), ca.vertcat(*lt)
     return np.array(ln, dtype=float), np.array(lt, dtype=float)
