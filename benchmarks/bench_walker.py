@@ -3,7 +3,7 @@ Fig. 4 perturbation study.
 
 1. Solve: the walker's ``solver_recipe`` (:data:`problems.walker.GAIT_RECIPE`, run by
    :func:`periodic_ocp.solver.solve_recipe`) from the kinematic walking guess (``guess="gait"``):
-   two budgeted soft-dynamics Newton stages, Ipopt on the exact singular-noise problem, a
+   a budgeted soft-dynamics Newton stage, Ipopt on the exact singular-noise problem, a
    floor-mode Newton at eps = 1e-6 (stage times, iterations, compile time reported apart).
 2. The last stage timed by the harness (1 warm-up, 5 runs, median): the floor-mode Newton from
    the Ipopt stage's means, with the exact Hessian and with Gauss-Newton (same start, same
@@ -59,9 +59,9 @@ def main(reuse: bool = False) -> dict:
         t0 = time.perf_counter()
         result, stages = solve_recipe(problem, log=print)
         recipe_s = time.perf_counter() - t0
-        X_ipopt = stages[2]["means"]  # the Ipopt stage's KKT point
+        X_ipopt = next(st["means"] for st in stages if "Ipopt" in st["stage"])  # the Ipopt stage's KKT point
         np.savez_compressed(kkt_file, means=X_ipopt,
-                            meta=json.dumps(dict(made_by="benchmarks/bench_walker.py", stage=stages[2]["stage"],
+                            meta=json.dumps(dict(made_by="benchmarks/bench_walker.py", stage="exact dynamics, Ipopt",
                                                  date=datetime.date.today().isoformat())))
         stages = [{k: v for k, v in st.items() if k != "means"} for st in stages]
         out = dict(recipe=dict(stages=stages, wall_s=recipe_s, status=result.status.value, cost=result.cost,
@@ -79,7 +79,7 @@ def main(reuse: bool = False) -> dict:
                posterior_s=result.posterior_seconds)
 
     # 2. the last stage timed; exact against Gauss-Newton
-    last_opts = dict(GAIT_RECIPE[3][1])
+    last_opts = dict(GAIT_RECIPE[-1][1])
     comparison = {}
     for hessian in ("exact", "gauss-newton"):
         opts = dict(last_opts, hessian=hessian, max_iter=2000)

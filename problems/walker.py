@@ -50,7 +50,11 @@ the ground. So by default the four contacts' normal impulses are solved coupled,
 alone sees the light foot rotating about a free ankle, and a flat-foot landing at 1 m/s gets a
 tenth of the rigid impulse from Jacobi contacts (``tests/test_walker.py``). Its price is a very
 stiff likelihood (huge third derivatives; the README's Status has the measurements), which is
-why Newton has not converged on this problem yet.
+why the floor-mode Newton loops alone creep on it and the recipe (:data:`GAIT_RECIPE`) goes
+through Ipopt on the exact problem. Friction is solved coupled too (``friction_coupling``, the
+default): with Jacobi friction the heel and toe of a flat foot each take the impulse that would
+stop the foot alone, and the optimised stance foot crept forward inside the cone (slip 10-13% of
+the step; coupled: under 2%).
 """
 
 from __future__ import annotations
@@ -155,7 +159,7 @@ def make_problem(N: int = 80, period: float = 1.0, closure: str = "mirror", spee
                  contact_s: float = None, friction: float = 1.0, guess: str = "gait",
                  height_cap: float = 6.25, height_width: float = 0.1,
                  contact_coupling: str = "newton", contact_iterations: int = 4,
-                 friction_smoothing: float = 0.02) -> Problem:
+                 friction_smoothing: float = 0.02, friction_coupling: bool = True) -> Problem:
     """The walker (see the module docstring). ``closure``: ``"mirror"`` (one step per ring) or
     ``"stride"`` (two steps, identity closure; give N and period for the stride)."""
     from periodic_ocp.dynamics import RigidBodyDynamics
@@ -204,7 +208,8 @@ def make_problem(N: int = 80, period: float = 1.0, closure: str = "mirror", spee
     params = ContactParams(s=contact_s if contact_s is not None else 0.3, mu=friction,
                            eps=positive_float("friction_smoothing", friction_smoothing),
                            integrator="explicit", decoupled=contact_coupling == "decoupled",
-                           sweeps=int(contact_iterations), coupled_solver="newton")
+                           sweeps=int(contact_iterations), coupled_solver="newton",
+                           friction_coupling=bool(friction_coupling) and contact_coupling == "newton")
     z = ca.vertcat(*[p[1] for p in pos])
     vn = ca.vertcat(*[w[1] for w in vel])
     vt = ca.vertcat(*[w[0] for w in vel])
@@ -248,7 +253,8 @@ def make_problem(N: int = 80, period: float = 1.0, closure: str = "mirror", spee
                     damping=damping, limit_stiffness=limit_stiffness, limit_width=limit_width,
                     contact_s=params.s, friction=friction, guess=guess, height_cap=height_cap,
                     height_width=height_width, contact_coupling=contact_coupling,
-                    contact_iterations=contact_iterations, friction_smoothing=params.eps),
+                    contact_iterations=contact_iterations, friction_smoothing=params.eps,
+                    friction_coupling=params.friction_coupling),
     )
     _CONTACT_FORCES[_params_key(problem.params)] = contact_force
     return problem
@@ -456,14 +462,14 @@ def draw_gait(X: np.ndarray, period: float, png=None, gif=None, frames: int = 8,
 
 
 GAIT_RECIPE = (
-    # (label, options): each stage warm-starts from the last. The soft stages shape a walking
-    # iterate cheaply (noise floors 1 and 0.1: the dynamics are penalties), Ipopt on the exact
+    # (label, options): each stage warm-starts from the last. The soft stage shapes a walking
+    # iterate cheaply (noise floor 0.1: the dynamics are penalties; a first stage at eps = 1 helped
+    # before friction was coupled and now stops at once, its Hessian too indefinite to correct), Ipopt on the exact
     # singular-noise problem (dynamics as constraints, interior-point globalisation) finds the
     # KKT point that the floor-mode Newton loops only creep towards, and a last floor-mode Newton
     # at eps = 1e-6 from there converges in a few steps and gives the posterior (an SPD
     # factorisation; the block LDL of the exact mode's KKT matrix is not reliable at this
     # conditioning, see the README).
-    ("soft dynamics, eps = 1", dict(continuation="none", noise_floor=1.0, max_iter=600, compile=True)),
     ("soft dynamics, eps = 0.1", dict(continuation="none", noise_floor=0.1, max_iter=1000, compile=True)),
     ("exact dynamics, Ipopt", dict(backend="ipopt", singular_noise="exact", continuation="none", max_iter=1500,
                                    ipopt={"print_level": 0})),

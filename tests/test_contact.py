@@ -400,7 +400,9 @@ def test_coupled_friction_stops_a_sliding_rigid_foot():
     """Heel and toe of one rigid foot (a 1 kg slab, contacts 0.2 apart) resting on the ground and
     sliding at 0.05 m/s: stopping it takes an impulse of 0.05, inside the cone (mu m g h = 0.12),
     so rigid friction stops the foot in one step. Jacobi friction (each contact sized to stop the
-    foot alone) overshoots to about -0.05 m/s; the coupled Newton friction lands on 0."""
+    foot alone) overshoots to about -0.05 m/s; the coupled Newton friction lands on r / (2 + r) of
+    the velocity (r the friction compliance; exactly 0 is ill-posed, only the sum of the two
+    impulses being determined)."""
     import numpy as np
     from periodic_ocp.dynamics.contact import ContactParams, contact_impulses, delassus_matrix
     m, I, r, h, g0 = 1.0, 0.1, 0.1, 1 / 80, 9.81
@@ -419,5 +421,6 @@ def test_coupled_friction_stops_a_sliding_rigid_foot():
                                   np.diag(D)[:2], np.diag(D)[2:], h, p, delassus=D)
         v_next = v + h * a_free + np.linalg.solve(M, Jn.T @ ln + Jt.T @ lt)
         out[coupled] = v_next[0]
-    assert abs(out[True]) < 1e-4
+    r = 0.05
+    assert out[True] == pytest.approx(0.05 * r / (2 + r), rel=1e-3)
     assert out[False] < -0.04

@@ -59,7 +59,7 @@ def test_problem_factory_is_pure():
 
 
 def _reference_drift(x, h, gain=20.0, tau_c=0.025, damping=0.5, stiffness=400.0, width=0.05, s=0.3, mu=1.0,
-                     coupling="newton"):
+                     coupling="newton", friction_coupling=True):
     """The walker's drift recomputed with pinocchio's numeric algorithms and the numpy contact model."""
     model = walker_model.build_model()
     data = model.createData()
@@ -95,7 +95,8 @@ def _reference_drift(x, h, gain=20.0, tau_c=0.025, damping=0.5, stiffness=400.0,
     Jall = np.vstack(rows)
     W = Jall @ np.linalg.solve(M, Jall.T)
     params = ContactParams(s=s, mu=mu, eps=0.02, integrator="explicit", decoupled=coupling == "decoupled",
-                           sweeps=4, coupled_solver="newton")
+                           sweeps=4, coupled_solver="newton",
+                           friction_coupling=friction_coupling and coupling == "newton")
     order = [1, 3, 5, 7, 0, 2, 4, 6]
     A_n, A_t = np.diag(W)[1::2], np.diag(W)[0::2]
     lam_n, lam_t = contact_impulses(np.array(z), np.array(vn), np.array(vt), np.array(an), np.array(at),

@@ -17,7 +17,7 @@ One *step* per ring (N = 80, h = 1/80), closed by the mirror map: after a step t
 previous one with the legs swapped.
 
 The full solve from a kinematic walking guess (the problem's `solver_recipe`, run by
-`periodic_ocp.solver.solve_recipe` or `periodic-ocp solve walker`: two budgeted soft stages,
+`periodic_ocp.solver.solve_recipe` or `periodic-ocp solve walker`: a budgeted soft stage,
 Ipopt on the exact problem, a last Newton stage) takes minutes and is run by
 `python -m benchmarks.bench_walker`. To run headless in the test suite this notebook starts from
 the Ipopt stage's KKT point, saved by that recipe in `notebooks/data/walker_kkt_means.npz`, and

@@ -226,6 +226,12 @@ class ContactParams:
         foot by itself, and in an optimised gait the stance foot then creeps inside the cone
         (measured on the walker: the heel slides up to 0.2 m/s under a load of 50 N with
         |F_t| / F_n below 0.1).
+    friction_compliance: r >= 0, used with ``friction_coupling``: each contact's tangential
+        inverse mass is taken as ``(1 + r) At`` in the coupled friction solve. For heel and toe
+        of a rigid foot the tangential rows of D are equal and only the sum of the two impulses
+        is determined (the Newton matrix is singular at r = 0); r > 0 picks the even split and
+        leaves ``r / (2 + r)`` of a sticking foot's tangential velocity per step (2.4% at the
+        default 0.05), a compliance as in the regularised solvers of physics engines.
     integrator: ``"semi_implicit"`` (``z+ = z + h v+``, the default) or ``"explicit"``
         (``z+ = z + h v``, the ring's Euler edge): which gap the contact aims at, see module doc.
     s, mu and eps may be CasADi symbols (e.g. for a continuation in s).
@@ -240,6 +246,7 @@ class ContactParams:
     friction: str = "gaussian"
     integrator: str = "semi_implicit"
     friction_coupling: bool = False
+    friction_compliance: float = 0.05
 
     def __post_init__(self):
         _check_positive("s", self.s)
@@ -255,6 +262,7 @@ class ContactParams:
             raise InputError("friction", f"use 'gaussian' or 'sqrt', got {self.friction!r}")
         if not isinstance(self.friction_coupling, bool):
             raise InputError("friction_coupling", f"must be True or False, got {self.friction_coupling!r}")
+        _check_positive("friction_compliance", self.friction_compliance, allow_zero=True)
         if self.friction_coupling and self.friction != "gaussian":
             raise InputError("friction_coupling", "needs friction='gaussian' (its slope is used in Newton)")
         if self.integrator not in ("semi_implicit", "explicit"):
@@ -370,24 +378,43 @@ def _newton_coupled(bn, bt, An, At, ln, lt, D, K, s, mu, eps, p, cas):
     bt_n = [bt[i] + sum(D[K + i][j] * ln[j] for j in range(K)) for i in range(K)]
     lt = [friction_impulse(bt_n[i], At[i], ln[i], mu, eps, p.friction) for i in range(K)]
     if p.friction_coupling:
+        Ar = [(1.0 + p.friction_compliance) * At[i] for i in range(K)]
         for _ in range(p.sweeps):
             beta = [bt_n[i] + sum(D[K + i][K + j] * lt[j] for j in range(K) if j != i) for i in range(K)]
-            psi = [friction_impulse(beta[i], At[i], ln[i], mu, eps, p.friction) for i in range(K)]
-            # dPsi_i/dbeta_i = -(Phi((c - y)/sig) - Phi(-(c + y)/sig)) / At, y = beta/At, sig = eps/At
+            psi = [friction_impulse(beta[i], Ar[i], ln[i], mu, eps, p.friction) for i in range(K)]
+            # dPsi_i/dbeta_i = -(Phi((c - y)/sig) - Phi(-(c + y)/sig)) / A, y = beta/A, sig = eps/A
             slope = []
             for i in range(K):
-                y, c, sig = beta[i] / At[i], mu * ln[i], eps / At[i]
-                slope.append(-(cdf((c - y) / sig) - cdf(-(c + y) / sig)) / At[i])
+                y, c, sig = beta[i] / Ar[i], mu * ln[i], eps / Ar[i]
+                slope.append(-(cdf((c - y) / sig) - cdf(-(c + y) / sig)) / Ar[i])
             rows = [[(1.0 if i == j else -slope[i] * D[K + i][K + j]) for j in range(K)] for i in range(K)]
             resid = [lt[i] - psi[i] for i in range(K)]
-            if cas:
-                step = ca.solve(ca.vertcat(*[ca.horzcat(*r) for r in rows]), ca.vertcat(*resid))
-            else:
-                step = np.linalg.solve(np.array(rows, dtype=float), np.array(resid, dtype=float))
+            step = _solve_unit_diagonal(rows, resid)
             lt = [lt[i] - step[i] for i in range(K)]
     if cas:
         return ca.vertcat(*ln), ca.vertcat(*lt)
     return np.array(ln, dtype=float), np.array(lt, dtype=float)
+
+
+def _solve_unit_diagonal(rows, rhs):
+    """Solve ``A s = rhs`` for a small matrix with unit diagonal (lists of SX or floats) by
+    Gaussian elimination without pivoting. Written out because CasADi's symbolic ``solve`` (a
+    QR with square roots) has non-finite derivatives where a column below the diagonal is exactly
+    zero, which happens whenever a contact carries no load; the friction Newton matrix
+    ``I + diag(slope) D_offdiag`` keeps its pivots away from zero (``friction_compliance``)."""
+    K = len(rows)
+    A = [list(r) for r in rows]
+    b = list(rhs)
+    for k in range(K):
+        for i in range(k + 1, K):
+            f = A[i][k] / A[k][k]
+            for j in range(k, K):
+                A[i][j] = A[i][j] - f * A[k][j]
+            b[i] = b[i] - f * b[k]
+    x = [0.0] * K
+    for i in reversed(range(K)):
+        x[i] = (b[i] - sum(A[i][j] * x[j] for j in range(i + 1, K))) / A[i][i]
+    return x
 
 
 def _erf(x):
