@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import logging
 import sys
 from pathlib import Path
@@ -98,9 +99,21 @@ def main(argv=None) -> int:
         raise
 
 
+def _finite_json(value):
+    """``value`` with every non-finite float replaced by None: strict JSON has no NaN or
+    Infinity (an average cost rate is inf when every rollout diverged)."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _finite_json(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite_json(v) for v in value]
+    return value
+
+
 def _emit(args, payload: dict, text: str):
     if args.json:
-        print(json.dumps(payload))
+        print(json.dumps(_finite_json(payload), allow_nan=False))
     else:
         print(text)
 
@@ -186,8 +199,10 @@ def _simulate(args) -> int:
     text = (f"{args.policy} policy ({args.gains} gains), {roll.rollouts} rollouts x {roll.steps} steps: "
             f"average cost rate {roll.cost_rate:.5g} +- {roll.cost_rate_stderr:.2g}"
             f" ({int(roll.diverged.sum())} diverged)")
+    if roll.diverged.all():
+        text += "\n  every rollout diverged: no average cost rate (exit status 1)"
     _emit(args, summary, text)
-    return EXIT_OK
+    return EXIT_NOT_CONVERGED if roll.diverged.all() else EXIT_OK
 
 
 def _lmdp(args) -> int:

@@ -66,6 +66,8 @@ def simulate(problem: Problem, policy: Policy, x0: np.ndarray, *, steps: int, h:
             ``h / substeps`` with the control held over the step and the noise added at every
             sub-step (``sqrt(h / substeps) sigma B w``); the state cost is averaged over them.
         rollouts: R (ignored when x0 is (R, n)); seed: noise seed (reproducible runs).
+        Rates average the rollouts that stayed finite; a diverged rollout's own rate is inf,
+        and when every rollout diverged the rates are inf (the CLI then exits with status 1).
         burn_in: steps excluded from the cost average (the transient from x0).
         record_every: keep every this-many states; progress: show a tqdm progress bar.
         noise_scale: multiplies the noise (0: deterministic closed loop, as in perturbation
@@ -135,13 +137,16 @@ def simulate(problem: Problem, policy: Policy, x0: np.ndarray, *, steps: int, h:
             keep.append(X.copy())
     count = steps - burn_in
     per = total / count
-    ok = alive if alive.any() else np.ones(R, dtype=bool)
-    rate = float(per[ok].mean())
-    stderr = float(per[ok].std(ddof=1) / np.sqrt(ok.sum())) if ok.sum() > 1 else float("nan")
-    qrate = float((q_total / count)[ok].mean())
+    per = np.where(alive, per, np.inf)  # a diverged rollout has no finite average cost
+    if alive.any():
+        rate = float(per[alive].mean())
+        stderr = float(per[alive].std(ddof=1) / np.sqrt(alive.sum())) if alive.sum() > 1 else float("nan")
+        qrate = float((q_total / count)[alive].mean())
+    else:  # nothing survived: no cost rate to report
+        rate, stderr, qrate = float("inf"), float("nan"), float("inf")
     return Rollouts(policy=name, steps=steps, rollouts=R, h=h, burn_in=int(burn_in), seed=seed,
                     states=np.array(keep), cost_rate=rate, cost_rate_stderr=stderr,
-                    state_cost_rate=qrate, control_cost_rate=rate - qrate, per_rollout=per,
+                    state_cost_rate=qrate, control_cost_rate=(rate - qrate) if alive.any() else float("inf"), per_rollout=per,
                     diverged=~alive)
 
 

@@ -303,3 +303,12 @@ def test_solve_runs_a_declared_recipe_unless_told_not_to(workdir):
     proc = run_cli("solve", path, "--json", "--no-recipe", cwd=workdir)
     assert proc.returncode == 0
     assert "recipe" not in one_json(proc)
+
+
+def test_json_output_is_strict_json_without_nan_or_infinity():
+    """A rate that does not exist (every rollout diverged: inf) or a spread of one rollout (nan)
+    is written as null, so the output parses as strict JSON."""
+    from periodic_ocp.cli import _finite_json
+    payload = {"cost_rate": float("inf"), "cost_rate_stderr": float("nan"), "n": 3, "nested": [1.5, float("-inf")]}
+    out = json.loads(json.dumps(_finite_json(payload), allow_nan=False))
+    assert out == {"cost_rate": None, "cost_rate_stderr": None, "n": 3, "nested": [1.5, None]}

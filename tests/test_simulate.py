@@ -58,6 +58,10 @@ def test_diverging_rollouts_are_flagged():
     roll = simulate(p, zero_policy, np.array([[0.0], [50.0]]), steps=20, h=0.1, seed=0)
     assert list(roll.diverged) == [False, True]
     assert np.isfinite(roll.cost_rate)
+    assert np.isfinite(roll.per_rollout[0]) and roll.per_rollout[1] == np.inf
+    everything = simulate(p, zero_policy, np.array([[50.0], [60.0]]), steps=20, h=0.1, seed=0)
+    assert everything.diverged.all()
+    assert everything.cost_rate == np.inf and everything.state_cost_rate == np.inf
 
 
 @pytest.mark.parametrize("kwargs,field", [
