@@ -74,6 +74,26 @@ def _rounding_level(d: RingDerivatives) -> float:
     return 10 * np.finfo(float).eps * d.value_abs
 
 
+def _record(history: list, entry: dict, X: np.ndarray, callback) -> None:
+    """Keep, log and report one iteration's entry (the callback also gets a copy of X)."""
+    history.append(entry)
+    _log_row(entry)
+    if callback is not None:
+        callback(dict(entry, X=X.copy()))
+
+
+def _floor_start(ring: Ring, X0, period, noise_floor):
+    """The floor-mode loops' common start: ``(X, d)``, or ``(None, failure)`` when the value or
+    derivatives at the initial guess are not finite."""
+    X = X0.copy()
+    log.info(_HEADER)
+    d = ring.derivatives(X, period=period, noise_floor=noise_floor)
+    if not _finite(d):
+        return None, MeanSolution(Status.NUMERICAL_ERROR, X, None, 0, (),
+                                  "non-finite value or derivatives at the initial guess")
+    return X, d
+
+
 def _finite(d: RingDerivatives) -> bool:
     return bool(np.isfinite(d.value) and np.all(np.isfinite(d.grad)) and np.all(np.isfinite(d.diag))
                 and np.all(np.isfinite(d.sub)))
@@ -147,14 +167,11 @@ def _trust_region(ring: Ring, X0, options: Options, callback, period, noise_floo
     the step when the model is wrong, and uses the negative curvature instead of hiding it.
     """
     band = cyclic_banded(ring.N, ring.n)
-    X = X0.copy()
     history = []
     t0 = time.perf_counter()
-    log.info(_HEADER)
-    d = ring.derivatives(X, period=period, noise_floor=noise_floor)
-    if not _finite(d):
-        return MeanSolution(Status.NUMERICAL_ERROR, X, None, 0, (), "non-finite value or derivatives "
-                                                                     "at the initial guess")
+    X, d = _floor_start(ring, X0, period, noise_floor)
+    if X is None:
+        return d
     radius = options.tr_radius
     mu = 0.0
     for it in range(1, options.max_iter + 1):
@@ -178,10 +195,7 @@ def _trust_region(ring: Ring, X0, options: Options, callback, period, noise_floo
         entry = dict(iter=it, cost=d.value, grad_inf=grad_inf, step_inf=step_inf,
                      alpha=float(rho) if np.isfinite(rho) else -1.0, reg=mu + base, cons_inf=0.0,
                      radius=radius, time=time.perf_counter() - t0)
-        history.append(entry)
-        _log_row(entry)
-        if callback is not None:
-            callback(dict(entry, X=X.copy()))
+        _record(history, entry, X, callback)
         if grad_inf <= gtol and small_step:
             return MeanSolution(Status.CONVERGED, X, None, it, tuple(history), "gradient and step below tolerance")
         if predicted <= _rounding_level(d) and not corrected and mu == 0.0:
@@ -271,24 +285,19 @@ def _tr_step(band, ab, grad, base, radius, mu_prev, options: Options):
         if chol is not None:
             step = -band.solve(chol, grad)
     step, mu = best
-    if step is None:
-        return None, mu, True
-    return step, mu, True
+    return step, mu, True  # step None: no definite shift up to the Gershgorin cap
 
 
 def _newton(ring: Ring, X0, options: Options, callback, period, noise_floor) -> MeanSolution:
     if options.globalization == "trust-region":
         return _trust_region(ring, X0, options, callback, period, noise_floor)
     band = cyclic_banded(ring.N, ring.n)
-    X = X0.copy()
     history = []
     reg = _Regularizer(options)
     t0 = time.perf_counter()
-    log.info(_HEADER)
-    d = ring.derivatives(X, period=period, noise_floor=noise_floor)
-    if not _finite(d):
-        return MeanSolution(Status.NUMERICAL_ERROR, X, None, 0, (), "non-finite value or derivatives "
-                                                                     "at the initial guess")
+    X, d = _floor_start(ring, X0, period, noise_floor)
+    if X is None:
+        return d
     for it in range(1, options.max_iter + 1):
         ab = band.assemble(d.diag, d.sub)
         base = ridge_shift(ring, X, d, period, options.ridge)
@@ -322,10 +331,7 @@ def _newton(ring: Ring, X0, options: Options, callback, period, noise_floor) -> 
         entry = dict(iter=it, cost=d.value, grad_inf=grad_inf, step_inf=step_inf,
                      alpha=alpha if accepted else 0.0, reg=shift, cons_inf=0.0,
                      time=time.perf_counter() - t0)
-        history.append(entry)
-        _log_row(entry)
-        if callback is not None:
-            callback(dict(entry, X=X.copy()))
+        _record(history, entry, X, callback)
         # Stationarity is decided here; whether it is a minimum is checked on the exact Hessian
         # by the posterior (a saddle is reported there), so a corrected H does not block it.
         if grad_inf <= gtol and small_step:
@@ -441,10 +447,7 @@ def _sqp(ring: Ring, X0, options: Options, callback, period, noise_floor) -> Mea
         entry = dict(iter=it, cost=d.value, grad_inf=grad_inf, step_inf=step_inf,
                      alpha=alpha if accepted else 0.0, reg=shift, cons_inf=cons_inf,
                      time=time.perf_counter() - t0)
-        history.append(entry)
-        _log_row(entry)
-        if callback is not None:
-            callback(dict(entry, X=X.copy()))
+        _record(history, entry, X, callback)
         kkt_ok = grad_inf <= gtol and cons_inf <= gtol
         if kkt_ok and (small_step or -slope <= _rounding_level(d)):
             return MeanSolution(Status.CONVERGED, X, lam, it, tuple(history), "KKT conditions satisfied")

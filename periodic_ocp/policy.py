@@ -195,12 +195,13 @@ def unfold_law(means, next_means, gains, cov, P, c):
     (unchanged for the identity closure)."""
     k = closure_order(np.asarray(P, dtype=float), np.asarray(c, dtype=float))
     out = [[means], [next_means], [gains], [cov]]
+    P_inv = np.linalg.inv(P) if k > 1 else None
     Pj, Pj_inv = np.eye(P.shape[0]), np.eye(P.shape[0])
     for _ in range(1, k):
         m, nx = out[0][-1], out[1][-1]
         out[0].append(m @ P.T + c)
         out[1].append(nx @ P.T + c)
-        Pj, Pj_inv = P @ Pj, Pj_inv @ np.linalg.inv(P)
+        Pj, Pj_inv = P @ Pj, Pj_inv @ P_inv
         out[2].append(np.einsum("ij,njk,kl->nil", Pj, gains, Pj_inv))
         out[3].append(np.einsum("ij,njk,lk->nil", Pj, cov, Pj))
     return tuple(np.concatenate(parts, axis=0) for parts in out)
@@ -294,7 +295,11 @@ POLICIES = ("nearest", "nearest-mahalanobis", "mixture", "clock")
 
 def make_policy(result, problem: Problem, kind: str = "nearest", gains: str = "default"):
     """A policy ``u = pi(X, k)`` (X (R, n) -> U (R, m)) from a converged result."""
-    law = FeedbackLaw.from_result(result, problem, gains)
+    return policy_for_law(FeedbackLaw.from_result(result, problem, gains), kind)
+
+
+def policy_for_law(law: FeedbackLaw, kind: str = "nearest"):
+    """The policy of :data:`POLICIES` named ``kind`` over an existing law."""
     if kind == "nearest":
         return NearestMeanPolicy(law, "euclidean")
     if kind == "nearest-mahalanobis":

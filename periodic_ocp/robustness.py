@@ -34,7 +34,7 @@ from typing import Callable, Optional, Sequence
 import numpy as np
 
 from .errors import InputError
-from .policy import FeedbackLaw, control_from_target, make_policy
+from .policy import FeedbackLaw, control_from_target, policy_for_law
 from .problem import Problem
 from .simulate import simulate
 from .validation import integer, positive_float
@@ -153,7 +153,7 @@ def perturbation_study(result, problem: Problem, *, magnitudes: Sequence[float],
     if not (np.isfinite(noise) and noise >= 0):
         raise InputError("noise", f"must be a finite number >= 0, got {noise!r}")
     law = FeedbackLaw.from_result(result, problem, gains)
-    fb = None if feedback == "clock" else make_policy(result, problem, feedback, gains)
+    fb = None if feedback == "clock" else policy_for_law(law, feedback)
     n = law.means.shape[1]
     if mask is None:
         mask = np.ones(n, dtype=bool)

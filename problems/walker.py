@@ -59,6 +59,8 @@ the step; coupled: under 2%).
 
 from __future__ import annotations
 
+import functools
+
 import casadi as ca
 import numpy as np
 
@@ -316,10 +318,9 @@ def gait_metrics(X: np.ndarray, period: float, contact_height: float = 0.01, pro
     low = z < contact_height
     step_length = float(np.mean(com_vx) * period)
     slip = np.sum(np.abs(vx) * low, axis=0) * h
-    standing_tip = wm.SEGMENTS["trunk"][1] + wm.SEGMENTS["thigh"][1] + wm.SEGMENTS["shin"][1]
     extra = {}
     if problem is not None:
-        weight = sum(inertia.mass for inertia in wm.build_model().inertias) * 9.81
+        weight = body_weight()
         F = contact_forces(problem, X)  # (N, 4, 2)
         Fn = F[:, :, 1]
         loaded = Fn >= load_fraction * weight
@@ -334,7 +335,7 @@ def gait_metrics(X: np.ndarray, period: float, contact_height: float = 0.01, pro
     return {
         "com_speed_mean": float(com_vx.mean()), "com_speed_min": float(com_vx.min()),
         "com_speed_max": float(com_vx.max()),
-        "tip_height_ratio": float(tip.mean() / standing_tip),
+        "tip_height_ratio": float(tip.mean() / STANDING_TIP),
         "lowest_height": dict(zip(CONTACT_FRAMES, z.min(axis=0).tolist())),
         "stance_fraction": dict(zip(CONTACT_FRAMES, low.mean(axis=0).tolist())),
         "slip_over_step_length": dict(zip(CONTACT_FRAMES, (slip / max(step_length, 1e-12)).tolist())),
@@ -405,7 +406,7 @@ def draw_gait(X: np.ndarray, period: float, png=None, gif=None, frames: int = 8,
     if problem is not None:
         forces = contact_forces(problem, Xs)  # (K, 4, 2)
         if force_scale is None:
-            force_scale = sum(inertia.mass for inertia in wm.build_model().inertias) * 9.81
+            force_scale = body_weight()
 
     def draw(ax, k, alpha=1.0):
         for leg, color in (("left", "tab:blue"), ("right", "tab:red")):
@@ -480,21 +481,22 @@ GAIT_RECIPE = (
 def trunk_tip_height(X: np.ndarray) -> np.ndarray:
     """Height of the trunk's upper tip for states X (R, 23): (R,)."""
     X = np.atleast_2d(np.asarray(X, dtype=float))
-    f = _tip_function()
-    return np.asarray(f(np.column_stack([np.zeros(len(X)), X[:, :8]]).T)).reshape(-1)
+    Q = np.column_stack([np.zeros(len(X)), X[:, :8]]).T
+    return np.asarray(_tip_function().map(Q.shape[1])(Q)).reshape(-1)
 
 
-_TIP = {}
+@functools.lru_cache(maxsize=1)
+def _tip_function() -> ca.Function:
+    """q (9,) -> trunk tip height, built once."""
+    from periodic_ocp.dynamics import RigidBodyDynamics
+    rb = RigidBodyDynamics(wm.build_model())
+    q = ca.SX.sym("q", 9)
+    return ca.Function("tip", [q], [rb.frame_position(q, "trunk_tip")[2]])
 
 
-def _tip_function():
-    if "f" not in _TIP:
-        from periodic_ocp.dynamics import RigidBodyDynamics
-        rb = RigidBodyDynamics(wm.build_model())
-        q = ca.SX.sym("q", 9)
-        _TIP["f"] = ca.Function("tip", [q], [rb.frame_position(q, "trunk_tip")[2]])
-    f = _TIP["f"]
-    return lambda Q: f.map(Q.shape[1])(Q)
+def body_weight() -> float:
+    """The walker's total weight (its model's masses times g = 9.81)."""
+    return float(sum(inertia.mass for inertia in wm.build_model().inertias) * 9.81)
 
 
 STANDING_TIP = wm.SEGMENTS["trunk"][1] + wm.SEGMENTS["thigh"][1] + wm.SEGMENTS["shin"][1]
