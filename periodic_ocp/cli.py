@@ -75,6 +75,23 @@ def _parser() -> argparse.ArgumentParser:
     g.add_argument("--param", type=_param, action="append", default=[], metavar="NAME=VALUE")
     g.add_argument("--json", action="store_true")
 
+    c = sub.add_parser("compare", help="the ring against long-horizon DDP, attached-ends DDP and "
+                                       "periodic direct transcription: a markdown report, figures, JSON")
+    c.add_argument("problem")
+    c.add_argument("--methods", default="ring,ddp,attached,transcription",
+                   help="comma-separated: ring, ddp, attached, transcription (default: all)")
+    c.add_argument("--periods", type=int, default=5, help="K, periods of the long horizon (default 5)")
+    c.add_argument("--N", type=int, default=None)
+    c.add_argument("--period", type=float, default=None)
+    c.add_argument("--seed", type=int, default=0)
+    c.add_argument("--ddp-hessian", choices=("exact", "gauss-newton"), default="exact",
+                   help="DDP backward pass: exact (with the dynamics' second derivatives, default) "
+                        "or gauss-newton (Crocoddyl's own)")
+    c.add_argument("--warm-start", action="store_true", help="start DDP from the ring's controls")
+    c.add_argument("--param", type=_param, action="append", default=[], metavar="NAME=VALUE")
+    c.add_argument("--out", type=Path, default=Path("compare"), help="report directory (default ./compare)")
+    c.add_argument("--json", action="store_true")
+
     f = sub.add_parser("plot", help="write a result's figures as PNG files")
     f.add_argument("file", type=Path)
     f.add_argument("--out-dir", type=Path, default=None, help="default: next to the file")
@@ -88,7 +105,8 @@ def main(argv=None) -> int:
                         format="%(message)s", stream=sys.stderr)
     from .errors import PeriodicOCPError
     try:
-        return {"solve": _solve, "simulate": _simulate, "lmdp": _lmdp, "plot": _plot}[args.command](args)
+        return {"solve": _solve, "simulate": _simulate, "lmdp": _lmdp, "plot": _plot,
+                "compare": _compare}[args.command](args)
     except PeriodicOCPError as exc:
         print(f"periodic-ocp {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -102,8 +120,13 @@ def main(argv=None) -> int:
 def _finite_json(value):
     """``value`` with every non-finite float replaced by None: strict JSON has no NaN or
     Infinity (an average cost rate is inf when every rollout diverged)."""
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
+    import numpy as np
+    if isinstance(value, np.ndarray):
+        return _finite_json(value.tolist())
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        return float(value) if math.isfinite(value) else None
     if isinstance(value, dict):
         return {k: _finite_json(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
@@ -227,6 +250,27 @@ def _plot(args) -> int:
     paths = save_result_figures(result, out_dir, prefix=args.file.stem)
     _emit(args, {"figures": [str(p) for p in paths]}, "\n".join(f"wrote {p}" for p in paths))
     return EXIT_OK
+
+
+
+
+def _compare(args) -> int:
+    from .compare import compare
+    from .compare_report import write_report
+    from .compare import RingNotConverged
+    problem = _load(args.problem, dict(args.param))
+    try:
+        cmp = compare(problem, args.methods, periods=args.periods, N=args.N, period=args.period, seed=args.seed,
+                      ddp_hessian=args.ddp_hessian, warm_start=args.warm_start,
+                      progress=lambda line: print(line, file=sys.stderr, flush=True))
+    except RingNotConverged as exc:
+        print(f"periodic-ocp compare: {exc}; no report written", file=sys.stderr)
+        return EXIT_NOT_CONVERGED
+    files = write_report(cmp, args.out)
+    failed = [k for k, run in cmp.runs.items() if not run.converged]
+    payload = dict(cmp.summary(), files=files, not_converged=failed)
+    _emit(args, payload, f"report: {files['report']}" + (f"; not converged: {', '.join(failed)}" if failed else ""))
+    return EXIT_NOT_CONVERGED if failed else EXIT_OK
 
 
 if __name__ == "__main__":  # pragma: no cover

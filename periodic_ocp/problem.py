@@ -214,6 +214,30 @@ class Problem:
             return np.zeros((N, self.n))
         return np.asarray(self.initial_guess(N, period, rng), dtype=float)
 
+    def check_derivatives(self) -> None:
+        """Raise ``InputError`` naming the field whose Function CasADi cannot differentiate.
+
+        The ring (Newton, Ipopt) and the baselines (DDP, transcription) all need exact first and
+        second derivatives; a ``casadi.Callback`` without them would otherwise fail deep inside
+        the first Hessian with CasADi's own message.
+        """
+        x = ca.SX.sym("x", self.n)
+        for field in ("drift", "noise", "cost"):
+            f = getattr(self, field)
+            if f.class_name() == "SXFunction" and not any(
+                    f.instruction_id(k) == ca.OP_CALL for k in range(f.n_instructions())):
+                continue  # scalar expressions only: differentiable to any order, no need to try
+            try:
+                out = ca.vec(getattr(self, field)(x))
+                ca.jacobian(ca.jacobian(out, x), x)
+            except RuntimeError as exc:
+                first = next((ln for ln in str(exc).splitlines() if "Derivatives" in ln or "failed" in ln),
+                             str(exc).splitlines()[0])
+                raise InputError(field, f"CasADi cannot differentiate the problem's {field} Function "
+                                        f"({first.strip()[:120]}); exact first and second derivatives "
+                                        "are needed: write it in CasADi expressions, or give the "
+                                        "Callback its derivatives (has_jacobian/get_jacobian)") from None
+
     def with_options(self, **changes) -> "Problem":
         """A copy with some fields replaced (validated again)."""
         return dataclasses.replace(self, **changes)

@@ -37,6 +37,7 @@ def build_ring(problem: Problem, N: Optional[int] = None, period: Optional[float
                options: Optional[Options] = None) -> Ring:
     """Build the ring likelihood (CasADi Functions) once, for reuse across solves."""
     options = _options(options, problem.solver_defaults)
+    problem.check_derivatives()
     ring = Ring(problem, problem.N if N is None else N, problem.period if period is None else period,
                 hessian=options.hessian, singular_noise=options.singular_noise,
                 noise_floor=options.noise_floor, compile=options.compile)

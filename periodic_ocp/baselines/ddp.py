@@ -1,0 +1,318 @@
+"""Finite-horizon DDP with Crocoddyl on the ring's own discrete model (paper section 2).
+
+The paper validates the ring against a finite-horizon method run over several periods with the
+transients cut off, and explains why "attaching" the first and last states of a finite-horizon
+problem leaves an asymmetry. This module runs both with Crocoddyl (an optional extra:
+``pip install 'periodic_ocp[ddp]'``):
+
+* :func:`solve_horizon`: DDP over ``steps`` Euler steps from a fixed ``x0`` with an optional
+  terminal cost ``w/2 |x_T - x_ref|^2`` (``w = 0``: none, the long-horizon run; ``x_ref = x0``:
+  the final-cost attachment);
+* :func:`solve_attached_constraint`: the closure ``x_T = x0`` enforced by multipliers, an
+  augmented-Lagrangian outer loop around the same DDP (terminal cost
+  ``lam^T (x_T - x0) + rho/2 |x_T - x0|^2``, ``lam <- lam + rho (x_T - x0)``), in the spirit of
+  the multiplier method the paper cites (Lantoine and Russell). Crocoddyl's equality-constrained
+  solver (``SolverIntro``) handles constraints on a node's control, not a terminal state
+  constraint (tried: it leaves ``x_T`` where the unconstrained solve puts it), hence the outer loop.
+
+The action model evaluates the problem's CasADi Functions (:mod:`.discrete`): the same dynamics
+and stage cost as the ring, with exact derivatives. Crocoddyl's DDP solvers use the dynamics'
+first derivatives only (an iLQR-type backward pass), the cost's second derivatives exactly.
+The solver is FDDP (feasibility-driven DDP) started from a rollout of the initial controls.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Callable, Optional
+
+import numpy as np
+
+from ..errors import InputError
+from ..fastcall import BufferedFunction
+from ..result_types import Status
+from .discrete import DiscreteModel
+from .run import TrajectoryRun
+
+INSTALL_HINT = ("the DDP baselines need Crocoddyl, an optional extra: install it with "
+                "pip install 'periodic_ocp[ddp]' (or pip install crocoddyl)")
+
+
+class MissingDependencyError(InputError):
+    """An optional dependency is not installed; the message says how to install it."""
+
+
+def require_crocoddyl():
+    """Import Crocoddyl or raise :class:`MissingDependencyError` with the install command."""
+    try:
+        import crocoddyl
+    except ImportError:
+        raise MissingDependencyError("crocoddyl", INSTALL_HINT) from None
+    return crocoddyl
+
+
+def _action_classes(crocoddyl):
+    """The two action models, defined against the imported Crocoddyl (it is optional)."""
+
+    class RunningModel(crocoddyl.ActionModelAbstract):
+        """One Euler step of the problem and its stage cost, from CasADi (x (n,), u (m,)).
+
+        ``costate`` (n,), when set, adds the dynamics' second-order term ``costate . f''`` to the
+        cost Hessians: with the next node's value gradient there, Crocoddyl's Gauss-Newton
+        backward pass becomes the exact DDP backward pass.
+        """
+
+        def __init__(self, model: DiscreteModel):
+            crocoddyl.ActionModelAbstract.__init__(self, crocoddyl.StateVector(model.n), model.m, 1)
+            self._value = BufferedFunction(model.step_value)
+            self._deriv = BufferedFunction(model.step_derivatives)
+            self._curv = BufferedFunction(model.step_curvature)
+            self.costate = None
+
+        def calc(self, data, x, u=None):
+            if u is None:  # Crocoddyl asks running models for a terminal-style value too
+                data.cost = 0.0
+                return
+            xn, ell = self._value(x, u)
+            data.xnext = xn[:, 0]
+            data.cost = float(ell[0, 0])
+
+        def calcDiff(self, data, x, u=None):
+            if u is None:
+                return
+            xn, ell, Fx, Fu, Lx, Lu, Lxx, Luu, Lxu = self._deriv(x, u)
+            data.Fx = Fx
+            data.Fu = Fu
+            data.Lx = Lx[:, 0]
+            data.Lu = Lu[:, 0]
+            if self.costate is None:
+                data.Lxx = Lxx
+                data.Luu = Luu
+                data.Lxu = Lxu
+            else:
+                cxx, cuu, cxu = self._curv(x, u, self.costate)
+                data.Lxx = Lxx + cxx
+                data.Luu = Luu + cuu
+                data.Lxu = Lxu + cxu
+
+    class TerminalModel(crocoddyl.ActionModelAbstract):
+        """``lam^T (x - x_ref) + w/2 |x - x_ref|^2`` (both zero: no terminal cost)."""
+
+        def __init__(self, n: int, m: int, weight: float, target: np.ndarray, lam: np.ndarray):
+            crocoddyl.ActionModelAbstract.__init__(self, crocoddyl.StateVector(n), m, 1)
+            self.weight = float(weight)
+            self.target = np.array(target, dtype=float)
+            self.lam = np.array(lam, dtype=float)
+
+        def calc(self, data, x, u=None):
+            e = x - self.target
+            data.cost = float(self.lam @ e + 0.5 * self.weight * (e @ e))
+            if u is not None:
+                data.xnext = x
+
+        def calcDiff(self, data, x, u=None):
+            e = x - self.target
+            data.Lx = self.lam + self.weight * e
+            data.Lxx = self.weight * np.eye(len(x))
+
+    class Recorder(crocoddyl.CallbackAbstract):
+        """Cost and time of each DDP iteration; in exact mode, hands each node its costate."""
+
+        def __init__(self, t0: float, offset: int = 0, on_iteration: Optional[Callable] = None,
+                     running: Optional[list] = None):
+            crocoddyl.CallbackAbstract.__init__(self)
+            self.t0, self.offset, self.on_iteration = t0, offset, on_iteration
+            self.running = running
+            self.history = []
+
+        def __call__(self, solver):
+            if self.running is not None:
+                Vx = solver.Vx
+                for t, node in enumerate(self.running):
+                    node.costate = np.array(Vx[t + 1])
+            rec = dict(iter=self.offset + int(solver.iter) + 1, cost=float(solver.cost),
+                       time=time.perf_counter() - self.t0, infeasibility=float(solver.ffeas),
+                       stop=float(solver.stop))
+            self.history.append(rec)
+            if self.on_iteration is not None:
+                self.on_iteration(rec)
+
+    return RunningModel, TerminalModel, Recorder
+
+
+def _check_x0(x0, n: int, field: str = "x0") -> np.ndarray:
+    x0 = np.asarray(x0, dtype=float).reshape(-1)
+    if x0.shape != (n,):
+        raise InputError(field, f"must be a state of length {n}, got shape {x0.shape}")
+    if not np.all(np.isfinite(x0)):
+        raise InputError(field, "must be finite")
+    return x0
+
+
+def _check_controls(us, steps: int, m: int) -> np.ndarray:
+    if us is None:
+        return np.zeros((steps, m))
+    us = np.array(us, dtype=float)
+    if us.shape != (steps, m):
+        raise InputError("us_init", f"must have shape (steps, m) = ({steps}, {m}), got {us.shape}")
+    if not np.all(np.isfinite(us)):
+        raise InputError("us_init", "must be finite")
+    return us
+
+
+def _positive_int(field: str, value) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+        raise InputError(field, f"must be an integer >= 1, got {value!r}")
+    return int(value)
+
+
+HESSIANS = ("exact", "gauss-newton")
+
+
+class _Horizon:
+    """A Crocoddyl shooting problem over ``steps`` nodes that can be re-solved with new terminal terms."""
+
+    def __init__(self, model: DiscreteModel, x0: np.ndarray, steps: int, hessian: str):
+        if hessian not in HESSIANS:
+            raise InputError("hessian", f"must be one of {', '.join(HESSIANS)}, got {hessian!r}")
+        self.crocoddyl = require_crocoddyl()
+        self.model = model
+        self.hessian = hessian
+        t = time.perf_counter()
+        self.Running, self.Terminal, self.Recorder = _action_classes(self.crocoddyl)
+        if hessian == "exact":  # one model per node: each carries its own costate
+            self.running = [self.Running(model) for _ in range(steps)]
+        else:
+            self.running = [self.Running(model)] * steps
+        self.x0 = x0
+        self.steps = steps
+        self.build_seconds = time.perf_counter() - t
+
+    def solve(self, us_init, weight, target, lam, max_iter, tol, t0, offset, on_iteration, xs_init=None):
+        croc = self.crocoddyl
+        terminal = self.Terminal(self.model.n, self.model.m, weight, target, lam)
+        problem = croc.ShootingProblem(self.x0, self.running, terminal)
+        solver = croc.SolverFDDP(problem)
+        solver.th_stop = tol
+        rec = self.Recorder(t0, offset, on_iteration, self.running if self.hessian == "exact" else None)
+        solver.setCallbacks([rec])
+        if xs_init is None:
+            xs_init = problem.rollout(list(us_init))
+        ok = bool(solver.solve(list(xs_init), list(us_init), max_iter, False, 1e-9))
+        return solver, ok, rec.history
+
+
+def _finish(method, solver, ok, history, steps, h, t0, build_seconds, settings, message=None, status=None):
+    X = np.array(solver.xs)
+    U = np.array(solver.us)
+    K = np.array(solver.K).reshape(steps, U.shape[1], X.shape[1])
+    finite = np.all(np.isfinite(X)) and np.all(np.isfinite(U))
+    if status is None:
+        status = Status.CONVERGED if ok and finite else (
+            Status.NUMERICAL_ERROR if not finite else Status.MAX_ITERATIONS)
+    if message is None:
+        message = ("stopping test met" if status.converged else
+                   f"FDDP stopped without meeting its stopping test (stop = {float(solver.stop):.3g}, "
+                   f"th_stop = {solver.th_stop:.3g})")
+    return TrajectoryRun(method=method, status=status, message=message, X=X, U=U, control_gains=-K,
+                         iterations=len(history), cost=float(solver.cost), history=tuple(history),
+                         solve_seconds=time.perf_counter() - t0, build_seconds=build_seconds, h=h,
+                         settings=settings)
+
+
+def solve_horizon(model: DiscreteModel, x0, steps: int, *, terminal_weight: float = 0.0,
+                  terminal_target=None, us_init=None, max_iter: int = 1000, tol: float = 1e-9,
+                  hessian: str = "exact", method: str = "ddp",
+                  on_iteration: Optional[Callable] = None) -> TrajectoryRun:
+    """DDP (Crocoddyl FDDP) over ``steps`` steps from ``x0`` (n,).
+
+    Terminal cost ``terminal_weight / 2 |x_T - terminal_target|^2`` (``terminal_target`` defaults
+    to ``x0``: the final-cost attachment; weight 0 is the plain long horizon). ``us_init``
+    (steps, m) defaults to zeros; the states start from their rollout. ``tol`` is FDDP's
+    ``th_stop`` (its stopping quantity is the squared norm of the control gradient, summed over
+    the horizon). ``on_iteration(record)`` is called after each iteration (progress).
+
+    ``hessian="exact"`` (default) adds the dynamics' second-order term with the last backward
+    pass's value gradients (full DDP); ``"gauss-newton"`` is Crocoddyl's own backward pass. The
+    difference matters for the gains: on the oscillator the Gauss-Newton model along the cycle is
+    not positive definite, and Crocoddyl's regularisation (reported in ``settings``) shapes them.
+    """
+    steps = _positive_int("steps", steps)
+    max_iter = _positive_int("max_iter", max_iter)
+    x0 = _check_x0(x0, model.n)
+    target = x0 if terminal_target is None else _check_x0(terminal_target, model.n, "terminal_target")
+    weight = float(terminal_weight)
+    if not np.isfinite(weight) or weight < 0:
+        raise InputError("terminal_weight", f"must be finite and >= 0, got {terminal_weight!r}")
+    us = _check_controls(us_init, steps, model.m)
+    horizon = _Horizon(model, x0, steps, hessian)
+    t0 = time.perf_counter()
+    solver, ok, hist = horizon.solve(us, weight, target, np.zeros(model.n), max_iter, tol, t0, 0, on_iteration)
+    settings = dict(steps=steps, terminal_weight=weight, max_iter=max_iter, tol=tol,
+                    x0=x0.tolist(), solver="crocoddyl.SolverFDDP", hessian=hessian,
+                    regularization=float(solver.preg))
+    return _finish(method, solver, ok, hist, steps, model.h, t0, horizon.build_seconds, settings)
+
+
+def solve_attached_constraint(model: DiscreteModel, x0, steps: int, *, target=None, us_init=None,
+                              rho: float = 100.0,
+                              outer_iter: int = 30, closure_tol: float = 1e-8, max_iter: int = 500,
+                              tol: float = 1e-10, hessian: str = "exact", method: str = "attached-constraint",
+                              on_iteration: Optional[Callable] = None) -> TrajectoryRun:
+    """DDP over one horizon with the closure ``x_T = target`` (default x0) enforced by multipliers.
+
+    Augmented Lagrangian: each outer iteration solves the DDP with terminal cost
+    ``lam^T e + rho/2 |e|^2``, ``e = x_T - x0``, warm-started from the last, then updates
+    ``lam <- lam + rho e``; ``rho`` grows tenfold when ``|e|`` falls by less than a factor of 4.
+    Converged when the last inner solve met its stopping test and ``|e|_inf <= closure_tol``.
+    """
+    steps = _positive_int("steps", steps)
+    outer_iter = _positive_int("outer_iter", outer_iter)
+    x0 = _check_x0(x0, model.n)
+    target = x0 if target is None else _check_x0(target, model.n, "target")
+    rho = float(rho)
+    if not np.isfinite(rho) or rho <= 0:
+        raise InputError("rho", f"must be finite and > 0, got {rho!r}")
+    us = _check_controls(us_init, steps, model.m)
+    horizon = _Horizon(model, x0, steps, hessian)
+    lam = np.zeros(model.n)
+    history: list = []
+    t0 = time.perf_counter()
+    xs = None
+    last_err = np.inf
+    solver = ok = None
+    for outer in range(outer_iter):
+        solver, ok, hist = horizon.solve(us, rho, target, lam, max_iter, tol, t0, len(history), on_iteration, xs)
+        for rec in hist:
+            rec["outer"] = outer
+        history.extend(hist)
+        e = np.array(solver.xs[-1]) - target
+        err = float(np.max(np.abs(e)))
+        if history:
+            history[-1]["closure"] = err
+        us = np.array(solver.us)
+        xs = np.array(solver.xs)
+        if ok and err <= closure_tol:
+            break
+        lam = lam + rho * e
+        if err > 0.25 * last_err:
+            rho *= 10.0
+        last_err = err
+    settings = dict(steps=steps, rho_final=rho, outer_iterations=outer + 1, closure_tol=closure_tol,
+                    max_iter=max_iter, tol=tol, x0=x0.tolist(), solver="crocoddyl.SolverFDDP + AL",
+                    hessian=hessian, regularization=float(solver.preg))
+    err = float(np.max(np.abs(np.array(solver.xs[-1]) - target)))
+    conv = bool(ok) and err <= closure_tol
+    status = Status.CONVERGED if conv else Status.MAX_ITERATIONS
+    msg = (f"closure |x_T - x0|_inf = {err:.2e} after {outer + 1} multiplier updates"
+           + ("" if conv else f" (wanted <= {closure_tol:g}, or the last DDP solve did not converge)"))
+    run = _finish(method, solver, ok, history, steps, model.h, t0, horizon.build_seconds, settings,
+                  message=msg, status=status)
+    # the reported cost is the stage costs alone: the multiplier terms vanish on the constraint
+    stage = float(np.sum(model.stage_costs(run.X[:-1], run.U)))
+    return _replace_cost(run, stage)
+
+
+def _replace_cost(run: TrajectoryRun, cost: float) -> TrajectoryRun:
+    import dataclasses
+    return dataclasses.replace(run, cost=cost)

@@ -1,0 +1,430 @@
+"""Comparison runs: the ring against long-horizon DDP, attached-ends DDP and periodic transcription.
+
+One call, :func:`compare`, runs the methods on one problem in one process (warm Functions, the
+same machine) and measures them against the ring's cycle. The measures, as the report defines them:
+
+* **cycle distance**: a method's cycle ``y_j`` (j = 0..N-1) against the ring's means after
+  aligning phase: ``min_s sqrt(mean_j |y_j - xbar(j + s)|^2) / A`` with ``xbar(phi)`` the ring's
+  cycle linearly interpolated at fractional node phi (continued through the closure, so a mirrored
+  ring is compared in the right copy) and ``A = sqrt(mean_i |xbar_i - mean(xbar)|^2)`` its
+  amplitude. For DDP, ``y`` is the middle period of the long horizon (the transients at both ends
+  are cut off); its own period is measured from how far the best shift moves from one period to
+  the next.
+* **cost rate**: the stage costs of one period over its duration (the ring: ``l(xbar) / T``).
+* **wall time and iterations** to each solver's own convergence test; the ring's time includes
+  its posterior and gains, DDP's its gains.
+* **gains**: the control gains ``L = du/dx`` of the ring's law (``u(x) = B^+((E[x'|x] - x)/h -
+  a(x))``, linearised at each node) against DDP's in the middle period at the matched node:
+  relative Frobenius error over the period, and split into the cycle's tangent direction (phase)
+  and the directions across it (``L t`` and ``L (I - t t^T)``, t the unit tangent).
+* **attachment asymmetry**: the jump at the attachment point, ``|x_T - x_0|`` in the state and
+  ``|u_0 - u_{T-1}|`` in the control, against the ring's largest step-to-step change of the
+  means and of the feed-forward controls.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import time
+from pathlib import Path
+from typing import Callable, Optional, Sequence
+
+import casadi as ca
+import numpy as np
+
+from .errors import InputError, PeriodicOCPError
+from .policy import closure_order
+from .problem import Problem
+from .result import RingResult
+
+METHODS = ("ring", "ddp", "attached", "transcription")
+
+
+class RingNotConverged(PeriodicOCPError):
+    """The ring, the comparison's reference, did not converge (the CLI exits with status 1)."""
+
+
+# ---- the ring's cycle as a function of phase -------------------------------------------------
+def affine_power(P: np.ndarray, c: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(A, b)`` with ``T^k(x) = A x + b`` for the closure ``T(x) = P x + c`` (any integer k)."""
+    n = P.shape[0]
+    if k < 0:
+        P_inv = np.linalg.inv(P)
+        P, c, k = P_inv, -P_inv @ c, -k
+    A, b = np.eye(n), np.zeros(n)
+    for _ in range(k):
+        A, b = P @ A, P @ b + c
+    return A, b
+
+
+def _copies(means: np.ndarray, P, c, ks) -> dict:
+    return {k: (lambda Ab: means @ Ab[0].T + Ab[1])(affine_power(P, c, k)) for k in ks}
+
+
+def cycle_at(means: np.ndarray, P: np.ndarray, c: np.ndarray, phi: np.ndarray) -> np.ndarray:
+    """The ring's cycle at fractional node phases ``phi`` (K,): (K, n), linear between nodes.
+
+    Node ``r + kN`` (any integer k) is ``T^k(xbar_r)`` with the closure ``T(x) = P x + c``: phases
+    past one ring continue into the closure's copies (a mirrored gait's next step, a rotor's next
+    turn).
+    """
+    N = means.shape[0]
+    phi = np.asarray(phi, dtype=float)
+    i = np.floor(phi).astype(int)
+    f = (phi - i)[:, None]
+    j = np.concatenate([i, i + 1])
+    k, r = np.divmod(j, N)
+    copies = _copies(means, P, c, np.unique(k))
+    pts = np.array([copies[kk][rr] for kk, rr in zip(k, r)])
+    return (1 - f) * pts[: len(i)] + f * pts[len(i):]
+
+
+def orbit_means(means: np.ndarray, P: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """The means over the closure's orbit, for figures: (order N, n), copy k is ``T^k(xbar)``;
+    one copy when the closure never returns to the identity (a rotor's turn)."""
+    try:
+        order = closure_order(P, c)
+    except InputError:
+        order = 1
+    return np.vstack([_copies(means, P, c, [k])[k] for k in range(order)])
+
+
+def amplitude(means: np.ndarray) -> float:
+    """RMS distance of the means from their centroid."""
+    return float(np.sqrt(np.mean(np.sum((means - means.mean(axis=0)) ** 2, axis=1))))
+
+
+def align_phase(segment: np.ndarray, means: np.ndarray, P: np.ndarray, c: np.ndarray,
+                search: Optional[range] = None) -> tuple[float, float]:
+    """Best constant phase shift of ``segment`` (K, n) onto the ring: ``(shift, rms)``.
+
+    Integer search over ``search`` (default: one ring before to two after, enough for a
+    segment within a period of the ring's copies), then a golden-section refinement in the
+    neighbouring node interval.
+    """
+    N = means.shape[0]
+    j = np.arange(segment.shape[0], dtype=float)
+    if search is None:
+        search = range(-N, 2 * N)
+    # the integer search on whole copies at once: distances of every segment row to every node
+    ks = sorted({int(np.floor(s / N)) for s in (search.start, search.stop + segment.shape[0])}
+                | set(range(search.start // N, (search.stop + segment.shape[0]) // N + 1)))
+    copies = _copies(means, P, c, ks)
+    orbit = np.vstack([copies[k] for k in ks])
+    base = ks[0] * N
+    D = ((segment[:, None, :] - orbit[None, :, :]) ** 2).sum(axis=2)  # (K, nodes)
+    starts = np.array([s for s in search if 0 <= s - base and s - base + segment.shape[0] <= orbit.shape[0]])
+    idx = (starts[:, None] - base) + np.arange(segment.shape[0])[None, :]
+    costs = D[np.arange(segment.shape[0])[None, :], idx].mean(axis=1)
+    s0 = int(starts[int(np.argmin(costs))])
+
+    def mse(s):
+        return float(np.mean(np.sum((segment - cycle_at(means, P, c, j + s)) ** 2, axis=1)))
+
+    a, b = s0 - 1.0, s0 + 1.0
+    g = (math.sqrt(5) - 1) / 2
+    x1, x2 = b - g * (b - a), a + g * (b - a)
+    f1, f2 = mse(x1), mse(x2)
+    for _ in range(50):
+        if f1 < f2:
+            b, x2, f2 = x2, x1, f1
+            x1 = b - g * (b - a)
+            f1 = mse(x1)
+        else:
+            a, x1, f1 = x1, x2, f2
+            x2 = a + g * (b - a)
+            f2 = mse(x2)
+    best = min((mse(s0), float(s0)), (f1, x1), (f2, x2))
+    return float(best[1]), float(math.sqrt(best[0]))
+
+
+# ---- gains ---------------------------------------------------------------------------------
+def ring_control_gains(problem: Problem, means: np.ndarray, next_means: np.ndarray, gains: np.ndarray,
+                       h: float) -> np.ndarray:
+    """Control gains ``L_i = du/dx`` (N, m, n) of the ring's law at each node's mean.
+
+    ``u(x) = B(x)^+ ((xbar_{i+1} + K_i (x - xbar_i) - x) / h - a(x))`` differentiated by CasADi
+    at ``x = xbar_i`` (B^+ as the least-squares solve; B may depend on x).
+    """
+    n = problem.n
+    x, xb, xn = ca.SX.sym("x", n), ca.SX.sym("xb", n), ca.SX.sym("xn", n)
+    K = ca.SX.sym("K", n, n)
+    B = problem.noise(x)
+    u = ca.solve(ca.mtimes(B.T, B), ca.mtimes(B.T, (xn + ca.mtimes(K, x - xb) - x) / h - problem.drift(x)))
+    J = ca.Function("ring_control_gain", [x, xb, xn, K], [ca.jacobian(u, x)]).map(means.shape[0])
+    out = np.asarray(J(means.T, means.T, next_means.T, ca.horzcat(*[ca.DM(k) for k in gains])))
+    return out.reshape(problem.m, means.shape[0], n).transpose(1, 0, 2)
+
+
+def unit_tangents(means: np.ndarray, next_means: np.ndarray, prev_means: np.ndarray) -> np.ndarray:
+    """Unit tangents of the cycle at each node (central differences): (N, n)."""
+    t = next_means - prev_means
+    return t / np.linalg.norm(t, axis=1, keepdims=True)
+
+
+def gain_errors(L: np.ndarray, L_ref: np.ndarray, tangents: np.ndarray) -> dict:
+    """Relative Frobenius errors of gains L (K, m, n) against L_ref: overall, along, across the cycle."""
+    D = L - L_ref
+    along = np.einsum("kmn,kn->km", D, tangents)
+    along_ref = np.einsum("kmn,kn->km", L_ref, tangents)
+    proj = np.eye(L.shape[2])[None] - tangents[:, :, None] * tangents[:, None, :]
+    across = np.einsum("kmn,knp->kmp", D, proj)
+    across_ref = np.einsum("kmn,knp->kmp", L_ref, proj)
+    per_node = np.linalg.norm(D, axis=(1, 2)) / np.linalg.norm(L_ref, axis=(1, 2))
+    return dict(relative_frobenius=float(np.linalg.norm(D) / np.linalg.norm(L_ref)),
+                along_cycle=float(np.linalg.norm(along) / np.linalg.norm(along_ref)),
+                across_cycle=float(np.linalg.norm(across) / np.linalg.norm(across_ref)),
+                per_node_median=float(np.median(per_node)), per_node_max=float(np.max(per_node)))
+
+
+# ---- the comparison ------------------------------------------------------------------------
+@dataclasses.dataclass
+class Comparison:
+    """Everything one :func:`compare` call produced.
+
+    problem_name, settings: what was run. ring: the ring's :class:`RingResult`. runs: method
+    label -> :class:`~periodic_ocp.baselines.run.TrajectoryRun`. measures: label -> dict of the
+    measures above (JSON-able). ring_measures: the ring's own (cost rate, time, largest steps).
+    convergence: label -> list of (seconds, cost) per iteration.
+    """
+
+    problem_name: str
+    settings: dict
+    ring: RingResult
+    ring_measures: dict
+    runs: dict
+    measures: dict
+    convergence: dict
+    ring_control_gains: dict
+
+    def summary(self) -> dict:
+        """JSON-able summary (what ``--json`` prints and ``summary.json`` holds)."""
+        return dict(problem=self.problem_name, settings=self.settings, ring=self.ring_measures,
+                    methods={k: dict(self.runs[k].summary(), **self.measures.get(k, {})) for k in self.runs})
+
+
+def _check_methods(methods) -> tuple:
+    if isinstance(methods, str):
+        methods = [m.strip() for m in methods.split(",") if m.strip()]
+    methods = tuple(methods)
+    if not methods:
+        raise InputError("methods", f"give at least one of {', '.join(METHODS)}")
+    bad = [m for m in methods if m not in METHODS]
+    if bad:
+        raise InputError("methods", f"unknown method {bad[0]!r}; choose from {', '.join(METHODS)} "
+                                    "(comma-separated)")
+    return methods
+
+
+def _check_periods(periods) -> int:
+    if isinstance(periods, bool) or not isinstance(periods, (int, np.integer)) or periods < 1:
+        raise InputError("periods", f"the number of periods K must be an integer >= 1, got {periods!r}")
+    return int(periods)
+
+
+def _state(value, n, field):
+    x = np.asarray(value, dtype=float).reshape(-1)
+    if x.shape != (n,) or not np.all(np.isfinite(x)):
+        raise InputError(field, f"must be a finite state of length {n}")
+    return x
+
+
+def _weights(values) -> tuple:
+    out = tuple(float(w) for w in values)
+    if not out or any(not np.isfinite(w) or w <= 0 for w in out):
+        raise InputError("final_cost_weights", f"must be finite numbers > 0, got {values!r}")
+    return out
+
+
+def compare(problem: Problem, methods: Sequence[str] | str = METHODS, *, periods: int = 5,
+            N: Optional[int] = None, period: Optional[float] = None, seed: int = 0,
+            ring: Optional[RingResult] = None, far_start=None, far_scale: float = 2.0,
+            attach_start=None, attach_scale: float = 1.2, final_cost_weights=(1.0, 100.0),
+            ddp_hessian: str = "exact", ddp_max_iter: int = 2000, warm_start: bool = False,
+            progress: Optional[Callable[[str], None]] = None) -> Comparison:
+    """Run the methods on ``problem`` and measure them against the ring.
+
+    Args:
+        methods: any of ``ring, ddp, attached, transcription`` (the ring always runs: it is the
+            reference).
+        periods: K, the long horizon's number of periods (>= 1; the middle period is compared,
+            so K >= 3 leaves a transient on both sides).
+        N, period, seed: the ring's size, period and random start (the transcription starts from
+            the same guess).
+        ring: a converged ring result to use instead of solving (its time is then the result's).
+        far_start: the long horizon's far start (default: the cycle's first node pushed
+            ``far_scale`` times as far from the cycle's centroid).
+        attach_start: the attached runs' start (default: the first node pushed ``attach_scale``
+            times from the centroid; the runs are repeated from the node itself as a control).
+        final_cost_weights: weights w of the final-cost attachment ``w/2 |x_T - x_0|^2``.
+        ddp_hessian: ``"exact"`` (full DDP backward pass) or ``"gauss-newton"`` (Crocoddyl's).
+        warm_start: start DDP from the ring's controls (tiled) instead of zeros.
+        progress: called with one line per finished run.
+    """
+    from .baselines.ddp import require_crocoddyl, solve_attached_constraint, solve_horizon
+    from .baselines.discrete import discrete_model
+    from .baselines.transcription import solve_transcription
+    from .solver import solve, solve_recipe
+
+    methods = _check_methods(methods)
+    periods = _check_periods(periods)
+    weights = _weights(final_cost_weights)
+    for name, v in (("far_scale", far_scale), ("attach_scale", attach_scale)):
+        if not np.isfinite(v) or v <= 0:
+            raise InputError(name, f"must be a finite number > 0, got {v!r}")
+    if "ddp" in methods or "attached" in methods:
+        require_crocoddyl()  # before any solve: a missing extra is reported at once
+    problem.check_derivatives()
+    say = progress or (lambda line: None)
+
+    # the ring, the reference
+    trace: list = []
+    t0 = time.perf_counter()
+    if ring is None:
+        def record(info):
+            trace.append((time.perf_counter() - t0, float(info["cost"])))
+        if problem.solver_recipe:
+            ring, _ = solve_recipe(problem, N=N, period=period, seed=seed)
+        else:
+            ring = solve(problem, N, period, seed=seed, callback=record)
+    if not ring.converged:
+        raise RingNotConverged(f"ring: the ring did not converge ({ring.status.value}: {ring.message}); "
+                                 "the comparison needs its cycle as the reference")
+    N, T = ring.N, ring.period
+    h = T / N
+    X, U = np.asarray(ring.means), np.asarray(ring.controls)
+    P, c = np.asarray(ring.closure_P), np.asarray(ring.closure_c)
+    B0 = problem.eval_noise(X[:1])[0]
+    Q = np.linalg.lstsq(B0, P @ B0, rcond=None)[0]  # the closure's action on controls: P B = B Q
+    X_next = np.vstack([X[1:], P @ X[0] + c])
+    X_prev = np.vstack([np.linalg.solve(P, X[-1] - c), X[:-1]])
+    amp = amplitude(X)
+    ring_time = ring.solve_seconds + ring.posterior_seconds
+    ring_steps = np.linalg.norm(X_next - X, axis=1)
+    U_next = np.vstack([U[1:], U[:1] @ Q.T])
+    ring_measures = dict(status=ring.status.value, iterations=ring.iterations, cost=ring.cost,
+                         cost_rate=ring.cost_rate, seconds=ring_time, build_seconds=ring.build_seconds,
+                         amplitude=amp, N=N, period=T, h=h,
+                         max_state_step=float(ring_steps.max()),
+                         max_control_step=float(np.linalg.norm(U_next - U, axis=1).max()),
+                         hessian_shape=list(ring.hessian_shape), hessian_nnz=ring.hessian_nnz)
+    # the trace's clock started before the ring's build; the table's times leave builds out
+    convergence = {"ring": [(t - ring.build_seconds, f) for t, f in trace] or [(ring_time, ring.cost)]}
+    say(f"ring: {ring.status.value}, {ring.iterations} iterations, {ring_time:.3f} s, cost rate {ring.cost_rate:.6g}")
+
+    model = discrete_model(problem, h)
+    gains = {}
+    for src in ("chain", "ring"):
+        K = getattr(ring, f"gains_{src}")
+        if K is not None:
+            gains[src] = ring_control_gains(problem, X, X_next, np.asarray(K), h)
+    tangents = unit_tangents(X, X_next, X_prev)
+    centroid = X.mean(axis=0)
+    runs, measures = {}, {}
+
+    def per_period_cost(run, start):
+        return float(np.sum(model.stage_costs(run.X[start:start + N], run.U[start:start + N])) / T)
+
+    def node_index(phi):
+        return np.rint(phi).astype(int) % N
+
+    us0 = np.tile(U, (periods, 1)) if warm_start else None
+    if "ddp" in methods:
+        starts = {"ddp-on-cycle": X[0].copy(),
+                  "ddp-far": centroid + far_scale * (X[0] - centroid) if far_start is None
+                  else _state(far_start, problem.n, "far_start")}
+        mid = (periods // 2) * N
+        for label, x0 in starts.items():
+            hist: list = []
+            run = solve_horizon(model, x0, periods * N, hessian=ddp_hessian, max_iter=ddp_max_iter,
+                                us_init=us0, method=label, on_iteration=hist.append)
+            runs[label] = run
+            convergence[label] = [(r["time"], r["cost"]) for r in hist]
+            seg = run.X[mid:mid + N]
+            shift, rms = align_phase(seg, X, P, c, search=range(-N, (periods + 1) * N))
+            meas = dict(start=x0.tolist(), middle_period=periods // 2, phase_shift=shift,
+                        cycle_distance=rms / amp, cost_rate=per_period_cost(run, mid),
+                        seconds=run.solve_seconds, iterations=run.iterations,
+                        speedup_ring=run.solve_seconds / ring_time if ring_time > 0 else None)
+            if periods >= 3:
+                s0 = int(round(shift)) + N
+                s_next, _ = align_phase(run.X[mid + N:mid + 2 * N], X, P, c, search=range(s0 - N // 2, s0 + N // 2))
+                meas["own_period"] = float(h * N * N / (s_next - shift))
+            for src, Lr in gains.items():
+                L_m, t_m = _gains_at(Lr, tangents, np.arange(N) + shift, P, Q)
+                meas[f"gains_vs_{src}"] = gain_errors(run.control_gains[mid:mid + N], L_m, t_m)
+            measures[label] = meas
+            say(f"{label}: {run.status.value}, {run.iterations} iterations, {run.solve_seconds:.2f} s, "
+                f"cycle distance {rms / amp:.2%}")
+
+    if "attached" in methods:
+        x_att = (centroid + attach_scale * (X[0] - centroid) if attach_start is None
+                 else _state(attach_start, problem.n, "attach_start"))
+        us1 = U.copy() if warm_start else None
+        for where, x0 in (("", x_att), ("-on-cycle", X[0].copy())):
+            x_end = P @ x0 + c  # the closure's image of the start: x0 itself for a plain ring
+            variants = [(f"attached-final-cost-w{w:g}{where}", dict(terminal_weight=w, terminal_target=x_end))
+                        for w in weights]
+            variants.append((f"attached-constraint{where}", None))
+            for label, kw in variants:
+                hist = []
+                if kw is None:
+                    run = solve_attached_constraint(model, x0, N, target=x_end, hessian=ddp_hessian, us_init=us1,
+                                                    max_iter=ddp_max_iter, method=label, on_iteration=hist.append)
+                else:
+                    run = solve_horizon(model, x0, N, hessian=ddp_hessian, max_iter=ddp_max_iter,
+                                        us_init=us1, method=label, on_iteration=hist.append, **kw)
+                runs[label] = run
+                convergence[label] = [(r["time"], r["cost"]) for r in hist]
+                _, rms = align_phase(run.X[:N], X, P, c)  # a one-period run lies in copies -1..1
+                xj = float(np.linalg.norm(run.X[-1] - (P @ run.X[0] + c)))
+                uj = float(np.linalg.norm(Q @ run.U[0] - run.U[-1]))
+                inner_u = np.linalg.norm(np.diff(run.U, axis=0), axis=1)
+                inner_x = np.linalg.norm(np.diff(run.X, axis=0), axis=1)
+                meas = dict(start=x0.tolist(), cycle_distance=rms / amp,
+                            cost_rate=float(np.sum(model.stage_costs(run.X[:N], run.U)) / T),
+                            state_jump=xj, control_jump=uj,
+                            state_jump_vs_ring_step=xj / ring_measures["max_state_step"],
+                            control_jump_vs_ring_step=uj / ring_measures["max_control_step"]
+                            if ring_measures["max_control_step"] > 0 else None,
+                            max_inner_state_step=float(inner_x.max()), max_inner_control_step=float(inner_u.max()),
+                            seconds=run.solve_seconds, iterations=run.iterations)
+                measures[label] = meas
+                say(f"{label}: {run.status.value}, {run.iterations} iterations, state jump {xj:.3g}, "
+                    f"control jump {uj:.3g}")
+
+    if "transcription" in methods:
+        X0 = problem.make_initial_guess(N, T, seed)
+        run = solve_transcription(model, N, X0, closure_P=P, closure_c=c)
+        runs["transcription"] = run
+        convergence["transcription"] = [(r["time"], r["cost"]) for r in run.history]
+        shift, rms = align_phase(run.X[:N], X, P, c)
+        measures["transcription"] = dict(cycle_distance=rms / amp, phase_shift=shift,
+                                         cost_rate=float(run.cost / T), seconds=run.solve_seconds,
+                                         iterations=run.iterations)
+        say(f"transcription: {run.status.value}, {run.iterations} iterations, {run.solve_seconds:.3f} s, "
+            f"cycle distance {rms / amp:.2e}")
+
+    settings = dict(methods=list(methods), periods=periods, N=N, period=T, seed=seed, far_scale=far_scale,
+                    attach_scale=attach_scale, final_cost_weights=list(weights), ddp_hessian=ddp_hessian,
+                    ddp_max_iter=ddp_max_iter, warm_start=warm_start)
+    return Comparison(problem.name, settings, ring, ring_measures, runs, measures, convergence, gains)
+
+
+def _gains_at(L: np.ndarray, tangents: np.ndarray, phi: np.ndarray, P: np.ndarray, Q: np.ndarray):
+    """The ring's control gains and unit tangents at the nodes nearest to phases ``phi``.
+
+    Node ``r + kN`` is copy k of node r: the law there acts on ``T^k x``, so its control gain is
+    ``Q^k L_r P^-k`` (Q the closure's action on the controls) and its tangent ``P^k t_r``."""
+    N = L.shape[0]
+    k, r = np.divmod(np.rint(phi).astype(int), N)
+    Ls, ts = [], []
+    for kk, rr in zip(k, r):
+        A, _ = affine_power(P, np.zeros(P.shape[0]), int(kk))
+        Qk = np.linalg.matrix_power(Q, int(kk)) if kk >= 0 else np.linalg.matrix_power(np.linalg.inv(Q), int(-kk))
+        Ls.append(Qk @ L[rr] @ np.linalg.inv(A))
+        t = A @ tangents[rr]
+        ts.append(t / np.linalg.norm(t))
+    return np.array(Ls), np.array(ts)

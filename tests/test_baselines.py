@@ -1,0 +1,209 @@
+"""The finite-horizon and transcription baselines: the discrete model's derivatives, Crocoddyl DDP
+(long horizon, attached ends), periodic direct transcription, and their clear errors."""
+
+from __future__ import annotations
+
+import sys
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from periodic_ocp.baselines.ddp import (INSTALL_HINT, MissingDependencyError, require_crocoddyl,
+                                        solve_attached_constraint, solve_horizon)
+from periodic_ocp.baselines.discrete import discrete_model
+from periodic_ocp.baselines.transcription import solve_transcription
+from periodic_ocp.errors import InputError
+from periodic_ocp.problem import Problem
+
+from conftest import coupled_problem
+
+crocoddyl = pytest.importorskip("crocoddyl")
+
+
+def _fd_check(f, args, index, out_index, expected, eps=1e-6, rtol=1e-6, atol=1e-7):
+    """Central differences of output ``out_index`` of f in input ``index`` against ``expected``."""
+    base = [np.array(a, dtype=float) for a in args]
+    cols = []
+    for j in range(base[index].size):
+        plus = [a.copy() for a in base]
+        minus = [a.copy() for a in base]
+        plus[index][j] += eps
+        minus[index][j] -= eps
+        cols.append((np.array(f(*plus)[out_index]).reshape(-1) - np.array(f(*minus)[out_index]).reshape(-1)) / (2 * eps))
+    np.testing.assert_allclose(np.column_stack(cols), expected, rtol=rtol, atol=atol)
+
+
+@pytest.mark.parametrize("which", ["oscillator", "coupled"])
+def test_discrete_model_derivatives_match_finite_differences(which, oscillator):
+    problem = oscillator if which == "oscillator" else coupled_problem()
+    model = discrete_model(problem, 0.05)
+    rng = np.random.default_rng(3)
+    x = rng.normal(size=problem.n)
+    u = rng.normal(size=problem.m)
+    lam = rng.normal(size=problem.n)
+    xn, ell, Fx, Fu, Lx, Lu, Lxx, Luu, Lxu = [np.array(v) for v in model.step_derivatives(x, u)]
+    np.testing.assert_allclose(xn.reshape(-1), np.array(model.step(x, u)).reshape(-1))
+    a, B, q = problem.evaluate(x[None])
+    np.testing.assert_allclose(xn.reshape(-1), x + 0.05 * a[0] + 0.05 * B[0] @ u, rtol=1e-12)
+    np.testing.assert_allclose(ell.item(), 0.05 * q[0] + 0.05 * u @ u / (2 * problem.sigma ** 2), rtol=1e-12)
+    f = model.step_derivatives
+    _fd_check(f, [x, u], 0, 0, Fx)
+    _fd_check(f, [x, u], 1, 0, Fu)
+    _fd_check(f, [x, u], 0, 4, Lxx)
+    _fd_check(f, [x, u], 1, 5, Luu)
+    _fd_check(f, [x, u], 1, 4, Lxu)
+    # the dynamics' curvature: second derivatives of lam . f
+    cxx, cuu, cxu = [np.array(v) for v in model.step_curvature(x, u, lam)]
+
+    def grad_lf(xx, uu):
+        _, _, Fx_, Fu_, *_ = model.step_derivatives(xx, uu)
+        return [np.array(Fx_).T @ lam, np.array(Fu_).T @ lam]
+
+    _fd_check(grad_lf, [x, u], 0, 0, cxx)
+    _fd_check(grad_lf, [x, u], 1, 1, cuu, atol=1e-7)
+    _fd_check(grad_lf, [x, u], 1, 0, cxu)
+
+
+def _callback_problem():
+    class NoDerivatives(ca.Callback):
+        def __init__(self):
+            ca.Callback.__init__(self)
+            self.construct("opaque_drift", {})
+
+        def get_n_in(self):
+            return 1
+
+        def get_n_out(self):
+            return 1
+
+        def get_sparsity_in(self, i):
+            return ca.Sparsity.dense(2, 1)
+
+        def get_sparsity_out(self, i):
+            return ca.Sparsity.dense(2, 1)
+
+        def eval(self, arg):
+            x = arg[0]
+            return [ca.vertcat(x[1], -x[0])]
+
+    x = ca.SX.sym("x", 2)
+    f = NoDerivatives()
+    problem = Problem(name="opaque", drift=f, noise=ca.Function("B", [x], [ca.DM([[0], [1]])]),
+                      cost=ca.Function("q", [x], [ca.sumsqr(x)]), sigma=1.0, state_names=("a", "b"))
+    return problem
+
+
+def test_problem_without_derivatives_gives_a_clear_error():
+    problem = _callback_problem()
+    with pytest.raises(InputError, match="drift.*cannot differentiate"):
+        discrete_model(problem, 0.1)
+    from periodic_ocp.solver import solve
+    with pytest.raises(InputError, match="drift.*cannot differentiate"):
+        solve(problem, N=10, period=1.0)
+
+
+def test_missing_crocoddyl_names_the_extra(monkeypatch):
+    monkeypatch.setitem(sys.modules, "crocoddyl", None)
+    with pytest.raises(MissingDependencyError, match=r"pip install 'periodic_ocp\[ddp\]'"):
+        require_crocoddyl()
+    assert "crocoddyl" in INSTALL_HINT
+
+
+@pytest.fixture(scope="module")
+def short_horizon(oscillator):
+    model = discrete_model(oscillator, 0.05)
+    x0 = np.array([1.0, -1.5])
+    return model, x0, solve_horizon(model, x0, 60, max_iter=300, tol=1e-14)
+
+
+def test_ddp_meets_first_order_optimality(short_horizon):
+    model, x0, run = short_horizon
+    assert run.converged, run.message
+    assert run.X.shape == (61, 2) and run.U.shape == (60, 1) and run.control_gains.shape == (60, 1, 2)
+    np.testing.assert_allclose(run.X, model.rollout(x0, run.U), atol=1e-9)  # feasible
+    # gradient of the total cost in the controls, through the rollout, vanishes
+    U = ca.MX.sym("U", 1, 60)
+    x = ca.DM(x0)
+    total = 0
+    for t in range(60):
+        total += model.stage_cost(x, U[:, t])
+        x = model.step(x, U[:, t])
+    g = np.array(ca.Function("g", [U], [ca.gradient(total, U)])(run.U.T)).reshape(-1)
+    assert np.max(np.abs(g)) < 1e-5
+    assert run.cost == pytest.approx(float(np.sum(model.stage_costs(run.X[:-1], run.U))), rel=1e-10)
+    assert [r["iter"] for r in run.history] == list(range(1, run.iterations + 1))
+    assert all(np.diff([r["time"] for r in run.history]) >= 0)
+
+
+def test_exact_ddp_gains_are_the_optimal_policy_derivative(short_horizon):
+    """The exact backward pass's first gain is d u_0^*(x0) / d x0 (re-solving from perturbed starts)."""
+    model, x0, run = short_horizon
+    eps = 1e-4
+    cols = []
+    for j in range(2):
+        e = np.zeros(2)
+        e[j] = eps
+        up = solve_horizon(model, x0 + e, 60, us_init=run.U, max_iter=300, tol=1e-14).U[0]
+        um = solve_horizon(model, x0 - e, 60, us_init=run.U, max_iter=300, tol=1e-14).U[0]
+        cols.append((up - um) / (2 * eps))
+    fd = np.column_stack(cols)
+    np.testing.assert_allclose(run.control_gains[0], fd, rtol=1e-4, atol=1e-6)
+    gn = solve_horizon(model, x0, 60, max_iter=1000, tol=1e-14, hessian="gauss-newton")
+    assert gn.converged
+    np.testing.assert_allclose(gn.X, run.X, atol=1e-6)  # same optimum, different gains
+    assert np.linalg.norm(gn.control_gains[0] - fd) > 1e-3 * np.linalg.norm(fd)
+
+
+def test_attached_constraint_matches_ipopt(oscillator):
+    model = discrete_model(oscillator, 0.1)
+    x0 = np.array([0.5, -2.0])
+    ddp = solve_attached_constraint(model, x0, 50)
+    assert ddp.converged, ddp.message
+    assert np.max(np.abs(ddp.X[-1] - x0)) <= 1e-8
+    ip = solve_transcription(model, 50, np.tile(x0, (50, 1)), fixed_start=x0)
+    assert ip.converged, ip.message
+    np.testing.assert_allclose(ddp.X, ip.X, atol=1e-6)
+    np.testing.assert_allclose(ddp.U, ip.U, atol=1e-5)
+    assert ddp.cost == pytest.approx(ip.cost, rel=1e-8)
+
+
+def test_final_cost_attachment_leaves_a_gap_that_shrinks_with_the_weight(oscillator):
+    model = discrete_model(oscillator, 0.1)
+    x0 = np.array([0.5, -2.0])
+    gaps = [np.linalg.norm(solve_horizon(model, x0, 50, terminal_weight=w).X[-1] - x0) for w in (1.0, 10.0, 100.0)]
+    assert gaps[0] > gaps[1] > gaps[2] > 0
+
+
+def test_transcription_reproduces_the_exact_mode_ring(oscillator):
+    from periodic_ocp.solver import solve
+    ring = solve(oscillator, N=60, period=7.5, seed=0, singular_noise="exact")
+    assert ring.converged
+    model = discrete_model(oscillator, 7.5 / 60)
+    run = solve_transcription(model, 60, oscillator.make_initial_guess(60, 7.5, 0))
+    assert run.converged, run.message
+    assert run.cost == pytest.approx(ring.cost, rel=1e-9)
+    assert run.control_gains is None and run.X.shape == (61, 2)
+    np.testing.assert_allclose(run.X[-1], run.X[0])  # the closure
+    assert run.history and all(np.diff([h["time"] for h in run.history]) >= 0)
+
+
+@pytest.mark.parametrize("kwargs, field", [
+    (dict(steps=0), "steps"), (dict(x0=[1.0]), "x0"), (dict(x0=[np.nan, 0.0]), "x0"),
+    (dict(terminal_weight=-1.0), "terminal_weight"), (dict(hessian="newton"), "hessian"),
+    (dict(us_init=np.zeros((3, 1))), "us_init")])
+def test_horizon_bad_input(kwargs, field, oscillator):
+    model = discrete_model(oscillator, 0.05)
+    args = dict(x0=[1.0, 0.0], steps=10)
+    args.update(kwargs)
+    with pytest.raises(InputError) as info:
+        solve_horizon(model, args.pop("x0"), args.pop("steps"), **args)
+    assert info.value.field == field
+
+
+def test_transcription_bad_input(oscillator):
+    model = discrete_model(oscillator, 0.05)
+    with pytest.raises(InputError, match="X0"):
+        solve_transcription(model, 10, np.zeros((9, 2)))
+    with pytest.raises(InputError, match="fixed_start"):
+        solve_transcription(model, 10, np.zeros((10, 2)), fixed_start=[1.0])
