@@ -25,10 +25,8 @@ same machine) and measures them against the ring's cycle. The measures, as the r
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import time
-from pathlib import Path
 from typing import Callable, Optional, Sequence
 
 import casadi as ca
