@@ -57,7 +57,7 @@ def _parser() -> argparse.ArgumentParser:
     m = sub.add_parser("simulate", help="closed-loop rollouts of a result's feedback policy")
     m.add_argument("file", type=Path)
     m.add_argument("--policy", choices=("nearest", "nearest-mahalanobis", "mixture", "clock"), default="nearest")
-    m.add_argument("--gains", choices=("default", "ring", "chain"), default="default")
+    m.add_argument("--gains", choices=("default", "ring", "chain", "riccati"), default="default")
     m.add_argument("--steps", type=int, default=20000)
     m.add_argument("--rollouts", type=int, default=20)
     m.add_argument("--seed", type=int, default=0)
@@ -87,7 +87,12 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--ddp-hessian", choices=("exact", "gauss-newton"), default="exact",
                    help="DDP backward pass: exact (with the dynamics' second derivatives, default) "
                         "or gauss-newton (Crocoddyl's own)")
-    c.add_argument("--warm-start", action="store_true", help="start DDP from the ring's controls")
+    c.add_argument("--warm-start", action="store_true",
+                   help="start DDP from the ring's cycle and controls instead of a rollout of zero controls")
+    c.add_argument("--ddp-starts", default="on-cycle,far",
+                   help="long-horizon starts: on-cycle, far (comma-separated; default both)")
+    c.add_argument("--ddp-iterations", type=int, default=2000, help="DDP iteration budget per run (default 2000)")
+    c.add_argument("--compile", action="store_true", help="compile the DDP model's Functions to C (cached)")
     c.add_argument("--param", type=_param, action="append", default=[], metavar="NAME=VALUE")
     c.add_argument("--out", type=Path, default=Path("compare"), help="report directory (default ./compare)")
     c.add_argument("--json", action="store_true")
@@ -262,6 +267,7 @@ def _compare(args) -> int:
     try:
         cmp = compare(problem, args.methods, periods=args.periods, N=args.N, period=args.period, seed=args.seed,
                       ddp_hessian=args.ddp_hessian, warm_start=args.warm_start,
+                      ddp_max_iter=args.ddp_iterations, compile=args.compile, ddp_starts=args.ddp_starts,
                       progress=lambda line: print(line, file=sys.stderr, flush=True))
     except RingNotConverged as exc:
         print(f"periodic-ocp compare: {exc}; no report written", file=sys.stderr)

@@ -4,10 +4,11 @@ One call, :func:`compare`, runs the methods on one problem in one process (warm 
 same machine) and measures them against the ring's cycle. The measures, as the report defines them:
 
 * **cycle distance**: a method's cycle ``y_j`` (j = 0..N-1) against the ring's means after
-  aligning phase: ``min_s sqrt(mean_j |y_j - xbar(j + s)|^2) / A`` with ``xbar(phi)`` the ring's
-  cycle linearly interpolated at fractional node phi (continued through the closure, so a mirrored
-  ring is compared in the right copy) and ``A = sqrt(mean_i |xbar_i - mean(xbar)|^2)`` its
-  amplitude. For DDP, ``y`` is the middle period of the long horizon (the transients at both ends
+  aligning phase: ``min_s sqrt(mean_{j,k} ((y_jk - xbar_k(j + s)) / s_k)^2)``, the RMS over the
+  period and the components, each component k in units of its spread ``s_k`` (standard
+  deviation) over the ring's cycle, i.e. relative to the cycle's amplitude in that component;
+  ``xbar(phi)`` is the ring's cycle linearly interpolated at fractional node phi (continued
+  through the closure, so a mirrored ring is compared in the right copy). For DDP, ``y`` is the middle period of the long horizon (the transients at both ends
   are cut off); its own period is measured from how far the best shift moves from one period to
   the next.
 * **cost rate**: the stage costs of one period over its duration (the ring: ``l(xbar) / T``).
@@ -19,7 +20,8 @@ same machine) and measures them against the ring's cycle. The measures, as the r
   and the directions across it (``L t`` and ``L (I - t t^T)``, t the unit tangent).
 * **attachment asymmetry**: the jump at the attachment point, ``|x_T - x_0|`` in the state and
   ``|u_0 - u_{T-1}|`` in the control, against the ring's largest step-to-step change of the
-  means and of the feed-forward controls.
+  means and of the feed-forward controls; all in the components' spreads (as above, controls in
+  the spreads of the ring's feed-forward controls).
 """
 
 from __future__ import annotations
@@ -87,6 +89,13 @@ def orbit_means(means: np.ndarray, P: np.ndarray, c: np.ndarray) -> np.ndarray:
     except InputError:
         order = 1
     return np.vstack([_copies(means, P, c, [k])[k] for k in range(order)])
+
+
+def component_spread(states: np.ndarray) -> np.ndarray:
+    """Standard deviation of each component over a cycle (n,), floored at 1e-3 of the largest
+    (a component that barely moves would otherwise magnify noise)."""
+    s = np.std(np.asarray(states, dtype=float), axis=0)
+    return np.maximum(s, 1e-3 * max(float(s.max()), 1e-300))
 
 
 def amplitude(means: np.ndarray) -> float:
@@ -241,7 +250,7 @@ def compare(problem: Problem, methods: Sequence[str] | str = METHODS, *, periods
             ring: Optional[RingResult] = None, far_start=None, far_scale: float = 2.0,
             attach_start=None, attach_scale: float = 1.2, final_cost_weights=(1.0, 100.0),
             ddp_hessian: str = "exact", ddp_max_iter: int = 2000, warm_start: bool = False,
-            progress: Optional[Callable[[str], None]] = None) -> Comparison:
+            ddp_starts: Sequence[str] = ("on-cycle", "far"), compile: bool = False, progress: Optional[Callable[[str], None]] = None) -> Comparison:
     """Run the methods on ``problem`` and measure them against the ring.
 
     Args:
@@ -257,18 +266,27 @@ def compare(problem: Problem, methods: Sequence[str] | str = METHODS, *, periods
         attach_start: the attached runs' start (default: the first node pushed ``attach_scale``
             times from the centroid; the runs are repeated from the node itself as a control).
         final_cost_weights: weights w of the final-cost attachment ``w/2 |x_T - x_0|^2``.
+        ddp_starts: which long-horizon runs: from the cycle's first node (``"on-cycle"``) and
+            from the far start (``"far"``).
         ddp_hessian: ``"exact"`` (full DDP backward pass) or ``"gauss-newton"`` (Crocoddyl's).
-        warm_start: start DDP from the ring's controls (tiled) instead of zeros.
+        compile: compile the DDP model's per-node Functions to C (cached on disk).
+        warm_start: start DDP from the ring's cycle and controls (continued through the
+            closure), instead of a rollout of zero controls.
         progress: called with one line per finished run.
     """
     from .baselines.ddp import require_crocoddyl, solve_attached_constraint, solve_horizon
-    from .baselines.discrete import discrete_model
+    from .discrete import discrete_model
     from .baselines.transcription import solve_transcription
     from .solver import solve, solve_recipe
 
     methods = _check_methods(methods)
     periods = _check_periods(periods)
     weights = _weights(final_cost_weights)
+    ddp_starts = tuple(ddp_starts.split(",") if isinstance(ddp_starts, str) else ddp_starts)
+    if not ddp_starts or any(s not in ("on-cycle", "far") for s in ddp_starts):
+        raise InputError("ddp_starts", f"choose from on-cycle, far; got {', '.join(ddp_starts) or 'none'}")
+    if isinstance(ddp_max_iter, bool) or not isinstance(ddp_max_iter, (int, np.integer)) or ddp_max_iter < 1:
+        raise InputError("ddp_max_iter", f"the DDP iteration budget must be an integer >= 1, got {ddp_max_iter!r}")
     for name, v in (("far_scale", far_scale), ("attach_scale", attach_scale)):
         if not np.isfinite(v) or v <= 0:
             raise InputError(name, f"must be a finite number > 0, got {v!r}")
@@ -298,23 +316,36 @@ def compare(problem: Problem, methods: Sequence[str] | str = METHODS, *, periods
     Q = np.linalg.lstsq(B0, P @ B0, rcond=None)[0]  # the closure's action on controls: P B = B Q
     X_next = np.vstack([X[1:], P @ X[0] + c])
     X_prev = np.vstack([np.linalg.solve(P, X[-1] - c), X[:-1]])
+    # every state and control component in units of its spread over the ring's cycle (over the
+    # closure's orbit: a mirrored gait's legs share a scale), so that velocities do not drown
+    # angles and activations in a distance of mixed units
+    sx = component_spread(orbit_means(X, P, c))
+    su = component_spread(np.vstack([U, U @ Q.T]))
+    Ps, cs, Xs = P * sx[None, :] / sx[:, None], c / sx, X / sx
+
+    def distance(segment, search=None):
+        """(phase shift, cycle distance) of a segment of states against the ring, scaled."""
+        s, rms = align_phase(segment / sx, Xs, Ps, cs, search=search)
+        return s, rms / math.sqrt(problem.n)
+
     amp = amplitude(X)
     ring_time = ring.solve_seconds + ring.posterior_seconds
-    ring_steps = np.linalg.norm(X_next - X, axis=1)
+    ring_steps = np.linalg.norm((X_next - X) / sx, axis=1)
     U_next = np.vstack([U[1:], U[:1] @ Q.T])
     ring_measures = dict(status=ring.status.value, iterations=ring.iterations, cost=ring.cost,
                          cost_rate=ring.cost_rate, seconds=ring_time, build_seconds=ring.build_seconds,
                          amplitude=amp, N=N, period=T, h=h,
                          max_state_step=float(ring_steps.max()),
-                         max_control_step=float(np.linalg.norm(U_next - U, axis=1).max()),
+                         max_control_step=float(np.linalg.norm((U_next - U) / su, axis=1).max()),
+                         state_spread=sx.tolist(), control_spread=su.tolist(),
                          hessian_shape=list(ring.hessian_shape), hessian_nnz=ring.hessian_nnz)
     # the trace's clock started before the ring's build; the table's times leave builds out
     convergence = {"ring": [(t - ring.build_seconds, f) for t, f in trace] or [(ring_time, ring.cost)]}
     say(f"ring: {ring.status.value}, {ring.iterations} iterations, {ring_time:.3f} s, cost rate {ring.cost_rate:.6g}")
 
-    model = discrete_model(problem, h)
+    model = discrete_model(problem, h, compile=compile)
     gains = {}
-    for src in ("chain", "ring"):
+    for src in ("riccati", "chain", "ring"):
         K = getattr(ring, f"gains_{src}")
         if K is not None:
             gains[src] = ring_control_gains(problem, X, X_next, np.asarray(K), h)
@@ -328,39 +359,54 @@ def compare(problem: Problem, methods: Sequence[str] | str = METHODS, *, periods
     def node_index(phi):
         return np.rint(phi).astype(int) % N
 
-    us0 = np.tile(U, (periods, 1)) if warm_start else None
+    # a warm start is the ring's own cycle and controls, continued through the closure: an
+    # infeasible start that FDDP closes (a rollout of open-loop controls may fall off the cycle)
+    Q_pow = [np.linalg.matrix_power(Q, k) for k in range(periods)]
+    us0 = np.vstack([U @ Qk.T for Qk in Q_pow]) if warm_start else None
+
+    def recorder(label, hist):
+        def on_iteration(rec):
+            hist.append(rec)
+            if progress is not None and rec["iter"] % 25 == 0:
+                say(f"  {label}: iteration {rec['iter']}, objective {rec['cost']:.8g}, {rec['time']:.1f} s")
+        return on_iteration
     if "ddp" in methods:
-        starts = {"ddp-on-cycle": X[0].copy(),
-                  "ddp-far": centroid + far_scale * (X[0] - centroid) if far_start is None
-                  else _state(far_start, problem.n, "far_start")}
+        starts = {}
+        if "on-cycle" in ddp_starts:
+            starts["ddp-on-cycle"] = X[0].copy()
+        if "far" in ddp_starts:
+            starts["ddp-far"] = (centroid + far_scale * (X[0] - centroid) if far_start is None
+                                 else _state(far_start, problem.n, "far_start"))
         mid = (periods // 2) * N
         for label, x0 in starts.items():
             hist: list = []
+            xs0 = cycle_at(X, P, c, np.arange(periods * N + 1)) if warm_start else None
             run = solve_horizon(model, x0, periods * N, hessian=ddp_hessian, max_iter=ddp_max_iter,
-                                us_init=us0, method=label, on_iteration=hist.append)
+                                us_init=us0, xs_init=xs0, method=label, on_iteration=recorder(label, hist))
             runs[label] = run
             convergence[label] = [(r["time"], r["cost"]) for r in hist]
             seg = run.X[mid:mid + N]
-            shift, rms = align_phase(seg, X, P, c, search=range(-N, (periods + 1) * N))
+            shift, dist = distance(seg, search=range(-N, (periods + 1) * N))
             meas = dict(start=x0.tolist(), middle_period=periods // 2, phase_shift=shift,
-                        cycle_distance=rms / amp, cost_rate=per_period_cost(run, mid),
+                        cycle_distance=dist, cost_rate=per_period_cost(run, mid),
                         seconds=run.solve_seconds, iterations=run.iterations,
                         speedup_ring=run.solve_seconds / ring_time if ring_time > 0 else None)
             if periods >= 3:
                 s0 = int(round(shift)) + N
-                s_next, _ = align_phase(run.X[mid + N:mid + 2 * N], X, P, c, search=range(s0 - N // 2, s0 + N // 2))
+                s_next, _ = distance(run.X[mid + N:mid + 2 * N], search=range(s0 - N // 2, s0 + N // 2))
                 meas["own_period"] = float(h * N * N / (s_next - shift))
             for src, Lr in gains.items():
                 L_m, t_m = _gains_at(Lr, tangents, np.arange(N) + shift, P, Q)
                 meas[f"gains_vs_{src}"] = gain_errors(run.control_gains[mid:mid + N], L_m, t_m)
             measures[label] = meas
             say(f"{label}: {run.status.value}, {run.iterations} iterations, {run.solve_seconds:.2f} s, "
-                f"cycle distance {rms / amp:.2%}")
+                f"cycle distance {dist:.2%}")
 
     if "attached" in methods:
         x_att = (centroid + attach_scale * (X[0] - centroid) if attach_start is None
                  else _state(attach_start, problem.n, "attach_start"))
         us1 = U.copy() if warm_start else None
+        xs1 = cycle_at(X, P, c, np.arange(N + 1)) if warm_start else None
         for where, x0 in (("", x_att), ("-on-cycle", X[0].copy())):
             x_end = P @ x0 + c  # the closure's image of the start: x0 itself for a plain ring
             variants = [(f"attached-final-cost-w{w:g}{where}", dict(terminal_weight=w, terminal_target=x_end))
@@ -370,18 +416,19 @@ def compare(problem: Problem, methods: Sequence[str] | str = METHODS, *, periods
                 hist = []
                 if kw is None:
                     run = solve_attached_constraint(model, x0, N, target=x_end, hessian=ddp_hessian, us_init=us1,
-                                                    max_iter=ddp_max_iter, method=label, on_iteration=hist.append)
+                                                    xs_init=xs1,
+                                                    max_iter=ddp_max_iter, method=label, on_iteration=recorder(label, hist))
                 else:
                     run = solve_horizon(model, x0, N, hessian=ddp_hessian, max_iter=ddp_max_iter,
-                                        us_init=us1, method=label, on_iteration=hist.append, **kw)
+                                        us_init=us1, xs_init=xs1, method=label, on_iteration=recorder(label, hist), **kw)
                 runs[label] = run
                 convergence[label] = [(r["time"], r["cost"]) for r in hist]
-                _, rms = align_phase(run.X[:N], X, P, c)  # a one-period run lies in copies -1..1
-                xj = float(np.linalg.norm(run.X[-1] - (P @ run.X[0] + c)))
-                uj = float(np.linalg.norm(Q @ run.U[0] - run.U[-1]))
-                inner_u = np.linalg.norm(np.diff(run.U, axis=0), axis=1)
-                inner_x = np.linalg.norm(np.diff(run.X, axis=0), axis=1)
-                meas = dict(start=x0.tolist(), cycle_distance=rms / amp,
+                _, dist = distance(run.X[:N])  # a one-period run lies in copies -1..1
+                xj = float(np.linalg.norm((run.X[-1] - (P @ run.X[0] + c)) / sx))
+                uj = float(np.linalg.norm((Q @ run.U[0] - run.U[-1]) / su))
+                inner_u = np.linalg.norm(np.diff(run.U, axis=0) / su, axis=1)
+                inner_x = np.linalg.norm(np.diff(run.X, axis=0) / sx, axis=1)
+                meas = dict(start=x0.tolist(), cycle_distance=dist,
                             cost_rate=float(np.sum(model.stage_costs(run.X[:N], run.U)) / T),
                             state_jump=xj, control_jump=uj,
                             state_jump_vs_ring_step=xj / ring_measures["max_state_step"],
@@ -398,16 +445,17 @@ def compare(problem: Problem, methods: Sequence[str] | str = METHODS, *, periods
         run = solve_transcription(model, N, X0, closure_P=P, closure_c=c)
         runs["transcription"] = run
         convergence["transcription"] = [(r["time"], r["cost"]) for r in run.history]
-        shift, rms = align_phase(run.X[:N], X, P, c)
-        measures["transcription"] = dict(cycle_distance=rms / amp, phase_shift=shift,
+        shift, dist = distance(run.X[:N])
+        measures["transcription"] = dict(cycle_distance=dist, phase_shift=shift,
                                          cost_rate=float(run.cost / T), seconds=run.solve_seconds,
                                          iterations=run.iterations)
         say(f"transcription: {run.status.value}, {run.iterations} iterations, {run.solve_seconds:.3f} s, "
-            f"cycle distance {rms / amp:.2e}")
+            f"cycle distance {dist:.2e}")
 
     settings = dict(methods=list(methods), periods=periods, N=N, period=T, seed=seed, far_scale=far_scale,
                     attach_scale=attach_scale, final_cost_weights=list(weights), ddp_hessian=ddp_hessian,
-                    ddp_max_iter=ddp_max_iter, warm_start=warm_start)
+                    ddp_max_iter=ddp_max_iter, warm_start=warm_start, compile=compile,
+                    ddp_starts=list(ddp_starts))
     return Comparison(problem.name, settings, ring, ring_measures, runs, measures, convergence, gains)
 
 

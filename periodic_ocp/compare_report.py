@@ -19,9 +19,11 @@ from .compare import Comparison, align_phase, orbit_means
 DEFINITIONS = """\
 ## Definitions
 
-- **cycle distance**: `min_s sqrt(mean_j |y_j - xbar(j + s)|^2) / A`, a method's cycle `y_j`
-  against the ring's means `xbar` interpolated at fractional phase `j + s` (continued through the
-  closure), `A` the RMS distance of the ring's means from their centroid. For long-horizon DDP,
+- **cycle distance**: `min_s sqrt(mean_{j,k} ((y_jk - xbar_k(j + s)) / s_k)^2)`, a method's cycle
+  `y_j` against the ring's means `xbar` interpolated at fractional phase `j + s` (continued
+  through the closure), RMS over the period and the state components, each component in units of
+  its spread `s_k` (standard deviation over the ring's cycle): a distance relative to the cycle's
+  amplitude that mixed units (angles, velocities, activations) cannot skew. For long-horizon DDP,
   `y` is the middle period; the transients at both ends are cut off.
 - **own period**: DDP's cycle period, `h (N - ds)` with `ds` the change of the best phase shift
   from the middle period to the next.
@@ -30,14 +32,17 @@ DEFINITIONS = """\
 - **time, iterations**: each solver to its own stopping test, in one process with warm Functions;
   the ring's time includes its posterior and gains, DDP's its gains; build times are separate.
 - **gains**: control gains `L = du/dx`. The ring's law `u(x) = B^+((E[x'|x] - x)/h - a(x))`
-  linearised at each node (the `chain` law, stationary, and the `ring` law, the bridge that keeps
-  the ring's clock) against DDP's feedback gains in the middle period at the matched node:
+  linearised at each node: the stationary law computed in control space (`riccati`: a backward
+  pass around the cycle with the ring's costates) and in state space (`chain`: the Hessian
+  blocks unrolled into an open chain), and the ring's own conditional (`ring`, the bridge that
+  keeps the ring's clock) against DDP's feedback gains in the middle period at the matched node:
   relative Frobenius error `|L_ddp - L_ring|_F / |L_ring|_F` over the period, and the same for
   `L t` (along the cycle, t the unit tangent: the phase direction) and `L (I - t t^T)` (across it).
 - **attachment jump**: `|x_T - x_0|` (state) and `|u_0 - u_{T-1}|` (control) at the attachment
-  point of a one-period finite-horizon problem, against the ring's largest step-to-step change of
-  its means and of its feed-forward controls (the ring has no attachment point: every node is an
-  interior node).
+  point of a one-period finite-horizon problem (with the closure's map where it is not the
+  identity), each component in units of its spread over the ring's cycle, against the ring's
+  largest step-to-step change of its means and of its feed-forward controls in the same units
+  (the ring has no attachment point: every node is an interior node).
 """
 
 
@@ -134,7 +139,7 @@ def figures(cmp: Comparison, out_dir: Path) -> list[Path]:
     out.append(p)
 
     fig, ax = plt.subplots(figsize=(7, 4))
-    styles = {"chain": "-", "ring": "--"}
+    styles = {"riccati": "-", "chain": "-.", "ring": "--"}
     for src, L in cmp.ring_control_gains.items():
         for j in range(min(L.shape[2], 4)):
             ax.plot(phase, L[:, 0, j], styles[src], lw=2, alpha=0.5, label=f"ring {src} law, du/dx[{j}]")
@@ -200,10 +205,11 @@ def markdown(cmp: Comparison) -> str:
                   "| DDP run | against | relative Frobenius | along the cycle | across the cycle | per node median / max |",
                   "|---|---|---|---|---|---|"]
         for k, m in gl:
-            for src in ("chain", "ring"):
+            for src in ("riccati", "chain", "ring"):
                 g = m.get(f"gains_vs_{src}")
                 if g:
-                    law = "chain (stationary)" if src == "chain" else "ring conditional (bridge)"
+                    law = {"riccati": "riccati (stationary, control space)", "chain": "chain (stationary, state space)",
+                           "ring": "ring conditional (bridge)"}[src]
                     lines.append(f"| {k} | {law} | {g['relative_frobenius']:.1%} | {g['along_cycle']:.1%} | "
                                  f"{g['across_cycle']:.1%} | {g['per_node_median']:.1%} / {g['per_node_max']:.1%} |")
     al = [(k, m) for k, m in cmp.measures.items() if "state_jump" in m]

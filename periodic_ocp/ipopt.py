@@ -30,6 +30,39 @@ _STATUS = {
 }
 
 
+class IterationClock(ca.Callback):
+    """An Ipopt ``iteration_callback`` that records the wall time and objective of each iteration."""
+
+    def __init__(self, nx: int, ng: int, np_: int):
+        ca.Callback.__init__(self)
+        self.nx, self.ng, self.np = nx, ng, np_
+        self.t0 = time.perf_counter()
+        self.records: list = []
+        self.construct("iteration_clock", {})
+
+    def get_n_in(self):
+        return ca.nlpsol_n_out()
+
+    def get_n_out(self):
+        return 1
+
+    def get_name_in(self, i):
+        return ca.nlpsol_out(i)
+
+    def get_name_out(self, i):
+        return "ret"
+
+    def get_sparsity_in(self, i):
+        name = ca.nlpsol_out(i)
+        size = {"f": 1, "x": self.nx, "lam_x": self.nx, "g": self.ng, "lam_g": self.ng,
+                "p": self.np, "lam_p": self.np}[name]
+        return ca.Sparsity.dense(size, 1) if size else ca.Sparsity(0, 0)
+
+    def eval(self, arg):
+        self.records.append((time.perf_counter() - self.t0, float(arg[ca.nlpsol_out().index("f")])))
+        return [0]
+
+
 def _nlp(ring: Ring, options: Options) -> dict:
     key = tuple(sorted(options.ipopt.items())) + (options.max_iter, options.gtol)
     cache = _CACHE.setdefault(ring, {})
@@ -47,8 +80,11 @@ def _nlp(ring: Ring, options: Options) -> dict:
         ipopt_opts = {"hessian_approximation": "exact", "max_iter": options.max_iter,
                       "tol": options.gtol, "print_level": 0, "sb": "yes"}
         ipopt_opts.update(options.ipopt)
-        solver = ca.nlpsol("ring_ipopt", "ipopt", nlp, {"ipopt": ipopt_opts, "print_time": False})
-        cache[key] = {"solver": solver, "ng": ring.N * ring.r}
+        ng = ring.N * ring.r if ring.exact_constraints else 0
+        clock = IterationClock(n * N, ng, 2)
+        solver = ca.nlpsol("ring_ipopt", "ipopt", nlp, {"ipopt": ipopt_opts, "print_time": False,
+                                                        "iteration_callback": clock})
+        cache[key] = {"solver": solver, "ng": ring.N * ring.r, "clock": clock}
     return cache[key]
 
 
@@ -57,13 +93,17 @@ def ipopt_solve(ring: Ring, X0: np.ndarray, options: Options,
                 period: Optional[float] = None, noise_floor: Optional[float] = None) -> MeanSolution:
     """Solve for the ring's mean with Ipopt from X0 (N, n). Returns a :class:`MeanSolution`.
 
-    ``callback`` is called after the solve once per Ipopt iteration with its history entry
+    Each history entry's ``time`` is the wall time at that iteration, recorded by an Ipopt
+    iteration callback. ``callback`` is called after the solve once per Ipopt iteration with its
+    history entry
     (Ipopt reports iterations at the end; its own log appears live with ``ipopt={"print_level": 5}``).
     """
     T = ring.period if period is None else period
     entry = _nlp(ring, options)
     solver, ng = entry["solver"], entry["ng"]
-    t0 = time.perf_counter()
+    clock = entry["clock"]
+    clock.records = []
+    t0 = clock.t0 = time.perf_counter()
     eps = ring.noise_floor if noise_floor is None else noise_floor
     args = {"x0": X0.reshape(-1), "p": [T / ring.N, eps]}
     if ng:
@@ -83,7 +123,7 @@ def ipopt_solve(ring: Ring, X0: np.ndarray, options: Options,
         history.append(dict(iter=i, cost=float(its["obj"][i]), grad_inf=float(its["inf_du"][i]),
                             step_inf=float("nan"), alpha=float(its["alpha_pr"][i]),
                             reg=float(its["regularization_size"][i]), cons_inf=float(its["inf_pr"][i]),
-                            time=elapsed * (i + 1) / max(k, 1)))
+                            time=clock.records[i][0] if i < len(clock.records) else elapsed))
         if callback is not None:
             callback(dict(history[-1], X=None))
     ret = stats.get("return_status", "unknown")

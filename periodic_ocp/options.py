@@ -16,7 +16,7 @@ from .validation import choice as _choice, integer as _integer, positive_float a
 BACKENDS = ("newton", "ipopt")
 HESSIANS = ("exact", "gauss-newton")
 SINGULAR_NOISE = ("floor", "exact")
-GAIN_SOURCES = ("ring", "chain")
+GAIN_SOURCES = ("ring", "chain", "riccati")
 CONTINUATION = ("period", "floor", "both", "none")
 GLOBALIZATIONS = ("line-search", "trust-region")
 

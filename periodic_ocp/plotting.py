@@ -71,15 +71,17 @@ def plot_controls(result, ax=None):
 
 
 def plot_gains(result, ax=None, source: str = "both"):
-    """Entries of the feedback gains ``K_i - I`` against phase, ring and/or chain."""
+    """Entries of the feedback gains ``K_i - I`` against phase: ``source`` "both" (ring and chain),
+    "all" (and riccati), or one of "ring", "chain", "riccati"."""
     ax = _axes(ax)
     if result.gains_ring is None:
         ax.text(0.5, 0.5, f"no gains: status {result.status.value}", ha="center", transform=ax.transAxes)
         return ax
     phase = np.arange(result.N) / result.N
     eye = np.eye(result.n)
-    for name, K, style in (("ring", result.gains_ring, "-"), ("chain", result.gains_chain, "--")):
-        if source not in ("both", name):
+    for name, K, style in (("ring", result.gains_ring, "-"), ("chain", result.gains_chain, "--"),
+                           ("riccati", result.gains_riccati, ":")):
+        if K is None or not (source == name or source == "all" or (source == "both" and name != "riccati")):
             continue
         for a in range(result.n):
             for b in range(result.n):
@@ -87,7 +89,7 @@ def plot_gains(result, ax=None, source: str = "both"):
                         label=f"{name} ({a},{b})" if result.n <= 3 else None)
     ax.set_xlabel("phase")
     ax.set_ylabel("(K_i - I) / h")
-    ax.set_title("feedback gains: ring (solid), chain (dashed)")
+    ax.set_title("feedback gains: ring (solid), chain (dashed)" + (", riccati (dotted)" if source == "all" else ""))
     if result.n <= 3:
         ax.legend(fontsize=6, ncol=2)
     return ax

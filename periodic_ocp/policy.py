@@ -9,7 +9,7 @@ is the one that makes the Euler step produce it::
 (the paper's printed eq. 10 drops both the 1/h and the current state). With the closure
 ``x_N = P x_0 + c`` the successor of node N-1 is ``P xbar_0 + c`` and its gain is ``P K_{N-1}``.
 
-Two sources of gains:
+Three sources of gains:
 
 * ``"ring"``: the ring's own pairwise conditional. The ring must return to x_i after exactly one
   period, so this is the mean of a *bridge*: on a system whose phase is free it spends control to
@@ -22,6 +22,17 @@ Two sources of gains:
   neutral (on the oscillator the gains change by 0.38%, 0.14%, 0.07% from 3 to 5, 7, 9 periods).
   By the Markov property the conditional in the middle depends only on the chain to its right,
   so this is a finite-horizon Riccati (DDP-like) backward pass of 2 to 3 periods.
+
+* ``"riccati"``: the same stationary law computed in control space: the exact DDP backward pass
+  (second-order dynamics term included) around the ring's cycle and its feed-forward controls,
+  with the ring's own costates ``mu_{i+1} = Sigma_i^-1 d_i`` (the multipliers of the dynamics at
+  the mean), run over ``chain_periods`` periods from a free end, the first period kept. It
+  never forms the stiff noise-floor precision ``1/(eps h)``, and needs no ridge: on a stiff model
+  (the walker, whose floor-mode Hessian has entries up to 1e13) the state-space chain needs a
+  diagonal ridge far above the physical curvature of the controls to factorise, and that ridge
+  shapes its gains. Measured against Crocoddyl's DDP over a long horizon: 2.8 % on the
+  oscillator, against 18 % for the state-space chain (``benchmarks/bench_compare.py``). Floor mode
+  only (the costates of the exact mode would need the constraint multipliers; None there).
 
 Which is the default is decided by closed-loop cost (see the README's results and
 ``benchmarks/bench_policy.py``); ``Options.gains`` holds it.
@@ -105,6 +116,77 @@ def chain_gains(diag: np.ndarray, sub: np.ndarray, periods: int, P: Optional[np.
     return conditional_gains(S[sel, :n, :n], C[sel, :n, :n], P)
 
 
+def ring_costates(problem: Problem, means: np.ndarray, P: np.ndarray, c: np.ndarray, h: float,
+                  noise_floor: float) -> np.ndarray:
+    """The ring's costates ``mu_{i+1} = Sigma_i^-1 d_i`` (N, n), ``d_i = xbar_i + h a(xbar_i) -
+    xbar_{i+1}``, ``Sigma_i = h sigma^2 B B^T + eps h I`` (node N is the closure's image of node 0).
+
+    At a stationary point of the ring they are the gradients of the cost-to-go at the next node,
+    the value gradient a DDP backward pass carries (the ring's stationarity in x_{i+1} is the
+    costate recursion ``mu_{i+1} = h q'(x_{i+1}) + f_x^T mu_{i+2}``).
+    """
+    X = np.asarray(means, dtype=float)
+    Xn = np.vstack([X[1:], P @ X[0] + c])
+    A, B, _ = problem.evaluate(X)
+    d = X + h * A - Xn
+    Sig = h * problem.sigma ** 2 * np.einsum("rnm,rkm->rnk", B, B) + noise_floor * h * np.eye(X.shape[1])
+    return np.linalg.solve(Sig, d[..., None])[..., 0]
+
+
+def riccati_gains(problem: Problem, means: np.ndarray, controls: np.ndarray, P: np.ndarray, c: np.ndarray,
+                  h: float, noise_floor: float, periods: int = 5, model=None) -> tuple[np.ndarray, np.ndarray]:
+    """The stationary law by a backward pass around the cycle (the ``"riccati"`` source).
+
+    means (N, n), controls (N, m): the ring's cycle and feed-forward controls. Returns
+    ``(K, L)``: state gains K (N, n, n) of ``E[x'|x] = xbar' + K (x - xbar)`` (the last mapped
+    through the closure, like the other sources) and control gains L (N, m, n),
+    ``u = ubar + L (x - xbar)``. Per node, with the next node's value Hessian V and costate mu::
+
+        Qxx = l_xx + mu.f_xx + Fx^T V Fx,  Quu = l_uu + mu.f_uu + Fu^T V Fu,
+        Qux = l_ux + mu.f_ux + Fu^T V Fx,  L = -Quu^-1 Qux,  V <- Qxx + Qux^T L,  K = Fx + Fu L
+
+    from ``V = 0`` at the end of ``periods`` periods (the closure maps V across the ring's seam:
+    ``V_N = P^-T V_0 P^-1``), keeping the first period, furthest from the free end. ``model``: a
+    :func:`periodic_ocp.discrete.discrete_model` at step h to reuse.
+    """
+    from .discrete import discrete_model
+    X = np.asarray(means, dtype=float)
+    U = np.asarray(controls, dtype=float)
+    N, n = X.shape
+    m = U.shape[1]
+    model = model or discrete_model(problem, h)
+    mu = ring_costates(problem, X, P, c, h, noise_floor)
+    deriv = model.step_derivatives.map(N)(X.T, U.T)
+    Fx, Fu, Lxx, Luu, Lxu = (np.asarray(deriv[k]) for k in (2, 3, 6, 7, 8))
+    cxx, cuu, cxu = (np.asarray(v) for v in model.step_curvature.map(N)(X.T, U.T, mu.T))
+
+    def block(M, rows, i):  # the i-th (rows, cols) block of a horizontally mapped output
+        cols = M.shape[1] // N
+        return M[:rows, i * cols:(i + 1) * cols]
+
+    P_inv = np.linalg.inv(P)
+    V = np.zeros((n, n))
+    K = np.empty((N, n, n))
+    L = np.empty((N, m, n))
+    from ._threads import single_blas_thread
+    with single_blas_thread():
+        for t in range(periods * N - 1, -1, -1):
+            i = t % N
+            if i == N - 1 and t != periods * N - 1:
+                V = P_inv.T @ V @ P_inv
+            fx, fu = block(Fx, n, i), block(Fu, n, i)
+            Qxx = block(Lxx, n, i) + block(cxx, n, i) + fx.T @ V @ fx
+            Quu = block(Luu, m, i) + block(cuu, m, i) + fu.T @ V @ fu
+            Qux = (block(Lxu, n, i) + block(cxu, n, i)).T + fu.T @ V @ fx
+            Li = -np.linalg.solve(Quu, Qux)
+            V = Qxx + Qux.T @ Li
+            V = 0.5 * (V + V.T)
+            if t < N:
+                L[i] = Li
+                K[i] = fx + fu @ Li
+    return K, L
+
+
 def control_from_target(problem: Problem, X: np.ndarray, target: np.ndarray, h: float) -> np.ndarray:
     """``u = B(x)^+ ((target - x)/h - a(x))`` for each row: X, target (R, n) -> (R, m)."""
     A, B, _ = problem.evaluate(X)
@@ -141,11 +223,15 @@ class FeedbackLaw:
             raise InputError("result", f"has status {result.status.value!r}: no posterior, no feedback law")
         if gains == "default":
             gains = result.options.get("gains", "chain")
-        if gains not in ("ring", "chain"):
-            raise InputError("gains", f"must be 'default', 'ring' or 'chain', got {gains!r}")
+        if gains not in ("ring", "chain", "riccati"):
+            raise InputError("gains", f"must be 'default', 'ring', 'chain' or 'riccati', got {gains!r}")
         if problem.n != result.n or problem.m != result.m:
             raise InputError("problem", f"has n={problem.n}, m={problem.m}; the result has n={result.n}, m={result.m}")
-        K = result.gains_ring if gains == "ring" else result.gains_chain
+        K = {"ring": result.gains_ring, "chain": result.gains_chain, "riccati": result.gains_riccati}[gains]
+        if K is None:
+            raise InputError("gains", f"the result has no {gains!r} gains (the riccati source needs the "
+                                      "noise-floor mode, and results saved before it was added lack it); "
+                                      "choose 'ring' or 'chain', or solve again")
         means, nxt, K, cov = unfold_law(result.means, result.next_means, K, result.cov,
                                         result.closure_P, result.closure_c)
         return cls(problem, means, nxt, K, cov, result.h)

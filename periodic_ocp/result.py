@@ -25,7 +25,7 @@ from .result_types import Status
 FORMAT = "periodic_ocp.result"
 VERSION = 1
 HISTORY_KEYS = ("iter", "cost", "grad_inf", "step_inf", "alpha", "reg", "cons_inf", "time", "stage", "period")
-_ARRAYS = ("means", "controls", "cov", "cov_next", "gains_ring", "gains_chain", "multipliers",
+_ARRAYS = ("means", "controls", "cov", "cov_next", "gains_ring", "gains_chain", "gains_riccati", "multipliers",
            "closure_P", "closure_c")
 _SCALARS = ("message", "iterations", "cost", "cost_rate", "N", "period", "n", "m", "problem_name",
             "problem_params", "state_names", "options", "continuation_periods", "continuation_floors",
@@ -82,6 +82,7 @@ class RingResult:
     cov_next: Optional[np.ndarray] = None
     gains_ring: Optional[np.ndarray] = None
     gains_chain: Optional[np.ndarray] = None
+    gains_riccati: Optional[np.ndarray] = None  # floor mode only; absent from older files
 
     def __post_init__(self):
         object.__setattr__(self, "status", Status(self.status))
@@ -115,7 +116,8 @@ class RingResult:
     @property
     def gains(self) -> Optional[np.ndarray]:
         """The default gains (``options["gains"]``), (N, n, n)."""
-        return self.gains_chain if self.options.get("gains", "chain") == "chain" else self.gains_ring
+        return {"ring": self.gains_ring, "chain": self.gains_chain,
+                "riccati": self.gains_riccati}[self.options.get("gains", "chain")]
 
     def history_array(self, key: str) -> np.ndarray:
         """One history column over iterations: (iterations,)."""
@@ -205,7 +207,7 @@ class RingResult:
         res = cls(status=status, history=history, **fields)
         N, n = res.N, res.n
         expect = {"means": (N, n), "controls": (N, res.m), "cov": (N, n, n), "cov_next": (N, n, n),
-                  "gains_ring": (N, n, n), "gains_chain": (N, n, n), "closure_P": (n, n), "closure_c": (n,)}
+                  "gains_ring": (N, n, n), "gains_chain": (N, n, n), "gains_riccati": (N, n, n), "closure_P": (n, n), "closure_c": (n,)}
         for k, shape in expect.items():
             a = getattr(res, k)
             if a is not None and a.shape != shape:

@@ -26,7 +26,7 @@ from . import posterior
 from .errors import InputError
 from .newton import kkt_blocks, newton_solve, ridge_shift
 from .options import Options
-from .policy import chain_gains, conditional_gains, feedforward_controls
+from .policy import chain_gains, conditional_gains, feedforward_controls, riccati_gains
 from .problem import Problem, validate_N, validate_guess, validate_period
 from .result import RingResult
 from .result_types import MeanSolution, Status
@@ -158,7 +158,8 @@ def solve(problem: Problem, N: Optional[int] = None, period: Optional[float] = N
     )
     if post is not None:
         fields.update(cov=post["cov"], cov_next=post["cov_next"], gains_ring=post["gains_ring"],
-                      gains_chain=post["gains_chain"], ridge_shift=post["shift"])
+                      gains_chain=post["gains_chain"], gains_riccati=post["gains_riccati"],
+                      ridge_shift=post["shift"])
     return RingResult(**fields)
 
 
@@ -290,5 +291,20 @@ def _posterior(ring: Ring, X: np.ndarray, lam, period: float, options: Options) 
         S, C = Sk[:, :n, :n], Ck[:, :n, :n]
         gains_ring = conditional_gains(S, C, ring.P)
         gains_chain = chain_gains(*blocks, options.chain_periods, ring.P, n)
+        gains_riccati = None
+        if not ring.exact_constraints:
+            h = period / N
+            U = feedforward_controls(ring.problem, X, ring.next_states(X), h)
+            gains_riccati, _ = riccati_gains(ring.problem, X, U, ring.P, ring.c, h, ring.noise_floor,
+                                             options.chain_periods, model=_discrete(ring, h, options))
     return dict(status=Status.CONVERGED, message="", cov=S, cov_next=C, gains_ring=gains_ring,
-                gains_chain=gains_chain, shift=shift)
+                gains_chain=gains_chain, gains_riccati=gains_riccati, shift=shift)
+
+
+def _discrete(ring: Ring, h: float, options: Options):
+    """The controlled Euler model for the riccati gains, built once per ring and step."""
+    from .discrete import discrete_model
+    cache = ring.__dict__.setdefault("_discrete_models", {})
+    if h not in cache:
+        cache[h] = discrete_model(ring.problem, h, compile=options.compile)
+    return cache[h]

@@ -11,7 +11,7 @@ import pytest
 
 from periodic_ocp.baselines.ddp import (INSTALL_HINT, MissingDependencyError, require_crocoddyl,
                                         solve_attached_constraint, solve_horizon)
-from periodic_ocp.baselines.discrete import discrete_model
+from periodic_ocp.discrete import discrete_model
 from periodic_ocp.baselines.transcription import solve_transcription
 from periodic_ocp.errors import InputError
 from periodic_ocp.problem import Problem

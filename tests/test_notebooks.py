@@ -13,6 +13,7 @@ NOTEBOOKS = Path(__file__).resolve().parent.parent / "notebooks"
 @pytest.mark.parametrize("name, expected", [
     ("oscillator.ipynb", "15 of 15 converged"),
     ("walker.ipynb", "converged - gradient"),
+    ("compare.ipynb", "ddp-far: cycle distance"),
 ])
 def test_notebook_executes(name, expected, tmp_path, monkeypatch):
     nb = nbformat.read(NOTEBOOKS / name, as_version=4)
@@ -24,7 +25,7 @@ def test_notebook_executes(name, expected, tmp_path, monkeypatch):
     errors = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])
               if o.get("output_type") == "error"]
     assert not errors
-    figures = list(tmp_path.glob("*.png"))
+    figures = list(tmp_path.glob("**/*.png"))
     assert figures and all(f.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for f in figures)
     text = "".join(o.get("text", "") for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", []))
     assert expected in text

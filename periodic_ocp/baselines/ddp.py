@@ -31,7 +31,7 @@ import numpy as np
 from ..errors import InputError
 from ..fastcall import BufferedFunction
 from ..result_types import Status
-from .discrete import DiscreteModel
+from ..discrete import DiscreteModel
 from .run import TrajectoryRun
 
 INSTALL_HINT = ("the DDP baselines need Crocoddyl, an optional extra: install it with "
@@ -160,6 +160,18 @@ def _check_controls(us, steps: int, m: int) -> np.ndarray:
     return us
 
 
+def _check_states(xs, x0: np.ndarray, steps: int, n: int):
+    if xs is None:
+        return None
+    xs = np.array(xs, dtype=float)
+    if xs.shape != (steps + 1, n):
+        raise InputError("xs_init", f"must have shape (steps + 1, n) = ({steps + 1}, {n}), got {xs.shape}")
+    if not np.all(np.isfinite(xs)):
+        raise InputError("xs_init", "must be finite")
+    xs[0] = x0
+    return xs
+
+
 def _positive_int(field: str, value) -> int:
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
         raise InputError(field, f"must be an integer >= 1, got {value!r}")
@@ -221,14 +233,15 @@ def _finish(method, solver, ok, history, steps, h, t0, build_seconds, settings, 
 
 
 def solve_horizon(model: DiscreteModel, x0, steps: int, *, terminal_weight: float = 0.0,
-                  terminal_target=None, us_init=None, max_iter: int = 1000, tol: float = 1e-9,
+                  terminal_target=None, us_init=None, xs_init=None, max_iter: int = 1000, tol: float = 1e-9,
                   hessian: str = "exact", method: str = "ddp",
                   on_iteration: Optional[Callable] = None) -> TrajectoryRun:
     """DDP (Crocoddyl FDDP) over ``steps`` steps from ``x0`` (n,).
 
     Terminal cost ``terminal_weight / 2 |x_T - terminal_target|^2`` (``terminal_target`` defaults
     to ``x0``: the final-cost attachment; weight 0 is the plain long horizon). ``us_init``
-    (steps, m) defaults to zeros; the states start from their rollout. ``tol`` is FDDP's
+    (steps, m) defaults to zeros; the states start from their rollout, or from ``xs_init``
+    (steps + 1, n; its first row is replaced by x0), an infeasible start that FDDP closes. ``tol`` is FDDP's
     ``th_stop`` (its stopping quantity is the squared norm of the control gradient, summed over
     the horizon). ``on_iteration(record)`` is called after each iteration (progress).
 
@@ -245,16 +258,17 @@ def solve_horizon(model: DiscreteModel, x0, steps: int, *, terminal_weight: floa
     if not np.isfinite(weight) or weight < 0:
         raise InputError("terminal_weight", f"must be finite and >= 0, got {terminal_weight!r}")
     us = _check_controls(us_init, steps, model.m)
+    xs = _check_states(xs_init, x0, steps, model.n)
     horizon = _Horizon(model, x0, steps, hessian)
     t0 = time.perf_counter()
-    solver, ok, hist = horizon.solve(us, weight, target, np.zeros(model.n), max_iter, tol, t0, 0, on_iteration)
+    solver, ok, hist = horizon.solve(us, weight, target, np.zeros(model.n), max_iter, tol, t0, 0, on_iteration, xs)
     settings = dict(steps=steps, terminal_weight=weight, max_iter=max_iter, tol=tol,
                     x0=x0.tolist(), solver="crocoddyl.SolverFDDP", hessian=hessian,
                     regularization=float(solver.preg))
     return _finish(method, solver, ok, hist, steps, model.h, t0, horizon.build_seconds, settings)
 
 
-def solve_attached_constraint(model: DiscreteModel, x0, steps: int, *, target=None, us_init=None,
+def solve_attached_constraint(model: DiscreteModel, x0, steps: int, *, target=None, us_init=None, xs_init=None,
                               rho: float = 100.0,
                               outer_iter: int = 30, closure_tol: float = 1e-8, max_iter: int = 500,
                               tol: float = 1e-10, hessian: str = "exact", method: str = "attached-constraint",
@@ -274,11 +288,11 @@ def solve_attached_constraint(model: DiscreteModel, x0, steps: int, *, target=No
     if not np.isfinite(rho) or rho <= 0:
         raise InputError("rho", f"must be finite and > 0, got {rho!r}")
     us = _check_controls(us_init, steps, model.m)
+    xs = _check_states(xs_init, x0, steps, model.n)
     horizon = _Horizon(model, x0, steps, hessian)
     lam = np.zeros(model.n)
     history: list = []
     t0 = time.perf_counter()
-    xs = None
     last_err = np.inf
     solver = ok = None
     for outer in range(outer_iter):

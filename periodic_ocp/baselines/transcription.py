@@ -22,8 +22,9 @@ import numpy as np
 
 from ..errors import InputError
 from ..result_types import Status
-from .discrete import DiscreteModel
+from ..discrete import DiscreteModel
 from .run import TrajectoryRun
+from ..ipopt import IterationClock
 
 _STATUS = {
     "Solve_Succeeded": Status.CONVERGED,
@@ -33,39 +34,6 @@ _STATUS = {
     "Search_Direction_Becomes_Too_Small": Status.LINE_SEARCH_FAILED,
     "Error_In_Step_Computation": Status.NUMERICAL_ERROR,
 }
-
-
-class IterationClock(ca.Callback):
-    """An Ipopt ``iteration_callback`` that records the wall time and objective of each iteration."""
-
-    def __init__(self, nx: int, ng: int, np_: int):
-        ca.Callback.__init__(self)
-        self.nx, self.ng, self.np = nx, ng, np_
-        self.t0 = time.perf_counter()
-        self.records: list = []
-        self.construct("iteration_clock", {})
-
-    def get_n_in(self):
-        return ca.nlpsol_n_out()
-
-    def get_n_out(self):
-        return 1
-
-    def get_name_in(self, i):
-        return ca.nlpsol_out(i)
-
-    def get_name_out(self, i):
-        return "ret"
-
-    def get_sparsity_in(self, i):
-        name = ca.nlpsol_out(i)
-        size = {"f": 1, "x": self.nx, "lam_x": self.nx, "g": self.ng, "lam_g": self.ng,
-                "p": self.np, "lam_p": self.np}[name]
-        return ca.Sparsity.dense(size, 1) if size else ca.Sparsity(0, 0)
-
-    def eval(self, arg):
-        self.records.append((time.perf_counter() - self.t0, float(arg[ca.nlpsol_out().index("f")])))
-        return [0]
 
 
 def solve_transcription(model: DiscreteModel, N: int, X0, U0=None, *, closure_P=None, closure_c=None,

@@ -21,8 +21,8 @@ import dataclasses
 import casadi as ca
 import numpy as np
 
-from ..errors import InputError
-from ..problem import Problem
+from .errors import InputError
+from .problem import Problem
 
 
 @dataclasses.dataclass(frozen=True)
@@ -67,8 +67,12 @@ class DiscreteModel:
         return np.array(X)
 
 
-def discrete_model(problem: Problem, h: float) -> DiscreteModel:
+def discrete_model(problem: Problem, h: float, compile: bool = False) -> DiscreteModel:
     """Build the controlled Euler model and its exact first and second derivatives.
+
+    ``compile=True`` generates C for the per-node Functions DDP calls (value, derivatives,
+    curvature) and loads them from the on-disk cache of :mod:`periodic_ocp.codegen` (compiled
+    once per problem and step); worth it for large models such as the walker.
 
     Raises ``InputError`` naming the problem's field when a Function cannot be differentiated
     (for example a ``casadi.Callback`` without derivatives): DDP and Ipopt both need them.
@@ -102,4 +106,7 @@ def discrete_model(problem: Problem, h: float) -> DiscreteModel:
     fxu = ca.jacobian(gx, u)
     curv = ca.Function("step_curvature", [x, u, lam], [ca.densify(fxx), ca.densify(fuu), ca.densify(fxu)],
                        ["x", "u", "lam"], ["xx", "uu", "xu"])
+    if compile:
+        from .codegen import compiled
+        value, deriv, curv = (compiled(f)[0] for f in (value, deriv, curv))
     return DiscreteModel(problem, float(h), step, stage, value, deriv, curv)
