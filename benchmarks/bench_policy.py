@@ -6,8 +6,9 @@ Every policy is rolled out with the same seeds (common random numbers, so differ
 policies are measured more precisely than each rate), ``ROLLOUTS`` rollouts of ``STEPS`` Euler
 steps from the cycle's first mean, the first period left out. Rates are
 ``q + |u|^2 / (2 sigma^2)`` averaged over time and rollouts, with the standard error across
-rollouts. Gains: the ring's own conditional ("ring", a bridge) and the unrolled chain's
-("chain", stationary); policies: nearest mean (Euclidean, Mahalanobis), the Gaussian-mixture
+rollouts. Gains: the ring's own conditional ("ring", a bridge), the unrolled chain's
+("chain", stationary, state space) and the backward pass around the cycle ("riccati",
+stationary, control space); policies: nearest mean (Euclidean, Mahalanobis), the Gaussian-mixture
 conditional, and the time-indexed clock law.
 
 Run from the repository root: ``python -m benchmarks.bench_policy`` (``--quick``: fewer steps).
@@ -50,7 +51,7 @@ def main(quick: bool = False) -> dict:
     rows.append(dict(policy="grid optimal policy (simulated)", gains="-", rate=grid_roll.cost_rate,
                      stderr=grid_roll.cost_rate_stderr, diverged=int(grid_roll.diverged.sum()), seconds=secs))
     for kind in ("nearest", "nearest-mahalanobis", "mixture", "clock"):
-        for gains in ("ring", "chain"):
+        for gains in ("ring", "chain", "riccati"):
             roll, secs = run(kind, make_policy(result, problem, kind, gains))
             paired = roll.per_rollout - grid_roll.per_rollout
             per[(kind, gains)] = roll.per_rollout
@@ -64,8 +65,9 @@ def main(quick: bool = False) -> dict:
         return dict(a=list(a), b=list(b), mean_difference=float(d.mean()),
                     stderr=float(d.std(ddof=1) / np.sqrt(len(d))))
 
-    comparisons = [paired(("mixture", g), ("nearest", g)) for g in ("ring", "chain")]
+    comparisons = [paired(("mixture", g), ("nearest", g)) for g in ("ring", "chain", "riccati")]
     comparisons += [paired((k, "chain"), (k, "ring")) for k in ("nearest", "nearest-mahalanobis", "mixture")]
+    comparisons += [paired((k, "riccati"), (k, "chain")) for k in ("nearest", "nearest-mahalanobis", "mixture")]
     out = dict(N=result.N, period=result.period, h=result.h, steps=steps, rollouts=rollouts,
                burn_in=burn, seed=2024, grid=201, grid_optimum=grid.cost_rate,
                mean_cycle_rate=result.cost_rate, rows=rows, paired_comparisons=comparisons, quick=quick)

@@ -245,12 +245,176 @@ def _weights(values) -> tuple:
     return out
 
 
+@dataclasses.dataclass
+class _Reference:
+    """The ring's cycle and everything the measures need from it (built once per comparison)."""
+
+    problem: Problem
+    ring: RingResult
+    model: object          # periodic_ocp.discrete.DiscreteModel at the ring's step
+    X: np.ndarray          # (N, n) means
+    U: np.ndarray          # (N, m) feed-forward controls
+    P: np.ndarray
+    c: np.ndarray
+    Q: np.ndarray          # the closure's action on the controls: P B = B Q
+    sx: np.ndarray         # (n,) state spreads
+    su: np.ndarray         # (m,) control spreads
+    gains: dict            # source -> (N, m, n) control gains
+    tangents: np.ndarray   # (N, n)
+    measures: dict         # the ring's own measures
+
+    @property
+    def N(self) -> int:
+        return self.ring.N
+
+    @property
+    def T(self) -> float:
+        return self.ring.period
+
+    @property
+    def h(self) -> float:
+        return self.ring.period / self.ring.N
+
+    @classmethod
+    def build(cls, problem: Problem, ring: RingResult, compile: bool) -> "_Reference":
+        from .discrete import discrete_model
+        N, T = ring.N, ring.period
+        h = T / N
+        X, U = np.asarray(ring.means), np.asarray(ring.controls)
+        P, c = np.asarray(ring.closure_P), np.asarray(ring.closure_c)
+        B0 = problem.eval_noise(X[:1])[0]
+        Q = np.linalg.lstsq(B0, P @ B0, rcond=None)[0]
+        X_next = np.vstack([X[1:], P @ X[0] + c])
+        X_prev = np.vstack([np.linalg.solve(P, X[-1] - c), X[:-1]])
+        # every state and control component in units of its spread over the ring's cycle (over
+        # the closure's orbit: a mirrored gait's legs share a scale), so that velocities do not
+        # drown angles and activations in a distance of mixed units
+        sx = component_spread(orbit_means(X, P, c))
+        su = component_spread(np.vstack([U, U @ Q.T]))
+        U_next = np.vstack([U[1:], U[:1] @ Q.T])
+        measures = dict(status=ring.status.value, iterations=ring.iterations, cost=ring.cost,
+                        cost_rate=ring.cost_rate, seconds=ring.solve_seconds + ring.posterior_seconds,
+                        build_seconds=ring.build_seconds, amplitude=amplitude(X), N=N, period=T, h=h,
+                        max_state_step=float(np.linalg.norm((X_next - X) / sx, axis=1).max()),
+                        max_control_step=float(np.linalg.norm((U_next - U) / su, axis=1).max()),
+                        state_spread=sx.tolist(), control_spread=su.tolist(),
+                        hessian_shape=list(ring.hessian_shape), hessian_nnz=ring.hessian_nnz)
+        gains = {src: ring_control_gains(problem, X, X_next, np.asarray(K), h)
+                 for src, K in (("riccati", ring.gains_riccati), ("chain", ring.gains_chain),
+                                ("ring", ring.gains_ring)) if K is not None}
+        return cls(problem, ring, discrete_model(problem, h, compile=compile), X, U, P, c, Q, sx, su, gains,
+                   unit_tangents(X, X_next, X_prev), measures)
+
+    def distance(self, segment: np.ndarray, search=None) -> tuple[float, float]:
+        """(phase shift, cycle distance) of a segment of states (K, n) against the ring."""
+        sx = self.sx
+        s, rms = align_phase(segment / sx, self.X / sx, self.P * sx[None, :] / sx[:, None], self.c / sx,
+                             search=search)
+        return s, rms / math.sqrt(self.problem.n)
+
+    def cost_rate(self, X: np.ndarray, U: np.ndarray) -> float:
+        """Stage costs of one period of states X (N, n) and controls U (N, m) over its duration."""
+        return float(np.sum(self.model.stage_costs(X, U)) / self.T)
+
+    def cycle(self, steps: int) -> np.ndarray:
+        """The ring's cycle continued through the closure over ``steps`` steps: (steps + 1, n)."""
+        return cycle_at(self.X, self.P, self.c, np.arange(steps + 1))
+
+    def controls(self, periods: int) -> np.ndarray:
+        """The feed-forward controls over ``periods`` rings, copy k mapped by Q^k: (periods N, m)."""
+        return np.vstack([self.U @ np.linalg.matrix_power(self.Q, k).T for k in range(periods)])
+
+
+def _recorder(label: str, hist: list, say, verbose: bool):
+    def on_iteration(rec):
+        hist.append(rec)
+        if verbose and rec["iter"] % 25 == 0:
+            say(f"  {label}: iteration {rec['iter']}, objective {rec['cost']:.8g}, {rec['time']:.1f} s")
+    return on_iteration
+
+
+def _long_horizon(ref: _Reference, starts: dict, periods: int, opts: dict, warm_start: bool, say, verbose) -> dict:
+    """DDP over ``periods`` periods from each start; the middle period against the ring."""
+    from .baselines.ddp import solve_horizon
+    N, mid = ref.N, (periods // 2) * ref.N
+    out = {}
+    for label, x0 in starts.items():
+        hist: list = []
+        run = solve_horizon(ref.model, x0, periods * N, us_init=ref.controls(periods) if warm_start else None,
+                            xs_init=ref.cycle(periods * N) if warm_start else None, method=label,
+                            on_iteration=_recorder(label, hist, say, verbose), **opts)
+        shift, dist = ref.distance(run.X[mid:mid + N], search=range(-N, (periods + 1) * N))
+        meas = dict(start=x0.tolist(), middle_period=periods // 2, phase_shift=shift, cycle_distance=dist,
+                    cost_rate=ref.cost_rate(run.X[mid:mid + N], run.U[mid:mid + N]),
+                    seconds=run.solve_seconds, iterations=run.iterations,
+                    speedup_ring=run.solve_seconds / ref.measures["seconds"] if ref.measures["seconds"] > 0 else None)
+        if periods >= 3:
+            s0 = int(round(shift)) + N
+            s_next, _ = ref.distance(run.X[mid + N:mid + 2 * N], search=range(s0 - N // 2, s0 + N // 2))
+            meas["own_period"] = float(ref.h * N * N / (s_next - shift))
+        for src, Lr in ref.gains.items():
+            L_m, t_m = _gains_at(Lr, ref.tangents, np.arange(N) + shift, ref.P, ref.Q)
+            meas[f"gains_vs_{src}"] = gain_errors(run.control_gains[mid:mid + N], L_m, t_m)
+        out[label] = (run, meas, hist)
+        say(f"{label}: {run.status.value}, {run.iterations} iterations, {run.solve_seconds:.2f} s, "
+            f"cycle distance {dist:.2%}")
+    return out
+
+
+def _attached(ref: _Reference, x_att: np.ndarray, weights, opts: dict, warm_start: bool, say, verbose) -> dict:
+    """One period with the ends attached (final costs, multipliers), from x_att and from the cycle."""
+    from .baselines.ddp import solve_attached_constraint, solve_horizon
+    N, P, c, Q, sx, su = ref.N, ref.P, ref.c, ref.Q, ref.sx, ref.su
+    us = ref.U.copy() if warm_start else None
+    xs = ref.cycle(N) if warm_start else None
+    out = {}
+    for where, x0 in (("", x_att), ("-on-cycle", ref.X[0].copy())):
+        x_end = P @ x0 + c  # the closure's image of the start: x0 itself for a plain ring
+        variants = [(f"attached-final-cost-w{w:g}{where}", w) for w in weights] + [(f"attached-constraint{where}", None)]
+        for label, w in variants:
+            hist: list = []
+            common = dict(us_init=us, xs_init=xs, method=label, on_iteration=_recorder(label, hist, say, verbose), **opts)
+            if w is None:
+                run = solve_attached_constraint(ref.model, x0, N, target=x_end, **common)
+            else:
+                run = solve_horizon(ref.model, x0, N, terminal_weight=w, terminal_target=x_end, **common)
+            _, dist = ref.distance(run.X[:N])  # a one-period run lies in copies -1..1
+            xj = float(np.linalg.norm((run.X[-1] - (P @ run.X[0] + c)) / sx))
+            uj = float(np.linalg.norm((Q @ run.U[0] - run.U[-1]) / su))
+            r = ref.measures
+            meas = dict(start=x0.tolist(), cycle_distance=dist, cost_rate=ref.cost_rate(run.X[:N], run.U),
+                        state_jump=xj, control_jump=uj,
+                        state_jump_vs_ring_step=xj / r["max_state_step"],
+                        control_jump_vs_ring_step=uj / r["max_control_step"] if r["max_control_step"] > 0 else None,
+                        max_inner_state_step=float(np.linalg.norm(np.diff(run.X, axis=0) / sx, axis=1).max()),
+                        max_inner_control_step=float(np.linalg.norm(np.diff(run.U, axis=0) / su, axis=1).max()),
+                        seconds=run.solve_seconds, iterations=run.iterations)
+            out[label] = (run, meas, hist)
+            say(f"{label}: {run.status.value}, {run.iterations} iterations, state jump {xj:.3g}, "
+                f"control jump {uj:.3g}")
+    return out
+
+
+def _transcription(ref: _Reference, seed: int, say) -> dict:
+    """The periodic problem by direct transcription, from the ring's own initial guess."""
+    from .baselines.transcription import solve_transcription
+    X0 = ref.problem.make_initial_guess(ref.N, ref.T, seed)
+    run = solve_transcription(ref.model, ref.N, X0, closure_P=ref.P, closure_c=ref.c)
+    shift, dist = ref.distance(run.X[:ref.N])
+    meas = dict(cycle_distance=dist, phase_shift=shift, cost_rate=float(run.cost / ref.T),
+                seconds=run.solve_seconds, iterations=run.iterations)
+    say(f"transcription: {run.status.value}, {run.iterations} iterations, {run.solve_seconds:.3f} s, "
+        f"cycle distance {dist:.2e}")
+    return {"transcription": (run, meas, list(run.history))}
+
+
 def compare(problem: Problem, methods: Sequence[str] | str = METHODS, *, periods: int = 5,
             N: Optional[int] = None, period: Optional[float] = None, seed: int = 0,
             ring: Optional[RingResult] = None, far_start=None, far_scale: float = 2.0,
             attach_start=None, attach_scale: float = 1.2, final_cost_weights=(1.0, 100.0),
             ddp_hessian: str = "exact", ddp_max_iter: int = 2000, warm_start: bool = False,
-            ddp_starts: Sequence[str] = ("on-cycle", "far"), compile: bool = False, progress: Optional[Callable[[str], None]] = None) -> Comparison:
+            ddp_starts: Sequence[str] = ("on-cycle", "far"), compile: bool = False,
+            progress: Optional[Callable[[str], None]] = None) -> Comparison:
     """Run the methods on ``problem`` and measure them against the ring.
 
     Args:
@@ -266,17 +430,16 @@ def compare(problem: Problem, methods: Sequence[str] | str = METHODS, *, periods
         attach_start: the attached runs' start (default: the first node pushed ``attach_scale``
             times from the centroid; the runs are repeated from the node itself as a control).
         final_cost_weights: weights w of the final-cost attachment ``w/2 |x_T - x_0|^2``.
+        ddp_hessian: ``"exact"`` (full DDP backward pass) or ``"gauss-newton"`` (Crocoddyl's).
+        ddp_max_iter: the iteration budget of each DDP solve.
         ddp_starts: which long-horizon runs: from the cycle's first node (``"on-cycle"``) and
             from the far start (``"far"``).
-        ddp_hessian: ``"exact"`` (full DDP backward pass) or ``"gauss-newton"`` (Crocoddyl's).
-        compile: compile the DDP model's per-node Functions to C (cached on disk).
         warm_start: start DDP from the ring's cycle and controls (continued through the
             closure), instead of a rollout of zero controls.
-        progress: called with one line per finished run.
+        compile: compile the DDP model's per-node Functions to C (cached on disk).
+        progress: called with one line per finished run, and every 25 DDP iterations.
     """
-    from .baselines.ddp import require_crocoddyl, solve_attached_constraint, solve_horizon
-    from .discrete import discrete_model
-    from .baselines.transcription import solve_transcription
+    from .baselines.ddp import require_crocoddyl
     from .solver import solve, solve_recipe
 
     methods = _check_methods(methods)
@@ -307,156 +470,40 @@ def compare(problem: Problem, methods: Sequence[str] | str = METHODS, *, periods
             ring = solve(problem, N, period, seed=seed, callback=record)
     if not ring.converged:
         raise RingNotConverged(f"ring: the ring did not converge ({ring.status.value}: {ring.message}); "
-                                 "the comparison needs its cycle as the reference")
-    N, T = ring.N, ring.period
-    h = T / N
-    X, U = np.asarray(ring.means), np.asarray(ring.controls)
-    P, c = np.asarray(ring.closure_P), np.asarray(ring.closure_c)
-    B0 = problem.eval_noise(X[:1])[0]
-    Q = np.linalg.lstsq(B0, P @ B0, rcond=None)[0]  # the closure's action on controls: P B = B Q
-    X_next = np.vstack([X[1:], P @ X[0] + c])
-    X_prev = np.vstack([np.linalg.solve(P, X[-1] - c), X[:-1]])
-    # every state and control component in units of its spread over the ring's cycle (over the
-    # closure's orbit: a mirrored gait's legs share a scale), so that velocities do not drown
-    # angles and activations in a distance of mixed units
-    sx = component_spread(orbit_means(X, P, c))
-    su = component_spread(np.vstack([U, U @ Q.T]))
-    Ps, cs, Xs = P * sx[None, :] / sx[:, None], c / sx, X / sx
-
-    def distance(segment, search=None):
-        """(phase shift, cycle distance) of a segment of states against the ring, scaled."""
-        s, rms = align_phase(segment / sx, Xs, Ps, cs, search=search)
-        return s, rms / math.sqrt(problem.n)
-
-    amp = amplitude(X)
-    ring_time = ring.solve_seconds + ring.posterior_seconds
-    ring_steps = np.linalg.norm((X_next - X) / sx, axis=1)
-    U_next = np.vstack([U[1:], U[:1] @ Q.T])
-    ring_measures = dict(status=ring.status.value, iterations=ring.iterations, cost=ring.cost,
-                         cost_rate=ring.cost_rate, seconds=ring_time, build_seconds=ring.build_seconds,
-                         amplitude=amp, N=N, period=T, h=h,
-                         max_state_step=float(ring_steps.max()),
-                         max_control_step=float(np.linalg.norm((U_next - U) / su, axis=1).max()),
-                         state_spread=sx.tolist(), control_spread=su.tolist(),
-                         hessian_shape=list(ring.hessian_shape), hessian_nnz=ring.hessian_nnz)
+                               "the comparison needs its cycle as the reference")
+    ref = _Reference.build(problem, ring, compile)
+    r = ref.measures
+    say(f"ring: {ring.status.value}, {ring.iterations} iterations, {r['seconds']:.3f} s, cost rate {ring.cost_rate:.6g}")
     # the trace's clock started before the ring's build; the table's times leave builds out
-    convergence = {"ring": [(t - ring.build_seconds, f) for t, f in trace] or [(ring_time, ring.cost)]}
-    say(f"ring: {ring.status.value}, {ring.iterations} iterations, {ring_time:.3f} s, cost rate {ring.cost_rate:.6g}")
+    convergence = {"ring": [(t - ring.build_seconds, f) for t, f in trace] or [(r["seconds"], ring.cost)]}
 
-    model = discrete_model(problem, h, compile=compile)
-    gains = {}
-    for src in ("riccati", "chain", "ring"):
-        K = getattr(ring, f"gains_{src}")
-        if K is not None:
-            gains[src] = ring_control_gains(problem, X, X_next, np.asarray(K), h)
-    tangents = unit_tangents(X, X_next, X_prev)
-    centroid = X.mean(axis=0)
-    runs, measures = {}, {}
-
-    def per_period_cost(run, start):
-        return float(np.sum(model.stage_costs(run.X[start:start + N], run.U[start:start + N])) / T)
-
-    def node_index(phi):
-        return np.rint(phi).astype(int) % N
-
-    # a warm start is the ring's own cycle and controls, continued through the closure: an
-    # infeasible start that FDDP closes (a rollout of open-loop controls may fall off the cycle)
-    Q_pow = [np.linalg.matrix_power(Q, k) for k in range(periods)]
-    us0 = np.vstack([U @ Qk.T for Qk in Q_pow]) if warm_start else None
-
-    def recorder(label, hist):
-        def on_iteration(rec):
-            hist.append(rec)
-            if progress is not None and rec["iter"] % 25 == 0:
-                say(f"  {label}: iteration {rec['iter']}, objective {rec['cost']:.8g}, {rec['time']:.1f} s")
-        return on_iteration
+    opts = dict(hessian=ddp_hessian, max_iter=ddp_max_iter)
+    verbose = progress is not None
+    centroid = ref.X.mean(axis=0)
+    done: dict = {}
     if "ddp" in methods:
         starts = {}
         if "on-cycle" in ddp_starts:
-            starts["ddp-on-cycle"] = X[0].copy()
+            starts["ddp-on-cycle"] = ref.X[0].copy()
         if "far" in ddp_starts:
-            starts["ddp-far"] = (centroid + far_scale * (X[0] - centroid) if far_start is None
+            starts["ddp-far"] = (centroid + far_scale * (ref.X[0] - centroid) if far_start is None
                                  else _state(far_start, problem.n, "far_start"))
-        mid = (periods // 2) * N
-        for label, x0 in starts.items():
-            hist: list = []
-            xs0 = cycle_at(X, P, c, np.arange(periods * N + 1)) if warm_start else None
-            run = solve_horizon(model, x0, periods * N, hessian=ddp_hessian, max_iter=ddp_max_iter,
-                                us_init=us0, xs_init=xs0, method=label, on_iteration=recorder(label, hist))
-            runs[label] = run
-            convergence[label] = [(r["time"], r["cost"]) for r in hist]
-            seg = run.X[mid:mid + N]
-            shift, dist = distance(seg, search=range(-N, (periods + 1) * N))
-            meas = dict(start=x0.tolist(), middle_period=periods // 2, phase_shift=shift,
-                        cycle_distance=dist, cost_rate=per_period_cost(run, mid),
-                        seconds=run.solve_seconds, iterations=run.iterations,
-                        speedup_ring=run.solve_seconds / ring_time if ring_time > 0 else None)
-            if periods >= 3:
-                s0 = int(round(shift)) + N
-                s_next, _ = distance(run.X[mid + N:mid + 2 * N], search=range(s0 - N // 2, s0 + N // 2))
-                meas["own_period"] = float(h * N * N / (s_next - shift))
-            for src, Lr in gains.items():
-                L_m, t_m = _gains_at(Lr, tangents, np.arange(N) + shift, P, Q)
-                meas[f"gains_vs_{src}"] = gain_errors(run.control_gains[mid:mid + N], L_m, t_m)
-            measures[label] = meas
-            say(f"{label}: {run.status.value}, {run.iterations} iterations, {run.solve_seconds:.2f} s, "
-                f"cycle distance {dist:.2%}")
-
+        done.update(_long_horizon(ref, starts, periods, opts, warm_start, say, verbose))
     if "attached" in methods:
-        x_att = (centroid + attach_scale * (X[0] - centroid) if attach_start is None
+        x_att = (centroid + attach_scale * (ref.X[0] - centroid) if attach_start is None
                  else _state(attach_start, problem.n, "attach_start"))
-        us1 = U.copy() if warm_start else None
-        xs1 = cycle_at(X, P, c, np.arange(N + 1)) if warm_start else None
-        for where, x0 in (("", x_att), ("-on-cycle", X[0].copy())):
-            x_end = P @ x0 + c  # the closure's image of the start: x0 itself for a plain ring
-            variants = [(f"attached-final-cost-w{w:g}{where}", dict(terminal_weight=w, terminal_target=x_end))
-                        for w in weights]
-            variants.append((f"attached-constraint{where}", None))
-            for label, kw in variants:
-                hist = []
-                if kw is None:
-                    run = solve_attached_constraint(model, x0, N, target=x_end, hessian=ddp_hessian, us_init=us1,
-                                                    xs_init=xs1,
-                                                    max_iter=ddp_max_iter, method=label, on_iteration=recorder(label, hist))
-                else:
-                    run = solve_horizon(model, x0, N, hessian=ddp_hessian, max_iter=ddp_max_iter,
-                                        us_init=us1, xs_init=xs1, method=label, on_iteration=recorder(label, hist), **kw)
-                runs[label] = run
-                convergence[label] = [(r["time"], r["cost"]) for r in hist]
-                _, dist = distance(run.X[:N])  # a one-period run lies in copies -1..1
-                xj = float(np.linalg.norm((run.X[-1] - (P @ run.X[0] + c)) / sx))
-                uj = float(np.linalg.norm((Q @ run.U[0] - run.U[-1]) / su))
-                inner_u = np.linalg.norm(np.diff(run.U, axis=0) / su, axis=1)
-                inner_x = np.linalg.norm(np.diff(run.X, axis=0) / sx, axis=1)
-                meas = dict(start=x0.tolist(), cycle_distance=dist,
-                            cost_rate=float(np.sum(model.stage_costs(run.X[:N], run.U)) / T),
-                            state_jump=xj, control_jump=uj,
-                            state_jump_vs_ring_step=xj / ring_measures["max_state_step"],
-                            control_jump_vs_ring_step=uj / ring_measures["max_control_step"]
-                            if ring_measures["max_control_step"] > 0 else None,
-                            max_inner_state_step=float(inner_x.max()), max_inner_control_step=float(inner_u.max()),
-                            seconds=run.solve_seconds, iterations=run.iterations)
-                measures[label] = meas
-                say(f"{label}: {run.status.value}, {run.iterations} iterations, state jump {xj:.3g}, "
-                    f"control jump {uj:.3g}")
-
+        done.update(_attached(ref, x_att, weights, opts, warm_start, say, verbose))
     if "transcription" in methods:
-        X0 = problem.make_initial_guess(N, T, seed)
-        run = solve_transcription(model, N, X0, closure_P=P, closure_c=c)
-        runs["transcription"] = run
-        convergence["transcription"] = [(r["time"], r["cost"]) for r in run.history]
-        shift, dist = distance(run.X[:N])
-        measures["transcription"] = dict(cycle_distance=dist, phase_shift=shift,
-                                         cost_rate=float(run.cost / T), seconds=run.solve_seconds,
-                                         iterations=run.iterations)
-        say(f"transcription: {run.status.value}, {run.iterations} iterations, {run.solve_seconds:.3f} s, "
-            f"cycle distance {dist:.2e}")
+        done.update(_transcription(ref, seed, say))
+    runs = {k: v[0] for k, v in done.items()}
+    measures = {k: v[1] for k, v in done.items()}
+    convergence.update({k: [(h["time"], h["cost"]) for h in v[2]] for k, v in done.items()})
 
-    settings = dict(methods=list(methods), periods=periods, N=N, period=T, seed=seed, far_scale=far_scale,
-                    attach_scale=attach_scale, final_cost_weights=list(weights), ddp_hessian=ddp_hessian,
-                    ddp_max_iter=ddp_max_iter, warm_start=warm_start, compile=compile,
+    settings = dict(methods=list(methods), periods=periods, N=ring.N, period=ring.period, seed=seed,
+                    far_scale=far_scale, attach_scale=attach_scale, final_cost_weights=list(weights),
+                    ddp_hessian=ddp_hessian, ddp_max_iter=ddp_max_iter, warm_start=warm_start, compile=compile,
                     ddp_starts=list(ddp_starts))
-    return Comparison(problem.name, settings, ring, ring_measures, runs, measures, convergence, gains)
+    return Comparison(problem.name, settings, ring, r, runs, measures, convergence, ref.gains)
 
 
 def _gains_at(L: np.ndarray, tangents: np.ndarray, phi: np.ndarray, P: np.ndarray, Q: np.ndarray):

@@ -249,7 +249,9 @@ def make_problem(N: int = 80, period: float = 1.0, closure: str = "mirror", spee
         "walker", x, drift, noise, cost, sigma=sigma, state_names=STATE_NAMES, N=N, period=period,
         initial_guess=initial_guess, closure_P=P,
         # the final stage alone (from a converged neighbour); the whole recipe is the solver_recipe
-        solver_defaults=dict(compile=True, continuation="none", noise_floor=1e-6, max_iter=200),
+        # gains: the control-space stationary law; the state-space chain needs a ridge of 86 here,
+        # far above the controls' curvature (0.0056), and falls in closed loop (README, Status)
+        solver_defaults=dict(compile=True, continuation="none", noise_floor=1e-6, max_iter=200, gains="riccati"),
         solver_recipe=GAIT_RECIPE,
         params=dict(N=N, period=period, closure=closure, speed=speed, gain=gain, sigma=sigma, tau=tau,
                     damping=damping, limit_stiffness=limit_stiffness, limit_width=limit_width,

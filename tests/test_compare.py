@@ -93,8 +93,10 @@ def test_oscillator_acceptance_figures(oscillator_comparison):
     # periodic transcription is the exact-mode ring: the floor-mode ring within its floor
     assert m["transcription"]["cycle_distance"] < 1e-3
     assert m["transcription"]["cost_rate"] == pytest.approx(cmp.ring.cost_rate, rel=1e-4)
-    # 3. gains: across the cycle within 10 % of the stationary (chain) law
+    # 3. gains: within 10 % of the stationary law computed in control space (riccati); the
+    # state-space chain only across the cycle (its phase-direction gains differ, README)
     for label in ("ddp-on-cycle", "ddp-far"):
+        assert m[label]["gains_vs_riccati"]["relative_frobenius"] < 0.10
         assert m[label]["gains_vs_chain"]["across_cycle"] < 0.10
     # 4. attaching the ends off the cycle: a control jump far above any step of the ring, and
     # the state jump of the final-cost version; attached on the cycle by the constraint: none

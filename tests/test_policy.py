@@ -202,3 +202,53 @@ def test_closure_that_never_returns_is_an_error():
     assert e.value.field == "closure_P"
     with pytest.raises(InputError):
         closure_order(np.eye(2), np.array([1.0, 0.0]))  # a shift: T^k x = x + k c, never back
+
+
+# ---- the stationary law in control space ("riccati") ------------------------------------------
+def test_riccati_gains_at_a_fixed_point_solve_the_discrete_riccati_equation():
+    """Linear dynamics, quadratic cost, the cycle collapsed to the origin: the backward pass around
+    the ring converges to the infinite-horizon LQR of the Euler model (scipy's DARE)."""
+    import casadi as ca
+    from scipy.linalg import solve_discrete_are
+    from periodic_ocp import problem_from_expressions
+    from periodic_ocp.policy import riccati_gains
+    x = ca.SX.sym("x", 2)
+    A = np.array([[0.0, 1.0], [-2.0, -0.3]])
+    W = np.array([[3.0, 0.5], [0.5, 1.0]])
+    sigma, h, N = 0.7, 0.05, 40
+    lin = problem_from_expressions("lin", x, ca.mtimes(ca.DM(A), x), ca.DM([[0], [1]]),
+                                   0.5 * ca.bilin(ca.DM(W), x, x), sigma=sigma, state_names=("p", "v"))
+    K, L = riccati_gains(lin, np.zeros((N, 2)), np.zeros((N, 1)), np.eye(2), np.zeros(2), h, 1e-6, periods=31)
+    Ad, Bd = np.eye(2) + h * A, h * np.array([[0.0], [1.0]])
+    Qd, Rd = h * W, np.array([[h / sigma ** 2]])
+    V = solve_discrete_are(Ad, Bd, Qd, Rd)
+    L_lqr = -np.linalg.solve(Rd + Bd.T @ V @ Bd, Bd.T @ V @ Ad)
+    np.testing.assert_allclose(L, np.broadcast_to(L_lqr, L.shape), rtol=1e-8, atol=1e-10)
+    np.testing.assert_allclose(K, np.broadcast_to(Ad + Bd @ L_lqr, K.shape), rtol=1e-8, atol=1e-10)
+
+
+def test_riccati_gains_stored_and_used(oscillator, oscillator_result, tmp_path):
+    from periodic_ocp.result import RingResult
+    r = oscillator_result
+    assert r.gains_riccati is not None and r.gains_riccati.shape == (r.N, 2, 2)
+    path = tmp_path / "r.npz"
+    r.save(path)
+    back = RingResult.load(path)
+    np.testing.assert_array_equal(back.gains_riccati, r.gains_riccati)
+    law = FeedbackLaw.from_result(back, oscillator, gains="riccati")
+    np.testing.assert_array_equal(law.gains, r.gains_riccati)
+    import dataclasses
+    old = dataclasses.replace(r, gains_riccati=None)  # a result from before the source existed
+    with pytest.raises(InputError, match="riccati"):
+        FeedbackLaw.from_result(old, oscillator, gains="riccati")
+
+
+def test_riccati_gains_follow_the_mirror_closure(oscillator, oscillator_result, half_ring):
+    """The half ring closed by -I carries the full ring's stationary law."""
+    half, r = half_ring
+    law = FeedbackLaw.from_result(r, half, gains="riccati")
+    full = FeedbackLaw.from_result(oscillator_result, oscillator, gains="riccati")
+    # nearest nodes of the two (equally spaced, phase-shifted) rings
+    idx = np.argmin(np.linalg.norm(law.means[:, None] - full.means[None], axis=2), axis=1)
+    err = np.linalg.norm(law.gains - full.gains[idx], axis=(1, 2)) / np.linalg.norm(full.gains[idx], axis=(1, 2))
+    assert np.median(err) < 0.02

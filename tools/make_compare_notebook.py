@@ -47,8 +47,11 @@ md("""### What the numbers say
   free, and the ring fixes the period).
 * The transcription's optimum is the ring's mean (it is the ring in the exact singular-noise
   mode); the floor-mode ring differs from it by the floor's effect.
-* Gains: across the cycle DDP's feedback is the ring's stationary (chain) law; along the cycle,
-  the phase direction, it is not. There it follows the ring's own conditional (the bridge).
+* Gains: DDP's feedback in the middle period is the ring's stationary law computed in control
+  space (`riccati`: a backward pass around the cycle with the ring's own costates) to a few
+  percent. The same law computed in state space (`chain`: the Hessian blocks unrolled into an
+  open chain) agrees across the cycle but not along it, in the phase direction, where the
+  chain's pinned ends and the ridge that pins the phase speak.
 * Attaching the ends off the cycle leaves a jump in the state (final cost) or in the control
   (multipliers), many times the ring's largest step. Attached by multipliers at a state *on* the
   ring's cycle, the run is the ring's cycle, with no jump: the asymmetry comes from the attachment
@@ -58,9 +61,10 @@ r = cmp.ring_measures
 print(f"ring: {r['seconds']:.3f} s; DDP from the far start {m['ddp-far']['seconds']:.2f} s "
       f"({m['ddp-far']['seconds'] / r['seconds']:.0f} x slower)")
 for k in ("ddp-on-cycle", "ddp-far"):
-    g = m[k]["gains_vs_chain"]
+    g, gc = m[k]["gains_vs_riccati"], m[k]["gains_vs_chain"]
     print(f"{k}: cycle distance {m[k]['cycle_distance']:.2%}, own period {m[k]['own_period']:.4f}, "
-          f"gains against the chain law: across {g['across_cycle']:.1%}, along {g['along_cycle']:.1%}")
+          f"gains against the riccati law {g['relative_frobenius']:.1%} (chain law: across "
+          f"{gc['across_cycle']:.1%}, along {gc['along_cycle']:.1%})")
 for k in ("attached-final-cost-w100", "attached-constraint", "attached-constraint-on-cycle"):
     print(f"{k}: state jump {m[k]['state_jump']:.2e}, control jump {m[k]['control_jump_vs_ring_step']:.1f} x the ring's largest step")
 assert m["ddp-far"]["cycle_distance"] < 0.02""")
@@ -87,7 +91,8 @@ write_report(wcmp, os.path.join(FIG_DIR, "walker_compare"))
 display(Markdown(markdown(wcmp).split("![cycles]")[0]))
 wm = wcmp.measures["ddp-on-cycle"]
 print(f"walker: DDP's middle step is {wm['cycle_distance']:.2%} of the gait's amplitude from the ring's; "
-      f"gains across the cycle {wm['gains_vs_chain']['across_cycle']:.0%} from the chain law")""")
+      f"gains {wm['gains_vs_riccati']['relative_frobenius']:.0%} from the riccati law (per-node median "
+      f"{wm['gains_vs_riccati']['per_node_median']:.0%}), {wm['gains_vs_chain']['relative_frobenius']:.0%} from the chain law")""")
 nb["cells"] = cells
 nb["metadata"]["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
 nbf.write(nb, "notebooks/compare.ipynb")
