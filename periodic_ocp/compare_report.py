@@ -142,7 +142,8 @@ def figures(cmp: Comparison, out_dir: Path) -> list[Path]:
     styles = {"riccati": "-", "chain": "-.", "ring": "--"}
     for src, L in cmp.ring_control_gains.items():
         for j in range(min(L.shape[2], 4)):
-            ax.plot(phase, L[:, 0, j], styles[src], lw=2, alpha=0.5, label=f"ring {src} law, du/dx[{j}]")
+            name = {"riccati": "riccati", "chain": "chain", "ring": "bridge"}[src]
+            ax.plot(phase, L[:, 0, j], styles[src], lw=2, alpha=0.5, label=f"ring, {name} law, du/dx[{j}]")
     for label, run in cmp.runs.items():
         if label.startswith("ddp") and run.control_gains is not None:
             mid = cmp.measures[label]["middle_period"] * N

@@ -42,6 +42,8 @@ def build_ring(problem: Problem, N: Optional[int] = None, period: Optional[float
                 hessian=options.hessian, singular_noise=options.singular_noise,
                 noise_floor=options.noise_floor, compile=options.compile)
     ring.hessian_nnz()  # the whole-ring sparsity is part of the one-time build, not of a solve
+    if not ring.exact_constraints:  # the controlled model of the riccati gains, at the final step
+        _discrete(ring, ring.period / ring.N, options)
     return ring
 
 
