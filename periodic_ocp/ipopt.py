@@ -20,7 +20,7 @@ from .ring import Ring
 
 _CACHE: "weakref.WeakKeyDictionary[Ring, dict]" = weakref.WeakKeyDictionary()
 
-_STATUS = {
+IPOPT_STATUS = {  # anything else, Solved_To_Acceptable_Level included, is SOLVER_FAILED
     "Solve_Succeeded": Status.CONVERGED,
     "Maximum_Iterations_Exceeded": Status.MAX_ITERATIONS,
     "Invalid_Number_Detected": Status.NUMERICAL_ERROR,
@@ -128,7 +128,7 @@ def ipopt_solve(ring: Ring, X0: np.ndarray, options: Options,
             callback(dict(history[-1], X=None))
     ret = stats.get("return_status", "unknown")
     # anything else, "Solved_To_Acceptable_Level" included, is not convergence to our tolerance
-    status = _STATUS.get(ret, Status.SOLVER_FAILED)
+    status = IPOPT_STATUS.get(ret, Status.SOLVER_FAILED)
     if not np.all(np.isfinite(X)):
         return MeanSolution(Status.NUMERICAL_ERROR, X0.copy(), None, int(stats.get("iter_count", k)),
                             tuple(history), f"Ipopt returned non-finite states ({ret})")

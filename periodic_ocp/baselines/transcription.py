@@ -24,16 +24,8 @@ from ..errors import InputError
 from ..result_types import Status
 from ..discrete import DiscreteModel
 from .run import TrajectoryRun
-from ..ipopt import IterationClock
+from ..ipopt import IPOPT_STATUS, IterationClock
 
-_STATUS = {
-    "Solve_Succeeded": Status.CONVERGED,
-    "Maximum_Iterations_Exceeded": Status.MAX_ITERATIONS,
-    "Invalid_Number_Detected": Status.NUMERICAL_ERROR,
-    "Restoration_Failed": Status.LINE_SEARCH_FAILED,
-    "Search_Direction_Becomes_Too_Small": Status.LINE_SEARCH_FAILED,
-    "Error_In_Step_Computation": Status.NUMERICAL_ERROR,
-}
 
 
 def solve_transcription(model: DiscreteModel, N: int, X0, U0=None, *, closure_P=None, closure_c=None,
@@ -99,7 +91,7 @@ def solve_transcription(model: DiscreteModel, N: int, X0, U0=None, *, closure_P=
     else:
         X = np.vstack([x0, Xf, x0])
     ret = stats.get("return_status", "unknown")
-    status = _STATUS.get(ret, Status.SOLVER_FAILED)
+    status = IPOPT_STATUS.get(ret, Status.SOLVER_FAILED)
     if not (np.all(np.isfinite(X)) and np.all(np.isfinite(U))):
         status = Status.NUMERICAL_ERROR
     its = stats.get("iterations", {})
