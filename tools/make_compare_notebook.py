@@ -93,6 +93,11 @@ wm = wcmp.measures["ddp-on-cycle"]
 print(f"walker: DDP's middle step is {wm['cycle_distance']:.2%} of the gait's amplitude from the ring's; "
       f"gains {wm['gains_vs_riccati']['relative_frobenius']:.0%} from the riccati law (per-node median "
       f"{wm['gains_vs_riccati']['per_node_median']:.0%}), {wm['gains_vs_chain']['relative_frobenius']:.0%} from the chain law")""")
+md("""With K = 3 the middle step is one step from the horizon's free end, where the walker is pulled
+off the cycle (it dives for the height reward in the last step; the transient decays by about
+2.3 times per step back from the end), so the distance and the gains here carry that transient.
+The benchmark's K = 7 puts the middle step three steps from the end: 1.0 % from the ring's gait,
+and DDP's gains within 2.5 % of the riccati law (README, Comparisons).""")
 nb["cells"] = cells
 nb["metadata"]["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
 nbf.write(nb, "notebooks/compare.ipynb")
