@@ -12,8 +12,9 @@ Fig. 4 perturbation study.
 3. Perturbation study (the paper's Fig. 4): 20 runs per size, positions and velocities pushed off
    the cycle by m times their spread over the cycle, 5 strides (10 rings), deterministic closed
    loop, Euler at the ring's step and RK4 at a quarter step; fallen: trunk tip below half its
-   standing height; recovered: within 0.25 spreads of the cycle over the last stride. Feedback is
-   the time-invariant mixture law of the posterior.
+   standing height; recovered: within 0.5 spreads of the cycle over the last stride. Feedback is
+   the time-invariant mixture law of the posterior, with the walker's default gains (``riccati``,
+   its ``solver_defaults``).
 4. Figures: ``docs/figures/walker_gait.png`` (frames), ``walker_gait.gif``, ``walker_robustness.png``.
 
 Writes ``benchmarks/results/walker.json``, the converged result to
