@@ -465,7 +465,7 @@ def compare(problem: Problem, methods: Sequence[str] | str = METHODS, *, periods
         def record(info):
             trace.append((time.perf_counter() - t0, float(info["cost"])))
         if problem.solver_recipe:
-            ring, _ = solve_recipe(problem, N=N, period=period, seed=seed)
+            ring, _ = solve_recipe(problem, N=N, period=period, seed=seed, log=progress)
         else:
             ring = solve(problem, N, period, seed=seed, callback=record)
     if not ring.converged:
