@@ -460,12 +460,13 @@ def compare(problem: Problem, methods: Sequence[str] | str = METHODS, *, periods
 
     # the ring, the reference
     trace: list = []
+    stages: list = []
     t0 = time.perf_counter()
     if ring is None:
         def record(info):
             trace.append((time.perf_counter() - t0, float(info["cost"])))
         if problem.solver_recipe:
-            ring, _ = solve_recipe(problem, N=N, period=period, seed=seed, log=progress)
+            ring, stages = solve_recipe(problem, N=N, period=period, seed=seed, log=progress)
         else:
             ring = solve(problem, N, period, seed=seed, callback=record)
     if not ring.converged:
@@ -473,6 +474,10 @@ def compare(problem: Problem, methods: Sequence[str] | str = METHODS, *, periods
                                "the comparison needs its cycle as the reference")
     ref = _Reference.build(problem, ring, compile)
     r = ref.measures
+    if stages:  # a staged recipe: the ring's cost is all of its stages, not the last alone
+        r["seconds"] = sum(st["solve_s"] for st in stages) + ring.posterior_seconds
+        r["iterations"] = sum(st["iterations"] for st in stages)
+        r["recipe"] = [{k: v for k, v in st.items() if k != "means"} for st in stages]
     say(f"ring: {ring.status.value}, {ring.iterations} iterations, {r['seconds']:.3f} s, cost rate {ring.cost_rate:.6g}")
     # the trace's clock started before the ring's build; the table's times leave builds out
     convergence = {"ring": [(t - ring.build_seconds, f) for t, f in trace] or [(r["seconds"], ring.cost)]}

@@ -218,3 +218,19 @@ def make_problem():
 ''')
     bad_input(run_cli("compare", tmp_path / "opaque.py", "--out", tmp_path / "r", cwd=tmp_path),
               "drift", "cannot differentiate")
+
+
+def test_a_staged_recipe_counts_all_its_stages(oscillator):
+    """A problem with a solver recipe: the ring's iterations and time in the comparison are the
+    whole recipe's, not its last stage's."""
+    import dataclasses
+    staged = dataclasses.replace(oscillator, solver_recipe=(
+        ("long period", dict(continuation="none", noise_floor=1e-3)),
+        ("final", dict(continuation="period", noise_floor=1e-6))))
+    lines = []
+    cmp = compare(staged, ["transcription"], progress=lines.append)
+    recipe = cmp.ring_measures["recipe"]
+    assert [st["stage"] for st in recipe] == ["long period", "final"]
+    assert cmp.ring_measures["iterations"] == sum(st["iterations"] for st in recipe) > cmp.ring.iterations
+    assert cmp.ring_measures["seconds"] >= sum(st["solve_s"] for st in recipe)
+    assert any(line.startswith("stage 1/2") for line in lines)
