@@ -4,8 +4,8 @@ feed-forward, Euler at the ring's step and RK4 at a quarter step.
 Starts on the converged cycle pushed off by m times the cycle's spread per component (m from
 0.25 to 8), 30 runs per size, 5 periods, deterministic closed loop; a run has recovered when its
 scaled distance to the cycle stays below 0.25 over the last period, failed when a state exceeds
-20 in magnitude. The paper runs this protocol on the walker; the walker's gait has not converged
-yet (README, Status), so this is the oscillator's. Writes ``benchmarks/results/robustness.json``
+20 in magnitude. The paper runs this protocol on the walker; ``benchmarks/bench_walker.py`` does, and this
+is the oscillator's. Writes ``benchmarks/results/robustness.json``
 and ``docs/figures/oscillator_robustness.png``.
 
 Run from the repository root: ``python -m benchmarks.bench_robustness``.
