@@ -68,13 +68,18 @@ def _atomic_fig(fig, path: Path):
 
 def _projector(cmp: Comparison):
     """Map states to 2-D for the phase-plane figure: the states themselves for n = 2, else the
-    two leading principal directions of the ring's means."""
+    two leading principal directions of the ring's means over the closure's orbit, each component
+    in units of its spread (as the distances are), so that a few fast velocities do not fill
+    the picture."""
     X = np.asarray(cmp.ring.means)
     if X.shape[1] == 2:
         return (lambda Y: np.asarray(Y)), tuple(cmp.ring.state_names)
-    center = X.mean(axis=0)
-    _, _, Vt = np.linalg.svd(X - center, full_matrices=False)
-    return (lambda Y: (np.asarray(Y) - center) @ Vt[:2].T), ("principal direction 1", "principal direction 2")
+    s = np.asarray(cmp.ring_measures["state_spread"])
+    orbit = orbit_means(X, np.asarray(cmp.ring.closure_P), np.asarray(cmp.ring.closure_c)) / s
+    center = orbit.mean(axis=0)
+    _, _, Vt = np.linalg.svd(orbit - center, full_matrices=False)
+    return ((lambda Y: (np.asarray(Y) / s - center) @ Vt[:2].T),
+            ("principal direction 1 (scaled states)", "principal direction 2 (scaled states)"))
 
 
 def figures(cmp: Comparison, out_dir: Path) -> list[Path]:
