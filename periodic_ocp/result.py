@@ -13,7 +13,6 @@ import dataclasses
 import hashlib
 import json
 import os
-import zipfile
 from pathlib import Path
 from typing import Any, Optional
 
@@ -169,7 +168,9 @@ class RingResult:
         try:
             with np.load(path, allow_pickle=False) as data:
                 arrays = {k: data[k] for k in data.files}
-        except (OSError, ValueError, zipfile.BadZipFile, EOFError, KeyError) as exc:
+        except Exception as exc:  # noqa: BLE001 -- a damaged archive fails in zipfile, zlib or numpy's
+            # header parser (ValueError, BadZipFile, zlib.error, SyntaxError, tokenize.TokenError, ...):
+            # every one of them means the same thing here
             raise ResultFileError(path, f"not a readable .npz result file ({exc.__class__.__name__}: {exc})") from None
         if "metadata" not in arrays:
             raise ResultFileError(path, "no 'metadata' entry: not a periodic_ocp result file")

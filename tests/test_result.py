@@ -236,6 +236,30 @@ def test_load_flipped_byte(saved, tmp_path):
         RingResult.load(path)
 
 
+def test_load_refuses_a_flipped_byte_anywhere(saved, tmp_path):
+    """A byte flipped anywhere in the file is refused with ResultFileError, or (in bytes no check
+    covers, such as a zip timestamp) leaves the arrays exactly as they were: never another
+    exception, never other numbers."""
+    original = RingResult.load(saved)
+    data = saved.read_bytes()
+    # spread over the file, and every byte of the first array headers (numpy parses a damaged
+    # header with Python's tokenizer, whose errors are neither ValueError nor OSError)
+    headers = [i for i in range(len(data)) if data.startswith(b"\x93NUMPY", i)]
+    positions = list(np.linspace(0, len(data) - 1, 80).astype(int))
+    positions += [h + j for h in headers[:3] for j in range(10, 60, 3)]
+    for k, pos in enumerate(positions):
+        bad = bytearray(data)
+        bad[pos] ^= 0xFF
+        path = tmp_path / f"flip{k}.npz"
+        path.write_bytes(bytes(bad))
+        try:
+            back = RingResult.load(path)
+        except ResultFileError:
+            continue
+        np.testing.assert_array_equal(back.means, original.means)
+        np.testing.assert_array_equal(back.gains_riccati, original.gains_riccati)
+
+
 def test_load_tampered_array(saved, tmp_path):
     means = _arrays(saved)["means"].copy()
     means[0, 0] += 1e-3
