@@ -38,6 +38,7 @@ from .errors import InputError, PeriodicOCPError
 from .policy import closure_order
 from .problem import Problem
 from .result import RingResult
+from .validation import finite_vector, integer, positive_float
 
 METHODS = ("ring", "ddp", "attached", "transcription")
 
@@ -225,23 +226,10 @@ def _check_methods(methods) -> tuple:
     return methods
 
 
-def _check_periods(periods) -> int:
-    if isinstance(periods, bool) or not isinstance(periods, (int, np.integer)) or periods < 1:
-        raise InputError("periods", f"the number of periods K must be an integer >= 1, got {periods!r}")
-    return int(periods)
-
-
-def _state(value, n, field):
-    x = np.asarray(value, dtype=float).reshape(-1)
-    if x.shape != (n,) or not np.all(np.isfinite(x)):
-        raise InputError(field, f"must be a finite state of length {n}")
-    return x
-
-
 def _weights(values) -> tuple:
-    out = tuple(float(w) for w in values)
-    if not out or any(not np.isfinite(w) or w <= 0 for w in out):
-        raise InputError("final_cost_weights", f"must be finite numbers > 0, got {values!r}")
+    out = tuple(positive_float("final_cost_weights", w) for w in values)
+    if not out:
+        raise InputError("final_cost_weights", "give at least one weight > 0")
     return out
 
 
@@ -378,11 +366,12 @@ def _attached(ref: _Reference, x_att: np.ndarray, weights, opts: dict, warm_star
                 run = solve_attached_constraint(ref.model, x0, N, target=x_end, **common)
             else:
                 run = solve_horizon(ref.model, x0, N, terminal_weight=w, terminal_target=x_end, **common)
-            _, dist = ref.distance(run.X[:N])  # a one-period run lies in copies -1..1
+            shift, dist = ref.distance(run.X[:N])  # a one-period run lies in copies -1..1
             xj = float(np.linalg.norm((run.X[-1] - (P @ run.X[0] + c)) / sx))
             uj = float(np.linalg.norm((Q @ run.U[0] - run.U[-1]) / su))
             r = ref.measures
-            meas = dict(start=x0.tolist(), cycle_distance=dist, cost_rate=ref.cost_rate(run.X[:N], run.U),
+            meas = dict(start=x0.tolist(), phase_shift=shift, cycle_distance=dist,
+                        cost_rate=ref.cost_rate(run.X[:N], run.U),
                         state_jump=xj, control_jump=uj,
                         state_jump_vs_ring_step=xj / r["max_state_step"],
                         control_jump_vs_ring_step=uj / r["max_control_step"] if r["max_control_step"] > 0 else None,
@@ -443,16 +432,14 @@ def compare(problem: Problem, methods: Sequence[str] | str = METHODS, *, periods
     from .solver import solve, solve_recipe
 
     methods = _check_methods(methods)
-    periods = _check_periods(periods)
+    periods = integer("periods", periods, 1)
     weights = _weights(final_cost_weights)
     ddp_starts = tuple(ddp_starts.split(",") if isinstance(ddp_starts, str) else ddp_starts)
     if not ddp_starts or any(s not in ("on-cycle", "far") for s in ddp_starts):
         raise InputError("ddp_starts", f"choose from on-cycle, far; got {', '.join(ddp_starts) or 'none'}")
-    if isinstance(ddp_max_iter, bool) or not isinstance(ddp_max_iter, (int, np.integer)) or ddp_max_iter < 1:
-        raise InputError("ddp_max_iter", f"the DDP iteration budget must be an integer >= 1, got {ddp_max_iter!r}")
-    for name, v in (("far_scale", far_scale), ("attach_scale", attach_scale)):
-        if not np.isfinite(v) or v <= 0:
-            raise InputError(name, f"must be a finite number > 0, got {v!r}")
+    ddp_max_iter = integer("ddp_max_iter", ddp_max_iter, 1)
+    far_scale = positive_float("far_scale", far_scale)
+    attach_scale = positive_float("attach_scale", attach_scale)
     if "ddp" in methods or "attached" in methods:
         require_crocoddyl()  # before any solve: a missing extra is reported at once
     problem.check_derivatives()
@@ -492,11 +479,11 @@ def compare(problem: Problem, methods: Sequence[str] | str = METHODS, *, periods
             starts["ddp-on-cycle"] = ref.X[0].copy()
         if "far" in ddp_starts:
             starts["ddp-far"] = (centroid + far_scale * (ref.X[0] - centroid) if far_start is None
-                                 else _state(far_start, problem.n, "far_start"))
+                                 else finite_vector("far_start", far_start, problem.n))
         done.update(_long_horizon(ref, starts, periods, opts, warm_start, say, verbose))
     if "attached" in methods:
         x_att = (centroid + attach_scale * (ref.X[0] - centroid) if attach_start is None
-                 else _state(attach_start, problem.n, "attach_start"))
+                 else finite_vector("attach_start", attach_start, problem.n))
         done.update(_attached(ref, x_att, weights, opts, warm_start, say, verbose))
     if "transcription" in methods:
         done.update(_transcription(ref, seed, say))

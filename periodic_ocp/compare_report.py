@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .compare import Comparison, align_phase, orbit_means
+from .compare import Comparison, orbit_means
 
 DEFINITIONS = """\
 ## Definitions
@@ -89,6 +89,17 @@ def figures(cmp: Comparison, out_dir: Path) -> list[Path]:
     import matplotlib.pyplot as plt
 
     out = []
+
+    def save(fig, name):
+        path = out_dir / name
+        _atomic_fig(fig, path)
+        plt.close(fig)
+        out.append(path)
+
+    def phases(label):
+        """The ring phase (fraction of the period) of the N steps a run's measures aligned."""
+        return ((np.arange(N) + cmp.measures[label]["phase_shift"]) % N) / N
+
     ring = cmp.ring
     X, U = np.asarray(ring.means), np.asarray(ring.controls)
     N = ring.N
@@ -116,21 +127,16 @@ def figures(cmp: Comparison, out_dir: Path) -> list[Path]:
     ax.set_ylabel(names[1])
     ax.set_title(f"{cmp.problem_name}: cycles (dots: attachment points)")
     ax.legend(fontsize=7)
-    p = out_dir / "cycles.png"
-    _atomic_fig(fig, p)
-    plt.close(fig)
-    out.append(p)
+    save(fig, "cycles.png")
 
     fig, ax = plt.subplots(figsize=(7, 4))
     ax.plot(phase, U[:, 0], "k-", lw=3, alpha=0.35, label="ring (feed-forward)")
     for label, run in cmp.runs.items():
         if label.startswith("ddp"):
             mid = cmp.measures[label]["middle_period"] * N
-            s = cmp.measures[label]["phase_shift"]
-            ax.plot(((np.arange(N) + s) % N) / N, run.U[mid:mid + N, 0], ".", ms=2, label=f"{label} (middle)")
+            ax.plot(phases(label), run.U[mid:mid + N, 0], ".", ms=2, label=f"{label} (middle)")
         elif label.startswith("attached") and not label.endswith("on-cycle"):
-            s, _ = align_phase(run.X[:N], X, P, c)
-            ph = ((np.arange(N) + s) % N) / N
+            ph = phases(label)
             order = np.argsort(ph)
             ax.plot(ph[order], run.U[order, 0], lw=1, label=label)
             ax.plot(ph[[0, -1]], run.U[[0, -1], 0], "o", ms=4, color=ax.lines[-1].get_color())
@@ -138,10 +144,7 @@ def figures(cmp: Comparison, out_dir: Path) -> list[Path]:
     ax.set_ylabel("control u[0]")
     ax.set_title("controls (dots: first and last control of the attached runs)")
     ax.legend(fontsize=7)
-    p = out_dir / "controls.png"
-    _atomic_fig(fig, p)
-    plt.close(fig)
-    out.append(p)
+    save(fig, "controls.png")
 
     fig, ax = plt.subplots(figsize=(7, 4))
     styles = {"riccati": "-", "chain": "-.", "ring": "--"}
@@ -152,18 +155,14 @@ def figures(cmp: Comparison, out_dir: Path) -> list[Path]:
     for label, run in cmp.runs.items():
         if label.startswith("ddp") and run.control_gains is not None:
             mid = cmp.measures[label]["middle_period"] * N
-            s = cmp.measures[label]["phase_shift"]
-            ph = ((np.arange(N) + s) % N) / N
+            ph = phases(label)
             for j in range(min(run.control_gains.shape[2], 4)):
                 ax.plot(ph, run.control_gains[mid:mid + N, 0, j], ".", ms=2, label=f"{label}, du/dx[{j}]")
     ax.set_xlabel("phase")
     ax.set_ylabel("gain (first control)")
     ax.set_title("feedback gains against phase")
     ax.legend(fontsize=6, ncol=2)
-    p = out_dir / "gains.png"
-    _atomic_fig(fig, p)
-    plt.close(fig)
-    out.append(p)
+    save(fig, "gains.png")
 
     fig, ax = plt.subplots(figsize=(7, 4))
     for label, trace in cmp.convergence.items():
@@ -180,10 +179,7 @@ def figures(cmp: Comparison, out_dir: Path) -> list[Path]:
     ax.set_title("objective per iteration against time (each method's own objective;\n"
                  "the ring's continuation stages change its period)", fontsize=9)
     ax.legend(fontsize=7)
-    p = out_dir / "convergence.png"
-    _atomic_fig(fig, p)
-    plt.close(fig)
-    out.append(p)
+    save(fig, "convergence.png")
     return out
 
 

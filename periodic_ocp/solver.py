@@ -135,10 +135,11 @@ def solve(problem: Problem, N: Optional[int] = None, period: Optional[float] = N
     status, message = sol.status, sol.message
     if len(periods) > 1 and sol.status is not Status.CONVERGED:
         message = f"continuation stage {stage + 1} of {len(stages)} (period {T:g}, floor {eps:g}): {message}"
+    controls = feedforward_controls(problem, X, ring.next_states(X), period / N)
     t0 = time.perf_counter()
     post = None
     if status is Status.CONVERGED:
-        post = _posterior(ring, X, sol.lam, period, options)
+        post = _posterior(ring, X, sol.lam, period, options, controls)
         if post["status"] is not Status.CONVERGED:
             status, message = post["status"], post["message"]
             post = None
@@ -156,7 +157,7 @@ def solve(problem: Problem, N: Optional[int] = None, period: Optional[float] = N
         hessian_nnz=ring.hessian_nnz(), hessian_shape=ring.hessian_shape(),
         build_seconds=build_seconds, solve_seconds=solve_seconds, posterior_seconds=posterior_seconds,
         compile_seconds=ring.compile_seconds if build_seconds else 0.0,
-        controls=feedforward_controls(problem, X, ring.next_states(X), period / N),
+        controls=controls,
     )
     if post is not None:
         fields.update(cov=post["cov"], cov_next=post["cov_next"], gains_ring=post["gains_ring"],
@@ -252,7 +253,7 @@ def reduced_hessian_min_eig(d, shift: float = 0.0) -> float:
     return float(np.linalg.eigvalsh(Z.T @ W @ Z)[0])
 
 
-def _posterior(ring: Ring, X: np.ndarray, lam, period: float, options: Options) -> dict:
+def _posterior(ring: Ring, X: np.ndarray, lam, period: float, options: Options, controls: np.ndarray) -> dict:
     """Covariance blocks and gains at a converged mean, after checking it is a minimum.
 
     One block LDL^T of the precision (the KKT matrix in the exact singular-noise mode) gives
@@ -296,8 +297,7 @@ def _posterior(ring: Ring, X: np.ndarray, lam, period: float, options: Options) 
         gains_riccati = None
         if not ring.exact_constraints:
             h = period / N
-            U = feedforward_controls(ring.problem, X, ring.next_states(X), h)
-            gains_riccati, _ = riccati_gains(ring.problem, X, U, ring.P, ring.c, h, ring.noise_floor,
+            gains_riccati, _ = riccati_gains(ring.problem, X, controls, ring.P, ring.c, h, ring.noise_floor,
                                              options.chain_periods, model=_discrete(ring, h, options))
     return dict(status=Status.CONVERGED, message="", cov=S, cov_next=C, gains_ring=gains_ring,
                 gains_chain=gains_chain, gains_riccati=gains_riccati, shift=shift)

@@ -37,6 +37,19 @@ def integer(field: str, value, lowest: int) -> int:
     return int(value)
 
 
+def finite_vector(field: str, value, length: int) -> np.ndarray:
+    """``value`` as a finite float vector of ``length`` entries (a fresh copy)."""
+    try:
+        x = np.array(value, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        raise InputError(field, f"must be a numeric vector of length {length}") from None
+    if x.shape != (length,):
+        raise InputError(field, f"must be a state of length {length}, got shape {x.shape}")
+    if not np.all(np.isfinite(x)):
+        raise InputError(field, "must be finite")
+    return x
+
+
 def choice(field: str, value, allowed):
     """``value`` if it is one of ``allowed``."""
     if value not in allowed:

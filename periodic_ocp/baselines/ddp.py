@@ -18,7 +18,10 @@ problem leaves an asymmetry. This module runs both with Crocoddyl (an optional e
 The action model evaluates the problem's CasADi Functions (:mod:`.discrete`): the same dynamics
 and stage cost as the ring, with exact derivatives. Crocoddyl's DDP solvers use the dynamics'
 first derivatives only (an iLQR-type backward pass), the cost's second derivatives exactly.
-The solver is FDDP (feasibility-driven DDP) started from a rollout of the initial controls.
+With ``hessian="exact"`` (the default) each node's model also receives its costate from the
+last backward pass and adds the dynamics' second-order term, which makes the backward pass
+that of full DDP. The solver is FDDP (feasibility-driven DDP), started from a rollout of the
+initial controls or from a given (possibly infeasible) state guess.
 """
 
 from __future__ import annotations
@@ -32,6 +35,8 @@ from ..errors import InputError
 from ..fastcall import BufferedFunction
 from ..result_types import Status
 from ..discrete import DiscreteModel
+from ..problem import validate_guess
+from ..validation import choice, finite_float, finite_vector, integer, positive_float
 from .run import TrajectoryRun
 
 INSTALL_HINT = ("the DDP baselines need Crocoddyl, an optional extra: install it with "
@@ -140,42 +145,13 @@ def _action_classes(crocoddyl):
     return RunningModel, TerminalModel, Recorder
 
 
-def _check_x0(x0, n: int, field: str = "x0") -> np.ndarray:
-    x0 = np.asarray(x0, dtype=float).reshape(-1)
-    if x0.shape != (n,):
-        raise InputError(field, f"must be a state of length {n}, got shape {x0.shape}")
-    if not np.all(np.isfinite(x0)):
-        raise InputError(field, "must be finite")
-    return x0
-
-
-def _check_controls(us, steps: int, m: int) -> np.ndarray:
-    if us is None:
-        return np.zeros((steps, m))
-    us = np.array(us, dtype=float)
-    if us.shape != (steps, m):
-        raise InputError("us_init", f"must have shape (steps, m) = ({steps}, {m}), got {us.shape}")
-    if not np.all(np.isfinite(us)):
-        raise InputError("us_init", "must be finite")
-    return us
-
-
-def _check_states(xs, x0: np.ndarray, steps: int, n: int):
+def _initial_states(xs, x0: np.ndarray, steps: int, n: int):
+    """An optional state guess (steps + 1, n) whose first row is the fixed start."""
     if xs is None:
         return None
-    xs = np.array(xs, dtype=float)
-    if xs.shape != (steps + 1, n):
-        raise InputError("xs_init", f"must have shape (steps + 1, n) = ({steps + 1}, {n}), got {xs.shape}")
-    if not np.all(np.isfinite(xs)):
-        raise InputError("xs_init", "must be finite")
+    xs = validate_guess(xs, steps + 1, n, "xs_init")
     xs[0] = x0
     return xs
-
-
-def _positive_int(field: str, value) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-        raise InputError(field, f"must be an integer >= 1, got {value!r}")
-    return int(value)
 
 
 HESSIANS = ("exact", "gauss-newton")
@@ -185,8 +161,7 @@ class _Horizon:
     """A Crocoddyl shooting problem over ``steps`` nodes that can be re-solved with new terminal terms."""
 
     def __init__(self, model: DiscreteModel, x0: np.ndarray, steps: int, hessian: str):
-        if hessian not in HESSIANS:
-            raise InputError("hessian", f"must be one of {', '.join(HESSIANS)}, got {hessian!r}")
+        choice("hessian", hessian, HESSIANS)
         self.crocoddyl = require_crocoddyl()
         self.model = model
         self.hessian = hessian
@@ -250,15 +225,15 @@ def solve_horizon(model: DiscreteModel, x0, steps: int, *, terminal_weight: floa
     difference matters for the gains: on the oscillator the Gauss-Newton model along the cycle is
     not positive definite, and Crocoddyl's regularisation (reported in ``settings``) shapes them.
     """
-    steps = _positive_int("steps", steps)
-    max_iter = _positive_int("max_iter", max_iter)
-    x0 = _check_x0(x0, model.n)
-    target = x0 if terminal_target is None else _check_x0(terminal_target, model.n, "terminal_target")
-    weight = float(terminal_weight)
-    if not np.isfinite(weight) or weight < 0:
-        raise InputError("terminal_weight", f"must be finite and >= 0, got {terminal_weight!r}")
-    us = _check_controls(us_init, steps, model.m)
-    xs = _check_states(xs_init, x0, steps, model.n)
+    steps = integer("steps", steps, 1)
+    max_iter = integer("max_iter", max_iter, 1)
+    x0 = finite_vector("x0", x0, model.n)
+    target = x0 if terminal_target is None else finite_vector("terminal_target", terminal_target, model.n)
+    weight = finite_float("terminal_weight", terminal_weight)
+    if weight < 0:
+        raise InputError("terminal_weight", f"must be >= 0, got {terminal_weight!r}")
+    us = np.zeros((steps, model.m)) if us_init is None else validate_guess(us_init, steps, model.m, "us_init")
+    xs = _initial_states(xs_init, x0, steps, model.n)
     horizon = _Horizon(model, x0, steps, hessian)
     t0 = time.perf_counter()
     solver, ok, hist = horizon.solve(us, weight, target, np.zeros(model.n), max_iter, tol, t0, 0, on_iteration, xs)
@@ -280,15 +255,13 @@ def solve_attached_constraint(model: DiscreteModel, x0, steps: int, *, target=No
     ``lam <- lam + rho e``; ``rho`` grows tenfold when ``|e|`` falls by less than a factor of 4.
     Converged when the last inner solve met its stopping test and ``|e|_inf <= closure_tol``.
     """
-    steps = _positive_int("steps", steps)
-    outer_iter = _positive_int("outer_iter", outer_iter)
-    x0 = _check_x0(x0, model.n)
-    target = x0 if target is None else _check_x0(target, model.n, "target")
-    rho = float(rho)
-    if not np.isfinite(rho) or rho <= 0:
-        raise InputError("rho", f"must be finite and > 0, got {rho!r}")
-    us = _check_controls(us_init, steps, model.m)
-    xs = _check_states(xs_init, x0, steps, model.n)
+    steps = integer("steps", steps, 1)
+    outer_iter = integer("outer_iter", outer_iter, 1)
+    x0 = finite_vector("x0", x0, model.n)
+    target = x0 if target is None else finite_vector("target", target, model.n)
+    rho = positive_float("rho", rho)
+    us = np.zeros((steps, model.m)) if us_init is None else validate_guess(us_init, steps, model.m, "us_init")
+    xs = _initial_states(xs_init, x0, steps, model.n)
     horizon = _Horizon(model, x0, steps, hessian)
     lam = np.zeros(model.n)
     history: list = []

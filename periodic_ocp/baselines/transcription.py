@@ -20,7 +20,8 @@ from typing import Optional
 import casadi as ca
 import numpy as np
 
-from ..errors import InputError
+from ..problem import validate_guess
+from ..validation import finite_vector, integer
 from ..result_types import Status
 from ..discrete import DiscreteModel
 from .run import TrajectoryRun
@@ -39,14 +40,9 @@ def solve_transcription(model: DiscreteModel, N: int, X0, U0=None, *, closure_P=
     or the fixed start), U (N, m) and no gains.
     """
     n, m = model.n, model.m
-    if isinstance(N, bool) or not isinstance(N, (int, np.integer)) or N < 2:
-        raise InputError("N", f"must be an integer >= 2, got {N!r}")
-    X0 = np.array(X0, dtype=float)
-    if X0.shape != (N, n) or not np.all(np.isfinite(X0)):
-        raise InputError("X0", f"must be a finite array of shape (N, n) = ({N}, {n}), got {X0.shape}")
-    U0 = np.zeros((N, m)) if U0 is None else np.array(U0, dtype=float)
-    if U0.shape != (N, m) or not np.all(np.isfinite(U0)):
-        raise InputError("U0", f"must be a finite array of shape (N, m) = ({N}, {m}), got {U0.shape}")
+    N = integer("N", N, 2)
+    X0 = validate_guess(X0, N, n, "X0")
+    U0 = np.zeros((N, m)) if U0 is None else validate_guess(U0, N, m, "U0")
     P = np.eye(n) if closure_P is None else np.asarray(closure_P, dtype=float)
     c = np.zeros(n) if closure_c is None else np.asarray(closure_c, dtype=float).reshape(-1)
     t_build = time.perf_counter()
@@ -60,9 +56,7 @@ def solve_transcription(model: DiscreteModel, N: int, X0, U0=None, *, closure_P=
         w0 = np.concatenate([X0.T.reshape(-1, order="F"), U0.T.reshape(-1, order="F")])
         g = ca.vec(ca.horzcat(Xs[:, 1:], start) - nxt)
     else:
-        x0 = np.asarray(fixed_start, dtype=float).reshape(-1)
-        if x0.shape != (n,) or not np.all(np.isfinite(x0)):
-            raise InputError("fixed_start", f"must be a finite state of length {n}")
+        x0 = finite_vector("fixed_start", fixed_start, n)
         free = ca.MX.sym("X", n, N - 1)
         Xfull = ca.horzcat(ca.DM(x0), free)
         nxt = model.step.map(N)(Xfull, Us)
