@@ -45,6 +45,8 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--max-iter", type=int, default=None)
     s.add_argument("--continuation", choices=("period", "floor", "both", "none"), default=None)
     s.add_argument("--compile", action="store_true", help="generate and compile C (cached on disk)")
+    s.add_argument("--threads", type=int, default=None,
+                   help="threads for the edge Hessians (default 0: one per core when compiled)")
     s.add_argument("--no-recipe", action="store_true",
                    help="one solve with the options, even if the problem declares a staged recipe "
                         "(by default its stages run in turn and the options apply to the last)")
@@ -183,6 +185,8 @@ def _solve(args) -> int:
         overrides["continuation"] = args.continuation
     if args.compile:
         overrides["compile"] = True
+    if args.threads is not None:
+        overrides["threads"] = args.threads
     stages = None
     if problem.solver_recipe and not args.no_recipe:
         from .solver import solve_recipe

@@ -3,6 +3,8 @@
 The NLP is built once per ring (the step h is an NLP parameter, so continuation stages reuse it):
 variables ``x = vec(X^T)`` (node-major, N n), objective l, and in the exact singular-noise mode the
 equality constraints ``N_perp^T d_i = 0``. Ipopt's per-iteration statistics become the history.
+Ipopt's derivatives are the ring's own mapped edge Functions (compiled and threaded when the ring
+is), not CasADi's differentiation of the whole-ring graph: see :class:`_RingOracle`.
 """
 
 from __future__ import annotations
@@ -63,8 +65,156 @@ class IterationClock(ca.Callback):
         return [0]
 
 
-def _nlp(ring: Ring, options: Options) -> dict:
-    key = tuple(sorted(options.ipopt.items())) + (options.max_iter, options.gtol)
+class _Pattern:
+    """A sparse matrix whose nonzeros are picked from a flat array of dense blocks.
+
+    ``rows``, ``cols`` and ``source`` give each entry's position and its index into the flat
+    block array; they are sorted once into CasADi's column-major order, so that an evaluation
+    is one fancy index.
+    """
+
+    def __init__(self, shape, rows, cols, source):
+        order = np.lexsort((rows, cols))
+        rows, cols = np.asarray(rows)[order], np.asarray(cols)[order]
+        self.source = np.asarray(source)[order]
+        colind = np.searchsorted(cols, np.arange(shape[1] + 1))
+        self.sparsity = ca.Sparsity(shape[0], shape[1], colind.tolist(), rows.tolist())
+
+    def matrix(self, flat: np.ndarray) -> ca.DM:
+        return ca.DM(self.sparsity, flat[self.source])
+
+
+def _hessian_pattern(N: int, n: int) -> _Pattern:
+    """The upper triangle of the block-cyclic Hessian over ``x = vec(X^T)``, picked from
+    ``concat(diag.ravel(), sub.ravel())`` with ``sub[i] = H[(i+1) % N, i]`` (N >= 3)."""
+    a, b = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
+    a, b = a.ravel(), b.ravel()  # block entry (a, b) sits at a n + b of its block
+    rows, cols, src = [], [], []
+    up = a <= b
+    for i in range(N):
+        rows.append(i * n + a[up]), cols.append(i * n + b[up]), src.append(i * n * n + (a * n + b)[up])
+    off = N * n * n
+    for i in range(N - 1):  # block (i, i+1) of the upper triangle is sub[i]^T
+        rows.append(i * n + a), cols.append((i + 1) * n + b), src.append(off + i * n * n + b * n + a)
+    i = N - 1  # the corner block (0, N-1) is sub[N-1] itself
+    rows.append(a), cols.append(i * n + b), src.append(off + i * n * n + a * n + b)
+    return _Pattern((N * n, N * n), np.concatenate(rows), np.concatenate(cols), np.concatenate(src))
+
+
+def _jacobian_pattern(N: int, n: int, r: int) -> _Pattern:
+    """The constraint Jacobian (N r, N n), picked from ``concat(jac_self.ravel(), jac_next.ravel())``."""
+    k, a = np.meshgrid(np.arange(r), np.arange(n), indexing="ij")
+    k, a = k.ravel(), a.ravel()
+    rows, cols, src = [], [], []
+    for i in range(N):
+        j = (i + 1) % N
+        rows += [i * r + k, i * r + k]
+        cols += [i * n + a, j * n + a]
+        src += [i * r * n + k * n + a, N * r * n + i * r * n + k * n + a]
+    return _Pattern((N * r, N * n), np.concatenate(rows), np.concatenate(cols), np.concatenate(src))
+
+
+class _FirstOrder:
+    """The ring's first derivatives at the last point asked for. Ipopt asks for grad_f and
+    jac_g at each new iterate in turn; the two oracles share one evaluation."""
+
+    def __init__(self, ring: Ring):
+        self.ring, self.key, self.value = ring, None, None
+
+    def __call__(self, x, p):
+        x, p = np.asarray(x).ravel(), np.asarray(p).ravel()
+        key = (x.tobytes(), p.tobytes())
+        if key != self.key:
+            X = x.reshape(self.ring.N, self.ring.n)
+            self.value = self.ring.first_derivatives(X, period=float(p[0]) * self.ring.N, noise_floor=float(p[1]))
+            self.key = key
+        return self.value
+
+
+class _RingOracle(ca.Callback):
+    """Ipopt's derivative Functions (``grad_f``, ``jac_g``, ``hess_lag``), evaluated by the ring.
+
+    Without them CasADi differentiates the whole-ring expression graph in its virtual machine
+    every iteration (measured on the walker: 0.32 s for the Lagrangian Hessian and 0.16 s for
+    the constraint Jacobian, per iteration). The ring already has each edge's exact gradient,
+    Lagrangian Hessian and constraint Jacobian in one mapped Function, compiled when the ring
+    is. The Hessian of ``lam_f l + lam_g^T g`` is ``lam_f H(lam_g / lam_f)``, the edge Hessian
+    being linear in the multipliers, or ``H(lam_g) - H(0)`` when Ipopt sets ``lam_f = 0``.
+    """
+
+    _OUT = {"grad_f": ("f", "grad_f_x"), "jac_g": ("g", "jac_g_x"), "hess_lag": ("triu_hess_gamma_x_x",)}
+
+    def __init__(self, ring: Ring, kind: str, first: "_FirstOrder"):
+        ca.Callback.__init__(self)
+        self.ring, self.kind, self.first = ring, kind, first
+        N, n, r = ring.N, ring.n, ring.r
+        self.nx, self.ng = N * n, N * r
+        if kind == "hess_lag":
+            self.pattern = _hessian_pattern(N, n)
+        elif kind == "jac_g":
+            self.pattern = _jacobian_pattern(N, n, r)
+        self.construct(f"ring_{kind}", {})
+
+    def get_n_in(self):
+        return 4 if self.kind == "hess_lag" else 2
+
+    def get_n_out(self):
+        return len(self._OUT[self.kind])
+
+    def get_name_in(self, i):
+        return ("x", "p", "lam_f", "lam_g")[i]
+
+    def get_name_out(self, i):
+        return self._OUT[self.kind][i]
+
+    def get_sparsity_in(self, i):
+        return ca.Sparsity.dense((self.nx, 2, 1, self.ng)[i], 1)
+
+    def get_sparsity_out(self, i):
+        if self.kind == "grad_f":
+            return ca.Sparsity.dense((1, self.nx)[i], 1)
+        if self.kind == "jac_g" and i == 0:
+            return ca.Sparsity.dense(self.ng, 1)
+        return self.pattern.sparsity
+
+    def _derivs(self, x, p, lam=None):
+        ring = self.ring
+        X = np.asarray(x).reshape(ring.N, ring.n)
+        p = np.asarray(p).ravel()
+        lam = None if lam is None else np.asarray(lam).reshape(ring.N, ring.r)
+        return ring.derivatives(X, lam, period=float(p[0]) * ring.N, exact_hessian=True, noise_floor=float(p[1]))
+
+    def eval(self, arg):
+        if self.kind == "grad_f":
+            d = self.first(arg[0], arg[1])
+            return [d.value, d.grad.reshape(-1)]
+        if self.kind == "jac_g":
+            d = self.first(arg[0], arg[1])
+            flat = np.concatenate([d.jac_self.ravel(), d.jac_next.ravel()])
+            return [d.constraints.reshape(-1), self.pattern.matrix(flat)]
+        sigma = float(arg[2])
+        lam = np.asarray(arg[3]).ravel()
+        if sigma != 0.0:
+            d = self._derivs(arg[0], arg[1], lam / sigma)
+            flat = sigma * np.concatenate([d.diag.ravel(), d.sub.ravel()])
+        else:
+            d1, d0 = self._derivs(arg[0], arg[1], lam), self._derivs(arg[0], arg[1])
+            flat = np.concatenate([(d1.diag - d0.diag).ravel(), (d1.sub - d0.sub).ravel()])
+        return [self.pattern.matrix(flat)]
+
+
+def prepare(ring: Ring, options: Options) -> None:
+    """Build the ring's Ipopt NLP for these options now (at ring build time), not in the first solve."""
+    _nlp(ring, options)
+
+
+def _nlp(ring: Ring, options: Options, use_oracles: Optional[bool] = None) -> dict:
+    """The cached nlpsol for this ring and these options. ``use_oracles`` (default: the ring is
+    compiled) hands Ipopt the ring's derivative Functions; otherwise CasADi differentiates the
+    whole-ring graph itself, which is faster for an uncompiled ring, where both run in CasADi's
+    virtual machine and the oracles add a Python round trip per call."""
+    use_oracles = ring.compile if use_oracles is None else bool(use_oracles)
+    key = tuple(sorted(options.ipopt.items())) + (options.max_iter, options.gtol, use_oracles)
     cache = _CACHE.setdefault(ring, {})
     if key not in cache:
         N, n = ring.N, ring.n
@@ -75,16 +225,24 @@ def _nlp(ring: Ring, options: Options) -> dict:
         hrow, erow = ca.repmat(par[0], 1, N), ca.repmat(par[1], 1, N)
         f = ca.sum2(ring.edge_value.map(N)(Xs, Xn, hrow, erow))
         nlp = {"x": x, "p": par, "f": f}
+        oracles = {}
+        if use_oracles:
+            ring.build_first_derivatives()  # its compile belongs to the build, not to the first iteration
+            first = _FirstOrder(ring)
+            oracles = {kind: _RingOracle(ring, kind, first) for kind in ("grad_f", "hess_lag")}
         if ring.exact_constraints:
             nlp["g"] = ca.vec(ring.edge_constraint.map(N)(Xs, Xn, hrow, erow))
+            if use_oracles:
+                oracles["jac_g"] = _RingOracle(ring, "jac_g", first)
         ipopt_opts = {"hessian_approximation": "exact", "max_iter": options.max_iter,
                       "tol": options.gtol, "print_level": 0, "sb": "yes"}
         ipopt_opts.update(options.ipopt)
         ng = ring.N * ring.r if ring.exact_constraints else 0
         clock = IterationClock(n * N, ng, 2)
         solver = ca.nlpsol("ring_ipopt", "ipopt", nlp, {"ipopt": ipopt_opts, "print_time": False,
-                                                        "iteration_callback": clock})
-        cache[key] = {"solver": solver, "ng": ring.N * ring.r, "clock": clock}
+                                                        "iteration_callback": clock, **oracles})
+        # the Callbacks must outlive the solver that calls them
+        cache[key] = {"solver": solver, "ng": ring.N * ring.r, "clock": clock, "oracles": oracles}
     return cache[key]
 
 

@@ -60,6 +60,13 @@ class Options:
             for when the trust region pays.
         compile: generate and compile C for the ring's Functions (cached on disk); worth it for
             large models, where it is several times faster than CasADi's virtual machine.
+        threads: threads over which the ring's edge Hessians are evaluated (CasADi's threaded
+            ``map``). ``0`` (the default) is automatic: one per CPU core when ``compile`` is on
+            and one serial evaluation of the Hessians, timed at build, takes more than 5 ms
+            (:data:`periodic_ocp.ring.THREAD_MIN_SECONDS`); otherwise one. Starting the threads
+            costs about a millisecond per call, so they pay on the walker (57 ms serial, 29 ms
+            on two threads) and not on the oscillator. The cheap value and first-order
+            Functions always stay serial. The numbers are the same either way (tested).
         continuation: ``"period"`` (solve first at ``continuation_start * T``, then bring the
             period down to T in geometric stages of ratio at most ``continuation_ratio``; see
             :mod:`periodic_ocp.solver` for why), ``"floor"`` (the noise floor brought down from
@@ -92,6 +99,7 @@ class Options:
     tr_accept: float = 1e-4
     tr_subproblem_iter: int = 10
     compile: bool = False
+    threads: int = 0
     continuation: str = "period"
     continuation_start: float = 1.6
     continuation_ratio: float = 1.3
@@ -119,6 +127,7 @@ class Options:
         object.__setattr__(self, "tr_subproblem_iter", _integer("tr_subproblem_iter", self.tr_subproblem_iter, 1))
         if not isinstance(self.compile, bool):
             raise InputError("compile", f"must be True or False, got {self.compile!r}")
+        object.__setattr__(self, "threads", _integer("threads", self.threads, 0))
         start = _positive("continuation_start", self.continuation_start)
         if start < 1:
             raise InputError("continuation_start", f"must be >= 1 (a factor on the period), got {start}")

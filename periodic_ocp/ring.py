@@ -22,6 +22,7 @@ into the block-cyclic-tridiagonal layout ``diag (N, n, n)``, ``sub (N, n, n)`` w
 from __future__ import annotations
 
 import dataclasses
+import os
 from typing import Optional
 
 import casadi as ca
@@ -30,7 +31,7 @@ import numpy as np
 from .errors import InputError
 from .fastcall import BufferedFunction
 from .problem import Problem, validate_N, validate_period
-from .validation import choice, positive_float
+from .validation import choice, integer, positive_float
 
 
 @dataclasses.dataclass(frozen=True)
@@ -53,6 +54,23 @@ class RingDerivatives:
     value_abs: float = 0.0
 
 
+THREAD_MIN_SECONDS = 5e-3  # a serial Hessian evaluation above which threads pay (walker: 57 ms)
+
+
+def _seconds(f: BufferedFunction) -> float:
+    """Wall time of one evaluation of ``f`` at zero inputs (a NaN there does not matter)."""
+    import time
+    args = [np.zeros(f.function.size_in(i)) for i in range(f.function.n_in())]
+    with np.errstate(all="ignore"):
+        try:
+            f(*args)  # the first call loads and warms up
+            t0 = time.perf_counter()
+            f(*args)
+            return time.perf_counter() - t0
+        except FloatingPointError:
+            return 0.0
+
+
 class Ring:
     """The ring likelihood of one problem at one ring size and period; build once, evaluate often.
 
@@ -63,10 +81,15 @@ class Ring:
         singular_noise: ``"floor"`` or ``"exact"``; noise_floor: eps of the floor.
         compile: generate C for the mapped edge Functions and load them compiled (cached on
             disk by a hash of the Functions, see :mod:`periodic_ocp.codegen`).
+        threads: threads for the edge Hessians (``map(N, "thread", threads)`` over the compiled
+            edge Function). ``0`` (automatic): one per CPU core when compiled and a serial
+            evaluation of the Hessians takes more than :data:`THREAD_MIN_SECONDS` (timed once
+            at build), else one: starting the threads costs about a millisecond per call.
     """
 
     def __init__(self, problem: Problem, N: int, period: float, *, hessian: str = "exact",
-                 singular_noise: str = "floor", noise_floor: float = 1e-6, compile: bool = False):
+                 singular_noise: str = "floor", noise_floor: float = 1e-6, compile: bool = False,
+                 threads: int = 0):
         self.problem = problem
         self.N = validate_N(N)
         self.period = validate_period(period)
@@ -80,6 +103,8 @@ class Ring:
         self.c = np.asarray(problem.closure_c, dtype=float)
         self._closure_is_identity = problem.has_identity_closure
         self.compile = bool(compile)
+        self._threads_option = integer("threads", threads, 0)
+        self.threads = min(self.N, self._threads_option or 1)  # the automatic choice is made in _fast
         self.compile_info: list[dict] = []
         self._build()
 
@@ -162,26 +187,49 @@ class Ring:
             extra_names = ["c", "J"]
             self.edge_constraint = ca.Function("edge_constraint", [xi, xj, h, eps], [ca.densify(constraint)],
                                                names, ["c"])
-            self._constraint_fast = self._fast(self.edge_constraint.map(self.N))
+            self._constraint_fast = self._fast(self.edge_constraint)
         self.edge_derivs = ca.Function("edge_derivs", ins, [le, ge, He] + extra, in_names,
                                        ["l", "g", "H"] + extra_names)
+        # first order only (Ipopt asks for gradients and Jacobians apart from the Hessian)
+        self.edge_first = ca.Function("edge_first", [xi, xj, h, eps], [le, ge] + extra, names,
+                                      ["l", "g"] + extra_names)
+        self._first_fast = None  # built (and compiled) on first use
         self._value_map = self.edge_value.map(self.N)
-        self._value_fast = self._fast(self._value_map)
-        self._derivs_fast = self._fast(self.edge_derivs.map(self.N))
+        self._value_fast = self._fast(self.edge_value)
+        self._derivs_fast = self._fast(self.edge_derivs, parallel=True)
         if self.hessian == "exact":
             self._derivs_exact_fast = self._derivs_fast
         else:  # the posterior and its definiteness check always use the exact Hessian
             exact_fn = ca.Function("edge_derivs_exact", ins, [le, ge, He_exact] + extra, in_names,
                                    ["l", "g", "H"] + extra_names)
-            self._derivs_exact_fast = self._fast(exact_fn.map(self.N))
+            self._derivs_exact_fast = self._fast(exact_fn, parallel=True)
         self._full = {}
 
-    def _fast(self, f: ca.Function) -> BufferedFunction:
+    def _fast(self, edge: ca.Function, parallel: bool = False) -> BufferedFunction:
+        """``edge`` mapped over the N edges, compiled with ``compile``, for buffered calls.
+
+        Serial functions: the map itself is compiled (one C loop). Parallel ones (the Hessians):
+        the edge Function is compiled and CasADi maps it, over ``threads`` threads when they pay."""
+        from .codegen import compiled
+        if not parallel:
+            f = edge.map(self.N)
+            if self.compile:
+                f, info = compiled(f)
+                self.compile_info.append(info)
+            return BufferedFunction(f)
         if self.compile:
-            from .codegen import compiled
-            f, info = compiled(f)
+            edge, info = compiled(edge)
             self.compile_info.append(info)
-        return BufferedFunction(f)
+        serial = BufferedFunction(edge.map(self.N))
+        threads = self._threads_option
+        if threads == 0:  # automatic: time the serial map once
+            threads = 1
+            cores = min(self.N, os.cpu_count() or 1)
+            if self.compile and cores > 1 and _seconds(serial) > THREAD_MIN_SECONDS:
+                threads = cores
+        threads = min(self.N, threads)
+        self.threads = max(self.threads, threads)
+        return serial if threads == 1 else BufferedFunction(edge.map(self.N, "thread", threads))
 
     @property
     def compile_seconds(self) -> float:
@@ -225,6 +273,41 @@ class Ring:
         h = (self.period if period is None else validate_period(period)) / self.N
         return X + h * self.problem.eval_drift(X) - self.next_states(X)
 
+    def build_first_derivatives(self) -> BufferedFunction:
+        """The mapped first-order Function, built (and compiled, with ``compile``) on first call;
+        only the Ipopt back end needs it, so a Newton solve never compiles it."""
+        if self._first_fast is None:
+            self._first_fast = self._fast(self.edge_first)
+        return self._first_fast
+
+    def first_derivatives(self, X: np.ndarray, period: Optional[float] = None,
+                          noise_floor: Optional[float] = None) -> RingDerivatives:
+        """Value, gradient (N, n) and, in exact mode, constraints and their Jacobian blocks at X
+        (N, n), without the Hessian: a :class:`RingDerivatives` with ``diag = sub = None``."""
+        out = self.build_first_derivatives()(X.T, self.next_states(X).T, *self._rows(period, noise_floor))
+        grad = self._gradient(out[1])
+        cons = self._constraint_blocks(out[2], out[3]) if self.exact_constraints else (None, None, None)
+        return RingDerivatives(float(np.sum(out[0])), grad, None, None, *cons, float(np.abs(out[0]).sum()))
+
+    def _gradient(self, ge_out: np.ndarray) -> np.ndarray:
+        """Node gradients (N, n) from the mapped edge gradients (2n, N)."""
+        n = self.n
+        ge = ge_out.T
+        g_self, g_next = ge[:, :n], ge[:, n:].copy()
+        if not self._closure_is_identity:
+            g_next[-1] = self.P.T @ g_next[-1]  # the last edge's successor is P x_0 + c
+        return g_self + np.roll(g_next, 1, axis=0)
+
+    def _constraint_blocks(self, c_out: np.ndarray, J_out: np.ndarray):
+        """``(constraints (N, r), jac_self (N, r, n), jac_next (N, r, n))`` from the mapped outputs."""
+        N, n, r = self.N, self.n, self.r
+        cons = c_out.T.reshape(N, r).copy()
+        J = J_out.reshape(r, N, 2 * n).transpose(1, 0, 2).copy()
+        jac_self, jac_next = J[:, :, :n], J[:, :, n:].copy()
+        if not self._closure_is_identity:
+            jac_next[-1] = jac_next[-1] @ self.P
+        return cons, jac_self, jac_next
+
     def derivatives(self, X: np.ndarray, lam: Optional[np.ndarray] = None,
                     period: Optional[float] = None, exact_hessian: bool = False,
                     noise_floor: Optional[float] = None) -> RingDerivatives:
@@ -242,28 +325,19 @@ class Ring:
         out = fast(*args)  # buffers: copy what is kept
         value = float(np.sum(out[0]))
         value_abs = float(np.abs(out[0]).sum())
-        ge = out[1].T  # (N, 2n)
+        grad = self._gradient(out[1])
         He = out[2].reshape(2 * n, N, 2 * n).transpose(1, 0, 2)  # (N, 2n, 2n)
-        g_self, g_next = ge[:, :n], ge[:, n:].copy()
         H_ss, H_nn, H_ns = He[:, :n, :n], He[:, n:, n:].copy(), He[:, n:, :n].copy()
         if not self._closure_is_identity:
             # the last edge's successor is P x_0 + c: chain rule onto x_0
             P = self.P
-            g_next[-1] = P.T @ g_next[-1]
             H_nn[-1] = P.T @ H_nn[-1] @ P
             H_ns[-1] = P.T @ H_ns[-1]
-        grad = g_self + np.roll(g_next, 1, axis=0)
         diag = H_ss + np.roll(H_nn, 1, axis=0)
         sub = np.ascontiguousarray(H_ns)
         if not self.exact_constraints:
             return RingDerivatives(value, grad, diag, sub, value_abs=value_abs)
-        r = self.r
-        cons = out[3].T.reshape(N, r).copy()
-        J = out[4].reshape(r, N, 2 * n).transpose(1, 0, 2).copy()
-        jac_self, jac_next = J[:, :, :n], J[:, :, n:].copy()
-        if not self._closure_is_identity:
-            jac_next[-1] = jac_next[-1] @ self.P
-        return RingDerivatives(value, grad, diag, sub, cons, jac_self, jac_next, value_abs)
+        return RingDerivatives(value, grad, diag, sub, *self._constraint_blocks(out[3], out[4]), value_abs)
 
     # ---- the whole ring as one CasADi Function (tests, sparsity, Ipopt) -------------------------
     def full(self, period: Optional[float] = None) -> dict:

@@ -230,6 +230,7 @@ def test_missing_problem_file(workdir):
     (("--param", "foo=1"), ("param:", "foo", "c_x")),
     (("--param", "c_x=nan"), ("c_x:", "finite")),
     (("--param", "guess=bogus"), ("guess:",)),
+    (("--threads", "-1"), ("threads:", ">= 0")),
 ])
 def test_solve_bad_input(workdir, args, fragments):
     bad_input(run_cli("solve", "oscillator", "--json", *args, cwd=workdir), *fragments)

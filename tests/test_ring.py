@@ -187,3 +187,32 @@ def test_compiled_ring_matches_and_is_cached(oscillator, tmp_path, monkeypatch):
     from periodic_ocp import load_problem
     other = Ring(load_problem("oscillator", c_x=3.0), 20, 2.0, compile=True)
     assert not any(i["cached"] for i in other.compile_info)
+
+
+@pytest.mark.parametrize("compile_", [False, True])
+def test_threaded_hessians_equal_serial(oscillator, coupled, tmp_path, monkeypatch, compile_):
+    """threads > 1 maps the (compiled) edge Function over threads: the same numbers, bit for bit,
+    in both singular-noise modes and for the first-order Function."""
+    monkeypatch.setenv("PERIODIC_OCP_CACHE", str(tmp_path))
+    for problem, mode in ((oscillator, "exact"), (coupled, "floor")):
+        serial = Ring(problem, 12, 2.0, singular_noise=mode, compile=compile_, threads=1)
+        threaded = Ring(problem, 12, 2.0, singular_noise=mode, compile=compile_, threads=3)
+        assert serial.threads == 1 and threaded.threads == 3
+        rng = np.random.default_rng(7)
+        X = rng.normal(size=(12, problem.n))
+        lam = rng.normal(size=(12, serial.r)) if serial.r else None
+        a, b = serial.derivatives(X, lam), threaded.derivatives(X, lam)
+        for name in ("value", "grad", "diag", "sub", "constraints", "jac_self", "jac_next"):
+            assert np.array_equal(getattr(a, name), getattr(b, name)), name
+        fa, fb = serial.first_derivatives(X), threaded.first_derivatives(X)
+        assert fa.value == a.value and np.array_equal(fa.grad, a.grad) and fb.diag is None
+        if serial.r:
+            assert np.array_equal(fa.jac_self, a.jac_self) and np.array_equal(fa.jac_next, a.jac_next)
+
+
+def test_threads_default_and_bad_value(oscillator):
+    from periodic_ocp.errors import InputError
+    assert Ring(oscillator, 12, 2.0).threads == 1  # uncompiled: serial by default
+    with pytest.raises(InputError) as err:
+        Ring(oscillator, 12, 2.0, threads=-1)
+    assert err.value.field == "threads"
