@@ -1,10 +1,13 @@
 """Benchmark (issue 3): the walker's gait, its posterior, exact against Gauss-Newton, and the
 Fig. 4 perturbation study.
 
-1. Solve: the walker's ``solver_recipe`` (:data:`problems.walker.GAIT_RECIPE`, run by
+1. Solve: the walker's ``solver_recipe`` (:func:`problems.walker.gait_recipe`, run by
    :func:`periodic_ocp.solver.solve_recipe`) from the kinematic walking guess (``guess="gait"``):
-   a budgeted soft-dynamics Newton stage, Ipopt on the exact singular-noise problem, a
-   floor-mode Newton at eps = 1e-6 (stage times, iterations, compile time reported apart).
+   Ipopt on the exact singular-noise problem along the contact-smoothing homotopy s = 3, 1.73,
+   1, 0.55, 0.3, then a floor-mode Newton at eps = 1e-6 (stage times, iterations, compile time
+   reported apart). Then the same recipe from five perturbed gait guesses
+   (:func:`problems.walker.perturbed_guess`, seeds 1-5) and from the standing and neutral
+   guesses: the multi-start bar (same gait, cost within 1e-4 relative) and the per-solve budget.
 2. The last stage timed by the harness (1 warm-up, 5 runs, median): the floor-mode Newton from
    the Ipopt stage's means, with the exact Hessian and with Gauss-Newton (same start, same
    tolerance, iterations and time side by side), and both on a fixed budget of 600 iterations
@@ -19,8 +22,8 @@ Fig. 4 perturbation study.
 
 Writes ``benchmarks/results/walker.json``, the converged result to
 ``benchmarks/results/walker_gait.npz`` (not in git), and the Ipopt stage's means to
-``notebooks/data/walker_kkt_means.npz`` (the walker notebook's start). About 10 minutes on the 2-core machine,
-plus about 95 s of one-time compiles per ring variant.
+``notebooks/data/walker_kkt_means.npz`` (the walker notebook's start). About 15 minutes on the 2-core machine,
+plus about 200 s of one-time compiles per contact smoothing (cached on disk).
 
 Run from the repository root: ``python -m benchmarks.bench_walker``.
 """
@@ -46,6 +49,7 @@ PAPER = {"source": "Tassa, Erez & Todorov, section 5.2", "hessian": "1840 x 1840
          "iterations": "about 300 at 0.2 s each"}
 ROOT = Path(__file__).resolve().parents[1]
 MAGNITUDES = [0.01, 0.03, 0.1, 0.3]
+START_SEEDS = (1, 2, 3, 4, 5)
 
 
 def main(reuse: bool = False) -> dict:
@@ -60,7 +64,8 @@ def main(reuse: bool = False) -> dict:
         t0 = time.perf_counter()
         result, stages = solve_recipe(problem, log=print)
         recipe_s = time.perf_counter() - t0
-        X_ipopt = next(st["means"] for st in stages if "Ipopt" in st["stage"])  # the Ipopt stage's KKT point
+        # the KKT point of the last Ipopt stage, the one on the problem itself (no params)
+        X_ipopt = [st["means"] for st in stages if "Ipopt" in st["stage"] and not st["params"]][-1]
         np.savez_compressed(kkt_file, means=X_ipopt,
                             meta=json.dumps(dict(made_by="benchmarks/bench_walker.py", stage="exact dynamics, Ipopt",
                                                  date=datetime.date.today().isoformat())))
@@ -78,6 +83,9 @@ def main(reuse: bool = False) -> dict:
     out.update(hessian=dict(shape=list(result.hessian_shape), nnz=result.hessian_nnz),
                max_noiseless_residual=float(residual), gait=gait_metrics(result.means, problem.period, problem=problem),
                posterior_s=result.posterior_seconds)
+
+    # 1b. the same recipe from other starts: the perturbed kinematic guesses, standing, neutral
+    out["starts"] = _starts(problem, result.cost)
 
     # 2. the last stage timed; exact against Gauss-Newton
     last_opts = dict(GAIT_RECIPE[-1][1])
@@ -117,6 +125,29 @@ def main(reuse: bool = False) -> dict:
         print({k: round(v, 3) for k, v in row.items()})
     print({k: v for k, v in comparison.items()})
     return out
+
+
+def _starts(problem, reference_cost: float) -> list:
+    """The whole recipe from START_SEEDS' perturbed gait guesses and from the standing and neutral
+    guesses: status, cost and its relative distance from the gait guess's, iterations, solve time."""
+    from problems.walker import perturbed_guess
+    G = problem.make_initial_guess(problem.N, problem.period, None)
+    starts = [(f"gait guess + noise (seed {s})", perturbed_guess(G, s)) for s in START_SEEDS]
+    for g in ("standing", "neutral"):
+        starts.append((g, make_problem(guess=g).make_initial_guess(problem.N, problem.period, None)))
+    rows = []
+    for name, X0 in starts:
+        t0 = time.perf_counter()
+        r, stages = solve_recipe(problem, X0=X0, log=print)
+        wall = time.perf_counter() - t0
+        m = gait_metrics(r.means, problem.period)
+        rows.append(dict(start=name, status=r.status.value, cost=r.cost,
+                         relative_to_gait_guess=abs(r.cost - reference_cost) / abs(reference_cost),
+                         iterations=int(sum(st["iterations"] for st in stages)),
+                         solve_s=float(sum(st["solve_s"] for st in stages)), wall_s=wall,
+                         com_speed_mean=m["com_speed_mean"], tip_height_ratio=m["tip_height_ratio"]))
+        print(rows[-1])
+    return rows
 
 
 def _last_stride_speeds(study, problem) -> dict:

@@ -63,7 +63,11 @@ class Problem:
             :class:`periodic_ocp.options.Options`), applied by ``solve`` under the user's own.
         solver_recipe: optional stages ``((label, options), ...)`` for
             :func:`periodic_ocp.solver.solve_recipe` (and the CLI's ``solve``): solves in turn,
-            each warm-started from the last, for problems one continuation cannot carry.
+            each warm-started from the last, for problems one continuation cannot carry. A stage
+            may be ``(label, options, params)``: it is then solved on a variant of the problem,
+            ``factory(**{**self.params, **params})`` (a homotopy in a model parameter, such as
+            the walker's contact smoothing); the last stage must be the problem itself.
+        factory: the pure factory that built this problem (needed by recipe stages with params).
     """
 
     name: str
@@ -81,10 +85,13 @@ class Problem:
     params: Mapping[str, Any] = dataclasses.field(default_factory=dict)
     solver_defaults: Mapping[str, Any] = dataclasses.field(default_factory=dict)
     solver_recipe: tuple = ()
+    factory: Optional[Callable[..., "Problem"]] = dataclasses.field(default=None, repr=False, compare=False)
     # compiled batch evaluators, keyed by batch size; not part of the problem's identity
     _batch: dict = dataclasses.field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self):
+        if self.factory is not None and not callable(self.factory):
+            raise InputError("factory", "must be callable as factory(**params) -> Problem")
         for field in ("drift", "noise", "cost"):
             f = getattr(self, field)
             if not isinstance(f, ca.Function):
@@ -138,15 +145,29 @@ class Problem:
         Options.from_mapping(dict(self.solver_defaults))  # unknown names and bad values fail here
         object.__setattr__(self, "solver_defaults", dict(self.solver_defaults))
         recipe = []
-        for k, stage in enumerate(self.solver_recipe or ()):
-            if not (isinstance(stage, (tuple, list)) and len(stage) == 2 and isinstance(stage[0], str)
-                    and isinstance(stage[1], Mapping)):
-                raise InputError("solver_recipe", f"stage {k} must be a (label, options mapping) pair")
+        stages = tuple(self.solver_recipe or ())
+        for k, stage in enumerate(stages):
+            if not (isinstance(stage, (tuple, list)) and len(stage) in (2, 3) and isinstance(stage[0], str)
+                    and all(isinstance(part, Mapping) for part in stage[1:])):
+                raise InputError("solver_recipe", f"stage {k} must be a (label, options) pair or a "
+                                                  "(label, options, problem params) triple of mappings")
             try:
                 Options.from_mapping({**self.solver_defaults, **stage[1]})
             except InputError as e:
                 raise InputError("solver_recipe", f"stage {k} ({stage[0]!r}): {e}") from None
-            recipe.append((stage[0], dict(stage[1])))
+            params = dict(stage[2]) if len(stage) == 3 else {}
+            if params:
+                if self.factory is None:
+                    raise InputError("solver_recipe", f"stage {k} ({stage[0]!r}) changes the problem's "
+                                                      "parameters: the Problem needs its factory (factory=)")
+                if k == len(stages) - 1:
+                    raise InputError("solver_recipe", f"the last stage ({stage[0]!r}) must solve the problem "
+                                                      "itself, not a variant with other params")
+                unknown = sorted(set(params) - set(self.params))
+                if unknown:
+                    raise InputError("solver_recipe", f"stage {k} ({stage[0]!r}): unknown problem params "
+                                                      f"{unknown}; this problem's are {sorted(self.params)}")
+            recipe.append((stage[0], dict(stage[1]), params))
         object.__setattr__(self, "solver_recipe", tuple(recipe))
 
     # ---- sizes -------------------------------------------------------------------------------

@@ -15,6 +15,7 @@ solves at T directly.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from typing import Callable, Optional
@@ -40,8 +41,11 @@ def build_ring(problem: Problem, N: Optional[int] = None, period: Optional[float
     problem.check_derivatives()
     ring = Ring(problem, problem.N if N is None else N, problem.period if period is None else period,
                 hessian=options.hessian, singular_noise=options.singular_noise,
-                noise_floor=options.noise_floor, compile=options.compile)
+                noise_floor=options.noise_floor, compile=options.compile, threads=options.threads)
     ring.hessian_nnz()  # the whole-ring sparsity is part of the one-time build, not of a solve
+    if options.backend == "ipopt":
+        from .ipopt import prepare
+        prepare(ring, options)
     if not ring.exact_constraints:  # the controlled model of the riccati gains, at the final step
         _discrete(ring, ring.period / ring.N, options)
     return ring
@@ -101,36 +105,16 @@ def solve(problem: Problem, N: Optional[int] = None, period: Optional[float] = N
         A :class:`~periodic_ocp.result.RingResult`; check ``result.status`` / ``result.converged``.
     """
     options = _options(options, problem.solver_defaults, **option_overrides)
-    N = validate_N(problem.N if N is None else N)
-    period = validate_period(problem.period if period is None else period)
-    build_seconds = 0.0
-    if ring is None:
-        t0 = time.perf_counter()
-        ring = build_ring(problem, N, period, options)
-        build_seconds = time.perf_counter() - t0
-    else:
-        _check_ring(ring, problem, N, options)
-    stages = continuation_stages(period, options)
-    periods = [T for T, _ in stages]
-    if X0 is None:
-        X0 = problem.make_initial_guess(N, periods[0], seed)
-    X = validate_guess(X0, N, problem.n)
+    return _result(problem, options, _solve_mean(problem, N, period, X0, seed, options, ring, callback))
 
-    history: list[dict] = []
-    total_iters = 0
-    sol: Optional[MeanSolution] = None
-    t0 = time.perf_counter()
-    for stage, (T, eps) in enumerate(stages):
-        def stage_callback(info, stage=stage, T=T, eps=eps):
-            if callback is not None:
-                callback(dict(info, stage=stage, period=T, noise_floor=eps))
-        sol = _mean(ring, X, options, stage_callback, T, eps)
-        history.extend(dict(h, stage=stage, period=T) for h in sol.history)
-        total_iters += sol.iterations
-        X = sol.X
-        if sol.status is Status.NUMERICAL_ERROR:
-            break  # an unconverged earlier stage is only a warm start; a NaN is final
-    solve_seconds = time.perf_counter() - t0
+
+def _result(problem: Problem, options: Options, m: dict) -> RingResult:
+    """The posterior (at a converged mean) and the one result object, from :func:`_solve_mean`'s dict."""
+    ring, sol, X, N, period = m["ring"], m["sol"], m["X"], m["N"], m["period"]
+    stages, periods, stage = m["stages"], m["periods"], m["last_stage"]
+    T, eps = stages[stage]
+    total_iters, history = m["iterations"], m["history"]
+    build_seconds, solve_seconds = m["build_seconds"], m["solve_seconds"]
 
     status, message = sol.status, sol.message
     if len(periods) > 1 and sol.status is not Status.CONVERGED:
@@ -166,36 +150,97 @@ def solve(problem: Problem, N: Optional[int] = None, period: Optional[float] = N
     return RingResult(**fields)
 
 
+def _solve_mean(problem: Problem, N, period, X0, seed, options: Options, ring: Optional[Ring],
+                callback) -> dict:
+    """The mean alone: build (or check) the ring, run the continuation stages. A dict with the
+    ring, the last MeanSolution ``sol``, the means ``X``, N, period, the continuation ``stages``,
+    ``periods``, ``last_stage`` (index), ``iterations``, ``history``, build and solve seconds."""
+    N = validate_N(problem.N if N is None else N)
+    period = validate_period(problem.period if period is None else period)
+    build_seconds = 0.0
+    if ring is None:
+        t0 = time.perf_counter()
+        ring = build_ring(problem, N, period, options)
+        build_seconds = time.perf_counter() - t0
+    else:
+        _check_ring(ring, problem, N, options)
+    stages = continuation_stages(period, options)
+    periods = [T for T, _ in stages]
+    if X0 is None:
+        X0 = problem.make_initial_guess(N, periods[0], seed)
+    X = validate_guess(X0, N, problem.n)
+
+    history: list[dict] = []
+    total_iters = 0
+    sol: Optional[MeanSolution] = None
+    t0 = time.perf_counter()
+    stage = 0
+    for stage, (T, eps) in enumerate(stages):
+        def stage_callback(info, stage=stage, T=T, eps=eps):
+            if callback is not None:
+                callback(dict(info, stage=stage, period=T, noise_floor=eps))
+        sol = _mean(ring, X, options, stage_callback, T, eps)
+        history.extend(dict(h, stage=stage, period=T) for h in sol.history)
+        total_iters += sol.iterations
+        X = sol.X
+        if sol.status is Status.NUMERICAL_ERROR:
+            break  # an unconverged earlier stage is only a warm start; a NaN is final
+    solve_seconds = time.perf_counter() - t0
+    return dict(ring=ring, sol=sol, X=X, N=N, period=period, stages=stages,
+                periods=periods, last_stage=stage, iterations=total_iters, history=history,
+                build_seconds=build_seconds, solve_seconds=solve_seconds)
+
+
 def solve_recipe(problem: Problem, recipe=None, *, N: Optional[int] = None, period: Optional[float] = None,
                  X0: Optional[np.ndarray] = None, seed: Optional[int] = None,
                  final_options: Optional[dict] = None, log: Optional[Callable[[str], None]] = None):
     """Solve in stages: one :func:`solve` per ``(label, options)`` of ``recipe`` (default: the
     problem's ``solver_recipe``), each from the last stage's means.
 
-    Earlier stages are warm starts: their status does not stop the recipe (an unconverged stage
-    hands on its last iterate) unless their means are non-finite. ``final_options`` (the user's
+    Earlier stages are warm starts: only their means are found (no posterior), and their status
+    does not stop the recipe (an unconverged stage hands on its last iterate) unless their means
+    are non-finite. ``final_options`` (the user's
     own, e.g. from the command line) apply on top of the *last* stage only. Returns ``(result,
     stages)``: the last stage's :class:`RingResult` (its status is the recipe's) and a JSON-ready
-    dict per stage (label, status, iterations, cost, solve, build and compile seconds).
+    dict per stage (label, problem params, status, iterations, cost, solve, build and compile
+    seconds). A stage ``(label, options, params)`` is solved on ``problem.factory(**{**problem.params,
+    **params})``.
     ``log(line)`` is called after each stage (progress on long recipes)."""
-    recipe = problem.solver_recipe if recipe is None else tuple(recipe)
+    if recipe is not None:  # validated like the problem's own
+        problem = dataclasses.replace(problem, solver_recipe=tuple(recipe))
+    recipe = problem.solver_recipe
     if not recipe:
         raise InputError("solver_recipe", f"problem {problem.name!r} has no solver recipe; use solve()")
     X, stages, result = X0, [], None
-    for k, (label, opts) in enumerate(recipe):
+    for k, (label, opts, params) in enumerate(recipe):
         opts = dict(opts)
         if k == len(recipe) - 1 and final_options:
             opts.update(final_options)
-        result = solve(problem, N, period, X0=X, seed=seed, options=opts)
-        stages.append(dict(stage=label, status=result.status.value, iterations=result.iterations,
-                           cost=result.cost, solve_s=result.solve_seconds, build_s=result.build_seconds,
-                           compile_s=result.compile_seconds, means=result.means))
+        # a stage with params solves a variant of the problem (a homotopy in a model parameter)
+        stage_problem = problem.factory(**{**problem.params, **params}) if params else problem
+        if X is None and stage_problem is not problem:  # the guess is the problem's own
+            X = problem.make_initial_guess(validate_N(problem.N if N is None else N),
+                                           validate_period(problem.period if period is None else period), seed)
+        if k == len(recipe) - 1:
+            result = solve(stage_problem, N, period, X0=X, seed=seed, options=opts)
+            row = dict(status=result.status.value, iterations=result.iterations, cost=result.cost,
+                       solve_s=result.solve_seconds, build_s=result.build_seconds,
+                       compile_s=result.compile_seconds, means=result.means)
+        else:  # a warm start: the mean only, no posterior (its check and covariance cost seconds)
+            stage_options = _options(opts, stage_problem.solver_defaults)
+            m = _solve_mean(stage_problem, N, period, X, seed, stage_options, None, None)
+            if not np.all(np.isfinite(m["X"])):
+                result = _result(stage_problem, stage_options, m)  # the failure is the recipe's result
+            row = dict(status=m["sol"].status.value, iterations=m["iterations"],
+                       cost=m["ring"].value(m["X"], m["period"]), solve_s=m["solve_seconds"],
+                       build_s=m["build_seconds"], compile_s=m["ring"].compile_seconds, means=m["X"])
+        stages.append(dict(stage=label, params=dict(params), **row))
         if log is not None:
-            log(f"stage {k + 1}/{len(recipe)} {label}: {result.status.value} after {result.iterations} "
-                f"iterations, cost {result.cost:.8g}, {result.solve_seconds:.1f} s")
-        if not np.all(np.isfinite(result.means)):
+            log(f"stage {k + 1}/{len(recipe)} {label}: {row['status']} after {row['iterations']} "
+                f"iterations, cost {row['cost']:.8g}, {row['solve_s']:.1f} s")
+        if result is not None:
             break
-        X = result.means
+        X = row["means"]
     return result, stages
 
 

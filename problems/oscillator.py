@@ -54,4 +54,5 @@ def make_problem(c_x: float = 4.0, sigma2: float = 0.25, N: int = 150, period: f
         sigma=float(np.sqrt(sigma2)), state_names=("x1", "x2"), N=N, period=period,
         initial_guess=initial_guess,
         params=dict(c_x=c_x, sigma2=sigma2, N=N, period=period, guess=guess, guess_range=guess_range),
+        factory=make_problem,
     )

@@ -142,6 +142,17 @@ def gait_guess(N: int, period: float, speed: float, one_step: bool = True) -> np
     return X
 
 
+# per-component scales of the multi-start perturbations: positions (rad, m), velocities, activations
+START_SCALES = np.r_[np.full(8, 0.05), np.full(9, 0.2), np.full(6, 0.1)]
+
+
+def perturbed_guess(X: np.ndarray, seed: int, scale: float = 0.3) -> np.ndarray:
+    """``X`` (N, 23) plus Gaussian noise of ``scale`` times :data:`START_SCALES` per component,
+    independent at every node (seeded): the multi-start guesses of ``benchmarks/bench_walker.py``."""
+    rng = np.random.default_rng(seed)
+    return np.asarray(X, dtype=float) + scale * START_SCALES * rng.standard_normal(np.shape(X))
+
+
 def _softplus_unit(u):
     """log(1 + exp(u)), written so that neither branch overflows."""
     return ca.if_else(u > 0, u + ca.log1p(ca.exp(-u)), ca.log1p(ca.exp(u)), True)
@@ -252,7 +263,7 @@ def make_problem(N: int = 80, period: float = 1.0, closure: str = "mirror", spee
         # gains: the control-space stationary law; the state-space chain needs a ridge of 86 here,
         # far above the controls' curvature (0.0056), and falls in closed loop (README, Status)
         solver_defaults=dict(compile=True, continuation="none", noise_floor=1e-6, max_iter=200, gains="riccati"),
-        solver_recipe=GAIT_RECIPE,
+        solver_recipe=gait_recipe(params.s), factory=make_problem,
         params=dict(N=N, period=period, closure=closure, speed=speed, gain=gain, sigma=sigma, tau=tau,
                     damping=damping, limit_stiffness=limit_stiffness, limit_width=limit_width,
                     contact_s=params.s, friction=friction, guess=guess, height_cap=height_cap,
@@ -464,20 +475,36 @@ def draw_gait(X: np.ndarray, period: float, png=None, gif=None, frames: int = 8,
     return written
 
 
-GAIT_RECIPE = (
-    # (label, options): each stage warm-starts from the last. The soft stage shapes a walking
-    # iterate cheaply (noise floor 0.1: the dynamics are penalties; a first stage at eps = 1 helped
-    # before friction was coupled and now stops at once, its Hessian too indefinite to correct), Ipopt on the exact
-    # singular-noise problem (dynamics as constraints, interior-point globalisation) finds the
-    # KKT point that the floor-mode Newton loops only creep towards, and a last floor-mode Newton
-    # at eps = 1e-6 from there converges in a few steps and gives the posterior (an SPD
-    # factorisation; the block LDL of the exact mode's KKT matrix is not reliable at this
-    # conditioning, see the README).
-    ("soft dynamics, eps = 0.1", dict(continuation="none", noise_floor=0.1, max_iter=1000, compile=True)),
-    ("exact dynamics, Ipopt", dict(backend="ipopt", singular_noise="exact", continuation="none", max_iter=1500,
-                                   ipopt={"print_level": 0})),
-    ("noise floor 1e-6, Newton", dict(continuation="none", noise_floor=1e-6, max_iter=200, compile=True)),
-)
+# The contact smoothings of the recipe's homotopy, above the problem's own (default 0.3).
+CONTACT_HOMOTOPY = (3.0, 1.73, 1.0, 0.55)
+_IPOPT_STAGE = dict(backend="ipopt", singular_noise="exact", continuation="none", max_iter=500,
+                    ipopt={"print_level": 0})
+
+
+def gait_recipe(contact_s: float = 0.3) -> tuple:
+    """The walker's staged solve (its ``solver_recipe``) for a problem with contact smoothing
+    ``contact_s``: Ipopt on the exact singular-noise problem along a homotopy in the contact
+    smoothing (each :data:`CONTACT_HOMOTOPY` value above ``contact_s``, then the problem itself),
+    then a floor-mode Newton at eps = 1e-6 for the posterior.
+
+    Why: the coupled heel-toe contact makes the likelihood very stiff and multimodal at s = 0.3.
+    Started there, Ipopt reached a different gait from each of five perturbed guesses (costs
+    -0.5538 to -0.5818), and the floor-mode Newton loops only creep. A smoother contact (s = 3:
+    forces act through a wider band, so the impulse is a gentle function of the state) has a
+    landscape that Ipopt crosses to one gait from most starts, and geometric steps of about 1.8
+    in s keep each stage on that gait's branch in a few iterations (a direct jump from s = 3
+    to 1 let the branches cross). The exact mode's block LDL is unreliable at this conditioning,
+    so the posterior is taken in the floor mode at eps = 1e-6 (an SPD factorisation), from the
+    KKT point in a few steps. Warm-start stages find the mean only (no posterior).
+    """
+    stages = [(f"contact s = {s:g}, Ipopt", dict(_IPOPT_STAGE), dict(contact_s=s))
+              for s in CONTACT_HOMOTOPY if s > contact_s * (1 + 1e-9)]
+    stages.append((f"contact s = {contact_s:g}, Ipopt", dict(_IPOPT_STAGE)))
+    stages.append(("noise floor 1e-6, Newton", dict(continuation="none", noise_floor=1e-6, max_iter=200, compile=True)))
+    return tuple(stages)
+
+
+GAIT_RECIPE = gait_recipe()
 
 
 def trunk_tip_height(X: np.ndarray) -> np.ndarray:

@@ -3,6 +3,8 @@
 import numpy as np
 import pytest
 
+from periodic_ocp import load_problem
+
 from periodic_ocp.result_types import Status
 from periodic_ocp.solver import build_ring, solve
 
@@ -214,6 +216,54 @@ def test_solve_recipe_runs_the_stages_in_turn(oscillator):
     assert result.converged and result.options["gtol"] == 1e-8
     assert result.cost == pytest.approx(solve(oscillator, seed=0).cost, rel=1e-9)
     assert len(lines) == 2 and lines[0].startswith("stage 1/2 coarse")
+
+
+def test_recipe_stage_with_params_solves_a_variant_then_the_problem(oscillator):
+    """A homotopy stage: first the oscillator with another state cost (c_x = 3), then the
+    problem itself from those means; the result is the problem's own cycle."""
+    import dataclasses
+    from periodic_ocp.solver import solve_recipe
+    recipe = (("c_x = 3", dict(), dict(c_x=3.0)), ("c_x = 4", dict(continuation="none")))
+    problem = dataclasses.replace(oscillator, solver_recipe=recipe)
+    result, stages = solve_recipe(problem, seed=0)
+    variant = solve(load_problem("oscillator", c_x=3.0), seed=0)
+    assert stages[0]["params"] == {"c_x": 3.0} and stages[1]["params"] == {}
+    assert stages[0]["cost"] == pytest.approx(variant.cost, rel=1e-9)  # the first stage is the variant
+    assert result.converged and result.problem_params["c_x"] == 4.0
+    assert result.cost == pytest.approx(solve(oscillator, seed=0).cost, rel=1e-7)
+
+
+def test_recipe_stops_at_a_warm_start_stage_that_blows_up(oscillator, monkeypatch):
+    """Non-finite means in a warm-start stage end the recipe with that stage's failure as the result."""
+    import dataclasses
+    from periodic_ocp import solver as solver_module
+    from periodic_ocp.result_types import MeanSolution
+    from periodic_ocp.solver import solve_recipe
+
+    def blow_up(ring, X, *args):
+        return MeanSolution(Status.NUMERICAL_ERROR, np.full_like(X, np.nan), None, 1, (), "blew up")
+
+    monkeypatch.setattr(solver_module, "_mean", blow_up)
+    problem = dataclasses.replace(oscillator, solver_recipe=(("a", dict(continuation="none")), ("b", dict())))
+    result, stages = solve_recipe(problem, seed=0)
+    assert len(stages) == 1 and stages[0]["status"] == "numerical_error"
+    assert result.status is Status.NUMERICAL_ERROR and not result.converged and "blew up" in result.message
+
+
+def test_recipe_params_are_checked(oscillator):
+    import dataclasses
+    from periodic_ocp.errors import InputError
+    bad = {
+        "unknown": ((("a", dict(), dict(c_y=1.0)), ("b", dict()))),
+        "last stage": ((("a", dict()), ("b", dict(), dict(c_x=3.0)))),
+    }
+    for what, recipe in bad.items():
+        with pytest.raises(InputError) as e:
+            dataclasses.replace(oscillator, solver_recipe=recipe)
+        assert e.value.field == "solver_recipe" and (what in str(e.value) or "c_y" in str(e.value)), what
+    with pytest.raises(InputError) as e:
+        dataclasses.replace(oscillator, factory=None, solver_recipe=(("a", dict(), dict(c_x=3.0)), ("b", dict())))
+    assert "factory" in str(e.value)
 
 
 def test_bad_recipes_are_refused(oscillator):

@@ -17,12 +17,13 @@ One *step* per ring (N = 80, h = 1/80), closed by the mirror map: after a step t
 previous one with the legs swapped.
 
 The full solve from a kinematic walking guess (the problem's `solver_recipe`, run by
-`periodic_ocp.solver.solve_recipe` or `periodic-ocp solve walker`: a budgeted soft stage,
-Ipopt on the exact problem, a last Newton stage) takes minutes and is run by
-`python -m benchmarks.bench_walker`. To run headless in the test suite this notebook starts from
-the Ipopt stage's KKT point, saved by that recipe in `notebooks/data/walker_kkt_means.npz`, and
-runs the last stage itself: the floor-mode Newton at eps = 1e-6, then the posterior and the
-feedback law.""")
+`periodic_ocp.solver.solve_recipe` or `periodic-ocp solve walker`: Ipopt on the exact problem
+along a homotopy in the contact smoothing, s = 3, 1.73, 1, 0.55 and the problem's own 0.3, then a
+last Newton stage) takes about half a minute once its C is compiled (about 200 s per smoothing,
+once, cached on disk) and is run by `python -m benchmarks.bench_walker`. To run headless in the
+test suite without a compiler this notebook starts from the last Ipopt stage's KKT point, saved
+by that recipe in `notebooks/data/walker_kkt_means.npz`, and runs the last stage itself: the
+floor-mode Newton at eps = 1e-6, then the posterior and the feedback law.""")
 code("""import os, time
 import numpy as np
 import matplotlib
@@ -50,7 +51,7 @@ x = np.zeros(23); x[:8] = wm.standing_configuration()[1:]
 print("standing: trunk tip at", walker.trunk_tip_height(x[None])[0], "(segments 2 + 2 + 2)")""")
 md("## The last stage of the recipe: Newton at noise floor 1e-6 from the saved KKT point")
 code("""start = np.load(os.path.join("data", "walker_kkt_means.npz"))["means"]
-# CasADi's virtual machine here (compile=False): no C compiler needed, and 13 iterations are cheap;
+# CasADi's virtual machine here (compile=False): no C compiler needed, and a few iterations are cheap;
 # the recipe itself uses compiled C (compile=True, cached on disk)
 opts = dict(continuation="none", noise_floor=1e-6, max_iter=200, compile=False)
 ring = build_ring(problem, options=opts)
