@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import time
 from typing import Optional
 
 import casadi as ca
@@ -59,7 +60,6 @@ THREAD_MIN_SECONDS = 5e-3  # a serial Hessian evaluation above which threads pay
 
 def _seconds(f: BufferedFunction) -> float:
     """Wall time of one evaluation of ``f`` at zero inputs (a NaN there does not matter)."""
-    import time
     args = [np.zeros(f.function.size_in(i)) for i in range(f.function.n_in())]
     with np.errstate(all="ignore"):
         try:
