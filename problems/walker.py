@@ -172,9 +172,18 @@ def make_problem(N: int = 80, period: float = 1.0, closure: str = "mirror", spee
                  contact_s: float = None, friction: float = 1.0, guess: str = "gait",
                  height_cap: float = 6.25, height_width: float = 0.1,
                  contact_coupling: str = "newton", contact_iterations: int = 4,
-                 friction_smoothing: float = 0.02, friction_coupling: bool = True) -> Problem:
+                 friction_smoothing: float = 0.02, friction_coupling: bool = True,
+                 limit_implicit: bool = True) -> Problem:
     """The walker (see the module docstring). ``closure``: ``"mirror"`` (one step per ring) or
-    ``"stride"`` (two steps, identity closure; give N and period for the stride)."""
+    ``"stride"`` (two steps, identity closure; give N and period for the stride).
+
+    ``limit_implicit``: treat the joint-range springs linearly implicitly at the ring's step h
+    (the default since 2026-12-15). The range torque's local stiffness K (400 beyond the range,
+    on the light foot a 110 rad/s spring) enters the step as ``(M + h^2 K) a = tau - nle - h K v``
+    (and ``M + h^2 K`` in the contacts' ``M^-1 J^T``): the velocity update of implicit Euler for
+    the springs, linearised. Explicit Euler at h (h w = 1.4) amplifies that spring, and the
+    optimiser used it: the swing ankle ran 0.11 rad past its range and was flung back at 46 rad/s
+    within three steps, a motion no finer integrator reproduces (every RK4 run diverged)."""
     from periodic_ocp.dynamics import RigidBodyDynamics
     from periodic_ocp.dynamics.contact import ContactParams, contact_impulses
 
@@ -182,6 +191,8 @@ def make_problem(N: int = 80, period: float = 1.0, closure: str = "mirror", spee
         raise InputError("closure", f"must be 'mirror' or 'stride', got {closure!r}")
     if contact_coupling not in ("decoupled", "newton"):
         raise InputError("contact_coupling", f"must be 'decoupled' or 'newton', got {contact_coupling!r}")
+    if not isinstance(limit_implicit, bool):
+        raise InputError("limit_implicit", f"must be True or False, got {limit_implicit!r}")
     if guess not in ("standing", "neutral", "gait"):
         raise InputError("guess", f"must be 'standing', 'neutral' or 'gait', got {guess!r}")
     speed = finite_float("speed", speed)
@@ -196,16 +207,20 @@ def make_problem(N: int = 80, period: float = 1.0, closure: str = "mirror", spee
     joints = qr[2:]
     rates = v[3:]
     tau_joint = gain * c - damping * rates
+    stiffness = []  # the range torque's local stiffness -d tau / d theta per joint (>= 0)
     for k, name in enumerate(("hip", "knee", "ankle") * 2):
         lo, hi = JOINT_RANGES[name]
-        tau_joint[k] += _soft_range(joints[k], lo, hi, limit_stiffness, limit_width)
-    tau_gen = ca.vertcat(0, 0, 0, tau_joint)
+        t_range = _soft_range(joints[k], lo, hi, limit_stiffness, limit_width)
+        tau_joint[k] += t_range
+        stiffness.append(-ca.jacobian(t_range, joints[k]))
+    K = ca.vertcat(0, 0, 0, *stiffness) if limit_implicit else ca.SX.zeros(9)
+    tau_gen = ca.vertcat(0, 0, 0, tau_joint) - h * K * v  # the implicit spring's velocity term
     nle = rb.nonlinear_effects(q, v)
-    # contact points: position, velocity, Jacobian (x and z rows); one factorisation of M serves
-    # the free acceleration and M^-1 J^T
+    # contact points: position, velocity, Jacobian (x and z rows); one factorisation of M + h^2 K
+    # serves the free acceleration and M^-1 J^T
     Js = [rb.frame_jacobian(q, frame)[[0, 2], :] for frame in CONTACT_FRAMES]
     Jall = ca.vertcat(*Js)  # (8, 9): rows x, z of each contact
-    sol = rb.mass_solve(q, ca.horzcat(tau_gen - nle, Jall.T))
+    sol = rb.mass_solve(q, ca.horzcat(tau_gen - nle, Jall.T), h ** 2 * K if limit_implicit else None)
     a_free, Minv_Jt = sol[:, 0], sol[:, 1:]
     pos, vel, acc = [], [], []
     for frame, J in zip(CONTACT_FRAMES, Js):
@@ -266,7 +281,7 @@ def make_problem(N: int = 80, period: float = 1.0, closure: str = "mirror", spee
         solver_recipe=gait_recipe(params.s), factory=make_problem,
         params=dict(N=N, period=period, closure=closure, speed=speed, gain=gain, sigma=sigma, tau=tau,
                     damping=damping, limit_stiffness=limit_stiffness, limit_width=limit_width,
-                    contact_s=params.s, friction=friction, guess=guess, height_cap=height_cap,
+                    contact_s=params.s, friction=friction, guess=guess, height_cap=height_cap, limit_implicit=limit_implicit,
                     height_width=height_width, contact_coupling=contact_coupling,
                     contact_iterations=contact_iterations, friction_smoothing=params.eps,
                     friction_coupling=params.friction_coupling),

@@ -433,3 +433,14 @@ def test_mass_solve_shares_one_factorisation_and_solves():
         M = np.triu(M) + np.triu(M, 1).T
         X = np.asarray(f(qn, Rn))
         assert np.abs(M @ X - Rn).max() <= 1e-10 * max(1.0, np.abs(Rn).max())
+    # with a diagonal added (a linearly implicit step's M + h^2 K): the same factorisation
+    d = ca.SX.sym("d", model.nv)
+    fd = ca.Function("msd", [q, R, d], [rb.mass_solve(q, R, d)])
+    for _ in range(20):
+        qn = rng.uniform(-1, 1, model.nq)
+        Rn = rng.standard_normal((model.nv, 3))
+        dn = rng.uniform(0, 5, model.nv)
+        M = pin.crba(model, data, qn)
+        M = np.triu(M) + np.triu(M, 1).T + np.diag(dn)
+        X = np.asarray(fd(qn, Rn, dn))
+        assert np.abs(M @ X - Rn).max() <= 1e-10 * max(1.0, np.abs(Rn).max())

@@ -59,8 +59,9 @@ def test_problem_factory_is_pure():
 
 
 def _reference_drift(x, h, gain=20.0, tau_c=0.025, damping=0.5, stiffness=400.0, width=0.05, s=0.3, mu=1.0,
-                     coupling="newton", friction_coupling=True):
-    """The walker's drift recomputed with pinocchio's numeric algorithms and the numpy contact model."""
+                     coupling="newton", friction_coupling=True, implicit=True):
+    """The walker's drift recomputed with pinocchio's numeric algorithms and the numpy contact model;
+    ``implicit``: the range springs' linearly implicit step, ``(M + h^2 K) a = tau - nle - h K v``."""
     model = walker_model.build_model()
     data = model.createData()
     q = np.concatenate([[0.0], x[:8]])
@@ -71,13 +72,18 @@ def _reference_drift(x, h, gain=20.0, tau_c=0.025, damping=0.5, stiffness=400.0,
     def softplus(t):
         return width * np.logaddexp(0.0, t / width)
 
+    def logistic(t):
+        return 0.5 * (1 + np.tanh(t / (2 * width)))
+
     tau_j = gain * c - damping * rates
+    K = np.zeros(9)
     for k, name in enumerate(("hip", "knee", "ankle") * 2):
         lo, hi = walker.JOINT_RANGES[name]
         tau_j[k] += -stiffness * (softplus(joints[k] - hi) - softplus(lo - joints[k]))
-    tau = np.concatenate([np.zeros(3), tau_j])
+        K[3 + k] = stiffness * (logistic(joints[k] - hi) + logistic(lo - joints[k])) if implicit else 0.0
+    tau = np.concatenate([np.zeros(3), tau_j]) - h * K * v
     M = pin.crba(model, data, q)
-    M = np.triu(M) + np.triu(M, 1).T
+    M = np.triu(M) + np.triu(M, 1).T + h ** 2 * np.diag(K)
     nle = pin.rnea(model, data, q, v, np.zeros(9))
     a_free = np.linalg.solve(M, tau - nle)
     pin.forwardKinematics(model, data, q, v, np.zeros(9))
@@ -108,6 +114,32 @@ def _reference_drift(x, h, gain=20.0, tau_c=0.025, damping=0.5, stiffness=400.0,
     return np.concatenate([v[1:], vdot, -c / tau_c])
 
 
+def test_implicit_range_limit_does_not_amplify_under_the_ring_step():
+    """The left foot swung into its ankle range (-0.7) at 7 rad/s, in the air, the rest of the
+    walker held, stepped by the ring's explicit Euler at h: a lossless bounce would send it back
+    at no more than 7 rad/s. With the range spring explicit (h w = 1.4) it comes back at about
+    19 rad/s, energy from the discretisation; the linearly implicit step returns it slower."""
+    stand = walker_model.standing_configuration()
+    rebound = {}
+    for implicit in (True, False):
+        problem = walker.make_problem(limit_implicit=implicit)
+        h = problem.period / problem.N
+        x = np.zeros(23)
+        x[:8] = stand[1:]
+        x[0] += 1.0  # in the air: no contact
+        x[4], x[13] = -0.6, -7.0
+        rates = []
+        for _ in range(12):
+            x = x + h * problem.eval_drift(x[None])[0]
+            x[8:13], x[14:17] = 0.0, 0.0  # hold everything but the left ankle
+            x[:2], x[2:4], x[5:8] = stand[1:3] + [1.0, 0.0], stand[3:5], stand[6:9]
+            rates.append(x[13])
+        assert np.all(np.isfinite(rates))
+        rebound[implicit] = max(rates)
+    assert rebound[False] > 10.0  # the explicit spring's energy gain, which the optimiser used
+    assert 0.0 < rebound[True] < 7.0
+
+
 def test_joint_range_torques_are_finite_far_outside_the_range(problem):
     """The soft joint range must not overflow (exp of a large argument) far from the range."""
     x = np.zeros(23)
@@ -121,9 +153,9 @@ def test_joint_range_torques_are_finite_far_outside_the_range(problem):
     assert np.all(np.isfinite(np.asarray(J(x))))
 
 
-@pytest.mark.parametrize("coupling", ["newton", "decoupled"])
-def test_drift_matches_pinocchio_numerics(coupling):
-    problem = walker.make_problem(contact_coupling=coupling)
+@pytest.mark.parametrize("coupling, implicit", [("newton", True), ("decoupled", True), ("newton", False)])
+def test_drift_matches_pinocchio_numerics(coupling, implicit):
+    problem = walker.make_problem(contact_coupling=coupling, limit_implicit=implicit)
     rng = np.random.default_rng(3)
     h = problem.period / problem.N
     stand = walker_model.standing_configuration()
@@ -133,7 +165,7 @@ def test_drift_matches_pinocchio_numerics(coupling):
         x[0] = stand[1] + rng.uniform(-0.3, 0.3)  # feet near the ground, some in contact
         x[8:17] = rng.normal(size=9)
         x[17:] = rng.normal(size=6)
-        ref = _reference_drift(x, h, coupling=coupling)
+        ref = _reference_drift(x, h, coupling=coupling, implicit=implicit)
         got = problem.eval_drift(x[None])[0]
         assert np.abs(got - ref).max() <= 1e-8 * max(1.0, np.abs(ref).max())
 

@@ -590,16 +590,21 @@ class RigidBodyDynamics:
             return self._ltdl_solve(self._crba_impl(X), rhs)
         return self._dispatch("aba", impl, (q, v, tau), (("q", self.nq), ("v", self.nv), ("tau", self.nv)), fext)
 
-    def mass_solve(self, q, rhs) -> ca.SX:
-        """``M(q)^-1 rhs`` for rhs (nv, k), SX: one tree-sparse factorisation shared by the
-        columns (contact models need ``M^-1 J^T``)."""
+    def mass_solve(self, q, rhs, diagonal=None) -> ca.SX:
+        """``(M(q) + diag(diagonal))^-1 rhs`` for rhs (nv, k), SX: one tree-sparse factorisation
+        shared by the columns (contact models need ``M^-1 J^T``). ``diagonal`` (nv,), default
+        zero, keeps the tree sparsity; it is how a linearly implicit step treats stiff joint
+        springs (``M + h^2 K``)."""
         rhs = ca.SX(rhs) if not isinstance(rhs, (ca.SX, ca.MX)) else rhs
         if isinstance(rhs, ca.MX) or isinstance(q, ca.MX):
             raise TypeError("mass_solve: give SX (or numeric) q and rhs")
         if rhs.size1() != self.nv:
             raise ValueError(f"mass_solve: rhs must have {self.nv} rows, got {rhs.size1()}")
         qs = self._col(q, self.nq, "q")
-        H = self._ltdl_factor(self._crba_impl(self._local_transforms(qs)))
+        M = self._crba_impl(self._local_transforms(qs))
+        if diagonal is not None:
+            M = M + ca.diag(self._col(diagonal, self.nv, "diagonal"))
+        H = self._ltdl_factor(M)
         return ca.horzcat(*[self._ltdl_apply(H, rhs[:, k]) for k in range(rhs.size2())])
 
     def frame_placement(self, q, frame) -> Tuple[ca.SX, ca.SX]:
