@@ -5,7 +5,8 @@ hip, knee, ankle) -- 8 positions, the horizontal position x dropped since nothin
 their 9 velocities (x included) and 6 first-order activations c with time constant 0.025 driven
 by the 6 controls: ``dc = (u - c) / tau dt``, and the noise enters with the controls, so
 ``B = [0; I / tau]`` has rank 6. Joint torques are ``gain * c`` plus smooth joint-range torques
-and a light viscous damping. Rigid-body dynamics come from the pinocchio model of
+and a light viscous damping; the range springs are stiff (400 beyond the range), so the step
+treats them linearly implicitly (``limit_implicit``, see :func:`make_problem`). Rigid-body dynamics come from the pinocchio model of
 :mod:`problems._walker_model` through :class:`periodic_ocp.dynamics.RigidBodyDynamics`; ground
 contact at heel and toe uses the smoothed stochastic complementarity of
 :mod:`periodic_ocp.dynamics.contact`, evaluated at the ring's own step h.
@@ -502,9 +503,10 @@ def gait_recipe(contact_s: float = 0.3) -> tuple:
     smoothing (each :data:`CONTACT_HOMOTOPY` value above ``contact_s``, then the problem itself),
     then a floor-mode Newton at eps = 1e-6 for the posterior.
 
-    Why: the coupled heel-toe contact makes the likelihood very stiff and multimodal at s = 0.3.
-    Started there, Ipopt reached a different gait from each of five perturbed guesses (costs
-    -0.5538 to -0.5818), and the floor-mode Newton loops only creep. A smoother contact (s = 3:
+    Why (measured on 2026-12-15 with the explicit range springs; the README has the numbers with
+    the default implicit ones): the coupled heel-toe contact makes the likelihood very stiff and
+    multimodal at s = 0.3. Started there, Ipopt reached a different gait from each of five
+    perturbed guesses (costs -0.5538 to -0.5818), and the floor-mode Newton loops only creep. A smoother contact (s = 3:
     forces act through a wider band, so the impulse is a gentle function of the state) has a
     landscape that Ipopt crosses to one gait from most starts, and geometric steps of about 1.8
     in s keep each stage on that gait's branch in a few iterations (a direct jump from s = 3
