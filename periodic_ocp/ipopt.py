@@ -114,6 +114,12 @@ def _jacobian_pattern(N: int, n: int, r: int) -> _Pattern:
     return _Pattern((N * r, N * n), np.concatenate(rows), np.concatenate(cols), np.concatenate(src))
 
 
+def _point(ring: Ring, x, p) -> tuple:
+    """Ipopt's ``x`` (N n,) and ``p`` (h, eps) as the ring's ``(X (N, n), period, noise_floor)``."""
+    p = np.asarray(p).ravel()
+    return np.asarray(x).reshape(ring.N, ring.n), float(p[0]) * ring.N, float(p[1])
+
+
 class _FirstOrder:
     """The ring's first derivatives at the last point asked for. Ipopt asks for grad_f and
     jac_g at each new iterate in turn; the two oracles share one evaluation."""
@@ -125,8 +131,8 @@ class _FirstOrder:
         x, p = np.asarray(x).ravel(), np.asarray(p).ravel()
         key = (x.tobytes(), p.tobytes())
         if key != self.key:
-            X = x.reshape(self.ring.N, self.ring.n)
-            self.value = self.ring.first_derivatives(X, period=float(p[0]) * self.ring.N, noise_floor=float(p[1]))
+            X, period, noise_floor = _point(self.ring, x, p)
+            self.value = self.ring.first_derivatives(X, period=period, noise_floor=noise_floor)
             self.key = key
         return self.value
 
@@ -178,11 +184,9 @@ class _RingOracle(ca.Callback):
         return self.pattern.sparsity
 
     def _derivs(self, x, p, lam=None):
-        ring = self.ring
-        X = np.asarray(x).reshape(ring.N, ring.n)
-        p = np.asarray(p).ravel()
-        lam = None if lam is None else np.asarray(lam).reshape(ring.N, ring.r)
-        return ring.derivatives(X, lam, period=float(p[0]) * ring.N, exact_hessian=True, noise_floor=float(p[1]))
+        X, period, noise_floor = _point(self.ring, x, p)
+        lam = None if lam is None else np.asarray(lam).reshape(self.ring.N, self.ring.r)
+        return self.ring.derivatives(X, lam, period=period, exact_hessian=True, noise_floor=noise_floor)
 
     def eval(self, arg):
         if self.kind == "grad_f":
@@ -237,12 +241,12 @@ def _nlp(ring: Ring, options: Options, use_oracles: Optional[bool] = None) -> di
         ipopt_opts = {"hessian_approximation": "exact", "max_iter": options.max_iter,
                       "tol": options.gtol, "print_level": 0, "sb": "yes"}
         ipopt_opts.update(options.ipopt)
-        ng = ring.N * ring.r if ring.exact_constraints else 0
+        ng = N * ring.r  # r = 0 without the exact mode's constraints
         clock = IterationClock(n * N, ng, 2)
         solver = ca.nlpsol("ring_ipopt", "ipopt", nlp, {"ipopt": ipopt_opts, "print_time": False,
                                                         "iteration_callback": clock, **oracles})
         # the Callbacks must outlive the solver that calls them
-        cache[key] = {"solver": solver, "ng": ring.N * ring.r, "clock": clock, "oracles": oracles}
+        cache[key] = {"solver": solver, "ng": ng, "clock": clock, "oracles": oracles}
     return cache[key]
 
 

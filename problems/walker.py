@@ -514,9 +514,12 @@ def gait_recipe(contact_s: float = 0.3) -> tuple:
     so the posterior is taken in the floor mode at eps = 1e-6 (an SPD factorisation), from the
     KKT point in a few steps. Warm-start stages find the mean only (no posterior).
     """
-    stages = [(f"contact s = {s:g}, Ipopt", dict(_IPOPT_STAGE), dict(contact_s=s))
+    def ipopt_stage():  # each stage its own options, nested Ipopt dict included
+        return dict(_IPOPT_STAGE, ipopt=dict(_IPOPT_STAGE["ipopt"]))
+
+    stages = [(f"contact s = {s:g}, Ipopt", ipopt_stage(), dict(contact_s=s))
               for s in CONTACT_HOMOTOPY if s > contact_s * (1 + 1e-9)]
-    stages.append((f"contact s = {contact_s:g}, Ipopt", dict(_IPOPT_STAGE)))
+    stages.append((f"contact s = {contact_s:g}, Ipopt", ipopt_stage()))
     stages.append(("noise floor 1e-6, Newton", dict(continuation="none", noise_floor=1e-6, max_iter=200, compile=True)))
     return tuple(stages)
 
