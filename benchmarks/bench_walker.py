@@ -6,8 +6,10 @@ Fig. 4 perturbation study.
    Ipopt on the exact singular-noise problem along the contact-smoothing homotopy s = 3, 1.73,
    1, 0.55, 0.3, then a floor-mode Newton at eps = 1e-6 (stage times, iterations, compile time
    reported apart). Then the same recipe from five perturbed gait guesses
-   (:func:`problems.walker.perturbed_guess`, seeds 1-5) and from the standing and neutral
-   guesses: the multi-start bar (same gait, cost within 1e-4 relative) and the per-solve budget.
+   (:func:`problems.walker.perturbed_guess`, seeds 1-5), from the standing and neutral guesses,
+   and from those two perturbed (seeds 1, 2: their legs alike, they cannot leave the symmetric
+   subspace unperturbed): the multi-start bar (same gait, cost within 1e-4 relative, and the
+   phase-free state distance) and the per-solve budget.
 2. The last stage timed by the harness (1 warm-up, 5 runs, median): the floor-mode Newton from
    the Ipopt stage's means, with the exact Hessian and with Gauss-Newton (same start, same
    tolerance, iterations and time side by side), and both on a fixed budget of 600 iterations
@@ -50,6 +52,7 @@ PAPER = {"source": "Tassa, Erez & Todorov, section 5.2", "hessian": "1840 x 1840
 ROOT = Path(__file__).resolve().parents[1]
 MAGNITUDES = [0.01, 0.03, 0.1, 0.3]
 START_SEEDS = (1, 2, 3, 4, 5)
+SYMMETRY_SEEDS = (1, 2)
 
 
 def main(reuse: bool = False) -> dict:
@@ -85,7 +88,7 @@ def main(reuse: bool = False) -> dict:
                posterior_s=result.posterior_seconds)
 
     # 1b. the same recipe from other starts: the perturbed kinematic guesses, standing, neutral
-    out["starts"] = _starts(problem, result.cost)
+    out["starts"] = _starts(problem, result)
 
     # 2. the last stage timed; exact against Gauss-Newton
     last_opts = dict(GAIT_RECIPE[-1][1])
@@ -127,14 +130,22 @@ def main(reuse: bool = False) -> dict:
     return out
 
 
-def _starts(problem, reference_cost: float) -> list:
-    """The whole recipe from START_SEEDS' perturbed gait guesses and from the standing and neutral
-    guesses: status, cost and its relative distance from the gait guess's, iterations, solve time."""
-    from problems.walker import perturbed_guess
+def _starts(problem, reference) -> list:
+    """The whole recipe from START_SEEDS' perturbed gait guesses, from the standing and neutral
+    guesses, and from those two with SYMMETRY_SEEDS' perturbations: status, cost and its relative
+    distance from the gait guess's, the phase-free state distance from its gait
+    (:func:`problems.walker.gait_distance`), how far the result is from left-right symmetric at
+    each node (0: the legs in phase), iterations, solve time. The exact standing and neutral
+    guesses have both legs alike, a subspace no Newton or Ipopt step leaves
+    (``tests/test_walker.py``), hence the perturbed ones."""
+    from problems.walker import gait_distance, mirror_matrix, perturbed_guess
     G = problem.make_initial_guess(problem.N, problem.period, None)
+    P = mirror_matrix()
     starts = [(f"gait guess + noise (seed {s})", perturbed_guess(G, s)) for s in START_SEEDS]
     for g in ("standing", "neutral"):
-        starts.append((g, make_problem(guess=g).make_initial_guess(problem.N, problem.period, None)))
+        base = make_problem(guess=g).make_initial_guess(problem.N, problem.period, None)
+        starts.append((g, base))
+        starts += [(f"{g} + noise (seed {s})", perturbed_guess(base, s)) for s in SYMMETRY_SEEDS]
     rows = []
     for name, X0 in starts:
         t0 = time.perf_counter()
@@ -142,7 +153,10 @@ def _starts(problem, reference_cost: float) -> list:
         wall = time.perf_counter() - t0
         m = gait_metrics(r.means, problem.period)
         rows.append(dict(start=name, status=r.status.value, cost=r.cost,
-                         relative_to_gait_guess=abs(r.cost - reference_cost) / abs(reference_cost),
+                         relative_to_gait_guess=abs(r.cost - reference.cost) / abs(reference.cost),
+                         state_distance=gait_distance(reference.means, r.means)[0],
+                         leg_asymmetry=float(np.abs(r.means @ P.T - r.means).max()),
+                         stage_status=[st["status"] for st in stages],
                          iterations=int(sum(st["iterations"] for st in stages)),
                          solve_s=float(sum(st["solve_s"] for st in stages)), wall_s=wall,
                          com_speed_mean=m["com_speed_mean"], tip_height_ratio=m["tip_height_ratio"]))

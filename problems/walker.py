@@ -385,6 +385,20 @@ def unfold(X: np.ndarray, steps: int = 2) -> np.ndarray:
     return np.vstack(out)
 
 
+def gait_distance(A: np.ndarray, B: np.ndarray) -> tuple[float, int]:
+    """How far apart two one-step rings A, B (N, 23) are as gaits, whatever their phase: the
+    largest state difference between A's stride and B's stride shifted by k nodes, minimised over
+    the 2N shifts (a ring started k nodes later, or on the other leg, is the same gait). Returns
+    ``(distance, k)``. The ring's nodes carry no phase of their own (the likelihood is invariant
+    under rotating them), so starts reach the same gait at different phases."""
+    SA, SB = unfold(A), unfold(B)
+    if SA.shape != SB.shape:
+        raise InputError("B", f"must have the shape of A {np.shape(A)}, got {np.shape(B)}")
+    dist = [float(np.abs(SA - np.roll(SB, -k, axis=0)).max()) for k in range(SA.shape[0])]
+    k = int(np.argmin(dist))
+    return dist[k], k
+
+
 def stick_points(X: np.ndarray, period: float) -> dict:
     """World (x, z) of the walker's joints and contact points for each node of X (K, 23), with
     the horizontal position integrated from v_x (``x_0 = 0``). Returns arrays (K, 2) keyed by

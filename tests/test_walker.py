@@ -276,3 +276,52 @@ def test_gait_metrics_with_forces_on_the_kinematic_guess():
         assert all(v >= 0 for v in m[key].values())
     assert m["peak_normal_force_over_weight"] > 0
     assert max(m["loaded_fraction"].values()) > 0.3  # the guess keeps a flat stance foot on the ground
+
+
+def test_symmetric_starts_cannot_leave_the_symmetric_subspace():
+    """Why a standing or neutral start alone cannot reach a walking gait: the ring is invariant
+    under swapping the legs at every node (``S: x_i -> P x_i`` commutes with the closure x_N = P x_0),
+    so at a symmetric X (both legs alike, like standing) the gradient, the constraints and the
+    Lagrangian's Hessian (with symmetric multipliers) are all symmetric, and every Newton or Ipopt
+    step stays in the subspace of motions with the legs in phase: hopping, never alternating
+    legs. The benchmark's standing and neutral starts therefore get a seeded perturbation to
+    break the symmetry. A non-symmetric X shows that the check can fail."""
+    from periodic_ocp.ring import Ring
+    N = 10
+    ring = Ring(walker.make_problem(N=N), N, 1.0, singular_noise="exact")
+    P = walker.mirror_matrix()
+    rng = np.random.default_rng(0)
+    X = walker.make_problem(guess="standing", N=N).make_initial_guess(N, 1.0, None) + 0.05 * rng.standard_normal((N, 23))
+    lam = rng.standard_normal((N, 17))
+    # the constraints are N_perp^T d_i in the ring's own basis of the noiseless directions
+    # (dc_i / dx_{i+1} = -N_perp^T), on which the swap acts as Q = N_perp^T P N_perp
+    Nperp = -ring.first_derivatives(X).jac_next[0].T
+    P17 = Nperp.T @ P @ Nperp
+    assert np.allclose(P17 @ P17.T, np.eye(17), atol=1e-12)
+
+    def asymmetry(Y, mult):
+        d = ring.derivatives(Y, lam=mult, exact_hessian=True)
+        scale = max(np.abs(d.grad).max(), 1e-300)
+        return max(np.abs(d.grad @ P.T - d.grad).max() / scale,
+                   np.abs(d.constraints @ P17.T - d.constraints).max() / np.abs(d.constraints).max(),
+                   max(np.abs(P @ B @ P.T - B).max() / np.abs(B).max() for B in (d.diag, d.sub)))
+
+    sym = asymmetry(0.5 * (X + X @ P.T), 0.5 * (lam + lam @ P17.T))
+    assert sym < 1e-10  # rounding only (the contact solve), against order 1 below
+    assert asymmetry(X, lam) > 1e-4
+    # the perturbed starts the benchmark uses are not symmetric
+    start = walker.perturbed_guess(X, seed=1)
+    assert np.abs(start @ P.T - start).max() > 1e-3
+
+
+def test_gait_distance_ignores_the_phase_and_the_leg():
+    X = walker.gait_guess(80, 1.0, 2.0)
+    stride = walker.unfold(X)
+    for k in (0, 7, 80, 113):  # 80 and 113: the same gait started on the other leg
+        later = np.roll(stride, -k, axis=0)[:80]
+        dist, shift = walker.gait_distance(X, later)
+        assert dist < 1e-12 and shift == (160 - k) % 160
+    other = walker.gait_guess(80, 1.0, 1.5)
+    assert walker.gait_distance(X, other)[0] > 0.1
+    with pytest.raises(Exception, match="shape"):
+        walker.gait_distance(X, X[:40])
