@@ -7,8 +7,8 @@ Fig. 4 perturbation study.
    1, 0.55, 0.3, then a floor-mode Newton at eps = 1e-6 (stage times, iterations, compile time
    reported apart). Then the same recipe from five perturbed gait guesses
    (:func:`problems.walker.perturbed_guess`, seeds 1-5), from the standing and neutral guesses,
-   and from those two perturbed (seeds 1, 2: their legs alike, they cannot leave the symmetric
-   subspace unperturbed): the multi-start bar (same gait, cost within 1e-4 relative, and the
+   and from those two perturbed (seeds 1, 2: with both legs alike, only rounding errors take
+   the unperturbed ones out of the symmetric subspace): the multi-start bar (same gait, cost within 1e-4 relative, and the
    phase-free state distance) and the per-solve budget.
 2. The last stage timed by the harness (1 warm-up, 5 runs, median): the floor-mode Newton from
    the Ipopt stage's means, with the exact Hessian and with Gauss-Newton (same start, same
@@ -53,6 +53,7 @@ ROOT = Path(__file__).resolve().parents[1]
 MAGNITUDES = [0.01, 0.03, 0.1, 0.3]
 START_SEEDS = (1, 2, 3, 4, 5)
 SYMMETRY_SEEDS = (1, 2)
+RESOLVE_SPEEDS = (1.9, 2.1)
 
 
 def main(reuse: bool = False) -> dict:
@@ -89,6 +90,9 @@ def main(reuse: bool = False) -> dict:
 
     # 1b. the same recipe from other starts: the perturbed kinematic guesses, standing, neutral
     out["starts"] = _starts(problem, result)
+
+    # 1c. warm re-solves: a neighbouring speed from this gait, as a sweep in speed would
+    out["warm_resolves"] = _warm_resolves(result)
 
     # 2. the last stage timed; exact against Gauss-Newton
     last_opts = dict(GAIT_RECIPE[-1][1])
@@ -136,8 +140,8 @@ def _starts(problem, reference) -> list:
     distance from the gait guess's, the phase-free state distance from its gait
     (:func:`problems.walker.gait_distance`), how far the result is from left-right symmetric at
     each node (0: the legs in phase), iterations, solve time. The exact standing and neutral
-    guesses have both legs alike, a subspace no Newton or Ipopt step leaves
-    (``tests/test_walker.py``), hence the perturbed ones."""
+    guesses have both legs alike, a subspace no Newton or Ipopt step leaves in exact arithmetic
+    (``tests/test_walker.py``): only rounding errors break the symmetry, hence the perturbed ones."""
     from problems.walker import gait_distance, mirror_matrix, perturbed_guess
     G = problem.make_initial_guess(problem.N, problem.period, None)
     P = mirror_matrix()
@@ -160,6 +164,32 @@ def _starts(problem, reference) -> list:
                          iterations=int(sum(st["iterations"] for st in stages)),
                          solve_s=float(sum(st["solve_s"] for st in stages)), wall_s=wall,
                          com_speed_mean=m["com_speed_mean"], tip_height_ratio=m["tip_height_ratio"]))
+        print(rows[-1])
+    return rows
+
+
+def _warm_resolves(reference) -> list:
+    """The problem at RESOLVE_SPEEDS solved from the reference gait with
+    ``gait_recipe(homotopy=False)`` (Ipopt on the problem, then Newton): iterations, solve time,
+    wall time with the ring builds (the libraries from the disk cache: the first run at a new
+    speed compiles, about 6 minutes, reported apart), and the gait it reaches."""
+    from problems.walker import gait_recipe
+    rows = []
+    for speed in RESOLVE_SPEEDS:
+        p = make_problem(speed=speed)
+        recipe = gait_recipe(p.params["contact_s"], homotopy=False)
+        solve_recipe(p, recipe, X0=reference.means)  # warm-up: compiles on a fresh cache
+        t0 = time.perf_counter()
+        r, stages = solve_recipe(p, recipe, X0=reference.means, log=print)
+        wall = time.perf_counter() - t0
+        m = gait_metrics(r.means, p.period, problem=p)
+        rows.append(dict(speed=speed, status=r.status.value, cost=r.cost,
+                         iterations=int(sum(st["iterations"] for st in stages)),
+                         stage_iterations=[st["iterations"] for st in stages],
+                         solve_s=float(sum(st["solve_s"] for st in stages)),
+                         build_s=float(sum(st["build_s"] for st in stages)), wall_s=wall,
+                         com_speed_mean=m["com_speed_mean"], tip_height_ratio=m["tip_height_ratio"],
+                         max_penetration_over_leg_length=m["max_penetration_over_leg_length"]))
         print(rows[-1])
     return rows
 

@@ -107,6 +107,8 @@ def discrete_model(problem: Problem, h: float, compile: bool = False) -> Discret
     curv = ca.Function("step_curvature", [x, u, lam], [ca.densify(fxx), ca.densify(fuu), ca.densify(fxu)],
                        ["x", "u", "lam"], ["xx", "uu", "xu"])
     if compile:
-        from .codegen import compiled
-        value, deriv, curv = (compiled(f)[0] for f in (value, deriv, curv))
+        from .codegen import compiled, provenance, source_of
+        built_from = provenance("discrete", source_of(__file__), problem.drift, problem.noise, problem.cost,
+                                problem.sigma, float(h))
+        value, deriv, curv = (compiled(f, provenance=built_from)[0] for f in (value, deriv, curv))
     return DiscreteModel(problem, float(h), step, stage, value, deriv, curv)

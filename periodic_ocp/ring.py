@@ -170,7 +170,10 @@ class Ring:
         ge = ca.densify(ca.gradient(le, z))
         lam = ca.SX.sym("lam", self.r)
         lag = le + (ca.dot(lam, constraint) if self.exact_constraints else 0)
-        He_exact = ca.densify(ca.hessian(lag, z)[0])
+        H_lag = ca.hessian(lag, z)[0]
+        He_exact = ca.densify(H_lag)
+        # kept for hessian_nnz: the value's edge Hessian pattern (the Lagrangian's when l is all)
+        self._edge_value_sx = (le, z, None if self.exact_constraints else H_lag.sparsity())
         if self.hessian == "exact":
             He = He_exact
         else:
@@ -205,6 +208,17 @@ class Ring:
             self._derivs_exact_fast = self._fast(exact_fn, parallel=True)
         self._full = {}
 
+    def _provenance(self) -> str:
+        """What the edge Functions are built from (:func:`periodic_ocp.codegen.provenance`): the
+        problem's Functions and sigma, the options that shape :meth:`_build`, the ring size of
+        the maps, and this module's source."""
+        if getattr(self, "_prov", None) is None:
+            from .codegen import provenance, source_of
+            p = self.problem
+            self._prov = provenance("ring", source_of(__file__), p.drift, p.noise, p.cost, p.noise_perp,
+                                    p.sigma, self.hessian, self.singular_noise, self.N)
+        return self._prov
+
     def _fast(self, edge: ca.Function, parallel: bool = False) -> BufferedFunction:
         """``edge`` mapped over the N edges, compiled with ``compile``, for buffered calls.
 
@@ -214,11 +228,11 @@ class Ring:
         if not parallel:
             f = edge.map(self.N)
             if self.compile:
-                f, info = compiled(f)
+                f, info = compiled(f, provenance=self._provenance())
                 self.compile_info.append(info)
             return BufferedFunction(f)
         if self.compile:
-            edge, info = compiled(edge)
+            edge, info = compiled(edge, provenance=self._provenance())
             self.compile_info.append(info)
         serial = BufferedFunction(edge.map(self.N))
         threads = self._threads_option
@@ -349,7 +363,10 @@ class Ring:
             N, n = self.N, self.n
             x = ca.MX.sym("x", n * N)
             Xs = ca.reshape(x, n, N)  # column i is node i
-            last = ca.mtimes(ca.DM(self.P), Xs[:, 0]) + ca.DM(self.c)
+            # P as a sparse DM: a dense one (its zeros stored) makes the last block of the
+            # Hessian structurally dense
+            import scipy.sparse as sp
+            last = ca.mtimes(ca.DM(sp.csc_matrix(self.P)), Xs[:, 0]) + ca.DM(self.c)
             Xn = ca.horzcat(Xs[:, 1:], last)
             hrow, erow = (ca.DM(r) for r in self._rows(T, None))
             l = ca.sum2(self._value_map(Xs, Xn, hrow, erow))
@@ -361,8 +378,33 @@ class Ring:
         return self._full[T]
 
     def hessian_nnz(self) -> int:
-        """Structural nonzeros of the full ring Hessian of l, from CasADi's sparsity."""
-        return int(self.full()["function"].sparsity_out(2).nnz())
+        """Structural nonzeros of the whole ring's Hessian of l (see :meth:`hessian_pattern`)."""
+        return int(self.hessian_pattern().nnz)
+
+    def hessian_pattern(self):
+        """The structural pattern of the whole ring's Hessian of l: a scipy CSR bool (N n, N n).
+
+        Assembled from one edge's Hessian pattern over ``(x_i, x_{i+1})``, placed on the ring's
+        blocks (the last edge's through the closure P): the union is the sparsity CasADi gives
+        the whole-ring Hessian of :meth:`full` (tested equal), without building that graph (1.4 s
+        on the walker)."""
+        if getattr(self, "_pattern", None) is None:
+            import scipy.sparse as sp
+            le, z, pattern = self._edge_value_sx
+            if pattern is None:
+                pattern = ca.hessian(le, z)[0].sparsity()
+            n, N = self.n, self.N
+            E = sp.csr_matrix(np.array(ca.DM(pattern, 1)) != 0, dtype=float)  # (2n, 2n)
+            total = sp.csr_matrix((N * n, N * n))
+            for i in range(N):  # T: edge i's z = (x_i, x_{i+1}) in terms of the ring's x
+                T = sp.lil_matrix((2 * n, N * n))
+                T[:n, i * n:(i + 1) * n] = np.eye(n)
+                j = (i + 1) % N
+                T[n:, j * n:(j + 1) * n] = (np.abs(self.P) > 0) if i == N - 1 else np.eye(n)
+                T = T.tocsr()
+                total = total + T.T @ E @ T  # nonnegative entries: no cancellation
+            self._pattern = (total != 0).tocsr()
+        return self._pattern
 
     def hessian_shape(self) -> tuple[int, int]:
         return (self.n * self.N, self.n * self.N)

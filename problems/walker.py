@@ -511,11 +511,13 @@ _IPOPT_STAGE = dict(backend="ipopt", singular_noise="exact", continuation="none"
                     ipopt={"print_level": 0})
 
 
-def gait_recipe(contact_s: float = 0.3) -> tuple:
+def gait_recipe(contact_s: float = 0.3, homotopy: bool = True) -> tuple:
     """The walker's staged solve (its ``solver_recipe``) for a problem with contact smoothing
     ``contact_s``: Ipopt on the exact singular-noise problem along a homotopy in the contact
     smoothing (each :data:`CONTACT_HOMOTOPY` value above ``contact_s``, then the problem itself),
-    then a floor-mode Newton at eps = 1e-6 for the posterior.
+    then a floor-mode Newton at eps = 1e-6 for the posterior. ``homotopy=False`` drops the
+    homotopy: for a start that is already a gait of a neighbouring problem (a step of a sweep in
+    speed, say), where Ipopt on the problem itself starts inside the gait's basin.
 
     Why (measured on 2026-12-15 with the explicit range springs; the README has the numbers with
     the default implicit ones): the coupled heel-toe contact makes the likelihood very stiff and
@@ -531,8 +533,10 @@ def gait_recipe(contact_s: float = 0.3) -> tuple:
     def ipopt_stage():  # each stage its own options, nested Ipopt dict included
         return dict(_IPOPT_STAGE, ipopt=dict(_IPOPT_STAGE["ipopt"]))
 
+    if not isinstance(homotopy, bool):
+        raise InputError("homotopy", f"must be True or False, got {homotopy!r}")
     stages = [(f"contact s = {s:g}, Ipopt", ipopt_stage(), dict(contact_s=s))
-              for s in CONTACT_HOMOTOPY if s > contact_s * (1 + 1e-9)]
+              for s in CONTACT_HOMOTOPY if homotopy and s > contact_s * (1 + 1e-9)]
     stages.append((f"contact s = {contact_s:g}, Ipopt", ipopt_stage()))
     stages.append(("noise floor 1e-6, Newton", dict(continuation="none", noise_floor=1e-6, max_iter=200, compile=True)))
     return tuple(stages)

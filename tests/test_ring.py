@@ -1,6 +1,7 @@
 """The ring likelihood: value, exact derivatives (against finite differences and against CasADi's
 whole-ring Hessian), Gauss-Newton, closures, sparsity."""
 
+import casadi as ca
 import numpy as np
 import pytest
 
@@ -119,6 +120,41 @@ def test_hessian_nonzeros_as_in_the_paper(oscillator):
     ring = Ring(oscillator, 150, 7.5)
     assert ring.hessian_shape() == (300, 300)
     assert ring.hessian_nnz() == 1800  # the paper's 300 x 300 with 1800 nonzeros
+
+
+def two_oscillators(P=None):
+    """n = 4: two uncoupled oscillators, so an edge's Hessian is sparse (two 4 x 4 blocks of the
+    eight states) and a closure that swaps or mixes them changes the ring's pattern."""
+    from periodic_ocp.problem import problem_from_expressions
+    x = ca.SX.sym("x", 4)
+    drift = ca.vertcat(x[1], -x[0] - x[1] * (x[0] ** 2 - 1), x[3], -x[2] - 0.5 * x[3] * (x[2] ** 2 - 1))
+    B = ca.DM([[0, 0], [1, 0], [0, 0], [0, 1]])
+    cost = x[0] ** 4 + x[2] ** 2 * x[3] ** 2
+    return problem_from_expressions("two", x, drift, B, cost, sigma=1.0, closure_P=P, state_names=("a", "da", "b", "db"),
+                                    initial_guess=lambda N, T, rng: np.ones((N, 4)))
+
+
+SWAP = np.eye(4)[[2, 3, 0, 1]]
+MIX = np.eye(4)
+MIX[:2, :2] = [[0.6, -0.8], [0.8, 0.6]]
+
+
+@pytest.mark.parametrize("closure", ["identity", "swap", "mix", "oscillator", "coupled"])
+def test_hessian_nonzeros_equal_casadi_whole_ring_sparsity(closure, oscillator, coupled):
+    """hessian_nnz assembles the edge pattern; CasADi's whole-ring Hessian is the reference: for
+    sparse edges with the identity closure, a permutation and a partial rotation (whose images of
+    the last edge's pattern differ), and for dense ones."""
+    problem = {"identity": two_oscillators(), "swap": two_oscillators(SWAP), "mix": two_oscillators(MIX),
+               "oscillator": oscillator, "coupled": coupled}[closure]
+    for N in (3, 7):
+        ring = Ring(problem, N, 2.0)
+        ours = ring.hessian_pattern()
+        ref = ring.full()["function"].sparsity_out(2)
+        rows, cols = ref.get_triplet()
+        assert ring.hessian_nnz() == ref.nnz() == ours.nnz
+        assert ours[np.asarray(rows), np.asarray(cols)].all()
+    if closure in ("identity", "swap", "mix"):
+        assert ours.nnz < ours.shape[0] ** 2 // 2  # sparse edges: the check has something to miss
 
 
 def test_affine_closure_is_folded_into_the_graph():

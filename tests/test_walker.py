@@ -282,10 +282,12 @@ def test_symmetric_starts_cannot_leave_the_symmetric_subspace():
     """Why a standing or neutral start alone cannot reach a walking gait: the ring is invariant
     under swapping the legs at every node (``S: x_i -> P x_i`` commutes with the closure x_N = P x_0),
     so at a symmetric X (both legs alike, like standing) the gradient, the constraints and the
-    Lagrangian's Hessian (with symmetric multipliers) are all symmetric, and every Newton or Ipopt
-    step stays in the subspace of motions with the legs in phase: hopping, never alternating
-    legs. The benchmark's standing and neutral starts therefore get a seeded perturbation to
-    break the symmetry. A non-symmetric X shows that the check can fail."""
+    Lagrangian's Hessian (with symmetric multipliers) are all symmetric, and in exact arithmetic
+    every Newton or Ipopt step stays in the subspace of motions with the legs in phase (hopping,
+    never alternating legs). Only rounding errors leave it, so where a symmetric start ends is
+    decided by rounding (from standing, bench_walker's recipe ends on a lopsided motion that does
+    not walk). The benchmark's standing and neutral starts therefore also get a seeded
+    perturbation to break the symmetry. A non-symmetric X shows that the check can fail."""
     from periodic_ocp.ring import Ring
     N = 10
     ring = Ring(walker.make_problem(N=N), N, 1.0, singular_noise="exact")
