@@ -106,6 +106,8 @@ class Ring:
         self._threads_option = integer("threads", threads, 0)
         self.threads = min(self.N, self._threads_option or 1)  # the automatic choice is made in _fast
         self.compile_info: list[dict] = []
+        self._prov = None  # the compiled libraries' provenance, on first use
+        self._pattern = None  # the whole-ring Hessian pattern, on first use
         self._build()
 
     # ---- construction ---------------------------------------------------------------------------
@@ -172,7 +174,7 @@ class Ring:
         lag = le + (ca.dot(lam, constraint) if self.exact_constraints else 0)
         H_lag = ca.hessian(lag, z)[0]
         He_exact = ca.densify(H_lag)
-        # kept for hessian_nnz: the value's edge Hessian pattern (the Lagrangian's when l is all)
+        # kept for hessian_pattern: the value's edge Hessian pattern (the Lagrangian's when l is all)
         self._edge_value_sx = (le, z, None if self.exact_constraints else H_lag.sparsity())
         if self.hessian == "exact":
             He = He_exact
@@ -212,7 +214,7 @@ class Ring:
         """What the edge Functions are built from (:func:`periodic_ocp.codegen.provenance`): the
         problem's Functions and sigma, the options that shape :meth:`_build`, the ring size of
         the maps, and this module's source."""
-        if getattr(self, "_prov", None) is None:
+        if self._prov is None:
             from .codegen import provenance, source_of
             p = self.problem
             self._prov = provenance("ring", source_of(__file__), p.drift, p.noise, p.cost, p.noise_perp,
@@ -388,7 +390,7 @@ class Ring:
         blocks (the last edge's through the closure P): the union is the sparsity CasADi gives
         the whole-ring Hessian of :meth:`full` (tested equal), without building that graph (1.4 s
         on the walker)."""
-        if getattr(self, "_pattern", None) is None:
+        if self._pattern is None:
             import scipy.sparse as sp
             le, z, pattern = self._edge_value_sx
             if pattern is None:

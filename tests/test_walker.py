@@ -327,3 +327,14 @@ def test_gait_distance_ignores_the_phase_and_the_leg():
     assert walker.gait_distance(X, other)[0] > 0.1
     with pytest.raises(Exception, match="shape"):
         walker.gait_distance(X, X[:40])
+
+
+def test_gait_recipe_without_the_homotopy_and_its_checks():
+    full = walker.gait_recipe()
+    assert [st[2]["contact_s"] for st in full[:-2]] == list(walker.CONTACT_HOMOTOPY)
+    warm = walker.gait_recipe(homotopy=False)
+    assert [st[0] for st in warm] == [st[0] for st in full[-2:]] and all(len(st) == 2 for st in warm)
+    # a problem smoother than the homotopy's last step keeps only the steps above it
+    assert [st[2]["contact_s"] for st in walker.gait_recipe(1.2)[:-2]] == [3.0, 1.73]
+    with pytest.raises(Exception, match="homotopy"):
+        walker.gait_recipe(homotopy="no")
