@@ -8,8 +8,8 @@ Fig. 4 perturbation study.
    reported apart). Then the same recipe from five perturbed gait guesses
    (:func:`problems.walker.perturbed_guess`, seeds 1-5), from the standing and neutral guesses,
    and from those two perturbed (seeds 1, 2: with both legs alike, only rounding errors take
-   the unperturbed ones out of the symmetric subspace): the multi-start bar (same gait, cost within 1e-4 relative, and the
-   phase-free state distance) and the per-solve budget.
+   the unperturbed ones out of the symmetric subspace): the multi-start bar (same gait, cost
+   within 1e-4 relative, and the phase-free state distance) and the per-solve budget.
 2. The last stage timed by the harness (1 warm-up, 5 runs, median): the floor-mode Newton from
    the Ipopt stage's means, with the exact Hessian and with Gauss-Newton (same start, same
    tolerance, iterations and time side by side), and both on a fixed budget of 600 iterations
@@ -75,7 +75,7 @@ def main(reuse: bool = False) -> dict:
                                                  date=datetime.date.today().isoformat())))
         stages = [{k: v for k, v in st.items() if k != "means"} for st in stages]
         out = dict(recipe=dict(stages=stages, wall_s=recipe_s, status=result.status.value, cost=result.cost,
-                               iterations=int(sum(s["iterations"] for s in stages))))
+                               iterations=_total(stages, "iterations")))
     if not result.converged:
         out["gait"] = gait_metrics(result.means, problem.period)
         path = write_results("walker", out, paper=PAPER)
@@ -134,6 +134,12 @@ def main(reuse: bool = False) -> dict:
     return out
 
 
+def _total(stages: list, key: str):
+    """A recipe's total of one per-stage number (iterations: int; seconds: float)."""
+    total = sum(st[key] for st in stages)
+    return int(total) if key == "iterations" else float(total)
+
+
 def _starts(problem, reference) -> list:
     """The whole recipe from START_SEEDS' perturbed gait guesses, from the standing and neutral
     guesses, and from those two with SYMMETRY_SEEDS' perturbations: status, cost and its relative
@@ -161,8 +167,7 @@ def _starts(problem, reference) -> list:
                          state_distance=gait_distance(reference.means, r.means)[0],
                          leg_asymmetry=float(np.abs(r.means @ P.T - r.means).max()),
                          stage_status=[st["status"] for st in stages],
-                         iterations=int(sum(st["iterations"] for st in stages)),
-                         solve_s=float(sum(st["solve_s"] for st in stages)), wall_s=wall,
+                         iterations=_total(stages, "iterations"), solve_s=_total(stages, "solve_s"), wall_s=wall,
                          com_speed_mean=m["com_speed_mean"], tip_height_ratio=m["tip_height_ratio"]))
         print(rows[-1])
     return rows
@@ -184,10 +189,9 @@ def _warm_resolves(reference) -> list:
         wall = time.perf_counter() - t0
         m = gait_metrics(r.means, p.period, problem=p)
         rows.append(dict(speed=speed, status=r.status.value, cost=r.cost,
-                         iterations=int(sum(st["iterations"] for st in stages)),
+                         iterations=_total(stages, "iterations"),
                          stage_iterations=[st["iterations"] for st in stages],
-                         solve_s=float(sum(st["solve_s"] for st in stages)),
-                         build_s=float(sum(st["build_s"] for st in stages)), wall_s=wall,
+                         solve_s=_total(stages, "solve_s"), build_s=_total(stages, "build_s"), wall_s=wall,
                          com_speed_mean=m["com_speed_mean"], tip_height_ratio=m["tip_height_ratio"],
                          max_penetration_over_leg_length=m["max_penetration_over_leg_length"]))
         print(rows[-1])

@@ -6,10 +6,11 @@ their 9 velocities (x included) and 6 first-order activations c with time consta
 by the 6 controls: ``dc = (u - c) / tau dt``, and the noise enters with the controls, so
 ``B = [0; I / tau]`` has rank 6. Joint torques are ``gain * c`` plus smooth joint-range torques
 and a light viscous damping; the range springs are stiff (400 beyond the range), so the step
-treats them linearly implicitly (``limit_implicit``, see :func:`make_problem`). Rigid-body dynamics come from the pinocchio model of
-:mod:`problems._walker_model` through :class:`periodic_ocp.dynamics.RigidBodyDynamics`; ground
-contact at heel and toe uses the smoothed stochastic complementarity of
-:mod:`periodic_ocp.dynamics.contact`, evaluated at the ring's own step h.
+treats them linearly implicitly (``limit_implicit``, see :func:`make_problem`). Rigid-body
+dynamics come from the pinocchio model of :mod:`problems._walker_model` through
+:class:`periodic_ocp.dynamics.RigidBodyDynamics`; ground contact at heel and toe uses the
+smoothed stochastic complementarity of :mod:`periodic_ocp.dynamics.contact`, evaluated at the
+ring's own step h.
 
 Cost (eq. 11): ``q = (v_x - 2)^2 - 0.1 h_T + 0.01 |c|^2`` with v_x the centre-of-mass horizontal
 velocity and h_T the height of the trunk's upper tip -- with one change: the height reward is
@@ -282,8 +283,8 @@ def make_problem(N: int = 80, period: float = 1.0, closure: str = "mirror", spee
         solver_recipe=gait_recipe(params.s), factory=make_problem,
         params=dict(N=N, period=period, closure=closure, speed=speed, gain=gain, sigma=sigma, tau=tau,
                     damping=damping, limit_stiffness=limit_stiffness, limit_width=limit_width,
-                    contact_s=params.s, friction=friction, guess=guess, height_cap=height_cap, limit_implicit=limit_implicit,
-                    height_width=height_width, contact_coupling=contact_coupling,
+                    contact_s=params.s, friction=friction, guess=guess, height_cap=height_cap,
+                    limit_implicit=limit_implicit, height_width=height_width, contact_coupling=contact_coupling,
                     contact_iterations=contact_iterations, friction_smoothing=params.eps,
                     friction_coupling=params.friction_coupling),
     )
