@@ -3,8 +3,9 @@ feed-forward, Euler at the ring's step and RK4 at a quarter step.
 
 Starts on the converged cycle pushed off by m times the cycle's spread per component (m from
 0.25 to 8), 30 runs per size, 5 periods, deterministic closed loop; a run has recovered when its
-scaled distance to the cycle stays below 0.25 over the last period, failed when a state exceeds
-20 in magnitude. The paper runs this protocol on the walker; ``benchmarks/bench_walker.py`` does, and this
+scaled distance to the reference orbit (the unperturbed closed loop's own, the cycle itself under
+Euler; :mod:`periodic_ocp.robustness`) stays below 0.25 over the last period, failed when a state
+exceeds 20 in magnitude. The fractions on the cycle itself are reported beside. The paper runs this protocol on the walker; ``benchmarks/bench_walker.py`` does, and this
 is the oscillator's. Writes ``benchmarks/results/robustness.json``
 and ``docs/figures/oscillator_robustness.png``.
 
@@ -42,6 +43,7 @@ def main() -> dict:
     plot_robustness(study, fig)
     out = dict(problem="oscillator", study=study.summary(), seconds=seconds,
                median_final_distance={k: np.median(v, axis=1).tolist() for k, v in study.final_distance.items()},
+               median_cycle_distance={k: np.median(v, axis=1).tolist() for k, v in study.cycle_distance.items()},
                figure=str(fig.relative_to(fig.parents[2])))
     path = write_results("robustness", out, paper=PAPER)
     for row in study.table():

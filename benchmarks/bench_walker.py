@@ -17,10 +17,16 @@ Fig. 4 perturbation study.
 3. Perturbation study (the paper's Fig. 4): 20 runs per size, positions and velocities pushed off
    the cycle by m times their spread over the cycle, 5 strides (10 rings), deterministic closed
    loop, Euler at the ring's step and RK4 at a quarter step; fallen: trunk tip below half its
-   standing height; recovered: within 0.5 spreads of the cycle over the last stride. Feedback is
-   the time-invariant mixture law of the posterior, with the walker's default gains (``riccati``,
-   its ``solver_defaults``).
-4. Figures: ``docs/figures/walker_gait.png`` (frames), ``walker_gait.gif``, ``walker_robustness.png``.
+   standing height; recovered: within 0.5 spreads of the reference orbit over the last stride
+   (the unperturbed closed loop's own orbit: the cycle itself under Euler, a neighbouring orbit
+   under RK4; :mod:`periodic_ocp.robustness`), with the distance to the ring's cycle reported
+   beside. Two feedback laws of the posterior, with the walker's default gains (``riccati``, its
+   ``solver_defaults``): the clock law (node ``start + k``, time-indexed) and the time-invariant
+   mixture law. Beside it the largest Floquet multipliers over a stride of the Euler closed loop
+   (:func:`periodic_ocp.robustness.floquet_multipliers`). ``--robustness-only`` reruns just this
+   section on the saved gait.
+4. Figures: ``docs/figures/walker_gait.png`` (frames), ``walker_gait.gif``, ``walker_robustness.png``
+   (clock law), ``walker_robustness_mixture.png``.
 
 Writes ``benchmarks/results/walker.json``, the converged result to
 ``benchmarks/results/walker_gait.npz`` (not in git), and the Ipopt stage's means to
@@ -42,7 +48,7 @@ import numpy as np
 from benchmarks.harness import measure, write_results
 from periodic_ocp.plotting import plot_robustness
 from periodic_ocp.ring import Ring
-from periodic_ocp.robustness import perturbation_study
+from periodic_ocp.robustness import floquet_multipliers, perturbation_study
 from periodic_ocp.solver import build_ring, solve
 from periodic_ocp.solver import solve_recipe
 from problems.walker import GAIT_RECIPE, draw_gait, fallen, gait_metrics, make_problem
@@ -112,25 +118,52 @@ def main(reuse: bool = False) -> dict:
     out["last_stage"] = comparison
 
     # 3. perturbation study
-    mask = np.r_[np.ones(17, bool), np.zeros(6, bool)]
-    t1 = time.perf_counter()
-    study = perturbation_study(result, problem, magnitudes=MAGNITUDES, runs=20, periods=5, feedback="mixture",
-                               integrators=(("euler", 1), ("rk4", 4)), failure=fallen, mask=mask,
-                               distance_mask=mask, tol=0.5, seed=0)
-    out["robustness"] = dict(study.summary(), seconds=time.perf_counter() - t1,
-                             upright={k: (1.0 - study.fraction(k, "failed")).tolist() for k in study.outcome},
-                             median_final_distance={k: np.median(v, axis=1).tolist()
-                                                    for k, v in study.final_distance.items()},
-                             last_stride_speed=_last_stride_speeds(study, problem))
-    figs = ROOT / "docs" / "figures"
-    plot_robustness(study, figs / "walker_robustness.png")
-    draw_gait(result.means, problem.period, png=figs / "walker_gait.png", gif=figs / "walker_gait.gif",
-              problem=problem)
+    out.update(_robustness(result, problem))
+    draw_gait(result.means, problem.period, png=ROOT / "docs" / "figures" / "walker_gait.png",
+              gif=ROOT / "docs" / "figures" / "walker_gait.gif", problem=problem)
     path = write_results("walker", out, paper=PAPER)
     print(f"wrote {path}")
-    for row in study.table():
-        print({k: round(v, 3) for k, v in row.items()})
     print({k: v for k, v in comparison.items()})
+    return out
+
+
+def _robustness(result, problem) -> dict:
+    """Section 3 for both feedback laws: ``robustness`` (the clock law, the figure
+    ``walker_robustness.png``) and ``robustness_mixture`` (the time-invariant mixture law,
+    ``walker_robustness_mixture.png``); the same draws, so the two are paired."""
+    mask = np.r_[np.ones(17, bool), np.zeros(6, bool)]
+    out = {}
+    for name, feedback in (("robustness", "clock"), ("robustness_mixture", "mixture")):
+        t1 = time.perf_counter()
+        study = perturbation_study(result, problem, magnitudes=MAGNITUDES, runs=20, periods=5, feedback=feedback,
+                                   integrators=(("euler", 1), ("rk4", 4)), failure=fallen, mask=mask,
+                                   distance_mask=mask, tol=0.5, seed=0)
+        out[name] = dict(study.summary(), seconds=time.perf_counter() - t1,
+                         date=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+                         upright={k: (1.0 - study.fraction(k, "failed")).tolist() for k in study.outcome},
+                         median_final_distance={k: np.median(v, axis=1).tolist()
+                                                for k, v in study.final_distance.items()},
+                         last_stride_speed=_last_stride_speeds(study, problem))
+        suffix = "" if feedback == "clock" else f"_{feedback}"
+        plot_robustness(study, ROOT / "docs" / "figures" / f"walker_robustness{suffix}.png")
+        print(feedback, {k: study.reference[k]["kind"] for k in study.reference})
+        for row in study.table():
+            print(feedback, {k: round(v, 3) for k, v in row.items()})
+    # the local picture: multipliers over a stride of the Euler closed loop, around the cycle
+    out["floquet_stride"] = {f"{pol}/{g}": np.abs(floquet_multipliers(result, problem, policy=pol, gains=g))[:4].tolist()
+                             for pol, g in (("clock", "riccati"), ("clock", "chain"), ("feedforward", "riccati"))}
+    print("Floquet multipliers over a stride:", out["floquet_stride"])
+    return out
+
+
+def robustness_only() -> dict:
+    """Rerun section 3 on the saved gait and replace only those sections of ``walker.json``."""
+    from periodic_ocp.result import RingResult
+    path = ROOT / "benchmarks" / "results" / "walker.json"
+    out = json.loads(path.read_text())["results"]
+    result = RingResult.load(ROOT / "benchmarks" / "results" / "walker_gait.npz")
+    out.update(_robustness(result, make_problem(guess="gait")))
+    print(f"wrote {write_results('walker', out, paper=PAPER)} (robustness sections only)")
     return out
 
 
@@ -215,4 +248,7 @@ if __name__ == "__main__":
     import argparse
     ap = argparse.ArgumentParser()
     ap.add_argument("--reuse", action="store_true", help="reuse the last full run's gait (skip the recipe)")
-    main(ap.parse_args().reuse)
+    ap.add_argument("--robustness-only", action="store_true",
+                    help="rerun only the perturbation study on the saved gait (section 3 of walker.json)")
+    args = ap.parse_args()
+    robustness_only() if args.robustness_only else main(args.reuse)

@@ -135,9 +135,11 @@ def save_result_figures(result, out_dir, prefix: Optional[str] = None) -> list[P
 
 
 def plot_robustness(study, path=None, max_runs: int = 10):
-    """Fig. 4: the fractions of runs back on the cycle (solid) and not failed (dotted) against
-    perturbation size for every policy and integrator (left), and the runs projected on the cycle's two leading principal directions (right; the
-    largest magnitude, ``max_runs`` runs per policy, green recovered, red failed, grey other).
+    """Fig. 4: the fractions of runs back (solid: on the reference orbit, the unperturbed closed
+    loop's own, see :mod:`periodic_ocp.robustness`) and not failed (dotted) against perturbation
+    size for every policy and integrator (left), and the runs projected on the cycle's two leading
+    principal directions (right; the largest magnitude, ``max_runs`` runs per policy, green
+    recovered, red failed, grey other).
     Writes ``path`` (PNG) when given; returns the figure."""
     import matplotlib
     matplotlib.use("Agg", force=False)
@@ -148,7 +150,7 @@ def plot_robustness(study, path=None, max_runs: int = 10):
     ax = axes[0]
     for j, key in enumerate(keys):
         line, = ax.plot(study.magnitudes, study.fraction(key), "-", marker="osv^"[j % 4],
-                        label=f"{key}: on the cycle", alpha=0.8)
+                        label=f"{key}: back", alpha=0.8)
         ax.plot(study.magnitudes, 1.0 - study.fraction(key, "failed"), ":", marker="osv^"[j % 4],
                 color=line.get_color(), label=f"{key}: not failed", alpha=0.8)
     ax.set_xscale("log")

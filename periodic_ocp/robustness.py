@@ -3,11 +3,25 @@
 Start runs from states on the cycle pushed off it at increasing magnitudes, simulate the closed
 loop for several periods and classify each run:
 
-* ``recovered``: over the last period every recorded state is within ``tol`` of the cycle, the
-  distance being the scaled nearest-node distance ``min_i max_j |x_j - xbar_ij| / s_j``;
+* ``recovered``: over the last period every recorded state is within ``tol`` of the reference
+  orbit, the distance being the scaled nearest-point distance ``min_i max_j |x_j - r_ij| / s_j``;
 * ``failed``: the problem's failure test fired at some point (for the walker: the trunk fell), or
   the run diverged;
 * ``other``: neither (still on the way back, or settled elsewhere).
+
+The reference orbit (``reference="orbit"``, the default) is where the same closed loop settles
+when it is *not* perturbed: one run from the cycle's node 0 under the same policy and integrator,
+``periods + 1`` periods long, its last period recorded at every step. Why: the ring's cycle is an
+orbit of the Euler-discretised model only. Under a finer integrator the plant is a different
+map, the cycle is not one of its orbits, and the closed loop settles on a neighbouring one (the
+walker under RK4 at h/4: 1.47 spreads from the Euler cycle in its largest component, and every
+surviving perturbed run ends on that same orbit to 3e-3). Measured against the Euler cycle no run
+could ever count as back, however well the law holds it. Under the Euler step the reference is the
+cycle itself (to rounding). The reference falls back to the cycle, and says why in
+``reference[key]``, when the unperturbed run fails or has not settled (its last period further
+than ``tol`` from the one before: an open-loop replay of an unstable cycle, say).
+Distances to the ring's cycle itself are kept beside (``cycle_distance``, ``on_cycle``), so both
+readings are reported; ``reference="cycle"`` measures against the cycle for the outcomes too.
 
 Perturbations. The start ``x = xbar_i + m D w`` takes a random node i, a magnitude m and
 ``w ~ N(0, I)``; ``D = diag(s)`` scales each component by its spread over the cycle (its standard
@@ -47,10 +61,15 @@ class RobustnessStudy:
     """Outcomes of a perturbation study.
 
     magnitudes (M,); outcome[key] (M, R) strings of :data:`OUTCOMES` for each key
-    ``"{policy}/{integrator}"``; final_distance[key] (M, R) scaled distance to the cycle over the
-    last period (inf for failed runs); projections[key] (M, R, K, 2) the recorded states projected
-    on the two leading principal directions of the cycle's means (for the figure); cycle_projection
-    (N', 2) the means so projected; scale (n,) the per-component scale s; settings: what was run.
+    ``"{policy}/{integrator}"``, judged against the reference orbit (module docstring);
+    final_distance[key] (M, R) scaled distance to the reference over the last period (inf for
+    failed runs); cycle_distance[key] (M, R) the same to the ring's cycle; on_cycle[key] (M, R)
+    bool, ``cycle_distance <= tol``; reference[key]: the reference actually used (``kind`` "orbit"
+    or "cycle", its ``offset`` from the cycle, the unperturbed run's ``drift`` between its last two
+    periods, ``note``: why it fell back, if it did); projections[key] (M, R, K, 2) the recorded
+    states projected on the two leading principal directions of the cycle's means (for the
+    figure); cycle_projection (N', 2) the means so projected; scale (n,) the per-component scale s;
+    settings: what was run.
     """
 
     magnitudes: np.ndarray
@@ -61,28 +80,35 @@ class RobustnessStudy:
     scale: np.ndarray
     last_period_mean: dict
     settings: dict
+    cycle_distance: dict = dataclasses.field(default_factory=dict)
+    on_cycle: dict = dataclasses.field(default_factory=dict)
+    reference: dict = dataclasses.field(default_factory=dict)
 
     def fraction(self, key: str, outcome: str = "recovered") -> np.ndarray:
-        """Fraction of runs per magnitude with that outcome: (M,)."""
+        """Fraction of runs per magnitude with that outcome (or ``"on_cycle"``): (M,)."""
+        if outcome == "on_cycle":
+            return self.on_cycle[key].mean(axis=1)
         return (self.outcome[key] == outcome).mean(axis=1)
 
     def table(self) -> list[dict]:
-        """One row per magnitude: the recovered and failed fractions for every key."""
+        """One row per magnitude: the recovered, on-the-cycle and failed fractions for every key."""
         rows = []
         for k, m in enumerate(self.magnitudes):
             row = {"magnitude": float(m)}
             for key in self.outcome:
                 row[f"{key} recovered"] = float(self.fraction(key)[k])
+                row[f"{key} on cycle"] = float(self.fraction(key, "on_cycle")[k])
                 row[f"{key} failed"] = float(self.fraction(key, "failed")[k])
             rows.append(row)
         return rows
 
     def summary(self) -> dict:
-        """JSON-ready: settings, magnitudes and the fractions (no trajectories)."""
+        """JSON-ready: settings, magnitudes, the fractions and the references (no trajectories)."""
         return dict(settings=self.settings, magnitudes=self.magnitudes.tolist(),
                     recovered={k: self.fraction(k).tolist() for k in self.outcome},
+                    on_cycle={k: self.fraction(k, "on_cycle").tolist() for k in self.outcome},
                     failed={k: self.fraction(k, "failed").tolist() for k in self.outcome},
-                    table=self.table())
+                    reference=self.reference, table=self.table())
 
 
 class StartClockPolicy:
@@ -126,7 +152,7 @@ def perturbation_study(result, problem: Problem, *, magnitudes: Sequence[float],
                        integrators: Sequence[tuple[str, int]] = (("euler", 1), ("rk4", 4)),
                        failure: Optional[Callable[[np.ndarray], np.ndarray]] = None,
                        mask: Optional[np.ndarray] = None, distance_mask: Optional[np.ndarray] = None,
-                       tol: float = 0.25, noise: float = 0.0,
+                       tol: float = 0.25, noise: float = 0.0, reference: str = "orbit",
                        seed: int = 0, record_every: int = 1, progress: bool = False) -> RobustnessStudy:
     """Run the study (module docstring) for the feedback and the feed-forward policy.
 
@@ -140,7 +166,10 @@ def perturbation_study(result, problem: Problem, *, magnitudes: Sequence[float],
         distance_mask: (n,) bool, the components the distance to the cycle is measured on
             (default all; the walker uses its positions and velocities: its activation filters,
             tau = 2 h, are integrated differently by a finer integrator).
-        tol: recovered when the scaled distance to the cycle stays below this over the last period.
+        tol: recovered when the scaled distance to the reference stays below this over the last
+            period.
+        reference: ``"orbit"`` (the unperturbed closed loop's own orbit, per policy and
+            integrator) or ``"cycle"`` (the ring's cycle); module docstring.
         integrators: (name, substeps) pairs for :func:`periodic_ocp.simulate.simulate`; the
             substep is ``h / substeps``.
     """
@@ -152,6 +181,8 @@ def perturbation_study(result, problem: Problem, *, magnitudes: Sequence[float],
     tol = positive_float("tol", tol)
     if not (np.isfinite(noise) and noise >= 0):
         raise InputError("noise", f"must be a finite number >= 0, got {noise!r}")
+    if reference not in ("orbit", "cycle"):
+        raise InputError("reference", f"must be 'orbit' or 'cycle', got {reference!r}")
     law = FeedbackLaw.from_result(result, problem, gains)
     fb = None if feedback == "clock" else policy_for_law(law, feedback)
     n = law.means.shape[1]
@@ -174,40 +205,115 @@ def perturbation_study(result, problem: Problem, *, magnitudes: Sequence[float],
     steps = periods * law.N
     last = law.N // record_every
     centre, V = principal_directions(law.means, scale)
+    Mz = (law.means / scale)[:, dmask]
 
-    def distance(S):  # S (K, RR, n) -> (K, RR) scaled nearest-node distance
+    def distance(S, points):  # S (K, RR, n), points (P, n') scaled -> (K, RR) nearest-point distance
         K, RR, _ = S.shape
         Z = (S / scale)[..., dmask].reshape(K * RR, int(dmask.sum()))
-        Mz = (law.means / scale)[:, dmask]
         best = np.full(K * RR, np.inf)
-        for i in range(law.N):  # nodes in a loop keep memory at O(K R n)
-            best = np.minimum(best, np.abs(Z - Mz[i]).max(axis=1))
+        for p in points:  # points in a loop keep memory at O(K R n)
+            best = np.minimum(best, np.abs(Z - p).max(axis=1))
         return best.reshape(K, RR)
 
+    def failed_runs(roll):
+        failed = roll.diverged.copy()
+        if failure is not None:
+            for k in range(roll.states.shape[0]):
+                failed |= np.asarray(failure(roll.states[k]), dtype=bool)
+        return failed
+
+    def reference_orbit(key, make, integrator, substeps):
+        """The unperturbed closed loop from node 0, periods + 1 periods: (points, info)."""
+        roll = simulate(problem, make(np.zeros(1, dtype=int)), law.means[:1], steps=steps + law.N, h=law.h,
+                        seed=seed, record_every=1, name=f"{key} reference", integrator=integrator,
+                        substeps=substeps, noise_scale=0.0)
+        S = roll.states  # (steps + N + 1, 1, n)
+        lastp, prev = S[-law.N:], S[-2 * law.N:-law.N]
+        if failed_runs(roll)[0]:
+            return Mz, dict(kind="cycle", offset=0.0, drift=None, note="the unperturbed run failed")
+        points = (lastp[:, 0] / scale)[:, dmask]
+        drift = float(distance(prev, points).max())
+        offset = float(distance(lastp, Mz).max())
+        if drift > tol:
+            return Mz, dict(kind="cycle", offset=offset, drift=drift,
+                            note=f"the unperturbed run had not settled (drift {drift:.3g} > tol)")
+        return points, dict(kind="orbit", offset=offset, drift=drift, note="")
+
     outcome, final_distance, projections, last_mean = {}, {}, {}, {}
+    cycle_distance, on_cycle, references = {}, {}, {}
     if fb is None:  # the clock must start at each run's own node
-        fb = StartClockPolicy(law, start_nodes)
-    policies = (("feedback", fb), ("feedforward", FeedforwardPolicy(law, start_nodes)))
+        def make_fb(nodes):
+            return StartClockPolicy(law, nodes)
+    else:
+        def make_fb(nodes):
+            return fb
+    policies = (("feedback", make_fb), ("feedforward", lambda nodes: FeedforwardPolicy(law, nodes)))
     for integrator, substeps in integrators:
-        for pname, pol in policies:
+        for pname, make in policies:
             key = f"{pname}/{integrator}"
-            roll = simulate(problem, pol, X0, steps=steps, h=law.h, seed=seed, record_every=record_every,
-                            progress=progress, name=key, integrator=integrator, substeps=substeps,
-                            noise_scale=noise)
+            roll = simulate(problem, make(start_nodes), X0, steps=steps, h=law.h, seed=seed,
+                            record_every=record_every, progress=progress, name=key, integrator=integrator,
+                            substeps=substeps, noise_scale=noise)
             S = roll.states  # (K, M R, n)
-            failed = roll.diverged.copy()
-            if failure is not None:
-                for k in range(S.shape[0]):
-                    failed |= np.asarray(failure(S[k]), dtype=bool)
-            dist = distance(S[-last:]).max(axis=0)
+            failed = failed_runs(roll)
+            if reference == "orbit":
+                points, references[key] = reference_orbit(key, make, integrator, substeps)
+            else:
+                points, references[key] = Mz, dict(kind="cycle", offset=0.0, drift=None, note="asked for")
+            dist = distance(S[-last:], points).max(axis=0)
             dist[failed] = np.inf
+            dcyc = distance(S[-last:], Mz).max(axis=0)
+            dcyc[failed] = np.inf
             out = np.where(failed, "failed", np.where(dist <= tol, "recovered", "other"))
             outcome[key] = out.reshape(M, R)
             final_distance[key] = dist.reshape(M, R)
+            cycle_distance[key] = dcyc.reshape(M, R)
+            on_cycle[key] = (dcyc <= tol).reshape(M, R)
             last_mean[key] = S[-last:].mean(axis=0).reshape(M, R, n)
             projections[key] = (((S / scale) - centre) @ V.T).transpose(1, 0, 2).reshape(M, R, S.shape[0], 2)
     settings = dict(runs=R, periods=periods, feedback=feedback, gains=gains, tol=tol, noise=noise,
                     seed=seed, integrators=[list(i) for i in integrators], steps=steps, h=law.h,
-                    perturbed=int(mask.sum()), distance_on=int(dmask.sum()), nodes_in_orbit=law.N)
+                    perturbed=int(mask.sum()), distance_on=int(dmask.sum()), nodes_in_orbit=law.N,
+                    reference=reference)
     return RobustnessStudy(mags, outcome, final_distance, projections,
-                           ((law.means / scale) - centre) @ V.T, scale, last_mean, settings)
+                           ((law.means / scale) - centre) @ V.T, scale, last_mean, settings,
+                           cycle_distance, on_cycle, references)
+
+
+def floquet_multipliers(result, problem: Problem, *, policy: str = "clock", gains: str = "default",
+                        integrator: str = "euler", substeps: int = 1, delta: float = 1e-6) -> np.ndarray:
+    """Floquet multipliers of the closed loop around the cycle: the local answer to Fig. 4.
+
+    The eigenvalues of the monodromy matrix ``M = J_{N'-1} ... J_1 J_0`` over one period of the
+    orbit (the unfolded law's N' nodes: a stride for the walker's mirror ring), where ``J_i`` is
+    the Jacobian of one simulated step from the cycle's node i under ``policy`` (``"clock"``: the
+    law of node i; ``"feedforward"``: node i's open-loop control). Moduli below 1: small
+    perturbations die out; above 1: they grow, and every run falls however small its push.
+    ``J_i`` is taken by central differences of :func:`periodic_ocp.simulate.simulate` itself
+    (step ``delta`` times each component's spread over the cycle), so it is the step the
+    perturbation study runs, whatever the model's step treats implicitly. Only meaningful for the
+    integrator whose orbit the cycle is (the ring's Euler step at ``substeps=1``): under another
+    one the cycle is not an orbit (:mod:`periodic_ocp.robustness`).
+
+    Returns the multipliers (n,) complex, largest modulus first.
+    """
+    if policy not in ("clock", "feedforward"):
+        raise InputError("policy", f"must be 'clock' or 'feedforward', got {policy!r}")
+    delta = positive_float("delta", delta)
+    law = FeedbackLaw.from_result(result, problem, gains)
+    Np, n = law.means.shape
+    spread = law.means.std(axis=0)
+    scale = np.maximum(spread, 1e-3 * spread.max() if spread.max() > 0 else 1.0)
+    E = np.eye(n) * (delta * scale)  # (n, n): row j pushes component j
+    X0 = np.concatenate([law.means[:, None, :] + E[None], law.means[:, None, :] - E[None]], axis=1)  # (N', 2n, n)
+    nodes = np.repeat(np.arange(Np), 2 * n)
+    pol = StartClockPolicy(law, nodes) if policy == "clock" else FeedforwardPolicy(law, nodes)
+    roll = simulate(problem, pol, X0.reshape(-1, n), steps=1, h=law.h, record_every=1, integrator=integrator,
+                    substeps=substeps, noise_scale=0.0, name=f"floquet {policy}")
+    X1 = roll.states[-1].reshape(Np, 2, n, n)  # (node, +/-, pushed component, state)
+    J = ((X1[:, 0] - X1[:, 1]) / (2 * delta * scale)[None, :, None]).transpose(0, 2, 1)  # (N', n, n)
+    M = np.eye(n)
+    for i in range(Np):
+        M = J[i] @ M
+    ev = np.linalg.eigvals(M)
+    return ev[np.argsort(-np.abs(ev))]

@@ -66,6 +66,7 @@ def test_plot_robustness(study, tmp_path):
     (dict(magnitudes=[1.0], noise=-1.0), "noise"),
     (dict(magnitudes=[1.0], mask=np.array([True])), "mask"),
     (dict(magnitudes=[1.0], mask=np.array([False, False])), "mask"),
+    (dict(magnitudes=[1.0], reference="nearest"), "reference"),
 ])
 def test_bad_input(oscillator, oscillator_result, kwargs, field):
     with pytest.raises(InputError) as e:
@@ -107,3 +108,87 @@ def test_last_period_mean_is_the_average_state(study, oscillator_result):
     lm = study.last_period_mean[key]
     assert lm.shape == (3, 8, 2)
     np.testing.assert_allclose(lm[0], np.broadcast_to(oscillator_result.means.mean(axis=0), (8, 2)), atol=0.05)
+
+
+@pytest.fixture(scope="module")
+def coarse_oscillator():
+    """The oscillator on a coarse ring (N = 20, h = 0.375): the Euler cycle is far from an orbit of
+    the same closed loop integrated by RK4, which settles on its own orbit instead."""
+    from periodic_ocp.solver import solve
+    from problems import oscillator
+    problem = oscillator.make_problem(N=20, guess="circle")
+    result = solve(problem, seed=0)
+    assert result.converged, result.message
+    return problem, result
+
+
+def test_rk4_runs_are_judged_against_the_closed_loops_own_orbit(coarse_oscillator):
+    """Under RK4 the unperturbed clock loop settles 0.93 spreads from the Euler cycle (tol 0.25),
+    and every perturbed run ends on that orbit: recovered against the reference, none on the
+    cycle itself, both reported. Under the Euler step the reference is the cycle to rounding and
+    the outcomes are those of ``reference="cycle"``."""
+    problem, result = coarse_oscillator
+    kw = dict(magnitudes=[0.1, 1.0], runs=6, periods=3, feedback="clock",
+              failure=lambda X: np.abs(X).max(axis=1) > 20)
+    st = perturbation_study(result, problem, integrators=(("euler", 1), ("rk4", 4)), **kw)
+    ref = st.reference["feedback/rk4"]
+    assert ref["kind"] == "orbit" and ref["offset"] > 2 * st.settings["tol"] and ref["drift"] < 1e-3
+    assert np.all(st.fraction("feedback/rk4") == 1.0)
+    assert np.all(st.fraction("feedback/rk4", "on_cycle") == 0.0)
+    assert np.all(st.cycle_distance["feedback/rk4"] > st.settings["tol"])
+    assert st.reference["feedback/euler"]["offset"] < 1e-4
+    plain = perturbation_study(result, problem, integrators=(("euler", 1),), reference="cycle", **kw)
+    assert plain.reference["feedback/euler"]["kind"] == "cycle"
+    np.testing.assert_array_equal(plain.outcome["feedback/euler"], st.outcome["feedback/euler"])
+    np.testing.assert_allclose(plain.final_distance["feedback/euler"], st.final_distance["feedback/euler"],
+                               atol=1e-4)
+    np.testing.assert_array_equal(st.on_cycle["feedback/euler"], st.outcome["feedback/euler"] == "recovered")
+    row = st.table()[0]
+    assert row["feedback/rk4 recovered"] == 1.0 and row["feedback/rk4 on cycle"] == 0.0
+    assert json.loads(json.dumps(st.summary()))["reference"]["feedback/rk4"]["kind"] == "orbit"
+
+
+def test_reference_falls_back_to_the_cycle_and_says_why(coarse_oscillator):
+    """An unperturbed run that fails, or has not settled within tol, is no reference."""
+    problem, result = coarse_oscillator
+    kw = dict(magnitudes=[0.1], runs=3, periods=2, feedback="clock", integrators=(("rk4", 4),))
+    st = perturbation_study(result, problem, failure=lambda X: np.ones(len(X), dtype=bool), **kw)
+    assert st.reference["feedback/rk4"]["kind"] == "cycle"
+    assert "failed" in st.reference["feedback/rk4"]["note"]
+    assert np.all(st.fraction("feedback/rk4", "failed") == 1.0)
+    st = perturbation_study(result, problem, tol=1e-12, **kw)
+    assert st.reference["feedback/rk4"]["kind"] == "cycle"
+    assert "not settled" in st.reference["feedback/rk4"]["note"]
+    np.testing.assert_array_equal(st.final_distance["feedback/rk4"], st.cycle_distance["feedback/rk4"])
+
+
+@pytest.mark.parametrize("policy", ["clock", "feedforward"])
+def test_floquet_multipliers_predict_a_perturbed_orbit(oscillator, oscillator_result, policy):
+    """The multipliers are those of the simulated loop over one whole period: small pushes from
+    node 0, one per component, followed for N steps beside an unpushed run, give a monodromy with
+    the same multipliers
+    (this checks the product's order and the node each step's law is taken from). The
+    oscillator's clock law is stable (all inside the unit circle)."""
+    from periodic_ocp.policy import FeedbackLaw
+    from periodic_ocp.robustness import FeedforwardPolicy, StartClockPolicy, floquet_multipliers
+    from periodic_ocp.simulate import simulate
+    mult = floquet_multipliers(oscillator_result, oscillator, policy=policy)
+    assert mult.shape == (2,)
+    if policy == "clock":
+        assert np.all(np.abs(mult) < 1.0)
+    law = FeedbackLaw.from_result(oscillator_result, oscillator)
+    eps = 1e-5 * law.means.std(axis=0)
+    X0 = law.means[[0, 0, 0]] + np.vstack([np.diag(eps), np.zeros(2)])  # one push per component, one none
+    make = StartClockPolicy if policy == "clock" else FeedforwardPolicy
+    roll = simulate(oscillator, make(law, np.zeros(3, dtype=int)), X0, steps=law.N, h=law.h, noise_scale=0.0)
+    # against the unperturbed run: the cycle is an orbit to the solver's tolerance only
+    M = ((roll.states[-1, :2] - roll.states[-1, 2]) / eps[:, None]).T  # columns: where each push went
+    np.testing.assert_allclose(np.sort(np.abs(np.linalg.eigvals(M))), np.sort(np.abs(mult)), rtol=1e-3, atol=1e-6)
+
+
+def test_floquet_multipliers_bad_input(oscillator, oscillator_result):
+    from periodic_ocp.robustness import floquet_multipliers
+    for kwargs, field in ((dict(policy="mixture"), "policy"), (dict(delta=0.0), "delta")):
+        with pytest.raises(InputError) as e:
+            floquet_multipliers(oscillator_result, oscillator, **kwargs)
+        assert e.value.field == field

@@ -34,7 +34,7 @@ import matplotlib.pyplot as plt
 from periodic_ocp.solver import build_ring, solve
 from periodic_ocp.policy import FeedbackLaw, make_policy
 from periodic_ocp.simulate import simulate
-from periodic_ocp.robustness import perturbation_study
+from periodic_ocp.robustness import floquet_multipliers, perturbation_study
 from periodic_ocp.plotting import plot_robustness
 from problems import walker
 
@@ -82,19 +82,28 @@ roll = simulate(problem, pol, result.means[0], steps=4 * problem.N, h=result.h, 
 print("largest distance to the cycle over 4 steps:", np.abs(roll.states[:, 0] - np.vstack([law.means] * 2 + [law.means[:1]])).max())""")
 md("""## Robustness (Fig. 4), reduced budget
 
-Positions and velocities pushed off the cycle by m times their spread over the cycle, the closed
-loop simulated deterministically for 2 strides, feedback (mixture law) against the feed-forward
-controls alone. The full study (20 runs, 5 strides, Euler and RK4 at a quarter step) is in
+Locally, the Floquet multipliers of the closed loop over a stride (the Euler step linearised
+around the cycle) say whether small pushes die out: the clock law (node i's law at step i) against
+the open-loop controls alone.""")
+code("""for pol in ("clock", "feedforward"):
+    mult = floquet_multipliers(result, problem, policy=pol)
+    print(f"{pol}: largest |multiplier| over a stride {np.abs(mult[0]):.3g}")""")
+md("""Then the study itself: positions and velocities pushed off the cycle by m times their spread
+over the cycle, the closed loop simulated deterministically for 2 strides, feedback (the clock
+law) against the feed-forward controls alone. A run is back when it ends within tol of the orbit
+the same loop settles on unperturbed (the cycle itself under the ring's Euler step). The full
+study (20 runs, 5 strides, the clock and the mixture law, Euler and RK4 at a quarter step) is in
 `benchmarks/bench_walker.py`.""")
 code("""mask = np.r_[np.ones(17, bool), np.zeros(6, bool)]
 t0 = time.perf_counter()
-study = perturbation_study(result, problem, magnitudes=[0.01, 0.1], runs=6, periods=2, feedback="mixture",
-                           integrators=(("euler", 1),), failure=walker.fallen, mask=mask, seed=0)
-print(f"{time.perf_counter() - t0:.1f} s")
+study = perturbation_study(result, problem, magnitudes=[0.01, 0.1], runs=6, periods=2, feedback="clock",
+                           integrators=(("euler", 1),), failure=walker.fallen, mask=mask, distance_mask=mask,
+                           tol=0.5, seed=0)
+print(f"{time.perf_counter() - t0:.1f} s; reference:", study.reference["feedback/euler"])
 for row in study.table():
     print(row)
 plot_robustness(study, os.path.join(FIG_DIR, "walker_robustness.png"))
-print("feedback recovered", study.fraction("feedback/euler").tolist(), "feed-forward", study.fraction("feedforward/euler").tolist())""")
+print("feedback back", study.fraction("feedback/euler").tolist(), "feed-forward", study.fraction("feedforward/euler").tolist())""")
 nb["cells"] = cells
 nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
 nbf.write(nb, "notebooks/walker.ipynb")
