@@ -3,8 +3,8 @@ Fig. 4 perturbation study.
 
 1. Solve: the walker's ``solver_recipe`` (:func:`problems.walker.gait_recipe`, run by
    :func:`periodic_ocp.solver.solve_recipe`) from the kinematic walking guess (``guess="gait"``):
-   Ipopt on the exact singular-noise problem along the contact-smoothing homotopy s = 3, 1.73,
-   1, 0.55, 0.3, then a floor-mode Newton at eps = 1e-6 (stage times, iterations, compile time
+   Ipopt on the exact singular-noise problem along the contact-smoothing homotopy s = 6, 3,
+   1.73, 1, 0.55, 0.3, then a floor-mode Newton at eps = 1e-6 (stage times, iterations, compile time
    reported apart). Then the same recipe from five perturbed gait guesses
    (:func:`problems.walker.perturbed_guess`, seeds 1-5), from the standing and neutral guesses,
    and from those two perturbed (seeds 1, 2: with both legs alike, only rounding errors take

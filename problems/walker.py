@@ -507,37 +507,43 @@ def draw_gait(X: np.ndarray, period: float, png=None, gif=None, frames: int = 8,
 
 
 # The contact smoothings of the recipe's homotopy, above the problem's own (default 0.3).
-CONTACT_HOMOTOPY = (3.0, 1.73, 1.0, 0.55)
+CONTACT_HOMOTOPY = (6.0, 3.0, 1.73, 1.0, 0.55)
 _IPOPT_STAGE = dict(backend="ipopt", singular_noise="exact", continuation="none", max_iter=500,
                     ipopt={"print_level": 0})
 
 
-def gait_recipe(contact_s: float = 0.3, homotopy: bool = True) -> tuple:
+def gait_recipe(contact_s: float = 0.3, homotopy: bool = True, first_s: float = 6.0) -> tuple:
     """The walker's staged solve (its ``solver_recipe``) for a problem with contact smoothing
     ``contact_s``: Ipopt on the exact singular-noise problem along a homotopy in the contact
-    smoothing (each :data:`CONTACT_HOMOTOPY` value above ``contact_s``, then the problem itself),
-    then a floor-mode Newton at eps = 1e-6 for the posterior. ``homotopy=False`` drops the
-    homotopy: for a start that is already a gait of a neighbouring problem (a step of a sweep in
-    speed, say), where Ipopt on the problem itself starts inside the gait's basin.
+    smoothing (``first_s``, then each :data:`CONTACT_HOMOTOPY` value below it and above
+    ``contact_s``, then the problem itself), then a floor-mode Newton at eps = 1e-6 for the
+    posterior. ``homotopy=False`` drops the homotopy: for a start that is already a gait of a
+    neighbouring problem (a step of a sweep in speed, say), where Ipopt on the problem itself
+    starts inside the gait's basin.
 
-    Why (measured on 2026-12-15 with the explicit range springs; the README has the numbers with
-    the default implicit ones): the coupled heel-toe contact makes the likelihood very stiff and
-    multimodal at s = 0.3. Started there, Ipopt reached a different gait from each of five
-    perturbed guesses (costs -0.5538 to -0.5818), and the floor-mode Newton loops only creep. A smoother contact (s = 3:
-    forces act through a wider band, so the impulse is a gentle function of the state) has a
-    landscape that Ipopt crosses to one gait from most starts, and geometric steps of about 1.8
-    in s keep each stage on that gait's branch in a few iterations (a direct jump from s = 3
-    to 1 let the branches cross). The exact mode's block LDL is unreliable at this conditioning,
-    so the posterior is taken in the floor mode at eps = 1e-6 (an SPD factorisation), from the
-    KKT point in a few steps. Warm-start stages find the mean only (no posterior).
+    Why (the README's Status has the measurements): the coupled heel-toe contact makes the
+    likelihood very stiff and multimodal at s = 0.3. Started there, Ipopt reached a different gait
+    from each of five perturbed guesses (costs -0.5538 to -0.5818, with the explicit range springs
+    of the time), and the floor-mode Newton loops only creep. A smoother contact (forces act
+    through a wider band, so the impulse is a gentle function of the state) has fewer minima:
+    of the kinematic guess and five perturbed ones, four distinct gaits came out of a first stage
+    at s = 3, and two at s = 6, where five of the six starts meet. Geometric steps of about 1.8 in
+    s then keep each stage on that gait's branch (a direct jump from s = 3 to 1 let the branches
+    cross), so those five end on one gait. ``first_s=3`` is the cheaper recipe of before (169
+    iterations from the kinematic guess against 237 with ``first_s=6``) at the price of more
+    minima. The exact mode's block LDL is unreliable at this conditioning, so the posterior is
+    taken in the floor mode at eps = 1e-6 (an SPD factorisation), from the KKT point in a few
+    steps. Warm-start stages find the mean only (no posterior).
     """
     def ipopt_stage():  # each stage its own options, nested Ipopt dict included
         return dict(_IPOPT_STAGE, ipopt=dict(_IPOPT_STAGE["ipopt"]))
 
     if not isinstance(homotopy, bool):
         raise InputError("homotopy", f"must be True or False, got {homotopy!r}")
+    first_s = positive_float("first_s", first_s)
+    smoothings = [first_s] + [s for s in CONTACT_HOMOTOPY if s < first_s * (1 - 1e-9)]
     stages = [(f"contact s = {s:g}, Ipopt", ipopt_stage(), dict(contact_s=s))
-              for s in CONTACT_HOMOTOPY if homotopy and s > contact_s * (1 + 1e-9)]
+              for s in smoothings if homotopy and s > contact_s * (1 + 1e-9)]
     stages.append((f"contact s = {contact_s:g}, Ipopt", ipopt_stage()))
     stages.append(("noise floor 1e-6, Newton", dict(continuation="none", noise_floor=1e-6, max_iter=200, compile=True)))
     return tuple(stages)

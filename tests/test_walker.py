@@ -7,6 +7,7 @@ import pytest
 pin = pytest.importorskip("pinocchio")
 
 from periodic_ocp.dynamics.contact import ContactParams, contact_impulses  # noqa: E402
+from periodic_ocp.errors import InputError  # noqa: E402
 from problems import _walker_model as walker_model, walker  # noqa: E402
 
 
@@ -335,6 +336,13 @@ def test_gait_recipe_without_the_homotopy_and_its_checks():
     warm = walker.gait_recipe(homotopy=False)
     assert [st[0] for st in warm] == [st[0] for st in full[-2:]] and all(len(st) == 2 for st in warm)
     # a problem smoother than the homotopy's last step keeps only the steps above it
-    assert [st[2]["contact_s"] for st in walker.gait_recipe(1.2)[:-2]] == [3.0, 1.73]
+    assert [st[2]["contact_s"] for st in walker.gait_recipe(1.2)[:-2]] == [6.0, 3.0, 1.73]
+    # the first smoothing: the cheaper recipe from s = 3, or any other value ahead of the rest
+    assert [st[2]["contact_s"] for st in walker.gait_recipe(first_s=3.0)[:-2]] == [3.0, 1.73, 1.0, 0.55]
+    assert [st[2]["contact_s"] for st in walker.gait_recipe(first_s=2.0)[:-2]] == [2.0, 1.73, 1.0, 0.55]
+    assert walker.gait_recipe(first_s=0.2)[:-2] == ()
     with pytest.raises(Exception, match="homotopy"):
         walker.gait_recipe(homotopy="no")
+    with pytest.raises(InputError) as e:
+        walker.gait_recipe(first_s=-1.0)
+    assert e.value.field == "first_s"

@@ -18,8 +18,8 @@ previous one with the legs swapped.
 
 The full solve from a kinematic walking guess (the problem's `solver_recipe`, run by
 `periodic_ocp.solver.solve_recipe` or `periodic-ocp solve walker`: Ipopt on the exact problem
-along a homotopy in the contact smoothing, s = 3, 1.73, 1, 0.55 and the problem's own 0.3, then a
-last Newton stage) takes about half a minute once its C is compiled (about 200 s per smoothing,
+along a homotopy in the contact smoothing, s = 6, 3, 1.73, 1, 0.55 and the problem's own 0.3, then a
+last Newton stage) takes about 40 s once its C is compiled (about 200 s per smoothing,
 once, cached on disk) and is run by `python -m benchmarks.bench_walker`. To run headless in the
 test suite without a compiler this notebook starts from the last Ipopt stage's KKT point, saved
 by that recipe in `notebooks/data/walker_kkt_means.npz`, and runs the last stage itself: the
