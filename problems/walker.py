@@ -175,9 +175,17 @@ def make_problem(N: int = 80, period: float = 1.0, closure: str = "mirror", spee
                  height_cap: float = 6.25, height_width: float = 0.1,
                  contact_coupling: str = "newton", contact_iterations: int = 4,
                  friction_smoothing: float = 0.02, friction_coupling: bool = True,
-                 limit_implicit: bool = True) -> Problem:
+                 limit_implicit: bool = True, guess_noise: float = 0.0) -> Problem:
     """The walker (see the module docstring). ``closure``: ``"mirror"`` (one step per ring) or
     ``"stride"`` (two steps, identity closure; give N and period for the stride).
+
+    ``guess`` picks the initial guess (``"gait"``, ``"standing"``, ``"neutral"``);
+    ``guess_noise`` > 0 adds the seeded noise of :func:`perturbed_guess` at that scale (its
+    default scale is 0.3), drawn from the guess's seed: ``make_problem(guess="standing",
+    guess_noise=0.3).make_initial_guess(80, 1.0, seed=1)`` is the benchmark's "standing + noise
+    (seed 1)" start, and from the command line ``periodic-ocp solve walker --param guess=standing
+    --param guess_noise=0.3 --seed 1``. Without noise the seed is unused: the guesses are
+    deterministic.
 
     ``limit_implicit``: treat the joint-range springs linearly implicitly at the ring's step h
     (the default since 2026-12-15). The range torque's local stiffness K (400 beyond the range,
@@ -197,6 +205,9 @@ def make_problem(N: int = 80, period: float = 1.0, closure: str = "mirror", spee
         raise InputError("limit_implicit", f"must be True or False, got {limit_implicit!r}")
     if guess not in ("standing", "neutral", "gait"):
         raise InputError("guess", f"must be 'standing', 'neutral' or 'gait', got {guess!r}")
+    guess_noise = finite_float("guess_noise", guess_noise)
+    if guess_noise < 0:
+        raise InputError("guess_noise", f"must be >= 0 (0: no noise), got {guess_noise!r}")
     speed = finite_float("speed", speed)
     gain, sigma, tau = positive_float("gain", gain), positive_float("sigma", sigma), positive_float("tau", tau)
     damping = finite_float("damping", damping)
@@ -265,12 +276,16 @@ def make_problem(N: int = 80, period: float = 1.0, closure: str = "mirror", spee
 
     def initial_guess(N_, period_, rng):
         if guess == "gait":
-            return gait_guess(N_, period_, speed, one_step=closure == "mirror")
-        x0 = np.zeros(len(STATE_NAMES))
-        x0[:8] = standing[1:]
-        if guess == "standing":
-            x0[8] = speed  # moving at the target speed
-        return np.tile(x0, (N_, 1))
+            X = gait_guess(N_, period_, speed, one_step=closure == "mirror")
+        else:
+            x0 = np.zeros(len(STATE_NAMES))
+            x0[:8] = standing[1:]
+            if guess == "standing":
+                x0[8] = speed  # moving at the target speed
+            X = np.tile(x0, (N_, 1))
+        if guess_noise > 0:  # the same draws as perturbed_guess(X, seed) from rng = default_rng(seed)
+            X = X + guess_noise * START_SCALES * rng.standard_normal(X.shape)
+        return X
 
     P = mirror_matrix() if closure == "mirror" else None
     problem = problem_from_expressions(
@@ -286,7 +301,7 @@ def make_problem(N: int = 80, period: float = 1.0, closure: str = "mirror", spee
                     contact_s=params.s, friction=friction, guess=guess, height_cap=height_cap,
                     limit_implicit=limit_implicit, height_width=height_width, contact_coupling=contact_coupling,
                     contact_iterations=contact_iterations, friction_smoothing=params.eps,
-                    friction_coupling=params.friction_coupling),
+                    friction_coupling=params.friction_coupling, guess_noise=guess_noise),
     )
     _CONTACT_FORCES[_params_key(problem.params)] = contact_force
     return problem

@@ -346,3 +346,19 @@ def test_gait_recipe_without_the_homotopy_and_its_checks():
     with pytest.raises(InputError) as e:
         walker.gait_recipe(first_s=-1.0)
     assert e.value.field == "first_s"
+
+
+def test_guess_noise_reproduces_the_benchmarks_perturbed_starts():
+    """``guess_noise`` with the guess's seed gives perturbed_guess's draws, so a benchmark start
+    is one command line; without noise the seed is unused."""
+    standing = walker.make_problem(guess="standing")
+    noisy = walker.make_problem(guess="standing", guess_noise=0.3)
+    base = standing.make_initial_guess(80, 1.0, seed=1)
+    np.testing.assert_array_equal(standing.make_initial_guess(80, 1.0, seed=2), base)
+    np.testing.assert_array_equal(noisy.make_initial_guess(80, 1.0, seed=1), walker.perturbed_guess(base, 1))
+    assert np.abs(noisy.make_initial_guess(80, 1.0, seed=2) - base).max() > 0.05
+    assert noisy.params["guess_noise"] == 0.3 and noisy.factory(**noisy.params).params == noisy.params
+    for bad in (-0.1, float("nan")):
+        with pytest.raises(InputError) as e:
+            walker.make_problem(guess_noise=bad)
+        assert e.value.field == "guess_noise"
