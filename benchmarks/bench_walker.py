@@ -160,8 +160,11 @@ def robustness_only() -> dict:
     """Rerun section 3 on the saved gait and replace only those sections of ``walker.json``."""
     from periodic_ocp.result import RingResult
     path = ROOT / "benchmarks" / "results" / "walker.json"
+    gait = ROOT / "benchmarks" / "results" / "walker_gait.npz"
+    if not gait.exists():  # not in git: written by a full run
+        raise SystemExit(f"{gait} is missing: run `python -m benchmarks.bench_walker` once first")
     out = json.loads(path.read_text())["results"]
-    result = RingResult.load(ROOT / "benchmarks" / "results" / "walker_gait.npz")
+    result = RingResult.load(gait)
     out.update(_robustness(result, make_problem(guess="gait")))
     print(f"wrote {write_results('walker', out, paper=PAPER)} (robustness sections only)")
     return out

@@ -10,13 +10,14 @@ loop for several periods and classify each run:
 * ``other``: neither (still on the way back, or settled elsewhere).
 
 The reference orbit (``reference="orbit"``, the default) is where the same closed loop settles
-when it is *not* perturbed: one run from the cycle's node 0 under the same policy and integrator,
-``periods + 1`` periods long, its last period recorded at every step. Why: the ring's cycle is an
-orbit of the Euler-discretised model only. Under a finer integrator the plant is a different
-map, the cycle is not one of its orbits, and the closed loop settles on a neighbouring one (the
-walker under RK4 at h/4: 1.47 spreads from the Euler cycle in its largest component, and every
-surviving perturbed run ends on that same orbit to 3e-3). Measured against the Euler cycle no run
-could ever count as back, however well the law holds it. Under the Euler step the reference is the
+when it is *not* perturbed (and without noise): one run from the cycle's node 0 under the same
+policy and integrator, ``periods + 1`` periods long, its last period recorded at every step. Why:
+the ring's cycle is an orbit of the Euler-discretised model only. Under a finer integrator the
+plant is a different map, the cycle is not one of its orbits, and the closed loop settles on a
+neighbouring one (the walker under RK4 at h/4: about 1.5 spreads from the Euler cycle in its
+largest component, the landing ankle rate, while the runs that do not fall end within 1e-2 of
+that orbit; README). Measured against the Euler cycle no run could ever count as back, however
+well the law holds it. Under the Euler step the reference is the
 cycle itself (to rounding). The reference falls back to the cycle, and says why in
 ``reference[key]``, when the unperturbed run fails or has not settled (its last period further
 than ``tol`` from the one before: an open-loop replay of an unstable cycle, say).
