@@ -204,7 +204,8 @@ def _starts(problem, reference) -> list:
                          leg_asymmetry=float(np.abs(r.means @ P.T - r.means).max()),
                          stage_status=[st["status"] for st in stages],
                          iterations=_total(stages, "iterations"), solve_s=_total(stages, "solve_s"), wall_s=wall,
-                         com_speed_mean=m["com_speed_mean"], tip_height_ratio=m["tip_height_ratio"]))
+                         com_speed_mean=m["com_speed_mean"], tip_height_ratio=m["tip_height_ratio"],
+                         max_angle_step=m["max_angle_step"], max_range_excess=m["max_range_excess"]))
         print(rows[-1])
     return rows
 

@@ -335,7 +335,11 @@ def gait_metrics(X: np.ndarray, period: float, contact_height: float = 0.01, pro
     standing straight, for each contact point its lowest height (negative: penetration) and its
     stance fraction (height below ``contact_height``), the slip of the stance foot (horizontal
     distance its contact points travel while in stance, over one step) relative to the step
-    length, and the swing foot's highest lift.
+    length, and the swing foot's highest lift. Two checks that the motion is one the Euler step
+    resolves: ``max_angle_step``, the largest change of the pitch or a joint angle in one step
+    (rad; ``h`` times the largest angular rate), and ``max_range_excess``, how far a joint goes
+    beyond :data:`JOINT_RANGES` (rad). Motions with steps of radians exploit the explicit Euler
+    step's error (a body can "levitate" on it) and are not physical whatever their cost.
 
     With ``problem`` (the walker the cycle was solved for) also the contact model's forces
     (:func:`contact_forces`): per contact point the fraction of the step it carries at least
@@ -387,8 +391,20 @@ def gait_metrics(X: np.ndarray, period: float, contact_height: float = 0.01, pro
         "max_lift": dict(zip(CONTACT_FRAMES, z.max(axis=0).tolist())),
         "step_length": step_length,
         "max_penetration_over_leg_length": float(max(0.0, -z.min()) / (wm.SEGMENTS["thigh"][1] + wm.SEGMENTS["shin"][1])),
+        "max_angle_step": float(h * np.abs(X[:, 10:17]).max()),
+        "max_range_excess": _range_excess(X),
         **extra,
     }
+
+
+def _range_excess(X: np.ndarray) -> float:
+    """The largest distance (rad) of a joint angle of X (N, 23) beyond its JOINT_RANGES, 0 inside."""
+    worst = 0.0
+    for name in POSITION_NAMES[2:]:
+        lo, hi = JOINT_RANGES[name.split("_")[1]]
+        theta = X[:, STATE_NAMES.index(name)]
+        worst = max(worst, float(np.max(np.maximum(theta - hi, lo - theta))))
+    return max(worst, 0.0)
 
 
 def unfold(X: np.ndarray, steps: int = 2) -> np.ndarray:

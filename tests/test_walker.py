@@ -362,3 +362,21 @@ def test_guess_noise_reproduces_the_benchmarks_perturbed_starts():
         with pytest.raises(InputError) as e:
             walker.make_problem(guess_noise=bad)
         assert e.value.field == "guess_noise"
+
+
+def test_gait_metrics_flag_motions_the_euler_step_does_not_resolve():
+    """max_angle_step is h times the largest angular rate, max_range_excess the furthest a joint
+    goes past its range (0 once the kinematic guess's angles are clipped into their ranges)."""
+    X = walker.gait_guess(80, 1.0, 2.0)
+    for name in walker.POSITION_NAMES[2:]:
+        j = walker.STATE_NAMES.index(name)
+        X[:, j] = np.clip(X[:, j], *walker.JOINT_RANGES[name.split("_")[1]])
+    m = walker.gait_metrics(X, 1.0)
+    assert m["max_angle_step"] == pytest.approx(np.abs(X[:, 10:17]).max() / 80)
+    assert m["max_range_excess"] == 0.0
+    Y = X.copy()
+    Y[5, walker.STATE_NAMES.index("right_ankle_rate")] = 200.0
+    Y[7, walker.STATE_NAMES.index("left_knee")] = 0.55  # the knee range ends at 0.05
+    m = walker.gait_metrics(Y, 1.0)
+    assert m["max_angle_step"] == pytest.approx(200.0 / 80)
+    assert m["max_range_excess"] == pytest.approx(0.5)
