@@ -139,7 +139,8 @@ def plot_robustness(study, path=None, max_runs: int = 10):
     loop's own, see :mod:`periodic_ocp.robustness`) and not failed (dotted) against perturbation
     size for every policy and integrator (left), and the runs projected on the cycle's two leading
     principal directions (right; the largest magnitude, ``max_runs`` runs per policy, green
-    recovered, red failed, grey other).
+    recovered, red failed, grey other; the cycle thick, the reference orbit dashed where it is
+    off the cycle).
     Writes ``path`` (PNG) when given; returns the figure."""
     import matplotlib
     matplotlib.use("Agg", force=False)
@@ -169,6 +170,12 @@ def plot_robustness(study, path=None, max_runs: int = 10):
             ax.plot(P[r, :, 0], P[r, :, 1], "-", lw=0.7, color=colors[study.outcome[key][-1, r]])
         C = study.cycle_projection
         ax.plot(np.append(C[:, 0], C[0, 0]), np.append(C[:, 1], C[0, 1]), "k-", lw=2)
+        ref = getattr(study, "reference", {}).get(key, {})
+        if ref.get("kind") == "orbit" and ref.get("offset", 0.0) > 1e-3:  # visibly off the cycle
+            Rp = np.asarray(ref["projection"])
+            ax.plot(np.append(Rp[:, 0], Rp[0, 0]), np.append(Rp[:, 1], Rp[0, 1]), "k--", lw=1.2,
+                    label="the closed loop's own orbit")
+            ax.legend(fontsize=6, loc="lower right")
         # frame the starts and the cycle; diverging runs leave the frame instead of squashing it
         lim = 1.3 * max(np.abs(P[:, 0]).max(), np.abs(C).max())
         ax.set_xlim(-lim, lim)

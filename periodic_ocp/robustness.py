@@ -67,7 +67,8 @@ class RobustnessStudy:
     failed runs); cycle_distance[key] (M, R) the same to the ring's cycle; on_cycle[key] (M, R)
     bool, ``cycle_distance <= tol``; reference[key]: the reference actually used (``kind`` "orbit"
     or "cycle", its ``offset`` from the cycle, the unperturbed run's ``drift`` between its last two
-    periods, ``note``: why it fell back, if it did); projections[key] (M, R, K, 2) the recorded
+    periods, ``note``: why it fell back, if it did, and for an orbit its last period projected
+    like the runs, ``projection`` (N', 2) as a list); projections[key] (M, R, K, 2) the recorded
     states projected on the two leading principal directions of the cycle's means (for the
     figure); cycle_projection (N', 2) the means so projected; scale (n,) the per-component scale s;
     settings: what was run.
@@ -238,7 +239,8 @@ def perturbation_study(result, problem: Problem, *, magnitudes: Sequence[float],
         if drift > tol:
             return Mz, dict(kind="cycle", offset=offset, drift=drift,
                             note=f"the unperturbed run had not settled (drift {drift:.3g} > tol)")
-        return points, dict(kind="orbit", offset=offset, drift=drift, note="")
+        projected = (((lastp[:, 0] / scale) - centre) @ V.T).tolist()  # for the figure
+        return points, dict(kind="orbit", offset=offset, drift=drift, note="", projection=projected)
 
     outcome, final_distance, projections, last_mean = {}, {}, {}, {}
     cycle_distance, on_cycle, references = {}, {}, {}

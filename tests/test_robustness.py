@@ -146,6 +146,7 @@ def test_rk4_runs_are_judged_against_the_closed_loops_own_orbit(coarse_oscillato
     row = st.table()[0]
     assert row["feedback/rk4 recovered"] == 1.0 and row["feedback/rk4 on cycle"] == 0.0
     assert json.loads(json.dumps(st.summary()))["reference"]["feedback/rk4"]["kind"] == "orbit"
+    assert np.shape(ref["projection"]) == (result.N, 2)
 
 
 def test_reference_falls_back_to_the_cycle_and_says_why(coarse_oscillator):
