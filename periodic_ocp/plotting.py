@@ -170,7 +170,7 @@ def plot_robustness(study, path=None, max_runs: int = 10):
             ax.plot(P[r, :, 0], P[r, :, 1], "-", lw=0.7, color=colors[study.outcome[key][-1, r]])
         C = study.cycle_projection
         ax.plot(np.append(C[:, 0], C[0, 0]), np.append(C[:, 1], C[0, 1]), "k-", lw=2)
-        ref = getattr(study, "reference", {}).get(key, {})
+        ref = study.reference.get(key, {})
         if ref.get("kind") == "orbit" and ref.get("offset", 0.0) > 1e-3:  # visibly off the cycle
             Rp = np.asarray(ref["projection"])
             ax.plot(np.append(Rp[:, 0], Rp[0, 0]), np.append(Rp[:, 1], Rp[0, 1]), "k--", lw=1.2,

@@ -141,6 +141,13 @@ class FeedforwardPolicy:
         return self.u[(self.start + k) % self.law.N]
 
 
+def spread_scale(means: np.ndarray) -> np.ndarray:
+    """The per-component scale s (n,) of the cycle's means (N, n): each component's standard
+    deviation over the nodes, floored at 1e-3 of the largest (1 if the cycle is a point)."""
+    spread = means.std(axis=0)
+    return np.maximum(spread, 1e-3 * spread.max() if spread.max() > 0 else 1.0)
+
+
 def principal_directions(means: np.ndarray, scale: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Centre and the two leading principal directions (2, n) of the scaled means (N, n)."""
     Z = means / scale
@@ -196,8 +203,7 @@ def perturbation_study(result, problem: Problem, *, magnitudes: Sequence[float],
     dmask = np.ones(n, dtype=bool) if distance_mask is None else np.asarray(distance_mask, dtype=bool)
     if dmask.shape != (n,) or not dmask.any():
         raise InputError("distance_mask", f"must be a boolean array of shape ({n},) with at least one True")
-    spread = law.means.std(axis=0)
-    scale = np.maximum(spread, 1e-3 * spread.max() if spread.max() > 0 else 1.0)
+    scale = spread_scale(law.means)
     rng = np.random.default_rng(seed)
     nodes = rng.integers(0, law.N, size=R)
     W = rng.standard_normal((R, n)) * mask
@@ -263,10 +269,10 @@ def perturbation_study(result, problem: Problem, *, magnitudes: Sequence[float],
                 points, references[key] = reference_orbit(key, make, integrator, substeps)
             else:
                 points, references[key] = Mz, dict(kind="cycle", offset=0.0, drift=None, note="asked for")
-            dist = distance(S[-last:], points).max(axis=0)
-            dist[failed] = np.inf
             dcyc = distance(S[-last:], Mz).max(axis=0)
             dcyc[failed] = np.inf
+            dist = dcyc.copy() if points is Mz else distance(S[-last:], points).max(axis=0)
+            dist[failed] = np.inf
             out = np.where(failed, "failed", np.where(dist <= tol, "recovered", "other"))
             outcome[key] = out.reshape(M, R)
             final_distance[key] = dist.reshape(M, R)
@@ -305,8 +311,7 @@ def floquet_multipliers(result, problem: Problem, *, policy: str = "clock", gain
     delta = positive_float("delta", delta)
     law = FeedbackLaw.from_result(result, problem, gains)
     Np, n = law.means.shape
-    spread = law.means.std(axis=0)
-    scale = np.maximum(spread, 1e-3 * spread.max() if spread.max() > 0 else 1.0)
+    scale = spread_scale(law.means)
     E = np.eye(n) * (delta * scale)  # (n, n): row j pushes component j
     X0 = np.concatenate([law.means[:, None, :] + E[None], law.means[:, None, :] - E[None]], axis=1)  # (N', 2n, n)
     nodes = np.repeat(np.arange(Np), 2 * n)

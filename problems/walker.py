@@ -148,10 +148,11 @@ def gait_guess(N: int, period: float, speed: float, one_step: bool = True) -> np
 START_SCALES = np.r_[np.full(8, 0.05), np.full(9, 0.2), np.full(6, 0.1)]
 
 
-def perturbed_guess(X: np.ndarray, seed: int, scale: float = 0.3) -> np.ndarray:
+def perturbed_guess(X: np.ndarray, seed, scale: float = 0.3) -> np.ndarray:
     """``X`` (N, 23) plus Gaussian noise of ``scale`` times :data:`START_SCALES` per component,
-    independent at every node (seeded): the multi-start guesses of ``benchmarks/bench_walker.py``."""
-    rng = np.random.default_rng(seed)
+    independent at every node (seeded): the multi-start guesses of ``benchmarks/bench_walker.py``.
+    ``seed``: an int, or a ``numpy.random.Generator`` to draw from."""
+    rng = np.random.default_rng(seed)  # a Generator passes through as itself
     return np.asarray(X, dtype=float) + scale * START_SCALES * rng.standard_normal(np.shape(X))
 
 
@@ -283,9 +284,7 @@ def make_problem(N: int = 80, period: float = 1.0, closure: str = "mirror", spee
             if guess == "standing":
                 x0[8] = speed  # moving at the target speed
             X = np.tile(x0, (N_, 1))
-        if guess_noise > 0:  # the same draws as perturbed_guess(X, seed) from rng = default_rng(seed)
-            X = X + guess_noise * START_SCALES * rng.standard_normal(X.shape)
-        return X
+        return perturbed_guess(X, rng, guess_noise) if guess_noise > 0 else X
 
     P = mirror_matrix() if closure == "mirror" else None
     problem = problem_from_expressions(
@@ -561,7 +560,7 @@ def gait_recipe(contact_s: float = 0.3, homotopy: bool = True, first_s: float = 
     at s = 3, and two at s = 6, where five of the six starts meet. Geometric steps of about 1.8 in
     s then keep each stage on that gait's branch (a direct jump from s = 3 to 1 let the branches
     cross), so those five end on one gait. ``first_s=3`` is the cheaper recipe of before (169
-    iterations from the kinematic guess against 237 with ``first_s=6``) at the price of more
+    iterations from the kinematic guess against 247 with ``first_s=6``) at the price of more
     minima. The exact mode's block LDL is unreliable at this conditioning, so the posterior is
     taken in the floor mode at eps = 1e-6 (an SPD factorisation), from the KKT point in a few
     steps. Warm-start stages find the mean only (no posterior).
