@@ -9,7 +9,9 @@ Fig. 4 perturbation study.
    (:func:`problems.walker.perturbed_guess`, seeds 1-5), from the standing and neutral guesses,
    and from those two perturbed (seeds 1, 2: with both legs alike, only rounding errors take
    the unperturbed ones out of the symmetric subspace): the multi-start bar (same gait, cost
-   within 1e-4 relative, and the phase-free state distance) and the per-solve budget.
+   within 1e-4 relative, and the phase-free state distance) and the per-solve budget. Then warm
+   re-solves at neighbouring speeds from the gait (the speed is a runtime parameter: no compile,
+   the rings rebound), in this process and, at one speed never solved, in a fresh one.
 2. The last stage timed by the harness (1 warm-up, 5 runs, median): the floor-mode Newton from
    the Ipopt stage's means, with the exact Hessian and with Gauss-Newton (same start, same
    tolerance, iterations and time side by side), and both on a fixed budget of 600 iterations
@@ -213,14 +215,18 @@ def _starts(problem, reference) -> list:
 def _warm_resolves(reference) -> list:
     """The problem at RESOLVE_SPEEDS solved from the reference gait with
     ``gait_recipe(homotopy=False)`` (Ipopt on the problem, then Newton): iterations, solve time,
-    wall time with the ring builds (the libraries from the disk cache: the first run at a new
-    speed compiles, about 6 minutes, reported apart), and the gait it reaches."""
+    wall time with the ring builds, and the gait it reaches. The speed is a runtime parameter of
+    the walker (``Problem.runtime_params``): every speed runs on the libraries compiled for the
+    gait, and in this process on its rings, rebound (``build_ring``'s in-process cache). One
+    more row, ``fresh_process``, re-solves at FRESH_SPEED (never solved before) in a new Python
+    process from the saved gait: imports, problem build, ring builds from the disk cache, compile
+    time (0 when the libraries are shared), as a user starting a notebook would see it."""
     from problems.walker import gait_recipe
     rows = []
     for speed in RESOLVE_SPEEDS:
         p = make_problem(speed=speed)
         recipe = gait_recipe(p.params["contact_s"], homotopy=False)
-        solve_recipe(p, recipe, X0=reference.means)  # warm-up: compiles on a fresh cache
+        solve_recipe(p, recipe, X0=reference.means)  # warm-up
         t0 = time.perf_counter()
         r, stages = solve_recipe(p, recipe, X0=reference.means, log=print)
         wall = time.perf_counter() - t0
@@ -228,11 +234,47 @@ def _warm_resolves(reference) -> list:
         rows.append(dict(speed=speed, status=r.status.value, cost=r.cost,
                          iterations=_total(stages, "iterations"),
                          stage_iterations=[st["iterations"] for st in stages],
-                         solve_s=_total(stages, "solve_s"), build_s=_total(stages, "build_s"), wall_s=wall,
+                         solve_s=_total(stages, "solve_s"), build_s=_total(stages, "build_s"),
+                         compile_s=_total(stages, "compile_s"), wall_s=wall,
                          com_speed_mean=m["com_speed_mean"], tip_height_ratio=m["tip_height_ratio"],
                          max_penetration_over_leg_length=m["max_penetration_over_leg_length"]))
         print(rows[-1])
+    rows.append(_fresh_process_resolve())
+    print(rows[-1])
     return rows
+
+
+FRESH_SPEED = 2.05
+_FRESH_SCRIPT = """
+import json, sys, time
+t0 = time.perf_counter()
+from periodic_ocp.result import RingResult
+from problems.walker import gait_recipe, make_problem
+from periodic_ocp.solver import solve_recipe
+gait = RingResult.load(sys.argv[1])
+p = make_problem(speed=float(sys.argv[2]))
+t1 = time.perf_counter()
+r, stages = solve_recipe(p, gait_recipe(p.params["contact_s"], homotopy=False), X0=gait.means)
+t2 = time.perf_counter()
+print(json.dumps(dict(speed=float(sys.argv[2]), status=r.status.value, cost=r.cost,
+                      stage_iterations=[st["iterations"] for st in stages],
+                      iterations=sum(st["iterations"] for st in stages),
+                      solve_s=sum(st["solve_s"] for st in stages), build_s=sum(st["build_s"] for st in stages),
+                      compile_s=sum(st["compile_s"] for st in stages), wall_s=t2 - t1,
+                      imports_and_problem_s=t1 - t0)))
+"""
+
+
+def _fresh_process_resolve() -> dict:
+    """A warm re-solve at FRESH_SPEED in a new process (see :func:`_warm_resolves`)."""
+    import subprocess
+    import sys
+    gait_file = ROOT / "benchmarks" / "results" / "walker_gait.npz"
+    proc = subprocess.run([sys.executable, "-c", _FRESH_SCRIPT, str(gait_file), str(FRESH_SPEED)],
+                          capture_output=True, text=True, cwd=ROOT)
+    if proc.returncode != 0:
+        return dict(speed=FRESH_SPEED, fresh_process=True, status="failed", error=proc.stderr[-2000:])
+    return dict(json.loads(proc.stdout.strip().splitlines()[-1]), fresh_process=True)
 
 
 def _last_stride_speeds(study, problem) -> dict:

@@ -222,6 +222,8 @@ def _simulate(args) -> int:
         raise InputError("file", f"{args.file} holds an unconverged solve (status {result.status.value}): "
                                  "no feedback law to simulate; re-solve first")
     problem = _load(result.problem_spec or result.problem_name, result.problem_params)
+    if result.runtime_params:  # the values it was solved at (its params may not record them)
+        problem = problem.with_runtime_params(**result.runtime_params)
     roll = simulate_result(result, problem, args.policy, steps=args.steps, rollouts=args.rollouts,
                            seed=args.seed, gains=args.gains, burn_in=args.burn_in, progress=args.progress,
                            integrator=args.integrator, substeps=args.substeps)

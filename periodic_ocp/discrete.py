@@ -44,6 +44,7 @@ class DiscreteModel:
     step_value: ca.Function
     step_derivatives: ca.Function
     step_curvature: ca.Function
+    compile_info: tuple = ()  # codegen.compiled's info per library loaded for this model
 
     @property
     def n(self) -> int:
@@ -67,12 +68,20 @@ class DiscreteModel:
         return np.array(X)
 
 
+# compiled (value, derivatives, curvature) of a model, keyed by what they are built from (the
+# parametric Functions: every value of the runtime parameters shares them); see discrete_model
+_COMPILED: dict = {}
+
+
 def discrete_model(problem: Problem, h: float, compile: bool = False) -> DiscreteModel:
     """Build the controlled Euler model and its exact first and second derivatives.
 
     ``compile=True`` generates C for the per-node Functions DDP calls (value, derivatives,
     curvature) and loads them from the on-disk cache of :mod:`periodic_ocp.codegen` (compiled
-    once per problem and step); worth it for large models such as the walker.
+    once per problem and step); worth it for large models such as the walker. They are compiled
+    with the problem's runtime parameters (``Problem.runtime_params``) as an input and bound to
+    the problem's values, so a problem at other values reuses them; within one process they are
+    also kept in memory, which skips their symbolic build (0.7 s on the walker).
 
     Raises ``InputError`` naming the problem's field when a Function cannot be differentiated
     (for example a ``casadi.Callback`` without derivatives): DDP and Ipopt both need them.
@@ -80,35 +89,63 @@ def discrete_model(problem: Problem, h: float, compile: bool = False) -> Discret
     if not (isinstance(h, (int, float)) and h > 0):
         raise InputError("h", f"the step must be a number > 0, got {h!r}")
     problem.check_derivatives()
+    step, stage, value, deriv, curv = _functions(problem, float(h), parametric=False)
+    info = ()
+    if compile:
+        from .codegen import compiled, provenance, source_of
+        built_from = provenance("discrete", source_of(__file__), problem.parametric("drift"), problem.noise,
+                                problem.parametric("cost"), problem.sigma, float(h))
+        if built_from not in _COMPILED:
+            fns = _functions(problem, float(h), parametric=True)[2:]
+            loaded = [compiled(f, provenance=built_from) for f in fns]
+            _COMPILED[built_from] = tuple(f for f, _ in loaded)
+            info = tuple(i for _, i in loaded)
+        value, deriv, curv = (_bind(f, problem.theta) for f in _COMPILED[built_from])
+    return DiscreteModel(problem, float(h), step, stage, value, deriv, curv, info)
+
+
+def _functions(problem: Problem, h: float, parametric: bool) -> tuple:
+    """(step, stage_cost, step_value, step_derivatives, step_curvature); with ``parametric``
+    each takes the runtime parameters theta as its last input."""
     n, m = problem.n, problem.m
     x = ca.SX.sym("x", n)
     u = ca.SX.sym("u", m)
-    a = problem.drift(x)
+    theta = ca.SX.sym("theta", len(problem.theta))
+    if parametric:
+        a, q = problem.parametric("drift")(x, theta), problem.parametric("cost")(x, theta)
+        extra, extra_names = [theta], ["theta"]
+    else:
+        a, q = problem.drift(x), problem.cost(x)
+        extra, extra_names = [], []
     B = problem.noise(x)
-    q = problem.cost(x)
     xn = x + h * a + h * ca.mtimes(B, u)
     ell = h * q + h * ca.sumsqr(u) / (2 * problem.sigma ** 2)
-    step = ca.Function("step", [x, u], [xn], ["x", "u"], ["xnext"])
-    stage = ca.Function("stage_cost", [x, u], [ell], ["x", "u"], ["l"])
-    value = ca.Function("step_value", [x, u], [xn, ell], ["x", "u"], ["xnext", "l"])
+    ins, names = [x, u] + extra, ["x", "u"] + extra_names
+    step = ca.Function("step", ins, [xn], names, ["xnext"])
+    stage = ca.Function("stage_cost", ins, [ell], names, ["l"])
+    value = ca.Function("step_value", ins, [xn, ell], names, ["xnext", "l"])
     Fx = ca.jacobian(xn, x)
     Fu = ca.jacobian(xn, u)
     Lxx, Lx = ca.hessian(ell, x)
     Luu, Lu = ca.hessian(ell, u)
     Lxu = ca.jacobian(ca.gradient(ell, x), u)
     outs = [xn, ell, Fx, Fu, Lx, Lu, Lxx, Luu, Lxu]
-    deriv = ca.Function("step_derivatives", [x, u], [ca.densify(o) for o in outs], ["x", "u"],
+    deriv = ca.Function("step_derivatives", ins, [ca.densify(o) for o in outs], names,
                         ["xnext", "l", "Fx", "Fu", "Lx", "Lu", "Lxx", "Luu", "Lxu"])
     lam = ca.SX.sym("lam", n)
     lf = ca.dot(lam, xn)
     fxx, gx = ca.hessian(lf, x)
     fuu, _ = ca.hessian(lf, u)
     fxu = ca.jacobian(gx, u)
-    curv = ca.Function("step_curvature", [x, u, lam], [ca.densify(fxx), ca.densify(fuu), ca.densify(fxu)],
-                       ["x", "u", "lam"], ["xx", "uu", "xu"])
-    if compile:
-        from .codegen import compiled, provenance, source_of
-        built_from = provenance("discrete", source_of(__file__), problem.drift, problem.noise, problem.cost,
-                                problem.sigma, float(h))
-        value, deriv, curv = (compiled(f, provenance=built_from)[0] for f in (value, deriv, curv))
-    return DiscreteModel(problem, float(h), step, stage, value, deriv, curv)
+    curv = ca.Function("step_curvature", [x, u, lam] + extra, [ca.densify(fxx), ca.densify(fuu), ca.densify(fxu)],
+                       ["x", "u", "lam"] + extra_names, ["xx", "uu", "xu"])
+    return step, stage, value, deriv, curv
+
+
+def _bind(f: ca.Function, theta: np.ndarray) -> ca.Function:
+    """``f`` (its last input theta) as a Function of its other inputs, at ``theta``."""
+    ins = [ca.MX.sym(f.name_in(i), f.sparsity_in(i)) for i in range(f.n_in() - 1)]
+    outs = f(*ins, ca.DM(theta.reshape(-1, 1)))
+    outs = [outs] if f.n_out() == 1 else list(outs)
+    return ca.Function(f.name(), ins, outs, [f.name_in(i) for i in range(f.n_in() - 1)],
+                       [f.name_out(i) for i in range(f.n_out())])

@@ -227,7 +227,8 @@ def _nlp(ring: Ring, options: Options, use_oracles: Optional[bool] = None) -> di
         Xs = ca.reshape(x, n, N)
         Xn = ca.horzcat(Xs[:, 1:], ca.mtimes(ca.DM(ring.P), Xs[:, 0]) + ca.DM(ring.c))
         hrow, erow = ca.repmat(par[0], 1, N), ca.repmat(par[1], 1, N)
-        f = ca.sum2(ring.edge_value.map(N)(Xs, Xn, hrow, erow))
+        trow = ca.DM(ring._rows(None, None)[2])  # this ring's runtime parameters (its cache is its own)
+        f = ca.sum2(ring.edge_value.map(N)(Xs, Xn, hrow, erow, trow))
         nlp = {"x": x, "p": par, "f": f}
         oracles = {}
         if use_oracles:
@@ -235,7 +236,7 @@ def _nlp(ring: Ring, options: Options, use_oracles: Optional[bool] = None) -> di
             first = _FirstOrder(ring)
             oracles = {kind: _RingOracle(ring, kind, first) for kind in ("grad_f", "hess_lag")}
         if ring.exact_constraints:
-            nlp["g"] = ca.vec(ring.edge_constraint.map(N)(Xs, Xn, hrow, erow))
+            nlp["g"] = ca.vec(ring.edge_constraint.map(N)(Xs, Xn, hrow, erow, trow))
             if use_oracles:
                 oracles["jac_g"] = _RingOracle(ring, "jac_g", first)
         ipopt_opts = {"hessian_approximation": "exact", "max_iter": options.max_iter,

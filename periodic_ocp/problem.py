@@ -7,7 +7,9 @@ A problem is the controlled Ito diffusion and its cost (paper eqs. 1-2)::
 stored as immutable data: CasADi Functions for ``a``, ``B`` and ``q``, the noise scale, names of
 the state components, a default ring size and period, a generator of initial guesses, and the
 periodic closure ``x_N = P x_0 + c`` (identity and zero by default; a rotating angle or a mirrored
-gait is a ring too). Problem modules are pure factories ``make_problem(**params) -> Problem``;
+gait is a ring too). Values the user sweeps (a target speed, say) may be *runtime parameters*: the
+Functions then take them as a second input, and the compiled code is shared by every value
+(``Problem.runtime_params``). Problem modules are pure factories ``make_problem(**params) -> Problem``;
 :func:`load_problem` finds them by name (``problems.<name>`` or the ``periodic_ocp.problems`` entry
 point group) or by file path (``path/to/mine.py`` or ``path/to/mine.py:factory``).
 """
@@ -32,13 +34,15 @@ from .validation import finite_float, positive_float
 InitialGuess = Callable[[int, float, np.random.Generator], np.ndarray]
 
 
-def _as_function(name: str, fn, x: ca.SX | None) -> ca.Function:
+def _as_function(name: str, fn, x: ca.SX | None, theta: ca.SX | None = None) -> ca.Function:
     if isinstance(fn, ca.Function):
         return fn
     if x is None:
         raise InputError(name, "give a casadi.Function, or expressions together with the symbol x")
     expr = fn if isinstance(fn, (ca.SX, ca.MX)) else type(x)(ca.DM(fn))
-    return ca.Function(name, [x], [expr], ["x"], [name])
+    if theta is None:
+        return ca.Function(name, [x], [expr], ["x"], [name])
+    return ca.Function(name, [x, theta], [expr], ["x", "theta"], [name])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -66,8 +70,20 @@ class Problem:
             each warm-started from the last, for problems one continuation cannot carry. A stage
             may be ``(label, options, params)``: it is then solved on a variant of the problem,
             ``factory(**{**self.params, **params})`` (a homotopy in a model parameter, such as
-            the walker's contact smoothing); the last stage must be the problem itself.
+            the walker's contact smoothing), or ``self.with_runtime_params(**params)`` when
+            every name is a runtime parameter (no factory needed, no rebuild); the last stage
+            must be the problem itself.
         factory: the pure factory that built this problem (needed by recipe stages with params).
+        runtime_params: ``{name: value}`` of parameters that ``drift`` and ``cost`` may take as
+            a second input ``theta`` (k,), in this mapping's order. The fields ``drift``,
+            ``noise`` and ``cost`` then hold the Functions of x alone at these values (what
+            every numeric caller uses), and :meth:`parametric` the Functions of ``(x, theta)``.
+            The ring and the discrete model are built and compiled from the parametric ones,
+            with ``theta`` an input like the step h: problems that differ only in these values
+            share one compiled library, and one ring solves them all
+            (:meth:`with_runtime_params`, ``solve(..., ring=)``). Why: each new value of a
+            factory parameter is a new problem, and the walker's libraries take minutes to
+            compile. The noise B may not depend on them (the ring factors a constant B once).
     """
 
     name: str
@@ -86,19 +102,17 @@ class Problem:
     solver_defaults: Mapping[str, Any] = dataclasses.field(default_factory=dict)
     solver_recipe: tuple = ()
     factory: Optional[Callable[..., "Problem"]] = dataclasses.field(default=None, repr=False, compare=False)
+    runtime_params: Mapping[str, float] = dataclasses.field(default_factory=dict)
+    # {field: (Function of (x, theta), the Function of x derived from it)}, filled in
+    # __post_init__; an init field only so that dataclasses.replace carries it (see there)
+    _parametric: Optional[dict] = dataclasses.field(default=None, repr=False, compare=False)
     # compiled batch evaluators, keyed by batch size; not part of the problem's identity
     _batch: dict = dataclasses.field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self):
         if self.factory is not None and not callable(self.factory):
             raise InputError("factory", "must be callable as factory(**params) -> Problem")
-        for field in ("drift", "noise", "cost"):
-            f = getattr(self, field)
-            if not isinstance(f, ca.Function):
-                raise InputError(field, f"must be a casadi.Function, got {type(f).__name__}")
-            if f.n_in() != 1 or f.n_out() != 1:
-                raise InputError(field, f"must map one input x to one output, got "
-                                        f"{f.n_in()} inputs and {f.n_out()} outputs")
+        self._bind_runtime_params()
         n = self.drift.size1_in(0)
         if self.drift.size2_in(0) != 1 or n < 1:
             raise InputError("drift", f"input must be a column x of shape (n, 1), got {self.drift.size_in(0)}")
@@ -157,18 +171,86 @@ class Problem:
                 raise InputError("solver_recipe", f"stage {k} ({stage[0]!r}): {e}") from None
             params = dict(stage[2]) if len(stage) == 3 else {}
             if params:
-                if self.factory is None:
+                unknown = sorted(set(params) - set(self.params) - set(self.runtime_params))
+                if unknown:
+                    raise InputError("solver_recipe", f"stage {k} ({stage[0]!r}): unknown problem params "
+                                                      f"{unknown}; this problem's are "
+                                                      f"{sorted(set(self.params) | set(self.runtime_params))}")
+                if self.factory is None and not set(params) <= set(self.runtime_params):
                     raise InputError("solver_recipe", f"stage {k} ({stage[0]!r}) changes the problem's "
                                                       "parameters: the Problem needs its factory (factory=)")
                 if k == len(stages) - 1:
                     raise InputError("solver_recipe", f"the last stage ({stage[0]!r}) must solve the problem "
                                                       "itself, not a variant with other params")
-                unknown = sorted(set(params) - set(self.params))
-                if unknown:
-                    raise InputError("solver_recipe", f"stage {k} ({stage[0]!r}): unknown problem params "
-                                                      f"{unknown}; this problem's are {sorted(self.params)}")
             recipe.append((stage[0], dict(stage[1]), params))
         object.__setattr__(self, "solver_recipe", tuple(recipe))
+
+    def _bind_runtime_params(self):
+        """Validate ``runtime_params`` and the Functions, and set the fields to the Functions of
+        x at the parameters' values (the parametric ones kept for :meth:`parametric`)."""
+        if not isinstance(self.runtime_params, Mapping):
+            raise InputError("runtime_params", "must be a mapping {name: value}")
+        values = {}
+        for name, value in self.runtime_params.items():
+            if not isinstance(name, str) or not name.isidentifier():
+                raise InputError("runtime_params", f"names must be identifiers, got {name!r}")
+            values[name] = finite_float(f"runtime_params[{name!r}]", value)
+        object.__setattr__(self, "runtime_params", values)
+        k = len(values)
+        theta_value = ca.DM(list(values.values())) if k else ca.DM.zeros(0, 1)
+        carried = self._parametric if isinstance(self._parametric, dict) else {}
+        bound = {}
+        for field in ("drift", "noise", "cost"):
+            f = getattr(self, field)
+            if not isinstance(f, ca.Function):
+                raise InputError(field, f"must be a casadi.Function, got {type(f).__name__}")
+            if field in carried and carried[field][1] is f:
+                f = carried[field][0]  # dataclasses.replace: the field is the one derived here
+            if f.n_out() != 1 or f.n_in() not in (1, 2):
+                raise InputError(field, f"must map x (or x and the runtime parameters theta) to one "
+                                        f"output, got {f.n_in()} inputs and {f.n_out()} outputs")
+            if f.size2_in(0) != 1:
+                raise InputError(field, f"input must be a column x of shape (n, 1), got {f.size_in(0)}")
+            if f.n_in() == 2 and f.size_in(1) != (k, 1):
+                raise InputError(field, f"takes theta of shape {f.size_in(1)}, but runtime_params has "
+                                        f"{k} entries ({list(values)}); give theta shape ({k}, 1)")
+            sym = ca.SX if f.is_a("SXFunction") else ca.MX
+            x, theta = sym.sym("x", f.size1_in(0)), sym.sym("theta", k)
+            if f.n_in() == 1:
+                fp = ca.Function(f.name(), [x, theta], [f(x)], ["x", "theta"], [f.name_out(0)])
+                fx = f
+            else:
+                fp = f
+                fx = ca.Function(f.name(), [x], [f(x, theta_value)], ["x"], [f.name_out(0)])
+            if field == "noise" and k and ca.depends_on(fp(x, theta), theta):
+                raise InputError("noise", "B may not depend on the runtime parameters (the ring factors "
+                                          "a constant B once at build); make it a factory parameter")
+            bound[field] = (fp, fx)
+            object.__setattr__(self, field, fx)
+        object.__setattr__(self, "_parametric", bound)
+
+    def parametric(self, field: str) -> ca.Function:
+        """``drift``, ``noise`` or ``cost`` as a Function of ``(x (n,), theta (k,))``, ``theta``
+        the :attr:`runtime_params` in their order (a zero-length input when there are none)."""
+        if field not in self._parametric:
+            raise InputError("field", f"must be 'drift', 'noise' or 'cost', got {field!r}")
+        return self._parametric[field][0]
+
+    @property
+    def theta(self) -> np.ndarray:
+        """The runtime parameters' values (k,), in their order."""
+        return np.array(list(self.runtime_params.values()), dtype=float)
+
+    def with_runtime_params(self, **values) -> "Problem":
+        """This problem at other values of its runtime parameters (the same parametric
+        Functions, so a ring built for one serves the other). ``params`` records them too."""
+        unknown = sorted(set(values) - set(self.runtime_params))
+        if unknown:
+            raise InputError("runtime_params", f"unknown runtime parameters {unknown}; this problem's are "
+                                               f"{sorted(self.runtime_params)} (others need the factory)")
+        new = {**self.runtime_params, **values}
+        params = {**self.params, **{k: v for k, v in values.items() if k in self.params}}
+        return dataclasses.replace(self, runtime_params=new, params=params)
 
     # ---- sizes -------------------------------------------------------------------------------
     @property
@@ -264,13 +346,18 @@ class Problem:
         return dataclasses.replace(self, **changes)
 
 
-def problem_from_expressions(name: str, x: ca.SX, drift, noise, cost, **fields) -> Problem:
-    """Build a :class:`Problem` from CasADi expressions in the symbol ``x`` (n, 1)."""
+def problem_from_expressions(name: str, x: ca.SX, drift, noise, cost, theta: ca.SX | None = None,
+                             **fields) -> Problem:
+    """Build a :class:`Problem` from CasADi expressions in the symbol ``x`` (n, 1), and in
+    ``theta`` (k, 1), the symbols of ``runtime_params`` (give both or neither)."""
+    if (theta is None) != (not fields.get("runtime_params")):
+        raise InputError("theta", "give the symbols theta together with runtime_params {name: value}, "
+                                  "one symbol per entry, or neither")
     return Problem(
         name=name,
-        drift=_as_function("drift", drift, x),
-        noise=_as_function("noise", noise, x),
-        cost=_as_function("cost", cost, x),
+        drift=_as_function("drift", drift, x, theta),
+        noise=_as_function("noise", noise, x, theta),
+        cost=_as_function("cost", cost, x, theta),
         **fields,
     )
 

@@ -76,6 +76,7 @@ class RingResult:
     posterior_seconds: float = 0.0
     compile_seconds: float = 0.0  # part of build_seconds spent compiling C (0: from the cache)
     ridge_shift: float = 0.0
+    runtime_params: dict = dataclasses.field(default_factory=dict)  # Problem.runtime_params' values
     multipliers: Optional[np.ndarray] = None
     cov: Optional[np.ndarray] = None
     cov_next: Optional[np.ndarray] = None
@@ -145,6 +146,7 @@ class RingResult:
                         dtype=float).reshape(len(self.history), len(HISTORY_KEYS))
         arrays["history"] = hist
         meta = {k: _jsonable(getattr(self, k)) for k in _SCALARS}
+        meta["runtime_params"] = {k: float(v) for k, v in self.runtime_params.items()}
         meta.update(format=FORMAT, version=VERSION, status=self.status.value,
                     history_keys=list(HISTORY_KEYS),
                     checksums={k: _digest(v) for k, v in arrays.items()})
@@ -201,6 +203,11 @@ class RingResult:
         keys = meta.get("history_keys", list(HISTORY_KEYS))
         history = tuple(dict(zip(keys, (float(v) for v in row))) for row in hist)
         fields = {k: meta[k] for k in _SCALARS}
+        # optional: files written before runtime parameters existed have none
+        runtime = meta.get("runtime_params", {})
+        if not isinstance(runtime, dict) or not all(isinstance(v, (int, float)) for v in runtime.values()):
+            raise ResultFileError(path, f"'runtime_params' must map names to numbers, got {runtime!r}")
+        fields["runtime_params"] = dict(runtime)
         fields["hessian_shape"] = tuple(fields["hessian_shape"])
         fields["continuation_periods"] = tuple(fields["continuation_periods"])
         fields["continuation_floors"] = tuple(fields["continuation_floors"])

@@ -17,6 +17,10 @@ Each edge ``(x_i, x_{i+1})`` is one CasADi Function returning its value, gradien
 second-order dynamics term U); it is ``map``-ped over the N edges and the results are scattered
 into the block-cyclic-tridiagonal layout ``diag (N, n, n)``, ``sub (N, n, n)`` with
 ``sub[i] = H[(i+1) % N, i]`` (``sub[N-1]`` is the corner block that closes the ring).
+
+The problem's runtime parameters ``theta`` (``Problem.runtime_params``) are an input of every edge
+Function, like h and eps: the compiled code does not depend on their values, and
+:meth:`Ring.rebound` hands the built ring to a problem that differs only in them.
 """
 
 from __future__ import annotations
@@ -101,6 +105,7 @@ class Ring:
         self.m = problem.m
         self.P = np.asarray(problem.closure_P, dtype=float)
         self.c = np.asarray(problem.closure_c, dtype=float)
+        self.theta = problem.theta  # the runtime parameters' values (k,)
         self._closure_is_identity = problem.has_identity_closure
         self.compile = bool(compile)
         self._threads_option = integer("threads", threads, 0)
@@ -117,10 +122,11 @@ class Ring:
         p, n, sigma2 = self.problem, self.n, self.problem.sigma ** 2
         xi, xj, h = ca.SX.sym("x_i", n), ca.SX.sym("x_next", n), ca.SX.sym("h")
         eps = ca.SX.sym("eps")  # the noise floor, an input too: floor continuation reuses the build
-        ai, Bi = p.drift(xi), p.noise(xi)
+        theta = ca.SX.sym("theta", len(self.theta))  # runtime parameters: one build for all values
+        ai, Bi = p.parametric("drift")(xi, theta), p.noise(xi)
         d = xi + h * ai - xj
         Jd = ca.jacobian(d, ca.vertcat(xi, xj))  # used by Gauss-Newton
-        state_cost = h * p.cost(xi)
+        state_cost = h * p.parametric("cost")(xi, theta)
         const_B = p.noise_is_constant
         self.exact_constraints = self.singular_noise == "exact" and self.m < n
         self.r = n - self.m if self.exact_constraints else 0
@@ -181,22 +187,22 @@ class Ring:
         else:
             Hq = ca.hessian(state_cost, xi)[0]
             He = ca.densify(ca.diagcat(Hq, ca.SX.zeros(n, n)) + ca.mtimes([Jd.T, gn_weight, Jd]))
-        names = ["x_i", "x_next", "h", "eps"]
-        self.edge_value = ca.Function("edge_value", [xi, xj, h, eps], [le], names, ["l"])
-        ins, in_names = [xi, xj, h, eps], list(names)
+        names = ["x_i", "x_next", "h", "eps", "theta"]
+        self.edge_value = ca.Function("edge_value", [xi, xj, h, eps, theta], [le], names, ["l"])
+        ins, in_names = [xi, xj, h, eps, theta], list(names)
         extra, extra_names = [], []
         if self.exact_constraints:
             ins.append(lam)
             in_names.append("lam")
             extra = [ca.densify(constraint), ca.densify(ca.jacobian(constraint, z))]
             extra_names = ["c", "J"]
-            self.edge_constraint = ca.Function("edge_constraint", [xi, xj, h, eps], [ca.densify(constraint)],
+            self.edge_constraint = ca.Function("edge_constraint", [xi, xj, h, eps, theta], [ca.densify(constraint)],
                                                names, ["c"])
             self._constraint_fast = self._fast(self.edge_constraint)
         self.edge_derivs = ca.Function("edge_derivs", ins, [le, ge, He] + extra, in_names,
                                        ["l", "g", "H"] + extra_names)
         # first order only (Ipopt asks for gradients and Jacobians apart from the Hessian)
-        self.edge_first = ca.Function("edge_first", [xi, xj, h, eps], [le, ge] + extra, names,
+        self.edge_first = ca.Function("edge_first", [xi, xj, h, eps, theta], [le, ge] + extra, names,
                                       ["l", "g"] + extra_names)
         self._first_fast = None  # built (and compiled) on first use
         self._value_map = self.edge_value.map(self.N)
@@ -217,8 +223,9 @@ class Ring:
         if self._prov is None:
             from .codegen import provenance, source_of
             p = self.problem
-            self._prov = provenance("ring", source_of(__file__), p.drift, p.noise, p.cost, p.noise_perp,
-                                    p.sigma, self.hessian, self.singular_noise, self.N)
+            self._prov = provenance("ring", source_of(__file__), p.parametric("drift"), p.noise,
+                                    p.parametric("cost"), p.noise_perp, p.sigma, self.hessian,
+                                    self.singular_noise, self.N)
         return self._prov
 
     def _fast(self, edge: ca.Function, parallel: bool = False) -> BufferedFunction:
@@ -249,14 +256,53 @@ class Ring:
 
     @property
     def compile_seconds(self) -> float:
-        """Time spent compiling C in this build (0 when every library came from the cache)."""
+        """Time spent compiling C in this build (0 when every library came from the cache),
+        with the controlled model's for the riccati gains when ``build_ring`` made it."""
         return float(sum(i["compile_seconds"] for i in self.compile_info))
 
     def _rows(self, period, noise_floor):
-        """The (1, N) rows of h and eps that the mapped Functions take."""
+        """The (1, N) rows of h and eps and the (k, N) rows of theta that the mapped Functions take."""
         T = self.period if period is None else validate_period(period)
         eps = self.noise_floor if noise_floor is None else positive_float("noise_floor", noise_floor)
-        return np.full((1, self.N), T / self.N), np.full((1, self.N), eps)
+        return (np.full((1, self.N), T / self.N), np.full((1, self.N), eps),
+                np.repeat(self.theta.reshape(-1, 1), self.N, axis=1))
+
+    # the problem-independent part of a build, shared by rebound rings; the rest is per problem
+    _PER_PROBLEM = ("problem", "theta", "compile_info", "_discrete_models", "_full")
+
+    def can_rebind(self, problem: Problem) -> bool:
+        """Whether ``problem`` differs from this ring's only in its runtime parameters' values
+        (the same parametric Functions, sigma and closure), so :meth:`rebound` may serve it."""
+        if problem is self.problem:
+            return True
+        if not isinstance(problem, Problem):
+            return False
+        q = self.problem
+        if (problem.sigma != q.sigma or list(problem.runtime_params) != list(q.runtime_params)
+                or not np.array_equal(problem.closure_P, q.closure_P)
+                or not np.array_equal(problem.closure_c, q.closure_c)):
+            return False
+        same = all(problem.parametric(f) is q.parametric(f) for f in ("drift", "noise", "cost"))
+        if same and problem.noise_perp is q.noise_perp:
+            return True
+        from .codegen import provenance
+        return (provenance(problem.parametric("drift"), problem.noise, problem.parametric("cost"), problem.noise_perp)
+                == provenance(q.parametric("drift"), q.noise, q.parametric("cost"), q.noise_perp))
+
+    def rebound(self, problem: Problem) -> "Ring":
+        """This ring for ``problem``, which must differ only in its runtime parameters' values
+        (:meth:`can_rebind`): the same compiled Functions, evaluated at ``problem.theta``. No
+        build and no compile (``compile_info`` is empty). The copy shares this ring's buffers,
+        so evaluate one at a time. Raises ``InputError`` otherwise."""
+        if problem is self.problem:
+            return self
+        if not self.can_rebind(problem):
+            raise InputError("ring", "was built for a problem that differs from this one in more than its "
+                                     "runtime parameters' values; build a ring for it (build_ring)")
+        new = object.__new__(Ring)
+        new.__dict__.update({k: v for k, v in self.__dict__.items() if k not in self._PER_PROBLEM})
+        new.problem, new.theta, new.compile_info, new._full = problem, problem.theta, [], {}
+        return new
 
     # ---- numeric evaluation ---------------------------------------------------------------------
     def next_states(self, X: np.ndarray) -> np.ndarray:
@@ -370,9 +416,9 @@ class Ring:
             import scipy.sparse as sp
             last = ca.mtimes(ca.DM(sp.csc_matrix(self.P)), Xs[:, 0]) + ca.DM(self.c)
             Xn = ca.horzcat(Xs[:, 1:], last)
-            hrow, erow = (ca.DM(r) for r in self._rows(T, None))
-            l = ca.sum2(self._value_map(Xs, Xn, hrow, erow))
-            g = (ca.vec(self.edge_constraint.map(N)(Xs, Xn, hrow, erow)) if self.exact_constraints
+            rows = [ca.DM(r) for r in self._rows(T, None)]
+            l = ca.sum2(self._value_map(Xs, Xn, *rows))
+            g = (ca.vec(self.edge_constraint.map(N)(Xs, Xn, *rows)) if self.exact_constraints
                  else ca.MX(0, 1))
             H, grad = ca.hessian(l, x)
             fn = ca.Function("ring", [x], [l, grad, H], ["x"], ["l", "grad", "H"])

@@ -15,6 +15,7 @@ solves at T directly.
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import math
 import time
@@ -34,14 +35,47 @@ from .result_types import MeanSolution, Status
 from .ring import Ring
 
 
+# compiled rings built in this process, by what they are built from (ring_key); a problem that
+# differs only in its runtime parameters' values gets one of them rebound (Ring.rebound)
+_RINGS: "collections.OrderedDict[tuple, Ring]" = collections.OrderedDict()
+RING_CACHE_SIZE = 8
+
+
+def ring_key(problem: Problem, N: int, period: float, options: Options) -> tuple:
+    """What a compiled ring is built from, runtime parameters' values excluded: the parametric
+    Functions, sigma, closure, ring size, period and the options that shape the build."""
+    from .codegen import provenance, source_of
+    from . import ring as ring_module
+    return (provenance("ring", source_of(ring_module.__file__), problem.parametric("drift"), problem.noise,
+                       problem.parametric("cost"), problem.noise_perp, problem.sigma, problem.closure_P,
+                       problem.closure_c, list(problem.runtime_params)),
+            N, float(period), options.hessian, options.singular_noise, options.noise_floor, options.threads)
+
+
 def build_ring(problem: Problem, N: Optional[int] = None, period: Optional[float] = None,
                options: Optional[Options] = None) -> Ring:
-    """Build the ring likelihood (CasADi Functions) once, for reuse across solves."""
+    """Build the ring likelihood (CasADi Functions) once, for reuse across solves.
+
+    A compiled ring (``options.compile``) is also kept in this process (the last
+    :data:`RING_CACHE_SIZE`): building one for the same problem again, or for the problem at
+    other values of its runtime parameters (a sweep in the walker's speed), rebinds the kept
+    ring instead (:meth:`Ring.rebound`: no symbolic build and no library loads; measured on the
+    walker, about 1 s of each ring build)."""
     options = _options(options, problem.solver_defaults)
     problem.check_derivatives()
-    ring = Ring(problem, problem.N if N is None else N, problem.period if period is None else period,
-                hessian=options.hessian, singular_noise=options.singular_noise,
-                noise_floor=options.noise_floor, compile=options.compile, threads=options.threads)
+    N = problem.N if N is None else validate_N(N)
+    period = problem.period if period is None else validate_period(period)
+    key = ring_key(problem, N, period, options) if options.compile else None
+    if key is not None and key in _RINGS and _RINGS[key].can_rebind(problem):
+        _RINGS.move_to_end(key)
+        ring = _RINGS[key].rebound(problem)
+    else:
+        ring = Ring(problem, N, period, hessian=options.hessian, singular_noise=options.singular_noise,
+                    noise_floor=options.noise_floor, compile=options.compile, threads=options.threads)
+        if key is not None:
+            _RINGS[key] = ring
+            while len(_RINGS) > RING_CACHE_SIZE:
+                _RINGS.popitem(last=False)
     ring.hessian_nnz()  # the whole-ring sparsity is part of the one-time build, not of a solve
     if options.backend == "ipopt":
         from .ipopt import prepare
@@ -134,6 +168,7 @@ def _result(problem: Problem, options: Options, m: dict) -> RingResult:
         status=status, message=message, iterations=total_iters, history=tuple(history),
         means=X, multipliers=sol.lam, cost=value, cost_rate=value / period,
         N=N, period=period, problem_name=problem.name, problem_params=dict(problem.params),
+        runtime_params=dict(problem.runtime_params),
         state_names=problem.state_names, n=problem.n, m=problem.m,
         closure_P=np.asarray(problem.closure_P), closure_c=np.asarray(problem.closure_c),
         options=options.to_dict(), continuation_periods=tuple(periods),
@@ -163,7 +198,7 @@ def _solve_mean(problem: Problem, N, period, X0, seed, options: Options, ring: O
         ring = build_ring(problem, N, period, options)
         build_seconds = time.perf_counter() - t0
     else:
-        _check_ring(ring, problem, N, options)
+        ring = _check_ring(ring, problem, N, options)
     stages = continuation_stages(period, options)
     periods = [T for T, _ in stages]
     if X0 is None:
@@ -204,7 +239,9 @@ def solve_recipe(problem: Problem, recipe=None, *, N: Optional[int] = None, peri
     stages)``: the last stage's :class:`RingResult` (its status is the recipe's) and a JSON-ready
     dict per stage (label, problem params, status, iterations, cost, solve, build and compile
     seconds). A stage ``(label, options, params)`` is solved on ``problem.factory(**{**problem.params,
-    **params})``.
+    **params})`` (at the problem's runtime parameters' values, less those the stage sets), or on
+    ``problem.with_runtime_params(**params)`` when every name is a runtime parameter (a
+    continuation in a swept value: the rings are rebound, nothing is rebuilt).
     ``log(line)`` is called after each stage (progress on long recipes)."""
     if recipe is not None:  # validated like the problem's own
         problem = dataclasses.replace(problem, solver_recipe=tuple(recipe))
@@ -217,7 +254,13 @@ def solve_recipe(problem: Problem, recipe=None, *, N: Optional[int] = None, peri
         if k == len(recipe) - 1 and final_options:
             opts.update(final_options)
         # a stage with params solves a variant of the problem (a homotopy in a model parameter)
-        stage_problem = problem.factory(**{**problem.params, **params}) if params else problem
+        if params and set(params) <= set(problem.runtime_params):
+            stage_problem = problem.with_runtime_params(**params)  # no rebuild: its ring is rebound
+        else:
+            stage_problem = problem.factory(**{**problem.params, **params}) if params else problem
+            if stage_problem is not problem and problem.runtime_params:  # values set on the problem itself
+                rest = {k: v for k, v in problem.runtime_params.items() if k not in params}
+                stage_problem = stage_problem.with_runtime_params(**rest)
         if X is None and stage_problem is not problem:  # the guess is the problem's own
             X = problem.make_initial_guess(validate_N(problem.N if N is None else N),
                                            validate_period(problem.period if period is None else period), seed)
@@ -256,15 +299,20 @@ def _options(options, defaults=None, **overrides) -> Options:
     raise InputError("options", f"must be an Options or a dict, got {type(options).__name__}")
 
 
-def _check_ring(ring: Ring, problem: Problem, N: int, options: Options):
+def _check_ring(ring: Ring, problem: Problem, N: int, options: Options) -> Ring:
+    """The ring for this problem (rebound to its runtime parameters' values if need be), or
+    ``InputError`` if it cannot serve these options."""
     if ring.problem is not problem:
-        raise InputError("ring", "was built for another problem; build it with build_ring(problem, ...)")
+        if not ring.can_rebind(problem):
+            raise InputError("ring", "was built for another problem; build it with build_ring(problem, ...)")
+        ring = ring.rebound(problem)  # the same problem at other runtime parameters' values
     if ring.N != N:
         raise InputError("ring", f"was built for N = {ring.N}, not N = {N}")
     for name in ("hessian", "singular_noise", "noise_floor"):
         if getattr(ring, name) != getattr(options, name):
             raise InputError("ring", f"was built with {name} = {getattr(ring, name)!r}, options say "
                                      f"{getattr(options, name)!r}; rebuild it or match the options")
+    return ring
 
 
 def _mean(ring, X, options, callback, period, noise_floor) -> MeanSolution:
@@ -354,4 +402,5 @@ def _discrete(ring: Ring, h: float, options: Options):
     cache = ring.__dict__.setdefault("_discrete_models", {})
     if h not in cache:
         cache[h] = discrete_model(ring.problem, h, compile=options.compile)
+        ring.compile_info.extend(cache[h].compile_info)  # its compile is part of the ring's build
     return cache[h]

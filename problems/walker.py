@@ -271,7 +271,10 @@ def make_problem(N: int = 80, period: float = 1.0, closure: str = "mirror", spee
     tip = rb.frame_position(q, "trunk_tip")[2]
     # eq. 11's height reward, saturated smoothly above `height_cap` (see the module docstring)
     tip_reward = tip - height_width * _softplus_unit((tip - height_cap) / height_width)
-    cost = (com_v[0] - speed) ** 2 - 0.1 * tip_reward + 0.01 * ca.sumsqr(c)
+    # the target speed is a runtime parameter: every speed shares one compiled library (a sweep
+    # in speed rebinds the ring instead of compiling for minutes; Problem.runtime_params)
+    theta = ca.SX.sym("theta", 1)
+    cost = (com_v[0] - theta[0]) ** 2 - 0.1 * tip_reward + 0.01 * ca.sumsqr(c)
 
     standing = wm.standing_configuration()
 
@@ -288,8 +291,8 @@ def make_problem(N: int = 80, period: float = 1.0, closure: str = "mirror", spee
 
     P = mirror_matrix() if closure == "mirror" else None
     problem = problem_from_expressions(
-        "walker", x, drift, noise, cost, sigma=sigma, state_names=STATE_NAMES, N=N, period=period,
-        initial_guess=initial_guess, closure_P=P,
+        "walker", x, drift, noise, cost, theta=theta, runtime_params=dict(speed=speed), sigma=sigma,
+        state_names=STATE_NAMES, N=N, period=period, initial_guess=initial_guess, closure_P=P,
         # the final stage alone (from a converged neighbour); the whole recipe is the solver_recipe
         # gains: the control-space stationary law; the state-space chain needs a ridge of 86 here,
         # far above the controls' curvature (0.0056), and falls in closed loop (README, Status)
@@ -310,8 +313,10 @@ _CONTACT_FORCES: dict = {}
 
 
 def _params_key(params: dict) -> str:
+    """The contact model's key: the factory params less the target speed (a runtime parameter of
+    the cost, which the contact forces do not depend on)."""
     import json
-    return json.dumps(params, sort_keys=True)
+    return json.dumps({k: v for k, v in params.items() if k != "speed"}, sort_keys=True)
 
 
 def contact_forces(problem: Problem, X: np.ndarray) -> np.ndarray:

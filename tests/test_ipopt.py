@@ -22,9 +22,10 @@ def _reference(ring: Ring):
     Xs = ca.reshape(x, n, N)
     Xn = ca.horzcat(Xs[:, 1:], ca.mtimes(ca.DM(ring.P), Xs[:, 0]) + ca.DM(ring.c))
     hrow, erow = ca.repmat(par[0], 1, N), ca.repmat(par[1], 1, N)
-    nlp = {"x": x, "p": par, "f": ca.sum2(ring.edge_value.map(N)(Xs, Xn, hrow, erow))}
+    trow = ca.DM(np.repeat(ring.theta.reshape(-1, 1), N, axis=1))
+    nlp = {"x": x, "p": par, "f": ca.sum2(ring.edge_value.map(N)(Xs, Xn, hrow, erow, trow))}
     if ring.exact_constraints:
-        nlp["g"] = ca.vec(ring.edge_constraint.map(N)(Xs, Xn, hrow, erow))
+        nlp["g"] = ca.vec(ring.edge_constraint.map(N)(Xs, Xn, hrow, erow, trow))
     s = ca.nlpsol("reference", "ipopt", nlp, {"ipopt": {"print_level": 0, "sb": "yes"}, "print_time": False})
     return {k: s.get_function(f"nlp_{k}") for k in ("grad_f", "jac_g", "hess_l")}
 
