@@ -80,9 +80,6 @@ class _Pattern:
         colind = np.searchsorted(cols, np.arange(shape[1] + 1))
         self.sparsity = ca.Sparsity(shape[0], shape[1], colind.tolist(), rows.tolist())
 
-    def matrix(self, flat: np.ndarray) -> ca.DM:
-        return ca.DM(self.sparsity, flat[self.source])
-
 
 def _hessian_pattern(N: int, n: int) -> _Pattern:
     """The upper triangle of the block-cyclic Hessian over ``x = vec(X^T)``, picked from
@@ -188,23 +185,38 @@ class _RingOracle(ca.Callback):
         lam = None if lam is None else np.asarray(lam).reshape(self.ring.N, self.ring.r)
         return self.ring.derivatives(X, lam, period=period, exact_hessian=True, noise_floor=noise_floor)
 
-    def eval(self, arg):
+    def _nonzeros(self, x, p, lam_f=None, lam_g=None) -> list:
+        """The outputs' nonzeros (column-major, as CasADi stores them), as numpy arrays."""
         if self.kind == "grad_f":
-            d = self.first(arg[0], arg[1])
-            return [d.value, d.grad.reshape(-1)]
+            d = self.first(x, p)
+            return [np.array([d.value]), d.grad.reshape(-1)]
         if self.kind == "jac_g":
-            d = self.first(arg[0], arg[1])
+            d = self.first(x, p)
             flat = np.concatenate([d.jac_self.ravel(), d.jac_next.ravel()])
-            return [d.constraints.reshape(-1), self.pattern.matrix(flat)]
-        sigma = float(arg[2])
-        lam = np.asarray(arg[3]).ravel()
+            return [d.constraints.reshape(-1), flat[self.pattern.source]]
+        sigma = float(np.asarray(lam_f).reshape(-1)[0])
+        lam = np.asarray(lam_g).ravel()
         if sigma != 0.0:
-            d = self._derivs(arg[0], arg[1], lam / sigma)
+            d = self._derivs(x, p, lam / sigma)
             flat = sigma * np.concatenate([d.diag.ravel(), d.sub.ravel()])
         else:
-            d1, d0 = self._derivs(arg[0], arg[1], lam), self._derivs(arg[0], arg[1])
+            d1, d0 = self._derivs(x, p, lam), self._derivs(x, p)
             flat = np.concatenate([(d1.diag - d0.diag).ravel(), (d1.sub - d0.sub).ravel()])
-        return [self.pattern.matrix(flat)]
+        return [flat[self.pattern.source]]
+
+    # every call comes here (eval is not used): the nonzeros go straight into CasADi's buffers, where building a
+    # DM of the walker's 40,000 Hessian nonzeros cost 10 ms per call (14 % of an Ipopt stage)
+    def has_eval_buffer(self):
+        return True
+
+    def eval_buffer(self, arg, res):
+        # a missing input (None) is zero, as in CasADi's own calls
+        ins = [np.frombuffer(a, dtype=np.float64) if a is not None else np.zeros(self.get_sparsity_in(i).nnz())
+               for i, a in enumerate(arg)]
+        for buf, v in zip(res, self._nonzeros(*ins)):
+            if buf is not None:  # an output CasADi does not ask for has no buffer
+                np.frombuffer(buf, dtype=np.float64)[:] = v
+        return 0
 
 
 def prepare(ring: Ring, options: Options) -> None:
