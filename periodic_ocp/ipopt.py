@@ -204,8 +204,9 @@ class _RingOracle(ca.Callback):
             flat = np.concatenate([(d1.diag - d0.diag).ravel(), (d1.sub - d0.sub).ravel()])
         return [flat[self.pattern.source]]
 
-    # every call comes here (eval is not used): the nonzeros go straight into CasADi's buffers, where building a
-    # DM of the walker's 40,000 Hessian nonzeros cost 10 ms per call (14 % of an Ipopt stage)
+    # every call comes here (there is no eval): the nonzeros go straight into CasADi's buffers,
+    # where a DM of the walker's 40,000 Hessian nonzeros took 10 ms to build per call, about
+    # 10 % of an Ipopt stage's time
     def has_eval_buffer(self):
         return True
 
