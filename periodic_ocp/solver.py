@@ -60,7 +60,9 @@ def build_ring(problem: Problem, N: Optional[int] = None, period: Optional[float
     :data:`RING_CACHE_SIZE`): building one for the same problem again, or for the problem at
     other values of its runtime parameters (a sweep in the walker's speed), rebinds the kept
     ring instead (:meth:`Ring.rebound`: no symbolic build and no library loads; measured on the
-    walker, about 1 s of each ring build)."""
+    walker, about 1 s of each ring build). Rings from the cache share their evaluation buffers:
+    solve with them one at a time, not from several threads at once (separate processes are
+    fine; for threads, build each ring with ``Ring(...)`` directly)."""
     options = _options(options, problem.solver_defaults)
     problem.check_derivatives()
     N = problem.N if N is None else validate_N(N)

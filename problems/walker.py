@@ -180,6 +180,10 @@ def make_problem(N: int = 80, period: float = 1.0, closure: str = "mirror", spee
     """The walker (see the module docstring). ``closure``: ``"mirror"`` (one step per ring) or
     ``"stride"`` (two steps, identity closure; give N and period for the stride).
 
+    ``speed``, the cost's target speed, is a runtime parameter (``runtime_params={"speed": ...}``):
+    every speed shares the compiled libraries, and ``problem.with_runtime_params(speed=2.1)`` is
+    the problem at 2.1 on the same rings (its kinematic guess stays the one built for ``speed``).
+
     ``guess`` picks the initial guess (``"gait"``, ``"standing"``, ``"neutral"``);
     ``guess_noise`` > 0 adds the seeded noise of :func:`perturbed_guess` at that scale (its
     default scale is 0.3), drawn from the guess's seed: ``make_problem(guess="standing",
