@@ -313,3 +313,47 @@ def test_json_output_is_strict_json_without_nan_or_infinity():
     payload = {"cost_rate": float("inf"), "cost_rate_stderr": float("nan"), "n": 3, "nested": [1.5, float("-inf")]}
     out = json.loads(json.dumps(_finite_json(payload), allow_nan=False))
     assert out == {"cost_rate": None, "cost_rate_stderr": None, "n": 3, "nested": [1.5, None]}
+
+
+RUNTIME_PROBLEM = textwrap.dedent('''
+    import casadi as ca
+    import numpy as np
+    from periodic_ocp import problem_from_expressions
+
+
+    def make_problem():
+        x, theta = ca.SX.sym("x", 2), ca.SX.sym("theta", 1)
+        drift = ca.vertcat(x[1], -x[0] - x[1] ** 3)
+        cost = theta[0] * (1 - ca.exp(-(x[0] ** 2 + x[1] ** 2 - 1) ** 2))
+
+        def guess(N, period, rng):
+            t = 2 * np.pi * np.arange(N) / N
+            return np.column_stack([np.cos(t), -np.sin(t)])
+
+        return problem_from_expressions("runtime_user_problem", x, drift, ca.DM([[0.0], [1.0]]), cost,
+                                        theta=theta, runtime_params=dict(w=1.0), sigma=0.5,
+                                        state_names=("p", "v"), N=40, period=6.0, initial_guess=guess)
+''')
+
+
+def test_simulate_uses_the_runtime_params_the_result_was_solved_at(tmp_path):
+    """The factory makes w = 1; a result solved at w = 3 is simulated at w = 3, not at the
+    factory's value (its params do not record w)."""
+    import dataclasses
+
+    from periodic_ocp import load_problem
+    from periodic_ocp.simulate import simulate_result
+    from periodic_ocp.solver import solve
+    path = tmp_path / "runtime_problem.py"
+    path.write_text(RUNTIME_PROBLEM)
+    problem = load_problem(str(path)).with_runtime_params(w=3.0)
+    result = solve(problem, continuation="none")
+    assert result.converged and result.runtime_params == {"w": 3.0}
+    out = dataclasses.replace(result, problem_spec=str(path)).save(tmp_path / "r.npz")
+    proc = run_cli("simulate", out, "--steps", "500", "--rollouts", "2", "--seed", "1", "--json")
+    assert proc.returncode == 0, proc.stderr
+    kw = dict(steps=500, rollouts=2, seed=1)
+    at_3 = simulate_result(result, problem, "nearest", **kw).cost_rate
+    at_1 = simulate_result(result, problem.with_runtime_params(w=1.0), "nearest", **kw).cost_rate
+    assert one_json(proc)["cost_rate"] == pytest.approx(at_3, rel=1e-12)
+    assert at_1 != pytest.approx(at_3, rel=1e-3)
