@@ -34,6 +34,8 @@ from .errors import InputError
 
 log = logging.getLogger("periodic_ocp")
 
+# -O1: on the walker's exact edge Hessians (a 6.6 MB library) -O2 took 1174 s to compile against
+# about 160 s, and evaluated no faster (60.4 against 54.1 ms for the 80 edges, 2026-12-15)
 DEFAULT_FLAGS = ("-O1", "-fPIC", "-shared")
 
 
