@@ -89,24 +89,26 @@ def discrete_model(problem: Problem, h: float, compile: bool = False) -> Discret
     if not (isinstance(h, (int, float)) and h > 0):
         raise InputError("h", f"the step must be a number > 0, got {h!r}")
     problem.check_derivatives()
-    step, stage, value, deriv, curv = _functions(problem, float(h), parametric=False)
+    h = float(h)
     info = ()
-    if compile:
-        from .codegen import compiled, provenance, source_of
-        built_from = provenance("discrete", source_of(__file__), problem.parametric("drift"), problem.noise,
-                                problem.parametric("cost"), problem.sigma, float(h))
-        if built_from not in _COMPILED:
-            fns = _functions(problem, float(h), parametric=True)[2:]
-            loaded = [compiled(f, provenance=built_from) for f in fns]
-            _COMPILED[built_from] = tuple(f for f, _ in loaded)
-            info = tuple(i for _, i in loaded)
-        value, deriv, curv = (_bind(f, problem.theta) for f in _COMPILED[built_from])
-    return DiscreteModel(problem, float(h), step, stage, value, deriv, curv, info)
+    if not compile:
+        step, stage, value, deriv, curv = _functions(problem, h, parametric=False)
+        return DiscreteModel(problem, h, step, stage, value, deriv, curv, info)
+    from .codegen import compiled, provenance, source_of
+    built_from = provenance("discrete", source_of(__file__), *problem.compiled_from(), h)
+    if built_from not in _COMPILED:
+        loaded = [compiled(f, provenance=built_from) for f in _functions(problem, h, parametric=True)[2:]]
+        _COMPILED[built_from] = tuple(f for f, _ in loaded)
+        info = tuple(i for _, i in loaded)
+    step, stage = _functions(problem, h, parametric=False, derivatives=False)
+    value, deriv, curv = (_bind(f, problem.theta) for f in _COMPILED[built_from])
+    return DiscreteModel(problem, h, step, stage, value, deriv, curv, info)
 
 
-def _functions(problem: Problem, h: float, parametric: bool) -> tuple:
+def _functions(problem: Problem, h: float, parametric: bool, derivatives: bool = True) -> tuple:
     """(step, stage_cost, step_value, step_derivatives, step_curvature); with ``parametric``
-    each takes the runtime parameters theta as its last input."""
+    each takes the runtime parameters theta as its last input. ``derivatives=False``: the first
+    two only (the compiled model binds the rest from its cache, skipping their symbolic build)."""
     n, m = problem.n, problem.m
     x = ca.SX.sym("x", n)
     u = ca.SX.sym("u", m)
@@ -123,6 +125,8 @@ def _functions(problem: Problem, h: float, parametric: bool) -> tuple:
     ins, names = [x, u] + extra, ["x", "u"] + extra_names
     step = ca.Function("step", ins, [xn], names, ["xnext"])
     stage = ca.Function("stage_cost", ins, [ell], names, ["l"])
+    if not derivatives:
+        return step, stage
     value = ca.Function("step_value", ins, [xn, ell], names, ["xnext", "l"])
     Fx = ca.jacobian(xn, x)
     Fu = ca.jacobian(xn, u)

@@ -236,6 +236,12 @@ class Problem:
             raise InputError("field", f"must be 'drift', 'noise' or 'cost', got {field!r}")
         return self._parametric[field][0]
 
+    def compiled_from(self) -> tuple:
+        """What code compiled from this problem depends on, its runtime parameters' values
+        excluded: the parametric drift, the noise, the parametric cost, noise_perp and sigma
+        (parts for :func:`periodic_ocp.codegen.provenance`)."""
+        return (self.parametric("drift"), self.noise, self.parametric("cost"), self.noise_perp, self.sigma)
+
     @property
     def theta(self) -> np.ndarray:
         """The runtime parameters' values (k,), in their order."""

@@ -222,9 +222,7 @@ class Ring:
         the maps, and this module's source."""
         if self._prov is None:
             from .codegen import provenance, source_of
-            p = self.problem
-            self._prov = provenance("ring", source_of(__file__), p.parametric("drift"), p.noise,
-                                    p.parametric("cost"), p.noise_perp, p.sigma, self.hessian,
+            self._prov = provenance("ring", source_of(__file__), *self.problem.compiled_from(), self.hessian,
                                     self.singular_noise, self.N)
         return self._prov
 
@@ -278,16 +276,12 @@ class Ring:
         if not isinstance(problem, Problem):
             return False
         q = self.problem
-        if (problem.sigma != q.sigma or list(problem.runtime_params) != list(q.runtime_params)
+        if (list(problem.runtime_params) != list(q.runtime_params)
                 or not np.array_equal(problem.closure_P, q.closure_P)
                 or not np.array_equal(problem.closure_c, q.closure_c)):
             return False
-        same = all(problem.parametric(f) is q.parametric(f) for f in ("drift", "noise", "cost"))
-        if same and problem.noise_perp is q.noise_perp:
-            return True
-        from .codegen import provenance
-        return (provenance(problem.parametric("drift"), problem.noise, problem.parametric("cost"), problem.noise_perp)
-                == provenance(q.parametric("drift"), q.noise, q.parametric("cost"), q.noise_perp))
+        from .codegen import provenance  # serialises the Functions: about 10 ms for the walker
+        return provenance(*problem.compiled_from()) == provenance(*q.compiled_from())
 
     def rebound(self, problem: Problem) -> "Ring":
         """This ring for ``problem``, which must differ only in its runtime parameters' values

@@ -17,9 +17,8 @@ plant is a different map, the cycle is not one of its orbits, and the closed loo
 neighbouring one (the walker under RK4 at h/4: about 1.5 spreads from the Euler cycle in its
 largest component, the landing ankle rate, while the runs that do not fall end within 1e-2 of
 that orbit; README). Measured against the Euler cycle no run could ever count as back, however
-well the law holds it. Under the Euler step the reference is the
-cycle itself (to rounding). The reference falls back to the cycle, and says why in
-``reference[key]``, when the unperturbed run fails or has not settled (its last period further
+well the law holds it. Under the Euler step the reference is the cycle itself (to rounding).
+The reference falls back to the cycle, and says why in ``reference[key]``, when the unperturbed run fails or has not settled (its last period further
 than ``tol`` from the one before: an open-loop replay of an unstable cycle, say).
 Distances to the ring's cycle itself are kept beside (``cycle_distance``, ``on_cycle``), so both
 readings are reported; ``reference="cycle"`` measures against the cycle for the outcomes too.

@@ -46,8 +46,7 @@ def ring_key(problem: Problem, N: int, period: float, options: Options) -> tuple
     Functions, sigma, closure, ring size, period and the options that shape the build."""
     from .codegen import provenance, source_of
     from . import ring as ring_module
-    return (provenance("ring", source_of(ring_module.__file__), problem.parametric("drift"), problem.noise,
-                       problem.parametric("cost"), problem.noise_perp, problem.sigma, problem.closure_P,
+    return (provenance("ring", source_of(ring_module.__file__), *problem.compiled_from(), problem.closure_P,
                        problem.closure_c, list(problem.runtime_params)),
             N, float(period), options.hessian, options.singular_noise, options.noise_floor, options.threads)
 
@@ -68,7 +67,7 @@ def build_ring(problem: Problem, N: Optional[int] = None, period: Optional[float
     N = problem.N if N is None else validate_N(N)
     period = problem.period if period is None else validate_period(period)
     key = ring_key(problem, N, period, options) if options.compile else None
-    if key is not None and key in _RINGS and _RINGS[key].can_rebind(problem):
+    if key is not None and key in _RINGS:  # the key holds everything can_rebind checks
         _RINGS.move_to_end(key)
         ring = _RINGS[key].rebound(problem)
     else:
