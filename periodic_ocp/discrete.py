@@ -81,7 +81,8 @@ def discrete_model(problem: Problem, h: float, compile: bool = False) -> Discret
     once per problem and step); worth it for large models such as the walker. They are compiled
     with the problem's runtime parameters (``Problem.runtime_params``) as an input and bound to
     the problem's values, so a problem at other values reuses them; within one process they are
-    also kept in memory, which skips their symbolic build (0.7 s on the walker).
+    also kept in memory, which skips their symbolic build (on the walker a cached model takes
+    0.012 s, against 0.36 s when the derivatives were built symbolically each time).
 
     Raises ``InputError`` naming the problem's field when a Function cannot be differentiated
     (for example a ``casadi.Callback`` without derivatives): DDP and Ipopt both need them.
