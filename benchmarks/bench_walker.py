@@ -33,7 +33,8 @@ Fig. 4 perturbation study.
 Writes ``benchmarks/results/walker.json``, the converged result to
 ``benchmarks/results/walker_gait.npz`` (not in git), and the Ipopt stage's means to
 ``notebooks/data/walker_kkt_means.npz`` (the walker notebook's start). About 15 minutes on the 2-core machine,
-plus about 200 s of one-time compiles per contact smoothing (cached on disk).
+plus the one-time compiles (cached on disk): about 250 s for the Ipopt stages, whose contact
+smoothings share one library, and about 470 s for the floor-mode ring and the gains' model.
 
 Run from the repository root: ``python -m benchmarks.bench_walker``.
 """

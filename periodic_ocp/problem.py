@@ -84,6 +84,10 @@ class Problem:
             (:meth:`with_runtime_params`, ``solve(..., ring=)``). Why: each new value of a
             factory parameter is a new problem, and the walker's libraries take minutes to
             compile. The noise B may not depend on them (the ring factors a constant B once).
+        runtime_param_bounds: ``{name: (lo, hi)}``: the open interval a runtime parameter's value
+            must lie in (``None``: unbounded on that side), checked whenever values are set
+            (:meth:`with_runtime_params`, result files): a value the model cannot take, such as a
+            smoothing of 0, is refused by name instead of reaching the compiled code.
     """
 
     name: str
@@ -103,6 +107,7 @@ class Problem:
     solver_recipe: tuple = ()
     factory: Optional[Callable[..., "Problem"]] = dataclasses.field(default=None, repr=False, compare=False)
     runtime_params: Mapping[str, float] = dataclasses.field(default_factory=dict)
+    runtime_param_bounds: Mapping[str, tuple] = dataclasses.field(default_factory=dict)
     # {field: (Function of (x, theta), the Function of x derived from it)}, filled in
     # __post_init__; an init field only so that dataclasses.replace carries it (see there)
     _parametric: Optional[dict] = dataclasses.field(default=None, repr=False, compare=False)
@@ -196,6 +201,7 @@ class Problem:
                 raise InputError("runtime_params", f"names must be identifiers, got {name!r}")
             values[name] = finite_float(f"runtime_params[{name!r}]", value)
         object.__setattr__(self, "runtime_params", values)
+        object.__setattr__(self, "runtime_param_bounds", self._check_bounds(values))
         k = len(values)
         theta_value = ca.DM(list(values.values())) if k else ca.DM.zeros(0, 1)
         carried = self._parametric if isinstance(self._parametric, dict) else {}
@@ -228,6 +234,30 @@ class Problem:
             bound[field] = (fp, fx)
             object.__setattr__(self, field, fx)
         object.__setattr__(self, "_parametric", bound)
+
+    def _check_bounds(self, values: dict) -> dict:
+        """Validate ``runtime_param_bounds`` and the values against them; returns the bounds as
+        ``{name: (lo or None, hi or None)}`` of floats."""
+        if not isinstance(self.runtime_param_bounds, Mapping):
+            raise InputError("runtime_param_bounds", "must be a mapping {name: (lo, hi)}")
+        bounds = {}
+        for name, pair in self.runtime_param_bounds.items():
+            if name not in values:
+                raise InputError("runtime_param_bounds", f"bounds for {name!r}, which is not a runtime "
+                                                         f"parameter (they are {sorted(values)})")
+            if not (isinstance(pair, (tuple, list)) and len(pair) == 2):
+                raise InputError(f"runtime_param_bounds[{name!r}]", f"must be a pair (lo, hi) (None: "
+                                                                    f"unbounded), got {pair!r}")
+            lo, hi = (None if b is None else finite_float(f"runtime_param_bounds[{name!r}]", b) for b in pair)
+            if lo is not None and hi is not None and not lo < hi:
+                raise InputError(f"runtime_param_bounds[{name!r}]", f"needs lo < hi, got {pair!r}")
+            v = values[name]
+            if (lo is not None and not v > lo) or (hi is not None and not v < hi):
+                inside = " and ".join(t for t in ((f"> {lo:g}" if lo is not None else ""),
+                                                  (f"< {hi:g}" if hi is not None else "")) if t)
+                raise InputError(f"runtime_params[{name!r}]", f"must be {inside}, got {v!r}")
+            bounds[name] = (lo, hi)
+        return bounds
 
     def parametric(self, field: str) -> ca.Function:
         """``drift``, ``noise`` or ``cost`` as a Function of ``(x (n,), theta (k,))``, ``theta``

@@ -180,9 +180,11 @@ def make_problem(N: int = 80, period: float = 1.0, closure: str = "mirror", spee
     """The walker (see the module docstring). ``closure``: ``"mirror"`` (one step per ring) or
     ``"stride"`` (two steps, identity closure; give N and period for the stride).
 
-    ``speed``, the cost's target speed, is a runtime parameter (``runtime_params={"speed": ...}``):
-    every speed shares the compiled libraries, and ``problem.with_runtime_params(speed=2.1)`` is
-    the problem at 2.1 on the same rings (its kinematic guess stays the one built for ``speed``).
+    ``speed``, the cost's target speed, and ``contact_s``, the contact smoothing (m/s, > 0), are
+    runtime parameters (``runtime_params={"speed": ..., "contact_s": ...}``): every speed and every
+    smoothing share the compiled libraries, and ``problem.with_runtime_params(speed=2.1)`` is the
+    problem at 2.1 on the same rings (its kinematic guess stays the one built for ``speed``). So
+    the recipe's homotopy in ``contact_s`` compiles once, not once per smoothing (about 200 s each).
 
     ``guess`` picks the initial guess (``"gait"``, ``"standing"``, ``"neutral"``);
     ``guess_noise`` > 0 adds the seeded noise of :func:`perturbed_guess` at that scale (its
@@ -251,7 +253,12 @@ def make_problem(N: int = 80, period: float = 1.0, closure: str = "mirror", spee
         acc.append(ca.mtimes(J, a_free) + Jdot_v)
     delassus = ca.mtimes(Jall, Minv_Jt)
     # the ring's edges are explicit Euler steps, so the contact aims at the gap two steps ahead
-    params = ContactParams(s=contact_s if contact_s is not None else 0.3, mu=friction,
+    contact_s = positive_float("contact_s", 0.3 if contact_s is None else contact_s)
+    # the runtime parameters theta = (target speed, contact smoothing s): every speed and every
+    # smoothing of the recipe's homotopy share one compiled library (a new value rebinds the ring
+    # instead of compiling for minutes; Problem.runtime_params)
+    theta = ca.SX.sym("theta", 2)
+    params = ContactParams(s=theta[1], mu=friction,
                            eps=positive_float("friction_smoothing", friction_smoothing),
                            integrator="explicit", decoupled=contact_coupling == "decoupled",
                            sweeps=int(contact_iterations), coupled_solver="newton",
@@ -267,7 +274,7 @@ def make_problem(N: int = 80, period: float = 1.0, closure: str = "mirror", spee
     lam_n, lam_t = contact_impulses(z, vn, vt, an, at, A_n, A_t, h, params,
                                     delassus=None if params.decoupled else delassus[order, order])
     lam = ca.vertcat(*[ca.vertcat(lam_t[k], lam_n[k]) for k in range(4)])  # (8,) x, z per contact
-    contact_force = ca.Function("contact_force", [x], [ca.reshape(lam / h, 2, 4).T])  # (4, 2) per state
+    contact_force = ca.Function("contact_force", [x, theta], [ca.reshape(lam / h, 2, 4).T])  # (4, 2) per state
     vdot = a_free + ca.mtimes(Minv_Jt, lam) / h
     drift = ca.vertcat(v[1:], vdot, -c / tau)
     noise = ca.DM(np.vstack([np.zeros((17, 6)), np.eye(6) / tau]))
@@ -275,9 +282,6 @@ def make_problem(N: int = 80, period: float = 1.0, closure: str = "mirror", spee
     tip = rb.frame_position(q, "trunk_tip")[2]
     # eq. 11's height reward, saturated smoothly above `height_cap` (see the module docstring)
     tip_reward = tip - height_width * _softplus_unit((tip - height_cap) / height_width)
-    # the target speed is a runtime parameter: every speed shares one compiled library (a sweep
-    # in speed rebinds the ring instead of compiling for minutes; Problem.runtime_params)
-    theta = ca.SX.sym("theta", 1)
     cost = (com_v[0] - theta[0]) ** 2 - 0.1 * tip_reward + 0.01 * ca.sumsqr(c)
 
     standing = wm.standing_configuration()
@@ -295,16 +299,17 @@ def make_problem(N: int = 80, period: float = 1.0, closure: str = "mirror", spee
 
     P = mirror_matrix() if closure == "mirror" else None
     problem = problem_from_expressions(
-        "walker", x, drift, noise, cost, theta=theta, runtime_params=dict(speed=speed), sigma=sigma,
+        "walker", x, drift, noise, cost, theta=theta, runtime_params=dict(speed=speed, contact_s=contact_s),
+        runtime_param_bounds=dict(contact_s=(0.0, None)), sigma=sigma,
         state_names=STATE_NAMES, N=N, period=period, initial_guess=initial_guess, closure_P=P,
         # the final stage alone (from a converged neighbour); the whole recipe is the solver_recipe
         # gains: the control-space stationary law; the state-space chain needs a ridge of 86 here,
         # far above the controls' curvature (0.0056), and falls in closed loop (README, Status)
         solver_defaults=dict(compile=True, continuation="none", noise_floor=1e-6, max_iter=200, gains="riccati"),
-        solver_recipe=gait_recipe(params.s), factory=make_problem,
+        solver_recipe=gait_recipe(contact_s), factory=make_problem,
         params=dict(N=N, period=period, closure=closure, speed=speed, gain=gain, sigma=sigma, tau=tau,
                     damping=damping, limit_stiffness=limit_stiffness, limit_width=limit_width,
-                    contact_s=params.s, friction=friction, guess=guess, height_cap=height_cap,
+                    contact_s=contact_s, friction=friction, guess=guess, height_cap=height_cap,
                     limit_implicit=limit_implicit, height_width=height_width, contact_coupling=contact_coupling,
                     contact_iterations=contact_iterations, friction_smoothing=params.eps,
                     friction_coupling=params.friction_coupling, guess_noise=guess_noise),
@@ -317,10 +322,10 @@ _CONTACT_FORCES: dict = {}
 
 
 def _params_key(params: dict) -> str:
-    """The contact model's key: the factory params less the target speed (a runtime parameter of
-    the cost, which the contact forces do not depend on)."""
+    """The contact model's key: the factory params less the runtime parameters (the contact
+    forces Function takes them as its second input)."""
     import json
-    return json.dumps({k: v for k, v in params.items() if k != "speed"}, sort_keys=True)
+    return json.dumps({k: v for k, v in params.items() if k not in ("speed", "contact_s")}, sort_keys=True)
 
 
 def contact_forces(problem: Problem, X: np.ndarray) -> np.ndarray:
@@ -331,7 +336,7 @@ def contact_forces(problem: Problem, X: np.ndarray) -> np.ndarray:
         make_problem(**problem.params)
     f = _CONTACT_FORCES[key]
     X = np.atleast_2d(np.asarray(X, dtype=float))
-    out = np.asarray(f.map(X.shape[0])(X.T))  # (4, 2 K)
+    out = np.asarray(f.map(X.shape[0])(X.T, problem.theta))  # (4, 2 K); theta broadcast
     return out.reshape(4, X.shape[0], 2).transpose(1, 0, 2)
 
 

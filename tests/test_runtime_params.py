@@ -103,6 +103,34 @@ def test_bad_runtime_params_are_refused_by_name():
         p.parametric("drift_x")
 
 
+def test_runtime_param_bounds_refuse_values_the_model_cannot_take():
+    x, theta = ca.SX.sym("x", 2), ca.SX.sym("theta", 2)
+    drift, noise, cost = ca.vertcat(x[1], -theta[1] * x[0]), ca.DM([[0.0], [1.0]]), theta[0] * x[1] ** 2
+
+    def make(values, bounds):
+        return problem_from_expressions("p", x, drift, noise, cost, theta=theta, sigma=1.0, state_names=("a", "b"),
+                                        runtime_params=values, runtime_param_bounds=bounds)
+
+    p = make(dict(w=0.0, k=2.0), dict(k=(0, None), w=(-1, 1)))
+    assert p.runtime_param_bounds == {"k": (0.0, None), "w": (-1.0, 1.0)}
+    assert p.with_runtime_params(k=1e-9, w=0.99).runtime_params == {"w": 0.99, "k": 1e-9}
+    for values, field, match in ((dict(k=0.0), "runtime_params['k']", "must be > 0"),  # open interval
+                                 (dict(k=-3.0), "runtime_params['k']", "must be > 0"),
+                                 (dict(w=1.0), "runtime_params['w']", "must be > -1 and < 1")):
+        with pytest.raises(InputError, match=match) as e:
+            p.with_runtime_params(**values)
+        assert e.value.field == field
+    assert p.with_runtime_params(w=0.5).runtime_param_bounds == p.runtime_param_bounds  # carried by replace
+    for bounds, field, match in ((dict(v=(0, 1)), "runtime_param_bounds", "'v', which is not a runtime parameter"),
+                                 (dict(k=0.0), "runtime_param_bounds['k']", "pair"),
+                                 (dict(k=(2, 1)), "runtime_param_bounds['k']", "lo < hi"),
+                                 (dict(k=(0, float("inf"))), "runtime_param_bounds['k']", "finite"),
+                                 ([("k", (0, 1))], "runtime_param_bounds", "mapping")):
+        with pytest.raises(InputError, match=match) as e:
+            make(dict(w=0.0, k=0.5), bounds)
+        assert e.value.field == field
+
+
 @pytest.mark.parametrize("singular_noise", ["floor", "exact"])
 def test_ring_at_the_values_equals_the_ring_with_them_written_in(singular_noise):
     X = _cycle() + 0.1 * np.random.default_rng(0).standard_normal((40, 2))
@@ -201,7 +229,7 @@ def test_compiled_ring_and_discrete_model_are_shared_across_values(tmp_path, mon
 def test_walker_speed_is_a_runtime_parameter():
     from problems import walker
     p, q = walker.make_problem(), walker.make_problem(speed=2.1)
-    assert p.runtime_params == {"speed": 2.0} and q.params["speed"] == 2.1
+    assert p.runtime_params == {"speed": 2.0, "contact_s": 0.3} and q.params["speed"] == 2.1
     opts = solver._options(None, p.solver_defaults)
     # one compiled ring for every speed
     assert solver.ring_key(p, 80, 1.0, opts) == solver.ring_key(q, 80, 1.0, opts)

@@ -171,6 +171,51 @@ def test_drift_matches_pinocchio_numerics(coupling, implicit):
         assert np.abs(got - ref).max() <= 1e-8 * max(1.0, np.abs(ref).max())
 
 
+def test_contact_smoothing_is_a_runtime_parameter():
+    """Every smoothing of the recipe's homotopy is one compiled library: the factory's problems at
+    two smoothings have the same provenance, and the problem rebound to s = 1 is the contact model
+    at s = 1 (against the NumPy reference)."""
+    from periodic_ocp.codegen import provenance
+    from periodic_ocp.options import Options
+    from periodic_ocp.solver import ring_key
+    base, at_one = walker.make_problem(), walker.make_problem(contact_s=1.0)
+    assert base.runtime_params == {"speed": 2.0, "contact_s": 0.3}
+    assert provenance(*base.compiled_from()) == provenance(*at_one.compiled_from())
+    opts = Options.from_mapping(dict(base.solver_defaults))
+    assert ring_key(base, base.N, base.period, opts) == ring_key(at_one, at_one.N, at_one.period, opts)
+    rebound = base.with_runtime_params(contact_s=1.0)
+    assert rebound.params["contact_s"] == 1.0
+    rng = np.random.default_rng(5)
+    h = base.period / base.N
+    stand = walker_model.standing_configuration()
+    for _ in range(5):
+        x = np.zeros(23)
+        x[:8] = stand[1:] + rng.normal(scale=0.2, size=8)
+        x[0] = stand[1] + rng.uniform(-0.2, 0.1)
+        x[8:17] = rng.normal(size=9)
+        for p, s in ((base, 0.3), (rebound, 1.0), (at_one, 1.0)):
+            ref = _reference_drift(x, h, s=s)
+            assert np.abs(p.eval_drift(x[None])[0] - ref).max() <= 1e-8 * max(1.0, np.abs(ref).max())
+        # the contact forces follow the problem's own smoothing too
+        np.testing.assert_allclose(walker.contact_forces(rebound, x[None]), walker.contact_forces(at_one, x[None]),
+                                   rtol=1e-12, atol=1e-9)
+    # ... and differ between smoothings (a foot landing at 0.5 m/s, 1 cm above the ground)
+    x = np.zeros(23)
+    x[:8] = stand[1:]
+    x[0] += 0.01
+    x[9] = -0.5
+    F_base, F_one = walker.contact_forces(base, x[None]), walker.contact_forces(rebound, x[None])
+    assert np.abs(F_base - F_one).max() > 1e-3 * np.abs(F_base).max()
+    # the recipe's homotopy stages are runtime-parameter stages: no factory call, no new library
+    assert all(set(st[2]) <= set(base.runtime_params) for st in base.solver_recipe if len(st) == 3 and st[2])
+    for bad in (0.0, -0.5):
+        with pytest.raises(InputError) as e:
+            base.with_runtime_params(contact_s=bad)
+        assert e.value.field == "runtime_params['contact_s']"
+    with pytest.raises(InputError, match="contact_s"):
+        walker.make_problem(contact_s=0.0)
+
+
 def test_height_reward_is_eq11_below_the_cap_and_flat_above(problem):
     x = np.zeros(23)
     x[:8] = walker_model.standing_configuration()[1:]  # tip at 6
