@@ -3,11 +3,11 @@ Fig. 4 perturbation study.
 
 1. Solve: the walker's ``solver_recipe`` (:func:`problems.walker.gait_recipe`, run by
    :func:`periodic_ocp.solver.solve_recipe`) from the kinematic walking guess (``guess="gait"``):
-   Ipopt on the exact singular-noise problem along the contact-smoothing homotopy s = 6, 3,
+   Ipopt on the exact singular-noise problem along the contact-smoothing homotopy s = 12, 6, 3,
    1.73, 1, 0.55, 0.3, then a floor-mode Newton at eps = 1e-6 (stage times, iterations, compile time
    reported apart). Then the same recipe from five perturbed gait guesses
    (:func:`problems.walker.perturbed_guess`, seeds 1-5), from the standing and neutral guesses,
-   and from those two perturbed (seeds 1, 2: with both legs alike, only rounding errors take
+   and from those two perturbed (seeds 1-6: with both legs alike, only rounding errors take
    the unperturbed ones out of the symmetric subspace): the multi-start bar (same gait, cost
    within 1e-4 relative, and the phase-free state distance) and the per-solve budget. Then warm
    re-solves at neighbouring speeds from the gait (the speed is a runtime parameter: no compile,
@@ -61,7 +61,7 @@ PAPER = {"source": "Tassa, Erez & Todorov, section 5.2", "hessian": "1840 x 1840
 ROOT = Path(__file__).resolve().parents[1]
 MAGNITUDES = [0.01, 0.03, 0.1, 0.3]
 START_SEEDS = (1, 2, 3, 4, 5)
-SYMMETRY_SEEDS = (1, 2)
+SYMMETRY_SEEDS = (1, 2, 3, 4, 5, 6)
 RESOLVE_SPEEDS = (1.9, 2.1)
 
 

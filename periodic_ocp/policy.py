@@ -25,8 +25,8 @@ Three sources of gains:
 
 * ``"riccati"``: the same stationary law computed in control space: the exact DDP backward pass
   (second-order dynamics term included) around the ring's cycle and its feed-forward controls,
-  with the ring's own costates ``mu_{i+1} = Sigma_i^-1 d_i`` (the multipliers of the dynamics at
-  the mean), run over ``chain_periods`` periods from a free end, the first period kept. It
+  with the costates of the ring's mean from the adjoint equations around the cycle
+  (:func:`ring_costates`: the multipliers of the dynamics at the mean), run over ``chain_periods`` periods from a free end, the first period kept. It
   never forms the stiff noise-floor precision ``1/(eps h)``, and needs no ridge: on a stiff model
   (the walker, whose floor-mode Hessian has entries up to 1e13) the state-space chain needs a
   diagonal ridge far above the physical curvature of the controls to factorise, and that ridge
@@ -116,31 +116,53 @@ def chain_gains(diag: np.ndarray, sub: np.ndarray, periods: int, P: Optional[np.
     return conditional_gains(S[sel, :n, :n], C[sel, :n, :n], P)
 
 
-def ring_costates(problem: Problem, means: np.ndarray, P: np.ndarray, c: np.ndarray, h: float,
-                  noise_floor: float) -> np.ndarray:
-    """The ring's costates ``mu_{i+1} = Sigma_i^-1 d_i`` (N, n), ``d_i = xbar_i + h a(xbar_i) -
-    xbar_{i+1}``, ``Sigma_i = h sigma^2 B B^T + eps h I`` (node N is the closure's image of node 0).
+def ring_costates(Fx: np.ndarray, Lx: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """The costates ``m_i`` (N, n) of the ring's mean: ``m_i`` is the multiplier of edge i's
+    dynamics ``x_{i+1} = f(x_i, u_i)``, the value gradient at node i + 1 that a DDP backward pass
+    carries. Fx (N, n, n): the Euler model's ``df/dx`` at each node; Lx (N, n): its stage cost's
+    gradient ``h q'(x_i)``; P (n, n): the closure ``x_N = P x_0 + c``.
 
-    At a stationary point of the ring they are the gradients of the cost-to-go at the next node,
-    the value gradient a DDP backward pass carries (the ring's stationarity in x_{i+1} is the
-    costate recursion ``mu_{i+1} = h q'(x_{i+1}) + f_x^T mu_{i+2}``).
+    They solve the adjoint equations around the cycle, one per node (the ring's stationarity in
+    ``x_i``)::
+
+        m_{i-1} = Lx_i + Fx_i^T m_i   (i = 1 .. N-1),      P^T m_{N-1} = Lx_0 + Fx_0^T m_0
+
+    a sparse block-cyclic linear system (N n unknowns), solved directly. Why not the residual form
+    ``m_i = Sigma_i^-1 d_i``, ``d_i = xbar_i + h a(xbar_i) - xbar_{i+1}``, which is the same at an
+    exact stationary point: on the noiseless rows ``Sigma^-1`` is ``1 / (eps h)`` (1.25e8 for the
+    walker's floor), so the mean's last digits decide it. On the walker's gait a relative change
+    of 1e-12 in the mean moved those costates by 0.30 (of at most 0.36) and the riccati gains by
+    4.5e4 (of at most 1.2e3); the stationary law's Floquet multiplier over a stride came out at
+    0.19 or 0.32 for two solves of the same gait (2026-12-15 and -17). The adjoint equations
+    involve only the model's derivatives at the mean and are as well conditioned as the
+    linearised dynamics around the cycle (singular only for a Floquet multiplier of exactly 1).
     """
-    X = np.asarray(means, dtype=float)
-    Xn = np.vstack([X[1:], P @ X[0] + c])
-    A, B, _ = problem.evaluate(X)
-    d = X + h * A - Xn
-    Sig = h * problem.sigma ** 2 * np.einsum("rnm,rkm->rnk", B, B) + noise_floor * h * np.eye(X.shape[1])
-    return np.linalg.solve(Sig, d[..., None])[..., 0]
+    from scipy import sparse
+    from scipy.sparse.linalg import spsolve
+    Fx = np.asarray(Fx, dtype=float)
+    Lx = np.asarray(Lx, dtype=float)
+    N, n = Lx.shape
+    eye = sparse.identity(n, format="csr")
+    blocks = [[None] * N for _ in range(N)]
+    for i in range(N):  # the row of node i: + m_{i-1} (P^T m_{N-1} at the seam) - Fx_i^T m_i
+        blocks[i][i] = sparse.csr_matrix(-Fx[i].T)
+        blocks[i][(i - 1) % N] = eye if i > 0 else sparse.csr_matrix(np.asarray(P, dtype=float).T)
+    if N == 1:
+        blocks[0][0] = sparse.csr_matrix(np.asarray(P, dtype=float).T - Fx[0].T)
+    A = sparse.bmat(blocks, format="csc")
+    m = spsolve(A, Lx.reshape(-1))
+    return np.asarray(m, dtype=float).reshape(N, n)
 
 
-def riccati_gains(problem: Problem, means: np.ndarray, controls: np.ndarray, P: np.ndarray, c: np.ndarray,
-                  h: float, noise_floor: float, periods: int = 5, model=None) -> tuple[np.ndarray, np.ndarray]:
+def riccati_gains(problem: Problem, means: np.ndarray, controls: np.ndarray, P: np.ndarray, h: float,
+                  periods: int = 5, model=None) -> tuple[np.ndarray, np.ndarray]:
     """The stationary law by a backward pass around the cycle (the ``"riccati"`` source).
 
     means (N, n), controls (N, m): the ring's cycle and feed-forward controls. Returns
     ``(K, L)``: state gains K (N, n, n) of ``E[x'|x] = xbar' + K (x - xbar)`` (the last mapped
     through the closure, like the other sources) and control gains L (N, m, n),
-    ``u = ubar + L (x - xbar)``. Per node, with the next node's value Hessian V and costate mu::
+    ``u = ubar + L (x - xbar)``. Per node, with the next node's value Hessian V and costate mu
+    (:func:`ring_costates`)::
 
         Qxx = l_xx + mu.f_xx + Fx^T V Fx,  Quu = l_uu + mu.f_uu + Fu^T V Fu,
         Qux = l_ux + mu.f_ux + Fu^T V Fx,  L = -Quu^-1 Qux,  V <- Qxx + Qux^T L,  K = Fx + Fu L
@@ -155,9 +177,9 @@ def riccati_gains(problem: Problem, means: np.ndarray, controls: np.ndarray, P: 
     N, n = X.shape
     m = U.shape[1]
     model = model or discrete_model(problem, h)
-    mu = ring_costates(problem, X, P, c, h, noise_floor)
     deriv = model.step_derivatives.map(N)(X.T, U.T)
     Fx, Fu, Lxx, Luu, Lxu = (np.asarray(deriv[k]) for k in (2, 3, 6, 7, 8))
+    mu = ring_costates(Fx.reshape(n, N, n).transpose(1, 0, 2), np.asarray(deriv[4]).reshape(n, N).T, P)
     cxx, cuu, cxu = (np.asarray(v) for v in model.step_curvature.map(N)(X.T, U.T, mu.T))
 
     def block(M, rows, i):  # the i-th (rows, cols) block of a horizontally mapped output

@@ -391,8 +391,8 @@ def _posterior(ring: Ring, X: np.ndarray, lam, period: float, options: Options, 
         gains_riccati = None
         if not ring.exact_constraints:
             h = period / N
-            gains_riccati, _ = riccati_gains(ring.problem, X, controls, ring.P, ring.c, h, ring.noise_floor,
-                                             options.chain_periods, model=_discrete(ring, h, options))
+            gains_riccati, _ = riccati_gains(ring.problem, X, controls, ring.P, h, options.chain_periods,
+                                             model=_discrete(ring, h, options))
     return dict(status=Status.CONVERGED, message="", cov=S, cov_next=C, gains_ring=gains_ring,
                 gains_chain=gains_chain, gains_riccati=gains_riccati, shift=shift)
 

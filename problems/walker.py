@@ -556,7 +556,7 @@ _IPOPT_STAGE = dict(backend="ipopt", singular_noise="exact", continuation="none"
                     ipopt={"print_level": 0})
 
 
-def gait_recipe(contact_s: float = 0.3, homotopy: bool = True, first_s: float = 6.0) -> tuple:
+def gait_recipe(contact_s: float = 0.3, homotopy: bool = True, first_s: float = 12.0) -> tuple:
     """The walker's staged solve (its ``solver_recipe``) for a problem with contact smoothing
     ``contact_s``: Ipopt on the exact singular-noise problem along a homotopy in the contact
     smoothing (``first_s``, then each :data:`CONTACT_HOMOTOPY` value below it and above
@@ -575,7 +575,13 @@ def gait_recipe(contact_s: float = 0.3, homotopy: bool = True, first_s: float = 
     s then keep each stage on that gait's branch (a direct jump from s = 3 to 1 let the branches
     cross), so those five end on one gait. ``first_s=3`` is the cheaper recipe of before (169
     iterations from the kinematic guess against 247 with ``first_s=6``) at the price of more
-    minima. The exact mode's block LDL is unreliable at this conditioning, so the posterior is
+    minima. ``first_s=12`` (the default since 2026-12-17, when the smoothing became a runtime
+    parameter and a new first stage stopped costing a compile): with ``first_s=6`` and the
+    smoothing as an input, rounding sent the perturbed standing start that had reached the
+    guess's gait elsewhere, and no standing or neutral start of 18 reached it; from s = 12 the
+    guess takes 224 iterations (251 from s = 6) to the lowest-cost gait found from it
+    (-0.5746346 against -0.5729289), and six of the 18 starts meet there, two neutral ones among
+    them. The exact mode's block LDL is unreliable at this conditioning, so the posterior is
     taken in the floor mode at eps = 1e-6 (an SPD factorisation), from the KKT point in a few
     steps. Warm-start stages find the mean only (no posterior).
     """

@@ -218,13 +218,62 @@ def test_riccati_gains_at_a_fixed_point_solve_the_discrete_riccati_equation():
     sigma, h, N = 0.7, 0.05, 40
     lin = problem_from_expressions("lin", x, ca.mtimes(ca.DM(A), x), ca.DM([[0], [1]]),
                                    0.5 * ca.bilin(ca.DM(W), x, x), sigma=sigma, state_names=("p", "v"))
-    K, L = riccati_gains(lin, np.zeros((N, 2)), np.zeros((N, 1)), np.eye(2), np.zeros(2), h, 1e-6, periods=31)
+    K, L = riccati_gains(lin, np.zeros((N, 2)), np.zeros((N, 1)), np.eye(2), h, periods=31)
     Ad, Bd = np.eye(2) + h * A, h * np.array([[0.0], [1.0]])
     Qd, Rd = h * W, np.array([[h / sigma ** 2]])
     V = solve_discrete_are(Ad, Bd, Qd, Rd)
     L_lqr = -np.linalg.solve(Rd + Bd.T @ V @ Bd, Bd.T @ V @ Ad)
     np.testing.assert_allclose(L, np.broadcast_to(L_lqr, L.shape), rtol=1e-8, atol=1e-10)
     np.testing.assert_allclose(K, np.broadcast_to(Ad + Bd @ L_lqr, K.shape), rtol=1e-8, atol=1e-10)
+
+
+def _model_derivatives(problem, X, U, h):
+    from periodic_ocp.discrete import discrete_model
+    N, n = X.shape
+    der = discrete_model(problem, h).step_derivatives.map(N)(X.T, U.T)
+    return np.asarray(der[2]).reshape(n, N, n).transpose(1, 0, 2), np.asarray(der[4]).reshape(n, N).T
+
+
+def test_ring_costates_solve_the_adjoint_equations_and_match_the_multipliers(oscillator, oscillator_result):
+    """At the converged mean the adjoint costates are the ring's multipliers Sigma^-1 d (the
+    noise floor's residual form); unlike that form, they barely move when the mean does."""
+    from periodic_ocp.policy import ring_costates
+    r = oscillator_result
+    X, U, h, P = r.means, r.controls, r.h, np.eye(2)
+    Fx, Lx = _model_derivatives(oscillator, X, U, h)
+    mu = ring_costates(Fx, Lx, P)
+    # the equations themselves, node by node, the seam through P
+    for i in range(1, r.N):
+        np.testing.assert_allclose(mu[i - 1], Lx[i] + Fx[i].T @ mu[i], rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(P.T @ mu[-1], Lx[0] + Fx[0].T @ mu[0], rtol=1e-10, atol=1e-12)
+
+    def residual_form(X):
+        A, B, _ = oscillator.evaluate(X)
+        d = X + h * A - np.vstack([X[1:], X[:1]])
+        Sig = h * oscillator.sigma ** 2 * np.einsum("rnm,rkm->rnk", B, B) + r.options["noise_floor"] * h * np.eye(2)
+        return np.linalg.solve(Sig, d[..., None])[..., 0]
+    np.testing.assert_allclose(mu, residual_form(X), rtol=0, atol=1e-4 * np.abs(mu).max())
+    # a change of 1e-9 in the mean: the residual form moves by about 1e-9 / (eps h) on the
+    # noiseless row, the adjoint costates by about 1e-9
+    dX = 1e-9 * np.random.default_rng(0).standard_normal(X.shape)
+    moved = np.abs(ring_costates(*_model_derivatives(oscillator, X + dX, U, h), P) - mu).max()
+    moved_residual = np.abs(residual_form(X + dX) - residual_form(X)).max()
+    assert moved < 1e-7 * np.abs(mu).max() and moved_residual > 1e3 * moved
+
+
+def test_ring_costates_follow_the_closure():
+    """A one-node ring closed by P: P^T m = Lx + Fx^T m."""
+    from periodic_ocp.policy import ring_costates
+    rng = np.random.default_rng(1)
+    Fx, Lx, P = rng.standard_normal((1, 3, 3)), rng.standard_normal((1, 3)), rng.standard_normal((3, 3))
+    np.testing.assert_allclose(ring_costates(Fx, Lx, P)[0], np.linalg.solve(P.T - Fx[0].T, Lx[0]), rtol=1e-12)
+    # and three nodes against the dense system
+    Fx, Lx = rng.standard_normal((3, 2, 2)), rng.standard_normal((3, 2))
+    P = np.array([[0.0, 1.0], [1.0, 0.0]])
+    m = ring_costates(Fx, Lx, P)
+    np.testing.assert_allclose(P.T @ m[2], Lx[0] + Fx[0].T @ m[0], rtol=1e-12)
+    np.testing.assert_allclose(m[0], Lx[1] + Fx[1].T @ m[1], rtol=1e-12)
+    np.testing.assert_allclose(m[1], Lx[2] + Fx[2].T @ m[2], rtol=1e-12)
 
 
 def test_riccati_gains_stored_and_used(oscillator, oscillator_result, tmp_path):

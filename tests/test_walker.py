@@ -377,11 +377,11 @@ def test_gait_distance_ignores_the_phase_and_the_leg():
 
 def test_gait_recipe_without_the_homotopy_and_its_checks():
     full = walker.gait_recipe()
-    assert [st[2]["contact_s"] for st in full[:-2]] == list(walker.CONTACT_HOMOTOPY)
+    assert [st[2]["contact_s"] for st in full[:-2]] == [12.0] + list(walker.CONTACT_HOMOTOPY)
     warm = walker.gait_recipe(homotopy=False)
     assert [st[0] for st in warm] == [st[0] for st in full[-2:]] and all(len(st) == 2 for st in warm)
     # a problem smoother than the homotopy's last step keeps only the steps above it
-    assert [st[2]["contact_s"] for st in walker.gait_recipe(1.2)[:-2]] == [6.0, 3.0, 1.73]
+    assert [st[2]["contact_s"] for st in walker.gait_recipe(1.2)[:-2]] == [12.0, 6.0, 3.0, 1.73]
     # the first smoothing: the cheaper recipe from s = 3, or any other value ahead of the rest
     assert [st[2]["contact_s"] for st in walker.gait_recipe(first_s=3.0)[:-2]] == [3.0, 1.73, 1.0, 0.55]
     assert [st[2]["contact_s"] for st in walker.gait_recipe(first_s=2.0)[:-2]] == [2.0, 1.73, 1.0, 0.55]
