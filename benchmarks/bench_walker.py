@@ -26,7 +26,7 @@ Fig. 4 perturbation study.
    ``solver_defaults``): the clock law (node ``start + k``, time-indexed) and the time-invariant
    mixture law. Beside it the largest Floquet multipliers over a stride of the Euler closed loop
    (:func:`periodic_ocp.robustness.floquet_multipliers`). ``--robustness-only`` reruns just this
-   section on the saved gait.
+   section on the saved gait, ``--warm-only`` the warm re-solves.
 4. Figures: ``docs/figures/walker_gait.png`` (frames), ``walker_gait.gif``, ``walker_robustness.png``
    (clock law), ``walker_robustness_mixture.png``.
 
@@ -173,6 +173,21 @@ def robustness_only() -> dict:
     return out
 
 
+def warm_only() -> dict:
+    """Rerun section 1c (the warm re-solves) from the saved gait and replace only that section
+    of ``walker.json``."""
+    from periodic_ocp.result import RingResult
+    path = ROOT / "benchmarks" / "results" / "walker.json"
+    gait = ROOT / "benchmarks" / "results" / "walker_gait.npz"
+    if not gait.exists():  # not in git: written by a full run
+        raise SystemExit(f"{gait} is missing: run `python -m benchmarks.bench_walker` once first")
+    out = json.loads(path.read_text())["results"]
+    out["warm_resolves"] = _warm_resolves(RingResult.load(gait))
+    out["warm_resolves_date"] = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
+    print(f"wrote {write_results('walker', out, paper=PAPER)} (warm re-solves only)")
+    return out
+
+
 def _total(stages: list, key: str):
     """A recipe's total of one per-stage number (iterations: int; seconds: float)."""
     total = sum(st[key] for st in stages)
@@ -297,5 +312,12 @@ if __name__ == "__main__":
     ap.add_argument("--reuse", action="store_true", help="reuse the last full run's gait (skip the recipe)")
     ap.add_argument("--robustness-only", action="store_true",
                     help="rerun only the perturbation study on the saved gait (section 3 of walker.json)")
+    ap.add_argument("--warm-only", action="store_true",
+                    help="rerun only the warm re-solves on the saved gait (section 1c of walker.json)")
     args = ap.parse_args()
-    robustness_only() if args.robustness_only else main(args.reuse)
+    if args.robustness_only:
+        robustness_only()
+    elif args.warm_only:
+        warm_only()
+    else:
+        main(args.reuse)

@@ -563,7 +563,8 @@ def gait_recipe(contact_s: float = 0.3, homotopy: bool = True, first_s: float = 
     ``contact_s``, then the problem itself), then a floor-mode Newton at eps = 1e-6 for the
     posterior. ``homotopy=False`` drops the homotopy: for a start that is already a gait of a
     neighbouring problem (a step of a sweep in speed, say), where Ipopt on the problem itself
-    starts inside the gait's basin.
+    starts inside the gait's basin; its Ipopt stage runs without second-order corrections
+    (``max_soc=0``, see the comment below).
 
     Why (the README's Status has the measurements): the coupled heel-toe contact makes the
     likelihood very stiff and multimodal at s = 0.3. Started there, Ipopt reached a different gait
@@ -585,8 +586,8 @@ def gait_recipe(contact_s: float = 0.3, homotopy: bool = True, first_s: float = 
     taken in the floor mode at eps = 1e-6 (an SPD factorisation), from the KKT point in a few
     steps. Warm-start stages find the mean only (no posterior).
     """
-    def ipopt_stage():  # each stage its own options, nested Ipopt dict included
-        return dict(_IPOPT_STAGE, ipopt=dict(_IPOPT_STAGE["ipopt"]))
+    def ipopt_stage(**ipopt):  # each stage its own options, nested Ipopt dict included
+        return dict(_IPOPT_STAGE, ipopt=dict(_IPOPT_STAGE["ipopt"], **ipopt))
 
     if not isinstance(homotopy, bool):
         raise InputError("homotopy", f"must be True or False, got {homotopy!r}")
@@ -594,7 +595,11 @@ def gait_recipe(contact_s: float = 0.3, homotopy: bool = True, first_s: float = 
     smoothings = [first_s] + [s for s in CONTACT_HOMOTOPY if s < first_s * (1 - 1e-9)]
     stages = [(f"contact s = {s:g}, Ipopt", ipopt_stage(), dict(contact_s=s))
               for s in smoothings if homotopy and s > contact_s * (1 + 1e-9)]
-    stages.append((f"contact s = {contact_s:g}, Ipopt", ipopt_stage()))
+    # from a neighbouring gait (no homotopy) Ipopt's second-order corrections made it cycle: at
+    # speed 2.05 from the speed-2 gait, a 4-periodic cycle of full steps for 500 iterations
+    # (dual infeasibility stuck at 1.2e-3); without them 19 iterations, and at 1.8-2.2 the same
+    # or fewer (2.15: 19 against 50; README, Warm re-solves)
+    stages.append((f"contact s = {contact_s:g}, Ipopt", ipopt_stage() if homotopy else ipopt_stage(max_soc=0)))
     stages.append(("noise floor 1e-6, Newton", dict(continuation="none", noise_floor=1e-6, max_iter=200, compile=True)))
     return tuple(stages)
 

@@ -380,6 +380,8 @@ def test_gait_recipe_without_the_homotopy_and_its_checks():
     assert [st[2]["contact_s"] for st in full[:-2]] == [12.0] + list(walker.CONTACT_HOMOTOPY)
     warm = walker.gait_recipe(homotopy=False)
     assert [st[0] for st in warm] == [st[0] for st in full[-2:]] and all(len(st) == 2 for st in warm)
+    # the warm Ipopt stage alone runs without second-order corrections
+    assert warm[0][1]["ipopt"] == {"print_level": 0, "max_soc": 0} and full[-2][1]["ipopt"] == {"print_level": 0}
     # a problem smoother than the homotopy's last step keeps only the steps above it
     assert [st[2]["contact_s"] for st in walker.gait_recipe(1.2)[:-2]] == [12.0, 6.0, 3.0, 1.73]
     # the first smoothing: the cheaper recipe from s = 3, or any other value ahead of the rest
