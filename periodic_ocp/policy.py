@@ -26,13 +26,14 @@ Three sources of gains:
 * ``"riccati"``: the same stationary law computed in control space: the exact DDP backward pass
   (second-order dynamics term included) around the ring's cycle and its feed-forward controls,
   with the costates of the ring's mean from the adjoint equations around the cycle
-  (:func:`ring_costates`: the multipliers of the dynamics at the mean), run over ``chain_periods`` periods from a free end, the first period kept. It
-  never forms the stiff noise-floor precision ``1/(eps h)``, and needs no ridge: on a stiff model
-  (the walker, whose floor-mode Hessian has entries up to 1e13) the state-space chain needs a
-  diagonal ridge far above the physical curvature of the controls to factorise, and that ridge
-  shapes its gains. Measured against Crocoddyl's DDP over a long horizon: 2.8 % on the
-  oscillator, against 18 % for the state-space chain (``benchmarks/bench_compare.py``). Floor mode
-  only (the costates of the exact mode would need the constraint multipliers; None there).
+  (:func:`ring_costates`: the multipliers of the dynamics at the mean), run over
+  ``chain_periods`` periods from a free end, the first period kept. It never forms the stiff
+  noise-floor precision ``1/(eps h)``, and needs no ridge: on a stiff model (the walker, whose
+  floor-mode Hessian has entries up to 1e13) the state-space chain needs a diagonal ridge far
+  above the physical curvature of the controls to factorise, and that ridge shapes its gains.
+  Measured against Crocoddyl's DDP over a long horizon: 2.8 % on the oscillator, against 18 %
+  for the state-space chain (``benchmarks/bench_compare.py``). Computed with the floor-mode
+  posterior only (None in the exact mode, which the walker's recipe uses for the mean alone).
 
 Which is the default is decided by closed-loop cost (see the README's results and
 ``benchmarks/bench_policy.py``); ``Options.gains`` holds it.

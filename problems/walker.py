@@ -184,7 +184,7 @@ def make_problem(N: int = 80, period: float = 1.0, closure: str = "mirror", spee
     runtime parameters (``runtime_params={"speed": ..., "contact_s": ...}``): every speed and every
     smoothing share the compiled libraries, and ``problem.with_runtime_params(speed=2.1)`` is the
     problem at 2.1 on the same rings (its kinematic guess stays the one built for ``speed``). So
-    the recipe's homotopy in ``contact_s`` compiles once, not once per smoothing (about 200 s each).
+    the recipe's homotopy in ``contact_s`` compiles once, not once per smoothing (minutes each).
 
     ``guess`` picks the initial guess (``"gait"``, ``"standing"``, ``"neutral"``);
     ``guess_noise`` > 0 adds the seeded noise of :func:`perturbed_guess` at that scale (its
@@ -580,7 +580,7 @@ def gait_recipe(contact_s: float = 0.3, homotopy: bool = True, first_s: float = 
     parameter and a new first stage stopped costing a compile): with ``first_s=6`` and the
     smoothing as an input, rounding sent the perturbed standing start that had reached the
     guess's gait elsewhere, and no standing or neutral start of 18 reached it; from s = 12 the
-    guess takes 224 iterations (251 from s = 6) to the lowest-cost gait found from it
+    guess takes 229 iterations in all (251 from s = 6) to the lowest-cost gait found from it
     (-0.5746346 against -0.5729289), and six of the 18 starts meet there, two neutral ones among
     them. The exact mode's block LDL is unreliable at this conditioning, so the posterior is
     taken in the floor mode at eps = 1e-6 (an SPD factorisation), from the KKT point in a few

@@ -154,18 +154,25 @@ def test_joint_range_torques_are_finite_far_outside_the_range(problem):
     assert np.all(np.isfinite(np.asarray(J(x))))
 
 
+def _state_near_the_ground(rng, spread=0.3, lift=(-0.3, 0.3)):
+    """A random walker state (23,): posture within ``spread`` of standing, the base height
+    offset by a uniform draw in ``lift`` (feet near the ground, some in contact)."""
+    stand = walker_model.standing_configuration()
+    x = np.zeros(23)
+    x[:8] = stand[1:] + rng.normal(scale=spread, size=8)
+    x[0] = stand[1] + rng.uniform(*lift)
+    x[8:17] = rng.normal(size=9)
+    x[17:] = rng.normal(size=6)
+    return x
+
+
 @pytest.mark.parametrize("coupling, implicit", [("newton", True), ("decoupled", True), ("newton", False)])
 def test_drift_matches_pinocchio_numerics(coupling, implicit):
     problem = walker.make_problem(contact_coupling=coupling, limit_implicit=implicit)
     rng = np.random.default_rng(3)
     h = problem.period / problem.N
-    stand = walker_model.standing_configuration()
     for _ in range(20):
-        x = np.zeros(23)
-        x[:8] = stand[1:] + rng.normal(scale=0.3, size=8)
-        x[0] = stand[1] + rng.uniform(-0.3, 0.3)  # feet near the ground, some in contact
-        x[8:17] = rng.normal(size=9)
-        x[17:] = rng.normal(size=6)
+        x = _state_near_the_ground(rng)
         ref = _reference_drift(x, h, coupling=coupling, implicit=implicit)
         got = problem.eval_drift(x[None])[0]
         assert np.abs(got - ref).max() <= 1e-8 * max(1.0, np.abs(ref).max())
@@ -189,10 +196,7 @@ def test_contact_smoothing_is_a_runtime_parameter():
     h = base.period / base.N
     stand = walker_model.standing_configuration()
     for _ in range(5):
-        x = np.zeros(23)
-        x[:8] = stand[1:] + rng.normal(scale=0.2, size=8)
-        x[0] = stand[1] + rng.uniform(-0.2, 0.1)
-        x[8:17] = rng.normal(size=9)
+        x = _state_near_the_ground(rng, spread=0.2, lift=(-0.2, 0.1))
         for p, s in ((base, 0.3), (rebound, 1.0), (at_one, 1.0)):
             ref = _reference_drift(x, h, s=s)
             assert np.abs(p.eval_drift(x[None])[0] - ref).max() <= 1e-8 * max(1.0, np.abs(ref).max())
