@@ -110,6 +110,7 @@ def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO if getattr(args, "verbose", False) else logging.WARNING,
                         format="%(message)s", stream=sys.stderr)
+    logging.getLogger("periodic_ocp.codegen").setLevel(logging.INFO)  # one-time compiles: progress
     from .errors import PeriodicOCPError
     try:
         return {"solve": _solve, "simulate": _simulate, "lmdp": _lmdp, "plot": _plot,

@@ -32,7 +32,9 @@ import casadi as ca
 
 from .errors import InputError
 
-log = logging.getLogger("periodic_ocp")
+# its own logger: the command line shows compile notices without -v (a first run of the walker
+# compiles for about 12 minutes, silent otherwise), and the Newton tables only with it
+log = logging.getLogger("periodic_ocp.codegen")
 
 # -O1: on the walker's exact edge Hessians (a 6.6 MB library) -O2 took 1174 s to compile against
 # about 160 s, and evaluated no faster (60.4 against 54.1 ms for the 80 edges, 2026-12-15)
@@ -147,7 +149,9 @@ def compiled(f: ca.Function, flags=DEFAULT_FLAGS, directory: Optional[Path] = No
                 os.chdir(cwd)
             out = Path(tmp) / lib.name
             cmd = [compiler(), *flags, str(Path(tmp) / src), "-o", str(out), "-lm"]
-            log.info("compiling %s (%s)", f.name(), " ".join(cmd))
+            size_mb = (Path(tmp) / src).stat().st_size / 1e6
+            log.info("compiling %s (%.1f MB of C; once, then cached in %s) ...", f.name(), size_mb, directory)
+            log.debug("%s", " ".join(cmd))
             proc = subprocess.run(cmd, capture_output=True, text=True)
             if proc.returncode != 0:
                 raise RuntimeError(f"compiling {f.name()} failed:\n{proc.stderr[-2000:]}")
@@ -156,6 +160,7 @@ def compiled(f: ca.Function, flags=DEFAULT_FLAGS, directory: Optional[Path] = No
             shutil.copyfile(out, tmp_lib)
             os.replace(tmp_lib, lib)
         info["compile_seconds"] = time.perf_counter() - t0
+        log.info("compiled %s in %.1f s", f.name(), info["compile_seconds"])
     info["key_from"] = "serialisation"
     if memo is not None:  # written into place, like the library
         memo.parent.mkdir(exist_ok=True)

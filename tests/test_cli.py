@@ -357,3 +357,17 @@ def test_simulate_uses_the_runtime_params_the_result_was_solved_at(tmp_path):
     at_1 = simulate_result(result, problem.with_runtime_params(w=1.0), "nearest", **kw).cost_rate
     assert one_json(proc)["cost_rate"] == pytest.approx(at_3, rel=1e-12)
     assert at_1 != pytest.approx(at_3, rel=1e-3)
+
+
+def test_one_time_compiles_are_announced_without_verbose(tmp_path, monkeypatch):
+    """A first run that compiles says so on stderr (the walker's first run compiles for minutes);
+    the second, from the cache, does not; stdout stays one JSON object."""
+    monkeypatch.setenv("PERIODIC_OCP_CACHE", str(tmp_path / "cache"))
+    first = run_cli("solve", "oscillator", "--compile", "--json", "--seed", "0", cwd=tmp_path)
+    assert first.returncode == 0, first.stderr
+    assert "compiling " in first.stderr and "once, then cached in" in first.stderr
+    assert "compiled " in first.stderr
+    one_json(first)
+    second = run_cli("solve", "oscillator", "--compile", "--json", "--seed", "0", cwd=tmp_path)
+    assert second.returncode == 0 and "compiling " not in second.stderr
+    assert one_json(second)["cost"] == one_json(first)["cost"]

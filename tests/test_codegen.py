@@ -93,3 +93,19 @@ def test_compiled_ring_records_provenance_and_reuses_it(oscillator, tmp_path, mo
     # another size maps differently: its own keys
     other = Ring(oscillator, 13, 2.0, compile=True)
     assert any(i["key_from"] == "serialisation" for i in other.compile_info)
+
+
+def test_a_compile_is_announced_and_a_cached_load_is_not(tmp_path, caplog):
+    """A one-time compile takes minutes on a large model: it says so on the codegen logger (which
+    the command line shows without -v); loading from the cache is silent."""
+    import logging
+    f = function(2.5, name="announced")
+    with caplog.at_level(logging.INFO, logger="periodic_ocp.codegen"):
+        codegen.compiled(f, directory=tmp_path)
+    lines = [r.getMessage() for r in caplog.records if r.name == "periodic_ocp.codegen"]
+    assert any(line.startswith("compiling announced (") and "once, then cached in" in line for line in lines)
+    assert any(line.startswith("compiled announced in ") for line in lines)
+    caplog.clear()
+    with caplog.at_level(logging.INFO, logger="periodic_ocp.codegen"):
+        _, info = codegen.compiled(f, directory=tmp_path)
+    assert info["cached"] and not [r for r in caplog.records if r.name == "periodic_ocp.codegen"]
