@@ -159,15 +159,19 @@ def _robustness(result, problem) -> dict:
     return out
 
 
-def robustness_only() -> dict:
-    """Rerun section 3 on the saved gait and replace only those sections of ``walker.json``."""
+def _last_run():
+    """The last full run's sections of ``walker.json`` and its saved gait (a RingResult)."""
     from periodic_ocp.result import RingResult
     path = ROOT / "benchmarks" / "results" / "walker.json"
     gait = ROOT / "benchmarks" / "results" / "walker_gait.npz"
     if not gait.exists():  # not in git: written by a full run
         raise SystemExit(f"{gait} is missing: run `python -m benchmarks.bench_walker` once first")
-    out = json.loads(path.read_text())["results"]
-    result = RingResult.load(gait)
+    return json.loads(path.read_text())["results"], RingResult.load(gait)
+
+
+def robustness_only() -> dict:
+    """Rerun section 3 on the saved gait and replace only those sections of ``walker.json``."""
+    out, result = _last_run()
     out.update(_robustness(result, make_problem(guess="gait")))
     print(f"wrote {write_results('walker', out, paper=PAPER)} (robustness sections only)")
     return out
@@ -176,13 +180,8 @@ def robustness_only() -> dict:
 def warm_only() -> dict:
     """Rerun section 1c (the warm re-solves) from the saved gait and replace only that section
     of ``walker.json``."""
-    from periodic_ocp.result import RingResult
-    path = ROOT / "benchmarks" / "results" / "walker.json"
-    gait = ROOT / "benchmarks" / "results" / "walker_gait.npz"
-    if not gait.exists():  # not in git: written by a full run
-        raise SystemExit(f"{gait} is missing: run `python -m benchmarks.bench_walker` once first")
-    out = json.loads(path.read_text())["results"]
-    out["warm_resolves"] = _warm_resolves(RingResult.load(gait))
+    out, result = _last_run()
+    out["warm_resolves"] = _warm_resolves(result)
     out["warm_resolves_date"] = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
     print(f"wrote {write_results('walker', out, paper=PAPER)} (warm re-solves only)")
     return out

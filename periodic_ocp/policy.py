@@ -143,13 +143,13 @@ def ring_costates(Fx: np.ndarray, Lx: np.ndarray, P: np.ndarray) -> np.ndarray:
     Fx = np.asarray(Fx, dtype=float)
     Lx = np.asarray(Lx, dtype=float)
     N, n = Lx.shape
-    eye = sparse.identity(n, format="csr")
     blocks = [[None] * N for _ in range(N)]
     for i in range(N):  # the row of node i: + m_{i-1} (P^T m_{N-1} at the seam) - Fx_i^T m_i
-        blocks[i][i] = sparse.csr_matrix(-Fx[i].T)
-        blocks[i][(i - 1) % N] = eye if i > 0 else sparse.csr_matrix(np.asarray(P, dtype=float).T)
-    if N == 1:
-        blocks[0][0] = sparse.csr_matrix(np.asarray(P, dtype=float).T - Fx[0].T)
+        shift = np.asarray(P, dtype=float).T if i == 0 else np.eye(n)
+        j = (i - 1) % N  # j == i only on a one-node ring, where the two terms share a block
+        blocks[i][i] = sparse.csr_matrix(-Fx[i].T + (shift if j == i else 0.0))
+        if j != i:
+            blocks[i][j] = sparse.csr_matrix(shift)
     A = sparse.bmat(blocks, format="csc")
     m = spsolve(A, Lx.reshape(-1))
     return np.asarray(m, dtype=float).reshape(N, n)

@@ -314,24 +314,24 @@ def make_problem(N: int = 80, period: float = 1.0, closure: str = "mirror", spee
                     contact_iterations=contact_iterations, friction_smoothing=params.eps,
                     friction_coupling=params.friction_coupling, guess_noise=guess_noise),
     )
-    _CONTACT_FORCES[_params_key(problem.params)] = contact_force
+    _CONTACT_FORCES[_params_key(problem)] = contact_force
     return problem
 
 
 _CONTACT_FORCES: dict = {}
 
 
-def _params_key(params: dict) -> str:
+def _params_key(problem: Problem) -> str:
     """The contact model's key: the factory params less the runtime parameters (the contact
     forces Function takes them as its second input)."""
     import json
-    return json.dumps({k: v for k, v in params.items() if k not in ("speed", "contact_s")}, sort_keys=True)
+    return json.dumps({k: v for k, v in problem.params.items() if k not in problem.runtime_params}, sort_keys=True)
 
 
 def contact_forces(problem: Problem, X: np.ndarray) -> np.ndarray:
     """The contact model's forces at states X (K, 23): (K, 4, 2), per contact point of
     :data:`CONTACT_FRAMES` its (tangential, normal) force, the impulse over the ring's step / h."""
-    key = _params_key(problem.params)
+    key = _params_key(problem)
     if key not in _CONTACT_FORCES:
         make_problem(**problem.params)
     f = _CONTACT_FORCES[key]
