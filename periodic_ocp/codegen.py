@@ -14,6 +14,13 @@ options, the source of the module that builds it, the library versions): the fir
 it to the serialisation key in ``keys/``, and later builds look the key up instead of
 serialising. A looked-up library is used only after it agrees with the symbolic Function at a
 random input (:func:`_agrees`, milliseconds); otherwise the full key is computed as before.
+
+Compiles can run side by side (:func:`start_compile`): the C is generated in the caller's
+thread, the compiler runs on a background thread (up to ``$PERIODIC_OCP_COMPILE_JOBS`` at once,
+default the number of cores), and the :func:`compiled` that needs the library waits for it. A
+first run of the walker compiles five large libraries for three objects it builds one after the
+other (the Ipopt ring, the floor ring, the gains' controlled model); started together they share
+the cores instead of queueing.
 """
 
 from __future__ import annotations
@@ -24,7 +31,9 @@ import os
 import shutil
 import subprocess
 import tempfile
+import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Optional
 
@@ -33,7 +42,7 @@ import casadi as ca
 from .errors import InputError
 
 # its own logger: the command line shows compile notices without -v (a first run of the walker
-# compiles for about 12 minutes, silent otherwise), and the Newton tables only with it
+# compiles for about 10 minutes on two cores, silent otherwise), and the Newton tables only with it
 log = logging.getLogger("periodic_ocp.codegen")
 
 # -O1: on the walker's exact edge Hessians (a 6.6 MB library) -O2 took 1174 s to compile against
@@ -108,63 +117,200 @@ def _agrees(f: ca.Function, g: ca.Function, seed: int = 0) -> bool:
     return True
 
 
+# the background compiles of this process: library path -> (Future of its compile seconds, the
+# provenance record it will write), and that record -> the key (a waiting compiled() need not
+# serialise the Function to find it)
+_PENDING: dict = {}
+_PENDING_MEMO: dict = {}
+_LOCK = threading.Lock()
+_POOL: Optional[ThreadPoolExecutor] = None
+
+
+COMPILE_JOB_BYTES = 5 * 2 ** 30  # memory per compiler: gcc -O1 peaked at 4.1 GB on the walker's edge Hessians
+
+
+def compile_jobs() -> int:
+    """How many compilers run at once: ``$PERIODIC_OCP_COMPILE_JOBS``, by default one per core but
+    no more than the memory holds at :data:`COMPILE_JOB_BYTES` each (gcc -O1 on the walker's
+    15 MB of edge-Hessian C: 4 min 21 s and 4.1 GB resident, 2026-12-17)."""
+    raw = os.environ.get("PERIODIC_OCP_COMPILE_JOBS")
+    if raw is None or raw == "":
+        try:
+            memory = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+        except (ValueError, OSError, AttributeError):  # not every system says
+            memory = COMPILE_JOB_BYTES
+        return max(1, min(os.cpu_count() or 1, memory // COMPILE_JOB_BYTES))
+    try:
+        jobs = int(raw)
+    except ValueError:
+        jobs = 0
+    if jobs < 1:
+        raise InputError("PERIODIC_OCP_COMPILE_JOBS", f"must be a whole number >= 1, got {raw!r}; unset it for one per core")
+    return jobs
+
+
+def _pool() -> ThreadPoolExecutor:
+    global _POOL
+    with _LOCK:
+        if _POOL is None:
+            _POOL = ThreadPoolExecutor(max_workers=compile_jobs(), thread_name_prefix="periodic_ocp_cc")
+        return _POOL
+
+
+def _memo_path(directory: Path, f_name: str, provenance: str, flags) -> Path:
+    tag = hashlib.sha256(" ".join((provenance, f_name, os.path.basename(compiler()), *flags)).encode())
+    return directory / "keys" / f"{f_name}_{tag.hexdigest()[:24]}"
+
+
+def _write_memo(memo: Optional[Path], key: str) -> None:
+    if memo is not None:  # written into place, like the library
+        memo.parent.mkdir(exist_ok=True)
+        tmp_memo = memo.parent / f".{memo.name}.{os.getpid()}.{threading.get_ident()}.tmp"
+        tmp_memo.write_text(key)
+        os.replace(tmp_memo, memo)
+
+
+def is_cached(name: str, provenance: str, flags=DEFAULT_FLAGS, directory: Optional[Path] = None) -> bool:
+    """Whether the Function ``name`` built from ``provenance`` has its library in the cache (by
+    the provenance record alone: no symbolic build, no serialisation)."""
+    directory = Path(directory) if directory is not None else cache_dir()
+    memo = _memo_path(directory, name, provenance, flags)
+    if not memo.exists():
+        return False
+    return (directory / f"{name}_{memo.read_text().strip()}.so").exists()
+
+
+def _generate(f: ca.Function, key: str) -> tuple:
+    """Write ``f``'s C into a new temporary directory: ``(tmpdir, source path, MB)``."""
+    tmp = tempfile.mkdtemp(prefix="periodic_ocp_cc_")
+    src = f"{f.name()}_{key}.c"
+    try:
+        gen = ca.CodeGenerator(src, {"with_header": False})
+        gen.add(f)
+        gen.generate(tmp + os.sep)  # a prefix, not a chdir: the compiler threads share the working directory
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    path = Path(tmp) / src
+    return tmp, path, path.stat().st_size / 1e6
+
+
+def _compile_c(name: str, tmp: str, src: Path, lib: Path, memo: Optional[Path], key: str, flags) -> float:
+    """Compile ``src`` into ``lib`` (renamed into place, so no one sees a half-written library),
+    record the key, remove ``tmp``; returns the seconds taken."""
+    t0 = time.perf_counter()
+    try:
+        out = Path(tmp) / lib.name
+        cmd = [compiler(), *flags, str(src), "-o", str(out), "-lm"]
+        log.debug("%s", " ".join(cmd))
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+        if proc.returncode != 0:
+            raise RuntimeError(f"compiling {name} failed:\n{proc.stderr[-2000:]}")
+        tmp_lib = lib.parent / f".{lib.name}.{os.getpid()}.{threading.get_ident()}.tmp"
+        shutil.copyfile(out, tmp_lib)
+        os.replace(tmp_lib, lib)
+        _write_memo(memo, key)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    seconds = time.perf_counter() - t0
+    log.info("compiled %s in %.1f s", name, seconds)
+    return seconds
+
+
+def start_compile(f: ca.Function, flags=DEFAULT_FLAGS, directory: Optional[Path] = None,
+                  provenance: Optional[str] = None) -> bool:
+    """Begin compiling ``f``'s library in the background, unless it is cached or already being
+    compiled; the :func:`compiled` that asks for it waits for that compile. The C is generated
+    here (CasADi holds the interpreter meanwhile: about 3 s for the walker's 15 MB edge
+    Hessians), the compiler runs on one of :func:`compile_jobs` threads. Returns whether a
+    compile began."""
+    directory = Path(directory) if directory is not None else cache_dir()
+    directory.mkdir(parents=True, exist_ok=True)
+    memo = _memo_path(directory, f.name(), provenance, flags) if provenance is not None else None
+    if memo is not None:
+        if memo in _PENDING_MEMO or is_cached(f.name(), provenance, flags, directory):
+            return False
+    key = function_key(f, flags)
+    lib = directory / f"{f.name()}_{key}.so"
+    with _LOCK:
+        if lib in _PENDING:
+            return False
+    if lib.exists():
+        _write_memo(memo, key)
+        return False
+    tmp, src, size_mb = _generate(f, key)
+    log.info("compiling %s (%.1f MB of C; once, then cached in %s) in the background ...", f.name(), size_mb,
+             directory)
+    pool = _pool()  # not under _LOCK, which _pool takes
+    with _LOCK:
+        _PENDING[lib] = (pool.submit(_compile_c, f.name(), tmp, src, lib, memo, key, tuple(flags)), memo)
+        if memo is not None:
+            _PENDING_MEMO[memo] = key
+    return True
+
+
+def _wait(lib: Path, name: str) -> Optional[tuple]:
+    """Wait for a background compile of ``lib``: ``(compiler seconds, seconds waited here)``, or
+    None if none is pending."""
+    with _LOCK:
+        future, memo = _PENDING.get(lib, (None, None))
+    if future is None:
+        return None
+    if not future.done():
+        log.info("waiting for %s, compiling in the background ...", name)
+    t0 = time.perf_counter()
+    try:
+        return future.result(), time.perf_counter() - t0
+    finally:
+        with _LOCK:
+            _PENDING.pop(lib, None)
+            _PENDING_MEMO.pop(memo, None)
+
+
 def compiled(f: ca.Function, flags=DEFAULT_FLAGS, directory: Optional[Path] = None,
              provenance: Optional[str] = None) -> tuple[ca.Function, dict]:
     """``f`` as a compiled external Function, from the cache when possible.
 
     ``provenance``: a :func:`provenance` digest of what ``f`` is built from, to find its key
-    without serialising ``f`` (module docstring). Returns ``(function, info)`` with
-    ``info = {"key", "path", "cached", "compile_seconds", "key_from"}`` (``key_from``:
-    ``"provenance"`` or ``"serialisation"``).
+    without serialising ``f`` (module docstring). Waits for a :func:`start_compile` of ``f``
+    still running. Returns ``(function, info)`` with ``info = {"key", "path", "cached",
+    "compile_seconds", "compiler_seconds", "key_from", "background"}``: ``key_from`` is
+    ``"provenance"`` or ``"serialisation"``; ``compiler_seconds`` the compiler's time for this
+    library, on a background thread when ``background``; ``compile_seconds`` the part of it
+    this call spent (all of it in the foreground; only the wait in the background, so that
+    summed over a build it is the wall time the build lost to compiling).
     """
     directory = Path(directory) if directory is not None else cache_dir()
     directory.mkdir(parents=True, exist_ok=True)
     memo = None
+    key = None
     if provenance is not None:
-        tag = hashlib.sha256(" ".join((provenance, f.name(), os.path.basename(compiler()), *flags)).encode())
-        memo = directory / "keys" / f"{f.name()}_{tag.hexdigest()[:24]}"
-        if memo.exists():
+        memo = _memo_path(directory, f.name(), provenance, flags)
+        key = _PENDING_MEMO.get(memo)
+        if key is None and memo.exists():
             key = memo.read_text().strip()
             lib = directory / f"{f.name()}_{key}.so"
             if lib.exists():
                 g = ca.external(f.name(), str(lib))
                 if _agrees(f, g):
                     return g, {"key": key, "path": str(lib), "cached": True, "compile_seconds": 0.0,
-                               "key_from": "provenance"}
+                               "compiler_seconds": 0.0, "key_from": "provenance", "background": False}
                 log.warning("the library recorded for %s does not compute it; taking the full key", f.name())
-    key = function_key(f, flags)
+            key = None
+    key_from = "provenance" if key is not None else "serialisation"
+    key = function_key(f, flags) if key is None else key
     lib = directory / f"{f.name()}_{key}.so"
-    info = {"key": key, "path": str(lib), "cached": lib.exists(), "compile_seconds": 0.0}
-    if not lib.exists():
-        t0 = time.perf_counter()
-        with tempfile.TemporaryDirectory() as tmp:
-            src = f"{f.name()}_{key}.c"
-            gen = ca.CodeGenerator(src, {"with_header": False})
-            gen.add(f)
-            cwd = os.getcwd()
-            try:
-                os.chdir(tmp)
-                gen.generate()
-            finally:
-                os.chdir(cwd)
-            out = Path(tmp) / lib.name
-            cmd = [compiler(), *flags, str(Path(tmp) / src), "-o", str(out), "-lm"]
-            size_mb = (Path(tmp) / src).stat().st_size / 1e6
-            log.info("compiling %s (%.1f MB of C; once, then cached in %s) ...", f.name(), size_mb, directory)
-            log.debug("%s", " ".join(cmd))
-            proc = subprocess.run(cmd, capture_output=True, text=True)
-            if proc.returncode != 0:
-                raise RuntimeError(f"compiling {f.name()} failed:\n{proc.stderr[-2000:]}")
-            # rename into place: another process never sees a half-written library
-            tmp_lib = directory / f".{lib.name}.{os.getpid()}.tmp"
-            shutil.copyfile(out, tmp_lib)
-            os.replace(tmp_lib, lib)
-        info["compile_seconds"] = time.perf_counter() - t0
-        log.info("compiled %s in %.1f s", f.name(), info["compile_seconds"])
-    info["key_from"] = "serialisation"
-    if memo is not None:  # written into place, like the library
-        memo.parent.mkdir(exist_ok=True)
-        tmp_memo = memo.parent / f".{memo.name}.{os.getpid()}.tmp"
-        tmp_memo.write_text(key)
-        os.replace(tmp_memo, memo)
+    info = {"key": key, "path": str(lib), "cached": False, "compile_seconds": 0.0, "compiler_seconds": 0.0,
+            "key_from": key_from, "background": False}
+    waited = _wait(lib, f.name())
+    if waited is not None:
+        info.update(compiler_seconds=waited[0], compile_seconds=waited[1], background=True)
+    elif lib.exists():
+        info["cached"] = True
+        _write_memo(memo, key)
+    else:
+        tmp, src, size_mb = _generate(f, key)
+        log.info("compiling %s (%.1f MB of C; once, then cached in %s) ...", f.name(), size_mb, directory)
+        info["compile_seconds"] = info["compiler_seconds"] = _compile_c(f.name(), tmp, src, lib, memo, key,
+                                                                         tuple(flags))
     return ca.external(f.name(), str(lib)), info

@@ -95,8 +95,8 @@ def discrete_model(problem: Problem, h: float, compile: bool = False) -> Discret
     if not compile:
         step, stage, value, deriv, curv = _functions(problem, h, parametric=False)
         return DiscreteModel(problem, h, step, stage, value, deriv, curv, info)
-    from .codegen import compiled, provenance, source_of
-    built_from = provenance("discrete", source_of(__file__), *problem.compiled_from(), h)
+    from .codegen import compiled
+    built_from = _provenance(problem, h)
     if built_from not in _COMPILED:
         loaded = [compiled(f, provenance=built_from) for f in _functions(problem, h, parametric=True)[2:]]
         _COMPILED[built_from] = tuple(f for f, _ in loaded)
@@ -104,6 +104,27 @@ def discrete_model(problem: Problem, h: float, compile: bool = False) -> Discret
     step, stage = _functions(problem, h, parametric=False, derivatives=False)
     value, deriv, curv = (_bind(f, problem.theta) for f in _COMPILED[built_from])
     return DiscreteModel(problem, h, step, stage, value, deriv, curv, info)
+
+
+_LIBRARIES = ("step_value", "step_derivatives", "step_curvature")  # what discrete_model compiles
+
+
+def _provenance(problem: Problem, h: float) -> str:
+    from .codegen import provenance, source_of
+    return provenance("discrete", source_of(__file__), *problem.compiled_from(), float(h))
+
+
+def start_compiles(problem: Problem, h: float) -> list[str]:
+    """Start compiling, in the background, the libraries of ``discrete_model(problem, h,
+    compile=True)`` that the on-disk cache lacks (:func:`periodic_ocp.codegen.start_compile`);
+    that call then waits for them. Returns the names started; costs a provenance digest and a
+    few file checks when all are cached or already loaded in this process."""
+    from .codegen import is_cached, start_compile
+    built_from = _provenance(problem, h)
+    if built_from in _COMPILED or all(is_cached(name, built_from) for name in _LIBRARIES):
+        return []
+    return [f.name() for f in _functions(problem, float(h), parametric=True)[2:]
+            if start_compile(f, provenance=built_from)]
 
 
 def _functions(problem: Problem, h: float, parametric: bool, derivatives: bool = True) -> tuple:

@@ -128,7 +128,7 @@ class Ring:
         Jd = ca.jacobian(d, ca.vertcat(xi, xj))  # used by Gauss-Newton
         state_cost = h * p.parametric("cost")(xi, theta)
         const_B = p.noise_is_constant
-        self.exact_constraints = self.singular_noise == "exact" and self.m < n
+        self.exact_constraints = has_exact_constraints(p, self.singular_noise)
         self.r = n - self.m if self.exact_constraints else 0
         constraint = None
         if not self.exact_constraints:
@@ -217,20 +217,16 @@ class Ring:
         self._full = {}
 
     def _provenance(self) -> str:
-        """What the edge Functions are built from (:func:`periodic_ocp.codegen.provenance`): the
-        problem's Functions and sigma, the options that shape :meth:`_build`, the ring size of
-        the maps, and this module's source."""
         if self._prov is None:
-            from .codegen import provenance, source_of
-            self._prov = provenance("ring", source_of(__file__), *self.problem.compiled_from(), self.hessian,
-                                    self.singular_noise, self.N)
+            self._prov = ring_provenance(self.problem, self.hessian, self.singular_noise, self.N)
         return self._prov
 
     def _fast(self, edge: ca.Function, parallel: bool = False) -> BufferedFunction:
         """``edge`` mapped over the N edges, compiled with ``compile``, for buffered calls.
 
         Serial functions: the map itself is compiled (one C loop). Parallel ones (the Hessians):
-        the edge Function is compiled and CasADi maps it, over ``threads`` threads when they pay."""
+        the edge Function is compiled and CasADi maps it, over ``threads`` threads when they pay.
+        (:func:`library_names` names what this compiles: keep the two together.)"""
         from .codegen import compiled
         if not parallel:
             f = edge.map(self.N)
@@ -254,8 +250,11 @@ class Ring:
 
     @property
     def compile_seconds(self) -> float:
-        """Time spent compiling C in this build (0 when every library came from the cache),
-        with the controlled model's for the riccati gains when ``build_ring`` made it."""
+        """Wall time this build lost to compiling C (0 when every library came from the cache):
+        the compiles it ran, and its waits for those running in the background
+        (:func:`periodic_ocp.codegen.start_compile`; each library's own compiler time is its
+        ``compile_info`` entry's ``compiler_seconds``), with the controlled model's for the
+        riccati gains when ``build_ring`` made it."""
         return float(sum(i["compile_seconds"] for i in self.compile_info))
 
     def _rows(self, period, noise_floor):
@@ -450,3 +449,61 @@ class Ring:
 
     def hessian_shape(self) -> tuple[int, int]:
         return (self.n * self.N, self.n * self.N)
+
+
+def has_exact_constraints(problem: Problem, singular_noise: str) -> bool:
+    """Whether a ring of ``problem`` in this singular-noise mode has the exact mode's equality
+    constraints (B tall: ``N_perp^T d_i = 0``)."""
+    return singular_noise == "exact" and problem.m < problem.n
+
+
+def ring_provenance(problem: Problem, hessian: str, singular_noise: str, N: int) -> str:
+    """What a ring's compiled libraries are built from (:func:`periodic_ocp.codegen.provenance`):
+    the problem's Functions and sigma, the options that shape :meth:`Ring._build`, the ring size
+    of the maps, and this module's source. About 15 ms on the walker."""
+    from .codegen import provenance, source_of
+    return provenance("ring", source_of(__file__), *problem.compiled_from(), hessian, singular_noise, N)
+
+
+def library_names(problem: Problem, N: int, hessian: str, singular_noise: str,
+                  first_derivatives: bool) -> list[str]:
+    """The names of the libraries a compiled ring builds (:meth:`Ring._fast`'s Functions), with
+    the first-order map Ipopt asks for when ``first_derivatives``."""
+    names = [f"map{N}_edge_value", "edge_derivs"]
+    if has_exact_constraints(problem, singular_noise):
+        names.append(f"map{N}_edge_constraint")
+    if hessian != "exact":
+        names.append("edge_derivs_exact")
+    if first_derivatives:
+        names.append(f"map{N}_edge_first")
+    return names
+
+
+class _LibraryStarter(Ring):
+    """A ring built symbolically only: each library :meth:`Ring._fast` would load is handed to
+    :func:`periodic_ocp.codegen.start_compile` instead; nothing is evaluable."""
+
+    def _fast(self, edge: ca.Function, parallel: bool = False):
+        from .codegen import start_compile
+        f = edge if parallel else edge.map(self.N)
+        if start_compile(f, provenance=self._provenance()):
+            self.__dict__.setdefault("started", []).append(f.name())
+        return None
+
+
+def start_compiles(problem: Problem, N: int, *, hessian: str = "exact", singular_noise: str = "floor",
+                   first_derivatives: bool = False) -> list[str]:
+    """Start compiling, in the background, the libraries of a compiled ring of ``problem`` with
+    these options that the on-disk cache lacks (:func:`periodic_ocp.codegen.start_compile`); the
+    ring's build then waits for them. Returns the names started. When everything is cached it
+    costs a provenance digest and a few file checks (no symbolic build); otherwise the ring's
+    symbolic build as well (about 1 s on the walker) and the C generation (seconds)."""
+    from .codegen import is_cached
+    made = ring_provenance(problem, hessian, singular_noise, N)
+    if all(is_cached(name, made) for name in library_names(problem, N, hessian, singular_noise, first_derivatives)):
+        return []
+    starter = _LibraryStarter(problem, N, problem.period, hessian=hessian, singular_noise=singular_noise,
+                              compile=True)
+    if first_derivatives:
+        starter._fast(starter.edge_first)
+    return list(starter.__dict__.get("started", []))

@@ -71,6 +71,8 @@ def build_ring(problem: Problem, N: Optional[int] = None, period: Optional[float
         _RINGS.move_to_end(key)
         ring = _RINGS[key].rebound(problem)
     else:
+        if options.compile:  # the ring's libraries and the gains' model compile side by side
+            start_compiles(problem, N, period, options)
         ring = Ring(problem, N, period, hessian=options.hessian, singular_noise=options.singular_noise,
                     noise_floor=options.noise_floor, compile=options.compile, threads=options.threads)
         if key is not None:
@@ -84,6 +86,20 @@ def build_ring(problem: Problem, N: Optional[int] = None, period: Optional[float
     if not ring.exact_constraints:  # the controlled model of the riccati gains, at the final step
         _discrete(ring, ring.period / ring.N, options)
     return ring
+
+
+def start_compiles(problem: Problem, N: int, period: float, options: Options) -> list[str]:
+    """Start compiling in the background what :func:`build_ring` will load for this problem and
+    these options and the cache lacks: the ring's libraries (with the first-order map for
+    Ipopt), and the gains' controlled model when the ring has no exact constraints. Returns
+    the names started (nothing when all are cached: a few milliseconds)."""
+    from .discrete import start_compiles as start_model
+    from .ring import has_exact_constraints, start_compiles as start_ring
+    started = start_ring(problem, N, hessian=options.hessian, singular_noise=options.singular_noise,
+                         first_derivatives=options.backend == "ipopt")
+    if not has_exact_constraints(problem, options.singular_noise):
+        started += start_model(problem, period / N)
+    return started
 
 
 def _geometric(start: float, end: float, ratio: float) -> list[float]:
@@ -249,19 +265,15 @@ def solve_recipe(problem: Problem, recipe=None, *, N: Optional[int] = None, peri
     recipe = problem.solver_recipe
     if not recipe:
         raise InputError("solver_recipe", f"problem {problem.name!r} has no solver recipe; use solve()")
-    X, stages, result = X0, [], None
+    plan = []
     for k, (label, opts, params) in enumerate(recipe):
         opts = dict(opts)
         if k == len(recipe) - 1 and final_options:
             opts.update(final_options)
-        # a stage with params solves a variant of the problem (a homotopy in a model parameter)
-        if params and set(params) <= set(problem.runtime_params):
-            stage_problem = problem.with_runtime_params(**params)  # no rebuild: its ring is rebound
-        else:
-            stage_problem = problem.factory(**{**problem.params, **params}) if params else problem
-            if stage_problem is not problem and problem.runtime_params:  # values set on the problem itself
-                rest = {k: v for k, v in problem.runtime_params.items() if k not in params}
-                stage_problem = stage_problem.with_runtime_params(**rest)
+        plan.append((label, opts, params, _stage_problem(problem, params)))
+    _compile_ahead(plan, N, period)
+    X, stages, result = X0, [], None
+    for k, (label, opts, params, stage_problem) in enumerate(plan):
         if X is None and stage_problem is not problem:  # the guess is the problem's own
             X = problem.make_initial_guess(validate_N(problem.N if N is None else N),
                                            validate_period(problem.period if period is None else period), seed)
@@ -286,6 +298,37 @@ def solve_recipe(problem: Problem, recipe=None, *, N: Optional[int] = None, peri
             break
         X = row["means"]
     return result, stages
+
+
+def _stage_problem(problem: Problem, params: dict) -> Problem:
+    """The problem a recipe stage with ``params`` solves: a variant of ``problem`` (a homotopy in
+    a model parameter), at the problem's runtime parameters' values less those the stage sets."""
+    if params and set(params) <= set(problem.runtime_params):
+        return problem.with_runtime_params(**params)  # no rebuild: its ring is rebound
+    stage_problem = problem.factory(**{**problem.params, **params}) if params else problem
+    if stage_problem is not problem and problem.runtime_params:  # values set on the problem itself
+        rest = {k: v for k, v in problem.runtime_params.items() if k not in params}
+        stage_problem = stage_problem.with_runtime_params(**rest)
+    return stage_problem
+
+
+def _compile_ahead(plan: list, N: Optional[int], period: Optional[float]) -> list[str]:
+    """Start, before a recipe's first stage, every compile its stages will wait for: on a first
+    run of the walker the Ipopt ring, the floor ring and the gains' model (about 250, 240 and
+    230 s each, one after the other before) then compile side by side while the first stages
+    solve. Returns the names started."""
+    started, seen = [], set()
+    for label, opts, params, stage_problem in plan:
+        options = _options(opts, stage_problem.solver_defaults)
+        if not options.compile:
+            continue
+        n = validate_N(stage_problem.N if N is None else N)
+        T = validate_period(stage_problem.period if period is None else period)
+        key = (ring_key(stage_problem, n, T, options), options.backend)
+        if key not in seen:
+            seen.add(key)
+            started += start_compiles(stage_problem, n, T, options)
+    return started
 
 
 def _options(options, defaults=None, **overrides) -> Options:

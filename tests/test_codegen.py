@@ -109,3 +109,69 @@ def test_a_compile_is_announced_and_a_cached_load_is_not(tmp_path, caplog):
     with caplog.at_level(logging.INFO, logger="periodic_ocp.codegen"):
         _, info = codegen.compiled(f, directory=tmp_path)
     assert info["cached"] and not [r for r in caplog.records if r.name == "periodic_ocp.codegen"]
+
+
+def wrapper_compiler(tmp_path, body: str) -> str:
+    """A compiler command that logs its start and end to ``tmp_path/cc.log`` around ``body``."""
+    script = tmp_path / "cc_wrapper.sh"
+    log = tmp_path / "cc.log"
+    script.write_text(f'#!/bin/sh\necho "start $(date +%s.%N)" >> {log}\n{body}\nrc=$?\n'
+                      f'echo "end $(date +%s.%N)" >> {log}\nexit $rc\n')
+    script.chmod(0o755)
+    return str(script)
+
+
+def test_background_compiles_run_side_by_side_and_are_waited_for(tmp_path, monkeypatch):
+    """start_compile hands each library to its own compiler thread (two here): both compilers run
+    at once, a second start of the same Function starts nothing, and compiled() waits for the
+    library, which then computes the Function and is cached by its provenance."""
+    import shutil
+    cache = tmp_path / "cache"
+    monkeypatch.setenv("CC", wrapper_compiler(tmp_path, f'sleep 1\n{shutil.which("gcc")} "$@"'))
+    monkeypatch.setenv("PERIODIC_OCP_COMPILE_JOBS", "2")
+    monkeypatch.setattr(codegen, "_POOL", None)
+    fs = [function(2.0, name="first"), function(3.0, name="second")]
+    made = codegen.provenance("side by side")
+    assert [codegen.start_compile(f, directory=cache, provenance=made) for f in fs] == [True, True]
+    assert not codegen.start_compile(fs[0], directory=cache, provenance=made)  # already compiling
+    loaded = [codegen.compiled(f, directory=cache, provenance=made) for f in fs]
+    events = (tmp_path / "cc.log").read_text().split()
+    assert events[0::2] == ["start", "start", "end", "end"]  # both started before either ended
+    x, h = np.array([0.3, -1.2, 0.7]), 0.4
+    # each compiler took over 1 s (the wrapper's sleep); the waits, the build's lost time, overlap
+    assert all(info["compiler_seconds"] >= 1.0 for _, info in loaded)
+    assert sum(info["compile_seconds"] for _, info in loaded) < sum(info["compiler_seconds"] for _, info in loaded)
+    for f, (g, info) in zip(fs, loaded):
+        assert info["background"] and not info["cached"]
+        assert info["key_from"] == "provenance"  # the key came with the pending compile: no serialising
+        for a, b in zip(outputs(f, x, h), outputs(g, x, h)):
+            assert np.allclose(a, b, rtol=1e-14, atol=0)
+        assert codegen.is_cached(f.name(), made, directory=cache)
+        assert not codegen.start_compile(f, directory=cache, provenance=made)
+    assert not list(cache.glob("*.tmp")) and not codegen._PENDING
+
+
+def test_a_failed_background_compile_raises_where_it_is_waited_for_and_leaves_nothing(tmp_path, monkeypatch):
+    cache = tmp_path / "cache"
+    monkeypatch.setenv("CC", wrapper_compiler(tmp_path, 'echo "cc: out of luck" >&2\nfalse'))
+    monkeypatch.setattr(codegen, "_POOL", None)
+    f = function(2.0, name="doomed")
+    made = codegen.provenance("doomed")
+    assert codegen.start_compile(f, directory=cache, provenance=made)
+    with pytest.raises(RuntimeError, match="compiling doomed failed:\n.*out of luck"):
+        codegen.compiled(f, directory=cache, provenance=made)
+    assert not list(cache.glob("doomed*")) and not list(cache.glob(".*")) and not list(cache.glob("keys/*"))
+    assert not codegen.is_cached("doomed", made, directory=cache) and not codegen._PENDING
+    monkeypatch.delenv("CC")  # with a working compiler the next call compiles it in place
+    g, info = codegen.compiled(f, directory=cache, provenance=made)
+    assert not info["background"] and info["compile_seconds"] == info["compiler_seconds"] > 0
+    assert np.allclose(outputs(f, np.ones(3), 0.4)[0], outputs(g, np.ones(3), 0.4)[0], rtol=1e-14, atol=0)
+
+
+@pytest.mark.parametrize("value", ["0", "two", "-1"])
+def test_compile_jobs_refuses_a_bad_setting_by_name(monkeypatch, value):
+    from periodic_ocp.errors import InputError
+    monkeypatch.setenv("PERIODIC_OCP_COMPILE_JOBS", value)
+    with pytest.raises(InputError) as err:
+        codegen.compile_jobs()
+    assert err.value.field == "PERIODIC_OCP_COMPILE_JOBS" and "unset it" in str(err.value)

@@ -252,3 +252,20 @@ def test_threads_default_and_bad_value(oscillator):
     with pytest.raises(InputError) as err:
         Ring(oscillator, 12, 2.0, threads=-1)
     assert err.value.field == "threads"
+
+
+@pytest.mark.parametrize("hessian, mode", [("exact", "floor"), ("gauss-newton", "exact")])
+def test_library_names_are_what_a_compiled_ring_loads(oscillator, tmp_path, monkeypatch, hessian, mode):
+    """start_compiles decides from library_names, with no symbolic build, whether a ring's
+    libraries are all cached: the names must be those a build loads, first-order map included."""
+    from pathlib import Path
+    from periodic_ocp.ring import library_names, start_compiles
+    monkeypatch.setenv("PERIODIC_OCP_CACHE", str(tmp_path))
+    started = start_compiles(oscillator, 12, hessian=hessian, singular_noise=mode, first_derivatives=True)
+    assert sorted(started) == sorted(library_names(oscillator, 12, hessian, mode, True))
+    ring = Ring(oscillator, 12, 2.0, hessian=hessian, singular_noise=mode, compile=True)
+    ring.build_first_derivatives()
+    assert sorted(Path(i["path"]).name.rsplit("_", 1)[0] for i in ring.compile_info) == sorted(started)
+    assert all(i["background"] and i["compiler_seconds"] > 0 for i in ring.compile_info)
+    monkeypatch.setattr(Ring, "_build", lambda self: pytest.fail("built symbolically to find the cache full"))
+    assert start_compiles(oscillator, 12, hessian=hessian, singular_noise=mode, first_derivatives=True) == []

@@ -304,3 +304,39 @@ def test_exact_mode_minimum_has_a_positive_reduced_hessian(oscillator):
     ring = build_ring(oscillator, options=dict(singular_noise="exact"))
     d = ring.derivatives(r.means, r.multipliers, None, exact_hessian=True)
     assert reduced_hessian_min_eig(d, ridge_shift(ring, r.means, d, None, 1e-8)) > 0
+
+
+def test_a_recipe_starts_every_compile_before_its_first_stage(oscillator, tmp_path, monkeypatch):
+    """On a first run the recipe's libraries compile side by side: the Ipopt ring's, the floor
+    ring's and the gains' model's all begin in the background before stage 1 solves, and no
+    stage compiles in the foreground."""
+    import dataclasses
+    import logging
+    from periodic_ocp.ring import library_names
+    from periodic_ocp.solver import solve_recipe
+    recipe = (("ipopt", dict(backend="ipopt", singular_noise="exact", compile=True)),
+              ("newton", dict(continuation="none", compile=True)))
+    problem = dataclasses.replace(oscillator, solver_recipe=recipe)
+    monkeypatch.setenv("PERIODIC_OCP_CACHE", str(tmp_path))
+    events = []
+
+    class Collect(logging.Handler):
+        def emit(self, record):
+            events.append(record.getMessage())
+
+    logger, handler = logging.getLogger("periodic_ocp.codegen"), Collect(logging.INFO)
+    level = logger.level
+    logger.addHandler(handler), logger.setLevel(logging.INFO)
+    try:
+        result, stages = solve_recipe(problem, seed=0, log=events.append)
+    finally:
+        logger.removeHandler(handler), logger.setLevel(level)
+    assert result.converged and [s["status"] for s in stages] == ["converged", "converged"]
+    first_stage = next(i for i, e in enumerate(events) if e.startswith("stage 1/2"))
+    ahead = [e.split()[1] for e in events[:first_stage] if e.startswith("compiling ") and e.endswith("background ...")]
+    expected = (library_names(oscillator, problem.N, "exact", "exact", True)
+                + library_names(oscillator, problem.N, "exact", "floor", False)
+                + ["step_value", "step_derivatives", "step_curvature"])
+    assert sorted(ahead) == sorted(expected)
+    assert not [e for e in events if e.startswith("compiling ") and not e.endswith("background ...")]
+    assert sum(e.startswith("compiled ") for e in events) == len(expected)
