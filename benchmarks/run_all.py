@@ -20,12 +20,13 @@ def _load(name):
 def summary() -> str:
     solve, policy, lmdp, post = (_load(n) for n in ("solve", "policy", "lmdp", "posterior"))
     lines = []
-    meta = next(d for d in (solve, policy, lmdp, post) if d)
-    m = meta["machine"]
-    lines.append(f"Machine: {m['cpu']}, {m['cores']} cores, Python {m['python']}, numpy {m['numpy']}, "
-                 f"scipy {m['scipy']}, CasADi {m['casadi']}. Dates: "
-                 + ", ".join(f"{n} {d['date'][:10]}" for n, d in
-                             (("solve", solve), ("policy", policy), ("lmdp", lmdp), ("posterior", post)) if d)
+    # each file's own machine: the files are rerun one at a time, not always on the same machine
+    runs = [(n, d) for n, d in (("solve", solve), ("policy", policy), ("lmdp", lmdp), ("posterior", post)) if d]
+    m = runs[0][1]["machine"]
+    lines.append(f"Python {m['python']}, numpy {m['numpy']}, scipy {m['scipy']}, CasADi {m['casadi']}. "
+                 "Machines and dates: "
+                 + ", ".join(f"{n} {d['date'][:10]} ({d['machine']['cpu']}, {d['machine']['cores']} cores)"
+                             for n, d in runs)
                  + ".\n")
     lines.append("| quantity | ours | paper |")
     lines.append("|---|---|---|")

@@ -42,7 +42,7 @@ import casadi as ca
 from .errors import InputError
 
 # its own logger: the command line shows compile notices without -v (a first run of the walker
-# compiles for about 10 minutes on two cores, silent otherwise), and the Newton tables only with it
+# compiles for about 9 minutes on two cores, silent otherwise), and the Newton tables only with it
 log = logging.getLogger("periodic_ocp.codegen")
 
 # -O1: on the walker's exact edge Hessians (a 6.6 MB library) -O2 took 1174 s to compile against
@@ -178,6 +178,13 @@ def is_cached(name: str, provenance: str, flags=DEFAULT_FLAGS, directory: Option
     if not memo.exists():
         return False
     return (directory / f"{name}_{memo.read_text().strip()}.so").exists()
+
+
+def is_cached_or_compiling(name: str, provenance: str, flags=DEFAULT_FLAGS, directory: Optional[Path] = None) -> bool:
+    """:func:`is_cached`, or started by :func:`start_compile` in this process."""
+    directory = Path(directory) if directory is not None else cache_dir()
+    return (_memo_path(directory, name, provenance, flags) in _PENDING_MEMO
+            or is_cached(name, provenance, flags, directory))
 
 
 def _generate(f: ca.Function, key: str) -> tuple:

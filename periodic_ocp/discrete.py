@@ -118,10 +118,10 @@ def start_compiles(problem: Problem, h: float) -> list[str]:
     """Start compiling, in the background, the libraries of ``discrete_model(problem, h,
     compile=True)`` that the on-disk cache lacks (:func:`periodic_ocp.codegen.start_compile`);
     that call then waits for them. Returns the names started; costs a provenance digest and a
-    few file checks when all are cached or already loaded in this process."""
-    from .codegen import is_cached, start_compile
+    few file checks when all are cached, compiling already or loaded in this process."""
+    from .codegen import is_cached_or_compiling, start_compile
     built_from = _provenance(problem, h)
-    if built_from in _COMPILED or all(is_cached(name, built_from) for name in _LIBRARIES):
+    if built_from in _COMPILED or all(is_cached_or_compiling(name, built_from) for name in _LIBRARIES):
         return []
     return [f.name() for f in _functions(problem, float(h), parametric=True)[2:]
             if start_compile(f, provenance=built_from)]

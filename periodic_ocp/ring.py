@@ -495,12 +495,13 @@ def start_compiles(problem: Problem, N: int, *, hessian: str = "exact", singular
                    first_derivatives: bool = False) -> list[str]:
     """Start compiling, in the background, the libraries of a compiled ring of ``problem`` with
     these options that the on-disk cache lacks (:func:`periodic_ocp.codegen.start_compile`); the
-    ring's build then waits for them. Returns the names started. When everything is cached it
-    costs a provenance digest and a few file checks (no symbolic build); otherwise the ring's
-    symbolic build as well (about 1 s on the walker) and the C generation (seconds)."""
-    from .codegen import is_cached
+    ring's build then waits for them. Returns the names started. When everything is cached (or
+    compiling already) it costs a provenance digest and a few file checks (no symbolic build);
+    otherwise the ring's symbolic build as well (about 1 s on the walker) and the C generation
+    (seconds)."""
+    from .codegen import is_cached_or_compiling
     made = ring_provenance(problem, hessian, singular_noise, N)
-    if all(is_cached(name, made) for name in library_names(problem, N, hessian, singular_noise, first_derivatives)):
+    if all(is_cached_or_compiling(name, made) for name in library_names(problem, N, hessian, singular_noise, first_derivatives)):
         return []
     starter = _LibraryStarter(problem, N, problem.period, hessian=hessian, singular_noise=singular_noise,
                               compile=True)

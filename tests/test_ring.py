@@ -263,6 +263,9 @@ def test_library_names_are_what_a_compiled_ring_loads(oscillator, tmp_path, monk
     monkeypatch.setenv("PERIODIC_OCP_CACHE", str(tmp_path))
     started = start_compiles(oscillator, 12, hessian=hessian, singular_noise=mode, first_derivatives=True)
     assert sorted(started) == sorted(library_names(oscillator, 12, hessian, mode, True))
+    with monkeypatch.context() as m:  # still compiling: nothing to start, and no symbolic build to see it
+        m.setattr(Ring, "_build", lambda self: pytest.fail("built symbolically to find the compiles running"))
+        assert start_compiles(oscillator, 12, hessian=hessian, singular_noise=mode, first_derivatives=True) == []
     ring = Ring(oscillator, 12, 2.0, hessian=hessian, singular_noise=mode, compile=True)
     ring.build_first_derivatives()
     assert sorted(Path(i["path"]).name.rsplit("_", 1)[0] for i in ring.compile_info) == sorted(started)

@@ -1,0 +1,95 @@
+"""The walker's first run on an empty compile cache: ``periodic-ocp solve walker`` in a fresh
+process, with its compiles one after the other (``PERIODIC_OCP_COMPILE_JOBS=1``) and side by side
+(the default: one compiler per core, within the memory), timed with the harness.
+
+One run per setting and no warm-up: a warm-up would fill the cache this measures, and a first run
+takes about ten minutes on two cores. Each run gets its own empty cache directory, deleted after.
+Each library's compile time comes from the command line's notices (``compiled NAME in T s``).
+Writes ``benchmarks/results/first_run.json``::
+
+    python -m benchmarks.bench_first_run                 # both settings, about 22 minutes
+    python -m benchmarks.bench_first_run --jobs default  # side by side only
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import subprocess
+import sys
+import tempfile
+import time
+
+from benchmarks.harness import measure, write_results
+
+SETTINGS = {"serial": "1", "default": None}  # PERIODIC_OCP_COMPILE_JOBS for each setting
+_COMPILED = re.compile(r"^compiled (\S+) in ([0-9.]+) s$")
+_STAGE = re.compile(r"^stage (\d+)/(\d+) (.*): (\S+) after (\d+) iterations")
+
+
+def first_run(jobs) -> dict:
+    """One ``periodic-ocp solve walker`` on an empty cache with ``PERIODIC_OCP_COMPILE_JOBS=jobs``
+    (None: unset). Returns its exit code, wall time, compiles and stages."""
+    from periodic_ocp.result import RingResult
+    with tempfile.TemporaryDirectory(prefix="periodic_ocp_first_run_") as tmp:
+        env = dict(os.environ, PERIODIC_OCP_CACHE=os.path.join(tmp, "cache"))
+        env.pop("PERIODIC_OCP_COMPILE_JOBS", None)
+        if jobs is not None:
+            env["PERIODIC_OCP_COMPILE_JOBS"] = jobs
+        out = os.path.join(tmp, "result")
+        cmd = [sys.executable, "-m", "periodic_ocp.cli", "solve", "walker", "--out", out]
+
+        def run():
+            return subprocess.run(cmd, env=env, capture_output=True, text=True)
+
+        timing = measure(run, warmup=0, repeat=1)
+        proc = timing["last"]
+        lines = proc.stderr.splitlines()
+        compiles = [dict(name=m[1], seconds=float(m[2])) for m in map(_COMPILED.match, lines) if m]
+        stages = [dict(stage=m[3], status=m[4], iterations=int(m[5])) for m in map(_STAGE.match, lines) if m]
+        row = dict(compile_jobs=int(jobs) if jobs else _default_jobs(),
+                   returncode=proc.returncode, wall_s=timing["median_s"], compiles=compiles,
+                   compiler_s=sum(c["seconds"] for c in compiles), stages=stages)
+        if proc.returncode == 0:
+            result = RingResult.load(out)
+            row.update(status=result.status.value, cost=result.cost)
+        else:
+            row.update(status="failed", stderr_tail=proc.stderr[-2000:])
+    return row
+
+
+def _default_jobs() -> int:
+    """How many compilers run at once on this machine with the setting unset."""
+    from periodic_ocp.codegen import compile_jobs
+    saved = os.environ.pop("PERIODIC_OCP_COMPILE_JOBS", None)
+    try:
+        return compile_jobs()
+    finally:
+        if saved is not None:
+            os.environ["PERIODIC_OCP_COMPILE_JOBS"] = saved
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--jobs", default="serial,default",
+                    help="comma-separated settings to run: serial (one compiler), default (side by side)")
+    args = ap.parse_args(argv)
+    names = [s.strip() for s in args.jobs.split(",") if s.strip()]
+    unknown = [s for s in names if s not in SETTINGS]
+    if unknown or not names:
+        ap.error(f"--jobs: unknown setting(s) {unknown or names}; choose from {', '.join(SETTINGS)}")
+    out = {}
+    for name in names:
+        t0 = time.strftime("%H:%M:%S", time.gmtime())
+        print(f"{name}: periodic-ocp solve walker on an empty cache (started {t0} UTC) ...", flush=True)
+        out[name] = dict(first_run(SETTINGS[name]), started_utc=t0)
+        print(f"{name}: {out[name]['status']} in {out[name]['wall_s']:.0f} s, {out[name]['compiler_s']:.0f} s "
+              f"of compiler time over {len(out[name]['compiles'])} libraries", flush=True)
+    path = write_results("first_run", out)
+    print(f"wrote {path}")
+    return out
+
+
+if __name__ == "__main__":
+    main()
