@@ -16,11 +16,12 @@ serialising. A looked-up library is used only after it agrees with the symbolic 
 random input (:func:`_agrees`, milliseconds); otherwise the full key is computed as before.
 
 Compiles can run side by side (:func:`start_compile`): the C is generated in the caller's
-thread, the compiler runs on a background thread (up to ``$PERIODIC_OCP_COMPILE_JOBS`` at once,
-default the number of cores), and the :func:`compiled` that needs the library waits for it. A
-first run of the walker compiles five large libraries for three objects it builds one after the
-other (the Ipopt ring, the floor ring, the gains' controlled model); started together they share
-the cores instead of queueing.
+thread, the compiler runs on a background thread (up to :func:`compile_jobs` at once), and the
+:func:`compiled` that needs the library waits for it. A first run of the walker compiles three
+large libraries for three objects it builds one after the other (the Ipopt ring, the floor ring,
+the gains' controlled model); started together they share the cores instead of queueing (on two
+cores 517 s against 713 s one at a time, ``benchmarks/bench_first_run.py``). A process that ends
+with compiles running waits for them, so their libraries land in the cache.
 """
 
 from __future__ import annotations
