@@ -15,7 +15,11 @@ Fig. 4 perturbation study.
 2. The last stage timed by the harness (1 warm-up, 5 runs, median): the floor-mode Newton from
    the Ipopt stage's means, with the exact Hessian and with Gauss-Newton (same start, same
    tolerance, iterations and time side by side), and both on a fixed budget of 600 iterations
-   from the kinematic guess at eps = 1 (cost reached).
+   from the kinematic guess at eps = 1 (cost reached). Then the whole recipe from the guess with
+   Gauss-Newton Hessians in its Ipopt stages (``hessian="gauss-newton"``: the second-order
+   dynamics term and the constraints' curvature dropped), against the exact recipe of section 1:
+   where the walker actually converges from afar, the paper's comparison. ``--hessians-only``
+   reruns just that.
 3. Perturbation study (the paper's Fig. 4): 20 runs per size, positions and velocities pushed off
    the cycle by m times their spread over the cycle, 5 strides (10 rings), deterministic closed
    loop, Euler at the ring's step and RK4 at a quarter step; fallen: trunk tip below half its
@@ -32,9 +36,11 @@ Fig. 4 perturbation study.
 
 Writes ``benchmarks/results/walker.json``, the converged result to
 ``benchmarks/results/walker_gait.npz`` (not in git), and the Ipopt stage's means to
-``notebooks/data/walker_kkt_means.npz`` (the walker notebook's start). About 15 minutes on the 2-core machine,
-plus the one-time compiles (cached on disk): about 250 s for the Ipopt stages, whose contact
-smoothings share one library, and about 470 s for the floor-mode ring and the gains' model.
+``notebooks/data/walker_kkt_means.npz`` (the walker notebook's start). About 19 minutes on the 2-core machine
+(3.5 of them the Gauss-Newton recipe), plus the one-time compiles (cached on disk; side by side:
+``benchmarks/bench_first_run.py``): the Ipopt stages' ring, whose contact smoothings share one
+library, the floor-mode ring and the gains' model (517 s in all on two cores), and the
+Gauss-Newton ring's (250 s).
 
 Run from the repository root: ``python -m benchmarks.bench_walker``.
 """
@@ -119,6 +125,7 @@ def main(reuse: bool = False) -> dict:
         comparison[hessian]["budget_600_from_guess"] = dict(status=budget.status.value, cost=budget.cost,
                                                             solve_s=budget.solve_seconds)
     out["last_stage"] = comparison
+    out["recipe_hessians"] = _recipe_hessians(problem, out["recipe"])
 
     # 3. perturbation study
     out.update(_robustness(result, problem))
@@ -174,6 +181,40 @@ def robustness_only() -> dict:
     out, result = _last_run()
     out.update(_robustness(result, make_problem(guess="gait")))
     print(f"wrote {write_results('walker', out, paper=PAPER)} (robustness sections only)")
+    return out
+
+
+def _recipe_hessians(problem, exact_run: dict) -> dict:
+    """The recipe from the kinematic guess with Gauss-Newton Hessians in its Ipopt stages (the
+    last, floor-mode Newton stage as it is), beside the exact recipe's run (``exact_run``: the
+    ``recipe`` section): per-stage status and iterations, solve time, the gait reached."""
+    recipe = tuple((f"{label} (Gauss-Newton)", dict(opts, hessian="gauss-newton"), *rest)
+                   if opts.get("backend") == "ipopt" else (label, opts, *rest)
+                   for label, opts, *rest in problem.solver_recipe)
+    t0 = time.perf_counter()
+    r, stages = solve_recipe(problem, recipe, log=print)
+    wall = time.perf_counter() - t0
+    m = gait_metrics(r.means, problem.period)
+    gn = dict(status=r.status.value, cost=r.cost, stage_status=[st["status"] for st in stages],
+              stage_iterations=[st["iterations"] for st in stages], iterations=_total(stages, "iterations"),
+              solve_s=_total(stages, "solve_s"), wall_s=wall, com_speed_mean=m["com_speed_mean"],
+              tip_height_ratio=m["tip_height_ratio"])
+    print("Gauss-Newton recipe:", gn)
+    exact = dict(status=exact_run["status"], cost=exact_run["cost"],
+                 stage_status=[st["status"] for st in exact_run["stages"]],
+                 stage_iterations=[st["iterations"] for st in exact_run["stages"]],
+                 iterations=exact_run["iterations"], solve_s=_total(exact_run["stages"], "solve_s"),
+                 wall_s=exact_run["wall_s"])
+    return {"gauss_newton": gn, "exact": exact,
+            "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")}
+
+
+def hessians_only() -> dict:
+    """Rerun the Gauss-Newton recipe against the last full run's exact one and replace only that
+    section of ``walker.json``."""
+    out, _ = _last_run()
+    out["recipe_hessians"] = _recipe_hessians(make_problem(guess="gait"), out["recipe"])
+    print(f"wrote {write_results('walker', out, paper=PAPER)} (recipe Hessians only)")
     return out
 
 
@@ -313,9 +354,13 @@ if __name__ == "__main__":
                     help="rerun only the perturbation study on the saved gait (section 3 of walker.json)")
     ap.add_argument("--warm-only", action="store_true",
                     help="rerun only the warm re-solves on the saved gait (section 1c of walker.json)")
+    ap.add_argument("--hessians-only", action="store_true",
+                    help="rerun only the Gauss-Newton recipe against the saved exact one (walker.json's recipe_hessians)")
     args = ap.parse_args()
     if args.robustness_only:
         robustness_only()
+    elif args.hessians_only:
+        hessians_only()
     elif args.warm_only:
         warm_only()
     else:

@@ -4,7 +4,10 @@ The NLP is built once per ring (the step h is an NLP parameter, so continuation 
 variables ``x = vec(X^T)`` (node-major, N n), objective l, and in the exact singular-noise mode the
 equality constraints ``N_perp^T d_i = 0``. Ipopt's per-iteration statistics become the history.
 Ipopt's derivatives are the ring's own mapped edge Functions (compiled and threaded when the ring
-is), not CasADi's differentiation of the whole-ring graph: see :class:`_RingOracle`.
+is), not CasADi's differentiation of the whole-ring graph: see :class:`_RingOracle`. Its Hessian is
+the ring's iteration Hessian: exact, or with ``hessian="gauss-newton"`` the Gauss-Newton one (the
+second-order dynamics term dropped, and in the exact singular-noise mode the constraints'
+curvature with it), so the two can be compared under Ipopt too.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ from typing import Callable, Optional
 import casadi as ca
 import numpy as np
 
+from .errors import InputError
 from .options import Options
 from .result_types import MeanSolution, Status
 from .ring import Ring
@@ -183,7 +187,8 @@ class _RingOracle(ca.Callback):
     def _derivs(self, x, p, lam=None):
         X, period, noise_floor = _point(self.ring, x, p)
         lam = None if lam is None else np.asarray(lam).reshape(self.ring.N, self.ring.r)
-        return self.ring.derivatives(X, lam, period=period, exact_hessian=True, noise_floor=noise_floor)
+        return self.ring.derivatives(X, lam, period=period, exact_hessian=self.ring.hessian == "exact",
+                                     noise_floor=noise_floor)
 
     def _nonzeros(self, x, p, lam_f=None, lam_g=None) -> list:
         """The outputs' nonzeros (column-major, as CasADi stores them), as numpy arrays."""
@@ -227,10 +232,15 @@ def prepare(ring: Ring, options: Options) -> None:
 
 def _nlp(ring: Ring, options: Options, use_oracles: Optional[bool] = None) -> dict:
     """The cached nlpsol for this ring and these options. ``use_oracles`` (default: the ring is
-    compiled) hands Ipopt the ring's derivative Functions; otherwise CasADi differentiates the
-    whole-ring graph itself, which is faster for an uncompiled ring, where both run in CasADi's
-    virtual machine and the oracles add a Python round trip per call."""
-    use_oracles = ring.compile if use_oracles is None else bool(use_oracles)
+    compiled, or its Hessian is Gauss-Newton) hands Ipopt the ring's derivative Functions;
+    otherwise CasADi differentiates the whole-ring graph itself, which is faster for an
+    uncompiled ring, where both run in CasADi's virtual machine and the oracles add a Python
+    round trip per call. A Gauss-Newton ring always uses them: CasADi's own Hessian is exact."""
+    if use_oracles is None:
+        use_oracles = ring.compile or ring.hessian != "exact"
+    elif not use_oracles and ring.hessian != "exact":
+        raise InputError("use_oracles", "a Gauss-Newton ring needs the ring's oracles (CasADi's own Hessian is exact)")
+    use_oracles = bool(use_oracles)
     key = tuple(sorted(options.ipopt.items())) + (options.max_iter, options.gtol, use_oracles)
     cache = _CACHE.setdefault(ring, {})
     if key not in cache:

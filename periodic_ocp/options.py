@@ -27,7 +27,8 @@ class Options:
 
     Ring model:
         hessian: ``"exact"`` (CasADi's exact Hessian, the paper's quadratic dynamics model, eq. 9)
-            or ``"gauss-newton"`` (drops the second-order dynamics term U: eq. 8).
+            or ``"gauss-newton"`` (drops the second-order dynamics term U: eq. 8; under Ipopt in
+            the exact singular-noise mode also the constraints' curvature).
         singular_noise: ``"floor"`` (Sigma + noise_floor * h * I, a proper Gaussian) or
             ``"exact"`` (residual components outside range B are equality constraints).
         noise_floor: eps of the floor treatment, in the units of sigma^2 B B^T.
@@ -160,9 +161,6 @@ class Options:
             if not isinstance(k, str) or not isinstance(v, (int, float, str)) or isinstance(v, bool):
                 raise InputError("ipopt", f"option {k!r}: names are strings, values numbers or strings")
         object.__setattr__(self, "ipopt", dict(self.ipopt))
-        if self.backend == "ipopt" and self.hessian != "exact":
-            raise InputError("hessian", "the ipopt backend uses exact Hessians; use backend='newton' "
-                                        "for the Gauss-Newton comparison")
 
     @classmethod
     def from_mapping(cls, values: Mapping[str, Any] | None = None, **overrides) -> "Options":

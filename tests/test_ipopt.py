@@ -103,3 +103,47 @@ def test_ipopt_solve_through_the_oracle_converges_and_is_stationary(oscillator, 
         kkt[(i + 1) % ring.N] += d.jac_next[i].T @ sol.lam[i]
     assert np.abs(kkt).max() < 1e-6 * max(1.0, np.abs(d.grad).max())
     assert np.abs(d.constraints).max() < 1e-8
+
+
+@pytest.mark.parametrize("mode", ["exact", "floor"])
+def test_gauss_newton_ipopt_uses_the_rings_gauss_newton_hessian(oscillator, mode):
+    """hessian="gauss-newton" reaches Ipopt: its Lagrangian Hessian is the ring's Gauss-Newton
+    one (no constraint curvature: the same for any multipliers), through the oracles even for an
+    uncompiled ring, and the solve reaches the exact-Hessian solve's cycle."""
+    from periodic_ocp.solver import solve
+    ring = Ring(oscillator, 12, 7.5, singular_noise=mode, hessian="gauss-newton", noise_floor=0.05)
+    entry = _nlp(ring, Options(backend="ipopt", hessian="gauss-newton"))
+    assert set(entry["oracles"]) >= {"grad_f", "hess_lag"}
+    rng = np.random.default_rng(4)
+    x, p = rng.normal(size=12 * 2), [7.5 / 12, 0.05]
+    lam = rng.normal(size=12 * ring.r)
+    X = x.reshape(12, 2)
+    gn = ring.derivatives(X, None, period=7.5, noise_floor=0.05)
+    exact = ring.derivatives(X, lam.reshape(12, ring.r) if ring.r else None, period=7.5, exact_hessian=True,
+                             noise_floor=0.05)
+    H = np.triu(_dense(entry["oracles"]["hess_lag"](x, p, 1.0, lam)))
+    H_gn = _reference_blocks(gn.diag, gn.sub)
+    np.testing.assert_allclose(H, np.triu(H_gn), rtol=0, atol=1e-12 * np.abs(H_gn).max())
+    assert not np.allclose(H, np.triu(_reference_blocks(exact.diag, exact.sub)), atol=1e-6)
+    if ring.r:  # the constraint part (Ipopt's lam_f = 0 calls) is dropped
+        assert np.abs(_dense(entry["oracles"]["hess_lag"](x, p, 0.0, lam))).max() == 0.0
+    options = dict(backend="ipopt", singular_noise=mode, noise_floor=0.05, max_iter=1000)
+    a = solve(oscillator, seed=0, hessian="gauss-newton", **options)
+    b = solve(oscillator, seed=0, **options)
+    assert a.converged and b.converged
+    assert a.cost == pytest.approx(b.cost, rel=1e-8)
+    with pytest.raises(Exception) as err:
+        _nlp(ring, Options(backend="ipopt", hessian="gauss-newton"), use_oracles=False)
+    assert err.value.field == "use_oracles"
+
+
+def _reference_blocks(diag, sub):
+    """The dense block-cyclic matrix of diag (N, n, n) and sub (N, n, n), sub[i] = H[i+1, i]."""
+    N, n = diag.shape[:2]
+    H = np.zeros((N * n, N * n))
+    for i in range(N):
+        j = (i + 1) % N
+        H[i * n:(i + 1) * n, i * n:(i + 1) * n] += diag[i]
+        H[j * n:(j + 1) * n, i * n:(i + 1) * n] += sub[i]
+        H[i * n:(i + 1) * n, j * n:(j + 1) * n] += sub[i].T
+    return H

@@ -121,9 +121,9 @@ def test_ipopt_bad_entry(value):
     raises_field("ipopt", Options, ipopt=value)
 
 
-def test_ipopt_with_gauss_newton():
-    err = raises_field("hessian", Options, backend="ipopt", hessian="gauss-newton")
-    assert "ipopt" in str(err)
+def test_ipopt_with_gauss_newton_is_an_option():
+    """Ipopt takes the ring's Gauss-Newton Hessian (tests/test_ipopt.py checks it reaches Ipopt)."""
+    assert Options(backend="ipopt", hessian="gauss-newton").hessian == "gauss-newton"
 
 
 # ---- unknown names ---------------------------------------------------------------------------
