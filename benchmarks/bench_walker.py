@@ -9,7 +9,8 @@ Fig. 4 perturbation study.
    (:func:`problems.walker.perturbed_guess`, seeds 1-5), from the standing and neutral guesses,
    and from those two perturbed (seeds 1-6: with both legs alike, only rounding errors take
    the unperturbed ones out of the symmetric subspace): the multi-start bar (same gait, cost
-   within 1e-4 relative, and the phase-free state distance) and the per-solve budget. Then warm
+   within 1e-4 relative, and the phase-free state distance), the per-solve budget, and each
+   walking gait's largest Floquet multiplier under the clock law (``--starts-only`` reruns this). Then warm
    re-solves at neighbouring speeds from the gait (the speed is a runtime parameter: no compile,
    the rings rebound), in this process and, at one speed never solved, in a fresh one.
 2. The last stage timed by the harness (1 warm-up, 5 runs, median): the floor-mode Newton from
@@ -263,9 +264,30 @@ def _starts(problem, reference) -> list:
                          stage_status=[st["status"] for st in stages],
                          iterations=_total(stages, "iterations"), solve_s=_total(stages, "solve_s"), wall_s=wall,
                          com_speed_mean=m["com_speed_mean"], tip_height_ratio=m["tip_height_ratio"],
-                         max_angle_step=m["max_angle_step"], max_range_excess=m["max_range_excess"]))
+                         max_angle_step=m["max_angle_step"], max_range_excess=m["max_range_excess"],
+                         floquet_clock_riccati=_largest_multiplier(r, problem, m)))
         print(rows[-1])
     return rows
+
+
+def _largest_multiplier(result, problem, metrics) -> "float | None":
+    """The largest Floquet multiplier over a stride of the Euler closed loop (clock law, riccati
+    gains) of a start's gait: how strongly the law pulls back onto it, the best single predictor
+    of the basin we have found (README, Robustness). None for a result that is not a converged
+    walking gait (its trunk tip below 90 % of standing height, or far above it)."""
+    if not result.converged or not 0.9 <= metrics["tip_height_ratio"] <= 1.1:
+        return None
+    return float(np.abs(floquet_multipliers(result, problem, policy="clock", gains="riccati")).max())
+
+
+def starts_only() -> dict:
+    """Rerun section 1b (the starts) against the saved gait and replace only that section of
+    ``walker.json``."""
+    out, result = _last_run()
+    out["starts"] = _starts(make_problem(guess="gait"), result)
+    out["starts_date"] = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
+    print(f"wrote {write_results('walker', out, paper=PAPER)} (starts only)")
+    return out
 
 
 def _warm_resolves(reference) -> list:
@@ -354,6 +376,8 @@ if __name__ == "__main__":
                     help="rerun only the perturbation study on the saved gait (section 3 of walker.json)")
     ap.add_argument("--warm-only", action="store_true",
                     help="rerun only the warm re-solves on the saved gait (section 1c of walker.json)")
+    ap.add_argument("--starts-only", action="store_true",
+                    help="rerun only the recipe from the other starts (section 1b of walker.json)")
     ap.add_argument("--hessians-only", action="store_true",
                     help="rerun only the Gauss-Newton recipe against the saved exact one (walker.json's recipe_hessians)")
     args = ap.parse_args()
@@ -361,6 +385,8 @@ if __name__ == "__main__":
         robustness_only()
     elif args.hessians_only:
         hessians_only()
+    elif args.starts_only:
+        starts_only()
     elif args.warm_only:
         warm_only()
     else:
