@@ -171,14 +171,19 @@ def _write_memo(memo: Optional[Path], key: str) -> None:
         os.replace(tmp_memo, memo)
 
 
+def _recorded_key(memo: Path, name: str, directory: Path) -> Optional[str]:
+    """The key a provenance record holds, if the record and its library both exist."""
+    if not memo.exists():
+        return None
+    key = memo.read_text().strip()
+    return key if (directory / f"{name}_{key}.so").exists() else None
+
+
 def is_cached(name: str, provenance: str, flags=DEFAULT_FLAGS, directory: Optional[Path] = None) -> bool:
     """Whether the Function ``name`` built from ``provenance`` has its library in the cache (by
     the provenance record alone: no symbolic build, no serialisation)."""
     directory = Path(directory) if directory is not None else cache_dir()
-    memo = _memo_path(directory, name, provenance, flags)
-    if not memo.exists():
-        return False
-    return (directory / f"{name}_{memo.read_text().strip()}.so").exists()
+    return _recorded_key(_memo_path(directory, name, provenance, flags), name, directory) is not None
 
 
 def is_cached_or_compiling(name: str, provenance: str, flags=DEFAULT_FLAGS, directory: Optional[Path] = None) -> bool:
@@ -295,16 +300,14 @@ def compiled(f: ca.Function, flags=DEFAULT_FLAGS, directory: Optional[Path] = No
     if provenance is not None:
         memo = _memo_path(directory, f.name(), provenance, flags)
         key = _PENDING_MEMO.get(memo)
-        if key is None and memo.exists():
-            key = memo.read_text().strip()
-            lib = directory / f"{f.name()}_{key}.so"
-            if lib.exists():
-                g = ca.external(f.name(), str(lib))
-                if _agrees(f, g):
-                    return g, {"key": key, "path": str(lib), "cached": True, "compile_seconds": 0.0,
-                               "compiler_seconds": 0.0, "key_from": "provenance", "background": False}
-                log.warning("the library recorded for %s does not compute it; taking the full key", f.name())
-            key = None
+        recorded = _recorded_key(memo, f.name(), directory) if key is None else None
+        if recorded is not None:
+            lib = directory / f"{f.name()}_{recorded}.so"
+            g = ca.external(f.name(), str(lib))
+            if _agrees(f, g):
+                return g, {"key": recorded, "path": str(lib), "cached": True, "compile_seconds": 0.0,
+                           "compiler_seconds": 0.0, "key_from": "provenance", "background": False}
+            log.warning("the library recorded for %s does not compute it; taking the full key", f.name())
     key_from = "provenance" if key is not None else "serialisation"
     key = function_key(f, flags) if key is None else key
     lib = directory / f"{f.name()}_{key}.so"

@@ -501,7 +501,8 @@ def start_compiles(problem: Problem, N: int, *, hessian: str = "exact", singular
     (seconds)."""
     from .codegen import is_cached_or_compiling
     made = ring_provenance(problem, hessian, singular_noise, N)
-    if all(is_cached_or_compiling(name, made) for name in library_names(problem, N, hessian, singular_noise, first_derivatives)):
+    names = library_names(problem, N, hessian, singular_noise, first_derivatives)
+    if all(is_cached_or_compiling(name, made) for name in names):
         return []
     starter = _LibraryStarter(problem, N, problem.period, hessian=hessian, singular_noise=singular_noise,
                               compile=True)

@@ -316,18 +316,14 @@ def _compile_ahead(plan: list, N: Optional[int], period: Optional[float]) -> lis
     """Start, before a recipe's first stage, every compile its stages will wait for: on a first
     run of the walker the Ipopt ring, the floor ring and the gains' model (about 250, 240 and
     230 s each, one after the other before) then compile side by side while the first stages
-    solve. Returns the names started."""
-    started, seen = [], set()
+    solve. Returns the names started. Stages on one ring (a homotopy in a runtime parameter) find
+    its libraries compiling already: :func:`start_compiles` skips them by name."""
+    started = []
     for label, opts, params, stage_problem in plan:
         options = _options(opts, stage_problem.solver_defaults)
-        if not options.compile:
-            continue
-        n = validate_N(stage_problem.N if N is None else N)
-        T = validate_period(stage_problem.period if period is None else period)
-        key = (ring_key(stage_problem, n, T, options), options.backend)
-        if key not in seen:
-            seen.add(key)
-            started += start_compiles(stage_problem, n, T, options)
+        if options.compile:
+            started += start_compiles(stage_problem, validate_N(stage_problem.N if N is None else N),
+                                      validate_period(stage_problem.period if period is None else period), options)
     return started
 
 

@@ -9,6 +9,7 @@ import pytest
 
 from periodic_ocp.ipopt import _nlp, ipopt_solve
 from periodic_ocp.options import Options
+from periodic_ocp.posterior import dense_from_blocks
 from periodic_ocp.ring import Ring
 from periodic_ocp.result_types import Status
 
@@ -122,9 +123,9 @@ def test_gauss_newton_ipopt_uses_the_rings_gauss_newton_hessian(oscillator, mode
     exact = ring.derivatives(X, lam.reshape(12, ring.r) if ring.r else None, period=7.5, exact_hessian=True,
                              noise_floor=0.05)
     H = np.triu(_dense(entry["oracles"]["hess_lag"](x, p, 1.0, lam)))
-    H_gn = _reference_blocks(gn.diag, gn.sub)
+    H_gn = dense_from_blocks(gn.diag, gn.sub)
     np.testing.assert_allclose(H, np.triu(H_gn), rtol=0, atol=1e-12 * np.abs(H_gn).max())
-    assert not np.allclose(H, np.triu(_reference_blocks(exact.diag, exact.sub)), atol=1e-6)
+    assert not np.allclose(H, np.triu(dense_from_blocks(exact.diag, exact.sub)), atol=1e-6)
     if ring.r:  # the constraint part (Ipopt's lam_f = 0 calls) is dropped
         assert np.abs(_dense(entry["oracles"]["hess_lag"](x, p, 0.0, lam))).max() == 0.0
     options = dict(backend="ipopt", singular_noise=mode, noise_floor=0.05, max_iter=1000)
@@ -136,14 +137,3 @@ def test_gauss_newton_ipopt_uses_the_rings_gauss_newton_hessian(oscillator, mode
         _nlp(ring, Options(backend="ipopt", hessian="gauss-newton"), use_oracles=False)
     assert err.value.field == "use_oracles"
 
-
-def _reference_blocks(diag, sub):
-    """The dense block-cyclic matrix of diag (N, n, n) and sub (N, n, n), sub[i] = H[i+1, i]."""
-    N, n = diag.shape[:2]
-    H = np.zeros((N * n, N * n))
-    for i in range(N):
-        j = (i + 1) % N
-        H[i * n:(i + 1) * n, i * n:(i + 1) * n] += diag[i]
-        H[j * n:(j + 1) * n, i * n:(i + 1) * n] += sub[i]
-        H[i * n:(i + 1) * n, j * n:(j + 1) * n] += sub[i].T
-    return H
