@@ -41,7 +41,8 @@ Writes ``benchmarks/results/walker.json``, the converged result to
 (3.5 of them the Gauss-Newton recipe), plus the one-time compiles (cached on disk; side by side:
 ``benchmarks/bench_first_run.py``): the Ipopt stages' ring, whose contact smoothings share one
 library, the floor-mode ring and the gains' model (517 s in all on two cores), and the
-Gauss-Newton ring's (250 s).
+Gauss-Newton rings' own Hessians (3.2 MB of C against the exact Hessians' 14.5 MB; their exact
+derivatives, for the posterior, are the exact rings' libraries).
 
 Run from the repository root: ``python -m benchmarks.bench_walker``.
 """

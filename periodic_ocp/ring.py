@@ -111,7 +111,7 @@ class Ring:
         self._threads_option = integer("threads", threads, 0)
         self.threads = min(self.N, self._threads_option or 1)  # the automatic choice is made in _fast
         self.compile_info: list[dict] = []
-        self._prov = None  # the compiled libraries' provenance, on first use
+        self._prov = {}  # the compiled libraries' provenance by Hessian, on first use
         self._pattern = None  # the whole-ring Hessian pattern, on first use
         self._build()
 
@@ -210,32 +210,37 @@ class Ring:
         self._derivs_fast = self._fast(self.edge_derivs, parallel=True)
         if self.hessian == "exact":
             self._derivs_exact_fast = self._derivs_fast
-        else:  # the posterior and its definiteness check always use the exact Hessian
-            exact_fn = ca.Function("edge_derivs_exact", ins, [le, ge, He_exact] + extra, in_names,
+        else:  # the posterior and its definiteness check always use the exact Hessian: the exact
+            # ring's own Function (same graph, same name), so that its library is the exact
+            # ring's too (the walker's took 250 s to compile, once per Hessian before)
+            exact_fn = ca.Function("edge_derivs", ins, [le, ge, He_exact] + extra, in_names,
                                    ["l", "g", "H"] + extra_names)
-            self._derivs_exact_fast = self._fast(exact_fn, parallel=True)
+            self._derivs_exact_fast = self._fast(exact_fn, parallel=True, hessian="exact")
         self._full = {}
 
-    def _provenance(self) -> str:
-        if self._prov is None:
-            self._prov = ring_provenance(self.problem, self.hessian, self.singular_noise, self.N)
-        return self._prov
+    def _provenance(self, hessian: Optional[str] = None) -> str:
+        hessian = self.hessian if hessian is None else hessian
+        if hessian not in self._prov:
+            self._prov[hessian] = ring_provenance(self.problem, hessian, self.singular_noise, self.N)
+        return self._prov[hessian]
 
-    def _fast(self, edge: ca.Function, parallel: bool = False) -> BufferedFunction:
+    def _fast(self, edge: ca.Function, parallel: bool = False, hessian: Optional[str] = None) -> BufferedFunction:
         """``edge`` mapped over the N edges, compiled with ``compile``, for buffered calls.
 
         Serial functions: the map itself is compiled (one C loop). Parallel ones (the Hessians):
         the edge Function is compiled and CasADi maps it, over ``threads`` threads when they pay.
+        ``hessian``: the Hessian of the ring whose provenance the library is recorded under
+        (default this ring's; the Gauss-Newton ring's exact derivatives are the exact ring's).
         (:func:`library_names` names what this compiles: keep the two together.)"""
         from .codegen import compiled
         if not parallel:
             f = edge.map(self.N)
             if self.compile:
-                f, info = compiled(f, provenance=self._provenance())
+                f, info = compiled(f, provenance=self._provenance(hessian))
                 self.compile_info.append(info)
             return BufferedFunction(f)
         if self.compile:
-            edge, info = compiled(edge, provenance=self._provenance())
+            edge, info = compiled(edge, provenance=self._provenance(hessian))
             self.compile_info.append(info)
         serial = BufferedFunction(edge.map(self.N))
         threads = self._threads_option
@@ -466,16 +471,18 @@ def ring_provenance(problem: Problem, hessian: str, singular_noise: str, N: int)
 
 
 def library_names(problem: Problem, N: int, hessian: str, singular_noise: str,
-                  first_derivatives: bool) -> list[str]:
-    """The names of the libraries a compiled ring builds (:meth:`Ring._fast`'s Functions), with
-    the first-order map Ipopt asks for when ``first_derivatives``."""
-    names = [f"map{N}_edge_value", "edge_derivs"]
+                  first_derivatives: bool) -> list[tuple[str, str]]:
+    """The libraries a compiled ring builds (:meth:`Ring._fast`'s Functions), with the
+    first-order map Ipopt asks for when ``first_derivatives``: ``(name, Hessian)`` pairs, the
+    Hessian being that of the ring whose provenance records the library (a Gauss-Newton ring's
+    exact derivatives are the exact ring's ``edge_derivs``)."""
+    names = [(f"map{N}_edge_value", hessian), ("edge_derivs", hessian)]
     if has_exact_constraints(problem, singular_noise):
-        names.append(f"map{N}_edge_constraint")
+        names.append((f"map{N}_edge_constraint", hessian))
     if hessian != "exact":
-        names.append("edge_derivs_exact")
+        names.append(("edge_derivs", "exact"))
     if first_derivatives:
-        names.append(f"map{N}_edge_first")
+        names.append((f"map{N}_edge_first", hessian))
     return names
 
 
@@ -483,26 +490,26 @@ class _LibraryStarter(Ring):
     """A ring built symbolically only: each library :meth:`Ring._fast` would load is handed to
     :func:`periodic_ocp.codegen.start_compile` instead; nothing is evaluable."""
 
-    def _fast(self, edge: ca.Function, parallel: bool = False):
+    def _fast(self, edge: ca.Function, parallel: bool = False, hessian: Optional[str] = None):
         from .codegen import start_compile
         f = edge if parallel else edge.map(self.N)
-        if start_compile(f, provenance=self._provenance()):
-            self.__dict__.setdefault("started", []).append(f.name())
+        if start_compile(f, provenance=self._provenance(hessian)):
+            self.__dict__.setdefault("started", []).append((f.name(), self.hessian if hessian is None else hessian))
         return None
 
 
 def start_compiles(problem: Problem, N: int, *, hessian: str = "exact", singular_noise: str = "floor",
-                   first_derivatives: bool = False) -> list[str]:
+                   first_derivatives: bool = False) -> list[tuple[str, str]]:
     """Start compiling, in the background, the libraries of a compiled ring of ``problem`` with
     these options that the on-disk cache lacks (:func:`periodic_ocp.codegen.start_compile`); the
-    ring's build then waits for them. Returns the names started. When everything is cached (or
-    compiling already) it costs a provenance digest and a few file checks (no symbolic build);
-    otherwise the ring's symbolic build as well (about 1 s on the walker) and the C generation
+    ring's build then waits for them. Returns the ``(name, Hessian)`` pairs started (as
+    :func:`library_names`). When everything is cached (or compiling already) it costs a
+    provenance digest and a few file checks (no symbolic build); otherwise the ring's symbolic build as well (about 1 s on the walker) and the C generation
     (seconds)."""
     from .codegen import is_cached_or_compiling
-    made = ring_provenance(problem, hessian, singular_noise, N)
+    made = {h: ring_provenance(problem, h, singular_noise, N) for h in {hessian, "exact"}}
     names = library_names(problem, N, hessian, singular_noise, first_derivatives)
-    if all(is_cached_or_compiling(name, made) for name in names):
+    if all(is_cached_or_compiling(name, made[h]) for name, h in names):
         return []
     starter = _LibraryStarter(problem, N, problem.period, hessian=hessian, singular_noise=singular_noise,
                               compile=True)

@@ -95,8 +95,9 @@ def start_compiles(problem: Problem, N: int, period: float, options: Options) ->
     the names started (nothing when all are cached: a few milliseconds)."""
     from .discrete import start_compiles as start_model
     from .ring import has_exact_constraints, start_compiles as start_ring
-    started = start_ring(problem, N, hessian=options.hessian, singular_noise=options.singular_noise,
-                         first_derivatives=options.backend == "ipopt")
+    started = [name for name, _ in start_ring(problem, N, hessian=options.hessian,
+                                              singular_noise=options.singular_noise,
+                                              first_derivatives=options.backend == "ipopt")]
     if not has_exact_constraints(problem, options.singular_noise):
         started += start_model(problem, period / N)
     return started

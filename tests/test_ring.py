@@ -268,7 +268,33 @@ def test_library_names_are_what_a_compiled_ring_loads(oscillator, tmp_path, monk
         assert start_compiles(oscillator, 12, hessian=hessian, singular_noise=mode, first_derivatives=True) == []
     ring = Ring(oscillator, 12, 2.0, hessian=hessian, singular_noise=mode, compile=True)
     ring.build_first_derivatives()
-    assert sorted(Path(i["path"]).name.rsplit("_", 1)[0] for i in ring.compile_info) == sorted(started)
+    assert sorted(Path(i["path"]).name.rsplit("_", 1)[0] for i in ring.compile_info) == sorted(n for n, _ in started)
     assert all(i["background"] and i["compiler_seconds"] > 0 for i in ring.compile_info)
     monkeypatch.setattr(Ring, "_build", lambda self: pytest.fail("built symbolically to find the cache full"))
     assert start_compiles(oscillator, 12, hessian=hessian, singular_noise=mode, first_derivatives=True) == []
+
+
+@pytest.mark.parametrize("mode", ["floor", "exact"])
+def test_gauss_newton_ring_shares_the_exact_rings_derivatives_library(oscillator, tmp_path, monkeypatch, mode):
+    """A Gauss-Newton ring's exact derivatives (for the posterior) are the exact ring's
+    edge_derivs: after an exact ring has compiled, the Gauss-Newton ring loads that library
+    (found by the exact ring's provenance record) and compiles only its own Hessian's."""
+    from pathlib import Path
+    from periodic_ocp.ring import start_compiles
+    monkeypatch.setenv("PERIODIC_OCP_CACHE", str(tmp_path))
+    exact = Ring(oscillator, 12, 2.0, singular_noise=mode, compile=True)
+    shared = next(i["path"] for i in exact.compile_info if Path(i["path"]).name.startswith("edge_derivs_"))
+    started = start_compiles(oscillator, 12, hessian="gauss-newton", singular_noise=mode)
+    assert started == [("edge_derivs", "gauss-newton")]
+    gn = Ring(oscillator, 12, 2.0, hessian="gauss-newton", singular_noise=mode, compile=True)
+    derivs = [i for i in gn.compile_info if Path(i["path"]).name.startswith("edge_derivs_")]
+    assert len(derivs) == 2 and [i["path"] for i in derivs].count(shared) == 1
+    reused = next(i for i in derivs if i["path"] == shared)
+    assert reused["cached"] and reused["key_from"] == "provenance"
+    own = next(i for i in derivs if i["path"] != shared)
+    assert own["background"] and own["compiler_seconds"] > 0
+    X = np.random.default_rng(0).normal(size=(12, oscillator.n))
+    lam = np.random.default_rng(1).normal(size=(12, exact.r)) if exact.r else None
+    want, got = exact.derivatives(X, lam), gn.derivatives(X, lam, exact_hessian=True)
+    assert np.array_equal(got.diag, want.diag) and np.array_equal(got.sub, want.sub)
+    assert not np.allclose(gn.derivatives(X, lam).diag, want.diag)  # its own Hessian is another

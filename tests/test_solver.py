@@ -334,8 +334,8 @@ def test_a_recipe_starts_every_compile_before_its_first_stage(oscillator, tmp_pa
     assert result.converged and [s["status"] for s in stages] == ["converged", "converged"]
     first_stage = next(i for i, e in enumerate(events) if e.startswith("stage 1/2"))
     ahead = [e.split()[1] for e in events[:first_stage] if e.startswith("compiling ") and e.endswith("background ...")]
-    expected = (library_names(oscillator, problem.N, "exact", "exact", True)
-                + library_names(oscillator, problem.N, "exact", "floor", False)
+    expected = ([name for name, _ in library_names(oscillator, problem.N, "exact", "exact", True)
+                 + library_names(oscillator, problem.N, "exact", "floor", False)]
                 + ["step_value", "step_derivatives", "step_curvature"])
     assert sorted(ahead) == sorted(expected)
     assert not [e for e in events if e.startswith("compiling ") and not e.endswith("background ...")]
