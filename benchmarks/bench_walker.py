@@ -10,7 +10,8 @@ Fig. 4 perturbation study.
    and from those two perturbed (seeds 1-6: with both legs alike, only rounding errors take
    the unperturbed ones out of the symmetric subspace): the multi-start bar (same gait, cost
    within 1e-4 relative, and the phase-free state distance), the per-solve budget, and each
-   walking gait's largest Floquet multiplier under the clock law (``--starts-only`` reruns this). Then warm
+   walking gait's largest Floquet multiplier under the clock law, with how it lands (flight phase,
+   fastest descent, peak ground force; ``--starts-only`` reruns this). Then warm
    re-solves at neighbouring speeds from the gait (the speed is a runtime parameter: no compile,
    the rings rebound), in this process and, at one speed never solved, in a fresh one.
 2. The last stage timed by the harness (1 warm-up, 5 runs, median): the floor-mode Newton from
@@ -241,7 +242,9 @@ def _starts(problem, reference) -> list:
     guesses, and from those two with SYMMETRY_SEEDS' perturbations: status, cost and its relative
     distance from the gait guess's, the phase-free state distance from its gait
     (:func:`problems.walker.gait_distance`), how far the result is from left-right symmetric at
-    each node (0: the legs in phase), iterations, solve time. The exact standing and neutral
+    each node (0: the legs in phase), iterations, solve time, and how the gait lands (its
+    flight phase, fastest descent and peak total ground force: what its Floquet multiplier
+    follows, README, Robustness). The exact standing and neutral
     guesses have both legs alike, a subspace no Newton or Ipopt step leaves in exact arithmetic
     (``tests/test_walker.py``): only rounding errors break the symmetry, hence the perturbed ones."""
     from problems.walker import gait_distance, mirror_matrix, perturbed_guess
@@ -257,7 +260,7 @@ def _starts(problem, reference) -> list:
         t0 = time.perf_counter()
         r, stages = solve_recipe(problem, X0=X0, log=print)
         wall = time.perf_counter() - t0
-        m = gait_metrics(r.means, problem.period)
+        m = gait_metrics(r.means, problem.period, problem=problem)
         rows.append(dict(start=name, status=r.status.value, cost=r.cost,
                          relative_to_gait_guess=abs(r.cost - reference.cost) / abs(reference.cost),
                          state_distance=gait_distance(reference.means, r.means)[0],
@@ -266,6 +269,8 @@ def _starts(problem, reference) -> list:
                          iterations=_total(stages, "iterations"), solve_s=_total(stages, "solve_s"), wall_s=wall,
                          com_speed_mean=m["com_speed_mean"], tip_height_ratio=m["tip_height_ratio"],
                          max_angle_step=m["max_angle_step"], max_range_excess=m["max_range_excess"],
+                         airborne_fraction=m["airborne_fraction"], com_vertical_speed_min=m["com_vertical_speed_min"],
+                         peak_total_normal_force_over_weight=m["peak_total_normal_force_over_weight"],
                          floquet_clock_riccati=_largest_multiplier(r, problem, m)))
         print(rows[-1])
     return rows

@@ -348,7 +348,8 @@ def gait_metrics(X: np.ndarray, period: float, contact_height: float = 0.01, pro
     standing straight, for each contact point its lowest height (negative: penetration) and its
     stance fraction (height below ``contact_height``), the slip of the stance foot (horizontal
     distance its contact points travel while in stance, over one step) relative to the step
-    length, and the swing foot's highest lift. Two checks that the motion is one the Euler step
+    length, the swing foot's highest lift, and the centre of mass's fastest descent
+    (``com_vertical_speed_min``, the speed a landing has to stop). Two checks that the motion is one the Euler step
     resolves: ``max_angle_step``, the largest change of the pitch or a joint angle in one step
     (rad; ``h`` times the largest angular rate), and ``max_range_excess``, how far a joint goes
     beyond :data:`JOINT_RANGES` (rad). Motions with steps of radians exploit the explicit Euler
@@ -358,8 +359,11 @@ def gait_metrics(X: np.ndarray, period: float, contact_height: float = 0.01, pro
     (:func:`contact_forces`): per contact point the fraction of the step it carries at least
     ``load_fraction`` of the body weight (``loaded_fraction``), the slip while so loaded
     (``loaded_slip_over_step_length``: the height-based stance also counts a foot skimming the
-    ground unloaded), the peak normal force over the body weight, and the largest normal force
-    while the point is above ``contact_height`` (the smoothing's force at a distance).
+    ground unloaded), the peak normal force over the body weight (per point, and of all four
+    together: the landing's impact), the fraction of the step the feet carry less than
+    ``load_fraction`` of the weight together (``airborne_fraction``: a flight phase, running
+    rather than walking), and the largest normal force while the point is above
+    ``contact_height`` (the smoothing's force at a distance).
     """
     from periodic_ocp.dynamics import RigidBodyDynamics
 
@@ -368,15 +372,18 @@ def gait_metrics(X: np.ndarray, period: float, contact_height: float = 0.01, pro
     h = period / N
     rb = RigidBodyDynamics(wm.build_model())
     q, v = ca.SX.sym("q", 9), ca.SX.sym("v", 9)
-    outs = [rb.center_of_mass_velocity(q, v)[0], rb.frame_position(q, "trunk_tip")[2]]
+    com_v = rb.center_of_mass_velocity(q, v)
+    outs = [com_v[0], rb.frame_position(q, "trunk_tip")[2]]
     for frame in CONTACT_FRAMES:
         outs += [rb.frame_position(q, frame)[2], rb.frame_velocity(q, v, frame)[0]]
+    outs.append(com_v[2])
     f = ca.Function("gait", [q, v], [ca.vertcat(*outs)]).map(N)
     Q = np.column_stack([np.zeros(N), X[:, :8]])
-    R = np.asarray(f(Q.T, X[:, 8:17].T)).T  # (N, 2 + 2 * 4)
-    com_vx, tip = R[:, 0], R[:, 1]
-    z = R[:, 2::2]
-    vx = R[:, 3::2]
+    R = np.asarray(f(Q.T, X[:, 8:17].T)).T  # (N, 2 + 2 * 4 + 1)
+    com_vx, tip, com_vz = R[:, 0], R[:, 1], R[:, -1]
+    frames = 2 + 2 * len(CONTACT_FRAMES)
+    z = R[:, 2:frames:2]
+    vx = R[:, 3:frames:2]
     low = z < contact_height
     step_length = float(np.mean(com_vx) * period)
     slip = np.sum(np.abs(vx) * low, axis=0) * h
@@ -391,12 +398,15 @@ def gait_metrics(X: np.ndarray, period: float, contact_height: float = 0.01, pro
             "loaded_slip_over_step_length": dict(zip(CONTACT_FRAMES, (np.sum(np.abs(vx) * loaded, axis=0) * h
                                                                        / max(step_length, 1e-12)).tolist())),
             "peak_normal_force_over_weight": float(Fn.max() / weight),
+            "peak_total_normal_force_over_weight": float(Fn.sum(axis=1).max() / weight),
+            "airborne_fraction": float(np.mean(Fn.sum(axis=1) < load_fraction * weight)),
             "max_force_at_a_distance_over_weight": float(np.max(np.where(z > contact_height, Fn, 0.0)) / weight),
             "load_fraction": load_fraction,
         }
     return {
         "com_speed_mean": float(com_vx.mean()), "com_speed_min": float(com_vx.min()),
         "com_speed_max": float(com_vx.max()),
+        "com_vertical_speed_min": float(com_vz.min()),
         "tip_height_ratio": float(tip.mean() / STANDING_TIP),
         "lowest_height": dict(zip(CONTACT_FRAMES, z.min(axis=0).tolist())),
         "stance_fraction": dict(zip(CONTACT_FRAMES, low.mean(axis=0).tolist())),

@@ -328,6 +328,23 @@ def test_gait_metrics_with_forces_on_the_kinematic_guess():
     assert max(m["loaded_fraction"].values()) > 0.3  # the guess keeps a flat stance foot on the ground
 
 
+def test_gait_metrics_tell_flight_and_landing_apart():
+    """Standing still carries the weight on the feet (one body weight in all, never airborne);
+    the same posture a metre up and falling at 1 m/s carries nothing (airborne) and its centre
+    of mass descends at 1 m/s."""
+    problem = walker.make_problem()
+    x = np.zeros(23)
+    x[:8] = walker_model.standing_configuration()[1:]
+    flying = x.copy()
+    flying[0] += 1.0
+    flying[9] = -1.0
+    m = walker.gait_metrics(np.vstack([x, x, x, flying]), 1.0, problem=problem)
+    assert m["airborne_fraction"] == 0.25
+    assert m["peak_total_normal_force_over_weight"] == pytest.approx(1.0, rel=1e-6)
+    assert m["com_vertical_speed_min"] == pytest.approx(-1.0, rel=1e-12)
+    assert walker.gait_metrics(np.vstack([x, x]), 1.0, problem=problem)["airborne_fraction"] == 0.0
+
+
 def test_symmetric_starts_cannot_leave_the_symmetric_subspace():
     """Why a standing or neutral start alone cannot reach a walking gait: the ring is invariant
     under swapping the legs at every node (``S: x_i -> P x_i`` commutes with the closure x_N = P x_0),
