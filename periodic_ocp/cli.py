@@ -198,11 +198,18 @@ def _solve(args) -> int:
         result = solve(problem, args.N, args.period, seed=args.seed, options=overrides)
     result = dataclasses.replace(result, problem_spec=_portable_spec(args.problem))
     summary = result.summary()
+    recipe_line = ""
     if stages is not None:
         summary["recipe"] = [{k: v for k, v in st.items() if k != "means"} for st in stages]
+        # the figures above are the last stage's: a budget is the recipe's
+        totals = {k: sum(st[k] for st in stages) for k in ("iterations", "solve_s", "build_s", "compile_s")}
+        summary["recipe_total"] = dict(stages=len(stages), **totals)
+        recipe_line = (f"  recipe: {totals['iterations']} iterations over {len(stages)} stages, solve "
+                       f"{totals['solve_s']:.1f} s, builds {totals['build_s']:.1f} s (compile "
+                       f"{totals['compile_s']:.1f} s); the last stage's below\n")
     if args.out is not None:
         summary["out"] = str(result.save(args.out))
-    text = (f"{result.status.value}: {result.message}\n"
+    text = (f"{result.status.value}: {result.message}\n" + recipe_line +
             f"  iterations {result.iterations}, solve {result.solve_seconds * 1e3:.1f} ms, "
             f"build {result.build_seconds * 1e3:.1f} ms (compile {result.compile_seconds * 1e3:.1f} ms), "
             f"posterior {result.posterior_seconds * 1e3:.1f} ms\n"

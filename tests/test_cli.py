@@ -297,6 +297,11 @@ def test_solve_runs_a_declared_recipe_unless_told_not_to(workdir):
     s = one_json(proc)
     assert [st["stage"] for st in s["recipe"]] == ["coarse", "final"]
     assert s["recipe"][0]["iterations"] == 3
+    total = s["recipe_total"]  # a budget is the recipe's, not its last stage's
+    assert total["stages"] == 2 and total["iterations"] == 3 + s["recipe"][1]["iterations"] == 3 + s["iterations"]
+    assert total["solve_s"] == pytest.approx(sum(st["solve_s"] for st in s["recipe"]))
+    proc = run_cli("solve", path, cwd=workdir)
+    assert f"recipe: {total['iterations']} iterations over 2 stages" in proc.stdout
     # the user's options reach the last stage: one iteration there cannot converge
     proc = run_cli("solve", path, "--json", "--max-iter", "1", "--continuation", "none", cwd=workdir)
     assert proc.returncode == 1
