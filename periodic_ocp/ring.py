@@ -504,8 +504,8 @@ def start_compiles(problem: Problem, N: int, *, hessian: str = "exact", singular
     these options that the on-disk cache lacks (:func:`periodic_ocp.codegen.start_compile`); the
     ring's build then waits for them. Returns the ``(name, Hessian)`` pairs started (as
     :func:`library_names`). When everything is cached (or compiling already) it costs a
-    provenance digest and a few file checks (no symbolic build); otherwise the ring's symbolic build as well (about 1 s on the walker) and the C generation
-    (seconds)."""
+    provenance digest and a few file checks (no symbolic build); otherwise the ring's symbolic
+    build as well (about 1 s on the walker) and the C generation (seconds)."""
     from .codegen import is_cached_or_compiling
     made = {h: ring_provenance(problem, h, singular_noise, N) for h in {hessian, "exact"}}
     names = library_names(problem, N, hessian, singular_noise, first_derivatives)

@@ -349,10 +349,10 @@ def gait_metrics(X: np.ndarray, period: float, contact_height: float = 0.01, pro
     stance fraction (height below ``contact_height``), the slip of the stance foot (horizontal
     distance its contact points travel while in stance, over one step) relative to the step
     length, the swing foot's highest lift, and the centre of mass's fastest descent
-    (``com_vertical_speed_min``, the speed a landing has to stop). Two checks that the motion is one the Euler step
-    resolves: ``max_angle_step``, the largest change of the pitch or a joint angle in one step
-    (rad; ``h`` times the largest angular rate), and ``max_range_excess``, how far a joint goes
-    beyond :data:`JOINT_RANGES` (rad). Motions with steps of radians exploit the explicit Euler
+    (``com_vertical_speed_min``, the speed a landing has to stop). Two checks that the motion
+    is one the Euler step resolves: ``max_angle_step``, the largest change of the pitch or a
+    joint angle in one step (rad; ``h`` times the largest angular rate), and
+    ``max_range_excess``, how far a joint goes beyond :data:`JOINT_RANGES` (rad). Motions with steps of radians exploit the explicit Euler
     step's error (a body can "levitate" on it) and are not physical whatever their cost.
 
     With ``problem`` (the walker the cycle was solved for) also the contact model's forces
