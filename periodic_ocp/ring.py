@@ -440,16 +440,24 @@ class Ring:
             if pattern is None:
                 pattern = ca.hessian(le, z)[0].sparsity()
             n, N = self.n, self.N
-            E = sp.csr_matrix(np.array(ca.DM(pattern, 1)) != 0, dtype=float)  # (2n, 2n)
-            total = sp.csr_matrix((N * n, N * n))
-            for i in range(N):  # T: edge i's z = (x_i, x_{i+1}) in terms of the ring's x
-                T = sp.lil_matrix((2 * n, N * n))
-                T[:n, i * n:(i + 1) * n] = np.eye(n)
-                j = (i + 1) % N
-                T[n:, j * n:(j + 1) * n] = (np.abs(self.P) > 0) if i == N - 1 else np.eye(n)
-                T = T.tocsr()
-                total = total + T.T @ E @ T  # nonnegative entries: no cancellation
-            self._pattern = (total != 0).tocsr()
+            dense = np.array(ca.DM(pattern, 1)) != 0  # (2n, 2n)
+            a, b = np.nonzero(dense)
+            # edge i < N-1: z = (x_i, x_{i+1}) is entries i n .. i n + 2n of the ring's x, so its
+            # entry (a, b) lands at (i n + a, i n + b); vectorised (a loop of sparse products
+            # over the edges took 0.2 s on the walker, per ring build)
+            offsets = (np.arange(N - 1) * n)[:, None]
+            rows, cols = [(offsets + a).ravel()], [(offsets + b).ravel()]
+            # the last edge's successor is P x_0 + c: T maps its z onto x_{N-1} and x_0 through P
+            T = sp.lil_matrix((2 * n, N * n))
+            T[:n, (N - 1) * n:] = np.eye(n)
+            T[n:, :n] = np.abs(self.P) > 0
+            T = T.tocsr()
+            last = (T.T @ sp.csr_matrix(dense, dtype=float) @ T).tocoo()  # nonnegative: no cancellation
+            rows.append(last.row), cols.append(last.col)
+            rows, cols = np.concatenate(rows), np.concatenate(cols)
+            total = sp.csr_matrix((np.ones(len(rows), dtype=bool), (rows, cols)), shape=(N * n, N * n))
+            total.sum_duplicates()
+            self._pattern = total
         return self._pattern
 
     def hessian_shape(self) -> tuple[int, int]:
