@@ -92,21 +92,31 @@ def source_of(module_file: str) -> bytes:
     return Path(module_file).read_bytes()
 
 
-def _agrees(f: ca.Function, g: ca.Function, seed: int = 0) -> bool:
+def _agrees(f: ca.Function, g: ca.Function, seed: int = 0, outputs: Optional[tuple] = None) -> bool:
     """Whether ``g`` (a loaded library) computes ``f`` at one seeded random input in (0.05, 0.5)
     per entry (positive: steps and noise floors are inputs too): every output equal to 1e-8
-    relative, non-finite entries in the same places."""
+    relative, non-finite entries in the same places.
+
+    ``outputs``: check only that ``f``'s outputs are ``g``'s outputs of these indices (``f``
+    computing part of ``g``, from ``g``'s leading inputs; ``g``'s further inputs get random
+    values too): :func:`load_recorded` checks a library of derivatives against the symbolic
+    Function of its first-order outputs, which is cheap to build."""
     import numpy as np
-    if (f.n_in(), f.n_out()) != (g.n_in(), g.n_out()):
+    if outputs is None:
+        if (f.n_in(), f.n_out()) != (g.n_in(), g.n_out()):
+            return False
+        outputs = tuple(range(f.n_out()))
+    elif f.n_in() > g.n_in() or len(outputs) != f.n_out() or max(outputs) >= g.n_out():
         return False
     rng = np.random.default_rng(seed)
     args = []
-    for i in range(f.n_in()):
-        if f.sparsity_in(i).shape != g.sparsity_in(i).shape:
+    for i in range(g.n_in()):
+        if i < f.n_in() and f.sparsity_in(i).shape != g.sparsity_in(i).shape:
             return False
-        args.append(rng.uniform(0.05, 0.5, f.sparsity_in(i).shape))
-    a, b = f(*args), g(*args)
+        args.append(rng.uniform(0.05, 0.5, g.sparsity_in(i).shape))
+    a, b = f(*args[:f.n_in()]), g(*args)
     a, b = (a,) if f.n_out() == 1 else a, (b,) if g.n_out() == 1 else b
+    b = [b[k] for k in outputs]
     for u, v in zip(a, b):
         u, v = np.asarray(ca.DM(u)), np.asarray(ca.DM(v))
         if u.shape != v.shape or not np.array_equal(np.isfinite(u), np.isfinite(v)):
@@ -278,6 +288,35 @@ def _wait(lib: Path, name: str) -> Optional[tuple]:
         with _LOCK:
             _PENDING.pop(lib, None)
             _PENDING_MEMO.pop(memo, None)
+
+
+def load_recorded(name: str, provenance: str, check: ca.Function, outputs: tuple, flags=DEFAULT_FLAGS,
+                  directory: Optional[Path] = None) -> tuple:
+    """The library of Function ``name`` that a provenance record names, loaded without building
+    the symbolic Function: ``(function, info)`` as :func:`compiled`, or ``(None, None)`` when
+    there is no record (or a compile of it is still running: :func:`compiled` waits for it), or
+    when the library fails the check.
+
+    Why: a ring's edge Hessians are the costly part of its symbolic build (about 0.5 s of
+    CasADi's on the walker, per ring and per process), and a recorded library needs them only
+    for :func:`_agrees`. Here the library is checked instead against ``check``, a cheaper
+    Function of some of its outputs (``outputs``: their indices; for the ring, the value,
+    gradient and constraints, whose graph the Hessians are derived from): a library of another
+    problem or other options fails that check."""
+    directory = Path(directory) if directory is not None else cache_dir()
+    memo = _memo_path(directory, name, provenance, flags)
+    if memo in _PENDING_MEMO:
+        return None, None
+    key = _recorded_key(memo, name, directory)
+    if key is None:
+        return None, None
+    lib = directory / f"{name}_{key}.so"
+    g = ca.external(name, str(lib))
+    if not _agrees(check, g, outputs=outputs):
+        log.warning("the library recorded for %s does not compute %s; building it symbolically", name, check.name())
+        return None, None
+    return g, {"key": key, "path": str(lib), "cached": True, "compile_seconds": 0.0, "compiler_seconds": 0.0,
+               "key_from": "provenance", "background": False}
 
 
 def compiled(f: ca.Function, flags=DEFAULT_FLAGS, directory: Optional[Path] = None,

@@ -26,6 +26,7 @@ Function, like h and eps: the compiled code does not depend on their values, and
 from __future__ import annotations
 
 import dataclasses
+import functools
 import os
 import time
 from typing import Optional
@@ -175,18 +176,23 @@ class Ring:
             constraint = ca.mtimes(Nperp.T, d)
         le = state_cost + quad + logdet
         z = ca.vertcat(xi, xj)
-        ge = ca.densify(ca.gradient(le, z))
+        gradient = ca.gradient(le, z)
+        ge = ca.densify(gradient)
         lam = ca.SX.sym("lam", self.r)
         lag = le + (ca.dot(lam, constraint) if self.exact_constraints else 0)
-        H_lag = ca.hessian(lag, z)[0]
-        He_exact = ca.densify(H_lag)
-        # kept for hessian_pattern: the value's edge Hessian pattern (the Lagrangian's when l is all)
-        self._edge_value_sx = (le, z, None if self.exact_constraints else H_lag.sparsity())
-        if self.hessian == "exact":
-            He = He_exact
-        else:
-            Hq = ca.hessian(state_cost, xi)[0]
-            He = ca.densify(ca.diagcat(Hq, ca.SX.zeros(n, n)) + ca.mtimes([Jd.T, gn_weight, Jd]))
+        # hessian_pattern's edge pattern: that of l's Hessian, by sparsity propagation through
+        # the gradient (milliseconds; equal to the pattern of ca.hessian, tested)
+        self._edge_pattern = ca.jacobian_sparsity(gradient, z)
+        hessians = {}
+
+        def edge_hessian(kind):  # built on demand: see _derivs_fast_for
+            if kind not in hessians:
+                if kind == "exact":
+                    hessians[kind] = ca.densify(ca.hessian(lag, z)[0])
+                else:
+                    Hq = ca.hessian(state_cost, xi)[0]
+                    hessians[kind] = ca.densify(ca.diagcat(Hq, ca.SX.zeros(n, n)) + ca.mtimes([Jd.T, gn_weight, Jd]))
+            return hessians[kind]
         names = ["x_i", "x_next", "h", "eps", "theta"]
         self.edge_value = ca.Function("edge_value", [xi, xj, h, eps, theta], [le], names, ["l"])
         ins, in_names = [xi, xj, h, eps, theta], list(names)
@@ -199,24 +205,47 @@ class Ring:
             self.edge_constraint = ca.Function("edge_constraint", [xi, xj, h, eps, theta], [ca.densify(constraint)],
                                                names, ["c"])
             self._constraint_fast = self._fast(self.edge_constraint)
-        self.edge_derivs = ca.Function("edge_derivs", ins, [le, ge, He] + extra, in_names,
-                                       ["l", "g", "H"] + extra_names)
         # first order only (Ipopt asks for gradients and Jacobians apart from the Hessian)
         self.edge_first = ca.Function("edge_first", [xi, xj, h, eps, theta], [le, ge] + extra, names,
                                       ["l", "g"] + extra_names)
+        # the edge derivatives with the Hessian of each kind: the Gauss-Newton ring's exact one
+        # (the posterior and its definiteness check always use it) is the exact ring's own
+        # Function (same graph, same name), so that its library is the exact ring's too
+        self._derivs_function = functools.lru_cache(maxsize=None)(
+            lambda kind: ca.Function("edge_derivs", ins, [le, ge, edge_hessian(kind)] + extra, in_names,
+                                     ["l", "g", "H"] + extra_names))
         self._first_fast = None  # built (and compiled) on first use
         self._value_map = self.edge_value.map(self.N)
         self._value_fast = self._fast(self.edge_value)
-        self._derivs_fast = self._fast(self.edge_derivs, parallel=True)
-        if self.hessian == "exact":
-            self._derivs_exact_fast = self._derivs_fast
-        else:  # the posterior and its definiteness check always use the exact Hessian: the exact
-            # ring's own Function (same graph, same name), so that its library is the exact
-            # ring's too (the walker's took 250 s to compile, once per Hessian before)
-            exact_fn = ca.Function("edge_derivs", ins, [le, ge, He_exact] + extra, in_names,
-                                   ["l", "g", "H"] + extra_names)
-            self._derivs_exact_fast = self._fast(exact_fn, parallel=True, hessian="exact")
+        self._derivs_fast = self._derivs_fast_for(self.hessian)
+        self._derivs_exact_fast = (self._derivs_fast if self.hessian == "exact"
+                                   else self._derivs_fast_for("exact"))
         self._full = {}
+
+    @property
+    def edge_derivs(self) -> ca.Function:
+        """The edge Function ``(x_i, x_next, h, eps, theta[, lam]) -> (l, g, H[, c, J])`` with
+        this ring's iteration Hessian (built symbolically on first use)."""
+        return self._derivs_function(self.hessian)
+
+    def _derivs_fast_for(self, kind: str):
+        """The mapped edge derivatives with the ``kind`` Hessian. A compiled ring whose library
+        a provenance record names loads it without building the Hessian symbolically (the
+        costly part of a build: 0.4-0.5 s of CasADi's per walker ring and process), checked
+        against the first-order Function instead (:func:`periodic_ocp.codegen.load_recorded`)."""
+        if self.compile and not self._loads_libraries:  # a _LibraryStarter: no Hessian to build for a cached library
+            from .codegen import is_cached_or_compiling
+            if is_cached_or_compiling("edge_derivs", self._provenance(kind)):
+                return None
+        elif self.compile:
+            from .codegen import load_recorded
+            outputs = (0, 1) + ((3, 4) if self.exact_constraints else ())
+            g, info = load_recorded("edge_derivs", self._provenance(kind), self.edge_first, outputs)
+            if g is not None:
+                return self._fast(g, parallel=True, hessian=kind, info=info)
+        return self._fast(self._derivs_function(kind), parallel=True, hessian=kind)
+
+    _loads_libraries = True  # a _LibraryStarter only starts their compiles
 
     def _provenance(self, hessian: Optional[str] = None) -> str:
         hessian = self.hessian if hessian is None else hessian
@@ -224,13 +253,15 @@ class Ring:
             self._prov[hessian] = ring_provenance(self.problem, hessian, self.singular_noise, self.N)
         return self._prov[hessian]
 
-    def _fast(self, edge: ca.Function, parallel: bool = False, hessian: Optional[str] = None) -> BufferedFunction:
+    def _fast(self, edge: ca.Function, parallel: bool = False, hessian: Optional[str] = None,
+              info: Optional[dict] = None) -> BufferedFunction:
         """``edge`` mapped over the N edges, compiled with ``compile``, for buffered calls.
 
         Serial functions: the map itself is compiled (one C loop). Parallel ones (the Hessians):
         the edge Function is compiled and CasADi maps it, over ``threads`` threads when they pay.
         ``hessian``: the Hessian of the ring whose provenance the library is recorded under
         (default this ring's; the Gauss-Newton ring's exact derivatives are the exact ring's).
+        ``info``: ``edge`` is that library already loaded (its compile info).
         (:func:`library_names` names what this compiles: keep the two together.)"""
         from .codegen import compiled
         if not parallel:
@@ -240,7 +271,8 @@ class Ring:
                 self.compile_info.append(info)
             return BufferedFunction(f)
         if self.compile:
-            edge, info = compiled(edge, provenance=self._provenance(hessian))
+            if info is None:
+                edge, info = compiled(edge, provenance=self._provenance(hessian))
             self.compile_info.append(info)
         serial = BufferedFunction(edge.map(self.N))
         threads = self._threads_option
@@ -436,11 +468,8 @@ class Ring:
         on the walker)."""
         if self._pattern is None:
             import scipy.sparse as sp
-            le, z, pattern = self._edge_value_sx
-            if pattern is None:
-                pattern = ca.hessian(le, z)[0].sparsity()
             n, N = self.n, self.N
-            dense = np.array(ca.DM(pattern, 1)) != 0  # (2n, 2n)
+            dense = np.array(ca.DM(self._edge_pattern, 1)) != 0  # (2n, 2n)
             a, b = np.nonzero(dense)
             # edge i < N-1: z = (x_i, x_{i+1}) is entries i n .. i n + 2n of the ring's x, so its
             # entry (a, b) lands at (i n + a, i n + b); vectorised (a loop of sparse products
@@ -498,7 +527,9 @@ class _LibraryStarter(Ring):
     """A ring built symbolically only: each library :meth:`Ring._fast` would load is handed to
     :func:`periodic_ocp.codegen.start_compile` instead; nothing is evaluable."""
 
-    def _fast(self, edge: ca.Function, parallel: bool = False, hessian: Optional[str] = None):
+    _loads_libraries = False
+
+    def _fast(self, edge: ca.Function, parallel: bool = False, hessian: Optional[str] = None, info=None):
         from .codegen import start_compile
         f = edge if parallel else edge.map(self.N)
         if start_compile(f, provenance=self._provenance(hessian)):

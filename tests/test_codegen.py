@@ -52,6 +52,30 @@ def test_a_recorded_key_that_does_not_compute_the_function_is_not_used(tmp_path)
     assert info["key_from"] == "provenance"
 
 
+def test_load_recorded_checks_a_library_against_part_of_its_outputs(tmp_path, caplog):
+    """load_recorded loads a recorded library without its symbolic Function, checked against a
+    cheaper Function of some of its outputs; a library that fails the check, or no record, gives
+    (None, None) and the caller builds symbolically."""
+    import logging
+    x, h = ca.SX.sym("x", 3), ca.SX.sym("h")
+    made = codegen.provenance("partial")
+    f = function(3.0)
+    y = f(x, h)[0]
+    first_part = ca.Function("first", [x, h], [y])  # f's output 0 alone
+    assert codegen.load_recorded("f", made, first_part, (0,), directory=tmp_path) == (None, None)  # no record
+    codegen.compiled(f, directory=tmp_path, provenance=made)
+    g, info = codegen.load_recorded("f", made, first_part, (0,), directory=tmp_path)
+    assert info["cached"] and info["key_from"] == "provenance"
+    xv, hv = np.array([0.3, -1.2, 0.7]), 0.4
+    for a, b in zip(outputs(f, xv, hv), outputs(g, xv, hv)):
+        assert np.allclose(a, b, rtol=1e-14, atol=0)
+    other = ca.Function("first", [x, h], [y * (1 + 1e-6)])
+    with caplog.at_level(logging.WARNING, logger="periodic_ocp.codegen"):
+        assert codegen.load_recorded("f", made, other, (0,), directory=tmp_path) == (None, None)
+    assert "does not compute" in caplog.text
+    assert not codegen._agrees(first_part, g, outputs=(1,))  # the Jacobian is not y
+
+
 def test_provenance_digests_every_part():
     base = codegen.provenance("a", b"src", function(3.0), 1.0, np.eye(2), None)
     assert base == codegen.provenance("a", b"src", function(3.0), 1.0, np.eye(2), None)

@@ -146,8 +146,10 @@ def test_hessian_nonzeros_equal_casadi_whole_ring_sparsity(closure, oscillator, 
     the last edge's pattern differ), and for dense ones."""
     problem = {"identity": two_oscillators(), "swap": two_oscillators(SWAP), "mix": two_oscillators(MIX),
                "oscillator": oscillator, "coupled": coupled}[closure]
-    for N in (3, 7):
-        ring = Ring(problem, N, 2.0)
+    for N, mode in ((3, "floor"), (7, "floor"), (7, "exact")):
+        if mode == "exact" and (problem.m == problem.n or (not problem.noise_is_constant and problem.noise_perp is None)):
+            continue  # no exact mode for these
+        ring = Ring(problem, N, 2.0, singular_noise=mode)
         ours = ring.hessian_pattern()
         ref = ring.full()["function"].sparsity_out(2)
         rows, cols = ref.get_triplet()
@@ -272,6 +274,32 @@ def test_library_names_are_what_a_compiled_ring_loads(oscillator, tmp_path, monk
     assert all(i["background"] and i["compiler_seconds"] > 0 for i in ring.compile_info)
     monkeypatch.setattr(Ring, "_build", lambda self: pytest.fail("built symbolically to find the cache full"))
     assert start_compiles(oscillator, 12, hessian=hessian, singular_noise=mode, first_derivatives=True) == []
+
+
+@pytest.mark.parametrize("hessian, mode", [("exact", "floor"), ("exact", "exact"), ("gauss-newton", "exact")])
+def test_a_ring_from_recorded_libraries_builds_no_hessian_symbolically(oscillator, tmp_path, monkeypatch,
+                                                                         hessian, mode):
+    """With every library recorded, a compiled ring loads its edge derivatives without building
+    their Hessians symbolically (the costly part of a build), and computes what a ring built
+    symbolically does; the symbolic Function is still there on demand."""
+    monkeypatch.setenv("PERIODIC_OCP_CACHE", str(tmp_path))
+    Ring(oscillator, 12, 2.0, hessian=hessian, singular_noise=mode, compile=True)
+    calls = []
+    real = ca.hessian
+    monkeypatch.setattr(ca, "hessian", lambda *a: calls.append(1) or real(*a))
+    ring = Ring(oscillator, 12, 2.0, hessian=hessian, singular_noise=mode, compile=True)
+    assert calls == [] and ring._derivs_function.cache_info().currsize == 0
+    assert all(i["cached"] for i in ring.compile_info)
+    monkeypatch.setattr(ca, "hessian", real)
+    plain = Ring(oscillator, 12, 2.0, hessian=hessian, singular_noise=mode)
+    rng = np.random.default_rng(2)
+    X = rng.normal(size=(12, oscillator.n))
+    lam = rng.normal(size=(12, plain.r)) if plain.r else None
+    for exact in (False, True):
+        a, b = ring.derivatives(X, lam, exact_hessian=exact), plain.derivatives(X, lam, exact_hessian=exact)
+        assert np.allclose(a.diag, b.diag, rtol=1e-12, atol=1e-12) and np.allclose(a.sub, b.sub, rtol=1e-12, atol=1e-12)
+        assert np.allclose(a.grad, b.grad, rtol=1e-12, atol=1e-12)
+    assert ring.edge_derivs.name() == "edge_derivs" and ring.edge_derivs.n_out() == plain.edge_derivs.n_out()
 
 
 @pytest.mark.parametrize("mode", ["floor", "exact"])
