@@ -36,7 +36,7 @@ import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
-from typing import Optional
+from typing import Callable, Optional
 
 import casadi as ca
 
@@ -290,19 +290,19 @@ def _wait(lib: Path, name: str) -> Optional[tuple]:
             _PENDING_MEMO.pop(memo, None)
 
 
-def load_recorded(name: str, provenance: str, check: ca.Function, outputs: tuple, flags=DEFAULT_FLAGS,
+def load_recorded(name: str, provenance: str, check: Callable[[ca.Function], bool], flags=DEFAULT_FLAGS,
                   directory: Optional[Path] = None) -> tuple:
     """The library of Function ``name`` that a provenance record names, loaded without building
     the symbolic Function: ``(function, info)`` as :func:`compiled`, or ``(None, None)`` when
     there is no record (or a compile of it is still running: :func:`compiled` waits for it), or
-    when the library fails the check.
+    when ``check(library)`` is false.
 
     Why: a ring's edge Hessians are the costly part of its symbolic build (about 0.5 s of
     CasADi's on the walker, per ring and per process), and a recorded library needs them only
-    for :func:`_agrees`. Here the library is checked instead against ``check``, a cheaper
-    Function of some of its outputs (``outputs``: their indices; for the ring, the value,
-    gradient and constraints, whose graph the Hessians are derived from): a library of another
-    problem or other options fails that check."""
+    for :func:`_agrees`. ``check`` tests the library more cheaply: for the ring, its value,
+    gradient and constraints against the symbolic first-order Function (``_agrees`` with
+    ``outputs``), the graph the Hessians are derived from; a library of another problem or
+    other options fails it."""
     directory = Path(directory) if directory is not None else cache_dir()
     memo = _memo_path(directory, name, provenance, flags)
     if memo in _PENDING_MEMO:
@@ -312,8 +312,8 @@ def load_recorded(name: str, provenance: str, check: ca.Function, outputs: tuple
         return None, None
     lib = directory / f"{name}_{key}.so"
     g = ca.external(name, str(lib))
-    if not _agrees(check, g, outputs=outputs):
-        log.warning("the library recorded for %s does not compute %s; building it symbolically", name, check.name())
+    if not check(g):
+        log.warning("the library recorded for %s does not pass its check; building it symbolically", name)
         return None, None
     return g, {"key": key, "path": str(lib), "cached": True, "compile_seconds": 0.0, "compiler_seconds": 0.0,
                "key_from": "provenance", "background": False}

@@ -98,15 +98,57 @@ def discrete_model(problem: Problem, h: float, compile: bool = False) -> Discret
     from .codegen import compiled
     built_from = _provenance(problem, h)
     if built_from not in _COMPILED:
-        loaded = [compiled(f, provenance=built_from) for f in _functions(problem, h, parametric=True)[2:]]
+        loaded = _load_recorded(problem, h, built_from)
+        if loaded is None:
+            loaded = [compiled(f, provenance=built_from) for f in _functions(problem, h, parametric=True)[2:]]
         _COMPILED[built_from] = tuple(f for f, _ in loaded)
         info = tuple(i for _, i in loaded)
-    step, stage = _functions(problem, h, parametric=False, derivatives=False)
+    step, stage, _ = _functions(problem, h, parametric=False, derivatives=False)
     value, deriv, curv = (_bind(f, problem.theta) for f in _COMPILED[built_from])
     return DiscreteModel(problem, h, step, stage, value, deriv, curv, info)
 
 
 _LIBRARIES = ("step_value", "step_derivatives", "step_curvature")  # what discrete_model compiles
+
+
+def _load_recorded(problem: Problem, h: float, built_from: str) -> "list | None":
+    """The three libraries from their provenance records, without building their derivatives
+    symbolically (0.8-1.1 s of CasADi's on the walker, in every process that loads them):
+    ``[(function, info)] * 3``, or None when a record is missing or a check fails (the caller
+    then builds and loads them as usual). The checks, at one seeded random input: the value and
+    derivatives libraries' step and cost against the symbolic ones (cheap to build); the
+    curvature ``d2(lam^T f)`` along a direction against central differences of the checked
+    derivatives' ``lam^T Fx`` and ``lam^T Fu``: a library of another problem or step fails them."""
+    from .codegen import _agrees, load_recorded
+    value = _functions(problem, h, parametric=True, derivatives=False)[2]
+    libs = []
+    for name in _LIBRARIES[:2]:
+        libs.append(load_recorded(name, built_from, lambda g: _agrees(value, g, outputs=(0, 1))))
+        if libs[-1][0] is None:
+            return None
+    libs.append(load_recorded("step_curvature", built_from, lambda g: _curvature_agrees(libs[1][0], g, problem)))
+    return None if libs[-1][0] is None else libs
+
+
+def _curvature_agrees(deriv: ca.Function, curv: ca.Function, problem: Problem, delta: float = 1e-6) -> bool:
+    """Whether ``curv`` computes the second derivatives of ``lam^T f`` that central differences
+    of ``deriv``'s ``Fx`` and ``Fu`` give along one random direction (to 1e-5 relative).
+    Both take theta last (the compiled, parametric Functions)."""
+    n, m = problem.n, problem.m
+    if (deriv.n_in(), curv.n_in(), curv.n_out()) != (3, 4, 3) or curv.size1_in(2) != n:
+        return False
+    rng = np.random.default_rng(0)
+    x, u, lam = rng.uniform(0.05, 0.5, n), rng.uniform(0.05, 0.5, m), rng.uniform(0.05, 0.5, n)
+    dx, theta = rng.normal(size=n), problem.theta
+    plus, minus = deriv(x + delta * dx, u, theta), deriv(x - delta * dx, u, theta)
+    xx, _, xu = (np.asarray(o) for o in curv(x, u, lam, theta))
+    # d/de of lam^T Fx and lam^T Fu at x + e dx: fxx dx and fxu^T dx
+    want = [(lam @ np.asarray(plus[k]) - lam @ np.asarray(minus[k])) / (2 * delta) for k in (2, 3)]
+    for w, g in zip(want, (xx @ dx, xu.T @ dx)):
+        scale = max(np.abs(w).max(), np.abs(g).max(), 1e-12)
+        if not (np.all(np.isfinite(g)) and np.abs(w - g).max() <= 1e-5 * scale):
+            return False
+    return True
 
 
 def _provenance(problem: Problem, h: float) -> str:
@@ -130,7 +172,7 @@ def start_compiles(problem: Problem, h: float) -> list[str]:
 def _functions(problem: Problem, h: float, parametric: bool, derivatives: bool = True) -> tuple:
     """(step, stage_cost, step_value, step_derivatives, step_curvature); with ``parametric``
     each takes the runtime parameters theta as its last input. ``derivatives=False``: the first
-    two only (the compiled model binds the rest from its cache, skipping their symbolic build)."""
+    three only (the compiled model binds the rest from its cache, skipping their symbolic build)."""
     n, m = problem.n, problem.m
     x = ca.SX.sym("x", n)
     u = ca.SX.sym("u", m)
@@ -147,9 +189,9 @@ def _functions(problem: Problem, h: float, parametric: bool, derivatives: bool =
     ins, names = [x, u] + extra, ["x", "u"] + extra_names
     step = ca.Function("step", ins, [xn], names, ["xnext"])
     stage = ca.Function("stage_cost", ins, [ell], names, ["l"])
-    if not derivatives:
-        return step, stage
     value = ca.Function("step_value", ins, [xn, ell], names, ["xnext", "l"])
+    if not derivatives:
+        return step, stage, value
     Fx = ca.jacobian(xn, x)
     Fu = ca.jacobian(xn, u)
     Lxx, Lx = ca.hessian(ell, x)

@@ -238,9 +238,10 @@ class Ring:
             if is_cached_or_compiling("edge_derivs", self._provenance(kind)):
                 return None
         elif self.compile:
-            from .codegen import load_recorded
+            from .codegen import _agrees, load_recorded
             outputs = (0, 1) + ((3, 4) if self.exact_constraints else ())
-            g, info = load_recorded("edge_derivs", self._provenance(kind), self.edge_first, outputs)
+            g, info = load_recorded("edge_derivs", self._provenance(kind),
+                                    lambda g: _agrees(self.edge_first, g, outputs=outputs))
             if g is not None:
                 return self._fast(g, parallel=True, hessian=kind, info=info)
         return self._fast(self._derivs_function(kind), parallel=True, hessian=kind)

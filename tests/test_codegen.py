@@ -62,17 +62,19 @@ def test_load_recorded_checks_a_library_against_part_of_its_outputs(tmp_path, ca
     f = function(3.0)
     y = f(x, h)[0]
     first_part = ca.Function("first", [x, h], [y])  # f's output 0 alone
-    assert codegen.load_recorded("f", made, first_part, (0,), directory=tmp_path) == (None, None)  # no record
+    check = lambda g: codegen._agrees(first_part, g, outputs=(0,))  # noqa: E731
+    assert codegen.load_recorded("f", made, check, directory=tmp_path) == (None, None)  # no record
     codegen.compiled(f, directory=tmp_path, provenance=made)
-    g, info = codegen.load_recorded("f", made, first_part, (0,), directory=tmp_path)
+    g, info = codegen.load_recorded("f", made, check, directory=tmp_path)
     assert info["cached"] and info["key_from"] == "provenance"
     xv, hv = np.array([0.3, -1.2, 0.7]), 0.4
     for a, b in zip(outputs(f, xv, hv), outputs(g, xv, hv)):
         assert np.allclose(a, b, rtol=1e-14, atol=0)
     other = ca.Function("first", [x, h], [y * (1 + 1e-6)])
     with caplog.at_level(logging.WARNING, logger="periodic_ocp.codegen"):
-        assert codegen.load_recorded("f", made, other, (0,), directory=tmp_path) == (None, None)
-    assert "does not compute" in caplog.text
+        assert codegen.load_recorded("f", made, lambda g: codegen._agrees(other, g, outputs=(0,)),
+                                     directory=tmp_path) == (None, None)
+    assert "does not pass its check" in caplog.text
     assert not codegen._agrees(first_part, g, outputs=(1,))  # the Jacobian is not y
 
 
@@ -199,3 +201,33 @@ def test_compile_jobs_refuses_a_bad_setting_by_name(monkeypatch, value):
     with pytest.raises(InputError) as err:
         codegen.compile_jobs()
     assert err.value.field == "PERIODIC_OCP_COMPILE_JOBS" and "unset it" in str(err.value)
+
+
+def test_a_recorded_discrete_model_loads_without_its_symbolic_derivatives(oscillator, tmp_path, monkeypatch):
+    """With its three libraries recorded, the gains' compiled model loads them without building
+    their derivatives symbolically, and computes what the symbolic model does; the curvature's
+    check (central differences of the derivatives library) refuses the curvature of another step."""
+    from periodic_ocp import discrete
+    monkeypatch.setenv("PERIODIC_OCP_CACHE", str(tmp_path))
+    monkeypatch.setattr(discrete, "_COMPILED", {})
+    discrete.discrete_model(oscillator, 0.05, compile=True)
+    other_step = discrete.discrete_model(oscillator, 0.1, compile=True)
+    loaded = dict(discrete._COMPILED)
+    discrete._COMPILED.clear()  # a fresh process: only the disk cache
+    calls = []
+    real = ca.hessian
+    monkeypatch.setattr(ca, "hessian", lambda *a: calls.append(1) or real(*a))
+    model = discrete.discrete_model(oscillator, 0.05, compile=True)
+    assert calls == [] and [i["key_from"] for i in model.compile_info] == ["provenance"] * 3
+    monkeypatch.setattr(ca, "hessian", real)
+    plain = discrete.discrete_model(oscillator, 0.05)
+    rng = np.random.default_rng(3)
+    x, u, lam = rng.normal(size=oscillator.n), rng.normal(size=oscillator.m), rng.normal(size=oscillator.n)
+    for a, b in zip(model.step_derivatives(x, u), plain.step_derivatives(x, u)):
+        assert np.allclose(np.asarray(a), np.asarray(b), rtol=1e-12, atol=1e-12)
+    for a, b in zip(model.step_curvature(x, u, lam), plain.step_curvature(x, u, lam)):
+        assert np.allclose(np.asarray(a), np.asarray(b), rtol=1e-12, atol=1e-12)
+    deriv_05, curv_05 = loaded[discrete._provenance(oscillator, 0.05)][1:]
+    curv_10 = loaded[discrete._provenance(oscillator, other_step.h)][2]
+    assert discrete._curvature_agrees(deriv_05, curv_05, oscillator)
+    assert not discrete._curvature_agrees(deriv_05, curv_10, oscillator)
