@@ -14,6 +14,9 @@ options, the source of the module that builds it, the library versions): the fir
 it to the serialisation key in ``keys/``, and later builds look the key up instead of
 serialising. A looked-up library is used only after it agrees with the symbolic Function at a
 random input (:func:`_agrees`, milliseconds); otherwise the full key is computed as before.
+Where even building the symbolic Function costs (the ring's edge Hessians: about 0.5 s each on
+the walker, in every process), :func:`load_recorded` loads a recorded library with a cheaper
+check instead, and the caller builds symbolically only when that fails.
 
 Compiles can run side by side (:func:`start_compile`): the C is generated in the caller's
 thread, the compiler runs on a background thread (up to :func:`compile_jobs` at once), and the
