@@ -304,8 +304,10 @@ def load_recorded(name: str, provenance: str, check: Callable[[ca.Function], boo
     CasADi's on the walker, per ring and per process), and a recorded library needs them only
     for :func:`_agrees`. ``check`` tests the library more cheaply: for the ring, its value,
     gradient and constraints against the symbolic first-order Function (``_agrees`` with
-    ``outputs``), the graph the Hessians are derived from; a library of another problem or
-    other options fails it."""
+    ``outputs``), the graph the Hessians are derived from. A library of another problem or
+    singular-noise mode fails it; one of the other Hessian kind (exact against Gauss-Newton)
+    would not, but records are keyed by the Hessian kind, so only a corrupted record could
+    name it."""
     directory = Path(directory) if directory is not None else cache_dir()
     memo = _memo_path(directory, name, provenance, flags)
     if memo in _PENDING_MEMO:
