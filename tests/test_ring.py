@@ -302,6 +302,34 @@ def test_a_ring_from_recorded_libraries_builds_no_hessian_symbolically(oscillato
     assert ring.edge_derivs.name() == "edge_derivs" and ring.edge_derivs.n_out() == plain.edge_derivs.n_out()
 
 
+def test_a_record_naming_another_problems_library_is_not_used(oscillator, tmp_path, monkeypatch, caplog):
+    """A provenance record that names the library of another problem (a corrupted cache) fails
+    the cheap check: the ring warns, builds symbolically, compiles its own library and computes
+    its own derivatives."""
+    import dataclasses
+    import logging
+    from pathlib import Path
+    from periodic_ocp import codegen
+    from periodic_ocp.ring import ring_provenance
+    monkeypatch.setenv("PERIODIC_OCP_CACHE", str(tmp_path))
+    other = dataclasses.replace(oscillator, sigma=2 * oscillator.sigma)
+    theirs = Ring(other, 12, 2.0, compile=True)
+    their_lib = next(i for i in theirs.compile_info if Path(i["path"]).name.startswith("edge_derivs_"))
+    memo = codegen._memo_path(tmp_path, "edge_derivs", ring_provenance(oscillator, "exact", "floor", 12),
+                              codegen.DEFAULT_FLAGS)
+    memo.parent.mkdir(exist_ok=True)
+    memo.write_text(their_lib["key"])  # our record, their library
+    with caplog.at_level(logging.WARNING, logger="periodic_ocp.codegen"):
+        ours = Ring(oscillator, 12, 2.0, compile=True)
+    assert "does not pass its check" in caplog.text
+    mine = next(i for i in ours.compile_info if Path(i["path"]).name.startswith("edge_derivs_"))
+    assert mine["path"] != their_lib["path"]
+    X = np.random.default_rng(4).normal(size=(12, oscillator.n))
+    want = Ring(oscillator, 12, 2.0).derivatives(X)
+    got = ours.derivatives(X)
+    assert np.allclose(got.diag, want.diag, rtol=1e-12, atol=1e-12) and np.allclose(got.grad, want.grad, rtol=1e-12, atol=1e-12)
+
+
 @pytest.mark.parametrize("mode", ["floor", "exact"])
 def test_gauss_newton_ring_shares_the_exact_rings_derivatives_library(oscillator, tmp_path, monkeypatch, mode):
     """A Gauss-Newton ring's exact derivatives (for the posterior) are the exact ring's
