@@ -318,7 +318,7 @@ def load_recorded(name: str, provenance: str, check: Callable[[ca.Function], boo
     lib = directory / f"{name}_{key}.so"
     g = ca.external(name, str(lib))
     if not check(g):
-        log.warning("the library recorded for %s does not pass its check; building it symbolically", name)
+        log.warning("the library recorded for %s does not pass its check; not using it", name)
         return None, None
     return g, {"key": key, "path": str(lib), "cached": True, "compile_seconds": 0.0, "compiler_seconds": 0.0,
                "key_from": "provenance", "background": False}
@@ -344,14 +344,10 @@ def compiled(f: ca.Function, flags=DEFAULT_FLAGS, directory: Optional[Path] = No
     if provenance is not None:
         memo = _memo_path(directory, f.name(), provenance, flags)
         key = _PENDING_MEMO.get(memo)
-        recorded = _recorded_key(memo, f.name(), directory) if key is None else None
-        if recorded is not None:
-            lib = directory / f"{f.name()}_{recorded}.so"
-            g = ca.external(f.name(), str(lib))
-            if _agrees(f, g):
-                return g, {"key": recorded, "path": str(lib), "cached": True, "compile_seconds": 0.0,
-                           "compiler_seconds": 0.0, "key_from": "provenance", "background": False}
-            log.warning("the library recorded for %s does not compute it; taking the full key", f.name())
+        if key is None:  # a failed check falls through to the full key
+            g, info = load_recorded(f.name(), provenance, lambda g: _agrees(f, g), flags, directory)
+            if g is not None:
+                return g, info
     key_from = "provenance" if key is not None else "serialisation"
     key = function_key(f, flags) if key is None else key
     lib = directory / f"{f.name()}_{key}.so"

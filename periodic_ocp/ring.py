@@ -92,6 +92,8 @@ class Ring:
             at build), else one: starting the threads costs about a millisecond per call.
     """
 
+    _loads_libraries = True  # a _LibraryStarter only starts their compiles
+
     def __init__(self, problem: Problem, N: int, period: float, *, hessian: str = "exact",
                  singular_noise: str = "floor", noise_floor: float = 1e-6, compile: bool = False,
                  threads: int = 0):
@@ -183,16 +185,12 @@ class Ring:
         # hessian_pattern's edge pattern: that of l's Hessian, by sparsity propagation through
         # the gradient (milliseconds; equal to the pattern of ca.hessian, tested)
         self._edge_pattern = ca.jacobian_sparsity(gradient, z)
-        hessians = {}
 
-        def edge_hessian(kind):  # built on demand: see _derivs_fast_for
-            if kind not in hessians:
-                if kind == "exact":
-                    hessians[kind] = ca.densify(ca.hessian(lag, z)[0])
-                else:
-                    Hq = ca.hessian(state_cost, xi)[0]
-                    hessians[kind] = ca.densify(ca.diagcat(Hq, ca.SX.zeros(n, n)) + ca.mtimes([Jd.T, gn_weight, Jd]))
-            return hessians[kind]
+        def edge_hessian(kind):  # built on demand (once per kind: _derivs_function caches); see _derivs_fast_for
+            if kind == "exact":
+                return ca.densify(ca.hessian(lag, z)[0])
+            Hq = ca.hessian(state_cost, xi)[0]
+            return ca.densify(ca.diagcat(Hq, ca.SX.zeros(n, n)) + ca.mtimes([Jd.T, gn_weight, Jd]))
         names = ["x_i", "x_next", "h", "eps", "theta"]
         self.edge_value = ca.Function("edge_value", [xi, xj, h, eps, theta], [le], names, ["l"])
         ins, in_names = [xi, xj, h, eps, theta], list(names)
@@ -245,8 +243,6 @@ class Ring:
             if g is not None:
                 return self._fast(g, parallel=True, hessian=kind, info=info)
         return self._fast(self._derivs_function(kind), parallel=True, hessian=kind)
-
-    _loads_libraries = True  # a _LibraryStarter only starts their compiles
 
     def _provenance(self, hessian: Optional[str] = None) -> str:
         hessian = self.hessian if hessian is None else hessian
