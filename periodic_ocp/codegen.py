@@ -131,6 +131,30 @@ def _agrees(f: ca.Function, g: ca.Function, seed: int = 0, outputs: Optional[tup
     return True
 
 
+def _product_agrees(f: ca.Function, g: ca.Function, output: int, seed: int = 1) -> bool:
+    """Whether output ``output`` of ``g`` (a loaded library; a square matrix) times a random
+    vector ``v`` is ``f(*g's inputs, v)``, at one seeded random input as :func:`_agrees` (to the
+    same 1e-8): a library's Hessian against the symbolic Hessian-vector product, which is
+    cheap to build where the Hessian is not."""
+    import numpy as np
+    if f.n_in() != g.n_in() + 1 or output >= g.n_out() or f.n_out() != 1:
+        return False
+    rng = np.random.default_rng(seed)
+    args = [rng.uniform(0.05, 0.5, g.sparsity_in(i).shape) for i in range(g.n_in())]
+    if any(f.sparsity_in(i).shape != a.shape for i, a in enumerate(args)):
+        return False
+    H = np.asarray(ca.DM(g(*args)[output] if g.n_out() > 1 else g(*args)))
+    v = rng.normal(size=f.sparsity_in(g.n_in()).shape)
+    if H.ndim != 2 or H.shape[1] != v.shape[0]:
+        return False
+    want, got = np.asarray(ca.DM(f(*args, v))).reshape(-1), (H @ v).reshape(-1)
+    if want.shape != got.shape or not np.array_equal(np.isfinite(want), np.isfinite(got)):
+        return False
+    ok = np.isfinite(want)
+    scale = np.abs(want[ok]).max() if ok.any() else 0.0
+    return bool(np.allclose(got[ok], want[ok], rtol=1e-8, atol=1e-8 * scale))
+
+
 # the background compiles of this process: library path -> (Future of its compile seconds, the
 # provenance record it will write), and that record -> the key (a waiting compiled() need not
 # serialise the Function to find it)
@@ -305,9 +329,10 @@ def load_recorded(name: str, provenance: str, check: Callable[[ca.Function], boo
     for :func:`_agrees`. ``check`` tests the library more cheaply: for the ring, its value,
     gradient and constraints against the symbolic first-order Function (``_agrees`` with
     ``outputs``), the graph the Hessians are derived from. A library of another problem or
-    singular-noise mode fails it; one of the other Hessian kind (exact against Gauss-Newton)
-    would not, but records are keyed by the Hessian kind, so only a corrupted record could
-    name it."""
+    singular-noise mode fails it. The first-order outputs do not tell the Hessian kinds apart
+    (exact against Gauss-Newton), so the ring checks H too, against the symbolic product of its
+    kind's Hessian with a random vector (:func:`_product_agrees`): a corrupted record that names
+    the other kind's library fails it."""
     directory = Path(directory) if directory is not None else cache_dir()
     memo = _memo_path(directory, name, provenance, flags)
     if memo in _PENDING_MEMO:

@@ -191,6 +191,13 @@ class Ring:
                 return ca.densify(ca.hessian(lag, z)[0])
             Hq = ca.hessian(state_cost, xi)[0]
             return ca.densify(ca.diagcat(Hq, ca.SX.zeros(n, n)) + ca.mtimes([Jd.T, gn_weight, Jd]))
+        dz = ca.SX.sym("dz", 2 * n)
+
+        def edge_hessian_times(kind):  # H dz by directional derivatives: a loaded library's check
+            if kind == "exact":
+                return ca.jtimes(ca.gradient(lag, z), z, dz)
+            Hq_dz = ca.jtimes(ca.gradient(state_cost, xi), xi, dz[:n])
+            return ca.vertcat(Hq_dz, ca.SX.zeros(n)) + ca.mtimes([Jd.T, gn_weight, ca.mtimes(Jd, dz)])
         names = ["x_i", "x_next", "h", "eps", "theta"]
         self.edge_value = ca.Function("edge_value", [xi, xj, h, eps, theta], [le], names, ["l"])
         ins, in_names = [xi, xj, h, eps, theta], list(names)
@@ -212,6 +219,10 @@ class Ring:
         self._derivs_function = functools.lru_cache(maxsize=None)(
             lambda kind: ca.Function("edge_derivs", ins, [le, ge, edge_hessian(kind)] + extra, in_names,
                                      ["l", "g", "H"] + extra_names))
+        # the symbolic H dz of each kind, (ins, dz) -> H dz, to check a loaded library's H (which
+        # tells the two kinds apart, as its first-order outputs cannot) without building H
+        self._hessian_times = functools.lru_cache(maxsize=None)(
+            lambda kind: ca.Function("edge_hessian_times", ins + [dz], [edge_hessian_times(kind)]))
         self._first_fast = None  # built (and compiled) on first use
         self._value_map = self.edge_value.map(self.N)
         self._value_fast = self._fast(self.edge_value)
@@ -230,16 +241,19 @@ class Ring:
         """The mapped edge derivatives with the ``kind`` Hessian. A compiled ring whose library
         a provenance record names loads it without building the Hessian symbolically (the
         costly part of a build: 0.4-0.5 s of CasADi's per walker ring and process), checked
-        against the first-order Function instead (:func:`periodic_ocp.codegen.load_recorded`)."""
+        against the first-order Function and its H against the symbolic Hessian-vector product
+        of its kind (directional derivatives: 0.06-0.08 s on the walker, built and checked) instead
+        (:func:`periodic_ocp.codegen.load_recorded`)."""
         if self.compile and not self._loads_libraries:  # a _LibraryStarter: no Hessian to build for a cached library
             from .codegen import is_cached_or_compiling
             if is_cached_or_compiling("edge_derivs", self._provenance(kind)):
                 return None
         elif self.compile:
-            from .codegen import _agrees, load_recorded
+            from .codegen import _agrees, _product_agrees, load_recorded
             outputs = (0, 1) + ((3, 4) if self.exact_constraints else ())
             g, info = load_recorded("edge_derivs", self._provenance(kind),
-                                    lambda g: _agrees(self.edge_first, g, outputs=outputs))
+                                    lambda g: (_agrees(self.edge_first, g, outputs=outputs)
+                                               and _product_agrees(self._hessian_times(kind), g, 2)))
             if g is not None:
                 return self._fast(g, parallel=True, hessian=kind, info=info)
         return self._fast(self._derivs_function(kind), parallel=True, hessian=kind)

@@ -78,6 +78,21 @@ def test_load_recorded_checks_a_library_against_part_of_its_outputs(tmp_path, ca
     assert not codegen._agrees(first_part, g, outputs=(1,))  # the Jacobian is not y
 
 
+def test_product_agrees_checks_a_matrix_output_against_its_product_with_a_vector():
+    """_product_agrees: output k of g (a square matrix) times a random v against f(inputs, v):
+    the right product passes; a perturbed one, the wrong output or mismatched inputs fail."""
+    x, h, v = ca.SX.sym("x", 3), ca.SX.sym("h"), ca.SX.sym("v", 3)
+    e = h * ca.sumsqr(ca.sin(x)) * x[0]
+    H = ca.hessian(e, x)[0]
+    g = ca.Function("g", [x, h], [e, ca.densify(H)])
+    hv = ca.Function("hv", [x, h, v], [ca.jtimes(ca.gradient(e, x), x, v)])
+    assert codegen._product_agrees(hv, g, 1)
+    assert not codegen._product_agrees(ca.Function("hv", [x, h, v], [(1 + 1e-6) * hv(x, h, v)]), g, 1)
+    assert not codegen._product_agrees(hv, g, 0)  # the value is no matrix of the right shape
+    assert not codegen._product_agrees(hv, g, 2)  # no such output
+    assert not codegen._product_agrees(ca.Function("hv", [x, v], [v]), g, 1)  # inputs differ
+
+
 def test_provenance_digests_every_part():
     base = codegen.provenance("a", b"src", function(3.0), 1.0, np.eye(2), None)
     assert base == codegen.provenance("a", b"src", function(3.0), 1.0, np.eye(2), None)

@@ -330,6 +330,37 @@ def test_a_record_naming_another_problems_library_is_not_used(oscillator, tmp_pa
     assert np.allclose(got.diag, want.diag, rtol=1e-12, atol=1e-12) and np.allclose(got.grad, want.grad, rtol=1e-12, atol=1e-12)
 
 
+@pytest.mark.parametrize("ours, theirs, mode", [("exact", "gauss-newton", "floor"),
+                                                ("gauss-newton", "exact", "exact")])
+def test_a_record_naming_the_other_hessian_kinds_library_is_not_used(oscillator, tmp_path, monkeypatch, caplog,
+                                                                     ours, theirs, mode):
+    """The two Hessian kinds' libraries agree in value, gradient and constraints: only the check
+    of H (against the symbolic Hessian-vector product of the ring's own kind) tells them apart.
+    A record that names the other kind's library is refused, and the ring computes its own H."""
+    import logging
+    from periodic_ocp import codegen
+    from periodic_ocp.ring import ring_provenance
+    monkeypatch.setenv("PERIODIC_OCP_CACHE", str(tmp_path))
+    other = Ring(oscillator, 12, 2.0, hessian=theirs, singular_noise=mode, compile=True)
+    memo = codegen._memo_path(tmp_path, "edge_derivs", ring_provenance(oscillator, theirs, mode, 12),
+                              codegen.DEFAULT_FLAGS)
+    their_key = memo.read_text()
+    mine = codegen._memo_path(tmp_path, "edge_derivs", ring_provenance(oscillator, ours, mode, 12),
+                              codegen.DEFAULT_FLAGS)
+    mine.write_text(their_key)  # our record, the other kind's library
+    with caplog.at_level(logging.WARNING, logger="periodic_ocp.codegen"):
+        ring = Ring(oscillator, 12, 2.0, hessian=ours, singular_noise=mode, compile=True)
+    assert "does not pass its check" in caplog.text
+    rng = np.random.default_rng(5)
+    X = rng.normal(size=(12, oscillator.n))
+    lam = rng.normal(size=(12, ring.r)) if ring.r else None
+    want = Ring(oscillator, 12, 2.0, hessian=ours, singular_noise=mode).derivatives(X, lam)
+    got, wrong = ring.derivatives(X, lam), other.derivatives(X, lam)
+    assert np.allclose(got.diag, want.diag, rtol=1e-12, atol=1e-12) and np.allclose(got.sub, want.sub, rtol=1e-12, atol=1e-12)
+    assert np.allclose(wrong.grad, want.grad, rtol=1e-12, atol=1e-12)  # what the cheap check saw
+    assert not np.allclose(wrong.diag, want.diag, rtol=1e-6, atol=1e-8)  # and what it could not
+
+
 @pytest.mark.parametrize("mode", ["floor", "exact"])
 def test_gauss_newton_ring_shares_the_exact_rings_derivatives_library(oscillator, tmp_path, monkeypatch, mode):
     """A Gauss-Newton ring's exact derivatives (for the posterior) are the exact ring's
