@@ -145,7 +145,7 @@ def ring_costates(Fx: np.ndarray, Lx: np.ndarray, P: np.ndarray) -> np.ndarray:
     N, n = Lx.shape
     # the row of node i: + m_{i-1} (P^T m_{N-1} at the seam) - Fx_i^T m_i, assembled as one COO
     # (duplicates add: on a one-node ring the seam shares the diagonal block); a bmat of N^2
-    # blocks took 0.07 s on the walker, half of the riccati gains' time
+    # blocks took 80 ms at the walker's size (this, 11 ms), about half of the riccati gains' time
     a, b = (x.ravel() for x in np.meshgrid(np.arange(n), np.arange(n), indexing="ij"))
     nodes, k = np.arange(N), np.arange(n)
     rows = [(nodes[:, None] * n + a).ravel(), (nodes[1:, None] * n + k).ravel(), a]
