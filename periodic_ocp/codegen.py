@@ -119,16 +119,18 @@ def _agrees(f: ca.Function, g: ca.Function, seed: int = 0, outputs: Optional[tup
         args.append(rng.uniform(0.05, 0.5, g.sparsity_in(i).shape))
     a, b = f(*args[:f.n_in()]), g(*args)
     a, b = (a,) if f.n_out() == 1 else a, (b,) if g.n_out() == 1 else b
-    b = [b[k] for k in outputs]
-    for u, v in zip(a, b):
-        u, v = np.asarray(ca.DM(u)), np.asarray(ca.DM(v))
-        if u.shape != v.shape or not np.array_equal(np.isfinite(u), np.isfinite(v)):
-            return False
-        ok = np.isfinite(u)
-        scale = np.abs(u[ok]).max() if ok.any() else 0.0
-        if not np.allclose(u[ok], v[ok], rtol=1e-8, atol=1e-8 * scale):
-            return False
-    return True
+    return all(_same(np.asarray(ca.DM(u)), np.asarray(ca.DM(b[k]))) for u, k in zip(a, outputs))
+
+
+def _same(want, got) -> bool:
+    """The comparison of :func:`_agrees` and :func:`_product_agrees`: equal shapes, non-finite
+    entries in the same places, the rest equal to 1e-8 relative (of ``want``'s largest entry)."""
+    import numpy as np
+    if want.shape != got.shape or not np.array_equal(np.isfinite(want), np.isfinite(got)):
+        return False
+    ok = np.isfinite(want)
+    scale = np.abs(want[ok]).max() if ok.any() else 0.0
+    return bool(np.allclose(want[ok], got[ok], rtol=1e-8, atol=1e-8 * scale))
 
 
 def _product_agrees(f: ca.Function, g: ca.Function, output: int, seed: int = 1) -> bool:
@@ -147,12 +149,7 @@ def _product_agrees(f: ca.Function, g: ca.Function, output: int, seed: int = 1) 
     v = rng.normal(size=f.sparsity_in(g.n_in()).shape)
     if H.ndim != 2 or H.shape[1] != v.shape[0]:
         return False
-    want, got = np.asarray(ca.DM(f(*args, v))).reshape(-1), (H @ v).reshape(-1)
-    if want.shape != got.shape or not np.array_equal(np.isfinite(want), np.isfinite(got)):
-        return False
-    ok = np.isfinite(want)
-    scale = np.abs(want[ok]).max() if ok.any() else 0.0
-    return bool(np.allclose(got[ok], want[ok], rtol=1e-8, atol=1e-8 * scale))
+    return _same(np.asarray(ca.DM(f(*args, v))).reshape(-1), (H @ v).reshape(-1))
 
 
 # the background compiles of this process: library path -> (Future of its compile seconds, the

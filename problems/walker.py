@@ -392,14 +392,15 @@ def gait_metrics(X: np.ndarray, period: float, contact_height: float = 0.01, pro
         weight = body_weight()
         F = contact_forces(problem, X)  # (N, 4, 2)
         Fn = F[:, :, 1]
+        total = Fn.sum(axis=1)  # all four points together, per node
         loaded = Fn >= load_fraction * weight
         extra = {
             "loaded_fraction": dict(zip(CONTACT_FRAMES, loaded.mean(axis=0).tolist())),
             "loaded_slip_over_step_length": dict(zip(CONTACT_FRAMES, (np.sum(np.abs(vx) * loaded, axis=0) * h
                                                                        / max(step_length, 1e-12)).tolist())),
             "peak_normal_force_over_weight": float(Fn.max() / weight),
-            "peak_total_normal_force_over_weight": float(Fn.sum(axis=1).max() / weight),
-            "airborne_fraction": float(np.mean(Fn.sum(axis=1) < load_fraction * weight)),
+            "peak_total_normal_force_over_weight": float(total.max() / weight),
+            "airborne_fraction": float(np.mean(total < load_fraction * weight)),
             "max_force_at_a_distance_over_weight": float(np.max(np.where(z > contact_height, Fn, 0.0)) / weight),
             "load_fraction": load_fraction,
         }
