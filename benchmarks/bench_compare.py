@@ -29,7 +29,7 @@ import numpy as np
 from benchmarks.harness import write_results
 from periodic_ocp.compare import compare
 from periodic_ocp.compare_report import write_report
-from periodic_ocp.problem import load_problem
+from periodic_ocp.loading import load_problem
 
 ROOT = Path(__file__).resolve().parents[1]
 WALKER_PERIODS = 7
@@ -85,14 +85,15 @@ def oscillator(repeat: int) -> dict:
 
 def walker(max_iter: int) -> dict:
     from periodic_ocp.solver import solve
-    from problems import walker as wk
-    problem = wk.make_problem(guess="gait")
+    from periodic_ocp.problems import walker as wk
+    problem, plan = wk.make_problem(guess="gait"), wk.solve_plan(guess="gait")
     start = np.load(ROOT / "notebooks" / "data" / "walker_kkt_means.npz")["means"]
-    ring = solve(problem, X0=start, continuation="none", noise_floor=1e-6, max_iter=200, compile=True)
+    ring = solve(problem, X0=start, plan=plan, continuation="none", noise_floor=1e-6, max_iter=200, compile=True)
     assert ring.converged, ring.message
     t0 = time.perf_counter()
-    cmp = compare(problem, ["ddp", "attached"], periods=WALKER_PERIODS, ring=ring, warm_start=True, ddp_hessian="exact",
-                  ddp_max_iter=max_iter, attach_scale=WALKER_ATTACH_SCALE, compile=True, progress=print)
+    cmp = compare(problem, ["ddp", "attached"], plan=plan, periods=WALKER_PERIODS, ring=ring, warm_start=True,
+                  ddp_hessian="exact", ddp_max_iter=max_iter, attach_scale=WALKER_ATTACH_SCALE, compile=True,
+                  progress=print)
     seconds = time.perf_counter() - t0
     files = write_report(cmp, ROOT / "docs" / "compare" / "walker")
     return dict(summary=cmp.summary(), seconds=seconds, ring_from="saved KKT point, last recipe stage",

@@ -61,7 +61,7 @@ def first_run(jobs) -> dict:
 
 def _default_jobs() -> int:
     """How many compilers run at once on this machine with the setting unset."""
-    from periodic_ocp.codegen import compile_jobs
+    from periodic_ocp.compiled.codegen import compile_jobs
     saved = os.environ.pop("PERIODIC_OCP_COMPILE_JOBS", None)
     try:
         return compile_jobs()

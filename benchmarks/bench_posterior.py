@@ -1,6 +1,6 @@
 """Benchmark of the posterior-covariance step: factorize + selected inversion of the ring Hessian.
 
-Times :func:`periodic_ocp.posterior.selected_inverse` (block LDL^T plus Takahashi's recursion) on
+Times :func:`periodic_ocp.linalg.blocks.selected_inverse` (block LDL^T plus Takahashi's recursion) on
 random SPD block-cyclic-tridiagonal matrices for several ring sizes N at block sizes k = 2 and
 k = 20, fits the log-log slope of time vs N (the algorithm is O(N k^3), so ~1), and compares the
 BLAS-single-threaded loop against the default threading at one size.
@@ -23,7 +23,7 @@ import numpy as np
 from threadpoolctl import threadpool_info
 
 from benchmarks.harness import measure, write_results
-from periodic_ocp.posterior import dense_from_blocks, factorize, selected_inverse
+from periodic_ocp.linalg.blocks import dense_from_blocks, factorize, selected_inverse
 
 FULL_N = (100, 300, 1000, 3000, 10000)
 QUICK_N = (100, 300, 1000)

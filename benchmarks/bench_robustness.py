@@ -21,7 +21,7 @@ import numpy as np
 
 from benchmarks.harness import write_results
 from periodic_ocp.plotting import plot_robustness
-from periodic_ocp.problem import load_problem
+from periodic_ocp.loading import load_problem
 from periodic_ocp.robustness import perturbation_study
 from periodic_ocp.solver import solve
 

@@ -1,12 +1,12 @@
 """Benchmark (issue 3): the walker's gait, its posterior, exact against Gauss-Newton, and the
 Fig. 4 perturbation study.
 
-1. Solve: the walker's ``solver_recipe`` (:func:`problems.walker.gait_recipe`, run by
-   :func:`periodic_ocp.solver.solve_recipe`) from the kinematic walking guess (``guess="gait"``):
+1. Solve: the walker plan's recipe (:func:`periodic_ocp.problems.walker.gait_recipe`, run by
+   :func:`periodic_ocp.recipe.solve_recipe`) from the kinematic walking guess (``guess="gait"``):
    Ipopt on the exact singular-noise problem along the contact-smoothing homotopy s = 12, 6, 3,
    1.73, 1, 0.55, 0.3, then a floor-mode Newton at eps = 1e-6 (stage times, iterations, compile time
    reported apart). Then the same recipe from five perturbed gait guesses
-   (:func:`problems.walker.perturbed_guess`, seeds 1-5), from the standing and neutral guesses,
+   (:func:`periodic_ocp.problems.walker.perturbed_guess`, seeds 1-5), from the standing and neutral guesses,
    and from those two perturbed (seeds 1-6: with both legs alike, only rounding errors take
    the unperturbed ones out of the symmetric subspace): the multi-start bar (same gait, cost
    within 1e-4 relative, and the phase-free state distance), the per-solve budget, and each
@@ -29,7 +29,7 @@ Fig. 4 perturbation study.
    (the unperturbed closed loop's own orbit: the cycle itself under Euler, a neighbouring orbit
    under RK4; :mod:`periodic_ocp.robustness`), with the distance to the ring's cycle reported
    beside. Two feedback laws of the posterior, with the walker's default gains (``riccati``, its
-   ``solver_defaults``): the clock law (node ``start + k``, time-indexed) and the time-invariant
+   plan's options): the clock law (node ``start + k``, time-indexed) and the time-invariant
    mixture law. Beside it the largest Floquet multipliers over a stride of the Euler closed loop
    (:func:`periodic_ocp.robustness.floquet_multipliers`). ``--robustness-only`` reruns just this
    section on the saved gait, ``--warm-only`` the warm re-solves.
@@ -50,6 +50,7 @@ Run from the repository root: ``python -m benchmarks.bench_walker``.
 
 from __future__ import annotations
 
+import dataclasses
 import datetime
 import json
 import time
@@ -61,9 +62,10 @@ from benchmarks.harness import measure, write_results
 from periodic_ocp.plotting import plot_robustness
 from periodic_ocp.ring import Ring
 from periodic_ocp.robustness import floquet_multipliers, perturbation_study
+from periodic_ocp.recipe import solve_recipe
 from periodic_ocp.solver import build_ring, solve
-from periodic_ocp.solver import solve_recipe
-from problems.walker import GAIT_RECIPE, draw_gait, fallen, gait_metrics, make_problem
+from periodic_ocp.plan import RecipeStage
+from periodic_ocp.problems.walker import draw_gait, fallen, gait_metrics, make_problem, solve_plan
 
 PAPER = {"source": "Tassa, Erez & Todorov, section 5.2", "hessian": "1840 x 1840, 105840 nonzeros",
          "iterations": "about 300 at 0.2 s each"}
@@ -75,7 +77,7 @@ RESOLVE_SPEEDS = (1.9, 2.1)
 
 
 def main(reuse: bool = False) -> dict:
-    problem = make_problem(guess="gait")
+    problem, plan = make_problem(guess="gait"), solve_plan(guess="gait")
     kkt_file = ROOT / "notebooks" / "data" / "walker_kkt_means.npz"
     gait_file = ROOT / "benchmarks" / "results" / "walker_gait.npz"
     if reuse:  # the recipe's outputs from the last full run (its JSON keeps the recipe section)
@@ -84,8 +86,9 @@ def main(reuse: bool = False) -> dict:
         out = dict(recipe=json.loads((ROOT / "benchmarks" / "results" / "walker.json").read_text())["results"]["recipe"])
     else:
         t0 = time.perf_counter()
-        result, stages = solve_recipe(problem, log=print)
+        result, stages = solve_recipe(problem, plan, log=print)
         recipe_s = time.perf_counter() - t0
+        stages = [st.to_dict() for st in stages]
         # the KKT point of the last Ipopt stage, the one on the problem itself (no params)
         X_ipopt = [st["means"] for st in stages if "Ipopt" in st["stage"] and not st["params"]][-1]
         np.savez_compressed(kkt_file, means=X_ipopt,
@@ -107,28 +110,28 @@ def main(reuse: bool = False) -> dict:
                posterior_s=result.posterior_seconds)
 
     # 1b. the same recipe from other starts: the perturbed kinematic guesses, standing, neutral
-    out["starts"] = _starts(problem, result)
+    out["starts"] = _starts(problem, plan, result)
 
     # 1c. warm re-solves: a neighbouring speed from this gait, as a sweep in speed would
     out["warm_resolves"] = _warm_resolves(result)
 
     # 2. the last stage timed; exact against Gauss-Newton
-    last_opts = dict(GAIT_RECIPE[-1][1])
+    last_opts = dict(plan.recipe[-1].options)
     comparison = {}
     for hessian in ("exact", "gauss-newton"):
         opts = dict(last_opts, hessian=hessian, max_iter=2000)
-        ring = build_ring(problem, options=opts)
-        timing = measure(lambda: solve(problem, X0=X_ipopt, ring=ring, **opts), warmup=1, repeat=5)
+        ring = build_ring(problem, options=opts, plan=plan)
+        timing = measure(lambda: solve(problem, X0=X_ipopt, ring=ring, plan=plan, **opts), warmup=1, repeat=5)
         r = timing["last"]
         comparison[hessian] = dict(status=r.status.value, iterations=r.iterations, cost=r.cost,
                                    median_s=timing["median_s"], solve_s=r.solve_seconds,
                                    posterior_s=r.posterior_seconds)
-        budget = solve(problem, ring=build_ring(problem, options=dict(opts, noise_floor=1.0)),
-                       **dict(opts, noise_floor=1.0, max_iter=600))
+        budget = solve(problem, ring=build_ring(problem, options=dict(opts, noise_floor=1.0), plan=plan),
+                       plan=plan, **dict(opts, noise_floor=1.0, max_iter=600))
         comparison[hessian]["budget_600_from_guess"] = dict(status=budget.status.value, cost=budget.cost,
                                                             solve_s=budget.solve_seconds)
     out["last_stage"] = comparison
-    out["recipe_hessians"] = _recipe_hessians(problem, out["recipe"])
+    out["recipe_hessians"] = _recipe_hessians(problem, plan, out["recipe"])
 
     # 3. perturbation study
     out.update(_robustness(result, problem))
@@ -187,16 +190,16 @@ def robustness_only() -> dict:
     return out
 
 
-def _recipe_hessians(problem, exact_run: dict) -> dict:
+def _recipe_hessians(problem, plan, exact_run: dict) -> dict:
     """The recipe from the kinematic guess with Gauss-Newton Hessians in its Ipopt stages (the
     last, floor-mode Newton stage as it is), beside the exact recipe's run (``exact_run``: the
     ``recipe`` section): per-stage status and iterations, solve time, the gait reached."""
-    recipe = tuple((f"{label} (Gauss-Newton)", dict(opts, hessian="gauss-newton"), *rest)
-                   if opts.get("backend") == "ipopt" else (label, opts, *rest)
-                   for label, opts, *rest in problem.solver_recipe)
+    recipe = tuple(RecipeStage(f"{st.label} (Gauss-Newton)", dict(st.options, hessian="gauss-newton"), st.params)
+                   if st.options.get("backend") == "ipopt" else st for st in plan.recipe)
     t0 = time.perf_counter()
-    r, stages = solve_recipe(problem, recipe, log=print)
+    r, stages = solve_recipe(problem, dataclasses.replace(plan, recipe=recipe), log=print)
     wall = time.perf_counter() - t0
+    stages = [st.to_dict() for st in stages]
     m = gait_metrics(r.means, problem.period)
     gn = dict(status=r.status.value, cost=r.cost, stage_status=[st["status"] for st in stages],
               stage_iterations=[st["iterations"] for st in stages], iterations=_total(stages, "iterations"),
@@ -216,7 +219,7 @@ def hessians_only() -> dict:
     """Rerun the Gauss-Newton recipe against the last full run's exact one and replace only that
     section of ``walker.json``."""
     out, _ = _last_run()
-    out["recipe_hessians"] = _recipe_hessians(make_problem(guess="gait"), out["recipe"])
+    out["recipe_hessians"] = _recipe_hessians(make_problem(guess="gait"), solve_plan(guess="gait"), out["recipe"])
     print(f"wrote {write_results('walker', out, paper=PAPER)} (recipe Hessians only)")
     return out
 
@@ -237,17 +240,17 @@ def _total(stages: list, key: str):
     return int(total) if key == "iterations" else float(total)
 
 
-def _starts(problem, reference) -> list:
+def _starts(problem, plan, reference) -> list:
     """The whole recipe from START_SEEDS' perturbed gait guesses, from the standing and neutral
     guesses, and from those two with SYMMETRY_SEEDS' perturbations: status, cost and its relative
     distance from the gait guess's, the phase-free state distance from its gait
-    (:func:`problems.walker.gait_distance`), how far the result is from left-right symmetric at
+    (:func:`periodic_ocp.problems.walker.gait_distance`), how far the result is from left-right symmetric at
     each node (0: the legs in phase), iterations, solve time, and how the gait lands (its
     flight phase, fastest descent and peak total ground force: what its Floquet multiplier
-    follows, README, Robustness). The exact standing and neutral
+    follows, docs/walker.md, Robustness). The exact standing and neutral
     guesses have both legs alike, a subspace no Newton or Ipopt step leaves in exact arithmetic
     (``tests/test_walker.py``): only rounding errors break the symmetry, hence the perturbed ones."""
-    from problems.walker import gait_distance, mirror_matrix, perturbed_guess
+    from periodic_ocp.problems.walker import gait_distance, mirror_matrix, perturbed_guess
     G = problem.make_initial_guess(problem.N, problem.period, None)
     P = mirror_matrix()
     starts = [(f"gait guess + noise (seed {s})", perturbed_guess(G, s)) for s in START_SEEDS]
@@ -258,8 +261,9 @@ def _starts(problem, reference) -> list:
     rows = []
     for name, X0 in starts:
         t0 = time.perf_counter()
-        r, stages = solve_recipe(problem, X0=X0, log=print)
+        r, stages = solve_recipe(problem, plan, X0=X0, log=print)
         wall = time.perf_counter() - t0
+        stages = [st.to_dict() for st in stages]
         m = gait_metrics(r.means, problem.period, problem=problem)
         rows.append(dict(start=name, status=r.status.value, cost=r.cost,
                          relative_to_gait_guess=abs(r.cost - reference.cost) / abs(reference.cost),
@@ -279,7 +283,7 @@ def _starts(problem, reference) -> list:
 def _largest_multiplier(result, problem, metrics) -> "float | None":
     """The largest Floquet multiplier over a stride of the Euler closed loop (clock law, riccati
     gains) of a start's gait: how strongly the law pulls back onto it, the best single predictor
-    of the basin we have found (README, Robustness). None for a result that is not a converged
+    of the basin we have found (docs/walker.md, Robustness). None for a result that is not a converged
     walking gait (its trunk tip below 90 % of standing height, or far above it)."""
     if not result.converged or not 0.9 <= metrics["tip_height_ratio"] <= 1.1:
         return None
@@ -290,7 +294,7 @@ def starts_only() -> dict:
     """Rerun section 1b (the starts) against the saved gait and replace only that section of
     ``walker.json``."""
     out, result = _last_run()
-    out["starts"] = _starts(make_problem(guess="gait"), result)
+    out["starts"] = _starts(make_problem(guess="gait"), solve_plan(guess="gait"), result)
     out["starts_date"] = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
     print(f"wrote {write_results('walker', out, paper=PAPER)} (starts only)")
     return out
@@ -305,15 +309,16 @@ def _warm_resolves(reference) -> list:
     more row, ``fresh_process``, re-solves at FRESH_SPEED (never solved before) in a new Python
     process from the saved gait: imports, problem build, ring builds from the disk cache, compile
     time (0 when the libraries are shared), as a user starting a notebook would see it."""
-    from problems.walker import gait_recipe
+    from periodic_ocp.problems.walker import gait_recipe
     rows = []
     for speed in RESOLVE_SPEEDS:
         p = make_problem(speed=speed)
-        recipe = gait_recipe(p.params["contact_s"], homotopy=False)
-        solve_recipe(p, recipe, X0=reference.means)  # warm-up
+        plan = dataclasses.replace(solve_plan(speed=speed), recipe=gait_recipe(p.params["contact_s"], homotopy=False))
+        solve_recipe(p, plan, X0=reference.means)  # warm-up
         t0 = time.perf_counter()
-        r, stages = solve_recipe(p, recipe, X0=reference.means, log=print)
+        r, stages = solve_recipe(p, plan, X0=reference.means, log=print)
         wall = time.perf_counter() - t0
+        stages = [st.to_dict() for st in stages]
         m = gait_metrics(r.means, p.period, problem=p)
         rows.append(dict(speed=speed, status=r.status.value, cost=r.cost,
                          iterations=_total(stages, "iterations"),
@@ -330,15 +335,17 @@ def _warm_resolves(reference) -> list:
 
 FRESH_SPEED = 2.05
 _FRESH_SCRIPT = """
-import json, sys, time
+import dataclasses, json, sys, time
 t0 = time.perf_counter()
 from periodic_ocp.result import RingResult
-from problems.walker import gait_recipe, make_problem
-from periodic_ocp.solver import solve_recipe
+from periodic_ocp.problems.walker import gait_recipe, make_problem, solve_plan
+from periodic_ocp.recipe import solve_recipe
 gait = RingResult.load(sys.argv[1])
 p = make_problem(speed=float(sys.argv[2]))
+plan = dataclasses.replace(solve_plan(speed=float(sys.argv[2])), recipe=gait_recipe(p.params["contact_s"], homotopy=False))
 t1 = time.perf_counter()
-r, stages = solve_recipe(p, gait_recipe(p.params["contact_s"], homotopy=False), X0=gait.means)
+r, stages = solve_recipe(p, plan, X0=gait.means)
+stages = [st.to_dict() for st in stages]
 t2 = time.perf_counter()
 print(json.dumps(dict(speed=float(sys.argv[2]), status=r.status.value, cost=r.cost,
                       stage_iterations=[st["iterations"] for st in stages],

@@ -1,4 +1,4 @@
-"""Run every benchmark and write ``benchmarks/results/summary.md``, the table the README quotes.
+"""Run every benchmark and write ``benchmarks/results/summary.md``, the table the docs and the README quote.
 
 ``python -m benchmarks.run_all`` (all, several minutes on 2 cores) or ``--summary-only`` to rebuild
 the table from the existing ``results/*.json``.
@@ -103,7 +103,7 @@ def main():
         bench_policy.main()
         bench_lmdp.main()
         bench_posterior.main([])
-        bench_robustness.main()  # quoted in the README beside its figure, not in summary.md
+        bench_robustness.main()  # quoted on the docs' results page beside its figure, not in summary.md
     print(summary())
 
 

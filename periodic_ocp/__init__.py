@@ -7,10 +7,19 @@ conditionals the feedback law.
 """
 
 from .errors import InputError, PeriodicOCPError, ProblemNotFoundError, ResultFileError
-from .problem import Problem, available_problems, load_problem, problem_from_expressions
+from .loading import available_problems, load_plan, load_problem
+from .options import Options
+from .plan import RecipeStage, SolvePlan
+from .problem import Problem, problem_from_expressions
+from .recipe import solve_recipe
+from .result import RingResult
+from .result_types import Status
+from .solver import build_ring, solve
 
 __all__ = [
     "InputError", "PeriodicOCPError", "ProblemNotFoundError", "ResultFileError",
-    "Problem", "available_problems", "load_problem", "problem_from_expressions",
+    "Problem", "problem_from_expressions", "SolvePlan", "RecipeStage",
+    "available_problems", "load_problem", "load_plan",
+    "solve", "solve_recipe", "build_ring", "RingResult", "Options", "Status",
 ]
 __version__ = "0.1.0"

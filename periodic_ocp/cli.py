@@ -10,10 +10,21 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import math
 import logging
 import sys
 from pathlib import Path
+
+from .baselines.lmdp import solve_lmdp
+from .compare import RingNotConverged, compare
+from .compare_report import write_report
+from .errors import InputError, PeriodicOCPError
+from .jsonout import finite_json
+from .loading import check_result_source, load, load_with_source, problem_for_result
+from .plotting import save_result_figures
+from .recipe import solve_recipe
+from .result import RingResult
+from .simulate import simulate_result
+from .solver import solve
 
 EXIT_OK, EXIT_NOT_CONVERGED, EXIT_BAD_INPUT = 0, 1, 2
 
@@ -68,6 +79,9 @@ def _parser() -> argparse.ArgumentParser:
     m.add_argument("--substeps", type=int, default=1, help="sub-steps per control step (e.g. 4 with rk4)")
     m.add_argument("--json", action="store_true")
     m.add_argument("--progress", action="store_true", help="progress bar on stderr")
+    m.add_argument("--problem", type=Path, default=None, metavar="PATH",
+                   help="the problem file that a result of a file problem was solved with (checked "
+                        "against the SHA-256 the result records); results of registered problems need none")
 
     g = sub.add_parser("lmdp", help="grid LMDP baseline of a 2-D problem (paper Fig. 2a-d)")
     g.add_argument("problem")
@@ -77,33 +91,42 @@ def _parser() -> argparse.ArgumentParser:
     g.add_argument("--param", type=_param, action="append", default=[], metavar="NAME=VALUE")
     g.add_argument("--json", action="store_true")
 
+    _add_compare(sub)
+
+    f = sub.add_parser("plot", help="write a result's figures as PNG files")
+    f.add_argument("file", type=Path)
+    f.add_argument("--out-dir", type=Path, default=None, help="default: next to the file")
+    f.add_argument("--problem", type=Path, default=None, metavar="PATH",
+                   help="as for simulate: the problem file of a result of a file problem")
+    f.add_argument("--json", action="store_true")
+    return p
+
+
+def _add_compare(sub) -> None:
+    """The ``compare`` subcommand; its settings default to None: unset ones come from the plan."""
     c = sub.add_parser("compare", help="the ring against long-horizon DDP, attached-ends DDP and "
                                        "periodic direct transcription: a markdown report, figures, JSON")
     c.add_argument("problem")
     c.add_argument("--methods", default="ring,ddp,attached,transcription",
                    help="comma-separated: ring, ddp, attached, transcription (default: all)")
-    c.add_argument("--periods", type=int, default=5, help="K, periods of the long horizon (default 5)")
+    c.add_argument("--periods", type=int, default=None, help="K, periods of the long horizon (default 5)")
     c.add_argument("--N", type=int, default=None)
     c.add_argument("--period", type=float, default=None)
-    c.add_argument("--seed", type=int, default=0)
-    c.add_argument("--ddp-hessian", choices=("exact", "gauss-newton"), default="exact",
+    c.add_argument("--seed", type=int, default=None, help="default 0")
+    c.add_argument("--ddp-hessian", choices=("exact", "gauss-newton"), default=None,
                    help="DDP backward pass: exact (with the dynamics' second derivatives, default) "
                         "or gauss-newton (Crocoddyl's own)")
-    c.add_argument("--warm-start", action="store_true",
-                   help="start DDP from the ring's cycle and controls instead of a rollout of zero controls")
-    c.add_argument("--ddp-starts", default="on-cycle,far",
+    c.add_argument("--warm-start", action="store_true", default=None,
+                   help="start DDP from the ring's cycle and controls instead of a rollout of zero "
+                        "controls (default: as the problem's plan says, else off)")
+    c.add_argument("--ddp-starts", default=None,
                    help="long-horizon starts: on-cycle, far (comma-separated; default both)")
-    c.add_argument("--ddp-iterations", type=int, default=2000, help="DDP iteration budget per run (default 2000)")
-    c.add_argument("--compile", action="store_true", help="compile the DDP model's Functions to C (cached)")
+    c.add_argument("--ddp-iterations", type=int, default=None, help="DDP iteration budget per run (default 2000)")
+    c.add_argument("--compile", action="store_true", default=None,
+                   help="compile the DDP model's Functions to C (cached)")
     c.add_argument("--param", type=_param, action="append", default=[], metavar="NAME=VALUE")
     c.add_argument("--out", type=Path, default=Path("compare"), help="report directory (default ./compare)")
     c.add_argument("--json", action="store_true")
-
-    f = sub.add_parser("plot", help="write a result's figures as PNG files")
-    f.add_argument("file", type=Path)
-    f.add_argument("--out-dir", type=Path, default=None, help="default: next to the file")
-    f.add_argument("--json", action="store_true")
-    return p
 
 
 def main(argv=None) -> int:
@@ -111,7 +134,6 @@ def main(argv=None) -> int:
     logging.basicConfig(level=logging.INFO if getattr(args, "verbose", False) else logging.WARNING,
                         format="%(message)s", stream=sys.stderr)
     logging.getLogger("periodic_ocp.codegen").setLevel(logging.INFO)  # one-time compiles: progress
-    from .errors import PeriodicOCPError
     try:
         return {"solve": _solve, "simulate": _simulate, "lmdp": _lmdp, "plot": _plot,
                 "compare": _compare}[args.command](args)
@@ -125,57 +147,34 @@ def main(argv=None) -> int:
         raise
 
 
-def _finite_json(value):
-    """``value`` with every non-finite float replaced by None: strict JSON has no NaN or
-    Infinity (an average cost rate is inf when every rollout diverged)."""
-    import numpy as np
-    if isinstance(value, np.ndarray):
-        return _finite_json(value.tolist())
-    if isinstance(value, np.integer):
-        return int(value)
-    if isinstance(value, (float, np.floating)):
-        return float(value) if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: _finite_json(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_finite_json(v) for v in value]
-    return value
-
-
 def _emit(args, payload: dict, text: str):
     if args.json:
-        print(json.dumps(_finite_json(payload), allow_nan=False))
+        print(json.dumps(finite_json(payload), allow_nan=False))
     else:
         print(text)
 
 
-def _load(spec, params):
-    from .problem import load_problem
+def _load(spec, params, loader=load):
+    """``loader(spec, **params)``: the problem and its plan (and source) for a problem name or
+    file; a factory's own ValueError is bad input."""
     try:
-        return load_problem(spec, **params)
+        return loader(spec, **params)
     except ValueError as exc:
-        from .errors import InputError, PeriodicOCPError
         if isinstance(exc, PeriodicOCPError):
             raise
         raise InputError("param", str(exc)) from None
 
 
-def _portable_spec(spec: str) -> str:
-    """A problem file path made absolute (keeping any ``:factory``), so that ``simulate`` finds
-    the problem again from another working directory; names are kept as they are."""
-    from .problem import _looks_like_path
-    if not _looks_like_path(spec):
+def _portable_spec(spec: str, source: dict) -> str:
+    """A problem file path made absolute (keeping any ``:factory``), so that the result names the
+    file wherever it is read; names are kept as they are."""
+    if source["kind"] == "name":
         return spec
-    path, sep, factory = spec.partition(".py:")
-    resolved = str(Path(path + (".py" if sep else "")).resolve())
-    return resolved + (":" + factory if sep else "")
+    return source["path"] + (":" + source["factory"] if ".py:" in str(spec) else "")
 
 
-def _solve(args) -> int:
-    from .solver import solve
-
-    problem = _load(args.problem, dict(args.param))
-    # only what the user set: the problem's solver_defaults fill in the rest
+def _solve_overrides(args) -> dict:
+    """The options the user set: the plan's options fill in the rest."""
     overrides = {k: v for k, v in (("backend", args.backend), ("hessian", args.hessian),
                                    ("singular_noise", args.singular_noise)) if v is not None}
     if args.noise_floor is not None:
@@ -188,15 +187,23 @@ def _solve(args) -> int:
         overrides["compile"] = True
     if args.threads is not None:
         overrides["threads"] = args.threads
+    return overrides
+
+
+def _solve(args) -> int:
+    problem, plan, source = _load(args.problem, dict(args.param), load_with_source)
+    overrides = _solve_overrides(args)
     stages = None
-    if problem.solver_recipe and not args.no_recipe:
-        from .solver import solve_recipe
+    if plan.recipe and not args.no_recipe:
+        plan.check_for(problem)
         log = (lambda line: print(line, file=sys.stderr, flush=True)) if not args.json else None
-        result, stages = solve_recipe(problem, N=args.N, period=args.period, seed=args.seed,
-                                      final_options=overrides, log=log)
+        result, reports = solve_recipe(problem, plan, N=args.N, period=args.period, seed=args.seed,
+                                       final_options=overrides, log=log)
+        stages = [st.to_dict() for st in reports]
     else:
-        result = solve(problem, args.N, args.period, seed=args.seed, options=overrides)
-    result = dataclasses.replace(result, problem_spec=_portable_spec(args.problem))
+        result = solve(problem, args.N, args.period, seed=args.seed, options=overrides, plan=plan)
+    result = dataclasses.replace(result, problem_spec=_portable_spec(args.problem, source),
+                                 problem_source=source)
     summary = result.summary()
     recipe_line = ""
     if stages is not None:
@@ -220,18 +227,23 @@ def _solve(args) -> int:
     return EXIT_OK if result.converged else EXIT_NOT_CONVERGED
 
 
-def _simulate(args) -> int:
-    from .errors import InputError
-    from .result import RingResult
-    from .simulate import simulate_result
+def _result_problem(result: RingResult, problem_path):
+    """The problem of a result, rebuilt by registered name, or from the file the user named."""
+    try:
+        return problem_for_result(result, problem_path)
+    except ValueError as exc:
+        if isinstance(exc, PeriodicOCPError):
+            raise
+        raise InputError("param", str(exc)) from None
 
+
+def _simulate(args) -> int:
     result = RingResult.load(args.file)
+    check_result_source(result, args.problem)  # refuse before any other work
     if not result.converged:
         raise InputError("file", f"{args.file} holds an unconverged solve (status {result.status.value}): "
                                  "no feedback law to simulate; re-solve first")
-    problem = _load(result.problem_spec or result.problem_name, result.problem_params)
-    if result.runtime_params:  # the values it was solved at (its params may not record them)
-        problem = problem.with_runtime_params(**result.runtime_params)
+    problem = _result_problem(result, args.problem)
     roll = simulate_result(result, problem, args.policy, steps=args.steps, rollouts=args.rollouts,
                            seed=args.seed, gains=args.gains, burn_in=args.burn_in, progress=args.progress,
                            integrator=args.integrator, substeps=args.substeps)
@@ -248,9 +260,7 @@ def _simulate(args) -> int:
 
 
 def _lmdp(args) -> int:
-    from .baselines.lmdp import solve_lmdp
-
-    problem = _load(args.problem, dict(args.param))
+    problem, _ = _load(args.problem, dict(args.param))
     res = solve_lmdp(problem, grid=args.grid, bounds=tuple(args.bounds), dt=args.dt)
     summary = res.to_dict()
     text = (f"grid {res.grid}x{res.grid}, dt {res.dt:g}: optimal average cost rate {res.cost_rate:.6g} "
@@ -261,27 +271,27 @@ def _lmdp(args) -> int:
 
 
 def _plot(args) -> int:
-    from .plotting import save_result_figures
-    from .result import RingResult
-
     result = RingResult.load(args.file)
+    # the figures need no problem; a result of a file problem is still refused unless its file
+    # is named and matches, as for every command that reads a result
+    check_result_source(result, args.problem)
     out_dir = args.out_dir or args.file.parent
     paths = save_result_figures(result, out_dir, prefix=args.file.stem)
     _emit(args, {"figures": [str(p) for p in paths]}, "\n".join(f"wrote {p}" for p in paths))
     return EXIT_OK
 
 
+_COMPARE_FLAGS = (("periods", "periods"), ("N", "N"), ("period", "period"), ("seed", "seed"),
+                  ("ddp_hessian", "ddp_hessian"), ("warm_start", "warm_start"),
+                  ("ddp_iterations", "ddp_max_iter"), ("compile", "compile"), ("ddp_starts", "ddp_starts"))
 
 
 def _compare(args) -> int:
-    from .compare import compare
-    from .compare_report import write_report
-    from .compare import RingNotConverged
-    problem = _load(args.problem, dict(args.param))
+    problem, plan = _load(args.problem, dict(args.param))
+    # only the flags the user gave: the problem's plan, then compare()'s defaults, fill in the rest
+    given = {setting: getattr(args, flag) for flag, setting in _COMPARE_FLAGS if getattr(args, flag) is not None}
     try:
-        cmp = compare(problem, args.methods, periods=args.periods, N=args.N, period=args.period, seed=args.seed,
-                      ddp_hessian=args.ddp_hessian, warm_start=args.warm_start,
-                      ddp_max_iter=args.ddp_iterations, compile=args.compile, ddp_starts=args.ddp_starts,
+        cmp = compare(problem, args.methods, plan=plan, **given,
                       progress=lambda line: print(line, file=sys.stderr, flush=True))
     except RingNotConverged as exc:
         print(f"periodic-ocp compare: {exc}; no report written", file=sys.stderr)

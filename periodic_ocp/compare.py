@@ -8,9 +8,9 @@ same machine) and measures them against the ring's cycle. The measures, as the r
   period and the components, each component k in units of its spread ``s_k`` (standard
   deviation) over the ring's cycle, i.e. relative to the cycle's amplitude in that component;
   ``xbar(phi)`` is the ring's cycle linearly interpolated at fractional node phi (continued
-  through the closure, so a mirrored ring is compared in the right copy). For DDP, ``y`` is the middle period of the long horizon (the transients at both ends
-  are cut off); its own period is measured from how far the best shift moves from one period to
-  the next.
+  through the closure, so a mirrored ring is compared in the right copy). For DDP, ``y`` is the
+  middle period of the long horizon (the transients at both ends are cut off); its own period is
+  measured from how far the best shift moves from one period to the next.
 * **cost rate**: the stage costs of one period over its duration (the ring: ``l(xbar) / T``).
 * **wall time and iterations** to each solver's own convergence test; the ring's time includes
   its posterior and gains, DDP's its gains.
@@ -19,9 +19,9 @@ same machine) and measures them against the ring's cycle. The measures, as the r
   relative Frobenius error over the period, and split into the cycle's tangent direction (phase)
   and the directions across it (``L t`` and ``L (I - t t^T)``, t the unit tangent).
 * **attachment asymmetry**: the jump at the attachment point, ``|x_T - x_0|`` in the state and
-  ``|u_0 - u_{T-1}|`` in the control, against the ring's largest step-to-step change of the
-  means and of the feed-forward controls; all in the components' spreads (as above, controls in
-  the spreads of the ring's feed-forward controls).
+  ``|u_0 - u_{T-1}|`` in the control, against the ring's largest step-to-step change of the means
+  and of the feed-forward controls; all in the components' spreads (controls in those of the
+  ring's feed-forward controls).
 """
 
 from __future__ import annotations
@@ -34,10 +34,17 @@ from typing import Callable, Optional, Sequence
 import casadi as ca
 import numpy as np
 
+from . import closure
+from .baselines.ddp import require_crocoddyl, solve_attached_constraint, solve_horizon
+from .baselines.transcription import solve_transcription
+from .compiled import compiled_model
+from .discrete import discrete_model
 from .errors import InputError, PeriodicOCPError
-from .policy import closure_order
+from .plan import SolvePlan
 from .problem import Problem
+from .recipe import solve_recipe
 from .result import RingResult
+from .solver import solve
 from .validation import finite_vector, integer, positive_float
 
 METHODS = ("ring", "ddp", "attached", "transcription")
@@ -47,51 +54,7 @@ class RingNotConverged(PeriodicOCPError):
     """The ring, the comparison's reference, did not converge (the CLI exits with status 1)."""
 
 
-# ---- the ring's cycle as a function of phase -------------------------------------------------
-def affine_power(P: np.ndarray, c: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
-    """``(A, b)`` with ``T^k(x) = A x + b`` for the closure ``T(x) = P x + c`` (any integer k)."""
-    n = P.shape[0]
-    if k < 0:
-        P_inv = np.linalg.inv(P)
-        P, c, k = P_inv, -P_inv @ c, -k
-    A, b = np.eye(n), np.zeros(n)
-    for _ in range(k):
-        A, b = P @ A, P @ b + c
-    return A, b
-
-
-def _copies(means: np.ndarray, P, c, ks) -> dict:
-    return {k: (lambda Ab: means @ Ab[0].T + Ab[1])(affine_power(P, c, k)) for k in ks}
-
-
-def cycle_at(means: np.ndarray, P: np.ndarray, c: np.ndarray, phi: np.ndarray) -> np.ndarray:
-    """The ring's cycle at fractional node phases ``phi`` (K,): (K, n), linear between nodes.
-
-    Node ``r + kN`` (any integer k) is ``T^k(xbar_r)`` with the closure ``T(x) = P x + c``: phases
-    past one ring continue into the closure's copies (a mirrored gait's next step, a rotor's next
-    turn).
-    """
-    N = means.shape[0]
-    phi = np.asarray(phi, dtype=float)
-    i = np.floor(phi).astype(int)
-    f = (phi - i)[:, None]
-    j = np.concatenate([i, i + 1])
-    k, r = np.divmod(j, N)
-    copies = _copies(means, P, c, np.unique(k))
-    pts = np.array([copies[kk][rr] for kk, rr in zip(k, r)])
-    return (1 - f) * pts[: len(i)] + f * pts[len(i):]
-
-
-def orbit_means(means: np.ndarray, P: np.ndarray, c: np.ndarray) -> np.ndarray:
-    """The means over the closure's orbit, for figures: (order N, n), copy k is ``T^k(xbar)``;
-    one copy when the closure never returns to the identity (a rotor's turn)."""
-    try:
-        order = closure_order(P, c)
-    except InputError:
-        order = 1
-    return np.vstack([_copies(means, P, c, [k])[k] for k in range(order)])
-
-
+# ---- the ring's cycle: spreads and phase alignment ---------------------------------------------
 def component_spread(states: np.ndarray) -> np.ndarray:
     """Standard deviation of each component over a cycle (n,), floored at 1e-3 of the largest
     (a component that barely moves would otherwise magnify noise)."""
@@ -119,7 +82,7 @@ def align_phase(segment: np.ndarray, means: np.ndarray, P: np.ndarray, c: np.nda
     # the integer search on whole copies at once: distances of every segment row to every node
     ks = sorted({int(np.floor(s / N)) for s in (search.start, search.stop + segment.shape[0])}
                 | set(range(search.start // N, (search.stop + segment.shape[0]) // N + 1)))
-    copies = _copies(means, P, c, ks)
+    copies = closure.copies(means, P, c, ks)
     orbit = np.vstack([copies[k] for k in ks])
     base = ks[0] * N
     D = ((segment[:, None, :] - orbit[None, :, :]) ** 2).sum(axis=2)  # (K, nodes)
@@ -129,7 +92,7 @@ def align_phase(segment: np.ndarray, means: np.ndarray, P: np.ndarray, c: np.nda
     s0 = int(starts[int(np.argmin(costs))])
 
     def mse(s):
-        return float(np.mean(np.sum((segment - cycle_at(means, P, c, j + s)) ** 2, axis=1)))
+        return float(np.mean(np.sum((segment - closure.cycle_at(means, P, c, j + s)) ** 2, axis=1)))
 
     a, b = s0 - 1.0, s0 + 1.0
     g = (math.sqrt(5) - 1) / 2
@@ -214,6 +177,7 @@ class Comparison:
 
 
 def _check_methods(methods) -> tuple:
+    """The methods as a tuple of :data:`METHODS` names (a comma-separated string is split)."""
     if isinstance(methods, str):
         methods = [m.strip() for m in methods.split(",") if m.strip()]
     methods = tuple(methods)
@@ -265,19 +229,18 @@ class _Reference:
 
     @classmethod
     def build(cls, problem: Problem, ring: RingResult, compile: bool) -> "_Reference":
-        from .discrete import discrete_model
         N, T = ring.N, ring.period
         h = T / N
         X, U = np.asarray(ring.means), np.asarray(ring.controls)
         P, c = np.asarray(ring.closure_P), np.asarray(ring.closure_c)
         B0 = problem.eval_noise(X[:1])[0]
         Q = np.linalg.lstsq(B0, P @ B0, rcond=None)[0]
-        X_next = np.vstack([X[1:], P @ X[0] + c])
-        X_prev = np.vstack([np.linalg.solve(P, X[-1] - c), X[:-1]])
+        X_next = closure.successors(X, P, c)
+        X_prev = closure.predecessors(X, P, c)
         # every state and control component in units of its spread over the ring's cycle (over
         # the closure's orbit: a mirrored gait's legs share a scale), so that velocities do not
         # drown angles and activations in a distance of mixed units
-        sx = component_spread(orbit_means(X, P, c))
+        sx = component_spread(closure.orbit(X, P, c))
         su = component_spread(np.vstack([U, U @ Q.T]))
         U_next = np.vstack([U[1:], U[:1] @ Q.T])
         measures = dict(status=ring.status.value, iterations=ring.iterations, cost=ring.cost,
@@ -290,7 +253,8 @@ class _Reference:
         gains = {src: ring_control_gains(problem, X, X_next, np.asarray(K), h)
                  for src, K in (("riccati", ring.gains_riccati), ("chain", ring.gains_chain),
                                 ("ring", ring.gains_ring)) if K is not None}
-        return cls(problem, ring, discrete_model(problem, h, compile=compile), X, U, P, c, Q, sx, su, gains,
+        model = compiled_model(problem, h) if compile else discrete_model(problem, h)
+        return cls(problem, ring, model, X, U, P, c, Q, sx, su, gains,
                    unit_tangents(X, X_next, X_prev), measures)
 
     def distance(self, segment: np.ndarray, search=None) -> tuple[float, float]:
@@ -306,7 +270,7 @@ class _Reference:
 
     def cycle(self, steps: int) -> np.ndarray:
         """The ring's cycle continued through the closure over ``steps`` steps: (steps + 1, n)."""
-        return cycle_at(self.X, self.P, self.c, np.arange(steps + 1))
+        return closure.cycle_at(self.X, self.P, self.c, np.arange(steps + 1))
 
     def controls(self, periods: int) -> np.ndarray:
         """The feed-forward controls over ``periods`` rings, copy k mapped by Q^k: (periods N, m)."""
@@ -323,7 +287,6 @@ def _recorder(label: str, hist: list, say, verbose: bool):
 
 def _long_horizon(ref: _Reference, starts: dict, periods: int, opts: dict, warm_start: bool, say, verbose) -> dict:
     """DDP over ``periods`` periods from each start; the middle period against the ring."""
-    from .baselines.ddp import solve_horizon
     N, mid = ref.N, (periods // 2) * ref.N
     out = {}
     for label, x0 in starts.items():
@@ -341,7 +304,7 @@ def _long_horizon(ref: _Reference, starts: dict, periods: int, opts: dict, warm_
             s_next, _ = ref.distance(run.X[mid + N:mid + 2 * N], search=range(s0 - N // 2, s0 + N // 2))
             meas["own_period"] = float(ref.h * N * N / (s_next - shift))
         for src, Lr in ref.gains.items():
-            L_m, t_m = _gains_at(Lr, ref.tangents, np.arange(N) + shift, ref.P, ref.Q)
+            L_m, t_m = closure.gains_at(Lr, ref.tangents, np.arange(N) + shift, ref.P, ref.Q)
             meas[f"gains_vs_{src}"] = gain_errors(run.control_gains[mid:mid + N], L_m, t_m)
         out[label] = (run, meas, hist)
         say(f"{label}: {run.status.value}, {run.iterations} iterations, {run.solve_seconds:.2f} s, "
@@ -351,7 +314,6 @@ def _long_horizon(ref: _Reference, starts: dict, periods: int, opts: dict, warm_
 
 def _attached(ref: _Reference, x_att: np.ndarray, weights, opts: dict, warm_start: bool, say, verbose) -> dict:
     """One period with the ends attached (final costs, multipliers), from x_att and from the cycle."""
-    from .baselines.ddp import solve_attached_constraint, solve_horizon
     N, P, c, Q, sx, su = ref.N, ref.P, ref.c, ref.Q, ref.sx, ref.su
     us = ref.U.copy() if warm_start else None
     xs = ref.cycle(N) if warm_start else None
@@ -386,7 +348,6 @@ def _attached(ref: _Reference, x_att: np.ndarray, weights, opts: dict, warm_star
 
 def _transcription(ref: _Reference, seed: int, say) -> dict:
     """The periodic problem by direct transcription, from the ring's own initial guess."""
-    from .baselines.transcription import solve_transcription
     X0 = ref.problem.make_initial_guess(ref.N, ref.T, seed)
     run = solve_transcription(ref.model, ref.N, X0, closure_P=ref.P, closure_c=ref.c)
     shift, dist = ref.distance(run.X[:ref.N])
@@ -397,27 +358,108 @@ def _transcription(ref: _Reference, seed: int, say) -> dict:
     return {"transcription": (run, meas, list(run.history))}
 
 
-def compare(problem: Problem, methods: Sequence[str] | str = METHODS, *, periods: int = 5,
-            N: Optional[int] = None, period: Optional[float] = None, seed: int = 0,
-            ring: Optional[RingResult] = None, far_start=None, far_scale: float = 2.0,
-            attach_start=None, attach_scale: float = 1.2, final_cost_weights=(1.0, 100.0),
-            ddp_hessian: str = "exact", ddp_max_iter: int = 2000, warm_start: bool = False,
-            ddp_starts: Sequence[str] = ("on-cycle", "far"), compile: bool = False,
-            progress: Optional[Callable[[str], None]] = None) -> Comparison:
-    """Run the methods on ``problem`` and measure them against the ring.
+DEFAULTS = dict(periods=5, N=None, period=None, seed=0, ring=None, far_start=None, far_scale=2.0, attach_start=None,
+                attach_scale=1.2, final_cost_weights=(1.0, 100.0), ddp_hessian="exact", ddp_max_iter=2000,
+                warm_start=False, ddp_starts=("on-cycle", "far"), compile=False, progress=None)
+"""The built-in defaults of :func:`compare`'s settings (under ``plan.compare`` and the caller's)."""
+
+
+def compare_settings(plan: Optional[SolvePlan], settings: dict) -> dict:
+    """:func:`compare`'s settings: those given in ``settings``, else ``plan.compare``'s, else
+    :data:`DEFAULTS`; an unknown name is a TypeError (a caller's) or an InputError (a plan's)."""
+    unknown = sorted(set(settings) - set(DEFAULTS))
+    if unknown:
+        raise TypeError(f"compare() got an unexpected keyword argument {unknown[0]!r}")
+    planned = dict(plan.compare) if plan is not None else {}
+    unknown = sorted(set(planned) - set(DEFAULTS))
+    if unknown:
+        raise InputError("compare", f"the plan's compare settings name {unknown[0]!r}; choose from "
+                                    f"{', '.join(DEFAULTS)}")
+    return {**DEFAULTS, **planned, **settings}
+
+
+def _checked(methods, s: dict) -> tuple[tuple, dict]:
+    """The methods and the settings validated (in the order their errors are reported)."""
+    methods = _check_methods(methods)
+    s = dict(s, periods=integer("periods", s["periods"], 1), final_cost_weights=_weights(s["final_cost_weights"]))
+    starts = s["ddp_starts"]
+    starts = tuple(starts.split(",") if isinstance(starts, str) else starts)
+    if not starts or any(st not in ("on-cycle", "far") for st in starts):
+        raise InputError("ddp_starts", f"choose from on-cycle, far; got {', '.join(starts) or 'none'}")
+    s.update(ddp_starts=starts, ddp_max_iter=integer("ddp_max_iter", s["ddp_max_iter"], 1),
+             far_scale=positive_float("far_scale", s["far_scale"]),
+             attach_scale=positive_float("attach_scale", s["attach_scale"]))
+    return methods, s
+
+
+def _solve_ring(problem: Problem, plan: Optional[SolvePlan], s: dict):
+    """The reference ring, solved with ``plan`` (its recipe when it has one) unless ``s["ring"]``
+    gives one: ``(ring, stage rows, trace)``, the trace (seconds, cost) per iteration."""
+    trace: list = []
+    stages: list = []
+    t0 = time.perf_counter()
+    ring = s["ring"]
+    if ring is None:
+        def record(info):
+            trace.append((time.perf_counter() - t0, float(info["cost"])))
+        if plan is not None and plan.recipe:
+            ring, reports = solve_recipe(problem, plan, N=s["N"], period=s["period"], seed=s["seed"],
+                                         log=s["progress"])
+            stages = [st.to_dict() for st in reports]
+        else:
+            ring = solve(problem, s["N"], s["period"], seed=s["seed"], plan=plan, callback=record)
+    if not ring.converged:
+        raise RingNotConverged(f"ring: the ring did not converge ({ring.status.value}: {ring.message}); "
+                               "the comparison needs its cycle as the reference")
+    return ring, stages, trace
+
+
+def _run_methods(ref: _Reference, methods: tuple, s: dict, say) -> dict:
+    """Every method but the ring: label -> (run, measures, history)."""
+    problem = ref.problem
+    opts = dict(hessian=s["ddp_hessian"], max_iter=s["ddp_max_iter"])
+    verbose = s["progress"] is not None
+    centroid = ref.X.mean(axis=0)
+    done: dict = {}
+    if "ddp" in methods:
+        starts = {}
+        if "on-cycle" in s["ddp_starts"]:
+            starts["ddp-on-cycle"] = ref.X[0].copy()
+        if "far" in s["ddp_starts"]:
+            starts["ddp-far"] = (centroid + s["far_scale"] * (ref.X[0] - centroid) if s["far_start"] is None
+                                 else finite_vector("far_start", s["far_start"], problem.n))
+        done.update(_long_horizon(ref, starts, s["periods"], opts, s["warm_start"], say, verbose))
+    if "attached" in methods:
+        x_att = (centroid + s["attach_scale"] * (ref.X[0] - centroid) if s["attach_start"] is None
+                 else finite_vector("attach_start", s["attach_start"], problem.n))
+        done.update(_attached(ref, x_att, s["final_cost_weights"], opts, s["warm_start"], say, verbose))
+    if "transcription" in methods:
+        done.update(_transcription(ref, s["seed"], say))
+    return done
+
+
+def compare(problem: Problem, methods: Sequence[str] | str = METHODS, *, plan: Optional[SolvePlan] = None,
+            **settings) -> Comparison:
+    """Run the methods on ``problem`` and measure them against the ring. A setting given here wins
+    over ``plan.compare``, which wins over :data:`DEFAULTS`.
 
     Args:
         methods: any of ``ring, ddp, attached, transcription`` (the ring always runs: it is the
             reference).
+        plan: the problem's :class:`~periodic_ocp.plan.SolvePlan`: the ring is solved with it (by
+            its recipe when it has one), and its ``compare`` holds defaults of the settings below.
+
+    Settings (keywords):
         periods: K, the long horizon's number of periods (>= 1; the middle period is compared,
             so K >= 3 leaves a transient on both sides).
         N, period, seed: the ring's size, period and random start (the transcription starts from
             the same guess).
         ring: a converged ring result to use instead of solving (its time is then the result's).
-        far_start: the long horizon's far start (default: the cycle's first node pushed
+        far_start: the long horizon's far start (n,) (default: the cycle's first node pushed
             ``far_scale`` times as far from the cycle's centroid).
-        attach_start: the attached runs' start (default: the first node pushed ``attach_scale``
-            times from the centroid; the runs are repeated from the node itself as a control).
+        attach_start: the attached runs' start (n,) (default: the first node pushed
+            ``attach_scale`` times from the centroid; the runs are repeated from the node itself
+            as a control).
         final_cost_weights: weights w of the final-cost attachment ``w/2 |x_T - x_0|^2``.
         ddp_hessian: ``"exact"`` (full DDP backward pass) or ``"gauss-newton"`` (Crocoddyl's).
         ddp_max_iter: the iteration budget of each DDP solve.
@@ -428,38 +470,14 @@ def compare(problem: Problem, methods: Sequence[str] | str = METHODS, *, periods
         compile: compile the DDP model's per-node Functions to C (cached on disk).
         progress: called with one line per finished run, and every 25 DDP iterations.
     """
-    from .baselines.ddp import require_crocoddyl
-    from .solver import solve, solve_recipe
-
-    methods = _check_methods(methods)
-    periods = integer("periods", periods, 1)
-    weights = _weights(final_cost_weights)
-    ddp_starts = tuple(ddp_starts.split(",") if isinstance(ddp_starts, str) else ddp_starts)
-    if not ddp_starts or any(s not in ("on-cycle", "far") for s in ddp_starts):
-        raise InputError("ddp_starts", f"choose from on-cycle, far; got {', '.join(ddp_starts) or 'none'}")
-    ddp_max_iter = integer("ddp_max_iter", ddp_max_iter, 1)
-    far_scale = positive_float("far_scale", far_scale)
-    attach_scale = positive_float("attach_scale", attach_scale)
+    methods, s = _checked(methods, compare_settings(plan, settings))
     if "ddp" in methods or "attached" in methods:
         require_crocoddyl()  # before any solve: a missing extra is reported at once
     problem.check_derivatives()
-    say = progress or (lambda line: None)
+    say = s["progress"] or (lambda line: None)
 
-    # the ring, the reference
-    trace: list = []
-    stages: list = []
-    t0 = time.perf_counter()
-    if ring is None:
-        def record(info):
-            trace.append((time.perf_counter() - t0, float(info["cost"])))
-        if problem.solver_recipe:
-            ring, stages = solve_recipe(problem, N=N, period=period, seed=seed, log=progress)
-        else:
-            ring = solve(problem, N, period, seed=seed, callback=record)
-    if not ring.converged:
-        raise RingNotConverged(f"ring: the ring did not converge ({ring.status.value}: {ring.message}); "
-                               "the comparison needs its cycle as the reference")
-    ref = _Reference.build(problem, ring, compile)
+    ring, stages, trace = _solve_ring(problem, plan, s)
+    ref = _Reference.build(problem, ring, s["compile"])
     r = ref.measures
     if stages:  # a staged recipe: the ring's cost is all of its stages, not the last alone
         r["seconds"] = sum(st["solve_s"] for st in stages) + ring.posterior_seconds
@@ -469,47 +487,14 @@ def compare(problem: Problem, methods: Sequence[str] | str = METHODS, *, periods
     # the trace's clock started before the ring's build; the table's times leave builds out
     convergence = {"ring": [(t - ring.build_seconds, f) for t, f in trace] or [(r["seconds"], ring.cost)]}
 
-    opts = dict(hessian=ddp_hessian, max_iter=ddp_max_iter)
-    verbose = progress is not None
-    centroid = ref.X.mean(axis=0)
-    done: dict = {}
-    if "ddp" in methods:
-        starts = {}
-        if "on-cycle" in ddp_starts:
-            starts["ddp-on-cycle"] = ref.X[0].copy()
-        if "far" in ddp_starts:
-            starts["ddp-far"] = (centroid + far_scale * (ref.X[0] - centroid) if far_start is None
-                                 else finite_vector("far_start", far_start, problem.n))
-        done.update(_long_horizon(ref, starts, periods, opts, warm_start, say, verbose))
-    if "attached" in methods:
-        x_att = (centroid + attach_scale * (ref.X[0] - centroid) if attach_start is None
-                 else finite_vector("attach_start", attach_start, problem.n))
-        done.update(_attached(ref, x_att, weights, opts, warm_start, say, verbose))
-    if "transcription" in methods:
-        done.update(_transcription(ref, seed, say))
+    done = _run_methods(ref, methods, s, say)
     runs = {k: v[0] for k, v in done.items()}
     measures = {k: v[1] for k, v in done.items()}
     convergence.update({k: [(h["time"], h["cost"]) for h in v[2]] for k, v in done.items()})
 
-    settings = dict(methods=list(methods), periods=periods, N=ring.N, period=ring.period, seed=seed,
-                    far_scale=far_scale, attach_scale=attach_scale, final_cost_weights=list(weights),
-                    ddp_hessian=ddp_hessian, ddp_max_iter=ddp_max_iter, warm_start=warm_start, compile=compile,
-                    ddp_starts=list(ddp_starts))
-    return Comparison(problem.name, settings, ring, r, runs, measures, convergence, ref.gains)
-
-
-def _gains_at(L: np.ndarray, tangents: np.ndarray, phi: np.ndarray, P: np.ndarray, Q: np.ndarray):
-    """The ring's control gains and unit tangents at the nodes nearest to phases ``phi``.
-
-    Node ``r + kN`` is copy k of node r: the law there acts on ``T^k x``, so its control gain is
-    ``Q^k L_r P^-k`` (Q the closure's action on the controls) and its tangent ``P^k t_r``."""
-    N = L.shape[0]
-    k, r = np.divmod(np.rint(phi).astype(int), N)
-    Ls, ts = [], []
-    for kk, rr in zip(k, r):
-        A, _ = affine_power(P, np.zeros(P.shape[0]), int(kk))
-        Qk = np.linalg.matrix_power(Q, int(kk)) if kk >= 0 else np.linalg.matrix_power(np.linalg.inv(Q), int(-kk))
-        Ls.append(Qk @ L[rr] @ np.linalg.inv(A))
-        t = A @ tangents[rr]
-        ts.append(t / np.linalg.norm(t))
-    return np.array(Ls), np.array(ts)
+    recorded = dict(methods=list(methods), periods=s["periods"], N=ring.N, period=ring.period, seed=s["seed"],
+                    far_scale=s["far_scale"], attach_scale=s["attach_scale"],
+                    final_cost_weights=list(s["final_cost_weights"]), ddp_hessian=s["ddp_hessian"],
+                    ddp_max_iter=s["ddp_max_iter"], warm_start=s["warm_start"], compile=s["compile"],
+                    ddp_starts=list(s["ddp_starts"]))
+    return Comparison(problem.name, recorded, ring, r, runs, measures, convergence, ref.gains)

@@ -14,7 +14,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .compare import Comparison, orbit_means
+from .closure import orbit
+from .compare import Comparison
+from .jsonout import finite_json
 
 DEFINITIONS = """\
 ## Definitions
@@ -75,41 +77,45 @@ def _projector(cmp: Comparison):
     if X.shape[1] == 2:
         return (lambda Y: np.asarray(Y)), tuple(cmp.ring.state_names)
     s = np.asarray(cmp.ring_measures["state_spread"])
-    orbit = orbit_means(X, np.asarray(cmp.ring.closure_P), np.asarray(cmp.ring.closure_c)) / s
-    center = orbit.mean(axis=0)
-    _, _, Vt = np.linalg.svd(orbit - center, full_matrices=False)
+    scaled = orbit(X, np.asarray(cmp.ring.closure_P), np.asarray(cmp.ring.closure_c)) / s
+    center = scaled.mean(axis=0)
+    _, _, Vt = np.linalg.svd(scaled - center, full_matrices=False)
     return ((lambda Y: (np.asarray(Y) / s - center) @ Vt[:2].T),
             ("principal direction 1 (scaled states)", "principal direction 2 (scaled states)"))
 
 
 def figures(cmp: Comparison, out_dir: Path) -> list[Path]:
     """The four figures; returns their paths."""
-    import matplotlib
+    import matplotlib  # lazy: matplotlib's import is slow and only the report needs it
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     out = []
-
-    def save(fig, name):
+    for name, size, draw in (("cycles.png", (6, 5), _draw_cycles), ("controls.png", (7, 4), _draw_controls),
+                             ("gains.png", (7, 4), _draw_gains), ("convergence.png", (7, 4), _draw_convergence)):
+        fig, ax = plt.subplots(figsize=size)
+        draw(ax, cmp)
         path = out_dir / name
         _atomic_fig(fig, path)
         plt.close(fig)
         out.append(path)
+    return out
 
-    def phases(label):
-        """The ring phase (fraction of the period) of the N steps a run's measures aligned."""
-        return ((np.arange(N) + cmp.measures[label]["phase_shift"]) % N) / N
 
+def _phases(cmp: Comparison, label: str) -> np.ndarray:
+    """The ring phase (fraction of the period) of the N steps a run's measures aligned: (N,)."""
+    N = cmp.ring.N
+    return ((np.arange(N) + cmp.measures[label]["phase_shift"]) % N) / N
+
+
+def _draw_cycles(ax, cmp: Comparison):
+    """The cycles in the phase plane (or the principal plane): the ring's orbit and the runs'."""
     ring = cmp.ring
-    X, U = np.asarray(ring.means), np.asarray(ring.controls)
-    N = ring.N
+    X, N = np.asarray(ring.means), ring.N
     P, c = np.asarray(ring.closure_P), np.asarray(ring.closure_c)
     proj, names = _projector(cmp)
-    phase = np.arange(N) / N
-
-    fig, ax = plt.subplots(figsize=(6, 5))
-    orbit = orbit_means(X, P, c)
-    Z = proj(np.vstack([orbit, orbit[:1]]))
+    means = orbit(X, P, c)
+    Z = proj(np.vstack([means, means[:1]]))
     ax.plot(Z[:, 0], Z[:, 1], "k-", lw=3, alpha=0.35, label="ring")
     for label, run in cmp.runs.items():
         if label.startswith("ddp"):
@@ -127,16 +133,18 @@ def figures(cmp: Comparison, out_dir: Path) -> list[Path]:
     ax.set_ylabel(names[1])
     ax.set_title(f"{cmp.problem_name}: cycles (dots: attachment points)")
     ax.legend(fontsize=7)
-    save(fig, "cycles.png")
 
-    fig, ax = plt.subplots(figsize=(7, 4))
-    ax.plot(phase, U[:, 0], "k-", lw=3, alpha=0.35, label="ring (feed-forward)")
+
+def _draw_controls(ax, cmp: Comparison):
+    """The first control against phase: the ring's feed-forward and the runs'."""
+    U, N = np.asarray(cmp.ring.controls), cmp.ring.N
+    ax.plot(np.arange(N) / N, U[:, 0], "k-", lw=3, alpha=0.35, label="ring (feed-forward)")
     for label, run in cmp.runs.items():
         if label.startswith("ddp"):
             mid = cmp.measures[label]["middle_period"] * N
-            ax.plot(phases(label), run.U[mid:mid + N, 0], ".", ms=2, label=f"{label} (middle)")
+            ax.plot(_phases(cmp, label), run.U[mid:mid + N, 0], ".", ms=2, label=f"{label} (middle)")
         elif label.startswith("attached") and not label.endswith("on-cycle"):
-            ph = phases(label)
+            ph = _phases(cmp, label)
             order = np.argsort(ph)
             ax.plot(ph[order], run.U[order, 0], lw=1, label=label)
             ax.plot(ph[[0, -1]], run.U[[0, -1], 0], "o", ms=4, color=ax.lines[-1].get_color())
@@ -144,9 +152,12 @@ def figures(cmp: Comparison, out_dir: Path) -> list[Path]:
     ax.set_ylabel("control u[0]")
     ax.set_title("controls (dots: first and last control of the attached runs)")
     ax.legend(fontsize=7)
-    save(fig, "controls.png")
 
-    fig, ax = plt.subplots(figsize=(7, 4))
+
+def _draw_gains(ax, cmp: Comparison):
+    """The first control's gains against phase: the ring's laws and DDP's."""
+    N = cmp.ring.N
+    phase = np.arange(N) / N
     styles = {"riccati": "-", "chain": "-.", "ring": "--"}
     for src, L in cmp.ring_control_gains.items():
         for j in range(min(L.shape[2], 4)):
@@ -155,16 +166,17 @@ def figures(cmp: Comparison, out_dir: Path) -> list[Path]:
     for label, run in cmp.runs.items():
         if label.startswith("ddp") and run.control_gains is not None:
             mid = cmp.measures[label]["middle_period"] * N
-            ph = phases(label)
+            ph = _phases(cmp, label)
             for j in range(min(run.control_gains.shape[2], 4)):
                 ax.plot(ph, run.control_gains[mid:mid + N, 0, j], ".", ms=2, label=f"{label}, du/dx[{j}]")
     ax.set_xlabel("phase")
     ax.set_ylabel("gain (first control)")
     ax.set_title("feedback gains against phase")
     ax.legend(fontsize=6, ncol=2)
-    save(fig, "gains.png")
 
-    fig, ax = plt.subplots(figsize=(7, 4))
+
+def _draw_convergence(ax, cmp: Comparison):
+    """Each method's objective per iteration against wall time, relative to its final value."""
     for label, trace in cmp.convergence.items():
         if not trace or label.endswith("on-cycle") and label.startswith("attached"):
             continue
@@ -179,8 +191,6 @@ def figures(cmp: Comparison, out_dir: Path) -> list[Path]:
     ax.set_title("objective per iteration against time (each method's own objective;\n"
                  "the ring's continuation stages change its period)", fontsize=9)
     ax.legend(fontsize=7)
-    save(fig, "convergence.png")
-    return out
 
 
 def markdown(cmp: Comparison) -> str:
@@ -237,12 +247,11 @@ def markdown(cmp: Comparison) -> str:
 
 def write_report(cmp: Comparison, out_dir) -> dict:
     """Write report.md, summary.json and the figures into ``out_dir``; returns their paths."""
-    from .cli import _finite_json
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     figs = figures(cmp, out_dir)
     summary = out_dir / "summary.json"
-    _atomic_write(summary, json.dumps(_finite_json(cmp.summary()), indent=1, allow_nan=False))
+    _atomic_write(summary, json.dumps(finite_json(cmp.summary()), indent=1, allow_nan=False))
     report = out_dir / "report.md"
     _atomic_write(report, markdown(cmp))
     return dict(report=str(report), summary=str(summary), figures=[str(f) for f in figs])

@@ -44,7 +44,7 @@ class DiscreteModel:
     step_value: ca.Function
     step_derivatives: ca.Function
     step_curvature: ca.Function
-    compile_info: tuple = ()  # codegen.compiled's info per library loaded for this model
+    compile_info: tuple = ()  # the load info of each compiled library (periodic_ocp.compiled.models)
 
     @property
     def n(self) -> int:
@@ -68,108 +68,32 @@ class DiscreteModel:
         return np.array(X)
 
 
-# compiled (value, derivatives, curvature) of a model, keyed by what they are built from (the
-# parametric Functions: every value of the runtime parameters shares them); see discrete_model
-_COMPILED: dict = {}
+def checked_step(problem: Problem, h: float) -> float:
+    """The step h as a float, after checking that it is a number > 0 and that the problem's
+    Functions can be differentiated (DDP and Ipopt both need their derivatives).
+
+    Raises ``InputError`` naming ``h`` or the problem's field (for example a ``casadi.Callback``
+    without derivatives)."""
+    if not (isinstance(h, (int, float)) and h > 0):
+        raise InputError("h", f"the step must be a number > 0, got {h!r}")
+    problem.check_derivatives()
+    return float(h)
 
 
-def discrete_model(problem: Problem, h: float, compile: bool = False) -> DiscreteModel:
-    """Build the controlled Euler model and its exact first and second derivatives.
-
-    ``compile=True`` generates C for the per-node Functions DDP calls (value, derivatives,
-    curvature) and loads them from the on-disk cache of :mod:`periodic_ocp.codegen` (compiled
-    once per problem and step); worth it for large models such as the walker. They are compiled
-    with the problem's runtime parameters (``Problem.runtime_params``) as an input and bound to
-    the problem's values, so a problem at other values reuses them; within one process they are
-    also kept in memory, which skips their symbolic build (on the walker a cached model takes
-    0.012 s, against 0.36 s when the derivatives were built symbolically each time).
+def discrete_model(problem: Problem, h: float) -> DiscreteModel:
+    """Build the controlled Euler model and its exact first and second derivatives, in CasADi's
+    virtual machine (:func:`periodic_ocp.compiled.models.compiled_model` compiles them: worth it
+    for large models such as the walker).
 
     Raises ``InputError`` naming the problem's field when a Function cannot be differentiated
     (for example a ``casadi.Callback`` without derivatives): DDP and Ipopt both need them.
     """
-    if not (isinstance(h, (int, float)) and h > 0):
-        raise InputError("h", f"the step must be a number > 0, got {h!r}")
-    problem.check_derivatives()
-    h = float(h)
-    info = ()
-    if not compile:
-        step, stage, value, deriv, curv = _functions(problem, h, parametric=False)
-        return DiscreteModel(problem, h, step, stage, value, deriv, curv, info)
-    from .codegen import compiled
-    built_from = _provenance(problem, h)
-    if built_from not in _COMPILED:
-        loaded = _load_recorded(problem, h, built_from)
-        if loaded is None:
-            loaded = [compiled(f, provenance=built_from) for f in _functions(problem, h, parametric=True)[2:]]
-        _COMPILED[built_from] = tuple(f for f, _ in loaded)
-        info = tuple(i for _, i in loaded)
-    step, stage, _ = _functions(problem, h, parametric=False, derivatives=False)
-    value, deriv, curv = (_bind(f, problem.theta) for f in _COMPILED[built_from])
-    return DiscreteModel(problem, h, step, stage, value, deriv, curv, info)
+    h = checked_step(problem, h)
+    step, stage, value, deriv, curv = model_functions(problem, h, parametric=False)
+    return DiscreteModel(problem, h, step, stage, value, deriv, curv, ())
 
 
-_LIBRARIES = ("step_value", "step_derivatives", "step_curvature")  # what discrete_model compiles
-
-
-def _load_recorded(problem: Problem, h: float, built_from: str) -> "list | None":
-    """The three libraries from their provenance records, without building their derivatives
-    symbolically (0.8-1.1 s of CasADi's on the walker, in every process that loads them):
-    ``[(function, info)] * 3``, or None when a record is missing or a check fails (the caller
-    then builds and loads them as usual). The checks, at one seeded random input: the value and
-    derivatives libraries' step and cost against the symbolic ones (cheap to build); the
-    curvature ``d2(lam^T f)`` along a direction against central differences of the checked
-    derivatives' ``lam^T Fx`` and ``lam^T Fu``: a library of another problem or step fails them."""
-    from .codegen import _agrees, load_recorded
-    value = _functions(problem, h, parametric=True, derivatives=False)[2]
-    libs = []
-    for name in _LIBRARIES[:2]:
-        libs.append(load_recorded(name, built_from, lambda g: _agrees(value, g, outputs=(0, 1))))
-        if libs[-1][0] is None:
-            return None
-    libs.append(load_recorded("step_curvature", built_from, lambda g: _curvature_agrees(libs[1][0], g, problem)))
-    return None if libs[-1][0] is None else libs
-
-
-def _curvature_agrees(deriv: ca.Function, curv: ca.Function, problem: Problem, delta: float = 1e-6) -> bool:
-    """Whether ``curv`` computes the second derivatives of ``lam^T f`` that central differences
-    of ``deriv``'s ``Fx`` and ``Fu`` give along one random direction (to 1e-5 relative).
-    Both take theta last (the compiled, parametric Functions)."""
-    n, m = problem.n, problem.m
-    if (deriv.n_in(), curv.n_in(), curv.n_out()) != (3, 4, 3) or curv.size1_in(2) != n:
-        return False
-    rng = np.random.default_rng(0)
-    x, u, lam = rng.uniform(0.05, 0.5, n), rng.uniform(0.05, 0.5, m), rng.uniform(0.05, 0.5, n)
-    dx, theta = rng.normal(size=n), problem.theta
-    plus, minus = deriv(x + delta * dx, u, theta), deriv(x - delta * dx, u, theta)
-    xx, _, xu = (np.asarray(o) for o in curv(x, u, lam, theta))
-    # d/de of lam^T Fx and lam^T Fu at x + e dx: fxx dx and fxu^T dx
-    want = [(lam @ np.asarray(plus[k]) - lam @ np.asarray(minus[k])) / (2 * delta) for k in (2, 3)]
-    for w, g in zip(want, (xx @ dx, xu.T @ dx)):
-        scale = max(np.abs(w).max(), np.abs(g).max(), 1e-12)
-        if not (np.all(np.isfinite(g)) and np.abs(w - g).max() <= 1e-5 * scale):
-            return False
-    return True
-
-
-def _provenance(problem: Problem, h: float) -> str:
-    from .codegen import provenance, source_of
-    return provenance("discrete", source_of(__file__), *problem.compiled_from(), float(h))
-
-
-def start_compiles(problem: Problem, h: float) -> list[str]:
-    """Start compiling, in the background, the libraries of ``discrete_model(problem, h,
-    compile=True)`` that the on-disk cache lacks (:func:`periodic_ocp.codegen.start_compile`);
-    that call then waits for them. Returns the names started; costs a provenance digest and a
-    few file checks when all are cached, compiling already or loaded in this process."""
-    from .codegen import is_cached_or_compiling, start_compile
-    built_from = _provenance(problem, h)
-    if built_from in _COMPILED or all(is_cached_or_compiling(name, built_from) for name in _LIBRARIES):
-        return []
-    return [f.name() for f in _functions(problem, float(h), parametric=True)[2:]
-            if start_compile(f, provenance=built_from)]
-
-
-def _functions(problem: Problem, h: float, parametric: bool, derivatives: bool = True) -> tuple:
+def model_functions(problem: Problem, h: float, parametric: bool, derivatives: bool = True) -> tuple:
     """(step, stage_cost, step_value, step_derivatives, step_curvature); with ``parametric``
     each takes the runtime parameters theta as its last input. ``derivatives=False``: the first
     three only (the compiled model binds the rest from its cache, skipping their symbolic build)."""
@@ -209,11 +133,3 @@ def _functions(problem: Problem, h: float, parametric: bool, derivatives: bool =
                        ["x", "u", "lam"] + extra_names, ["xx", "uu", "xu"])
     return step, stage, value, deriv, curv
 
-
-def _bind(f: ca.Function, theta: np.ndarray) -> ca.Function:
-    """``f`` (its last input theta) as a Function of its other inputs, at ``theta``."""
-    ins = [ca.MX.sym(f.name_in(i), f.sparsity_in(i)) for i in range(f.n_in() - 1)]
-    outs = f(*ins, ca.DM(theta.reshape(-1, 1)))
-    outs = [outs] if f.n_out() == 1 else list(outs)
-    return ca.Function(f.name(), ins, outs, [f.name_in(i) for i in range(f.n_in() - 1)],
-                       [f.name_out(i) for i in range(f.n_out())])

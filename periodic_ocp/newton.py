@@ -1,9 +1,9 @@
 """The custom damped Newton back end (paper eq. 7) for the ring's posterior mean.
 
 Floor mode: each iteration factors the block-cyclic Hessian as a banded matrix (see
-:mod:`periodic_ocp.banded`); when the Cholesky factorisation fails the Hessian is not positive
-definite and a diagonal shift ``delta I`` is added and grown until it succeeds (inertia correction,
-as in Ipopt), so every step is a descent direction and Newton is not drawn to saddles. A
+:mod:`periodic_ocp.linalg.banded`); when the Cholesky factorisation fails the Hessian is not
+positive definite and a diagonal shift ``delta I`` is added and grown until it succeeds (inertia
+correction, as in Ipopt), so every step is a descent direction and Newton is not drawn to saddles. A
 backtracking Armijo line search on ``l`` globalises the step. It stops when the largest gradient
 component is below ``gtol`` and the largest step component below ``xtol (1 + max|x|)``.
 ``Options.globalization="trust-region"`` replaces shift-and-backtrack by a More-Sorensen trust
@@ -11,8 +11,8 @@ region on the exact model (:func:`_trust_region`).
 
 Exact singular-noise mode: a Newton-SQP iteration on the KKT system of ``min l s.t. c(X) = 0``,
 reordered per node so that it is block-cyclic too (blocks of size n + r), factored by the block
-LDL^T of :mod:`periodic_ocp.posterior`, whose pivots give the inertia; the line search uses the
-l1 merit function ``l + nu |c|_1``.
+LDL^T of :mod:`periodic_ocp.linalg.blocks`, whose pivots give the inertia; the line search uses
+the l1 merit function ``l + nu |c|_1``.
 
 A non-finite value or derivative stops the loop cleanly with ``numerical_error`` and the last
 good iterate.
@@ -25,9 +25,11 @@ import time
 from typing import Callable, Optional
 
 import numpy as np
-from ._threads import single_blas_thread
+from .blas import single_blas_thread
 
-from .banded import cyclic_banded
+from .linalg.banded import cyclic_banded
+from .linalg.blocks import factorize
+from .linalg.kkt import kkt_blocks, lagrangian_gradient, ridge_shift
 from .options import Options
 from .result_types import MeanSolution, Status
 from .ring import Ring, RingDerivatives
@@ -61,7 +63,7 @@ def gradient_tolerance(d: RingDerivatives, X: np.ndarray, gtol: float) -> float:
     """``gtol``, or the roundoff floor of the gradient if that is larger.
 
     The gradient is a sum of Hessian-sized terms times states, so it cannot be computed more
-    accurately than ``eps |H| |x|``; a stiff noise floor (|H| ~ 1/(eps h)) makes that floor
+    accurately than ``eps |H| |x|``; a stiff noise floor (``|H| ~ 1/(eps h)``) makes that floor
     larger than a fixed tolerance, and Newton would then stall instead of stopping.
     """
     rows = np.abs(d.diag).sum(axis=2).max() + np.abs(d.sub).sum(axis=2).max() + np.abs(d.sub).sum(axis=1).max()
@@ -99,26 +101,6 @@ def _finite(d: RingDerivatives) -> bool:
                 and np.all(np.isfinite(d.sub)))
 
 
-def ridge_shift(ring: Ring, X: np.ndarray, d: RingDerivatives, period, ridge: float) -> float:
-    """The diagonal shift that pins the ring's phase direction (method notes 5).
-
-    Sliding the cycle along itself changes l only by an exponentially small amount (a sum over
-    a smooth periodic cycle is spectrally insensitive to a shift), so H has an eigenvalue that is
-    zero up to that amount and to rounding, of either sign. The shift is ``ridge`` times the
-    curvature of the control cost, ``1 / (h sigma^2 lambda_min(B^T B))`` (the physical scale of
-    the Hessian), but at least ``1000 k eps max|diag H|`` (k the block size, n + r with exact
-    singular noise), above both the rounding level of a stiff noise floor and the zero tolerance
-    of the pivots' inertia count. It acts as a weak Gaussian prior on the states (the paper's
-    optional leaf prior).
-    """
-    h = (ring.period if period is None else period) / ring.N
-    B = ring.problem.eval_noise(X)
-    lam_min = np.linalg.eigvalsh(np.einsum("rnm,rnk->rmk", B, B))[:, 0].min()
-    physical = 1.0 / (h * ring.problem.sigma ** 2 * max(lam_min, 1e-300))
-    k = ring.n + ring.r
-    return max(ridge * physical, 1e3 * k * np.finfo(float).eps * float(np.abs(d.diag).max()))
-
-
 class _Regularizer:
     """The diagonal shift of the inertia correction: grows by 8x until the factorisation
     succeeds, and starts each iteration from a third of the last shift that worked."""
@@ -128,8 +110,9 @@ class _Regularizer:
 
     def attempts(self, base: float, scale: float = 1.0):
         """Shifts to try: first the ridge alone (``base``, always present: it pins the near-null
-        phase direction, see :func:`ridge_shift`), then growing corrections from ``reg_min``
-        (absolute) up to ``reg_max * scale``, scale being ``max(1, max|diag H|)``."""
+        phase direction, see :func:`~periodic_ocp.linalg.kkt.ridge_shift`), then growing
+        corrections from ``reg_min`` (absolute) up to ``reg_max * scale``, scale being
+        ``max(1, max|diag H|)``."""
         yield base
         delta = max(self.lo, self.last / 3) if self.last else self.lo
         while delta <= self.hi * scale:
@@ -362,37 +345,7 @@ def _shifted(ab, shift):
 
 
 # ---- exact singular noise: SQP on the per-node KKT system ---------------------------------------
-def kkt_blocks(d: RingDerivatives, shift: float = 0.0):
-    """Block-cyclic KKT matrix of the ring in per-node order ``z_i = (x_i, lam_i)``.
-
-    Returns ``diag (N, n+r, n+r)``, ``sub (N, n+r, n+r)`` with the layout of
-    :mod:`periodic_ocp.posterior`: ``diag[i] = [[W_ii + shift I, A_i^T], [A_i, 0]]`` with
-    ``A_i = dc_i/dx_i``, and ``sub[i] = K[z_{i+1}, z_i] = [[W_{i+1,i}, B_i^T], [0, 0]]`` with
-    ``B_i = dc_i/dx_{i+1}`` (c_i couples x_i and x_{i+1} only, so the KKT matrix stays block-cyclic).
-    """
-    N, n = d.grad.shape
-    r = d.constraints.shape[1]
-    k = n + r
-    diag = np.zeros((N, k, k))
-    sub = np.zeros((N, k, k))
-    diag[:, :n, :n] = d.diag + shift * np.eye(n)
-    diag[:, n:, :n] = d.jac_self
-    diag[:, :n, n:] = d.jac_self.transpose(0, 2, 1)
-    sub[:, :n, :n] = d.sub
-    sub[:, :n, n:] = d.jac_next.transpose(0, 2, 1)
-    return diag, sub
-
-
-def lagrangian_gradient(d: RingDerivatives, lam: np.ndarray) -> np.ndarray:
-    """``grad l + J^T lam`` per node: (N, n)."""
-    jt_self = np.einsum("irn,ir->in", d.jac_self, lam)
-    jt_next = np.einsum("irn,ir->in", d.jac_next, lam)
-    return d.grad + jt_self + np.roll(jt_next, 1, axis=0)
-
-
 def _sqp(ring: Ring, X0, options: Options, callback, period, noise_floor) -> MeanSolution:
-    from . import posterior
-
     N, n, r = ring.N, ring.n, ring.r
     X = X0.copy()
     lam = np.zeros((N, r))
@@ -411,7 +364,7 @@ def _sqp(ring: Ring, X0, options: Options, callback, period, noise_floor) -> Mea
         for shift in reg.attempts(base, max(1.0, float(np.abs(d.diag).max()))):
             kd, ks = kkt_blocks(d, shift)
             try:
-                f = posterior.factorize(kd, ks)
+                f = factorize(kd, ks)
             except np.linalg.LinAlgError:
                 continue
             pos, neg, zero = f.inertia()

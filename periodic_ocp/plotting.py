@@ -1,5 +1,9 @@
 """Figures (matplotlib, Agg-safe). Every function draws into a given or new Axes and returns it;
-:func:`save_result_figures` writes the standard set of PNG files for a result."""
+:func:`save_result_figures` writes the standard set of PNG files for a result.
+
+matplotlib is imported inside the functions: its import takes about a second, and the CLI and
+the solver load this module's callers without drawing anything.
+"""
 
 from __future__ import annotations
 

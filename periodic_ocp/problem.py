@@ -10,26 +10,21 @@ periodic closure ``x_N = P x_0 + c`` (identity and zero by default; a rotating a
 gait is a ring too). Values the user sweeps (a target speed, say) may be *runtime parameters*: the
 Functions then take them as a second input, and the compiled code is shared by every value
 (``Problem.runtime_params``). Problem modules are pure factories ``make_problem(**params) -> Problem``;
-:func:`load_problem` finds them by name (``problems.<name>`` or the ``periodic_ocp.problems`` entry
-point group) or by file path (``path/to/mine.py`` or ``path/to/mine.py:factory``).
+how to solve a problem is a :class:`periodic_ocp.plan.SolvePlan`, and
+:mod:`periodic_ocp.loading` finds both by name, entry point or file path.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import importlib
-import importlib.util
-import inspect
-import pkgutil
-import sys
-from pathlib import Path
 from typing import Any, Callable, Mapping, Optional
 
 import casadi as ca
 import numpy as np
 
-from .errors import InputError, ProblemNotFoundError
-from .validation import finite_float, positive_float
+from . import evaluation
+from .errors import InputError
+from .validation import finite_float, positive_float, validate_N, validate_period
 
 InitialGuess = Callable[[int, float, np.random.Generator], np.ndarray]
 
@@ -63,17 +58,6 @@ class Problem:
         noise_perp: optional ``casadi.Function`` x -> (n, n - m) orthonormal basis of the complement
             of range B(x); needed by the exact singular-noise mode only when B depends on x.
         params: the factory parameters (JSON-able), kept in result files' metadata.
-        solver_defaults: option values this problem is best solved with (names of
-            :class:`periodic_ocp.options.Options`), applied by ``solve`` under the user's own.
-        solver_recipe: optional stages ``((label, options), ...)`` for
-            :func:`periodic_ocp.solver.solve_recipe` (and the CLI's ``solve``): solves in turn,
-            each warm-started from the last, for problems one continuation cannot carry. A stage
-            may be ``(label, options, params)``: it is then solved on a variant of the problem,
-            ``factory(**{**self.params, **params})`` (a homotopy in a model parameter, such as
-            the walker's contact smoothing), or ``self.with_runtime_params(**params)`` when
-            every name is a runtime parameter (no factory needed, no rebuild); the last stage
-            must be the problem itself.
-        factory: the pure factory that built this problem (needed by recipe stages with params).
         runtime_params: ``{name: value}`` of parameters that ``drift`` and ``cost`` may take as
             a second input ``theta`` (k,), in this mapping's order. The fields ``drift``,
             ``noise`` and ``cost`` then hold the Functions of x alone at these values (what
@@ -103,20 +87,13 @@ class Problem:
     closure_c: Optional[np.ndarray] = None
     noise_perp: Optional[ca.Function] = None
     params: Mapping[str, Any] = dataclasses.field(default_factory=dict)
-    solver_defaults: Mapping[str, Any] = dataclasses.field(default_factory=dict)
-    solver_recipe: tuple = ()
-    factory: Optional[Callable[..., "Problem"]] = dataclasses.field(default=None, repr=False, compare=False)
     runtime_params: Mapping[str, float] = dataclasses.field(default_factory=dict)
     runtime_param_bounds: Mapping[str, tuple] = dataclasses.field(default_factory=dict)
     # {field: (Function of (x, theta), the Function of x derived from it)}, filled in
     # __post_init__; an init field only so that dataclasses.replace carries it (see there)
     _parametric: Optional[dict] = dataclasses.field(default=None, repr=False, compare=False)
-    # compiled batch evaluators, keyed by batch size; not part of the problem's identity
-    _batch: dict = dataclasses.field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self):
-        if self.factory is not None and not callable(self.factory):
-            raise InputError("factory", "must be callable as factory(**params) -> Problem")
         self._bind_runtime_params()
         n = self.drift.size1_in(0)
         if self.drift.size2_in(0) != 1 or n < 1:
@@ -158,37 +135,6 @@ class Problem:
         if self.initial_guess is not None and not callable(self.initial_guess):
             raise InputError("initial_guess", "must be callable as f(N, period, rng) -> (N, n) array")
         object.__setattr__(self, "params", dict(self.params))
-        if not isinstance(self.solver_defaults, Mapping):
-            raise InputError("solver_defaults", "must be a mapping of option names to values")
-        from .options import Options
-        Options.from_mapping(dict(self.solver_defaults))  # unknown names and bad values fail here
-        object.__setattr__(self, "solver_defaults", dict(self.solver_defaults))
-        recipe = []
-        stages = tuple(self.solver_recipe or ())
-        for k, stage in enumerate(stages):
-            if not (isinstance(stage, (tuple, list)) and len(stage) in (2, 3) and isinstance(stage[0], str)
-                    and all(isinstance(part, Mapping) for part in stage[1:])):
-                raise InputError("solver_recipe", f"stage {k} must be a (label, options) pair or a "
-                                                  "(label, options, problem params) triple of mappings")
-            try:
-                Options.from_mapping({**self.solver_defaults, **stage[1]})
-            except InputError as e:
-                raise InputError("solver_recipe", f"stage {k} ({stage[0]!r}): {e}") from None
-            params = dict(stage[2]) if len(stage) == 3 else {}
-            if params:
-                unknown = sorted(set(params) - set(self.params) - set(self.runtime_params))
-                if unknown:
-                    raise InputError("solver_recipe", f"stage {k} ({stage[0]!r}): unknown problem params "
-                                                      f"{unknown}; this problem's are "
-                                                      f"{sorted(set(self.params) | set(self.runtime_params))}")
-                if self.factory is None and not set(params) <= set(self.runtime_params):
-                    raise InputError("solver_recipe", f"stage {k} ({stage[0]!r}) changes the problem's "
-                                                      "parameters: the Problem needs its factory (factory=)")
-                if k == len(stages) - 1:
-                    raise InputError("solver_recipe", f"the last stage ({stage[0]!r}) must solve the problem "
-                                                      "itself, not a variant with other params")
-            recipe.append((stage[0], dict(stage[1]), params))
-        object.__setattr__(self, "solver_recipe", tuple(recipe))
 
     def _bind_runtime_params(self):
         """Validate ``runtime_params`` and the Functions, and set the fields to the Functions of
@@ -269,7 +215,7 @@ class Problem:
     def compiled_from(self) -> tuple:
         """What code compiled from this problem depends on, its runtime parameters' values
         excluded: the parametric drift, the noise, the parametric cost, noise_perp and sigma
-        (parts for :func:`periodic_ocp.codegen.provenance`)."""
+        (parts for :func:`periodic_ocp.compiled.codegen.provenance`)."""
         return (self.parametric("drift"), self.noise, self.parametric("cost"), self.noise_perp, self.sigma)
 
     @property
@@ -313,26 +259,10 @@ class Problem:
     def evaluate(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """a, B and q for each row of X (R, n): returns (R, n), (R, n, m), (R,) (fresh arrays).
 
-        One mapped CasADi Function evaluated through preallocated buffers, built once per R:
-        rollouts call this every step.
+        One mapped CasADi Function evaluated through preallocated buffers, built once per R
+        (:func:`periodic_ocp.evaluation.evaluate`): rollouts call this every step.
         """
-        from .fastcall import BufferedFunction
-
-        X = np.atleast_2d(np.asarray(X, dtype=float))
-        R, n, m = X.shape[0], self.n, self.m
-        if X.shape[1] != n:
-            raise InputError("X", f"states must have {n} columns, got shape {X.shape}")
-        f = self._batch.get(R)
-        if f is None:
-            x = ca.SX.sym("x", n)
-            F = ca.Function("aBq", [x], [ca.densify(self.drift(x)), ca.densify(ca.vec(self.noise(x))),
-                                         ca.densify(self.cost(x))])
-            f = BufferedFunction(F.map(R))
-            if len(self._batch) > 16:
-                self._batch.clear()
-            self._batch[R] = f
-        a, b, q = f(X.T)
-        return a.T.copy(), b.reshape(m, n, R, order="C").transpose(2, 1, 0).copy(), q.reshape(-1).copy()
+        return evaluation.evaluate(self, X)
 
     def eval_drift(self, X: np.ndarray) -> np.ndarray:
         """a(x) for each row of X: (R, n) -> (R, n)."""
@@ -396,127 +326,3 @@ def problem_from_expressions(name: str, x: ca.SX, drift, noise, cost, theta: ca.
         cost=_as_function("cost", cost, x, theta),
         **fields,
     )
-
-
-# ---- validation helpers shared with options and the solvers ---------------------------------
-def validate_N(N) -> int:
-    if isinstance(N, bool) or not isinstance(N, (int, np.integer)):
-        raise InputError("N", f"ring size must be an integer, got {N!r}")
-    if N < 3:
-        raise InputError("N", f"ring size must be at least 3 (a ring needs three nodes), got {N}")
-    return int(N)
-
-
-def validate_period(period) -> float:
-    T = finite_float("period", period)
-    if T <= 0:
-        raise InputError("period", f"must be > 0, got {T}")
-    return T
-
-
-def validate_guess(X0, N: int, n: int, field: str = "initial_guess") -> np.ndarray:
-    """Check an initial guess of node states; returns a float (N, n) copy."""
-    try:
-        X = np.array(X0, dtype=float)
-    except (TypeError, ValueError):
-        raise InputError(field, "must be a numeric array of shape (N, n)") from None
-    if X.shape != (N, n):
-        raise InputError(field, f"must have shape (N, n) = ({N}, {n}), got {X.shape}")
-    bad = ~np.isfinite(X)
-    if bad.any():
-        i, j = np.argwhere(bad)[0]
-        raise InputError(field, f"has {int(bad.sum())} non-finite entries (first at node {i}, state {j}); "
-                                "give finite numbers")
-    return X
-
-
-# ---- loading by name or path -----------------------------------------------------------------
-ENTRY_POINT_GROUP = "periodic_ocp.problems"
-
-
-def available_problems() -> list[str]:
-    """Names of the problems loadable by name: modules of ``problems`` and entry points."""
-    names = set()
-    try:
-        pkg = importlib.import_module("problems")
-        names.update(m.name for m in pkgutil.iter_modules(pkg.__path__) if not m.name.startswith("_"))
-    except ImportError:
-        pass
-    names.update(ep.name for ep in _entry_points())
-    return sorted(names)
-
-
-def _entry_points():
-    from importlib.metadata import entry_points
-    try:
-        return list(entry_points(group=ENTRY_POINT_GROUP))
-    except TypeError:  # Python < 3.10 API
-        return list(entry_points().get(ENTRY_POINT_GROUP, []))
-
-
-def _looks_like_path(spec: str) -> bool:
-    return spec.endswith(".py") or ".py:" in spec or "/" in spec or "\\" in spec
-
-
-def load_factory(spec: str) -> Callable[..., Problem]:
-    """Resolve a problem name or ``path.py[:factory]`` (str or path-like) to its factory callable."""
-    if isinstance(spec, Path):
-        spec = str(spec)
-    if not isinstance(spec, str) or not spec:
-        raise ProblemNotFoundError("problem", f"give a problem name or a path to a .py file, got {spec!r}")
-    if _looks_like_path(spec):
-        path_str, _, attr = spec.partition(".py:")
-        path = Path(path_str if not attr else path_str + ".py")
-        attr = attr or "make_problem"
-        if not path.is_file():
-            raise ProblemNotFoundError("problem", f"no such problem file {str(path)!r}")
-        mod_name = f"periodic_ocp_user_problem_{abs(hash(str(path.resolve())))}"
-        spec_obj = importlib.util.spec_from_file_location(mod_name, path)
-        if spec_obj is None or spec_obj.loader is None:
-            raise ProblemNotFoundError("problem", f"cannot import {str(path)!r} as a Python module")
-        module = importlib.util.module_from_spec(spec_obj)
-        sys.modules[mod_name] = module
-        spec_obj.loader.exec_module(module)
-        factory = getattr(module, attr, None)
-        if not callable(factory):
-            raise ProblemNotFoundError("problem", f"{str(path)!r} defines no callable {attr!r}; "
-                                                  "define make_problem(**params) -> Problem")
-        return factory
-    for ep in _entry_points():
-        if ep.name == spec:
-            return ep.load()
-    if not spec.isidentifier():
-        raise ProblemNotFoundError("problem", f"unknown problem {spec!r}; available: "
-                                              f"{', '.join(available_problems()) or 'none'}")
-    try:
-        module = importlib.import_module(f"problems.{spec}")
-    except ModuleNotFoundError as exc:
-        if exc.name not in (f"problems.{spec}", "problems"):
-            raise
-        raise ProblemNotFoundError("problem", f"unknown problem {spec!r}; available: "
-                                              f"{', '.join(available_problems()) or 'none'}, "
-                                              "or give a path to a .py file defining make_problem") from None
-    factory = getattr(module, "make_problem", None)
-    if not callable(factory):
-        raise ProblemNotFoundError("problem", f"module problems.{spec} defines no make_problem")
-    return factory
-
-
-def load_problem(spec, **params) -> Problem:
-    """Build a problem by name (``"oscillator"``) or file path, passing ``params`` to its factory."""
-    factory = load_factory(spec)
-    try:
-        sig = inspect.signature(factory)
-    except (TypeError, ValueError):
-        sig = None
-    if sig is not None:
-        try:
-            sig.bind(**params)
-        except TypeError as exc:
-            accepted = ", ".join(p for p in sig.parameters if not p.startswith("_")) or "none"
-            raise InputError("param", f"{exc}; the factory for {spec!r} accepts: {accepted}") from None
-    problem = factory(**params)
-    if not isinstance(problem, Problem):
-        raise ProblemNotFoundError("problem", f"factory for {spec!r} returned {type(problem).__name__}, "
-                                              "expected a periodic_ocp.Problem")
-    return problem

@@ -1,10 +1,14 @@
 """The result object of a solve, and its file format (``.npz`` without pickle, JSON metadata).
 
-File format, version 1: a numpy ``.npz`` archive holding the arrays below plus ``metadata``, a
+File format, version 2: a numpy ``.npz`` archive holding the arrays below plus ``metadata``, a
 0-d unicode array with a JSON object: ``format`` ("periodic_ocp.result"), ``version``, the scalar
-fields, the problem's name, parameters and state names, the options, and the SHA-256 of every
-array (dtype, shape and bytes), so a truncated or edited file is refused rather than half-read.
-Files are written to a temporary name and renamed, so a failed save never leaves a partial file.
+fields, the problem's name, parameters, state names and source (``problem_source``: a registered
+name, or a file path with the SHA-256 of its source), the options, the SHA-256 of every array
+(dtype, shape and bytes) and ``metadata_sha256``, the SHA-256 of the rest of the metadata
+(:func:`metadata_digest`), so a truncated or edited file is refused rather than half-read. The
+checksums prove integrity, not trust: loading a file never runs code, and the problem it names is
+rebuilt by :func:`periodic_ocp.loading.problem_for_result`. Files are written to a temporary name
+and renamed, so a failed save never leaves a partial file.
 """
 
 from __future__ import annotations
@@ -22,11 +26,11 @@ from .errors import ResultFileError
 from .result_types import Status
 
 FORMAT = "periodic_ocp.result"
-VERSION = 1
+VERSION = 2
 HISTORY_KEYS = ("iter", "cost", "grad_inf", "step_inf", "alpha", "reg", "cons_inf", "time", "stage", "period")
-_ARRAYS = ("means", "controls", "cov", "cov_next", "gains_ring", "gains_chain", "gains_riccati", "multipliers",
+ARRAY_FIELDS = ("means", "controls", "cov", "cov_next", "gains_ring", "gains_chain", "gains_riccati", "multipliers",
            "closure_P", "closure_c")
-_SCALARS = ("message", "iterations", "cost", "cost_rate", "N", "period", "n", "m", "problem_name",
+SCALAR_FIELDS = ("message", "iterations", "cost", "cost_rate", "N", "period", "n", "m", "problem_name",
             "problem_params", "state_names", "options", "continuation_periods", "continuation_floors",
             "problem_spec", "hessian_nnz",
             "hessian_shape", "build_seconds", "solve_seconds", "posterior_seconds", "compile_seconds",
@@ -46,6 +50,10 @@ class RingResult:
     history: one dict per Newton/Ipopt iteration (keys ``HISTORY_KEYS``).
     cost: l at the means; cost_rate: ``cost / period`` (the mean cycle's rate, *not* the
     stochastic average cost, which comes from :mod:`periodic_ocp.simulate`).
+    problem_spec: the name or path the problem was loaded by, if known. problem_source: where the
+    problem came from (:func:`periodic_ocp.loading.problem_source`: a registered name, or a file
+    and the SHA-256 of its source), what :func:`periodic_ocp.loading.problem_for_result` rebuilds
+    it from.
     """
 
     status: Status
@@ -77,16 +85,18 @@ class RingResult:
     compile_seconds: float = 0.0  # part of build_seconds spent compiling C (0: from the cache)
     ridge_shift: float = 0.0
     runtime_params: dict = dataclasses.field(default_factory=dict)  # Problem.runtime_params' values
+    # where the problem came from (periodic_ocp.loading.problem_source); {}: not recorded
+    problem_source: dict = dataclasses.field(default_factory=dict)
     multipliers: Optional[np.ndarray] = None
     cov: Optional[np.ndarray] = None
     cov_next: Optional[np.ndarray] = None
     gains_ring: Optional[np.ndarray] = None
     gains_chain: Optional[np.ndarray] = None
-    gains_riccati: Optional[np.ndarray] = None  # floor mode only; absent from older files
+    gains_riccati: Optional[np.ndarray] = None  # floor mode only
 
     def __post_init__(self):
         object.__setattr__(self, "status", Status(self.status))
-        for name in _ARRAYS:
+        for name in ARRAY_FIELDS:
             a = getattr(self, name)
             if a is not None:
                 a = np.array(a, dtype=float)
@@ -141,15 +151,17 @@ class RingResult:
     def save(self, path) -> Path:
         """Write to ``path`` (``.npz``); returns the path. Atomic: all or nothing."""
         path = Path(path)
-        arrays = {k: getattr(self, k) for k in _ARRAYS if getattr(self, k) is not None}
+        arrays = {k: getattr(self, k) for k in ARRAY_FIELDS if getattr(self, k) is not None}
         hist = np.array([[float(h.get(k, np.nan)) for k in HISTORY_KEYS] for h in self.history],
                         dtype=float).reshape(len(self.history), len(HISTORY_KEYS))
         arrays["history"] = hist
-        meta = {k: _jsonable(getattr(self, k)) for k in _SCALARS}
+        meta = {k: _jsonable(getattr(self, k)) for k in SCALAR_FIELDS}
         meta["runtime_params"] = {k: float(v) for k, v in self.runtime_params.items()}
+        meta["problem_source"] = _jsonable(dict(self.problem_source))
         meta.update(format=FORMAT, version=VERSION, status=self.status.value,
                     history_keys=list(HISTORY_KEYS),
                     checksums={k: _digest(v) for k, v in arrays.items()})
+        meta["metadata_sha256"] = metadata_digest(meta)
         arrays["metadata"] = np.array(json.dumps(meta))
         tmp = path.with_name(path.name + ".tmp")
         try:
@@ -186,13 +198,15 @@ class RingResult:
         if meta.get("version") != VERSION:
             raise ResultFileError(path, f"unknown format version {meta.get('version')!r}; this periodic_ocp "
                                         f"reads version {VERSION}: re-solve or upgrade periodic_ocp")
+        if meta.pop("metadata_sha256", None) != metadata_digest(meta):
+            raise ResultFileError(path, "metadata fails its checksum: file edited or corrupt")
         sums = meta.get("checksums")
         if not isinstance(sums, dict) or set(sums) != set(arrays):
             raise ResultFileError(path, "array list does not match the metadata's checksums: file tampered with")
         for k, v in arrays.items():
             if _digest(v) != sums[k]:
                 raise ResultFileError(path, f"array {k!r} fails its checksum: file corrupt or tampered with")
-        missing = [k for k in _SCALARS + ("status",) if k not in meta]
+        missing = [k for k in SCALAR_FIELDS + ("status",) if k not in meta]
         if missing or "means" not in arrays:
             raise ResultFileError(path, f"missing fields: {', '.join(missing or ['means'])}")
         try:
@@ -202,16 +216,17 @@ class RingResult:
         hist = arrays.pop("history", np.zeros((0, len(HISTORY_KEYS))))
         keys = meta.get("history_keys", list(HISTORY_KEYS))
         history = tuple(dict(zip(keys, (float(v) for v in row))) for row in hist)
-        fields = {k: meta[k] for k in _SCALARS}
-        # optional: files written before runtime parameters existed have none
+        fields = {k: meta[k] for k in SCALAR_FIELDS}
+        # optional: a file of a problem without runtime parameters may leave the entry out
         runtime = meta.get("runtime_params", {})
         if not isinstance(runtime, dict) or not all(isinstance(v, (int, float)) for v in runtime.values()):
             raise ResultFileError(path, f"'runtime_params' must map names to numbers, got {runtime!r}")
         fields["runtime_params"] = dict(runtime)
+        fields["problem_source"] = _source(path, meta.get("problem_source"))
         fields["hessian_shape"] = tuple(fields["hessian_shape"])
         fields["continuation_periods"] = tuple(fields["continuation_periods"])
         fields["continuation_floors"] = tuple(fields["continuation_floors"])
-        fields.update({k: arrays.get(k) for k in _ARRAYS})
+        fields.update({k: arrays.get(k) for k in ARRAY_FIELDS})
         res = cls(status=status, history=history, **fields)
         N, n = res.N, res.n
         expect = {"means": (N, n), "controls": (N, res.m), "cov": (N, n, n), "cov_next": (N, n, n),
@@ -223,6 +238,28 @@ class RingResult:
         if res.converged and res.cov is None:
             raise ResultFileError(path, "status is converged but the covariance blocks are missing")
         return res
+
+
+def metadata_digest(meta: dict) -> str:
+    """SHA-256 (hex) of a metadata dict without its ``metadata_sha256`` entry, over its JSON
+    with sorted keys."""
+    rest = {k: v for k, v in meta.items() if k != "metadata_sha256"}
+    return hashlib.sha256(json.dumps(rest, sort_keys=True).encode()).hexdigest()
+
+
+def _source(path, source) -> dict:
+    """The metadata's ``problem_source``, checked for its form (see the module docstring)."""
+    if not isinstance(source, dict):
+        raise ResultFileError(path, f"'problem_source' must be an object, got {source!r}")
+    if not source:
+        return {}
+    text = all(isinstance(v, str) for v in source.values())
+    if source.get("kind") == "name" and text and set(source) == {"kind", "name"}:
+        return dict(source)
+    if source.get("kind") == "file" and text and set(source) == {"kind", "path", "factory", "sha256"}:
+        return dict(source)
+    raise ResultFileError(path, f"'problem_source' is neither a registered name nor a file with its "
+                                f"digest: {source!r}")
 
 
 def _digest(a: np.ndarray) -> str:

@@ -47,8 +47,9 @@ from typing import Callable, Optional, Sequence
 
 import numpy as np
 
+from .controls import control_from_target
 from .errors import InputError
-from .policy import FeedbackLaw, control_from_target, policy_for_law
+from .policy import FeedbackLaw, policy_for_law
 from .problem import Problem
 from .simulate import simulate
 from .validation import integer, positive_float
@@ -181,27 +182,12 @@ def perturbation_study(result, problem: Problem, *, magnitudes: Sequence[float],
         integrators: (name, substeps) pairs for :func:`periodic_ocp.simulate.simulate`; the
             substep is ``h / substeps``.
     """
-    mags = np.asarray(magnitudes, dtype=float).reshape(-1)
-    if mags.size == 0 or not np.all(np.isfinite(mags)) or np.any(mags <= 0):
-        raise InputError("magnitudes", f"must be a non-empty list of positive finite numbers, got {magnitudes!r}")
-    R = integer("runs", runs, 1)
-    periods = integer("periods", periods, 1)
-    tol = positive_float("tol", tol)
-    if not (np.isfinite(noise) and noise >= 0):
-        raise InputError("noise", f"must be a finite number >= 0, got {noise!r}")
-    if reference not in ("orbit", "cycle"):
-        raise InputError("reference", f"must be 'orbit' or 'cycle', got {reference!r}")
+    mags, R, periods, tol = _checked_study(magnitudes, runs, periods, tol, noise, reference)
     law = FeedbackLaw.from_result(result, problem, gains)
     fb = None if feedback == "clock" else policy_for_law(law, feedback)
     n = law.means.shape[1]
-    if mask is None:
-        mask = np.ones(n, dtype=bool)
-    mask = np.asarray(mask, dtype=bool)
-    if mask.shape != (n,) or not mask.any():
-        raise InputError("mask", f"must be a boolean array of shape ({n},) with at least one True")
-    dmask = np.ones(n, dtype=bool) if distance_mask is None else np.asarray(distance_mask, dtype=bool)
-    if dmask.shape != (n,) or not dmask.any():
-        raise InputError("distance_mask", f"must be a boolean array of shape ({n},) with at least one True")
+    mask = _checked_mask("mask", mask, n)
+    dmask = _checked_mask("distance_mask", distance_mask, n)
     scale = spread_scale(law.means)
     rng = np.random.default_rng(seed)
     nodes = rng.integers(0, law.N, size=R)
@@ -210,42 +196,8 @@ def perturbation_study(result, problem: Problem, *, magnitudes: Sequence[float],
     start_nodes = np.tile(nodes, M)
     X0 = law.means[start_nodes] + (np.repeat(mags, R)[:, None] * W[None].repeat(M, 0).reshape(M * R, n)) * scale
     steps = periods * law.N
-    last = law.N // record_every
     centre, V = principal_directions(law.means, scale)
-    Mz = (law.means / scale)[:, dmask]
-
-    def distance(S, points):  # S (K, RR, n), points (P, n') scaled -> (K, RR) nearest-point distance
-        K, RR, _ = S.shape
-        Z = (S / scale)[..., dmask].reshape(K * RR, int(dmask.sum()))
-        best = np.full(K * RR, np.inf)
-        for p in points:  # points in a loop keep memory at O(K R n)
-            best = np.minimum(best, np.abs(Z - p).max(axis=1))
-        return best.reshape(K, RR)
-
-    def failed_runs(roll):
-        failed = roll.diverged.copy()
-        if failure is not None:
-            for k in range(roll.states.shape[0]):
-                failed |= np.asarray(failure(roll.states[k]), dtype=bool)
-        return failed
-
-    def reference_orbit(key, make, integrator, substeps):
-        """The unperturbed closed loop from node 0, periods + 1 periods: (points, info)."""
-        roll = simulate(problem, make(np.zeros(1, dtype=int)), law.means[:1], steps=steps + law.N, h=law.h,
-                        seed=seed, record_every=1, name=f"{key} reference", integrator=integrator,
-                        substeps=substeps, noise_scale=0.0)
-        S = roll.states  # (steps + N + 1, 1, n)
-        lastp, prev = S[-law.N:], S[-2 * law.N:-law.N]
-        if failed_runs(roll)[0]:
-            return Mz, dict(kind="cycle", offset=0.0, drift=None, note="the unperturbed run failed")
-        points = (lastp[:, 0] / scale)[:, dmask]
-        drift = float(distance(prev, points).max())
-        offset = float(distance(lastp, Mz).max())
-        if drift > tol:
-            return Mz, dict(kind="cycle", offset=offset, drift=drift,
-                            note=f"the unperturbed run had not settled (drift {drift:.3g} > tol)")
-        projected = (((lastp[:, 0] / scale) - centre) @ V.T).tolist()  # for the figure
-        return points, dict(kind="orbit", offset=offset, drift=drift, note="", projection=projected)
+    study = _Study(problem, law, scale, dmask, (law.means / scale)[:, dmask], centre, V, failure, tol, seed, steps)
 
     outcome, final_distance, projections, last_mean = {}, {}, {}, {}
     cycle_distance, on_cycle, references = {}, {}, {}
@@ -262,22 +214,16 @@ def perturbation_study(result, problem: Problem, *, magnitudes: Sequence[float],
             roll = simulate(problem, make(start_nodes), X0, steps=steps, h=law.h, seed=seed,
                             record_every=record_every, progress=progress, name=key, integrator=integrator,
                             substeps=substeps, noise_scale=noise)
-            S = roll.states  # (K, M R, n)
-            failed = failed_runs(roll)
             if reference == "orbit":
-                points, references[key] = reference_orbit(key, make, integrator, substeps)
+                points, references[key] = study.reference_orbit(key, make, integrator, substeps)
             else:
-                points, references[key] = Mz, dict(kind="cycle", offset=0.0, drift=None, note="asked for")
-            dcyc = distance(S[-last:], Mz).max(axis=0)
-            dcyc[failed] = np.inf
-            dist = dcyc.copy() if points is Mz else distance(S[-last:], points).max(axis=0)
-            dist[failed] = np.inf
-            out = np.where(failed, "failed", np.where(dist <= tol, "recovered", "other"))
+                points, references[key] = study.Mz, dict(kind="cycle", offset=0.0, drift=None, note="asked for")
+            out, dist, dcyc, S = study.judge(roll, points, law.N // record_every)
             outcome[key] = out.reshape(M, R)
             final_distance[key] = dist.reshape(M, R)
             cycle_distance[key] = dcyc.reshape(M, R)
             on_cycle[key] = (dcyc <= tol).reshape(M, R)
-            last_mean[key] = S[-last:].mean(axis=0).reshape(M, R, n)
+            last_mean[key] = S[-(law.N // record_every):].mean(axis=0).reshape(M, R, n)
             projections[key] = (((S / scale) - centre) @ V.T).transpose(1, 0, 2).reshape(M, R, S.shape[0], 2)
     settings = dict(runs=R, periods=periods, feedback=feedback, gains=gains, tol=tol, noise=noise,
                     seed=seed, integrators=[list(i) for i in integrators], steps=steps, h=law.h,
@@ -286,6 +232,96 @@ def perturbation_study(result, problem: Problem, *, magnitudes: Sequence[float],
     return RobustnessStudy(mags, outcome, final_distance, projections,
                            ((law.means / scale) - centre) @ V.T, scale, last_mean, settings,
                            cycle_distance, on_cycle, references)
+
+
+def _checked_study(magnitudes, runs, periods, tol, noise, reference):
+    """The study's scalar settings validated: ``(magnitudes (M,), runs, periods, tol)``."""
+    mags = np.asarray(magnitudes, dtype=float).reshape(-1)
+    if mags.size == 0 or not np.all(np.isfinite(mags)) or np.any(mags <= 0):
+        raise InputError("magnitudes", f"must be a non-empty list of positive finite numbers, got {magnitudes!r}")
+    R = integer("runs", runs, 1)
+    periods = integer("periods", periods, 1)
+    tol = positive_float("tol", tol)
+    if not (np.isfinite(noise) and noise >= 0):
+        raise InputError("noise", f"must be a finite number >= 0, got {noise!r}")
+    if reference not in ("orbit", "cycle"):
+        raise InputError("reference", f"must be 'orbit' or 'cycle', got {reference!r}")
+    return mags, R, periods, tol
+
+
+def _checked_mask(field: str, mask, n: int) -> np.ndarray:
+    """A component mask (n,) bool with at least one True; None: all components."""
+    mask = np.ones(n, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
+    if mask.shape != (n,) or not mask.any():
+        raise InputError(field, f"must be a boolean array of shape ({n},) with at least one True")
+    return mask
+
+
+@dataclasses.dataclass
+class _Study:
+    """What every run of one perturbation study is judged by: the law, the scale s (n,), the
+    distance mask (n,), the scaled cycle ``Mz`` (N', n') on the masked components, the
+    principal directions (centre (n,), V (2, n)), the failure test and the tolerance."""
+
+    problem: Problem
+    law: FeedbackLaw
+    scale: np.ndarray
+    dmask: np.ndarray
+    Mz: np.ndarray
+    centre: np.ndarray
+    V: np.ndarray
+    failure: Optional[Callable[[np.ndarray], np.ndarray]]
+    tol: float
+    seed: int
+    steps: int
+
+    def distance(self, S: np.ndarray, points: np.ndarray) -> np.ndarray:
+        """S (K, RR, n), points (P, n') scaled -> (K, RR) nearest-point distance."""
+        K, RR, _ = S.shape
+        Z = (S / self.scale)[..., self.dmask].reshape(K * RR, int(self.dmask.sum()))
+        best = np.full(K * RR, np.inf)
+        for p in points:  # points in a loop keep memory at O(K R n)
+            best = np.minimum(best, np.abs(Z - p).max(axis=1))
+        return best.reshape(K, RR)
+
+    def failed_runs(self, roll) -> np.ndarray:
+        """(RR,) bool: the runs that diverged or fired the failure test at a recorded state."""
+        failed = roll.diverged.copy()
+        if self.failure is not None:
+            for k in range(roll.states.shape[0]):
+                failed |= np.asarray(self.failure(roll.states[k]), dtype=bool)
+        return failed
+
+    def reference_orbit(self, key, make, integrator, substeps):
+        """The unperturbed closed loop from node 0, periods + 1 periods: (points, info)."""
+        law, scale, Mz, tol = self.law, self.scale, self.Mz, self.tol
+        roll = simulate(self.problem, make(np.zeros(1, dtype=int)), law.means[:1], steps=self.steps + law.N,
+                        h=law.h, seed=self.seed, record_every=1, name=f"{key} reference", integrator=integrator,
+                        substeps=substeps, noise_scale=0.0)
+        S = roll.states  # (steps + N + 1, 1, n)
+        lastp, prev = S[-law.N:], S[-2 * law.N:-law.N]
+        if self.failed_runs(roll)[0]:
+            return Mz, dict(kind="cycle", offset=0.0, drift=None, note="the unperturbed run failed")
+        points = (lastp[:, 0] / scale)[:, self.dmask]
+        drift = float(self.distance(prev, points).max())
+        offset = float(self.distance(lastp, Mz).max())
+        if drift > tol:
+            return Mz, dict(kind="cycle", offset=offset, drift=drift,
+                            note=f"the unperturbed run had not settled (drift {drift:.3g} > tol)")
+        projected = (((lastp[:, 0] / scale) - self.centre) @ self.V.T).tolist()  # for the figure
+        return points, dict(kind="orbit", offset=offset, drift=drift, note="", projection=projected)
+
+    def judge(self, roll, points: np.ndarray, last: int):
+        """Outcomes (RR,) of the runs over their last ``last`` recorded states against ``points``,
+        their distances to it and to the cycle (RR,) (inf for failed runs), and the states (K, RR, n)."""
+        S = roll.states  # (K, M R, n)
+        failed = self.failed_runs(roll)
+        dcyc = self.distance(S[-last:], self.Mz).max(axis=0)
+        dcyc[failed] = np.inf
+        dist = dcyc.copy() if points is self.Mz else self.distance(S[-last:], points).max(axis=0)
+        dist[failed] = np.inf
+        out = np.where(failed, "failed", np.where(dist <= self.tol, "recovered", "other"))
+        return out, dist, dcyc, S
 
 
 def floquet_multipliers(result, problem: Problem, *, policy: str = "clock", gains: str = "default",

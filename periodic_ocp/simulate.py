@@ -15,6 +15,7 @@ from typing import Callable, Optional
 import numpy as np
 
 from .errors import InputError
+from .policy import make_policy
 from .problem import Problem
 from .validation import integer, positive_float
 
@@ -85,15 +86,8 @@ def simulate(problem: Problem, policy: Policy, x0: np.ndarray, *, steps: int, h:
     noise_scale = float(noise_scale)
     if not (np.isfinite(noise_scale) and noise_scale >= 0):
         raise InputError("noise_scale", f"must be a finite number >= 0, got {noise_scale!r}")
-    x0 = np.asarray(x0, dtype=float)
-    if x0.ndim == 1:
-        R = integer("rollouts", rollouts, 1)
-        X = np.tile(x0, (R, 1))
-    else:
-        X = x0.copy()
-        R = X.shape[0]
-    if X.shape != (R, n) or not np.all(np.isfinite(X)):
-        raise InputError("x0", f"must be finite with shape ({n},) or (R, {n}), got {x0.shape}")
+    X = _start_states(x0, rollouts, n)
+    R = X.shape[0]
     rng = np.random.default_rng(seed)
     keep = [X.copy()]
     total = np.zeros(R)
@@ -101,30 +95,17 @@ def simulate(problem: Problem, policy: Policy, x0: np.ndarray, *, steps: int, h:
     alive = np.ones(R, dtype=bool)
     iterator = range(steps)
     if progress:
-        from tqdm.auto import tqdm
+        from tqdm.auto import tqdm  # lazy: tqdm is only needed with a progress bar
         iterator = tqdm(iterator, desc=f"simulate {name or ''}".strip(), unit="step", leave=False)
     dt = h / substeps
-
-    def f(Y, U):
-        A, B, _ = problem.evaluate(Y)
-        return A + np.einsum("rnm,rm->rn", B, U)
 
     for k in iterator:
         U = np.asarray(policy(X, k), dtype=float).reshape(R, m)
         q_step = np.zeros(R)
         for _ in range(substeps):
-            A, B, q = problem.evaluate(X)
-            q_step += q / substeps
             W = rng.standard_normal((R, m))
-            noise = (noise_scale * np.sqrt(dt) * sigma) * np.einsum("rnm,rm->rn", B, W)
-            if integrator == "euler":
-                X = X + dt * (A + np.einsum("rnm,rm->rn", B, U)) + noise
-            else:
-                k1 = A + np.einsum("rnm,rm->rn", B, U)
-                k2 = f(X + 0.5 * dt * k1, U)
-                k3 = f(X + 0.5 * dt * k2, U)
-                k4 = f(X + dt * k3, U)
-                X = X + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4) + noise
+            X, q = _substep(problem, X, U, W, dt, noise_scale * np.sqrt(dt) * sigma, integrator)
+            q_step += q / substeps
         if k >= burn_in:
             uc = np.einsum("rm,rm->r", U, U) / (2 * sigma ** 2)
             total += np.where(alive, q_step + uc, 0.0)
@@ -135,7 +116,51 @@ def simulate(problem: Problem, policy: Policy, x0: np.ndarray, *, steps: int, h:
             X[bad] = keep[-1][bad] if keep else 0.0  # freeze diverged rollouts
         if (k + 1) % record_every == 0:
             keep.append(X.copy())
-    count = steps - burn_in
+    per, rate, stderr, qrate = _rates(total, q_total, alive, steps - burn_in)
+    return Rollouts(policy=name, steps=steps, rollouts=R, h=h, burn_in=int(burn_in), seed=seed,
+                    states=np.array(keep), cost_rate=rate, cost_rate_stderr=stderr,
+                    state_cost_rate=qrate, control_cost_rate=(rate - qrate) if alive.any() else float("inf"), per_rollout=per,
+                    diverged=~alive)
+
+
+def _start_states(x0, rollouts: int, n: int) -> np.ndarray:
+    """The rollouts' start (R, n): x0 (n,) repeated ``rollouts`` times, or x0 (R, n) itself (a copy)."""
+    x0 = np.asarray(x0, dtype=float)
+    if x0.ndim == 1:
+        R = integer("rollouts", rollouts, 1)
+        X = np.tile(x0, (R, 1))
+    else:
+        X = x0.copy()
+        R = X.shape[0]
+    if X.shape != (R, n) or not np.all(np.isfinite(X)):
+        raise InputError("x0", f"must be finite with shape ({n},) or (R, {n}), got {x0.shape}")
+    return X
+
+
+def _drift(problem: Problem, Y: np.ndarray, U: np.ndarray) -> np.ndarray:
+    """``a(y) + B(y) u`` for each row: Y (R, n), U (R, m) -> (R, n)."""
+    A, B, _ = problem.evaluate(Y)
+    return A + np.einsum("rnm,rm->rn", B, U)
+
+
+def _substep(problem: Problem, X: np.ndarray, U: np.ndarray, W: np.ndarray, dt: float, noise_std: float,
+             integrator: str) -> tuple[np.ndarray, np.ndarray]:
+    """One sub-step of length dt from X (R, n) under the held controls U (R, m) and the standard
+    normal draws W (R, m), the noise ``noise_std B(x) W``: returns (X' (R, n), q(X) (R,))."""
+    A, B, q = problem.evaluate(X)
+    noise = noise_std * np.einsum("rnm,rm->rn", B, W)
+    if integrator == "euler":
+        return X + dt * (A + np.einsum("rnm,rm->rn", B, U)) + noise, q
+    k1 = A + np.einsum("rnm,rm->rn", B, U)
+    k2 = _drift(problem, X + 0.5 * dt * k1, U)
+    k3 = _drift(problem, X + 0.5 * dt * k2, U)
+    k4 = _drift(problem, X + dt * k3, U)
+    return X + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4) + noise, q
+
+
+def _rates(total: np.ndarray, q_total: np.ndarray, alive: np.ndarray, count: int):
+    """``(per_rollout (R,), rate, stderr, state rate)`` from the summed costs (R,) over ``count``
+    steps; a diverged rollout's own rate is inf, and with none alive the rates are inf."""
     per = total / count
     per = np.where(alive, per, np.inf)  # a diverged rollout has no finite average cost
     if alive.any():
@@ -144,10 +169,7 @@ def simulate(problem: Problem, policy: Policy, x0: np.ndarray, *, steps: int, h:
         qrate = float((q_total / count)[alive].mean())
     else:  # nothing survived: no cost rate to report
         rate, stderr, qrate = float("inf"), float("nan"), float("inf")
-    return Rollouts(policy=name, steps=steps, rollouts=R, h=h, burn_in=int(burn_in), seed=seed,
-                    states=np.array(keep), cost_rate=rate, cost_rate_stderr=stderr,
-                    state_cost_rate=qrate, control_cost_rate=(rate - qrate) if alive.any() else float("inf"), per_rollout=per,
-                    diverged=~alive)
+    return per, rate, stderr, qrate
 
 
 def simulate_result(result, problem: Problem, policy: str = "nearest", *, steps: int = 20000,
@@ -155,7 +177,6 @@ def simulate_result(result, problem: Problem, policy: str = "nearest", *, steps:
                     burn_in: Optional[int] = None, progress: bool = False, record_every: int = 1,
                     integrator: str = "euler", substeps: int = 1) -> Rollouts:
     """Simulate a converged ring result's policy from its first mean, at the ring's step."""
-    from .policy import make_policy
     pol = make_policy(result, problem, policy, gains)
     if burn_in is None:
         burn_in = min(result.N, steps // 2)

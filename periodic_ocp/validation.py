@@ -1,4 +1,5 @@
-"""Shared checks for user-supplied scalars; each raises :class:`InputError` naming the field."""
+"""Shared checks for user-supplied values (scalars, ring sizes, periods, initial guesses); each
+raises :class:`InputError` naming the field."""
 
 from __future__ import annotations
 
@@ -55,3 +56,36 @@ def choice(field: str, value, allowed):
     if value not in allowed:
         raise InputError(field, f"must be one of {', '.join(map(repr, allowed))}, got {value!r}")
     return value
+
+
+def validate_N(N) -> int:
+    """A ring size: an integer >= 3."""
+    if isinstance(N, bool) or not isinstance(N, (int, np.integer)):
+        raise InputError("N", f"ring size must be an integer, got {N!r}")
+    if N < 3:
+        raise InputError("N", f"ring size must be at least 3 (a ring needs three nodes), got {N}")
+    return int(N)
+
+
+def validate_period(period) -> float:
+    """A period T: a finite float > 0."""
+    T = finite_float("period", period)
+    if T <= 0:
+        raise InputError("period", f"must be > 0, got {T}")
+    return T
+
+
+def validate_guess(X0, N: int, n: int, field: str = "initial_guess") -> np.ndarray:
+    """Check an initial guess of node states; returns a float (N, n) copy."""
+    try:
+        X = np.array(X0, dtype=float)
+    except (TypeError, ValueError):
+        raise InputError(field, "must be a numeric array of shape (N, n)") from None
+    if X.shape != (N, n):
+        raise InputError(field, f"must have shape (N, n) = ({N}, {n}), got {X.shape}")
+    bad = ~np.isfinite(X)
+    if bad.any():
+        i, j = np.argwhere(bad)[0]
+        raise InputError(field, f"has {int(bad.sum())} non-finite entries (first at node {i}, state {j}); "
+                                "give finite numbers")
+    return X

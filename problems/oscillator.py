@@ -11,9 +11,9 @@ period 7.5 (h = 0.05) is our choice, documented here, and both are parameters.
 import casadi as ca
 import numpy as np
 
-from periodic_ocp.errors import InputError
-from periodic_ocp.problem import Problem, problem_from_expressions
-from periodic_ocp.validation import finite_float
+from ..errors import InputError
+from ..problem import Problem, problem_from_expressions
+from ..validation import finite_float
 
 
 def make_problem(c_x: float = 4.0, sigma2: float = 0.25, N: int = 150, period: float = 7.5,
@@ -54,5 +54,4 @@ def make_problem(c_x: float = 4.0, sigma2: float = 0.25, N: int = 150, period: f
         sigma=float(np.sqrt(sigma2)), state_names=("x1", "x2"), N=N, period=period,
         initial_guess=initial_guess,
         params=dict(c_x=c_x, sigma2=sigma2, N=N, period=period, guess=guess, guess_range=guess_range),
-        factory=make_problem,
     )

@@ -151,14 +151,17 @@ def test_solve_user_problem_file(workdir):
 
 
 def test_simulate_user_problem_from_other_directory(tmp_path):
-    """The result file records the problem file's absolute path, so simulate finds it from
-    another working directory."""
+    """The result file records the problem file's absolute path and digest; simulate from another
+    working directory runs it only when the file is named again (and matches)."""
     a = tmp_path / "a"
     a.mkdir()
     (a / "mine.py").write_text(USER_PROBLEM)
     proc = run_cli("solve", "mine.py", "--out", "r.npz", "--json", cwd=a)
     assert proc.returncode == 0, proc.stderr
-    proc = run_cli("simulate", a / "r.npz", "--steps", "200", "--rollouts", "2", "--json", cwd=tmp_path)
+    refused = run_cli("simulate", a / "r.npz", "--steps", "200", "--rollouts", "2", "--json", cwd=tmp_path)
+    bad_input(refused, str(a / "mine.py"), "--problem")
+    proc = run_cli("simulate", a / "r.npz", "--steps", "200", "--rollouts", "2", "--json",
+                   "--problem", a / "mine.py", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
 
 
@@ -280,12 +283,13 @@ def test_usage_errors(workdir, args, fragment):
 
 RECIPE_PROBLEM = textwrap.dedent('''
     import dataclasses
-    from periodic_ocp import load_problem
+    from periodic_ocp import SolvePlan, load_problem
 
     def make_problem():
-        osc = load_problem("oscillator")
-        return dataclasses.replace(osc, name="staged", solver_recipe=(
-            ("coarse", dict(max_iter=3, continuation="none")), ("final", dict())))
+        return dataclasses.replace(load_problem("oscillator"), name="staged")
+
+    def solve_plan():
+        return SolvePlan(recipe=(("coarse", dict(max_iter=3, continuation="none")), ("final", dict())))
 ''')
 
 
@@ -314,9 +318,9 @@ def test_solve_runs_a_declared_recipe_unless_told_not_to(workdir):
 def test_json_output_is_strict_json_without_nan_or_infinity():
     """A rate that does not exist (every rollout diverged: inf) or a spread of one rollout (nan)
     is written as null, so the output parses as strict JSON."""
-    from periodic_ocp.cli import _finite_json
+    from periodic_ocp.jsonout import finite_json
     payload = {"cost_rate": float("inf"), "cost_rate_stderr": float("nan"), "n": 3, "nested": [1.5, float("-inf")]}
-    out = json.loads(json.dumps(_finite_json(payload), allow_nan=False))
+    out = json.loads(json.dumps(finite_json(payload), allow_nan=False))
     assert out == {"cost_rate": None, "cost_rate_stderr": None, "n": 3, "nested": [1.5, None]}
 
 
@@ -347,6 +351,7 @@ def test_simulate_uses_the_runtime_params_the_result_was_solved_at(tmp_path):
     import dataclasses
 
     from periodic_ocp import load_problem
+    from periodic_ocp.loading import problem_source
     from periodic_ocp.simulate import simulate_result
     from periodic_ocp.solver import solve
     path = tmp_path / "runtime_problem.py"
@@ -354,8 +359,9 @@ def test_simulate_uses_the_runtime_params_the_result_was_solved_at(tmp_path):
     problem = load_problem(str(path)).with_runtime_params(w=3.0)
     result = solve(problem, continuation="none")
     assert result.converged and result.runtime_params == {"w": 3.0}
-    out = dataclasses.replace(result, problem_spec=str(path)).save(tmp_path / "r.npz")
-    proc = run_cli("simulate", out, "--steps", "500", "--rollouts", "2", "--seed", "1", "--json")
+    out = dataclasses.replace(result, problem_spec=str(path), problem_source=problem_source(path)).save(tmp_path / "r.npz")
+    proc = run_cli("simulate", out, "--steps", "500", "--rollouts", "2", "--seed", "1", "--json",
+                   "--problem", path)
     assert proc.returncode == 0, proc.stderr
     kw = dict(steps=500, rollouts=2, seed=1)
     at_3 = simulate_result(result, problem, "nearest", **kw).cost_rate
@@ -376,3 +382,26 @@ def test_one_time_compiles_are_announced_without_verbose(tmp_path, monkeypatch):
     second = run_cli("solve", "oscillator", "--compile", "--json", "--seed", "0", cwd=tmp_path)
     assert second.returncode == 0 and "compiling " not in second.stderr
     assert one_json(second)["cost"] == one_json(first)["cost"]
+
+
+def test_compare_passes_only_the_flags_given_and_the_plan(monkeypatch, capsys):
+    """Unset flags are left to the problem's plan (the walker's: warm start, exact DDP) and then
+    to compare()'s defaults; the plan comes with the problem."""
+    from periodic_ocp import cli
+    from periodic_ocp.compare import RingNotConverged
+    calls = []
+
+    def fake_compare(problem, methods, *, plan=None, **settings):
+        calls.append((problem.name, methods, plan, settings))
+        raise RingNotConverged("ring: stopped by the test")
+
+    monkeypatch.setattr(cli, "compare", fake_compare)
+    assert cli.main(["compare", "oscillator", "--periods", "3", "--ddp-starts", "on-cycle"]) == cli.EXIT_NOT_CONVERGED
+    assert cli.main(["compare", "walker", "--methods", "ring,ddp", "--periods", "7", "--warm-start"]) == 1
+    (name, methods, plan, settings), (wname, _, wplan, wsettings) = calls
+    assert name == "oscillator" and methods == "ring,ddp,attached,transcription"
+    assert set(settings) == {"periods", "ddp_starts", "progress"} and settings["periods"] == 3
+    assert plan.compare == {}
+    assert wname == "walker" and wplan.compare == {"warm_start": True, "ddp_hessian": "exact"}
+    assert set(wsettings) == {"periods", "warm_start", "progress"}
+    assert "no report written" in capsys.readouterr().err

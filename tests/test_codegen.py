@@ -5,7 +5,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from periodic_ocp import codegen
+from periodic_ocp.compiled import checks, codegen, models
 
 
 def function(power: float, name: str = "f") -> ca.Function:
@@ -62,7 +62,7 @@ def test_load_recorded_checks_a_library_against_part_of_its_outputs(tmp_path, ca
     f = function(3.0)
     y = f(x, h)[0]
     first_part = ca.Function("first", [x, h], [y])  # f's output 0 alone
-    check = lambda g: codegen._agrees(first_part, g, outputs=(0,))  # noqa: E731
+    check = lambda g: checks.agrees(first_part, g, outputs=(0,))  # noqa: E731
     assert codegen.load_recorded("f", made, check, directory=tmp_path) == (None, None)  # no record
     codegen.compiled(f, directory=tmp_path, provenance=made)
     g, info = codegen.load_recorded("f", made, check, directory=tmp_path)
@@ -72,10 +72,10 @@ def test_load_recorded_checks_a_library_against_part_of_its_outputs(tmp_path, ca
         assert np.allclose(a, b, rtol=1e-14, atol=0)
     other = ca.Function("first", [x, h], [y * (1 + 1e-6)])
     with caplog.at_level(logging.WARNING, logger="periodic_ocp.codegen"):
-        assert codegen.load_recorded("f", made, lambda g: codegen._agrees(other, g, outputs=(0,)),
+        assert codegen.load_recorded("f", made, lambda g: checks.agrees(other, g, outputs=(0,)),
                                      directory=tmp_path) == (None, None)
     assert "does not pass its check" in caplog.text
-    assert not codegen._agrees(first_part, g, outputs=(1,))  # the Jacobian is not y
+    assert not checks.agrees(first_part, g, outputs=(1,))  # the Jacobian is not y
 
 
 def test_product_agrees_checks_a_matrix_output_against_its_product_with_a_vector():
@@ -86,11 +86,11 @@ def test_product_agrees_checks_a_matrix_output_against_its_product_with_a_vector
     H = ca.hessian(e, x)[0]
     g = ca.Function("g", [x, h], [e, ca.densify(H)])
     hv = ca.Function("hv", [x, h, v], [ca.jtimes(ca.gradient(e, x), x, v)])
-    assert codegen._product_agrees(hv, g, 1)
-    assert not codegen._product_agrees(ca.Function("hv", [x, h, v], [(1 + 1e-6) * hv(x, h, v)]), g, 1)
-    assert not codegen._product_agrees(hv, g, 0)  # the value is no matrix of the right shape
-    assert not codegen._product_agrees(hv, g, 2)  # no such output
-    assert not codegen._product_agrees(ca.Function("hv", [x, v], [v]), g, 1)  # inputs differ
+    assert checks.product_agrees(hv, g, 1)
+    assert not checks.product_agrees(ca.Function("hv", [x, h, v], [(1 + 1e-6) * hv(x, h, v)]), g, 1)
+    assert not checks.product_agrees(hv, g, 0)  # the value is no matrix of the right shape
+    assert not checks.product_agrees(hv, g, 2)  # no such output
+    assert not checks.product_agrees(ca.Function("hv", [x, v], [v]), g, 1)  # inputs differ
 
 
 def test_provenance_digests_every_part():
@@ -117,22 +117,22 @@ def test_agrees_detects_a_different_function(change):
     else:
         y = ca.vertcat(y, 0)
     g = ca.Function("f", [x, h], [y, ca.jacobian(y, x)])
-    assert codegen._agrees(f, f)
-    assert not codegen._agrees(f, g)
+    assert checks.agrees(f, f)
+    assert not checks.agrees(f, g)
 
 
 def test_compiled_ring_records_provenance_and_reuses_it(oscillator, tmp_path, monkeypatch):
-    from periodic_ocp.ring import Ring
+    from periodic_ocp.compiled import compiled_ring
     monkeypatch.setenv("PERIODIC_OCP_CACHE", str(tmp_path))
-    first = Ring(oscillator, 12, 2.0, compile=True)
+    first = compiled_ring(oscillator, 12, 2.0)
     assert {i["key_from"] for i in first.compile_info} == {"serialisation"}
-    second = Ring(oscillator, 12, 2.0, compile=True)
+    second = compiled_ring(oscillator, 12, 2.0)
     assert {i["key_from"] for i in second.compile_info} == {"provenance"}
     X = np.random.default_rng(1).normal(size=(12, 2))
     a, b = first.derivatives(X), second.derivatives(X)
     assert np.array_equal(a.grad, b.grad) and np.array_equal(a.diag, b.diag)
     # another size maps differently: its own keys
-    other = Ring(oscillator, 13, 2.0, compile=True)
+    other = compiled_ring(oscillator, 13, 2.0)
     assert any(i["key_from"] == "serialisation" for i in other.compile_info)
 
 
@@ -222,27 +222,28 @@ def test_a_recorded_discrete_model_loads_without_its_symbolic_derivatives(oscill
     """With its three libraries recorded, the gains' compiled model loads them without building
     their derivatives symbolically, and computes what the symbolic model does; the curvature's
     check (central differences of the derivatives library) refuses the curvature of another step."""
-    from periodic_ocp import discrete
+    from periodic_ocp.discrete import discrete_model
     monkeypatch.setenv("PERIODIC_OCP_CACHE", str(tmp_path))
-    monkeypatch.setattr(discrete, "_COMPILED", {})
-    discrete.discrete_model(oscillator, 0.05, compile=True)
-    other_step = discrete.discrete_model(oscillator, 0.1, compile=True)
-    loaded = dict(discrete._COMPILED)
-    discrete._COMPILED.clear()  # a fresh process: only the disk cache
+    monkeypatch.setattr(models, "LOADED_MODELS", {})
+    models.compiled_model(oscillator, 0.05)
+    other_step = models.compiled_model(oscillator, 0.1)
+    loaded = dict(models.LOADED_MODELS)
+    models.LOADED_MODELS.clear()  # a fresh process: only the disk cache
     calls = []
     real = ca.hessian
     monkeypatch.setattr(ca, "hessian", lambda *a: calls.append(1) or real(*a))
-    model = discrete.discrete_model(oscillator, 0.05, compile=True)
+    model = models.compiled_model(oscillator, 0.05)
     assert calls == [] and [i["key_from"] for i in model.compile_info] == ["provenance"] * 3
     monkeypatch.setattr(ca, "hessian", real)
-    plain = discrete.discrete_model(oscillator, 0.05)
+    plain = discrete_model(oscillator, 0.05)
     rng = np.random.default_rng(3)
     x, u, lam = rng.normal(size=oscillator.n), rng.normal(size=oscillator.m), rng.normal(size=oscillator.n)
     for a, b in zip(model.step_derivatives(x, u), plain.step_derivatives(x, u)):
         assert np.allclose(np.asarray(a), np.asarray(b), rtol=1e-12, atol=1e-12)
     for a, b in zip(model.step_curvature(x, u, lam), plain.step_curvature(x, u, lam)):
         assert np.allclose(np.asarray(a), np.asarray(b), rtol=1e-12, atol=1e-12)
-    deriv_05, curv_05 = loaded[discrete._provenance(oscillator, 0.05)][1:]
-    curv_10 = loaded[discrete._provenance(oscillator, other_step.h)][2]
-    assert discrete._curvature_agrees(deriv_05, curv_05, oscillator)
-    assert not discrete._curvature_agrees(deriv_05, curv_10, oscillator)
+    deriv_05, curv_05 = loaded[models.model_provenance(oscillator, 0.05)][1:]
+    curv_10 = loaded[models.model_provenance(oscillator, other_step.h)][2]
+    n, m, theta = oscillator.n, oscillator.m, oscillator.theta
+    assert checks.curvature_agrees(deriv_05, curv_05, n, m, theta)
+    assert not checks.curvature_agrees(deriv_05, curv_10, n, m, theta)

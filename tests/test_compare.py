@@ -8,9 +8,11 @@ import json
 import numpy as np
 import pytest
 
-from periodic_ocp.compare import (align_phase, amplitude, compare, cycle_at, gain_errors,
+from periodic_ocp.closure import cycle_at
+from periodic_ocp.compare import (DEFAULTS, align_phase, amplitude, compare, compare_settings, gain_errors,
                                   ring_control_gains)
 from periodic_ocp.errors import InputError
+from periodic_ocp.plan import SolvePlan
 
 from conftest import rotor_problem
 from test_cli import PNG_MAGIC, bad_input, one_json, run_cli
@@ -64,7 +66,7 @@ def test_ring_control_gains_are_the_law_derivative(oscillator, oscillator_result
     K = np.asarray(r.gains_chain)
     h = r.period / r.N
     L = ring_control_gains(oscillator, X, Xn, K, h)
-    from periodic_ocp.policy import control_from_target
+    from periodic_ocp.controls import control_from_target
     i, eps = 17, 1e-6
     cols = []
     for j in range(2):
@@ -221,16 +223,35 @@ def make_problem():
 
 
 def test_a_staged_recipe_counts_all_its_stages(oscillator):
-    """A problem with a solver recipe: the ring's iterations and time in the comparison are the
+    """A plan with a staged recipe: the ring's iterations and time in the comparison are the
     whole recipe's, not its last stage's."""
-    import dataclasses
-    staged = dataclasses.replace(oscillator, solver_recipe=(
-        ("long period", dict(continuation="none", noise_floor=1e-3)),
-        ("final", dict(continuation="period", noise_floor=1e-6))))
+    plan = SolvePlan(recipe=(("long period", dict(continuation="none", noise_floor=1e-3)),
+                             ("final", dict(continuation="period", noise_floor=1e-6))))
     lines = []
-    cmp = compare(staged, ["transcription"], progress=lines.append)
+    cmp = compare(oscillator, ["transcription"], plan=plan, progress=lines.append)
     recipe = cmp.ring_measures["recipe"]
     assert [st["stage"] for st in recipe] == ["long period", "final"]
     assert cmp.ring_measures["iterations"] == sum(st["iterations"] for st in recipe) > cmp.ring.iterations
     assert cmp.ring_measures["seconds"] >= sum(st["solve_s"] for st in recipe)
     assert any(line.startswith("stage 1/2") for line in lines)
+
+
+def test_settings_given_win_over_the_plan_which_wins_over_the_defaults():
+    plan = SolvePlan(compare=dict(warm_start=True, ddp_hessian="gauss-newton", periods=7))
+    s = compare_settings(plan, dict(periods=3))
+    assert s["periods"] == 3                      # given
+    assert s["warm_start"] is True                # the plan's
+    assert s["ddp_hessian"] == "gauss-newton"
+    assert s["ddp_max_iter"] == DEFAULTS["ddp_max_iter"] == 2000  # the built-in default
+    assert compare_settings(None, {}) == DEFAULTS
+    with pytest.raises(TypeError, match="unexpected keyword argument 'peroids'"):
+        compare_settings(None, dict(peroids=3))
+    with pytest.raises(InputError) as info:
+        compare_settings(SolvePlan(compare=dict(warmstart=True)), {})
+    assert info.value.field == "compare"
+
+
+def test_compare_uses_the_plans_settings(oscillator, oscillator_result):
+    plan = SolvePlan(compare=dict(periods=3, ddp_max_iter=7))
+    cmp = compare(oscillator, ["transcription"], plan=plan, ring=oscillator_result, ddp_max_iter=9)
+    assert cmp.settings["periods"] == 3 and cmp.settings["ddp_max_iter"] == 9

@@ -7,10 +7,7 @@ Gauss-Seidel sweeps, and a heel-toe-like "foot"); finite Hessians everywhere, th
 The measured numbers are printed (``pytest -s``) as well as asserted.
 """
 
-import importlib.util
 import math
-import sys
-from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -18,15 +15,7 @@ import pytest
 from scipy.optimize import brentq
 from scipy.stats import norm
 
-try:
-    from periodic_ocp.dynamics import contact as C
-except ImportError:  # a sibling module of periodic_ocp.dynamics is missing or broken: test this file alone
-    _path = Path(__file__).resolve().parents[1] / "periodic_ocp" / "dynamics" / "contact.py"
-    _spec = importlib.util.spec_from_file_location("_contact_under_test", _path)
-    C = importlib.util.module_from_spec(_spec)
-    sys.modules[_spec.name] = C
-    _spec.loader.exec_module(C)
-
+from periodic_ocp.dynamics import contact as C
 from periodic_ocp.errors import InputError
 
 G0 = 9.81
@@ -202,7 +191,7 @@ def test_friction_sticks_below_the_cone():
     p = C.ContactParams(s=S, mu=MU, eps=EPS)
     slip = {f: abs(slide(f * MU * G0, p)[0][-1]) for f in (0.3, 0.5, 0.8)}
     assert slip[0.3] < 1e-6 and slip[0.5] < 1e-4 and slip[0.8] < 5e-3
-    # the brief's algebraic projection creeps: it gives up 1 - 1/sqrt(1 + (y/c)^2) of the sticking
+    # the algebraic projection creeps: it gives up 1 - 1/sqrt(1 + (y/c)^2) of the sticking
     # impulse every step
     q = C.ContactParams(s=S, mu=MU, eps=EPS, friction="sqrt")
     slip_sqrt = abs(slide(0.5 * MU * G0, q)[0][-1])
@@ -403,8 +392,6 @@ def test_coupled_friction_stops_a_sliding_rigid_foot():
     foot alone) overshoots to about -0.05 m/s; the coupled Newton friction lands on r / (2 + r) of
     the velocity (r the friction compliance; exactly 0 is ill-posed, only the sum of the two
     impulses being determined)."""
-    import numpy as np
-    from periodic_ocp.dynamics.contact import ContactParams, contact_impulses, delassus_matrix
     m, I, r, h, g0 = 1.0, 0.1, 0.1, 1 / 80, 9.81
     M = np.diag([m, m, I])
     sg = np.array([-1.0, 1.0])
@@ -412,12 +399,12 @@ def test_coupled_friction_stops_a_sliding_rigid_foot():
     Jt = np.stack([np.ones(2), np.zeros(2), np.zeros(2)], 1)
     v = np.array([0.05, 0.0, 0.0])
     a_free = np.array([0.0, -g0, 0.0])
-    D = delassus_matrix(Jn, Jt, M)
+    D = C.delassus_matrix(Jn, Jt, M)
     out = {}
     for coupled in (False, True):
-        p = ContactParams(s=0.3, mu=1.0, eps=0.02, decoupled=False, sweeps=6, coupled_solver="newton",
+        p = C.ContactParams(s=0.3, mu=1.0, eps=0.02, decoupled=False, sweeps=6, coupled_solver="newton",
                           integrator="explicit", friction_coupling=coupled)
-        ln, lt = contact_impulses(np.zeros(2), Jn @ v, Jt @ v, Jn @ a_free, Jt @ a_free,
+        ln, lt = C.contact_impulses(np.zeros(2), Jn @ v, Jt @ v, Jn @ a_free, Jt @ a_free,
                                   np.diag(D)[:2], np.diag(D)[2:], h, p, delassus=D)
         v_next = v + h * a_free + np.linalg.solve(M, Jn.T @ ln + Jt.T @ lt)
         out[coupled] = v_next[0]

@@ -9,7 +9,8 @@ import pytest
 
 from periodic_ocp.ipopt import _nlp, ipopt_solve
 from periodic_ocp.options import Options
-from periodic_ocp.posterior import dense_from_blocks
+from periodic_ocp.linalg.blocks import dense_from_blocks
+from periodic_ocp.compiled import compiled_ring
 from periodic_ocp.ring import Ring
 from periodic_ocp.result_types import Status
 
@@ -84,13 +85,13 @@ def test_oracles_only_for_compiled_rings(oscillator, tmp_path, monkeypatch):
     monkeypatch.setenv("PERIODIC_OCP_CACHE", str(tmp_path))
     options = Options(backend="ipopt", singular_noise="exact")
     assert _nlp(Ring(oscillator, 12, 7.5, singular_noise="exact"), options)["oracles"] == {}
-    compiled = _nlp(Ring(oscillator, 12, 7.5, singular_noise="exact", compile=True), options)["oracles"]
+    compiled = _nlp(compiled_ring(oscillator, 12, 7.5, singular_noise="exact"), options)["oracles"]
     assert set(compiled) == {"grad_f", "jac_g", "hess_lag"}
 
 
 def test_ipopt_solve_through_the_oracle_converges_and_is_stationary(oscillator, tmp_path, monkeypatch):
     monkeypatch.setenv("PERIODIC_OCP_CACHE", str(tmp_path))
-    ring = Ring(oscillator, 40, 7.5, singular_noise="exact", compile=True)
+    ring = compiled_ring(oscillator, 40, 7.5, singular_noise="exact")
     X0 = np.column_stack([2 * np.cos(2 * np.pi * np.arange(40) / 40), -2 * np.sin(2 * np.pi * np.arange(40) / 40)])
     options = Options(backend="ipopt", singular_noise="exact", continuation="none")
     assert _nlp(ring, options)["oracles"]

@@ -11,7 +11,7 @@ import scipy.sparse.csgraph as csgraph
 
 from periodic_ocp.baselines.lmdp import LMDPResult, build_lmdp, solve_lmdp
 from periodic_ocp.errors import InputError
-from periodic_ocp.problem import load_problem, problem_from_expressions
+from periodic_ocp import load_problem, problem_from_expressions
 
 # ---- a linear-quadratic problem with a closed-form answer ---------------------------------------
 # dx1 = x2 dt, dx2 = (-K_SPRING x1 - C_DAMP x2) dt + (u dt + sigma dw), q = (x1^2 + x2^2) / 2.

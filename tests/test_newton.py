@@ -4,11 +4,11 @@ the Gershgorin bound, and both globalisations reaching the same cycle."""
 import numpy as np
 import pytest
 
-from periodic_ocp.banded import cyclic_banded
+from periodic_ocp.linalg.banded import cyclic_banded
 from periodic_ocp.errors import InputError
 from periodic_ocp.newton import _row_sum_bound, _tr_step
 from periodic_ocp.options import Options
-from periodic_ocp.posterior import dense_from_blocks
+from periodic_ocp.linalg.blocks import dense_from_blocks
 from periodic_ocp.result_types import Status
 from periodic_ocp.solver import build_ring, solve
 

@@ -1,4 +1,5 @@
-"""The notebooks run headless, top to bottom, as a user would run them."""
+"""The notebooks run headless, top to bottom, as a user would run them, and are committed with
+their outputs (the documentation shows them)."""
 
 from pathlib import Path
 
@@ -29,3 +30,15 @@ def test_notebook_executes(name, expected, tmp_path, monkeypatch):
     assert figures and all(f.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for f in figures)
     text = "".join(o.get("text", "") for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", []))
     assert expected in text
+
+
+@pytest.mark.parametrize("name", ["oscillator.ipynb", "walker.ipynb", "compare.ipynb"])
+def test_committed_notebook_carries_its_figures(name):
+    """The documentation renders the committed outputs (it executes nothing): each notebook is
+    saved executed (``tools/run_notebooks.py``), with its figures and without errors."""
+    nb = nbformat.read(NOTEBOOKS / name, as_version=4)
+    code = [c for c in nb.cells if c.cell_type == "code"]
+    outputs = [o for c in code for o in c.get("outputs", [])]
+    assert all(c.get("execution_count") for c in code), f"{name} is saved unexecuted"
+    assert not [o for o in outputs if o.get("output_type") == "error"]
+    assert any("image/png" in o.get("data", {}) for o in outputs), f"{name} has no figure"

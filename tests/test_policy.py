@@ -5,9 +5,10 @@ import numpy as np
 import pytest
 
 from periodic_ocp.errors import InputError
-from periodic_ocp.newton import ridge_shift
-from periodic_ocp.policy import FeedbackLaw, MixturePolicy, chain_gains, make_policy
-from periodic_ocp.posterior import dense_from_blocks
+from periodic_ocp.linalg.kkt import ridge_shift
+from periodic_ocp.gains import chain_gains
+from periodic_ocp.policy import FeedbackLaw, MixturePolicy, make_policy
+from periodic_ocp.linalg.blocks import dense_from_blocks
 from periodic_ocp.solver import build_ring, solve
 
 
@@ -110,7 +111,7 @@ def test_chain_gains_converge_with_the_number_of_periods(oscillator, oscillator_
     rel = lambda A, B: np.linalg.norm(A - B) / np.linalg.norm(B)
     steps = [rel(K[a], K[b]) for a, b in ((3, 5), (5, 7), (7, 9))]
     # the phase direction is neutral, so its end effect decays like 1/periods, not geometrically
-    # (see periodic_ocp.policy); the changes shrink steadily and are already small at 5 periods
+    # (see periodic_ocp.gains); the changes shrink steadily and are already small at 5 periods
     assert steps[0] > steps[1] > steps[2]
     assert steps[1] < 5e-3
 
@@ -143,8 +144,8 @@ def test_nearest_mean_policy_within_five_percent_of_grid_optimum(oscillator, osc
 def test_chain_recursion_equals_the_chain_posterior_conditional(oscillator, oscillator_result):
     """The backward recursion gives the same gains as conditioning the selected inverse of the
     whole unrolled chain (the Markov property), to rounding."""
-    from periodic_ocp import posterior
-    from periodic_ocp.policy import conditional_gains
+    from periodic_ocp.linalg import blocks
+    from periodic_ocp.gains import conditional_gains
     ring = build_ring(oscillator)
     r = oscillator_result
     d = ring.derivatives(r.means, exact_hessian=True)
@@ -152,7 +153,7 @@ def test_chain_recursion_equals_the_chain_posterior_conditional(oscillator, osci
     N, periods = r.N, 5
     dc, sc = np.tile(diag, (periods, 1, 1)), np.tile(sub, (periods, 1, 1))
     sc[-1] = 0.0
-    S, C = posterior.selected_inverse(dc, sc)
+    S, C = blocks.selected_inverse(dc, sc)
     mid = slice(2 * N, 3 * N)
     reference = conditional_gains(S[mid], C[mid], ring.P)
     got = chain_gains(diag, sub, periods, ring.P, 2)
@@ -193,17 +194,6 @@ def test_half_ring_policy_controls_the_whole_cycle(oscillator, oscillator_result
     assert abs(a.cost_rate - b.cost_rate) < 3 * np.hypot(a.cost_rate_stderr, b.cost_rate_stderr)
 
 
-def test_closure_that_never_returns_is_an_error():
-    from periodic_ocp.policy import closure_order
-    assert closure_order(np.eye(3), np.zeros(3)) == 1
-    assert closure_order(np.array([[0.0, 1.0], [1.0, 0.0]]), np.zeros(2)) == 2
-    with pytest.raises(InputError) as e:
-        closure_order(2 * np.eye(2), np.zeros(2))
-    assert e.value.field == "closure_P"
-    with pytest.raises(InputError):
-        closure_order(np.eye(2), np.array([1.0, 0.0]))  # a shift: T^k x = x + k c, never back
-
-
 # ---- the stationary law in control space ("riccati") ------------------------------------------
 def test_riccati_gains_at_a_fixed_point_solve_the_discrete_riccati_equation():
     """Linear dynamics, quadratic cost, the cycle collapsed to the origin: the backward pass around
@@ -211,7 +201,7 @@ def test_riccati_gains_at_a_fixed_point_solve_the_discrete_riccati_equation():
     import casadi as ca
     from scipy.linalg import solve_discrete_are
     from periodic_ocp import problem_from_expressions
-    from periodic_ocp.policy import riccati_gains
+    from periodic_ocp.gains import riccati_gains
     x = ca.SX.sym("x", 2)
     A = np.array([[0.0, 1.0], [-2.0, -0.3]])
     W = np.array([[3.0, 0.5], [0.5, 1.0]])
@@ -237,7 +227,7 @@ def _model_derivatives(problem, X, U, h):
 def test_ring_costates_solve_the_adjoint_equations_and_match_the_multipliers(oscillator, oscillator_result):
     """At the converged mean the adjoint costates are the ring's multipliers Sigma^-1 d (the
     noise floor's residual form); unlike that form, they barely move when the mean does."""
-    from periodic_ocp.policy import ring_costates
+    from periodic_ocp.gains import ring_costates
     r = oscillator_result
     X, U, h, P = r.means, r.controls, r.h, np.eye(2)
     Fx, Lx = _model_derivatives(oscillator, X, U, h)
@@ -263,7 +253,7 @@ def test_ring_costates_solve_the_adjoint_equations_and_match_the_multipliers(osc
 
 def test_ring_costates_follow_the_closure():
     """A one-node ring closed by P: P^T m = Lx + Fx^T m."""
-    from periodic_ocp.policy import ring_costates
+    from periodic_ocp.gains import ring_costates
     rng = np.random.default_rng(1)
     Fx, Lx, P = rng.standard_normal((1, 3, 3)), rng.standard_normal((1, 3)), rng.standard_normal((3, 3))
     np.testing.assert_allclose(ring_costates(Fx, Lx, P)[0], np.linalg.solve(P.T - Fx[0].T, Lx[0]), rtol=1e-12)

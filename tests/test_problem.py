@@ -15,7 +15,8 @@ import pytest
 
 from periodic_ocp import available_problems, load_problem, problem_from_expressions
 from periodic_ocp.errors import InputError, ProblemNotFoundError
-from periodic_ocp.problem import Problem, validate_guess
+from periodic_ocp.problem import Problem
+from periodic_ocp.validation import validate_guess
 from periodic_ocp.solver import solve
 
 REPO = Path(__file__).resolve().parents[1]
@@ -315,7 +316,7 @@ def test_factory_params_recorded():
 
 
 def test_factory_is_pure():
-    from problems.oscillator import make_problem
+    from periodic_ocp.problems.oscillator import make_problem
     rng = np.random.default_rng(11)
     X = rng.uniform(-3, 3, size=(25, 2))
     p1 = make_problem()
@@ -409,12 +410,13 @@ def test_oscillator_noise_is_constant(osc):
 
 # ---- installation ----------------------------------------------------------------------------
 def test_loadable_by_name_outside_repository(tmp_path):
-    """The ``problems`` package must ship with the distribution, not only live in the checkout.
+    """The problems must ship with the distribution as ``periodic_ocp.problems``, not only live
+    in the checkout.
 
     Run from tmp_path, so the repository root is not on sys.path (the current directory is, for
-    ``-c``). This passes with an editable install (the editable finder maps ``problems`` too) and
-    with a regular ``pip install .`` (``problems`` is a package of the distribution); it fails if
-    ``problems`` is importable only because the repository is the working directory.
+    ``-c``). This passes with an editable install (the editable finder maps
+    ``periodic_ocp.problems`` to ``problems/``) and with a regular ``pip install .``; it fails if
+    the problems are importable only because the repository is the working directory.
     """
     env = dict(os.environ)
     paths = [p for p in env.get("PYTHONPATH", "").split(os.pathsep)
@@ -426,3 +428,110 @@ def test_loadable_by_name_outside_repository(tmp_path):
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.split() == ["2", "True"]
+
+
+def test_loadable_by_name_from_a_source_checkout(tmp_path):
+    """Without the installed package's finder (periodic_ocp imported from the checkout), loading
+    by name finds ``problems/`` beside the package and registers it as periodic_ocp.problems."""
+    code = ("import sys; sys.meta_path = [f for f in sys.meta_path if 'editable' not in "
+            "getattr(f, '__module__', '')]; sys.modules.pop('periodic_ocp', None); "
+            f"sys.path.insert(0, {str(REPO)!r}); "
+            "import periodic_ocp; from periodic_ocp import load_problem, available_problems; "
+            "print(load_problem('oscillator').n); print(available_problems()); "
+            "import periodic_ocp.problems.oscillator as o; print(o.__file__)")
+    proc = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    n, names, where = proc.stdout.split("\n")[:3]
+    assert n == "2" and "'oscillator'" in names and "'walker'" in names
+    assert where == str(REPO / "problems" / "oscillator.py")
+
+
+def test_a_file_without_a_plan_gets_an_empty_plan_with_its_factory(user_problem_file):
+    from periodic_ocp import SolvePlan, load_plan
+    plan = load_plan(str(user_problem_file))
+    assert plan.options == {} and plan.recipe == () and plan.compare == {} and callable(plan.factory)
+    assert load_plan("oscillator") == SolvePlan() and load_plan("oscillator").factory is not None
+
+
+def test_problem_is_pure_data(osc):
+    """No solver concerns and no caches on the Problem: those are the plan's and evaluation's."""
+    fields = {f.name for f in dataclasses.fields(Problem)}
+    assert not fields & {"solver_defaults", "solver_recipe", "factory", "_batch"}
+    with pytest.raises(TypeError):
+        dataclasses.replace(osc, solver_defaults={"max_iter": 3})
+
+
+def test_batch_evaluators_are_cached_outside_the_problem(osc):
+    from periodic_ocp import evaluation
+    X = np.random.default_rng(0).normal(size=(7, 2))
+    first = evaluation.batch_evaluator(osc, 7)
+    assert evaluation.batch_evaluator(osc, 7) is first
+    a, B, q = osc.evaluate(X)
+    np.testing.assert_array_equal(a, evaluation.evaluate(osc, X)[0])
+    assert a.shape == (7, 2) and B.shape == (7, 2, 1) and q.shape == (7,)
+    for R in range(1, evaluation.CACHE_SIZE + 3):  # bounded: the oldest entries are dropped
+        evaluation.batch_evaluator(osc, R)
+    assert evaluation.cached_evaluators() <= evaluation.CACHE_SIZE
+
+
+# ---- solve plans -----------------------------------------------------------------------------
+def test_solve_plan_validates_on_construction():
+    from periodic_ocp import RecipeStage, SolvePlan
+    plan = SolvePlan(options={"max_iter": 5}, recipe=(("a", {"continuation": "none"}, {"c_x": 3.0}),
+                                                       RecipeStage("b")))
+    assert plan.recipe == (RecipeStage("a", {"continuation": "none"}, {"c_x": 3.0}), RecipeStage("b", {}, {}))
+    assert plan.stage_options(plan.recipe[0]) == {"max_iter": 5, "continuation": "none"}
+    with pytest.raises(InputError) as e:
+        SolvePlan(options={"max_iters": 3})
+    assert e.value.field == "max_iters" and "max_iter" in str(e.value)
+    cases = [
+        (dict(options=[("max_iter", 3)]), "options", "mapping"),
+        (dict(recipe=(("a", {"backend": "magic"}),)), "recipe", "stage 0 ('a')"),
+        (dict(recipe=(("a", {}, {"c_x": 2.0}),)), "recipe", "last stage"),
+        (dict(recipe=(("a",),)), "recipe", "stage 0"),
+        (dict(recipe="stages"), "recipe", "sequence"),
+        (dict(compare=3), "compare", "mapping"),
+        (dict(factory=3), "factory", "callable"),
+    ]
+    for kwargs, field, fragment in cases:
+        with pytest.raises(InputError) as e:
+            SolvePlan(**kwargs)
+        assert e.value.field == field and fragment in str(e.value), (kwargs, str(e.value))
+    with pytest.raises(InputError) as e:
+        RecipeStage("a", options=3)
+    assert "options" in e.value.field
+
+
+def test_solve_plan_check_for_a_problem(osc):
+    from periodic_ocp import SolvePlan
+    from periodic_ocp.problems.oscillator import make_problem
+    stages = (("coarse", {}, {"c_x": 3.0}), ("final", {}))
+    with pytest.raises(InputError, match="factory"):
+        SolvePlan(recipe=stages).check_for(osc)  # c_x is a factory parameter here
+    SolvePlan(recipe=stages, factory=make_problem).check_for(osc)
+    with pytest.raises(InputError, match=r"unknown problem params \['c_y'\]"):
+        SolvePlan(recipe=(("coarse", {}, {"c_y": 3.0}), ("final", {})), factory=make_problem).check_for(osc)
+
+
+def test_loading_by_entry_point_with_its_plan(tmp_path, monkeypatch):
+    """A distribution registers a problem under the group ``periodic_ocp.problems``; its module's
+    solve_plan comes with it."""
+    from periodic_ocp import SolvePlan, load_plan
+    (tmp_path / "ep_problem_mod.py").write_text(textwrap.dedent('''
+        from periodic_ocp import SolvePlan, load_problem
+
+        def make_problem(c_x=4.0):
+            return load_problem("oscillator", c_x=c_x)
+
+        def solve_plan(c_x=4.0):
+            return SolvePlan(options={"max_iter": 7})
+    '''))
+    info = tmp_path / "ep_problem_dist-0.1.dist-info"
+    info.mkdir()
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: ep-problem-dist\nVersion: 0.1\n")
+    (info / "entry_points.txt").write_text("[periodic_ocp.problems]\nep_mine = ep_problem_mod:make_problem\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    assert "ep_mine" in available_problems()
+    assert load_problem("ep_mine", c_x=3.0).params["c_x"] == 3.0
+    plan = load_plan("ep_mine", c_x=3.0)
+    assert plan == SolvePlan(options={"max_iter": 7}) and callable(plan.factory)

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from periodic_ocp.errors import ResultFileError
-from periodic_ocp.result import _ARRAYS, _SCALARS, HISTORY_KEYS, RingResult
+from periodic_ocp.result import ARRAY_FIELDS, HISTORY_KEYS, SCALAR_FIELDS, RingResult, metadata_digest
 from periodic_ocp.result_types import Status
 from periodic_ocp.solver import solve
 
@@ -62,6 +62,13 @@ def _metadata(path):
     return json.loads(str(_arrays(path)["metadata"]))
 
 
+def _resealed(meta: dict) -> np.ndarray:
+    """Edited metadata with its checksum recomputed (what a deliberate forger would write): the
+    checks after the checksum's must still refuse it."""
+    meta = {k: v for k, v in meta.items() if k != "metadata_sha256"}
+    return np.array(json.dumps(dict(meta, metadata_sha256=metadata_digest(meta))))
+
+
 def _refused(path, *fragments):
     with pytest.raises(ResultFileError) as info:
         RingResult.load(path)
@@ -85,7 +92,7 @@ def test_converged_result_shapes(converged):
     assert r.h == pytest.approx(0.05, rel=1e-15)
     assert r.cost_rate == pytest.approx(r.cost / r.period, rel=1e-15)
     assert r.iterations == len(r.history)
-    for k in _ARRAYS:
+    for k in ARRAY_FIELDS:
         a = getattr(r, k)
         if a is not None:
             assert not a.flags.writeable, k
@@ -103,7 +110,7 @@ def test_next_means_identity_closure(converged):
 def test_round_trip_everything_equal(converged, saved):
     r2 = RingResult.load(saved)
     assert r2.status is converged.status is Status.CONVERGED
-    for k in _ARRAYS:
+    for k in ARRAY_FIELDS:
         a, b = getattr(converged, k), getattr(r2, k)
         if a is None:
             assert b is None, k
@@ -111,7 +118,7 @@ def test_round_trip_everything_equal(converged, saved):
             assert b.dtype == a.dtype and b.shape == a.shape, k
             assert np.array_equal(a, b), k
             assert not b.flags.writeable, k
-    for k in _SCALARS:
+    for k in SCALAR_FIELDS:
         assert getattr(r2, k) == getattr(converged, k), k
     assert r2.summary() == converged.summary()
 
@@ -169,7 +176,8 @@ def test_no_object_arrays(saved):
     assert arrays["metadata"].shape == () and arrays["metadata"].dtype.kind == "U"
     assert arrays["history"].shape == (RingResult.load(saved).iterations, len(HISTORY_KEYS))
     meta = _metadata(saved)
-    assert meta["format"] == "periodic_ocp.result" and meta["version"] == 1
+    assert meta["format"] == "periodic_ocp.result" and meta["version"] == 2
+    assert meta["metadata_sha256"] == metadata_digest(meta)
     assert meta["status"] == "converged"
     assert set(meta["checksums"]) == set(arrays) - {"metadata"}
 
@@ -278,8 +286,25 @@ def test_load_unknown_version(saved, tmp_path):
     # the checksums cover the arrays, not the metadata: this file passes them, and the version
     # check is what must refuse it
     meta = dict(_metadata(saved), version=99)
-    path = _rewrite(saved, tmp_path / "v99.npz", metadata=np.array(json.dumps(meta)))
-    _refused(path, "version 99", "version 1")
+    path = _rewrite(saved, tmp_path / "v99.npz", metadata=_resealed(meta))
+    _refused(path, "version 99", "version 2")
+
+
+def test_load_edited_metadata(saved, tmp_path):
+    """The metadata has a checksum like the arrays: any edit of it is refused."""
+    meta = dict(_metadata(saved), cost=-1.0)
+    path = _rewrite(saved, tmp_path / "edited.npz", metadata=np.array(json.dumps(meta)))
+    _refused(path, "metadata fails its checksum")
+    meta = {k: v for k, v in _metadata(saved).items() if k != "metadata_sha256"}
+    path = _rewrite(saved, tmp_path / "unsealed.npz", metadata=np.array(json.dumps(meta)))
+    _refused(path, "metadata fails its checksum")
+
+
+@pytest.mark.parametrize("source", [{"kind": "file", "path": "/x.py"}, {"kind": "url", "name": "x"}, "walker"])
+def test_load_malformed_problem_source(saved, tmp_path, source):
+    meta = dict(_metadata(saved), problem_source=source)
+    path = _rewrite(saved, tmp_path / "source.npz", metadata=_resealed(meta))
+    _refused(path, "problem_source")
 
 
 def test_load_metadata_not_json(saved, tmp_path):
@@ -308,25 +333,25 @@ def test_load_plain_npz(tmp_path):
 
 def test_load_unknown_status(saved, tmp_path):
     meta = dict(_metadata(saved), status="wonderful")
-    path = _rewrite(saved, tmp_path / "status.npz", metadata=np.array(json.dumps(meta)))
+    path = _rewrite(saved, tmp_path / "status.npz", metadata=_resealed(meta))
     _refused(path, "unknown status", "wonderful")
 
 
 def test_load_missing_scalar_field(saved, tmp_path):
     meta = _metadata(saved)
     del meta["cost_rate"]
-    path = _rewrite(saved, tmp_path / "missing.npz", metadata=np.array(json.dumps(meta)))
+    path = _rewrite(saved, tmp_path / "missing.npz", metadata=_resealed(meta))
     _refused(path, "missing fields", "cost_rate")
 
 
 def test_load_converged_without_covariance(unconverged, tmp_path):
     path = unconverged.save(tmp_path / "u.npz")
     meta = dict(_metadata(path), status="converged")
-    bad = _rewrite(path, tmp_path / "claims_converged.npz", metadata=np.array(json.dumps(meta)))
+    bad = _rewrite(path, tmp_path / "claims_converged.npz", metadata=_resealed(meta))
     _refused(bad, "covariance")
 
 
 def test_load_shape_mismatch(saved, tmp_path):
     meta = dict(_metadata(saved), N=149)
-    path = _rewrite(saved, tmp_path / "shape.npz", metadata=np.array(json.dumps(meta)))
+    path = _rewrite(saved, tmp_path / "shape.npz", metadata=_resealed(meta))
     _refused(path, "shape")

@@ -12,6 +12,7 @@ import pytest
 pin = pytest.importorskip("pinocchio")
 
 from periodic_ocp.dynamics import RigidBodyDynamics  # noqa: E402
+from periodic_ocp.problems.walker.model import build_model  # noqa: E402
 
 N_STATES = 1000
 TOL = 1e-9
@@ -147,8 +148,7 @@ def random_configurations(model, rng, n):
 
 
 def paper_walker_model():
-    """The walker of problems/walker.py itself (issue 3's model)."""
-    from problems._walker_model import build_model
+    """The walker problem's own model."""
     return build_model()
 
 
@@ -413,13 +413,7 @@ def test_unknown_frame_raises():
 
 def test_mass_solve_shares_one_factorisation_and_solves():
     """mass_solve(q, rhs) = M(q)^-1 rhs for several columns, against pinocchio's crba."""
-    import casadi as ca
-    import numpy as np
-    import pinocchio as pin
-    from periodic_ocp.dynamics import RigidBodyDynamics
-    from problems._walker_model import build_model
-
-    model = build_model()
+    model = paper_walker_model()
     rb = RigidBodyDynamics(model)
     q = ca.SX.sym("q", model.nq)
     R = ca.SX.sym("R", model.nv, 3)

@@ -5,6 +5,10 @@ import casadi as ca
 import numpy as np
 import pytest
 
+from periodic_ocp.compiled import compiled_ring
+from periodic_ocp.compiled import codegen
+from periodic_ocp.compiled.libraries import library_names, ring_provenance, start_ring_compiles
+from periodic_ocp.edges import EdgeFunctions
 from periodic_ocp.ring import Ring
 
 from conftest import coupled_problem, rotor_problem
@@ -210,12 +214,12 @@ def test_state_dependent_noise_exact_mode_needs_noise_perp(coupled):
 
 
 def test_compiled_ring_matches_and_is_cached(oscillator, tmp_path, monkeypatch):
-    """compile=True evaluates generated C; the second build loads it from the cache."""
+    """A compiled ring evaluates generated C; the second build loads it from the cache."""
     monkeypatch.setenv("PERIODIC_OCP_CACHE", str(tmp_path))
     vm = Ring(oscillator, 20, 2.0)
-    first = Ring(oscillator, 20, 2.0, compile=True)
+    first = compiled_ring(oscillator, 20, 2.0)
     assert first.compile_info and not any(i["cached"] for i in first.compile_info)
-    second = Ring(oscillator, 20, 2.0, compile=True)
+    second = compiled_ring(oscillator, 20, 2.0)
     assert all(i["cached"] for i in second.compile_info) and second.compile_seconds == 0.0
     X = np.random.default_rng(6).normal(size=(20, 2))
     a, b = vm.derivatives(X), second.derivatives(X)
@@ -223,7 +227,7 @@ def test_compiled_ring_matches_and_is_cached(oscillator, tmp_path, monkeypatch):
     assert np.array_equal(a.grad, b.grad) and np.array_equal(a.diag, b.diag) and np.array_equal(a.sub, b.sub)
     # another problem (a different c_x) gets another library
     from periodic_ocp import load_problem
-    other = Ring(load_problem("oscillator", c_x=3.0), 20, 2.0, compile=True)
+    other = compiled_ring(load_problem("oscillator", c_x=3.0), 20, 2.0)
     assert not any(i["cached"] for i in other.compile_info)
 
 
@@ -233,8 +237,9 @@ def test_threaded_hessians_equal_serial(oscillator, coupled, tmp_path, monkeypat
     in both singular-noise modes and for the first-order Function."""
     monkeypatch.setenv("PERIODIC_OCP_CACHE", str(tmp_path))
     for problem, mode in ((oscillator, "exact"), (coupled, "floor")):
-        serial = Ring(problem, 12, 2.0, singular_noise=mode, compile=compile_, threads=1)
-        threaded = Ring(problem, 12, 2.0, singular_noise=mode, compile=compile_, threads=3)
+        make = compiled_ring if compile_ else Ring
+        serial = make(problem, 12, 2.0, singular_noise=mode, threads=1)
+        threaded = make(problem, 12, 2.0, singular_noise=mode, threads=3)
         assert serial.threads == 1 and threaded.threads == 3
         rng = np.random.default_rng(7)
         X = rng.normal(size=(12, problem.n))
@@ -258,22 +263,21 @@ def test_threads_default_and_bad_value(oscillator):
 
 @pytest.mark.parametrize("hessian, mode", [("exact", "floor"), ("gauss-newton", "exact")])
 def test_library_names_are_what_a_compiled_ring_loads(oscillator, tmp_path, monkeypatch, hessian, mode):
-    """start_compiles decides from library_names, with no symbolic build, whether a ring's
+    """start_ring_compiles decides from library_names, with no symbolic build, whether a ring's
     libraries are all cached: the names must be those a build loads, first-order map included."""
     from pathlib import Path
-    from periodic_ocp.ring import library_names, start_compiles
     monkeypatch.setenv("PERIODIC_OCP_CACHE", str(tmp_path))
-    started = start_compiles(oscillator, 12, hessian=hessian, singular_noise=mode, first_derivatives=True)
+    started = start_ring_compiles(oscillator, 12, hessian=hessian, singular_noise=mode, first_derivatives=True)
     assert sorted(started) == sorted(library_names(oscillator, 12, hessian, mode, True))
     with monkeypatch.context() as m:  # still compiling: nothing to start, and no symbolic build to see it
-        m.setattr(Ring, "_build", lambda self: pytest.fail("built symbolically to find the compiles running"))
-        assert start_compiles(oscillator, 12, hessian=hessian, singular_noise=mode, first_derivatives=True) == []
-    ring = Ring(oscillator, 12, 2.0, hessian=hessian, singular_noise=mode, compile=True)
+        m.setattr(EdgeFunctions, "__init__", lambda *a: pytest.fail("built symbolically to find the compiles running"))
+        assert start_ring_compiles(oscillator, 12, hessian=hessian, singular_noise=mode, first_derivatives=True) == []
+    ring = compiled_ring(oscillator, 12, 2.0, hessian=hessian, singular_noise=mode)
     ring.build_first_derivatives()
     assert sorted(Path(i["path"]).name.rsplit("_", 1)[0] for i in ring.compile_info) == sorted(n for n, _ in started)
     assert all(i["background"] and i["compiler_seconds"] > 0 for i in ring.compile_info)
-    monkeypatch.setattr(Ring, "_build", lambda self: pytest.fail("built symbolically to find the cache full"))
-    assert start_compiles(oscillator, 12, hessian=hessian, singular_noise=mode, first_derivatives=True) == []
+    monkeypatch.setattr(EdgeFunctions, "__init__", lambda *a: pytest.fail("built symbolically to find the cache full"))
+    assert start_ring_compiles(oscillator, 12, hessian=hessian, singular_noise=mode, first_derivatives=True) == []
 
 
 @pytest.mark.parametrize("hessian, mode", [("exact", "floor"), ("exact", "exact"), ("gauss-newton", "exact")])
@@ -283,12 +287,12 @@ def test_a_ring_from_recorded_libraries_builds_no_hessian_symbolically(oscillato
     their Hessians symbolically (the costly part of a build), and computes what a ring built
     symbolically does; the symbolic Function is still there on demand."""
     monkeypatch.setenv("PERIODIC_OCP_CACHE", str(tmp_path))
-    Ring(oscillator, 12, 2.0, hessian=hessian, singular_noise=mode, compile=True)
+    compiled_ring(oscillator, 12, 2.0, hessian=hessian, singular_noise=mode)
     calls = []
     real = ca.hessian
     monkeypatch.setattr(ca, "hessian", lambda *a: calls.append(1) or real(*a))
-    ring = Ring(oscillator, 12, 2.0, hessian=hessian, singular_noise=mode, compile=True)
-    assert calls == [] and ring._derivs_function.cache_info().currsize == 0
+    ring = compiled_ring(oscillator, 12, 2.0, hessian=hessian, singular_noise=mode)
+    assert calls == [] and ring.core.functions.derivatives.cache_info().currsize == 0
     assert all(i["cached"] for i in ring.compile_info)
     monkeypatch.setattr(ca, "hessian", real)
     plain = Ring(oscillator, 12, 2.0, hessian=hessian, singular_noise=mode)
@@ -309,18 +313,16 @@ def test_a_record_naming_another_problems_library_is_not_used(oscillator, tmp_pa
     import dataclasses
     import logging
     from pathlib import Path
-    from periodic_ocp import codegen
-    from periodic_ocp.ring import ring_provenance
     monkeypatch.setenv("PERIODIC_OCP_CACHE", str(tmp_path))
     other = dataclasses.replace(oscillator, sigma=2 * oscillator.sigma)
-    theirs = Ring(other, 12, 2.0, compile=True)
+    theirs = compiled_ring(other, 12, 2.0)
     their_lib = next(i for i in theirs.compile_info if Path(i["path"]).name.startswith("edge_derivs_"))
-    memo = codegen._memo_path(tmp_path, "edge_derivs", ring_provenance(oscillator, "exact", "floor", 12),
-                              codegen.DEFAULT_FLAGS)
+    memo = codegen.record_path(tmp_path, "edge_derivs", ring_provenance(oscillator, "exact", "floor", 12),
+                                codegen.DEFAULT_FLAGS)
     memo.parent.mkdir(exist_ok=True)
     memo.write_text(their_lib["key"])  # our record, their library
     with caplog.at_level(logging.WARNING, logger="periodic_ocp.codegen"):
-        ours = Ring(oscillator, 12, 2.0, compile=True)
+        ours = compiled_ring(oscillator, 12, 2.0)
     assert "does not pass its check" in caplog.text
     mine = next(i for i in ours.compile_info if Path(i["path"]).name.startswith("edge_derivs_"))
     assert mine["path"] != their_lib["path"]
@@ -338,18 +340,16 @@ def test_a_record_naming_the_other_hessian_kinds_library_is_not_used(oscillator,
     of H (against the symbolic Hessian-vector product of the ring's own kind) tells them apart.
     A record that names the other kind's library is refused, and the ring computes its own H."""
     import logging
-    from periodic_ocp import codegen
-    from periodic_ocp.ring import ring_provenance
     monkeypatch.setenv("PERIODIC_OCP_CACHE", str(tmp_path))
-    other = Ring(oscillator, 12, 2.0, hessian=theirs, singular_noise=mode, compile=True)
-    memo = codegen._memo_path(tmp_path, "edge_derivs", ring_provenance(oscillator, theirs, mode, 12),
-                              codegen.DEFAULT_FLAGS)
+    other = compiled_ring(oscillator, 12, 2.0, hessian=theirs, singular_noise=mode)
+    memo = codegen.record_path(tmp_path, "edge_derivs", ring_provenance(oscillator, theirs, mode, 12),
+                                codegen.DEFAULT_FLAGS)
     their_key = memo.read_text()
-    mine = codegen._memo_path(tmp_path, "edge_derivs", ring_provenance(oscillator, ours, mode, 12),
-                              codegen.DEFAULT_FLAGS)
+    mine = codegen.record_path(tmp_path, "edge_derivs", ring_provenance(oscillator, ours, mode, 12),
+                                codegen.DEFAULT_FLAGS)
     mine.write_text(their_key)  # our record, the other kind's library
     with caplog.at_level(logging.WARNING, logger="periodic_ocp.codegen"):
-        ring = Ring(oscillator, 12, 2.0, hessian=ours, singular_noise=mode, compile=True)
+        ring = compiled_ring(oscillator, 12, 2.0, hessian=ours, singular_noise=mode)
     assert "does not pass its check" in caplog.text
     rng = np.random.default_rng(5)
     X = rng.normal(size=(12, oscillator.n))
@@ -367,13 +367,12 @@ def test_gauss_newton_ring_shares_the_exact_rings_derivatives_library(oscillator
     edge_derivs: after an exact ring has compiled, the Gauss-Newton ring loads that library
     (found by the exact ring's provenance record) and compiles only its own Hessian's."""
     from pathlib import Path
-    from periodic_ocp.ring import start_compiles
     monkeypatch.setenv("PERIODIC_OCP_CACHE", str(tmp_path))
-    exact = Ring(oscillator, 12, 2.0, singular_noise=mode, compile=True)
+    exact = compiled_ring(oscillator, 12, 2.0, singular_noise=mode)
     shared = next(i["path"] for i in exact.compile_info if Path(i["path"]).name.startswith("edge_derivs_"))
-    started = start_compiles(oscillator, 12, hessian="gauss-newton", singular_noise=mode)
+    started = start_ring_compiles(oscillator, 12, hessian="gauss-newton", singular_noise=mode)
     assert started == [("edge_derivs", "gauss-newton")]
-    gn = Ring(oscillator, 12, 2.0, hessian="gauss-newton", singular_noise=mode, compile=True)
+    gn = compiled_ring(oscillator, 12, 2.0, hessian="gauss-newton", singular_noise=mode)
     derivs = [i for i in gn.compile_info if Path(i["path"]).name.startswith("edge_derivs_")]
     assert len(derivs) == 2 and [i["path"] for i in derivs].count(shared) == 1
     reused = next(i for i in derivs if i["path"] == shared)

@@ -115,7 +115,7 @@ def coarse_oscillator():
     """The oscillator on a coarse ring (N = 20, h = 0.375): the Euler cycle is far from an orbit of
     the same closed loop integrated by RK4, which settles on its own orbit instead."""
     from periodic_ocp.solver import solve
-    from problems import oscillator
+    from periodic_ocp.problems import oscillator
     problem = oscillator.make_problem(N=20, guess="circle")
     result = solve(problem, seed=0)
     assert result.converged, result.message

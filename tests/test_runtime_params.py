@@ -14,10 +14,16 @@ import numpy as np
 import pytest
 
 from periodic_ocp import solver
-from periodic_ocp.discrete import _COMPILED, discrete_model
+from periodic_ocp.compiled import can_rebind, compile_seconds, gains_model, rebind
+from periodic_ocp.compiled.models import LOADED_MODELS, compiled_model
+from periodic_ocp.compiled.rings import ring_key
+from periodic_ocp.discrete import discrete_model
 from periodic_ocp.errors import InputError
 from periodic_ocp.ipopt import ipopt_solve
 from periodic_ocp.options import Options
+from periodic_ocp.plan import SolvePlan
+from periodic_ocp.recipe import solve_recipe
+from periodic_ocp.result import metadata_digest
 from periodic_ocp.problem import Problem, problem_from_expressions
 from periodic_ocp.ring import Ring
 
@@ -152,21 +158,21 @@ def test_rebound_ring_evaluates_at_the_new_values_and_leaves_the_old_ring_alone(
     X = _cycle()
     ring1 = Ring(p1, 40, 7.5)
     before = ring1.derivatives(X).grad.copy()
-    ring2 = ring1.rebound(p2)
-    assert ring2.problem is p2 and ring2._derivs_fast is ring1._derivs_fast and ring2.compile_info == []
+    ring2 = rebind(ring1, p2)
+    assert ring2.problem is p2 and ring2.core is ring1.core and ring2.compile_info == []
     fresh = Ring(p2, 40, 7.5)
     assert ring2.value(X) == pytest.approx(fresh.value(X), rel=1e-13)
     np.testing.assert_allclose(ring2.derivatives(X).diag, fresh.derivatives(X).diag, rtol=1e-12)
     np.testing.assert_allclose(ring1.derivatives(X).grad, before, rtol=1e-14)  # ring1 still at p1's values
     assert abs(ring2.value(X) - ring1.value(X)) > 10  # 46252 against 46221
-    assert ring1.rebound(p1) is ring1
+    assert rebind(ring1, p1) is ring1
     # a problem built again by the same code: the same parametric Functions by provenance
-    assert ring1.can_rebind(oscillator(1.0, 1.0))
+    assert can_rebind(ring1, oscillator(1.0, 1.0))
     # more than the values differ: refused
     for other in (oscillator(sigma=0.6), oscillator(runtime=False), dataclasses.replace(p1, closure_c=np.array([1.0, 0.0]))):
-        assert not ring1.can_rebind(other)
+        assert not can_rebind(ring1, other)
         with pytest.raises(InputError, match="ring"):
-            ring1.rebound(other)
+            rebind(ring1, other)
 
 
 def test_solve_with_a_rebound_ring_equals_a_fresh_solve():
@@ -194,16 +200,18 @@ def test_compiled_ring_and_discrete_model_are_shared_across_values(tmp_path, mon
     ring1 = solver.build_ring(p1, options=opts)
     assert ring1.compile_info and ring1.compile_seconds > 0
     # the riccati gains' controlled model, compiled in the same build, is counted with it
-    assert any("step_derivatives" in info["path"] and info["compile_seconds"] > 0 for info in ring1.compile_info)
+    model = gains_model(ring1, ring1.period / ring1.N, opts)
+    assert any("step_derivatives" in info["path"] and info["compile_seconds"] > 0 for info in model.compile_info)
+    assert compile_seconds(ring1) > ring1.compile_seconds
     libraries = sorted(tmp_path.glob("*.so"))
     ring2 = solver.build_ring(p2, options=opts)
-    assert ring2.problem is p2 and ring2._derivs_fast is ring1._derivs_fast and ring2.compile_seconds == 0
+    assert ring2.problem is p2 and ring2.core is ring1.core and compile_seconds(ring2) == 0
     assert sorted(tmp_path.glob("*.so")) == libraries  # nothing compiled for the other values
     X = _cycle()
     fresh = Ring(oscillator(2.0, 0.25, runtime=False), 40, 7.5)
     np.testing.assert_allclose(ring2.derivatives(X).diag, fresh.derivatives(X).diag, rtol=1e-12)
     # other options: another ring
-    assert solver.build_ring(p2, options=opts.replace(noise_floor=1e-3))._derivs_fast is not ring1._derivs_fast
+    assert solver.build_ring(p2, options=opts.replace(noise_floor=1e-3)).core is not ring1.core
     # Ipopt on the rebound ring: the same as on a ring built for p2's values
     iopts = Options(backend="ipopt", singular_noise="exact", continuation="none", compile=True)
     sol2 = ipopt_solve(solver.build_ring(p2, options=iopts), _cycle(), iopts)
@@ -212,10 +220,10 @@ def test_compiled_ring_and_discrete_model_are_shared_across_values(tmp_path, mon
     assert sol2.status.value == sol_fresh.status.value == "converged"
     np.testing.assert_allclose(sol2.X, sol_fresh.X, atol=1e-7)
     # the compiled discrete model: built once, bound to each problem's values
-    m1 = discrete_model(p1, 0.1, compile=True)
-    count = len(_COMPILED)
-    m2 = discrete_model(p2, 0.1, compile=True)
-    assert len(_COMPILED) == count
+    m1 = compiled_model(p1, 0.1)
+    count = len(LOADED_MODELS)
+    m2 = compiled_model(p2, 0.1)
+    assert len(LOADED_MODELS) == count
     ref = discrete_model(oscillator(2.0, 0.25, runtime=False), 0.1)
     x, u = np.array([0.4, -0.9]), np.array([0.3])
     for got, want in zip(m2.step_derivatives(x, u), ref.step_derivatives(x, u)):
@@ -227,13 +235,13 @@ def test_compiled_ring_and_discrete_model_are_shared_across_values(tmp_path, mon
 
 
 def test_walker_speed_is_a_runtime_parameter():
-    from problems import walker
+    from periodic_ocp.problems import walker
     p, q = walker.make_problem(), walker.make_problem(speed=2.1)
     assert p.runtime_params == {"speed": 2.0, "contact_s": 0.3} and q.params["speed"] == 2.1
-    opts = solver._options(None, p.solver_defaults)
+    opts = solver.resolve_options(None, walker.solve_plan())
     # one compiled ring for every speed
-    assert solver.ring_key(p, 80, 1.0, opts) == solver.ring_key(q, 80, 1.0, opts)
-    assert solver.ring_key(p, 80, 1.0, opts) != solver.ring_key(walker.make_problem(gain=21.0), 80, 1.0, opts)
+    assert ring_key(p, 80, 1.0, opts) == ring_key(q, 80, 1.0, opts)
+    assert ring_key(p, 80, 1.0, opts) != ring_key(walker.make_problem(gain=21.0), 80, 1.0, opts)
     X = p.make_initial_guess(80, 1.0)
     r = p.with_runtime_params(speed=2.1)
     assert r.params["speed"] == 2.1
@@ -261,6 +269,7 @@ def test_results_record_the_runtime_params_and_old_files_still_load(tmp_path):
             del m["runtime_params"]  # a file from before runtime parameters
         else:
             m["runtime_params"] = value
+        m["metadata_sha256"] = metadata_digest(m)  # resealed: the check of the field must refuse it
         out = tmp_path / "edited.npz"
         with open(out, "wb") as fh:
             np.savez(fh, **dict(arrays, metadata=np.array(json.dumps(m))))
@@ -273,13 +282,13 @@ def test_results_record_the_runtime_params_and_old_files_still_load(tmp_path):
 
 def test_recipe_stages_on_factory_variants_keep_the_runtime_values():
     # the factory does not record c_x in params: a stage variant must still be at the problem's value
-    p = dataclasses.replace(oscillator(4.0), factory=oscillator, params=dict(sigma=0.5)).with_runtime_params(c_x=3.0)
+    p = dataclasses.replace(oscillator(4.0), params=dict(sigma=0.5)).with_runtime_params(c_x=3.0)
     opts = dict(continuation="none", max_iter=100)
-    recipe = (("sigma 0.6", opts, dict(sigma=0.6)), ("sigma 0.5", opts))
-    _, stages = solver.solve_recipe(p, recipe, X0=_cycle())
+    plan = SolvePlan(recipe=(("sigma 0.6", opts, dict(sigma=0.6)), ("sigma 0.5", opts)), factory=oscillator)
+    _, stages = solve_recipe(p, plan, X0=_cycle())
     direct = solver.solve(oscillator(3.0, sigma=0.6, runtime=False), X0=_cycle(), **opts)
-    assert stages[0]["cost"] == pytest.approx(direct.cost, rel=1e-10)
-    assert stages[0]["cost"] != pytest.approx(solver.solve(oscillator(4.0, sigma=0.6), X0=_cycle(), **opts).cost,
+    assert stages[0].cost == pytest.approx(direct.cost, rel=1e-10)
+    assert stages[0].cost != pytest.approx(solver.solve(oscillator(4.0, sigma=0.6), X0=_cycle(), **opts).cost,
                                               rel=1e-4)
 
 
@@ -287,12 +296,13 @@ def test_recipe_stage_in_a_runtime_parameter_needs_no_factory():
     p = oscillator(3.0)  # no factory
     opts = dict(continuation="none", max_iter=100)
     recipe = (("c_x 2", opts, dict(c_x=2.0)), ("c_x 3", opts))
-    result, stages = solver.solve_recipe(p, recipe, X0=_cycle())
+    result, stages = solve_recipe(p, SolvePlan(recipe=recipe), X0=_cycle())
     assert result.converged and result.runtime_params == {"c_x": 3.0, "k": 1 / 6}
     direct = solver.solve(oscillator(2.0, runtime=False), X0=_cycle(), **opts)
-    assert stages[0]["cost"] == pytest.approx(direct.cost, rel=1e-10)
-    np.testing.assert_allclose(result.means, solver.solve(p, X0=stages[0]["means"], **opts).means, atol=1e-9)
+    assert stages[0].cost == pytest.approx(direct.cost, rel=1e-10)
+    np.testing.assert_allclose(result.means, solver.solve(p, X0=stages[0].means, **opts).means, atol=1e-9)
     with pytest.raises(InputError, match=r"unknown problem params \['speed'\].*'c_x', 'k'"):
-        dataclasses.replace(p, solver_recipe=(("v", opts, dict(speed=1.0)), ("last", opts)))
+        SolvePlan(recipe=(("v", opts, dict(speed=1.0)), ("last", opts))).check_for(p)
     with pytest.raises(InputError, match="factory"):  # a factory parameter needs the factory
-        dataclasses.replace(p, params=dict(sigma=0.5), solver_recipe=(("s", opts, dict(sigma=0.6)), ("last", opts)))
+        SolvePlan(recipe=(("s", opts, dict(sigma=0.6)), ("last", opts))).check_for(
+            dataclasses.replace(p, params=dict(sigma=0.5)))

@@ -1,10 +1,12 @@
 """The mean solvers end to end: random starts, quadratic convergence, back ends, statuses."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
-from periodic_ocp import load_problem
-
+from periodic_ocp import SolvePlan, load_plan, load_problem
+from periodic_ocp.recipe import solve_recipe
 from periodic_ocp.result_types import Status
 from periodic_ocp.solver import build_ring, solve
 
@@ -92,15 +94,6 @@ def test_max_iterations_status_and_no_posterior(oscillator):
     assert r.cov is None and r.gains_ring is None
 
 
-def test_saddle_is_reported_not_passed_off_as_posterior(oscillator):
-    """At T = 12 the collapsed fixed point is a saddle; started exactly on it the gradient is zero
-    and Newton stops there, so the solver must say so."""
-    r = solve(oscillator, N=60, period=12.0, X0=np.zeros((60, 2)), continuation="none")
-    assert r.status is Status.SADDLE_POINT and not r.converged
-    assert r.cov is None
-    assert "saddle" in r.message
-
-
 def test_numerical_error_keeps_last_good_iterate(oscillator):
     """A NaN appearing mid-solve (injected into the third derivative evaluation) stops the loop
     cleanly with the last finite iterate."""
@@ -168,7 +161,7 @@ def test_ring_reuse_must_match(oscillator, rotor):
 
 def test_continuation_stages_schedules():
     from periodic_ocp.options import Options
-    from periodic_ocp.solver import continuation_stages
+    from periodic_ocp.mean import continuation_stages
     T = 7.5
     floor = continuation_stages(T, Options(continuation="floor", floor_start=1e-1, noise_floor=1e-6))
     assert [t for t, _ in floor] == [T] * 6
@@ -188,135 +181,125 @@ def test_floor_continuation_reaches_the_same_cycle(oscillator, mode):
     assert r.continuation_floors[-1] == 1e-6
 
 
-def test_problem_solver_defaults_apply_under_the_users_options(oscillator):
+def test_plan_options_apply_under_the_users_options(oscillator):
     from periodic_ocp.errors import InputError
-    p = oscillator.with_options(solver_defaults={"continuation": "none", "max_iter": 2})
-    r = solve(p, seed=0)
+    plan = SolvePlan(options={"continuation": "none", "max_iter": 2})
+    r = solve(oscillator, seed=0, plan=plan)
     assert r.options["continuation"] == "none" and r.options["max_iter"] == 2 and not r.converged
-    r = solve(p, seed=0, max_iter=200, continuation="period")  # the user's keywords win
+    r = solve(oscillator, seed=0, plan=plan, max_iter=200, continuation="period")  # the user's keywords win
     assert r.converged and r.options["max_iter"] == 200
-    r = solve(p, seed=0, options={"max_iter": 200})  # a dict goes over the defaults
+    r = solve(oscillator, seed=0, plan=plan, options={"max_iter": 200})  # a dict goes over the plan's
     assert r.options["continuation"] == "none" and r.options["max_iter"] == 200
     with pytest.raises(InputError) as err:
-        oscillator.with_options(solver_defaults={"max_iters": 3})
+        SolvePlan(options={"max_iters": 3})
     assert err.value.field == "max_iters"
+
+
+def test_solve_is_the_mean_stage_then_the_rest(oscillator):
+    """solve = solve_mean (a frozen MeanStage) then result_from_mean, bit for bit; an unconverged
+    continuation names its stage in the message."""
+    from periodic_ocp.options import Options
+    from periodic_ocp.solver import result_from_mean, solve_mean
+    options = Options()
+    mean = solve_mean(oscillator, seed=0, options=options)
+    assert mean.status is Status.CONVERGED and mean.X.shape == (oscillator.N, 2)
+    assert mean.periods == tuple(T for T, _ in mean.stages) and mean.last_stage == len(mean.stages) - 1
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        mean.iterations = 0
+    r, direct = result_from_mean(oscillator, options, mean), solve(oscillator, seed=0)
+    assert r.iterations == direct.iterations and r.cost == direct.cost
+    assert np.array_equal(r.cov, direct.cov) and np.array_equal(r.gains_riccati, direct.gains_riccati)
+    short = solve_mean(oscillator, seed=0, options=Options(max_iter=2))
+    assert short.status is Status.MAX_ITERATIONS and short.message.startswith(
+        f"continuation stage {len(short.stages)} of {len(short.stages)} (period 7.5, floor 1e-06): ")
 
 
 def test_solve_recipe_runs_the_stages_in_turn(oscillator):
     """Two stages: a coarse budget, then the default solve from its means; the user's final
     options reach the last stage only."""
-    import dataclasses
-    from periodic_ocp.solver import solve_recipe
-    recipe = (("coarse", dict(max_iter=3, continuation="none")), ("final", dict()))
-    problem = dataclasses.replace(oscillator, solver_recipe=recipe)
+    plan = SolvePlan(recipe=(("coarse", dict(max_iter=3, continuation="none")), ("final", dict())))
     lines = []
-    result, stages = solve_recipe(problem, seed=0, final_options=dict(gtol=1e-8), log=lines.append)
-    assert [s["stage"] for s in stages] == ["coarse", "final"]
-    assert stages[0]["status"] == "max_iterations" and stages[0]["iterations"] == 3
+    result, stages = solve_recipe(oscillator, plan, seed=0, final_options=dict(gtol=1e-8), log=lines.append)
+    assert [s.label for s in stages] == ["coarse", "final"]
+    assert stages[0].status is Status.MAX_ITERATIONS and stages[0].iterations == 3
     assert result.converged and result.options["gtol"] == 1e-8
     assert result.cost == pytest.approx(solve(oscillator, seed=0).cost, rel=1e-9)
     assert len(lines) == 2 and lines[0].startswith("stage 1/2 coarse")
 
 
+def test_stage_reports_give_the_rows_of_todays_reports(oscillator):
+    plan = SolvePlan(recipe=(("coarse", dict(max_iter=3, continuation="none")), ("final", dict())))
+    result, stages = solve_recipe(oscillator, plan, seed=0)
+    rows = [s.to_dict() for s in stages]
+    assert [list(row) for row in rows] == [["stage", "params", "status", "iterations", "cost", "solve_s",
+                                            "build_s", "compile_s", "means"]] * 2
+    assert rows[0]["status"] == "max_iterations" and rows[1]["status"] == "converged"
+    assert rows[1]["cost"] == result.cost and rows[1]["means"] is result.means
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        stages[0].cost = 0.0
+
+
 def test_recipe_stage_with_params_solves_a_variant_then_the_problem(oscillator):
     """A homotopy stage: first the oscillator with another state cost (c_x = 3), then the
     problem itself from those means; the result is the problem's own cycle."""
-    import dataclasses
-    from periodic_ocp.solver import solve_recipe
     recipe = (("c_x = 3", dict(), dict(c_x=3.0)), ("c_x = 4", dict(continuation="none")))
-    problem = dataclasses.replace(oscillator, solver_recipe=recipe)
-    result, stages = solve_recipe(problem, seed=0)
+    plan = dataclasses.replace(load_plan("oscillator"), recipe=recipe)
+    result, stages = solve_recipe(oscillator, plan, seed=0)
     variant = solve(load_problem("oscillator", c_x=3.0), seed=0)
-    assert stages[0]["params"] == {"c_x": 3.0} and stages[1]["params"] == {}
-    assert stages[0]["cost"] == pytest.approx(variant.cost, rel=1e-9)  # the first stage is the variant
+    assert stages[0].params == {"c_x": 3.0} and stages[1].params == {}
+    assert stages[0].cost == pytest.approx(variant.cost, rel=1e-9)  # the first stage is the variant
     assert result.converged and result.problem_params["c_x"] == 4.0
     assert result.cost == pytest.approx(solve(oscillator, seed=0).cost, rel=1e-7)
 
 
 def test_recipe_stops_at_a_warm_start_stage_that_blows_up(oscillator, monkeypatch):
     """Non-finite means in a warm-start stage end the recipe with that stage's failure as the result."""
-    import dataclasses
-    from periodic_ocp import solver as solver_module
+    from periodic_ocp import mean as mean_module
     from periodic_ocp.result_types import MeanSolution
-    from periodic_ocp.solver import solve_recipe
 
     def blow_up(ring, X, *args):
         return MeanSolution(Status.NUMERICAL_ERROR, np.full_like(X, np.nan), None, 1, (), "blew up")
 
-    monkeypatch.setattr(solver_module, "_mean", blow_up)
-    problem = dataclasses.replace(oscillator, solver_recipe=(("a", dict(continuation="none")), ("b", dict())))
-    result, stages = solve_recipe(problem, seed=0)
-    assert len(stages) == 1 and stages[0]["status"] == "numerical_error"
+    monkeypatch.setattr(mean_module, "solve_stage", blow_up)
+    plan = SolvePlan(recipe=(("a", dict(continuation="none")), ("b", dict())))
+    result, stages = solve_recipe(oscillator, plan, seed=0)
+    assert len(stages) == 1 and stages[0].status is Status.NUMERICAL_ERROR
     assert result.status is Status.NUMERICAL_ERROR and not result.converged and "blew up" in result.message
 
 
 def test_recipe_params_are_checked(oscillator):
-    import dataclasses
     from periodic_ocp.errors import InputError
-    bad = {
-        "unknown": ((("a", dict(), dict(c_y=1.0)), ("b", dict()))),
-        "last stage": ((("a", dict()), ("b", dict(), dict(c_x=3.0)))),
-    }
-    for what, recipe in bad.items():
-        with pytest.raises(InputError) as e:
-            dataclasses.replace(oscillator, solver_recipe=recipe)
-        assert e.value.field == "solver_recipe" and (what in str(e.value) or "c_y" in str(e.value)), what
     with pytest.raises(InputError) as e:
-        dataclasses.replace(oscillator, factory=None, solver_recipe=(("a", dict(), dict(c_x=3.0)), ("b", dict())))
+        solve_recipe(oscillator, SolvePlan(recipe=(("a", dict(), dict(c_y=1.0)), ("b", dict())),
+                                           factory=load_plan("oscillator").factory))
+    assert e.value.field == "recipe" and "c_y" in str(e.value)
+    with pytest.raises(InputError) as e:
+        SolvePlan(recipe=(("a", dict()), ("b", dict(), dict(c_x=3.0))))
+    assert e.value.field == "recipe" and "last stage" in str(e.value)
+    with pytest.raises(InputError) as e:
+        solve_recipe(oscillator, SolvePlan(recipe=(("a", dict(), dict(c_x=3.0)), ("b", dict()))))
     assert "factory" in str(e.value)
 
 
 def test_bad_recipes_are_refused(oscillator):
-    import dataclasses
     from periodic_ocp.errors import InputError
-    from periodic_ocp.solver import solve_recipe
     with pytest.raises(InputError) as e:
-        solve_recipe(oscillator)
-    assert e.value.field == "solver_recipe"
+        solve_recipe(oscillator, SolvePlan())
+    assert e.value.field == "recipe"
     for bad in ((("x", dict(max_itr=3)),), (("x",),), ((3, dict()),)):
         with pytest.raises(InputError) as e:
-            dataclasses.replace(oscillator, solver_recipe=bad)
-        assert e.value.field == "solver_recipe"
-
-
-def test_reduced_hessian_check_sees_curvature_on_the_constraint_manifold_only():
-    """W = diag(1, -1) per node and zero coupling: constraining the second component leaves the
-    positive curvature (a minimum), constraining the first leaves the negative one (a saddle)."""
-    from types import SimpleNamespace
-    from periodic_ocp.solver import reduced_hessian_min_eig
-    N, n = 5, 2
-    diag = np.tile(np.diag([1.0, -1.0]), (N, 1, 1))
-    sub = np.zeros((N, n, n))
-    for fixed, expected in ((1, 1.0), (0, -1.0)):
-        jac = np.zeros((N, 1, n))
-        jac[:, 0, fixed] = 1.0
-        d = SimpleNamespace(grad=np.zeros((N, n)), constraints=np.zeros((N, 1)), diag=diag, sub=sub,
-                            jac_self=jac, jac_next=np.zeros((N, 1, n)))
-        assert reduced_hessian_min_eig(d) == pytest.approx(expected)
-        assert reduced_hessian_min_eig(d, shift=0.5) == pytest.approx(expected + 0.5)
-
-
-def test_exact_mode_minimum_has_a_positive_reduced_hessian(oscillator):
-    from periodic_ocp.newton import ridge_shift
-    from periodic_ocp.solver import reduced_hessian_min_eig
-    r = solve(oscillator, seed=0, singular_noise="exact", backend="ipopt")
-    assert r.converged
-    ring = build_ring(oscillator, options=dict(singular_noise="exact"))
-    d = ring.derivatives(r.means, r.multipliers, None, exact_hessian=True)
-    assert reduced_hessian_min_eig(d, ridge_shift(ring, r.means, d, None, 1e-8)) > 0
+            SolvePlan(recipe=bad)
+        assert e.value.field == "recipe"
 
 
 def test_a_recipe_starts_every_compile_before_its_first_stage(oscillator, tmp_path, monkeypatch):
     """On a first run the recipe's libraries compile side by side: the Ipopt ring's, the floor
     ring's and the gains' model's all begin in the background before stage 1 solves, and no
     stage compiles in the foreground."""
-    import dataclasses
     import logging
-    from periodic_ocp.ring import library_names
-    from periodic_ocp.solver import solve_recipe
-    recipe = (("ipopt", dict(backend="ipopt", singular_noise="exact", compile=True)),
-              ("newton", dict(continuation="none", compile=True)))
-    problem = dataclasses.replace(oscillator, solver_recipe=recipe)
+    from periodic_ocp.compiled.libraries import library_names
+    plan = SolvePlan(recipe=(("ipopt", dict(backend="ipopt", singular_noise="exact", compile=True)),
+                             ("newton", dict(continuation="none", compile=True))))
     monkeypatch.setenv("PERIODIC_OCP_CACHE", str(tmp_path))
     events = []
 
@@ -328,14 +311,14 @@ def test_a_recipe_starts_every_compile_before_its_first_stage(oscillator, tmp_pa
     level = logger.level
     logger.addHandler(handler), logger.setLevel(logging.INFO)
     try:
-        result, stages = solve_recipe(problem, seed=0, log=events.append)
+        result, stages = solve_recipe(oscillator, plan, seed=0, log=events.append)
     finally:
         logger.removeHandler(handler), logger.setLevel(level)
-    assert result.converged and [s["status"] for s in stages] == ["converged", "converged"]
+    assert result.converged and [s.status for s in stages] == [Status.CONVERGED, Status.CONVERGED]
     first_stage = next(i for i, e in enumerate(events) if e.startswith("stage 1/2"))
     ahead = [e.split()[1] for e in events[:first_stage] if e.startswith("compiling ") and e.endswith("background ...")]
-    expected = ([name for name, _ in library_names(oscillator, problem.N, "exact", "exact", True)
-                 + library_names(oscillator, problem.N, "exact", "floor", False)]
+    expected = ([name for name, _ in library_names(oscillator, oscillator.N, "exact", "exact", True)
+                 + library_names(oscillator, oscillator.N, "exact", "floor", False)]
                 + ["step_value", "step_derivatives", "step_curvature"])
     assert sorted(ahead) == sorted(expected)
     assert not [e for e in events if e.startswith("compiling ") and not e.endswith("background ...")]

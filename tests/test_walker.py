@@ -8,7 +8,8 @@ pin = pytest.importorskip("pinocchio")
 
 from periodic_ocp.dynamics.contact import ContactParams, contact_impulses  # noqa: E402
 from periodic_ocp.errors import InputError  # noqa: E402
-from problems import _walker_model as walker_model, walker  # noqa: E402
+from periodic_ocp.problems import walker  # noqa: E402
+from periodic_ocp.problems.walker import model as walker_model  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -182,13 +183,13 @@ def test_contact_smoothing_is_a_runtime_parameter():
     """Every smoothing of the recipe's homotopy is one compiled library: the factory's problems at
     two smoothings have the same provenance, and the problem rebound to s = 1 is the contact model
     at s = 1 (against the NumPy reference)."""
-    from periodic_ocp.codegen import provenance
+    from periodic_ocp.compiled.codegen import provenance
     from periodic_ocp.options import Options
-    from periodic_ocp.solver import ring_key
+    from periodic_ocp.compiled.rings import ring_key
     base, at_one = walker.make_problem(), walker.make_problem(contact_s=1.0)
     assert base.runtime_params == {"speed": 2.0, "contact_s": 0.3}
     assert provenance(*base.compiled_from()) == provenance(*at_one.compiled_from())
-    opts = Options.from_mapping(dict(base.solver_defaults))
+    opts = Options.from_mapping(dict(walker.solve_plan().options))
     assert ring_key(base, base.N, base.period, opts) == ring_key(at_one, at_one.N, at_one.period, opts)
     rebound = base.with_runtime_params(contact_s=1.0)
     assert rebound.params["contact_s"] == 1.0
@@ -211,7 +212,7 @@ def test_contact_smoothing_is_a_runtime_parameter():
     F_base, F_one = walker.contact_forces(base, x[None]), walker.contact_forces(rebound, x[None])
     assert np.abs(F_base - F_one).max() > 1e-3 * np.abs(F_base).max()
     # the recipe's homotopy stages are runtime-parameter stages: no factory call, no new library
-    assert all(set(st[2]) <= set(base.runtime_params) for st in base.solver_recipe if len(st) == 3 and st[2])
+    assert all(set(st.params) <= set(base.runtime_params) for st in walker.solve_plan().recipe)
     for bad in (0.0, -0.5):
         with pytest.raises(InputError) as e:
             base.with_runtime_params(contact_s=bad)
@@ -290,9 +291,9 @@ def test_fallen_is_the_trunk_below_half_its_standing_height():
 @pytest.mark.slow
 def test_gait_recipe_converges_to_a_walking_gait():
     """The full recipe (minutes, compiled C): a converged posterior and the gait bars that hold."""
-    from periodic_ocp.solver import solve_recipe
+    from periodic_ocp.recipe import solve_recipe
     problem = walker.make_problem(guess="gait")
-    result, stages = solve_recipe(problem)
+    result, stages = solve_recipe(problem, walker.solve_plan(guess="gait"))
     assert result.converged, result.message
     assert len(stages) == len(walker.GAIT_RECIPE)
     m = walker.gait_metrics(result.means, problem.period)
@@ -398,16 +399,16 @@ def test_gait_distance_ignores_the_phase_and_the_leg():
 
 def test_gait_recipe_without_the_homotopy_and_its_checks():
     full = walker.gait_recipe()
-    assert [st[2]["contact_s"] for st in full[:-2]] == [12.0] + list(walker.CONTACT_HOMOTOPY)
+    assert [st.params["contact_s"] for st in full[:-2]] == [12.0] + list(walker.CONTACT_HOMOTOPY)
     warm = walker.gait_recipe(homotopy=False)
-    assert [st[0] for st in warm] == [st[0] for st in full[-2:]] and all(len(st) == 2 for st in warm)
+    assert [st.label for st in warm] == [st.label for st in full[-2:]] and all(not st.params for st in warm)
     # the warm Ipopt stage alone runs without second-order corrections
-    assert warm[0][1]["ipopt"] == {"print_level": 0, "max_soc": 0} and full[-2][1]["ipopt"] == {"print_level": 0}
+    assert warm[0].options["ipopt"] == {"print_level": 0, "max_soc": 0} and full[-2].options["ipopt"] == {"print_level": 0}
     # a problem smoother than the homotopy's last step keeps only the steps above it
-    assert [st[2]["contact_s"] for st in walker.gait_recipe(1.2)[:-2]] == [12.0, 6.0, 3.0, 1.73]
+    assert [st.params["contact_s"] for st in walker.gait_recipe(1.2)[:-2]] == [12.0, 6.0, 3.0, 1.73]
     # the first smoothing: the cheaper recipe from s = 3, or any other value ahead of the rest
-    assert [st[2]["contact_s"] for st in walker.gait_recipe(first_s=3.0)[:-2]] == [3.0, 1.73, 1.0, 0.55]
-    assert [st[2]["contact_s"] for st in walker.gait_recipe(first_s=2.0)[:-2]] == [2.0, 1.73, 1.0, 0.55]
+    assert [st.params["contact_s"] for st in walker.gait_recipe(first_s=3.0)[:-2]] == [3.0, 1.73, 1.0, 0.55]
+    assert [st.params["contact_s"] for st in walker.gait_recipe(first_s=2.0)[:-2]] == [2.0, 1.73, 1.0, 0.55]
     assert walker.gait_recipe(first_s=0.2)[:-2] == ()
     with pytest.raises(Exception, match="homotopy"):
         walker.gait_recipe(homotopy="no")
@@ -425,7 +426,7 @@ def test_guess_noise_reproduces_the_benchmarks_perturbed_starts():
     np.testing.assert_array_equal(standing.make_initial_guess(80, 1.0, seed=2), base)
     np.testing.assert_array_equal(noisy.make_initial_guess(80, 1.0, seed=1), walker.perturbed_guess(base, 1))
     assert np.abs(noisy.make_initial_guess(80, 1.0, seed=2) - base).max() > 0.05
-    assert noisy.params["guess_noise"] == 0.3 and noisy.factory(**noisy.params).params == noisy.params
+    assert noisy.params["guess_noise"] == 0.3 and walker.make_problem(**noisy.params).params == noisy.params
     for bad in (-0.1, float("nan")):
         with pytest.raises(InputError) as e:
             walker.make_problem(guess_noise=bad)
@@ -448,3 +449,28 @@ def test_gait_metrics_flag_motions_the_euler_step_does_not_resolve():
     m = walker.gait_metrics(Y, 1.0)
     assert m["max_angle_step"] == pytest.approx(200.0 / 80)
     assert m["max_range_excess"] == pytest.approx(0.5)
+
+
+def test_solve_plan_is_the_walkers_defaults_recipe_and_compare_settings():
+    """The plan loaded by name: the solver defaults, the gait recipe at the problem's smoothing
+    (the last stage the problem itself), the benchmark's comparison settings and the factory."""
+    from periodic_ocp import load_plan
+    plan = load_plan("walker", contact_s=0.5)
+    assert plan.options == walker.SOLVER_DEFAULTS and plan.compare == {"warm_start": True, "ddp_hessian": "exact"}
+    assert plan.recipe == walker.gait_recipe(0.5) and not plan.recipe[-1].params
+    assert plan.factory is walker.make_problem
+    plan.check_for(walker.make_problem(contact_s=0.5))
+    with pytest.raises(InputError, match="param"):
+        walker.solve_plan(no_such_param=1)
+
+
+def test_factory_keeps_no_module_state():
+    """The factory writes nothing at module level: its problems' contact forces come from the
+    model parameters they record."""
+    import periodic_ocp.problems.walker.problem as module
+    before = {k: v for k, v in vars(module).items() if isinstance(v, (dict, list, set))}
+    p = walker.make_problem(gain=19.0)
+    after = {k: v for k, v in vars(module).items() if isinstance(v, (dict, list, set))}
+    assert before == after
+    x = p.make_initial_guess(p.N, p.period)[:3]
+    assert walker.contact_forces(p, x).shape == (3, 4, 2)

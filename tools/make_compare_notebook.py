@@ -27,7 +27,7 @@ import numpy as np
 import matplotlib
 if not os.environ.get("DISPLAY"):
     matplotlib.use("Agg")
-from IPython.display import Markdown, display
+from IPython.display import Image, Markdown, display
 
 from periodic_ocp import load_problem
 from periodic_ocp.compare import compare
@@ -39,7 +39,9 @@ md("## The oscillator: every method, K = 5 periods")
 code("""problem = load_problem("oscillator")
 cmp = compare(problem, periods=5, seed=0, progress=print)
 files = write_report(cmp, os.path.join(FIG_DIR, "oscillator_compare"))
-display(Markdown(markdown(cmp).split("![cycles]")[0]))""")
+display(Markdown(markdown(cmp).split("![cycles]")[0]))
+for figure in files["figures"]:  # cycles, controls, gains against phase, objective against time
+    display(Image(filename=figure))""")
 md("""### What the numbers say
 
 * The long horizon's middle period is the ring's cycle to well under 2 % of its amplitude, from
@@ -76,19 +78,21 @@ machine. DDP runs over K = 3 steps of the mirrored gait from the cycle's first n
 from the ring's cycle and controls (a rollout of zero controls falls at once), with the exact
 backward pass (Crocoddyl's Gauss-Newton one does not converge here in 100 iterations);
 `python -m benchmarks.bench_compare --walker` runs the full comparison, with the far start and
-the attached ends, and the README reports it.""")
-code("""from periodic_ocp.solver import build_ring, solve
-from problems import walker
+the attached ends, and the documentation's comparisons page reports it.""")
+code("""from periodic_ocp import build_ring, solve
+from periodic_ocp.problems import walker
 
-wproblem = walker.make_problem(guess="gait")
+wproblem, wplan = walker.make_problem(guess="gait"), walker.solve_plan(guess="gait")
 start = np.load(os.path.join("data", "walker_kkt_means.npz"))["means"]
 opts = dict(continuation="none", noise_floor=1e-6, max_iter=200, compile=False)
-wring = solve(wproblem, X0=start, ring=build_ring(wproblem, options=opts), **opts)
+wring = solve(wproblem, X0=start, ring=build_ring(wproblem, options=opts, plan=wplan), plan=wplan, **opts)
 print(wring.status.value, wring.iterations, "iterations")
 wcmp = compare(wproblem, ["ddp"], periods=3, ring=wring, warm_start=True, ddp_starts=["on-cycle"],
                ddp_max_iter=200, progress=print)
-write_report(wcmp, os.path.join(FIG_DIR, "walker_compare"))
+wfiles = write_report(wcmp, os.path.join(FIG_DIR, "walker_compare"))
 display(Markdown(markdown(wcmp).split("![cycles]")[0]))
+for figure in wfiles["figures"]:
+    display(Image(filename=figure))
 wm = wcmp.measures["ddp-on-cycle"]
 print(f"walker: DDP's middle step is {wm['cycle_distance']:.2%} of the gait's amplitude from the ring's; "
       f"gains {wm['gains_vs_riccati']['relative_frobenius']:.0%} from the riccati law (per-node median "
@@ -96,8 +100,8 @@ print(f"walker: DDP's middle step is {wm['cycle_distance']:.2%} of the gait's am
 md("""With K = 3 the middle step is one step from the horizon's free end, where the walker is pulled
 off the cycle (it dives for the height reward in the last step; the transient decays by about
 2.3 times per step back from the end), so the distance and the gains here carry that transient.
-The benchmark's K = 7 puts the middle step three steps from the end: 1.0 % from the ring's gait,
-and DDP's gains within 2.5 % of the riccati law (README, Comparisons).""")
+The benchmark's K = 7 puts the middle step three steps from the end: 1.4 % from the ring's gait,
+and DDP's gains within 7.5 % of the riccati law (the documentation's comparisons page).""")
 nb["cells"] = cells
 nb["metadata"]["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
 nbf.write(nb, "notebooks/compare.ipynb")

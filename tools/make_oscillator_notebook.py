@@ -20,9 +20,9 @@ import matplotlib
 if not os.environ.get("DISPLAY"):
     matplotlib.use("Agg")
 import matplotlib.pyplot as plt
+from IPython.display import Image, display
 
-from periodic_ocp import load_problem
-from periodic_ocp.solver import build_ring, solve
+from periodic_ocp import build_ring, load_plan, load_problem, solve
 from periodic_ocp.baselines.lmdp import solve_lmdp
 from periodic_ocp.policy import make_policy, FeedbackLaw
 from periodic_ocp.simulate import simulate
@@ -30,12 +30,13 @@ from periodic_ocp.simulate import simulate
 FIG_DIR = os.environ.get("PERIODIC_OCP_FIG_DIR", "figures")
 os.makedirs(FIG_DIR, exist_ok=True)
 problem = load_problem("oscillator")
+plan = load_plan("oscillator")  # the problem module's advice on solving it (none for the oscillator)
 print(problem.name, "n =", problem.n, "m =", problem.m, "N =", problem.N, "T =", problem.period)""")
 md("## The ring: solve from a random start, keeping every iterate (for panel h)")
-code("""ring = build_ring(problem)
+code("""ring = build_ring(problem, plan=plan)
 snapshots = []
 t0 = time.perf_counter()
-result = solve(problem, seed=0, ring=ring, callback=lambda info: snapshots.append(info["X"]))
+result = solve(problem, seed=0, ring=ring, plan=plan, callback=lambda info: snapshots.append(info["X"]))
 print(result.status.value, "-", result.message)
 print(f"{result.iterations} iterations in {result.solve_seconds * 1e3:.1f} ms "
       f"(continuation over periods {[round(t, 2) for t in result.continuation_periods]})")
@@ -63,7 +64,7 @@ for name, (rate, err) in rates.items():
 md("## Cost convergence over 15 random starts (panel i)")
 code("""runs = []
 for seed in range(15):
-    r = solve(problem, seed=seed, ring=ring)
+    r = solve(problem, seed=seed, ring=ring, plan=plan)
     assert r.converged, (seed, r.message)
     runs.append(r.history_array("cost")[r.history_array("stage") == r.history_array("stage").max()])
 best = min(r.min() for r in runs)
@@ -144,7 +145,9 @@ for a in ax[:7]:
 fig.tight_layout()
 path = os.path.join(FIG_DIR, "oscillator_fig2.png")
 fig.savefig(path, dpi=90)
-print("saved", path)""")
+plt.close(fig)
+print("saved", path)
+display(Image(filename=path))""")
 md("""## Reading the figure
 * (c) and (f) agree: the ring's Gaussians sit where the grid's stationary density is.
 * (d) and (e) agree near the cycle; away from it the ring's linear laws extrapolate (the paper's

@@ -16,11 +16,12 @@ from smoothed stochastic complementarity. Cost (eq. 11): `(v_x - 2)^2 - 0.1 h_T 
 One *step* per ring (N = 80, h = 1/80), closed by the mirror map: after a step the state is the
 previous one with the legs swapped.
 
-The full solve from a kinematic walking guess (the problem's `solver_recipe`, run by
-`periodic_ocp.solver.solve_recipe` or `periodic-ocp solve walker`: Ipopt on the exact problem
-along a homotopy in the contact smoothing, s = 6, 3, 1.73, 1, 0.55 and the problem's own 0.3, then a
-last Newton stage) takes about 40 s once its C is compiled (about 200 s per smoothing,
-once, cached on disk) and is run by `python -m benchmarks.bench_walker`. To run headless in the
+The full solve from a kinematic walking guess (the recipe of the walker's plan, run by
+`periodic_ocp.recipe.solve_recipe(problem, plan)` or `periodic-ocp solve walker`: Ipopt on the
+exact problem along a homotopy in the contact smoothing, s = 12, 6, 3, 1.73, 1, 0.55 and the
+problem's own 0.3, then a last Newton stage) takes 229 iterations and about 16 s of solves once
+its C is compiled (a first run compiles for about 9 minutes on two cores, once, cached on disk)
+and is run by `python -m benchmarks.bench_walker`. To run headless in the
 test suite without a compiler this notebook starts from the last Ipopt stage's KKT point, saved
 by that recipe in `notebooks/data/walker_kkt_means.npz`, and runs the last stage itself: the
 floor-mode Newton at eps = 1e-6, then the posterior and the feedback law.""")
@@ -30,21 +31,23 @@ import matplotlib
 if not os.environ.get("DISPLAY"):
     matplotlib.use("Agg")
 import matplotlib.pyplot as plt
+from IPython.display import Image, display
 
-from periodic_ocp.solver import build_ring, solve
+from periodic_ocp import build_ring, solve
 from periodic_ocp.policy import FeedbackLaw, make_policy
 from periodic_ocp.simulate import simulate
 from periodic_ocp.robustness import floquet_multipliers, perturbation_study
 from periodic_ocp.plotting import plot_robustness
-from problems import walker
+from periodic_ocp.problems import walker
 
 FIG_DIR = os.environ.get("PERIODIC_OCP_FIG_DIR", "figures")
 os.makedirs(FIG_DIR, exist_ok=True)
 problem = walker.make_problem(guess="gait")
+plan = walker.solve_plan(guess="gait")  # the walker's solver defaults (riccati gains), recipe, comparison settings
 print(problem.name, "n =", problem.n, "m =", problem.m, "N =", problem.N, "T =", problem.period)""")
 md("## The model: Pinocchio's numbers against the CasADi expressions")
 code("""import pinocchio as pin
-from problems import _walker_model as wm
+from periodic_ocp.problems.walker import model as wm
 model = wm.build_model()
 print(model)
 x = np.zeros(23); x[:8] = wm.standing_configuration()[1:]
@@ -54,8 +57,8 @@ code("""start = np.load(os.path.join("data", "walker_kkt_means.npz"))["means"]
 # CasADi's virtual machine here (compile=False): no C compiler needed, and a few iterations are cheap;
 # the recipe itself uses compiled C (compile=True, cached on disk)
 opts = dict(continuation="none", noise_floor=1e-6, max_iter=200, compile=False)
-ring = build_ring(problem, options=opts)
-result = solve(problem, X0=start, ring=ring, **opts)
+ring = build_ring(problem, options=opts, plan=plan)
+result = solve(problem, X0=start, ring=ring, plan=plan, **opts)
 print(result.status.value, "-", result.message)
 print(f"{result.iterations} Newton iterations in {result.solve_seconds:.2f} s; posterior {result.posterior_seconds:.2f} s")
 print(f"cost {result.cost:.8f}; Hessian {result.hessian_shape} with {result.hessian_nnz} nonzeros")
@@ -70,7 +73,8 @@ print("slip while carrying >= 10% of the weight:", {k: round(v, 3) for k, v in m
 print(f"peak normal force {m['peak_normal_force_over_weight']:.2f} body weights; "
       f"largest force at a distance (above 1 cm) {m['max_force_at_a_distance_over_weight']:.2f}")
 walker.draw_gait(result.means, problem.period, png=os.path.join(FIG_DIR, "walker_gait.png"), frames=10,
-                 problem=problem)""")
+                 problem=problem)
+display(Image(filename=os.path.join(FIG_DIR, "walker_gait.png")))""")
 md("""## The feedback law
 
 The law is unfolded over the mirror closure (two rings make the stride), so the time-invariant
@@ -103,6 +107,7 @@ print(f"{time.perf_counter() - t0:.1f} s; reference:", study.reference["feedback
 for row in study.table():
     print(row)
 plot_robustness(study, os.path.join(FIG_DIR, "walker_robustness.png"))
+display(Image(filename=os.path.join(FIG_DIR, "walker_robustness.png")))
 print("feedback back", study.fraction("feedback/euler").tolist(), "feed-forward", study.fraction("feedforward/euler").tolist())""")
 nb["cells"] = cells
 nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}

@@ -13,7 +13,8 @@ problem leaves an asymmetry. This module runs both with Crocoddyl (an optional e
   ``lam^T (x_T - x0) + rho/2 |x_T - x0|^2``, ``lam <- lam + rho (x_T - x0)``), in the spirit of
   the multiplier method the paper cites (Lantoine and Russell). Crocoddyl's equality-constrained
   solver (``SolverIntro``) handles constraints on a node's control, not a terminal state
-  constraint (tried: it leaves ``x_T`` where the unconstrained solve puts it), hence the outer loop.
+  constraint (given one, it leaves ``x_T`` where the unconstrained solve puts it), hence the
+  outer loop.
 
 The action model evaluates the problem's CasADi Functions (:mod:`.discrete`): the same dynamics
 and stage cost as the ring, with exact derivatives. Crocoddyl's DDP solvers use the dynamics'
@@ -26,17 +27,17 @@ initial controls or from a given (possibly infeasible) state guess.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from typing import Callable, Optional
 
 import numpy as np
 
+from ..discrete import DiscreteModel
 from ..errors import InputError
 from ..fastcall import BufferedFunction
 from ..result_types import Status
-from ..discrete import DiscreteModel
-from ..problem import validate_guess
-from ..validation import choice, finite_float, finite_vector, integer, positive_float
+from ..validation import choice, finite_float, finite_vector, integer, positive_float, validate_guess
 from .run import TrajectoryRun
 
 INSTALL_HINT = ("the DDP baselines need Crocoddyl, an optional extra: install it with "
@@ -50,14 +51,15 @@ class MissingDependencyError(InputError):
 def require_crocoddyl():
     """Import Crocoddyl or raise :class:`MissingDependencyError` with the install command."""
     try:
+        # lazy: Crocoddyl is an optional extra, only the DDP baselines need it
         import crocoddyl
     except ImportError:
         raise MissingDependencyError("crocoddyl", INSTALL_HINT) from None
     return crocoddyl
 
 
-def _action_classes(crocoddyl):
-    """The two action models, defined against the imported Crocoddyl (it is optional)."""
+def _running_model_class(crocoddyl):
+    """The running action model, defined against the imported Crocoddyl."""
 
     class RunningModel(crocoddyl.ActionModelAbstract):
         """One Euler step of the problem and its stage cost, from CasADi (x (n,), u (m,)).
@@ -100,8 +102,14 @@ def _action_classes(crocoddyl):
                 data.Luu = Luu + cuu
                 data.Lxu = Lxu + cxu
 
+    return RunningModel
+
+
+def _terminal_model_class(crocoddyl):
+    """The terminal action model, defined against the imported Crocoddyl."""
+
     class TerminalModel(crocoddyl.ActionModelAbstract):
-        """``lam^T (x - x_ref) + w/2 |x - x_ref|^2`` (both zero: no terminal cost)."""
+        """``lam^T (x - x_ref) + w/2 |x - x_ref|^2`` (both zero: no terminal cost); x (n,)."""
 
         def __init__(self, n: int, m: int, weight: float, target: np.ndarray, lam: np.ndarray):
             crocoddyl.ActionModelAbstract.__init__(self, crocoddyl.StateVector(n), m, 1)
@@ -119,6 +127,12 @@ def _action_classes(crocoddyl):
             e = x - self.target
             data.Lx = self.lam + self.weight * e
             data.Lxx = self.weight * np.eye(len(x))
+
+    return TerminalModel
+
+
+def _recorder_class(crocoddyl):
+    """The iteration callback, defined against the imported Crocoddyl."""
 
     class Recorder(crocoddyl.CallbackAbstract):
         """Cost and time of each DDP iteration; in exact mode, hands each node its costate."""
@@ -142,7 +156,13 @@ def _action_classes(crocoddyl):
             if self.on_iteration is not None:
                 self.on_iteration(rec)
 
-    return RunningModel, TerminalModel, Recorder
+    return Recorder
+
+
+def _action_classes(crocoddyl):
+    """The running model, terminal model and callback classes. They subclass Crocoddyl's bases,
+    so they are defined once Crocoddyl is imported (it is optional)."""
+    return _running_model_class(crocoddyl), _terminal_model_class(crocoddyl), _recorder_class(crocoddyl)
 
 
 def _initial_states(xs, x0: np.ndarray, steps: int, n: int):
@@ -176,6 +196,12 @@ class _Horizon:
         self.build_seconds = time.perf_counter() - t
 
     def solve(self, us_init, weight, target, lam, max_iter, tol, t0, offset, on_iteration, xs_init=None):
+        """One FDDP solve with the terminal cost ``lam^T e + weight/2 |e|^2``, ``e = x_T - target``.
+
+        us_init (steps, m); target, lam (n,); xs_init (steps + 1, n) or None (the rollout of
+        us_init). Returns ``(solver, ok, history)``: the Crocoddyl solver after the solve, whether
+        it met its stopping test, and one record per iteration (iteration numbers from ``offset``).
+        """
         croc = self.crocoddyl
         terminal = self.Terminal(self.model.n, self.model.m, weight, target, lam)
         problem = croc.ShootingProblem(self.x0, self.running, terminal)
@@ -190,6 +216,8 @@ class _Horizon:
 
 
 def _finish(method, solver, ok, history, steps, h, t0, build_seconds, settings, message=None, status=None):
+    """The :class:`TrajectoryRun` of a finished FDDP solver: X (steps + 1, n), U (steps, m) and the
+    gains ``-K`` (steps, m, n); the status from ``ok`` and finiteness unless one is given."""
     X = np.array(solver.xs)
     U = np.array(solver.us)
     K = np.array(solver.K).reshape(steps, U.shape[1], X.shape[1])
@@ -254,6 +282,8 @@ def solve_attached_constraint(model: DiscreteModel, x0, steps: int, *, target=No
     ``lam^T e + rho/2 |e|^2``, ``e = x_T - x0``, warm-started from the last, then updates
     ``lam <- lam + rho e``; ``rho`` grows tenfold when ``|e|`` falls by less than a factor of 4.
     Converged when the last inner solve met its stopping test and ``|e|_inf <= closure_tol``.
+    x0, target: (n,); us_init (steps, m) and xs_init (steps + 1, n) as in :func:`solve_horizon`.
+    The reported cost is the sum of the stage costs (the multiplier terms vanish on the constraint).
     """
     steps = integer("steps", steps, 1)
     outer_iter = integer("outer_iter", outer_iter, 1)
@@ -301,5 +331,4 @@ def solve_attached_constraint(model: DiscreteModel, x0, steps: int, *, target=No
 
 
 def _replace_cost(run: TrajectoryRun, cost: float) -> TrajectoryRun:
-    import dataclasses
     return dataclasses.replace(run, cost=cost)

@@ -71,6 +71,7 @@ __all__ = ["GridLMDP", "LMDPResult", "build_lmdp", "solve_lmdp"]
 
 # ---- validation -------------------------------------------------------------------------------
 def _validate_bounds(bounds) -> tuple[float, float]:
+    """``(lo, hi)`` as floats, finite with lo < hi; InputError("bounds") otherwise."""
     try:
         lo, hi = (float(b) for b in bounds)
     except (TypeError, ValueError):
@@ -83,6 +84,7 @@ def _validate_bounds(bounds) -> tuple[float, float]:
 
 
 def _validate_problem(problem) -> None:
+    """InputError("problem") unless the problem has n = 2 states and m = 1 channel."""
     supported = ("the grid LMDP supports 2-D problems (n = 2) with one noise/control channel "
                  "(m = 1) entering the second state only, B(x) = [0, b(x)]^T")
     if not isinstance(problem, Problem):
@@ -147,6 +149,20 @@ def build_lmdp(problem: Problem, grid: int = 201, bounds=(-4.0, 4.0), dt: float 
     states = np.column_stack([X1.ravel(), X2.ravel()])  # row-major: i = i1 * G + i2
     S = G * G
 
+    a, B, q = _evaluate_on_grid(problem, states)
+    w1, c1 = _x1_weights(states, a, h, lo, d, G)
+    w2, j2 = _x2_weights(states, a, B, h, problem.sigma, lo, d, G, T)
+    P = _assemble(w1, c1, w2, j2, G, S)
+
+    for arr in (x, states, q, a, B):
+        arr.setflags(write=False)
+    return GridLMDP(grid=G, dt=h, bounds=(lo, hi), x1=x, x2=x, states=states, P=P, q=q,
+                    drift=a, noise=B)
+
+
+def _evaluate_on_grid(problem: Problem, states: np.ndarray):
+    """a (S, 2), B (S, 2, 1), q (S,) at the nodes ``states`` (S, 2); InputError where unsupported."""
+    S = states.shape[0]
     a = problem.eval_drift(states)
     B = problem.eval_noise(states)
     q = problem.eval_cost(states)
@@ -161,17 +177,29 @@ def build_lmdp(problem: Problem, grid: int = 201, bounds=(-4.0, 4.0), dt: float 
         raise InputError("problem", f"noise enters the first state (B(x)[0] = {B[k, 0, 0]:g} at "
                                     f"{tuple(states[k])}); the grid LMDP supports noise on the second "
                                     "state only, B(x) = [0, b(x)]^T")
+    return a, B, q
 
-    # x1: deterministic step, linear interpolation onto nodes j1 and j1 + 1 (clamped to the grid).
+
+def _x1_weights(states, a, h: float, lo: float, d: float, G: int):
+    """x1: deterministic step, linear interpolation onto nodes j1 and j1 + 1 (clamped to the grid).
+
+    Returns the weights w1 (S, 2) and the x1 node indices c1 (S, 2).
+    """
     f1 = np.clip((states[:, 0] + h * a[:, 0] - lo) / d, 0.0, G - 1.0)
     j1 = np.minimum(np.floor(f1).astype(np.intp), G - 2)
     t1 = f1 - j1
     w1 = np.stack([1.0 - t1, t1], axis=1)              # (S, 2)
     c1 = np.stack([j1, j1 + 1], axis=1)                # (S, 2)
+    return w1, c1
 
-    # x2: Gaussian cell masses on a window of 2K+1 nodes around the (clamped) nearest node.
+
+def _x2_weights(states, a, B, h: float, sigma: float, lo: float, d: float, G: int, T: float):
+    """x2: Gaussian cell masses on a window of 2K+1 nodes around the (clamped) nearest node.
+
+    Returns the normalised weights w2 (S, 2K+1) and the x2 node indices j2 (S, 2K+1).
+    """
     mean2 = states[:, 1] + h * a[:, 1]
-    sd = np.sqrt(h) * problem.sigma * np.abs(B[:, 1, 0])
+    sd = np.sqrt(h) * sigma * np.abs(B[:, 1, 0])
     K = int(math.ceil(T * float(sd.max()) / d)) + 1
     K = min(K, G - 1)
     centre = np.clip(np.rint((mean2 - lo) / d), 0, G - 1).astype(np.intp)
@@ -196,7 +224,11 @@ def build_lmdp(problem: Problem, grid: int = 201, bounds=(-4.0, 4.0), dt: float 
         w2[empty, K] = 1.0
         mass[empty] = 1.0
     w2 /= mass[:, None]
+    return w2, j2
 
+
+def _assemble(w1, c1, w2, j2, G: int, S: int) -> sp.csr_matrix:
+    """The (S, S) CSR passive transition matrix from the x1 and x2 weights and node indices."""
     # Assemble CSR directly: row i has entries (c1[i, a], j2[i, b]) for a in {0,1}, b in window,
     # already sorted by column because c1[:, 0] < c1[:, 1] and j2 increases along the window.
     data = (w1[:, :, None] * w2[:, None, :]).reshape(S, -1)
@@ -205,11 +237,7 @@ def build_lmdp(problem: Problem, grid: int = 201, bounds=(-4.0, 4.0), dt: float 
     indptr = np.concatenate([[0], np.cumsum(keep.sum(axis=1))]).astype(np.int64)
     P = sp.csr_matrix((data[keep], cols[keep].astype(np.int64), indptr), shape=(S, S))
     P.has_sorted_indices = True
-
-    for arr in (x, states, q, a, B):
-        arr.setflags(write=False)
-    return GridLMDP(grid=G, dt=h, bounds=(lo, hi), x1=x, x2=x, states=states, P=P, q=q,
-                    drift=a, noise=B)
+    return P
 
 
 # ---- the solution -----------------------------------------------------------------------------
@@ -323,11 +351,38 @@ def solve_lmdp(problem: Problem, grid: int = 201, bounds=(-4.0, 4.0), dt: float 
     m = build_lmdp(problem, grid=grid, bounds=bounds, dt=dt, truncate=truncate)
     t1 = time.perf_counter()
 
-    h, G, S = m.dt, m.grid, m.grid ** 2
+    h, G = m.dt, m.grid
     A = m.G
+    lam_right, z, lam_left, r = _perron_pair(A, h, m.q)
+    d = (m.bounds[1] - m.bounds[0]) / (G - 1)
+    sd_cells = float(np.median(np.sqrt(h) * problem.sigma * np.abs(m.noise[:, 1, 0]))) / d
+    advice = (f"the {G} x {G} grid on {list(m.bounds)} does not resolve the per-step noise at "
+              f"dt = {h:g} (noise sd sqrt(dt) sigma |b| = {sd_cells:.3g} cells); refine the grid or "
+              "increase dt so the sd is at least about one cell")
+    if sd_cells < 0.5:
+        warnings.warn(f"{advice}; the x2 steps round to the nearest node and the solution is a "
+                      "discretisation artefact", RuntimeWarning, stacklevel=2)
+    lam, z, r, mu = _stationary(A, lam_right, z, lam_left, r, advice)
+    u = _optimal_control(m, z)
+    t2 = time.perf_counter()
+
+    arrays = dict(z=z.reshape(G, G), r=r.reshape(G, G), mu=mu.reshape(G, G), u=u.reshape(G, G, 1))
+    for arr in arrays.values():
+        arr.setflags(write=False)
+    return LMDPResult(grid=G, dt=h, bounds=m.bounds, x1=m.x1, x2=m.x2, **arrays,
+                      eigenvalue=lam, cost_rate=float(-np.log(lam) / h), nnz=int(m.P.nnz),
+                      build_seconds=t1 - t0, eig_seconds=t2 - t1)
+
+
+def _perron_pair(A: sp.csr_matrix, h: float, q: np.ndarray):
+    """Right and left Perron pairs ``(lam_right, z (S,), lam_left, r (S,))`` of A (S, S) = G.
+
+    One shift-invert LU serves both; ``q`` (S,) is the state cost rate that bounds rho(A).
+    """
+    S = A.shape[0]
     # rho(A) <= max row sum = exp(-h min q); a shift at or above it makes the Perron root the
     # eigenvalue nearest the shift. The small slack keeps A - shift I nonsingular when lambda = 1.
-    shift = float(np.exp(-h * m.q.min())) * (1.0 + 1e-6)
+    shift = float(np.exp(-h * q.min())) * (1.0 + 1e-6)
     # A - shift I is strictly row diagonally dominant (row sums of A <= exp(-h min q) < shift),
     # so LU needs no pivoting for stability. The natural (row-major) order is a band of width
     # ~grid + K, and banded LU fills less and runs faster here than COLAMD or minimum degree
@@ -337,14 +392,14 @@ def solve_lmdp(problem: Problem, grid: int = 201, bounds=(-4.0, 4.0), dt: float 
     opT = spla.LinearOperator((S, S), matvec=lambda b: lu.solve(b, trans="T"), dtype=float)
     lam_right, z = _perron(A, shift, op)
     lam_left, r = _perron(sp.csr_matrix(A.T), shift, opT)
-    d = (m.bounds[1] - m.bounds[0]) / (G - 1)
-    sd_cells = float(np.median(np.sqrt(h) * problem.sigma * np.abs(m.noise[:, 1, 0]))) / d
-    advice = (f"the {G} x {G} grid on {list(m.bounds)} does not resolve the per-step noise at "
-              f"dt = {h:g} (noise sd sqrt(dt) sigma |b| = {sd_cells:.3g} cells); refine the grid or "
-              "increase dt so the sd is at least about one cell")
-    if sd_cells < 0.5:
-        warnings.warn(f"{advice}; the x2 steps round to the nearest node and the solution is a "
-                      "discretisation artefact", RuntimeWarning, stacklevel=2)
+    return lam_right, z, lam_left, r
+
+
+def _stationary(A, lam_right: float, z, lam_left: float, r, advice: str):
+    """The Perron root, z (S,) scaled to max 1, r (S,) to sum 1 and the stationary density mu (S,).
+
+    Raises InputError("grid", advice) when the chain has no unique Perron root or splits.
+    """
     if not (lam_right > 0 and np.isfinite(lam_right)) or abs(lam_left - lam_right) > 1e-8 * lam_right:
         # the Perron root is not separated from the rest of the spectrum (a nearly reducible chain)
         raise InputError("grid", f"the eigensolver found no unique Perron root (right {lam_right!r}, "
@@ -360,8 +415,12 @@ def solve_lmdp(problem: Problem, grid: int = 201, bounds=(-4.0, 4.0), dt: float 
     # precise when lambda is near 1 (small dt)
     lam = float(r @ (A @ z)) / zr
     mu = z * r / zr
+    return lam, z, r, mu
 
-    # optimal control: B^+ (E_pi[x'] - E_p[x']) / h with pi(x'|x) ~ p(x'|x) z(x')
+
+def _optimal_control(m: GridLMDP, z: np.ndarray) -> np.ndarray:
+    """The optimal control (S,) at the nodes: B^+ (E_pi[x'] - E_p[x']) / h with pi(x'|x) ~ p(x'|x) z(x')."""
+    h = m.dt
     P = m.P
     Pz = P @ z
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -369,12 +428,4 @@ def solve_lmdp(problem: Problem, grid: int = 201, bounds=(-4.0, 4.0), dt: float 
     Ep2 = P @ m.states[:, 1]
     b = m.noise[:, 1, 0]
     binv = np.divide(1.0, b, out=np.zeros_like(b), where=b != 0)  # B^+ = B^T / |B|^2, 0 where B = 0
-    u = np.where(Pz > 0, binv * (Epi2 - Ep2) / h, 0.0)
-    t2 = time.perf_counter()
-
-    arrays = dict(z=z.reshape(G, G), r=r.reshape(G, G), mu=mu.reshape(G, G), u=u.reshape(G, G, 1))
-    for arr in arrays.values():
-        arr.setflags(write=False)
-    return LMDPResult(grid=G, dt=h, bounds=m.bounds, x1=m.x1, x2=m.x2, **arrays,
-                      eigenvalue=lam, cost_rate=float(-np.log(lam) / h), nnz=int(P.nnz),
-                      build_seconds=t1 - t0, eig_seconds=t2 - t1)
+    return np.where(Pz > 0, binv * (Epi2 - Ep2) / h, 0.0)

@@ -20,13 +20,11 @@ from typing import Optional
 import casadi as ca
 import numpy as np
 
-from ..problem import validate_guess
-from ..validation import finite_vector, integer
-from ..result_types import Status
 from ..discrete import DiscreteModel
-from .run import TrajectoryRun
 from ..ipopt import IPOPT_STATUS, IterationClock
-
+from ..result_types import Status
+from ..validation import finite_vector, integer, validate_guess
+from .run import TrajectoryRun
 
 
 def solve_transcription(model: DiscreteModel, N: int, X0, U0=None, *, closure_P=None, closure_c=None,

@@ -48,7 +48,7 @@ noise of scale ``eps`` (velocity units) on ``bt``: with ``y = bt / At``, ``c = m
     lam_t = -( c - sigma g((c - y) / sigma) + sigma g(-(c + y) / sigma) )
 
 C-infinity in ``(y, c)``, strictly inside the cone, exactly zero at ``c = 0``, and, unlike the
-algebraic projection ``-y c / sqrt(c^2 + y^2 + eps^2)`` of the brief (``friction="sqrt"``, also
+algebraic projection ``-y c / sqrt(c^2 + y^2 + eps^2)`` (``friction="sqrt"``, also
 available), it sticks *exactly* (up to ``exp(-(c - |y|)^2 / 2 sigma^2)`` terms) whenever the demand
 is inside the cone by a few ``sigma``: the algebraic one gives up ``1 - 1/sqrt(1 + (y/c)^2)`` of
 the sticking impulse at every step (11% at half the cone), so a body pushed at half of ``mu m g``
@@ -131,6 +131,8 @@ def _normal_cdf(t, cas: bool):
 def smoothed_ramp(t):
     """``g(t) = t Phi(t) + phi(t)`` = E max(0, t + xi), xi ~ N(0, 1): the Gaussian-smoothed ramp.
 
+    Elementwise: t of any shape, the result of the same shape.
+
     C-infinity, convex, ``g' = Phi``, ``g'' = phi``, ``g(t) - g(-t) = t``,
     ``0 < g(t) - max(0, t) <= phi(0)`` and ``g(t) ~ phi(t) / t^2`` as ``t -> -inf``.
     CasADi SX/MX/DM in, same out (Phi via ``casadi.erf``); float/array in, float/array out (Phi via
@@ -146,7 +148,8 @@ def normal_impulse(b, A, s):
     """Expected solution of ``0 <= lam  _|_  b + A lam >= 0`` with N(0, s^2) noise on ``b``.
 
     ``(s / A) g(-b / s)``; tends to the rigid ``max(0, -b / A)`` as ``s -> 0`` with error at most
-    ``phi(0) s / A`` (attained at ``b = 0``). ``A > 0``. Units: those of ``b / A``.
+    ``phi(0) s / A`` (attained at ``b = 0``). ``A > 0``. Units: those of ``b / A``. Elementwise:
+    scalars or (K,) entries, one per contact point (CasADi: (K, 1) columns); returns the same shape.
     """
     if _is_casadi(b, A, s):
         b, A, s = _to_casadi(b), _to_casadi(A), _to_casadi(s)
@@ -160,14 +163,15 @@ def friction_impulse(bt, At, lam_n, mu, eps, model: str = "gaussian"):
 
     ``bt``: tangential velocity the point would have after the step without friction
     (``vt + h at_free``, plus coupling terms); ``At``: tangential inverse effective mass
-    (``(J M^-1 J^T)_tt``); ``eps``: smoothing, velocity units. With ``y = bt / At``, ``c = mu lam_n``:
+    (``(J M^-1 J^T)_tt``); ``eps``: smoothing, velocity units. Elementwise over scalars or (K,)
+    entries (CasADi: (K, 1) columns), one per contact point. With ``y = bt / At``, ``c = mu lam_n``:
 
     * ``model="gaussian"`` (default): ``-E clip(Y, -c, c)``, ``Y ~ N(y, (eps/At)^2)``, i.e.
       ``-(c - sigma g((c - y)/sigma) + sigma g(-(c + y)/sigma))``, ``sigma = eps / At``. Sticks up to
       exponentially small terms while ``|y| < c - 2 sigma``, slides with ``|lam_t| -> c``, zero at
       ``c = 0``, ``|lam_t| < c``.
-    * ``model="sqrt"``: ``-y c / sqrt(c^2 + y^2 + eps_i^2)`` with ``eps_i = eps / At`` (the brief's
-      formula, ``eps`` again in velocity units). Same limits, but leaks a fraction
+    * ``model="sqrt"``: ``-y c / sqrt(c^2 + y^2 + eps_i^2)`` with ``eps_i = eps / At`` (the algebraic
+      projection, ``eps`` again in velocity units). Same limits, but leaks a fraction
       ``1 - 1/sqrt(1 + (y/c)^2)`` of the sticking impulse inside the cone.
     """
     cas = _is_casadi(bt, At, lam_n, mu, eps)
@@ -436,7 +440,10 @@ def delassus_matrix(J_n, J_t, M):
 
 
 def contact_generalized_force(J_n, J_t, lam_n, lam_t, h):
-    """Generalised force ``(J_n^T lam_n + J_t^T lam_t) / h`` to add to a continuous-time drift."""
+    """Generalised force (nq,) ``(J_n^T lam_n + J_t^T lam_t) / h`` to add to a continuous-time drift.
+
+    J_n, J_t: (K, nq) contact Jacobians; lam_n, lam_t: (K,) impulses; h: the time step.
+    """
     if _is_casadi(J_n, J_t, lam_n, lam_t, h):
         J_n, J_t, lam_n, lam_t = (_to_casadi(v) for v in (J_n, J_t, lam_n, lam_t))
         return (J_n.T @ lam_n + J_t.T @ lam_t) / h

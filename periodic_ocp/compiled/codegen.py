@@ -13,7 +13,8 @@ is built from may pass its ``provenance`` (:func:`provenance`: the problem's own
 options, the source of the module that builds it, the library versions): the first build maps
 it to the serialisation key in ``keys/``, and later builds look the key up instead of
 serialising. A looked-up library is used only after it agrees with the symbolic Function at a
-random input (:func:`_agrees`, milliseconds); otherwise the full key is computed as before.
+random input (:func:`periodic_ocp.compiled.checks.agrees`, milliseconds); otherwise the full key
+is computed from the serialisation.
 Where even building the symbolic Function costs (the ring's edge Hessians: about 0.5 s each on
 the walker, in every process), :func:`load_recorded` loads a recorded library with a cheaper
 check instead, and the caller builds symbolically only when that fails.
@@ -42,15 +43,18 @@ from pathlib import Path
 from typing import Callable, Optional
 
 import casadi as ca
+import numpy as np
 
-from .errors import InputError
+from ..errors import InputError
+from .checks import agrees
 
 # its own logger: the command line shows compile notices without -v (a first run of the walker
-# compiles for about 9 minutes on two cores, silent otherwise), and the Newton tables only with it
+# compiles for about 9 minutes on two cores, silent otherwise), and the Newton tables only with it.
+# Its name is part of the interface: the command line and users' logging configurations name it.
 log = logging.getLogger("periodic_ocp.codegen")
 
 # -O1: on the walker's exact edge Hessians (a 6.6 MB library) -O2 took 1174 s to compile against
-# about 160 s, and evaluated no faster (60.4 against 54.1 ms for the 80 edges, 2026-12-15)
+# about 160 s, and evaluated no faster (60.4 against 54.1 ms for the 80 edges)
 DEFAULT_FLAGS = ("-O1", "-fPIC", "-shared")
 
 
@@ -76,7 +80,6 @@ def function_key(f: ca.Function, flags=DEFAULT_FLAGS) -> str:
 def provenance(*parts) -> str:
     """A digest of what a Function is built from: strings, bytes, numbers, casadi Functions
     (serialised), numpy arrays, None; plus the casadi and numpy versions."""
-    import numpy as np
     h = hashlib.sha256()
     for part in (ca.__version__, np.__version__) + parts:
         if isinstance(part, ca.Function):
@@ -95,63 +98,6 @@ def source_of(module_file: str) -> bytes:
     return Path(module_file).read_bytes()
 
 
-def _agrees(f: ca.Function, g: ca.Function, seed: int = 0, outputs: Optional[tuple] = None) -> bool:
-    """Whether ``g`` (a loaded library) computes ``f`` at one seeded random input in (0.05, 0.5)
-    per entry (positive: steps and noise floors are inputs too): every output equal to 1e-8
-    relative, non-finite entries in the same places.
-
-    ``outputs``: check only that ``f``'s outputs are ``g``'s outputs of these indices (``f``
-    computing part of ``g``, from ``g``'s leading inputs; ``g``'s further inputs get random
-    values too): :func:`load_recorded` checks a library of derivatives against the symbolic
-    Function of its first-order outputs, which is cheap to build."""
-    import numpy as np
-    if outputs is None:
-        if (f.n_in(), f.n_out()) != (g.n_in(), g.n_out()):
-            return False
-        outputs = tuple(range(f.n_out()))
-    elif f.n_in() > g.n_in() or len(outputs) != f.n_out() or max(outputs) >= g.n_out():
-        return False
-    rng = np.random.default_rng(seed)
-    args = []
-    for i in range(g.n_in()):
-        if i < f.n_in() and f.sparsity_in(i).shape != g.sparsity_in(i).shape:
-            return False
-        args.append(rng.uniform(0.05, 0.5, g.sparsity_in(i).shape))
-    a, b = f(*args[:f.n_in()]), g(*args)
-    a, b = (a,) if f.n_out() == 1 else a, (b,) if g.n_out() == 1 else b
-    return all(_same(np.asarray(ca.DM(u)), np.asarray(ca.DM(b[k]))) for u, k in zip(a, outputs))
-
-
-def _same(want, got) -> bool:
-    """The comparison of :func:`_agrees` and :func:`_product_agrees`: equal shapes, non-finite
-    entries in the same places, the rest equal to 1e-8 relative (of ``want``'s largest entry)."""
-    import numpy as np
-    if want.shape != got.shape or not np.array_equal(np.isfinite(want), np.isfinite(got)):
-        return False
-    ok = np.isfinite(want)
-    scale = np.abs(want[ok]).max() if ok.any() else 0.0
-    return bool(np.allclose(want[ok], got[ok], rtol=1e-8, atol=1e-8 * scale))
-
-
-def _product_agrees(f: ca.Function, g: ca.Function, output: int, seed: int = 1) -> bool:
-    """Whether output ``output`` of ``g`` (a loaded library; a square matrix) times a random
-    vector ``v`` is ``f(*g's inputs, v)``, at one seeded random input as :func:`_agrees` (to the
-    same 1e-8): a library's Hessian against the symbolic Hessian-vector product, which is
-    cheap to build where the Hessian is not."""
-    import numpy as np
-    if f.n_in() != g.n_in() + 1 or output >= g.n_out() or f.n_out() != 1:
-        return False
-    rng = np.random.default_rng(seed)
-    args = [rng.uniform(0.05, 0.5, g.sparsity_in(i).shape) for i in range(g.n_in())]
-    if any(f.sparsity_in(i).shape != a.shape for i, a in enumerate(args)):
-        return False
-    H = np.asarray(ca.DM(g(*args)[output] if g.n_out() > 1 else g(*args)))
-    v = rng.normal(size=f.sparsity_in(g.n_in()).shape)
-    if H.ndim != 2 or H.shape[1] != v.shape[0]:
-        return False
-    return _same(np.asarray(ca.DM(f(*args, v))).reshape(-1), (H @ v).reshape(-1))
-
-
 # the background compiles of this process: library path -> (Future of its compile seconds, the
 # provenance record it will write), and that record -> the key (a waiting compiled() need not
 # serialise the Function to find it)
@@ -167,7 +113,7 @@ COMPILE_JOB_BYTES = 5 * 2 ** 30  # memory per compiler: gcc -O1 peaked at 4.1 GB
 def compile_jobs() -> int:
     """How many compilers run at once: ``$PERIODIC_OCP_COMPILE_JOBS``, by default one per core but
     no more than the memory holds at :data:`COMPILE_JOB_BYTES` each (gcc -O1 on the walker's
-    15 MB of edge-Hessian C: 4 min 21 s and 4.1 GB resident, 2026-12-17)."""
+    15 MB of edge-Hessian C: 4 min 21 s and 4.1 GB resident)."""
     raw = os.environ.get("PERIODIC_OCP_COMPILE_JOBS")
     if raw is None or raw == "":
         try:
@@ -192,7 +138,9 @@ def _pool() -> ThreadPoolExecutor:
         return _POOL
 
 
-def _memo_path(directory: Path, f_name: str, provenance: str, flags) -> Path:
+def record_path(directory: Path, f_name: str, provenance: str, flags) -> Path:
+    """The provenance record of Function ``f_name`` built from ``provenance`` (a file under
+    ``directory / "keys"`` holding its serialisation key)."""
     tag = hashlib.sha256(" ".join((provenance, f_name, os.path.basename(compiler()), *flags)).encode())
     return directory / "keys" / f"{f_name}_{tag.hexdigest()[:24]}"
 
@@ -217,13 +165,13 @@ def is_cached(name: str, provenance: str, flags=DEFAULT_FLAGS, directory: Option
     """Whether the Function ``name`` built from ``provenance`` has its library in the cache (by
     the provenance record alone: no symbolic build, no serialisation)."""
     directory = Path(directory) if directory is not None else cache_dir()
-    return _recorded_key(_memo_path(directory, name, provenance, flags), name, directory) is not None
+    return _recorded_key(record_path(directory, name, provenance, flags), name, directory) is not None
 
 
 def is_cached_or_compiling(name: str, provenance: str, flags=DEFAULT_FLAGS, directory: Optional[Path] = None) -> bool:
     """:func:`is_cached`, or started by :func:`start_compile` in this process."""
     directory = Path(directory) if directory is not None else cache_dir()
-    return (_memo_path(directory, name, provenance, flags) in _PENDING_MEMO
+    return (record_path(directory, name, provenance, flags) in _PENDING_MEMO
             or is_cached(name, provenance, flags, directory))
 
 
@@ -273,7 +221,7 @@ def start_compile(f: ca.Function, flags=DEFAULT_FLAGS, directory: Optional[Path]
     compile began."""
     directory = Path(directory) if directory is not None else cache_dir()
     directory.mkdir(parents=True, exist_ok=True)
-    memo = _memo_path(directory, f.name(), provenance, flags) if provenance is not None else None
+    memo = record_path(directory, f.name(), provenance, flags) if provenance is not None else None
     if memo is not None:
         if memo in _PENDING_MEMO or is_cached(f.name(), provenance, flags, directory):
             return False
@@ -323,15 +271,16 @@ def load_recorded(name: str, provenance: str, check: Callable[[ca.Function], boo
 
     Why: a ring's edge Hessians are the costly part of its symbolic build (about 0.5 s of
     CasADi's on the walker, per ring and per process), and a recorded library needs them only
-    for :func:`_agrees`. ``check`` tests the library more cheaply: for the ring, its value,
-    gradient and constraints against the symbolic first-order Function (``_agrees`` with
-    ``outputs``), the graph the Hessians are derived from. A library of another problem or
-    singular-noise mode fails it. The first-order outputs do not tell the Hessian kinds apart
-    (exact against Gauss-Newton), so the ring checks H too, against the symbolic product of its
-    kind's Hessian with a random vector (:func:`_product_agrees`): a corrupted record that names
+    for :func:`periodic_ocp.compiled.checks.agrees`. ``check`` tests the library more cheaply:
+    for the ring, its value, gradient and constraints against the symbolic first-order Function
+    (``agrees`` with ``outputs``), the graph the Hessians are derived from. A library of another
+    problem or singular-noise mode fails it. The first-order outputs do not tell the Hessian
+    kinds apart (exact against Gauss-Newton), so the ring checks H too, against the symbolic
+    product of its kind's Hessian with a random vector
+    (:func:`periodic_ocp.compiled.checks.product_agrees`): a corrupted record that names
     the other kind's library fails it."""
     directory = Path(directory) if directory is not None else cache_dir()
-    memo = _memo_path(directory, name, provenance, flags)
+    memo = record_path(directory, name, provenance, flags)
     if memo in _PENDING_MEMO:
         return None, None
     key = _recorded_key(memo, name, directory)
@@ -364,10 +313,10 @@ def compiled(f: ca.Function, flags=DEFAULT_FLAGS, directory: Optional[Path] = No
     memo = None
     key = None
     if provenance is not None:
-        memo = _memo_path(directory, f.name(), provenance, flags)
+        memo = record_path(directory, f.name(), provenance, flags)
         key = _PENDING_MEMO.get(memo)
         if key is None:  # a failed check falls through to the full key
-            g, info = load_recorded(f.name(), provenance, lambda g: _agrees(f, g), flags, directory)
+            g, info = load_recorded(f.name(), provenance, lambda g: agrees(f, g), flags, directory)
             if g is not None:
                 return g, info
     key_from = "provenance" if key is not None else "serialisation"

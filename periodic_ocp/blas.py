@@ -7,6 +7,8 @@ For 2 x 2 to 23 x 23 blocks a multi-threaded BLAS only adds synchronisation over
 
 from __future__ import annotations
 
+from threadpoolctl import ThreadpoolController
+
 _controller = None
 
 
@@ -14,6 +16,5 @@ def single_blas_thread():
     """Context manager limiting BLAS to one thread."""
     global _controller
     if _controller is None:
-        from threadpoolctl import ThreadpoolController
-        _controller = ThreadpoolController()  # after numpy/scipy are loaded, so it sees their BLAS
+        _controller = ThreadpoolController()  # at first use, after numpy/scipy are loaded: it sees their BLAS
     return _controller.limit(limits=1, user_api="blas")

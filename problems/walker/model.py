@@ -38,7 +38,7 @@ def _rod_inertia(pin, mass, length, axis, centre):
 def build_model():
     """The walker's ``pinocchio.Model`` (nq = nv = 9): base x, z, pitch, then left and right
     hip, knee, ankle."""
-    import pinocchio as pin
+    import pinocchio as pin  # an optional extra (periodic_ocp[walker]): importing the package needs none
 
     model = pin.Model()
     model.name = "planar_walker"

@@ -1,0 +1,90 @@
+"""How the walker is solved: its solver defaults, the staged recipe and the comparison settings
+(:func:`solve_plan`, the plan :func:`periodic_ocp.load_plan` returns for ``"walker"``)."""
+
+from __future__ import annotations
+
+import inspect
+
+from ...errors import InputError
+from ...plan import RecipeStage, SolvePlan
+from ...validation import positive_float
+from .problem import make_problem
+
+# The contact smoothings of the recipe's homotopy, above the problem's own (default 0.3).
+CONTACT_HOMOTOPY = (6.0, 3.0, 1.73, 1.0, 0.55)
+_IPOPT_STAGE = dict(backend="ipopt", singular_noise="exact", continuation="none", max_iter=500,
+                    ipopt={"print_level": 0})
+# the final stage alone (from a converged neighbour); the whole recipe is the plan's recipe.
+# gains: the control-space stationary law; the state-space chain needs a ridge of 86 here, far
+# above the controls' curvature (0.0056), and falls in closed loop (docs, the walker)
+SOLVER_DEFAULTS = dict(compile=True, continuation="none", noise_floor=1e-6, max_iter=200, gains="riccati")
+# DDP from the ring's cycle with the exact backward pass: with compare()'s own defaults (a rollout
+# of zero controls, 2000 iterations) DDP ran 725 iterations without converging on the walker,
+# from the ring in 68 (benchmarks/bench_compare.py)
+COMPARE_SETTINGS = dict(warm_start=True, ddp_hessian="exact")
+
+
+def gait_recipe(contact_s: float = 0.3, homotopy: bool = True, first_s: float = 12.0) -> tuple:
+    """The walker's staged solve (its plan's recipe, a tuple of :class:`RecipeStage`) for a
+    problem with contact smoothing ``contact_s``: Ipopt on the exact singular-noise problem along
+    a homotopy in the contact smoothing (``first_s``, then each :data:`CONTACT_HOMOTOPY` value
+    below it and above ``contact_s``, then the problem itself), then a floor-mode Newton at
+    eps = 1e-6 for the posterior. ``homotopy=False`` drops the homotopy: for a start that is
+    already a gait of a neighbouring problem (a step of a sweep in speed, say), where Ipopt on the
+    problem itself starts inside the gait's basin; its Ipopt stage runs without second-order
+    corrections (``max_soc=0``, see the comment below).
+
+    Why (docs, the walker, has the measurements): the coupled heel-toe contact makes the
+    likelihood very stiff and multimodal at s = 0.3. Started there, Ipopt reached a different gait
+    from each of five perturbed guesses (costs -0.5538 to -0.5818, with explicit range springs),
+    and the floor-mode Newton loops only creep. A smoother contact (forces act through a wider
+    band, so the impulse is a gentle function of the state) has fewer minima: of the kinematic
+    guess and five perturbed ones, four distinct gaits came out of a first stage at s = 3, and two
+    at s = 6, where five of the six starts meet. Geometric steps of about 1.8 in s then keep each
+    stage on that gait's branch (a direct jump from s = 3 to 1 let the branches cross), so those
+    five end on one gait. ``first_s=3`` is a cheaper recipe (169 iterations from the kinematic
+    guess against 247 with ``first_s=6``) at the price of more minima. ``first_s=12`` is the
+    default: the smoothing is a runtime parameter, so a first stage costs no compile; with
+    ``first_s=6`` rounding sent the perturbed standing start that had reached the guess's gait
+    elsewhere, and no standing or neutral start of 18 reached it; from s = 12 the guess takes 229
+    iterations in all (251 from s = 6) to the lowest-cost gait found from it (-0.5746346 against
+    -0.5729289), and six of the 18 starts meet there, two neutral ones among them. The exact
+    mode's block LDL is unreliable at this conditioning, so the posterior is taken in the floor
+    mode at eps = 1e-6 (an SPD factorisation), from the KKT point in a few steps. Warm-start
+    stages find the mean only (no posterior).
+    """
+    def ipopt_stage(**ipopt):  # each stage its own options, nested Ipopt dict included
+        return dict(_IPOPT_STAGE, ipopt=dict(_IPOPT_STAGE["ipopt"], **ipopt))
+
+    if not isinstance(homotopy, bool):
+        raise InputError("homotopy", f"must be True or False, got {homotopy!r}")
+    first_s = positive_float("first_s", first_s)
+    smoothings = [first_s] + [s for s in CONTACT_HOMOTOPY if s < first_s * (1 - 1e-9)]
+    stages = [RecipeStage(f"contact s = {s:g}, Ipopt", ipopt_stage(), dict(contact_s=s))
+              for s in smoothings if homotopy and s > contact_s * (1 + 1e-9)]
+    # from a neighbouring gait (no homotopy) Ipopt's second-order corrections make it cycle: at
+    # speed 2.05 from the speed-2 gait, a 4-periodic cycle of full steps for 500 iterations
+    # (dual infeasibility stuck at 1.2e-3); without them 19 iterations, and at 1.8-2.2 the same
+    # or fewer (2.15: 19 against 50; docs, warm re-solves)
+    stages.append(RecipeStage(f"contact s = {contact_s:g}, Ipopt",
+                              ipopt_stage() if homotopy else ipopt_stage(max_soc=0)))
+    stages.append(RecipeStage("noise floor 1e-6, Newton",
+                              dict(continuation="none", noise_floor=1e-6, max_iter=200, compile=True)))
+    return tuple(stages)
+
+
+GAIT_RECIPE = gait_recipe()
+
+
+def solve_plan(**params) -> SolvePlan:
+    """The walker's plan for ``make_problem(**params)`` (the same parameters): the solver
+    defaults, :func:`gait_recipe` at the problem's contact smoothing, and the comparison settings
+    that converge on the walker."""
+    try:
+        bound = inspect.signature(make_problem).bind(**params)
+    except TypeError as exc:
+        raise InputError("param", f"{exc}; solve_plan takes make_problem's parameters") from None
+    contact_s = bound.arguments.get("contact_s")
+    contact_s = positive_float("contact_s", 0.3 if contact_s is None else contact_s)
+    return SolvePlan(options=SOLVER_DEFAULTS, recipe=gait_recipe(contact_s), compare=COMPARE_SETTINGS,
+                     factory=make_problem)
