@@ -449,7 +449,7 @@ def compare(problem: Problem, methods: Sequence[str] | str = METHODS, *, plan: O
         plan: the problem's :class:`~periodic_ocp.plan.SolvePlan`: the ring is solved with it (by
             its recipe when it has one), and its ``compare`` holds defaults of the settings below.
 
-    Settings (keywords):
+    Keyword Args:
         periods: K, the long horizon's number of periods (>= 1; the middle period is compared,
             so K >= 3 leaves a transient on both sides).
         N, period, seed: the ring's size, period and random start (the transcription starts from

@@ -22,12 +22,13 @@ from .problem import Problem
 class RecipeStage:
     """One stage of a staged solve: solved in turn, each warm-started from the last.
 
-    label: a short name for logs and reports.
-    options: option values of this stage (names of :class:`Options`), over ``SolvePlan.options``.
-    params: problem parameters of this stage: the stage then solves a variant of the problem,
-        ``problem.with_runtime_params(**params)`` when every name is a runtime parameter (no
-        rebuild), else ``SolvePlan.factory(**{**problem.params, **params})`` (a homotopy in a
-        model parameter). Empty: the problem itself.
+    Fields:
+        label: a short name for logs and reports.
+        options: option values of this stage (names of :class:`Options`), over ``SolvePlan.options``.
+        params: problem parameters of this stage: the stage then solves a variant of the problem,
+            ``problem.with_runtime_params(**params)`` when every name is a runtime parameter (no
+            rebuild), else ``SolvePlan.factory(**{**problem.params, **params})`` (a homotopy in a
+            model parameter). Empty: the problem itself.
     """
 
     label: str

@@ -67,12 +67,13 @@ def simulate(problem: Problem, policy: Policy, x0: np.ndarray, *, steps: int, h:
             ``h / substeps`` with the control held over the step and the noise added at every
             sub-step (``sqrt(h / substeps) sigma B w``); the state cost is averaged over them.
         rollouts: R (ignored when x0 is (R, n)); seed: noise seed (reproducible runs).
-        Rates average the rollouts that stayed finite; a diverged rollout's own rate is inf,
-        and when every rollout diverged the rates are inf (the CLI then exits with status 1).
         burn_in: steps excluded from the cost average (the transient from x0).
         record_every: keep every this-many states; progress: show a tqdm progress bar.
         noise_scale: multiplies the noise (0: deterministic closed loop, as in perturbation
             studies; 1: the model's noise).
+
+    Rates average the rollouts that stayed finite; a diverged rollout's own rate is inf, and
+    when every rollout diverged the rates are inf (the CLI then exits with status 1).
     """
     n, m, sigma = problem.n, problem.m, problem.sigma
     steps = integer("steps", steps, 1)

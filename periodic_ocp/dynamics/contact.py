@@ -203,41 +203,43 @@ def _check_positive(name, value, allow_zero=False):
 class ContactParams:
     """Parameters of the smooth contact model.
 
-    s: normal smoothing (noise scale on the gap rate ``b``), velocity units (m/s), > 0. A force
-        appears when the predicted gap ``z + h(vn + h an_free)`` is within ~``2 s h`` of the ground;
-        a resting contact floats at ``z* <= 0.4 h s`` for ``s <= 2.5 h g0`` (1.5 mm for s = 0.3,
-        3.8 mm for s = 0.5 at h = 1/80).
-    mu: Coulomb friction coefficient, >= 0.
-    eps: friction smoothing, velocity units (m/s), > 0; sticking is exact while the demand is
-        inside the cone by more than about ``2 eps / At``.
-    decoupled: True: Jacobi (each contact alone with its own diagonal Delassus entries).
-        False: ``sweeps`` smoothed Gauss-Seidel sweeps with the full Delassus matrix (pass
-        ``delassus=`` to :func:`contact_impulses`).
-    sweeps: number of Gauss-Seidel sweeps (or Newton iterations) when ``decoupled`` is False.
-    coupled_solver: ``"gauss_seidel"`` (default) or ``"newton"``: Newton's method on the
-        smoothed fixed point of the normal impulses ``lam_i = (s/W_ii) g(-(b_i + sum_j W_ij
-        lam_j)/s)`` with the full normal Delassus block W, started from the decoupled impulses;
-        each iteration is smooth and converges quadratically, which Gauss-Seidel does not for a
-        light foot's heel and toe (rate about 0.96 per sweep). Friction then follows each
-        contact's own tangential demand, including the normal impulses' coupling.
-    friction: ``"gaussian"`` (default) or ``"sqrt"``, see :func:`friction_impulse`.
-    friction_coupling: with ``coupled_solver="newton"`` and Gaussian friction: True runs
-        ``sweeps`` Newton iterations on the friction impulses' own fixed point
-        ``lam_t,i = Psi_i(bt_i + (D_tn lam_n)_i + sum_{j != i} D_tt,ij lam_t,j)`` too, after the
-        normal ones. False (the default, for compatibility) sets each friction impulse from its
-        own demand alone (Jacobi). That is wrong for heel and toe of one foot: their tangential
-        rows of D are nearly equal (the foot's translation), each impulse is sized to stop the
-        foot by itself, and in an optimised gait the stance foot then creeps inside the cone
-        (measured on the walker: the heel slides up to 0.2 m/s under a load of 50 N with
-        |F_t| / F_n below 0.1).
-    friction_compliance: r >= 0, used with ``friction_coupling``: each contact's tangential
-        inverse mass is taken as ``(1 + r) At`` in the coupled friction solve. For heel and toe
-        of a rigid foot the tangential rows of D are equal and only the sum of the two impulses
-        is determined (the Newton matrix is singular at r = 0); r > 0 picks the even split and
-        leaves ``r / (2 + r)`` of a sticking foot's tangential velocity per step (2.4% at the
-        default 0.05), a compliance as in the regularised solvers of physics engines.
-    integrator: ``"semi_implicit"`` (``z+ = z + h v+``, the default) or ``"explicit"``
-        (``z+ = z + h v``, the ring's Euler edge): which gap the contact aims at, see module doc.
+    Fields:
+        s: normal smoothing (noise scale on the gap rate ``b``), velocity units (m/s), > 0. A force
+            appears when the predicted gap ``z + h(vn + h an_free)`` is within ~``2 s h`` of the ground;
+            a resting contact floats at ``z* <= 0.4 h s`` for ``s <= 2.5 h g0`` (1.5 mm for s = 0.3,
+            3.8 mm for s = 0.5 at h = 1/80).
+        mu: Coulomb friction coefficient, >= 0.
+        eps: friction smoothing, velocity units (m/s), > 0; sticking is exact while the demand is
+            inside the cone by more than about ``2 eps / At``.
+        decoupled: True: Jacobi (each contact alone with its own diagonal Delassus entries).
+            False: ``sweeps`` smoothed Gauss-Seidel sweeps with the full Delassus matrix (pass
+            ``delassus=`` to :func:`contact_impulses`).
+        sweeps: number of Gauss-Seidel sweeps (or Newton iterations) when ``decoupled`` is False.
+        coupled_solver: ``"gauss_seidel"`` (default) or ``"newton"``: Newton's method on the
+            smoothed fixed point of the normal impulses ``lam_i = (s/W_ii) g(-(b_i + sum_j W_ij
+            lam_j)/s)`` with the full normal Delassus block W, started from the decoupled impulses;
+            each iteration is smooth and converges quadratically, which Gauss-Seidel does not for a
+            light foot's heel and toe (rate about 0.96 per sweep). Friction then follows each
+            contact's own tangential demand, including the normal impulses' coupling.
+        friction: ``"gaussian"`` (default) or ``"sqrt"``, see :func:`friction_impulse`.
+        friction_coupling: with ``coupled_solver="newton"`` and Gaussian friction: True runs
+            ``sweeps`` Newton iterations on the friction impulses' own fixed point
+            ``lam_t,i = Psi_i(bt_i + (D_tn lam_n)_i + sum_{j != i} D_tt,ij lam_t,j)`` too, after the
+            normal ones. False (the default, for compatibility) sets each friction impulse from its
+            own demand alone (Jacobi). That is wrong for heel and toe of one foot: their tangential
+            rows of D are nearly equal (the foot's translation), each impulse is sized to stop the
+            foot by itself, and in an optimised gait the stance foot then creeps inside the cone
+            (measured on the walker: the heel slides up to 0.2 m/s under a load of 50 N with
+            ``|F_t| / F_n`` below 0.1).
+        friction_compliance: r >= 0, used with ``friction_coupling``: each contact's tangential
+            inverse mass is taken as ``(1 + r) At`` in the coupled friction solve. For heel and toe
+            of a rigid foot the tangential rows of D are equal and only the sum of the two impulses
+            is determined (the Newton matrix is singular at r = 0); r > 0 picks the even split and
+            leaves ``r / (2 + r)`` of a sticking foot's tangential velocity per step (2.4% at the
+            default 0.05), a compliance as in the regularised solvers of physics engines.
+        integrator: ``"semi_implicit"`` (``z+ = z + h v+``, the default) or ``"explicit"``
+            (``z+ = z + h v``, the ring's Euler edge): which gap the contact aims at, see module doc.
+
     s, mu and eps may be CasADi symbols (e.g. for a continuation in s).
     """
 
