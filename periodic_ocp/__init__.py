@@ -15,6 +15,11 @@ from .recipe import solve_recipe
 from .result import RingResult
 from .result_types import Status
 from .solver import build_ring, solve
+from .loading import problems_package
+
+# ``periodic_ocp.problems`` is importable in both layouts: installed (setup.cfg's package_dir) and
+# in a source checkout, where ./problems sits beside ./periodic_ocp and is registered here
+problems_package()
 
 __all__ = [
     "InputError", "PeriodicOCPError", "ProblemNotFoundError", "ResultFileError",

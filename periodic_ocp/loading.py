@@ -58,6 +58,7 @@ def problems_package() -> Optional[ModuleType]:
     except BaseException:
         del sys.modules[PROBLEMS_PACKAGE]
         raise
+    sys.modules[__package__].problems = module  # as an import of the subpackage would bind it
     return module
 
 

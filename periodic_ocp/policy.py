@@ -72,8 +72,8 @@ class FeedbackLaw:
         K = {"ring": result.gains_ring, "chain": result.gains_chain, "riccati": result.gains_riccati}[gains]
         if K is None:
             raise InputError("gains", f"the result has no {gains!r} gains (the riccati source needs the "
-                                      "noise-floor mode, and results saved before it was added lack it); "
-                                      "choose 'ring' or 'chain', or solve again")
+                                      "noise-floor mode: a result of the exact singular-noise mode has none); "
+                                      "choose 'ring' or 'chain', or solve again with singular_noise='floor'")
         means, nxt, K, cov = unfold_law(result.means, result.next_means, K, result.cov,
                                         result.closure_P, result.closure_c)
         return cls(problem, means, nxt, K, cov, result.h)
