@@ -2,6 +2,12 @@
 
 Exit status: 0 when the work converged, 1 when a solve did not converge (the result file is still
 written, with its status), 2 for bad usage or bad input (a message naming the field, no traceback).
+``solve --out`` is validated before any work (exit 2 at once). If the write still fails after the
+solve (the directory removed or made read-only meanwhile, the disk full), the result is saved to a
+fallback file with a unique name in the current directory (else the temporary directory), stderr
+says where, and the exit status is 2: the output the user asked for does not exist, so a script
+must not take the run as a success, and 2 (a fault of the given path) keeps 1 meaning "did not
+converge"; the fallback file holds the solve, so nothing is lost.
 ``--json`` prints exactly one JSON object on stdout; logs and progress go to stderr.
 """
 
@@ -11,29 +17,35 @@ import argparse
 import dataclasses
 import json
 import logging
+import os
 import sys
+import sysconfig
+import traceback
 from pathlib import Path
 
 from .baselines.lmdp import solve_lmdp
 from .compare import RingNotConverged, compare
 from .compare_report import write_report
+from .compiled import cancel_compiles
 from .errors import InputError, PeriodicOCPError
 from .jsonout import finite_json
 from .loading import check_result_source, load, load_with_source, problem_for_result
 from .plotting import save_result_figures
 from .recipe import solve_recipe
-from .result import RingResult
+from .result import RingResult, check_out_path, save_with_fallback
 from .simulate import simulate_result
 from .solver import solve
+from .validation import validate_seed
 
 EXIT_OK, EXIT_NOT_CONVERGED, EXIT_BAD_INPUT = 0, 1, 2
+EXIT_INTERRUPTED = 130  # 128 + SIGINT, as a shell reports an interrupted command
 
 
 def _param(text: str):
     key, sep, value = text.partition("=")
     if not sep or not key.isidentifier():
         raise argparse.ArgumentTypeError(f"--param must be NAME=VALUE, got {text!r}")
-    try:
+    try:  # JSON: numbers, true/false (refused where a number is due: validation.finite_float), ...
         return key, json.loads(value)
     except json.JSONDecodeError:
         return key, value
@@ -63,7 +75,7 @@ def _parser() -> argparse.ArgumentParser:
                         "(by default its stages run in turn and the options apply to the last)")
     s.add_argument("--param", type=_param, action="append", default=[], metavar="NAME=VALUE",
                    help="a parameter of the problem factory (repeatable)")
-    s.add_argument("--out", type=Path, default=None, help="result file (.npz) to write")
+    s.add_argument("--out", default=None, help="result file (.npz) to write (checked before the solve)")
     s.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     s.add_argument("-v", "--verbose", action="store_true", help="iteration table on stderr")
 
@@ -145,6 +157,10 @@ def main(argv=None) -> int:
             print(f"periodic-ocp {args.command}: error: param: {exc}", file=sys.stderr)
             return EXIT_BAD_INPUT
         raise
+    except KeyboardInterrupt:
+        cancel_compiles()  # background compilers would otherwise hold the exit until they finish
+        print(f"periodic-ocp {args.command}: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
 
 
 def _emit(args, payload: dict, text: str):
@@ -156,13 +172,44 @@ def _emit(args, payload: dict, text: str):
 
 def _load(spec, params, loader=load):
     """``loader(spec, **params)``: the problem and its plan (and source) for a problem name or
-    file; a factory's own ValueError is bad input."""
+    file; an error in the problem's own code is bad input (:func:`_user_code_error`)."""
     try:
         return loader(spec, **params)
-    except ValueError as exc:
-        if isinstance(exc, PeriodicOCPError):
-            raise
-        raise InputError("param", str(exc)) from None
+    except PeriodicOCPError:
+        raise
+    except TypeError as exc:
+        if "make_problem" in str(exc) or "unexpected keyword" in str(exc):
+            raise InputError("param", str(exc)) from None
+        raise _user_code_error(exc, params) from None
+    except Exception as exc:  # noqa: BLE001 -- the user's module or factory: any error it raises
+        raise _user_code_error(exc, params) from None
+
+
+_LIBRARY_DIRS = tuple(str(Path(d).resolve()) + os.sep for d in {
+    Path(__file__).resolve().parent, *(sysconfig.get_paths()[k] for k in ("stdlib", "purelib", "platlib"))})
+
+
+def _library_file(filename: str) -> bool:
+    """True for a file of periodic_ocp, the standard library, installed packages or the import
+    machinery: not the user's code."""
+    return filename.startswith("<frozen") or str(Path(filename).resolve()).startswith(_LIBRARY_DIRS)
+
+
+def _user_code_error(exc: BaseException, params: dict) -> InputError:
+    """An error raised while running a problem module or its factory, as bad input naming the file
+    and line where it was raised (the innermost frame outside periodic_ocp; for a SyntaxError, the
+    line that does not parse). Labelled ``param`` when parameters were given (a factory refusing
+    their values), else ``problem``."""
+    if isinstance(exc, SyntaxError):
+        where, exc = f"{exc.filename}, line {exc.lineno}", SyntaxError(exc.msg)
+    else:
+        frames = traceback.extract_tb(exc.__traceback__)
+        own = [f for f in frames if not _library_file(f.filename)]
+        frame = (own or frames)[-1] if frames else None
+        where = f"{frame.filename}, line {frame.lineno}, in {frame.name}" if frame else "unknown place"
+    field = "param" if params else "problem"
+    return InputError(field, f"{where}: {exc.__class__.__name__}: {exc}; fix the problem's code"
+                             + (" or the --param values" if params else ""))
 
 
 def _portable_spec(spec: str, source: dict) -> str:
@@ -191,6 +238,9 @@ def _solve_overrides(args) -> dict:
 
 
 def _solve(args) -> int:
+    validate_seed(args.seed)  # both before any work
+    if args.out is not None:
+        args.out = check_out_path(args.out, "--out")
     problem, plan, source = _load(args.problem, dict(args.param), load_with_source)
     overrides = _solve_overrides(args)
     stages = None
@@ -214,16 +264,23 @@ def _solve(args) -> int:
         recipe_line = (f"  recipe: {totals['iterations']} iterations over {len(stages)} stages, solve "
                        f"{totals['solve_s']:.1f} s, builds {totals['build_s']:.1f} s (compile "
                        f"{totals['compile_s']:.1f} s); the last stage's below\n")
-    if args.out is not None:
-        summary["out"] = str(result.save(args.out))
+    written, out_error = (None, None) if args.out is None else save_with_fallback(result, args.out)
+    if written is not None:
+        summary["out"] = str(written)
+    if out_error is not None:
+        summary["out_error"] = f"could not write {args.out}: {out_error}"
+        print(f"periodic-ocp solve: error: --out: could not write {args.out} after the solve ({out_error}); "
+              f"the result is saved in {written} instead", file=sys.stderr)
     text = (f"{result.status.value}: {result.message}\n" + recipe_line +
             f"  iterations {result.iterations}, solve {result.solve_seconds * 1e3:.1f} ms, "
             f"build {result.build_seconds * 1e3:.1f} ms (compile {result.compile_seconds * 1e3:.1f} ms), "
             f"posterior {result.posterior_seconds * 1e3:.1f} ms\n"
             f"  cost {result.cost:.10g}, mean-cycle cost rate {result.cost_rate:.6g}, "
             f"Hessian {result.hessian_shape[0]}x{result.hessian_shape[1]} with {result.hessian_nnz} nonzeros"
-            + (f"\n  wrote {args.out}" if args.out is not None else ""))
+            + (f"\n  wrote {written}" if written is not None else ""))
     _emit(args, summary, text)
+    if out_error is not None:
+        return EXIT_BAD_INPUT
     return EXIT_OK if result.converged else EXIT_NOT_CONVERGED
 
 
@@ -231,10 +288,10 @@ def _result_problem(result: RingResult, problem_path):
     """The problem of a result, rebuilt by registered name, or from the file the user named."""
     try:
         return problem_for_result(result, problem_path)
-    except ValueError as exc:
-        if isinstance(exc, PeriodicOCPError):
-            raise
-        raise InputError("param", str(exc)) from None
+    except PeriodicOCPError:
+        raise
+    except Exception as exc:  # noqa: BLE001 -- the problem's own code, as in _load
+        raise _user_code_error(exc, dict(result.problem_params)) from None
 
 
 def _simulate(args) -> int:

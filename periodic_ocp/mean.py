@@ -28,7 +28,7 @@ from .options import Options
 from .problem import Problem
 from .result_types import MeanSolution, Status
 from .ring import Ring
-from .validation import validate_guess
+from .validation import validate_guess, validate_seed
 
 
 @dataclasses.dataclass(frozen=True)
@@ -135,7 +135,7 @@ def solve_on_ring(problem: Problem, ring: Ring, period: float, *, X0: Optional[n
     stages = continuation_stages(period, options)
     periods = [T for T, _ in stages]
     if X0 is None:
-        X0 = problem.make_initial_guess(N, periods[0], seed)
+        X0 = problem.make_initial_guess(N, periods[0], validate_seed(seed))
     X = validate_guess(X0, N, problem.n)
 
     history: list[dict] = []

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import functools
 from typing import Any, Mapping
 
 from .errors import InputError
@@ -167,12 +168,7 @@ class Options:
         """Build from a mapping (e.g. a result file's metadata); unknown names are errors."""
         merged = dict(values or {})
         merged.update(overrides)
-        known = {f.name for f in dataclasses.fields(cls)}
-        for key in merged:
-            if key not in known:
-                close = difflib.get_close_matches(key, sorted(known), n=1)
-                hint = f"; did you mean {close[0]!r}?" if close else f"; valid options: {', '.join(sorted(known))}"
-                raise InputError(key, f"unknown option{hint}")
+        _check_names(merged)
         return cls(**merged)
 
     def replace(self, **changes) -> "Options":
@@ -182,3 +178,26 @@ class Options:
         d = dataclasses.asdict(self)
         d["ipopt"] = dict(self.ipopt)
         return d
+
+
+def _check_names(values: Mapping[str, Any]) -> None:
+    """Refuse a name that is not an option, suggesting the closest one."""
+    known = {f.name for f in dataclasses.fields(Options)}
+    for key in values:
+        if key not in known:
+            close = difflib.get_close_matches(key, sorted(known), n=1)
+            hint = f"; did you mean {close[0]!r}?" if close else f"; valid options: {', '.join(sorted(known))}"
+            raise InputError(key, f"unknown option{hint}")
+
+
+def _named_init(init):
+    """The dataclass ``__init__`` with :func:`_check_names` first, so that ``Options(foo=1)``
+    suggests the closest name as the mapping form does (not Python's plain TypeError)."""
+    @functools.wraps(init)
+    def checked(self, *args, **kwargs):
+        _check_names(kwargs)
+        init(self, *args, **kwargs)
+    return checked
+
+
+Options.__init__ = _named_init(Options.__init__)

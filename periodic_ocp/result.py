@@ -8,7 +8,10 @@ name, or a file path with the SHA-256 of its source), the options, the SHA-256 o
 (:func:`metadata_digest`), so a truncated or edited file is refused rather than half-read. The
 checksums prove integrity, not trust: loading a file never runs code, and the problem it names is
 rebuilt by :func:`periodic_ocp.loading.problem_for_result`. Files are written to a temporary name
-and renamed, so a failed save never leaves a partial file.
+unique to the writer (``.NAME.<pid>.<random>.tmp`` in the same directory) and renamed over the
+target, so a failed save never leaves a partial file, two concurrent writers never collide, and a
+concurrent reader always loads one complete file or the other. :func:`check_out_path` validates a
+target before any work; :func:`save_with_fallback` keeps a result whose target fails at write time.
 """
 
 from __future__ import annotations
@@ -17,12 +20,14 @@ import dataclasses
 import hashlib
 import json
 import os
+import secrets
+import tempfile
 from pathlib import Path
 from typing import Any, Optional
 
 import numpy as np
 
-from .errors import ResultFileError
+from .errors import InputError, ResultFileError
 from .result_types import Status
 
 FORMAT = "periodic_ocp.result"
@@ -163,14 +168,7 @@ class RingResult:
                     checksums={k: _digest(v) for k, v in arrays.items()})
         meta["metadata_sha256"] = metadata_digest(meta)
         arrays["metadata"] = np.array(json.dumps(meta))
-        tmp = path.with_name(path.name + ".tmp")
-        try:
-            with open(tmp, "wb") as fh:
-                np.savez(fh, **arrays)
-            os.replace(tmp, path)
-        finally:
-            if tmp.exists():
-                tmp.unlink()
+        _atomic_write(path, arrays)
         return path
 
     @classmethod
@@ -179,13 +177,15 @@ class RingResult:
         path = Path(path)
         if not path.is_file():
             raise ResultFileError(path, "no such result file")
+        _check_archive(path)
         try:
             with np.load(path, allow_pickle=False) as data:
                 arrays = {k: data[k] for k in data.files}
         except Exception as exc:  # noqa: BLE001 -- a damaged archive fails in zipfile, zlib or numpy's
             # header parser (ValueError, BadZipFile, zlib.error, SyntaxError, tokenize.TokenError, ...):
             # every one of them means the same thing here
-            raise ResultFileError(path, f"not a readable .npz result file ({exc.__class__.__name__}: {exc})") from None
+            raise ResultFileError(path, "not a readable .npz result file: not a periodic_ocp result file "
+                                        f"(a damaged archive: {exc.__class__.__name__})") from None
         if "metadata" not in arrays:
             raise ResultFileError(path, "no 'metadata' entry: not a periodic_ocp result file")
         try:
@@ -238,6 +238,83 @@ class RingResult:
         if res.converged and res.cov is None:
             raise ResultFileError(path, "status is converged but the covariance blocks are missing")
         return res
+
+
+ZIP_MAGIC = (b"PK\x03\x04", b"PK\x05\x06")  # an .npz archive: a zip file, with entries or empty
+
+
+def _check_archive(path: Path) -> None:
+    """Refuse a file that is not a zip archive before numpy guesses at it (as ``.npy`` or pickle)."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(4)
+    except OSError as exc:
+        raise ResultFileError(path, f"cannot be read ({exc.strerror or exc})") from None
+    if head not in ZIP_MAGIC:
+        raise ResultFileError(path, "not a readable .npz result file: not a periodic_ocp result file "
+                                    "(not a zip archive; result files are written by periodic-ocp "
+                                    "solve --out or RingResult.save)")
+
+
+def check_out_path(path, field: str = "out") -> Path:
+    """Validate a result file's target before any work: a non-empty path, not a directory, in an
+    existing directory that this process can create files in (checked by creating and removing
+    a probe file there). Returns it as a Path; raises :class:`InputError` naming ``field``."""
+    if path is None or str(path).strip() == "":
+        raise InputError(field, "is empty; give a file path such as result.npz")
+    path = Path(path)
+    if path.is_dir():
+        raise InputError(field, f"{str(path)!r} is a directory; give a file path such as "
+                                f"{str(path / 'result.npz')!r}")
+    parent = path.parent
+    if not parent.is_dir():
+        raise InputError(field, f"the directory {str(parent)!r} does not exist; create it first "
+                                "(mkdir -p) or choose another path")
+    try:
+        fd, probe = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".probe", dir=parent)
+    except OSError as exc:
+        raise InputError(field, f"cannot create files in {str(parent)!r} ({exc.strerror or exc}); "
+                                "choose a writable directory") from None
+    os.close(fd)
+    os.unlink(probe)
+    return path
+
+
+def save_with_fallback(result: "RingResult", path) -> tuple[Path, Optional[str]]:
+    """Save ``result`` to ``path``; if that fails (OSError), save it to a fallback file with a
+    unique name, in the current directory or else the temporary directory, so that the work is
+    not lost. Returns ``(the path written, None)``, or ``(the fallback path, why path failed)``;
+    raises the first OSError when no fallback can be written either."""
+    path = Path(path)
+    try:
+        return result.save(path), None
+    except OSError as exc:
+        first = exc
+    why = f"{first.strerror or first} ({first.__class__.__name__})"
+    for folder in (Path.cwd(), Path(tempfile.gettempdir())):
+        try:
+            fd, name = tempfile.mkstemp(prefix=f"{path.stem or 'result'}.fallback.", suffix=".npz", dir=folder)
+        except OSError:
+            continue
+        os.close(fd)
+        try:
+            return result.save(name), why
+        except OSError:
+            Path(name).unlink(missing_ok=True)
+    raise first
+
+
+def _atomic_write(path: Path, arrays: dict) -> None:
+    """``np.savez`` to a temporary name unique to this writer in ``path``'s directory, then
+    renamed over ``path``; the temporary file is removed if anything fails."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(6)}.tmp")
+    try:
+        with open(tmp, "xb") as fh:
+            np.savez(fh, **arrays)
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
 
 
 def metadata_digest(meta: dict) -> str:

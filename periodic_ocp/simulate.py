@@ -15,6 +15,7 @@ from typing import Callable, Optional
 import numpy as np
 
 from .errors import InputError
+from .memory import require_memory
 from .policy import make_policy
 from .problem import Problem
 from .validation import integer, positive_float
@@ -26,7 +27,8 @@ Policy = Callable[[np.ndarray, int], np.ndarray]
 class Rollouts:
     """Simulated trajectories.
 
-    states: (K, R, n) states recorded every ``record_every`` steps (K = steps // record_every + 1);
+    states: (K, R, n) states recorded every ``record_every`` steps (K = steps // record_every + 1),
+    or None when the run kept none (``keep_states=False``: only the running statistics);
     cost_rate: average cost rate over steps >= burn_in and all rollouts; cost_rate_stderr: its
     standard error across rollouts; per_rollout: (R,) each rollout's rate; control_cost_rate and
     state_cost_rate: the two parts; diverged: (R,) rollouts that left the finite range.
@@ -38,7 +40,7 @@ class Rollouts:
     h: float
     burn_in: int
     seed: Optional[int]
-    states: np.ndarray
+    states: Optional[np.ndarray]
     cost_rate: float
     cost_rate_stderr: float
     state_cost_rate: float
@@ -56,7 +58,8 @@ class Rollouts:
 def simulate(problem: Problem, policy: Policy, x0: np.ndarray, *, steps: int, h: float,
              rollouts: int = 1, seed: Optional[int] = None, burn_in: int = 0,
              record_every: int = 1, progress: bool = False, name: str = "",
-             integrator: str = "euler", substeps: int = 1, noise_scale: float = 1.0) -> Rollouts:
+             integrator: str = "euler", substeps: int = 1, noise_scale: float = 1.0,
+             keep_states: bool = True) -> Rollouts:
     """Roll the closed loop ``u_k = policy(x_k, k)`` forward.
 
     Args:
@@ -69,6 +72,10 @@ def simulate(problem: Problem, policy: Policy, x0: np.ndarray, *, steps: int, h:
         rollouts: R (ignored when x0 is (R, n)); seed: noise seed (reproducible runs).
         burn_in: steps excluded from the cost average (the transient from x0).
         record_every: keep every this-many states; progress: show a tqdm progress bar.
+        keep_states: store the recorded states in ``Rollouts.states`` (one (K, R, n) array,
+            allocated once after checking its size against the available memory: InputError
+            ``record_every`` when it does not fit). False keeps only the running statistics
+            (per-rollout sums, divergence flags): memory independent of ``steps``.
         noise_scale: multiplies the noise (0: deterministic closed loop, as in perturbation
             studies; 1: the model's noise).
 
@@ -89,8 +96,9 @@ def simulate(problem: Problem, policy: Policy, x0: np.ndarray, *, steps: int, h:
         raise InputError("noise_scale", f"must be a finite number >= 0, got {noise_scale!r}")
     X = _start_states(x0, rollouts, n)
     R = X.shape[0]
+    store = _state_store(X, steps, record_every) if keep_states else None
     rng = np.random.default_rng(seed)
-    keep = [X.copy()]
+    last = X.copy()  # the last recorded state: where a diverged rollout is frozen
     total = np.zeros(R)
     q_total = np.zeros(R)
     alive = np.ones(R, dtype=bool)
@@ -114,14 +122,29 @@ def simulate(problem: Problem, policy: Policy, x0: np.ndarray, *, steps: int, h:
         bad = ~np.all(np.isfinite(X), axis=1) | (np.abs(X).max(axis=1) > 1e8)
         if bad.any():
             alive &= ~bad
-            X[bad] = keep[-1][bad] if keep else 0.0  # freeze diverged rollouts
+            X[bad] = last[bad]  # freeze diverged rollouts
         if (k + 1) % record_every == 0:
-            keep.append(X.copy())
+            last = X.copy()
+            if store is not None:
+                store[(k + 1) // record_every] = X
     per, rate, stderr, qrate = _rates(total, q_total, alive, steps - burn_in)
     return Rollouts(policy=name, steps=steps, rollouts=R, h=h, burn_in=int(burn_in), seed=seed,
-                    states=np.array(keep), cost_rate=rate, cost_rate_stderr=stderr,
+                    states=store, cost_rate=rate, cost_rate_stderr=stderr,
                     state_cost_rate=qrate, control_cost_rate=(rate - qrate) if alive.any() else float("inf"), per_rollout=per,
                     diverged=~alive)
+
+
+def _state_store(X: np.ndarray, steps: int, record_every: int) -> np.ndarray:
+    """The (K, R, n) array of recorded states, K = steps // record_every + 1, with row 0 = X (R, n);
+    InputError("record_every") before allocating when it would not fit in the available memory."""
+    K = steps // record_every + 1
+    needed = K * X.size * X.itemsize
+    require_memory("record_every", needed, f"storing {K} x {X.shape[0]} x {X.shape[1]} states",
+                   "record fewer states (a larger record_every, fewer steps or rollouts) or pass "
+                   "keep_states=False to keep only the running statistics")
+    store = np.empty((K,) + X.shape)
+    store[0] = X
+    return store
 
 
 def _start_states(x0, rollouts: int, n: int) -> np.ndarray:
@@ -176,11 +199,15 @@ def _rates(total: np.ndarray, q_total: np.ndarray, alive: np.ndarray, count: int
 def simulate_result(result, problem: Problem, policy: str = "nearest", *, steps: int = 20000,
                     rollouts: int = 20, seed: Optional[int] = 0, gains: str = "default",
                     burn_in: Optional[int] = None, progress: bool = False, record_every: int = 1,
-                    integrator: str = "euler", substeps: int = 1) -> Rollouts:
-    """Simulate a converged ring result's policy from its first mean, at the ring's step."""
+                    integrator: str = "euler", substeps: int = 1, keep_states: bool = False) -> Rollouts:
+    """Simulate a converged ring result's policy from its first mean, at the ring's step.
+
+    Keeps only the running statistics unless ``keep_states`` (then every ``record_every``-th
+    state, see :func:`simulate`).
+    """
     pol = make_policy(result, problem, policy, gains)
     if burn_in is None:
         burn_in = min(result.N, steps // 2)
     return simulate(problem, pol, result.means[0], steps=steps, h=result.h, rollouts=rollouts,
                     seed=seed, burn_in=burn_in, record_every=record_every, progress=progress,
-                    name=pol.name, integrator=integrator, substeps=substeps)
+                    name=pol.name, integrator=integrator, substeps=substeps, keep_states=keep_states)

@@ -11,7 +11,11 @@ from .errors import InputError
 
 
 def finite_float(field: str, value) -> float:
-    """``value`` as a finite float."""
+    """``value`` as a finite float (a boolean is not a number, a complex number is refused)."""
+    if isinstance(value, (bool, np.bool_)):
+        raise InputError(field, f"must be a number, got the boolean {value!r}")
+    if isinstance(value, (complex, np.complexfloating)):
+        raise InputError(field, f"must be a real number, got the complex {value!r}")
     try:
         v = float(value)
     except (TypeError, ValueError):
@@ -40,6 +44,7 @@ def integer(field: str, value, lowest: int) -> int:
 
 def finite_vector(field: str, value, length: int) -> np.ndarray:
     """``value`` as a finite float vector of ``length`` entries (a fresh copy)."""
+    _refuse_complex(field, value)
     try:
         x = np.array(value, dtype=float).reshape(-1)
     except (TypeError, ValueError):
@@ -77,6 +82,7 @@ def validate_period(period) -> float:
 
 def validate_guess(X0, N: int, n: int, field: str = "initial_guess") -> np.ndarray:
     """Check an initial guess of node states; returns a float (N, n) copy."""
+    _refuse_complex(field, X0)
     try:
         X = np.array(X0, dtype=float)
     except (TypeError, ValueError):
@@ -89,3 +95,25 @@ def validate_guess(X0, N: int, n: int, field: str = "initial_guess") -> np.ndarr
         raise InputError(field, f"has {int(bad.sum())} non-finite entries (first at node {i}, state {j}); "
                                 "give finite numbers")
     return X
+
+
+def validate_seed(seed) -> "int | None":
+    """A seed of the initial guess's generator: None or an integer >= 0."""
+    if seed is None:
+        return None
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+        raise InputError("seed", f"must be an integer >= 0 or None, got {seed!r}")
+    if seed < 0:
+        raise InputError("seed", f"must be >= 0 (numpy's generators take no negative seed), got {seed}")
+    return int(seed)
+
+
+def _refuse_complex(field: str, value) -> None:
+    """Refuse complex entries, which a cast to float would silently drop the imaginary part of."""
+    try:
+        complex_ = np.iscomplexobj(value)
+    except (TypeError, ValueError):  # ragged or not numeric: the cast that follows says so
+        return
+    if complex_:
+        raise InputError(field, "has complex entries; give real numbers (e.g. X.real if the imaginary "
+                                "part is meant to be zero)")

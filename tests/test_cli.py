@@ -6,12 +6,15 @@ naming the field on stderr, no traceback). ``--json`` prints exactly one JSON ob
 
 from __future__ import annotations
 
+import errno
 import json
 import math
+import os
 import shutil
 import subprocess
 import sys
 import textwrap
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -142,12 +145,12 @@ def test_solve_user_problem_file(workdir):
     path = workdir / "my_problem.py"
     path.write_text(USER_PROBLEM)
     proc = run_cli("solve", path, "--json", "--param", "k=1.5", cwd=workdir)
-    assert proc.returncode in (0, 1), proc.stderr
+    assert proc.returncode == 0, proc.stderr  # this problem converges (297 iterations)
     assert "Traceback" not in proc.stderr
     s = one_json(proc)
     assert s["problem"] == "my_user_problem"
     assert (s["N"], s["n"], s["m"], s["period"]) == (40, 2, 1, 6.0)
-    assert s["converged"] is (proc.returncode == 0)
+    assert s["converged"] is True and s["status"] == "converged"
 
 
 def test_simulate_user_problem_from_other_directory(tmp_path):
@@ -234,6 +237,8 @@ def test_missing_problem_file(workdir):
     (("--param", "c_x=nan"), ("c_x:", "finite")),
     (("--param", "guess=bogus"), ("guess:",)),
     (("--threads", "-1"), ("threads:", ">= 0")),
+    (("--seed", "-1"), ("seed:", ">= 0")),
+    (("--param", "sigma2=true"), ("sigma2:", "boolean")),
 ])
 def test_solve_bad_input(workdir, args, fragments):
     bad_input(run_cli("solve", "oscillator", "--json", *args, cwd=workdir), *fragments)
@@ -405,3 +410,73 @@ def test_compare_passes_only_the_flags_given_and_the_plan(monkeypatch, capsys):
     assert wname == "walker" and wplan.compare == {"warm_start": True, "ddp_hessian": "exact"}
     assert set(wsettings) == {"periods", "warm_start", "progress"}
     assert "no report written" in capsys.readouterr().err
+
+
+# ---- --out faults: refused before the solve; a write that fails after it keeps the result ------
+@pytest.mark.parametrize("make, fragments", [
+    (lambda d: d / "no_such_dir" / "r.npz", ("--out:", "does not exist")),
+    (lambda d: d, ("--out:", "is a directory")),
+    (lambda d: "", ("--out:", "empty")),
+])
+def test_solve_out_refused_before_any_work(tmp_path, make, fragments):
+    proc = run_cli("solve", "oscillator", "--json", "--max-iter", "1000", "--out", make(tmp_path), cwd=tmp_path)
+    err = bad_input(proc, *fragments)
+    assert "iterations" not in err and list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root writes into a read-only directory")
+def test_solve_out_in_read_only_directory_refused(tmp_path):
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o500)
+    try:
+        bad_input(run_cli("solve", "oscillator", "--out", ro / "r.npz", cwd=tmp_path), "--out:", "cannot create files")
+    finally:
+        ro.chmod(0o700)
+
+
+def test_solve_write_failing_after_the_solve_leaves_a_fallback(tmp_path, monkeypatch, capsys):
+    from periodic_ocp import cli
+    from periodic_ocp.result import RingResult
+    target = tmp_path / "out" / "osc.npz"
+    target.parent.mkdir()
+    real_save = RingResult.save
+
+    def disk_full_at_target(self, path):
+        if Path(path) == target:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return real_save(self, path)
+
+    monkeypatch.setattr(RingResult, "save", disk_full_at_target)
+    monkeypatch.chdir(tmp_path)
+    assert cli.main(["solve", "oscillator", "--json", "--out", str(target)]) == 2
+    out, err = capsys.readouterr()
+    payload = json.loads(out)
+    fallback = Path(payload["out"])
+    assert "No space left" in payload["out_error"] and "No space left" in err
+    assert str(fallback) in err and "saved in" in err
+    assert fallback.parent == tmp_path and fallback.name.startswith("osc.fallback.")
+    assert RingResult.load(fallback).converged and not target.exists()
+
+
+# ---- errors in a user's problem file: exit 2 with the file and line ---------------------------
+@pytest.mark.parametrize("source, args, fragments", [
+    ("def make_problem(:\n    pass\n", (), ("problem:", "bad_problem.py, line 1", "SyntaxError")),
+    ("import no_such_module_xyz\n", (), ("problem:", "bad_problem.py, line 1", "ModuleNotFoundError")),
+    ("def make_problem():\n    raise RuntimeError('boom')\n", (), ("problem:", "line 2", "RuntimeError: boom")),
+    ("def make_problem(k=1):\n    raise ValueError('no good')\n", (), ("problem:", "line 2", "no good")),
+    ("def make_problem(k=1):\n    raise ValueError('no good')\n", ("--param", "k=2"), ("param:", "line 2")),
+])
+def test_errors_in_a_problem_file_give_file_and_line(tmp_path, source, args, fragments):
+    path = tmp_path / "bad_problem.py"
+    path.write_text(source)
+    err = bad_input(run_cli("solve", path, *args, cwd=tmp_path), *fragments)
+    if not args:
+        assert "param:" not in err
+
+
+def test_simulate_random_bytes_is_not_a_result_file(tmp_path):
+    path = tmp_path / "noise.npz"
+    path.write_bytes(np.random.default_rng(11).bytes(2048))
+    err = bad_input(run_cli("simulate", path), "noise.npz", "not a periodic_ocp result file")
+    assert "allow_pickle" not in err

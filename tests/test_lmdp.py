@@ -326,3 +326,27 @@ def test_unresolved_noise_warns(oscillator):
             solve_lmdp(oscillator, grid=41, dt=1e-4)
         except InputError as exc:   # or it finds no unique Perron root at all
             assert exc.field == "grid"
+
+
+# ---- memory check before the build (bounded memory) ----------------------------------------------
+def test_grid_beyond_the_memory_is_refused_up_front(lq, monkeypatch):
+    monkeypatch.setenv("PERIODIC_OCP_MEMORY_LIMIT", "1M")
+    with pytest.raises(InputError) as ei:
+        solve_lmdp(lq, grid=201, bounds=LQ_BOUNDS)
+    assert _field(ei) == "grid"
+    assert "bytes" in str(ei.value) and "available" in str(ei.value) and "smaller grid" in str(ei.value)
+
+
+def test_memory_estimate_covers_the_real_matrix(lq):
+    from periodic_ocp.baselines.lmdp import lmdp_memory_need
+    need = lmdp_memory_need(lq, 41, LQ_BOUNDS, 0.05, 4.0)
+    m = build_lmdp(lq, grid=41, bounds=LQ_BOUNDS)
+    assert need["nnz"] >= m.P.nnz
+    assert need["bytes"] >= 16 * m.P.nnz
+
+
+def test_bad_memory_limit_setting(lq, monkeypatch):
+    monkeypatch.setenv("PERIODIC_OCP_MEMORY_LIMIT", "lots")
+    with pytest.raises(InputError) as ei:
+        solve_lmdp(lq, grid=11, bounds=LQ_BOUNDS)
+    assert _field(ei) == "PERIODIC_OCP_MEMORY_LIMIT"

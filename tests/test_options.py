@@ -184,3 +184,11 @@ def test_continuation_none_and_start_one_give_one_stage():
     assert continuation_periods(7.5, Options(continuation="none")) == [7.5]
     assert continuation_periods(7.5, Options(continuation="none", continuation_start=3.0)) == [7.5]
     assert continuation_periods(2.0, Options(continuation_start=1.0)) == [2.0]
+
+
+def test_keyword_constructor_suggests_the_closest_name():
+    err = raises_field("backnd", Options, backnd="ipopt")
+    assert "did you mean 'backend'?" in str(err)
+    err = raises_field("foo", Options, foo=1)
+    assert "unknown option" in str(err) and "max_iter" in str(err)
+    assert Options(max_iter=7).max_iter == 7 and dataclasses.replace(Options(), gtol=1e-5).gtol == 1e-5

@@ -5,7 +5,6 @@ import numpy as np
 import pytest
 
 from periodic_ocp.errors import InputError
-from periodic_ocp.linalg.kkt import ridge_shift
 from periodic_ocp.gains import chain_gains
 from periodic_ocp.policy import FeedbackLaw, MixturePolicy, make_policy
 from periodic_ocp.linalg.blocks import dense_from_blocks
@@ -24,8 +23,12 @@ def small(oscillator):
     assert r.converged
     ring = build_ring(oscillator, N=40, options=opts)
     d = ring.derivatives(r.means, exact_hessian=True)
-    shift = ridge_shift(ring, r.means, d, None, r.options["ridge"])
-    assert shift == pytest.approx(r.ridge_shift)
+    # the ridge from its formula (method notes 5), not from ridge_shift:
+    # ridge / (h sigma^2 lambda_min(B^T B)), at least 1000 n eps max|diag H|
+    B = oscillator.eval_noise(r.means)
+    lam_min = min(np.linalg.eigvalsh(b.T @ b)[0] for b in B)
+    shift = max(1e-4 / (7.5 / 40 * oscillator.sigma ** 2 * lam_min), 2e3 * np.finfo(float).eps * np.abs(d.diag).max())
+    assert shift == pytest.approx(r.ridge_shift, rel=1e-12)
     H = dense_from_blocks(d.diag + shift * np.eye(2), d.sub)
     return r, np.linalg.inv(H), np.linalg.cond(H)
 
@@ -90,7 +93,13 @@ def test_mixture_weights_and_conditional(oscillator, oscillator_result):
     assert np.all(np.minimum((peak - nearest) % r.N, (nearest - peak) % r.N) <= 2)
     # against a direct loop over the components
     law = pol.law
-    Lam = law.selection_precisions()
+    # the selection precisions from their formula: S_i^+ + t_i t_i^T / s_i^2, t_i the unit
+    # central chord and s_i half its length
+    chord = np.roll(law.means, -1, axis=0) - np.roll(law.means, 1, axis=0)
+    s = 0.5 * np.linalg.norm(chord, axis=1)
+    t = chord / (2 * s[:, None])
+    Lam = np.array([np.linalg.pinv(law.cov[i], rcond=1e-12, hermitian=True) + np.outer(t[i], t[i]) / s[i] ** 2
+                    for i in range(law.N)])
     for k in range(X.shape[0]):
         logw = np.array([-0.5 * (X[k] - law.means[i]) @ Lam[i] @ (X[k] - law.means[i])
                          + 0.5 * np.linalg.slogdet(Lam[i])[1] for i in range(r.N)])

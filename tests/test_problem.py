@@ -535,3 +535,26 @@ def test_loading_by_entry_point_with_its_plan(tmp_path, monkeypatch):
     assert load_problem("ep_mine", c_x=3.0).params["c_x"] == 3.0
     plan = load_plan("ep_mine", c_x=3.0)
     assert plan == SolvePlan(options={"max_iter": 7}) and callable(plan.factory)
+
+
+def test_solve_refuses_a_negative_seed(osc):
+    err = raises_field("seed", solve, osc, seed=-1)
+    assert ">= 0" in str(err)
+    raises_field("seed", solve, osc, seed=1.5)
+
+
+def test_complex_initial_guess_refused(osc):
+    X = osc.make_initial_guess(osc.N, osc.period, 0).astype(complex)
+    X[0, 0] += 1e-3j
+    err = raises_field("initial_guess", validate_guess, X, osc.N, osc.n)
+    assert "complex" in str(err)
+    raises_field("initial_guess", solve, osc, X0=X)
+    raises_field("initial_guess", validate_guess, X.tolist(), osc.N, osc.n)
+
+
+def test_a_boolean_is_not_a_number():
+    from periodic_ocp.validation import finite_float
+    raises_field("sigma2", load_problem, "oscillator", sigma2=True)
+    raises_field("x", finite_float, "x", np.bool_(False))
+    raises_field("x", finite_float, "x", 1 + 2j)
+    assert finite_float("x", 2) == 2.0

@@ -5,12 +5,15 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from periodic_ocp.errors import ResultFileError
-from periodic_ocp.result import ARRAY_FIELDS, HISTORY_KEYS, SCALAR_FIELDS, RingResult, metadata_digest
+from periodic_ocp.errors import InputError, ResultFileError
+from periodic_ocp.result import (ARRAY_FIELDS, HISTORY_KEYS, SCALAR_FIELDS, RingResult, check_out_path,
+                                 metadata_digest, save_with_fallback)
 from periodic_ocp.result_types import Status
 from periodic_ocp.solver import solve
 
@@ -355,3 +358,133 @@ def test_load_shape_mismatch(saved, tmp_path):
     meta = dict(_metadata(saved), N=149)
     path = _rewrite(saved, tmp_path / "shape.npz", metadata=_resealed(meta))
     _refused(path, "shape")
+
+
+# ---- output faults and concurrent writers ----------------------------------------------------
+def test_load_random_bytes_says_not_a_result_file_without_numpy_advice(tmp_path):
+    path = tmp_path / "random.npz"
+    path.write_bytes(np.random.default_rng(3).bytes(4096))
+    with pytest.raises(ResultFileError) as info:
+        RingResult.load(path)
+    assert "not a periodic_ocp result file" in str(info.value)
+    assert "allow_pickle" not in str(info.value) and "pickle" not in str(info.value)
+
+
+@pytest.mark.parametrize("make, fragments", [
+    (lambda d: "", ("out:", "empty")),
+    (lambda d: d, ("out:", "is a directory", "result.npz")),
+    (lambda d: d / "missing" / "r.npz", ("out:", "does not exist", "mkdir")),
+])
+def test_check_out_path_refuses(tmp_path, make, fragments):
+    with pytest.raises(InputError) as info:
+        check_out_path(make(tmp_path))
+    assert info.value.field == "out"
+    for f in fragments:
+        assert f in str(info.value), str(info.value)
+    assert list(tmp_path.iterdir()) == []  # the probe leaves nothing
+
+
+def test_check_out_path_refuses_an_unwritable_directory(tmp_path, monkeypatch):
+    import periodic_ocp.result as result_mod
+
+    def denied(*args, **kwargs):
+        raise PermissionError(13, "Permission denied")
+
+    monkeypatch.setattr(result_mod.tempfile, "mkstemp", denied)
+    with pytest.raises(InputError, match="cannot create files in .*Permission denied.*writable"):
+        check_out_path(tmp_path / "r.npz")
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root writes into a read-only directory")
+def test_check_out_path_refuses_a_read_only_directory(tmp_path):
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o500)
+    try:
+        with pytest.raises(InputError, match="cannot create files"):
+            check_out_path(ro / "r.npz")
+    finally:
+        ro.chmod(0o700)
+
+
+def test_check_out_path_accepts_a_new_or_existing_file(saved, tmp_path):
+    assert check_out_path(tmp_path / "new.npz") == tmp_path / "new.npz"
+    assert check_out_path(str(saved)) == saved
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_failed_write_goes_to_a_named_fallback(converged, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    gone = tmp_path / "gone"  # validated, then removed before the write
+    written, why = save_with_fallback(converged, gone / "osc.npz")
+    assert why and "No such file" in why
+    assert written.parent == tmp_path and written.name.startswith("osc.fallback.") and written.suffix == ".npz"
+    again, _ = save_with_fallback(converged, gone / "osc.npz")
+    assert again != written  # unique names: a second fallback does not overwrite the first
+    np.testing.assert_array_equal(RingResult.load(written).means, converged.means)
+
+
+def test_save_with_fallback_writes_the_target_when_it_can(converged, tmp_path):
+    assert save_with_fallback(converged, tmp_path / "r.npz") == (tmp_path / "r.npz", None)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["r.npz"]
+
+
+def test_save_uses_a_unique_temporary_name_per_writer(converged, tmp_path, monkeypatch):
+    import periodic_ocp.result as result_mod
+    seen = []
+    real = result_mod.os.replace
+
+    def spy(src, dst):
+        seen.append(Path(src).name)
+        real(src, dst)
+
+    monkeypatch.setattr(result_mod.os, "replace", spy)
+    converged.save(tmp_path / "r.npz")
+    converged.save(tmp_path / "r.npz")
+    assert len(set(seen)) == 2 and all(n.startswith(f".r.npz.{os.getpid()}.") and n.endswith(".tmp") for n in seen)
+
+
+WRITER = """
+import dataclasses, sys
+from periodic_ocp.result import RingResult
+base = RingResult.load(sys.argv[1])
+mine = dataclasses.replace(base, message=sys.argv[3])
+for _ in range(int(sys.argv[4])):
+    mine.save(sys.argv[2])
+"""
+
+READER = """
+import sys, time
+from periodic_ocp.result import RingResult
+seen, deadline = {}, time.time() + 60
+procs_done = sys.argv[2]
+import os
+while not os.path.exists(procs_done) and time.time() < deadline:
+    msg = RingResult.load(sys.argv[1]).message  # raises on a corrupt read
+    seen[msg] = seen.get(msg, 0) + 1
+print(repr(seen))
+"""
+
+
+def test_two_writers_and_a_reader_on_one_path(converged, saved, tmp_path):
+    """Two processes save to one path 20 times each while a third loads it in a loop: no writer
+    crashes, every load is one complete result or the other, and no temporary file is left."""
+    import subprocess
+    import sys
+    target, done = tmp_path / "shared.npz", tmp_path / "done"
+    converged.save(target)
+    dataclasses.replace(converged, message="A").save(target)
+    reader = subprocess.Popen([sys.executable, "-c", READER, str(target), str(done)],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    writers = [subprocess.Popen([sys.executable, "-c", WRITER, str(saved), str(target), tag, "20"],
+                                stderr=subprocess.PIPE, text=True) for tag in ("A", "B")]
+    for w in writers:
+        _, err = w.communicate(timeout=60)
+        assert w.returncode == 0, err
+    done.write_text("")
+    out, err = reader.communicate(timeout=60)
+    assert reader.returncode == 0, err
+    seen = eval(out)  # noqa: S307 -- the dict our reader printed
+    assert set(seen) <= {"A", "B"} and sum(seen.values()) > 0, seen
+    assert RingResult.load(target).message in ("A", "B")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["done", "shared.npz"]

@@ -77,8 +77,11 @@ def test_gradient_and_hessian_against_finite_differences(name, eps, oscillator):
         E = E.reshape(N, p.n)
         g_fd.flat[k] = (ring.value(X + E) - ring.value(X - E)) / (2 * step)
         H_fd[:, k] = (ring.derivatives(X + E).grad - ring.derivatives(X - E).grad).reshape(-1) / (2 * step)
-    scale_g = max(1.0, np.abs(d.grad).max())
-    assert np.abs(g_fd - d.grad).max() <= 1e-6 * scale_g * max(1, np.abs(ring.value(X)))
+    # central differences: truncation O(step^2 |l'''|), a small fraction of the gradient's scale,
+    # and rounding O(eps sum|l_i| / step) from the edge terms' magnitudes
+    scale_g = np.abs(g_fd).max()
+    rounding = 10 * np.finfo(float).eps * np.abs(ring.edge_values(X)).sum() / step
+    assert np.abs(g_fd - d.grad).max() <= 1e-6 * scale_g + rounding
     H = dense_hessian(d, N, p.n)
     assert np.abs(H - H_fd).max() <= 1e-5 * np.abs(H).max()
     assert np.allclose(H, H.T, atol=1e-12 * np.abs(H).max())

@@ -44,8 +44,8 @@ def test_control_cost_is_counted():
 
 def test_seeded_runs_are_reproducible(oscillator, oscillator_result):
     from periodic_ocp.simulate import simulate_result
-    a = simulate_result(oscillator_result, oscillator, "nearest", steps=500, rollouts=3, seed=11)
-    b = simulate_result(oscillator_result, oscillator, "nearest", steps=500, rollouts=3, seed=11)
+    a = simulate_result(oscillator_result, oscillator, "nearest", steps=500, rollouts=3, seed=11, keep_states=True)
+    b = simulate_result(oscillator_result, oscillator, "nearest", steps=500, rollouts=3, seed=11, keep_states=True)
     c = simulate_result(oscillator_result, oscillator, "nearest", steps=500, rollouts=3, seed=12)
     assert a.cost_rate == b.cost_rate and np.array_equal(a.states, b.states)
     assert a.cost_rate != c.cost_rate
@@ -128,3 +128,59 @@ def test_noise_scale_zero_is_deterministic(oscillator, oscillator_result):
     with pytest.raises(InputError) as e:
         simulate(oscillator, pol, x0, steps=10, h=0.05, noise_scale=-1.0)
     assert e.value.field == "noise_scale"
+
+
+# ---- bounded memory ----------------------------------------------------------------------------
+def test_statistics_are_the_same_without_stored_states(oscillator, oscillator_result):
+    """keep_states only decides what is stored: every statistic is bit for bit the same."""
+    from periodic_ocp.policy import make_policy
+    pol = make_policy(oscillator_result, oscillator, "nearest")
+    kw = dict(steps=300, h=oscillator_result.h, rollouts=5, seed=3, burn_in=20, record_every=7)
+    kept = simulate(oscillator, pol, oscillator_result.means[0], keep_states=True, **kw)
+    bare = simulate(oscillator, pol, oscillator_result.means[0], keep_states=False, **kw)
+    assert bare.states is None and kept.states.shape == (300 // 7 + 1, 5, 2)
+    assert kept.summary() == bare.summary()
+    assert np.array_equal(kept.per_rollout, bare.per_rollout)
+    assert np.array_equal(kept.diverged, bare.diverged)
+
+
+def test_simulate_result_stores_no_states_unless_asked(oscillator, oscillator_result):
+    from periodic_ocp.simulate import simulate_result
+    assert simulate_result(oscillator_result, oscillator, steps=50, rollouts=2, seed=0).states is None
+
+
+def test_diverged_rollouts_freeze_the_same_without_stored_states():
+    x = ca.SX.sym("x", 1)
+    p = problem_from_expressions("blowup", x, x ** 3, ca.DM([[1.0]]), x ** 2, sigma=0.1, state_names=("x",))
+    X0 = np.array([[0.0], [50.0], [0.3]])
+    kept = simulate(p, zero_policy, X0, steps=30, h=0.1, seed=0, record_every=4)
+    bare = simulate(p, zero_policy, X0, steps=30, h=0.1, seed=0, record_every=4, keep_states=False)
+    assert list(bare.diverged) == [False, True, False]
+    assert np.array_equal(kept.per_rollout, bare.per_rollout) and kept.cost_rate == bare.cost_rate
+
+
+def test_stored_states_beyond_the_memory_are_refused_up_front(monkeypatch):
+    monkeypatch.setenv("PERIODIC_OCP_MEMORY_LIMIT", "1M")
+    p = ou_problem()
+    with pytest.raises(InputError) as ei:   # 100001 x 1000 x 1 doubles = 800 MB > 1 MiB
+        simulate(p, zero_policy, np.array([0.0]), steps=100000, h=0.1, rollouts=1000, seed=0)
+    assert ei.value.field == "record_every"
+    assert "bytes" in str(ei.value) and "keep_states=False" in str(ei.value)
+    roll = simulate(p, zero_policy, np.array([0.0]), steps=100, h=0.1, rollouts=1000, seed=0, keep_states=False)
+    assert roll.states is None and np.isfinite(roll.cost_rate)
+
+
+def test_memory_does_not_grow_with_steps():
+    """Without stored states the peak allocation is the same for 10x the steps."""
+    import tracemalloc
+    p = ou_problem()
+
+    def peak(steps):
+        tracemalloc.start()
+        simulate(p, zero_policy, np.array([0.0]), steps=steps, h=0.1, rollouts=2000, seed=0, keep_states=False)
+        _, top = tracemalloc.get_traced_memory()
+        tracemalloc.stop()
+        return top
+
+    short, long = peak(100), peak(1000)
+    assert long < 1.2 * short + 100_000, (short, long)

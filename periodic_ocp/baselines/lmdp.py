@@ -63,10 +63,11 @@ import scipy.sparse.linalg as spla
 from scipy.special import ndtr
 
 from ..errors import InputError
+from ..memory import require_memory
 from ..problem import Problem
 from ..validation import integer, positive_float
 
-__all__ = ["GridLMDP", "LMDPResult", "build_lmdp", "solve_lmdp"]
+__all__ = ["GridLMDP", "LMDPResult", "build_lmdp", "lmdp_memory_need", "solve_lmdp"]
 
 
 # ---- validation -------------------------------------------------------------------------------
@@ -142,6 +143,10 @@ def build_lmdp(problem: Problem, grid: int = 201, bounds=(-4.0, 4.0), dt: float 
     h = positive_float("dt", dt)
     lo, hi = _validate_bounds(bounds)
     T = positive_float("truncate", truncate)
+    need = lmdp_memory_need(problem, G, (lo, hi), h, T)
+    require_memory("grid", need["bytes"], f"the {G} x {G} grid LMDP ({G * G} states, about "
+                   f"{need['nnz']:.3g} transition nonzeros, {need['lu_nnz']:.3g} LU nonzeros)",
+                   "use a smaller grid (memory grows about as grid^3 at fixed bounds and dt)")
 
     x = np.linspace(lo, hi, G)
     d = (hi - lo) / (G - 1)
@@ -158,6 +163,36 @@ def build_lmdp(problem: Problem, grid: int = 201, bounds=(-4.0, 4.0), dt: float 
         arr.setflags(write=False)
     return GridLMDP(grid=G, dt=h, bounds=(lo, hi), x1=x, x2=x, states=states, P=P, q=q,
                     drift=a, noise=B)
+
+
+def lmdp_memory_need(problem: Problem, grid: int, bounds, dt: float, truncate: float) -> dict[str, float]:
+    """Estimated peak bytes of :func:`solve_lmdp` on a ``grid x grid`` grid, before building it.
+
+    The problem is evaluated on a coarse (at most 41 x 41) subgrid of the same bounds, which gives
+    the x2 window (2K+1 nodes, from the largest noise sd), the transition nonzeros (S x 2 x window,
+    an upper bound), and the LU's fill: the natural-order factor stays within each row's envelope,
+    about ``|x1 shift| * grid + K`` columns either side of the diagonal. The peak is the larger of
+    the assembly (about ten (S, window) float arrays) and the solve (five sparse copies of P at 16
+    bytes a nonzero plus 12 bytes a factor nonzero), plus the (S,) vectors. Returns ``{"bytes",
+    "nnz", "lu_nnz", "window"}``.
+    """
+    G, (lo, hi) = int(grid), bounds
+    S, d = G * G, (hi - lo) / (G - 1)
+    x = np.linspace(lo, hi, min(G, 41))
+    X1, X2 = np.meshgrid(x, x, indexing="ij")
+    a, B, _ = _evaluate_on_grid(problem, np.column_stack([X1.ravel(), X2.ravel()]))
+    sd = math.sqrt(dt) * problem.sigma * np.abs(B[:, 1, 0])
+    K = min(int(math.ceil(truncate * float(sd.max()) / d)) + 1, G - 1)
+    W = 2 * K + 1
+    s1 = np.floor(dt * a[:, 0] / d)                  # x1 shift in cells
+    s2 = np.rint(dt * a[:, 1] / d)
+    lower = np.clip(-s1 * G + K - s2, 0, S)          # envelope left and right of the diagonal
+    upper = np.clip((s1 + 1) * G + K + s2, 0, S)
+    nnz = float(S) * 2 * W
+    lu_nnz = float(S) * float(np.mean(np.minimum(lower + upper, 2 * S)) + 1)
+    build = 10 * 8 * float(S) * W
+    solve = 5 * 16 * nnz + 12 * lu_nnz
+    return {"bytes": max(build, solve) + 30 * 8 * float(S), "nnz": nnz, "lu_nnz": lu_nnz, "window": W}
 
 
 def _evaluate_on_grid(problem: Problem, states: np.ndarray):

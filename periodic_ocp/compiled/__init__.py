@@ -9,9 +9,10 @@ Modules: :mod:`~periodic_ocp.compiled.codegen` (C generation, the cache, backgro
 :mod:`~periodic_ocp.compiled.rings` (the in-process ring cache, rebinding, the gains' models).
 """
 
+from .codegen import cancel_compiles
 from .libraries import CompiledEvaluators, compiled_ring
 from .models import compiled_model
 from .rings import can_rebind, compile_seconds, gains_model, rebind, ring_for, start_compiles
 
 __all__ = ["ring_for", "start_compiles", "gains_model", "compile_seconds", "rebind", "can_rebind",
-           "compiled_ring", "compiled_model", "CompiledEvaluators"]
+           "compiled_ring", "compiled_model", "CompiledEvaluators", "cancel_compiles"]

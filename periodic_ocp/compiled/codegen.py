@@ -26,6 +26,14 @@ large libraries for three objects it builds one after the other (the Ipopt ring,
 the gains' controlled model); started together they share the cores instead of queueing (on two
 cores 517 s against 713 s one at a time, ``benchmarks/bench_first_run.py``). A process that ends
 with compiles running waits for them, so their libraries land in the cache.
+
+A damaged cache never gives a wrong answer (:mod:`periodic_ocp.compiled.integrity`): a library is
+opened only when its bytes have the SHA-256 recorded when it was built, and used only after it
+agrees with its Function; one that fails either is moved aside with a warning and compiled anew. A
+damaged provenance record is discarded with a warning. An unusable cache directory gives the
+symbolic Functions (uncompiled evaluation) and a warning. An interrupt (Ctrl-C) during a compile
+kills the compilers at once (:func:`cancel_compiles`) and leaves no temporary directory and no
+partial entry.
 """
 
 from __future__ import annotations
@@ -33,6 +41,7 @@ from __future__ import annotations
 import hashlib
 import logging
 import os
+import re
 import shutil
 import subprocess
 import tempfile
@@ -47,6 +56,7 @@ import numpy as np
 
 from ..errors import InputError
 from .checks import agrees
+from .integrity import reject, trusted, usable, write_digest
 
 # its own logger: the command line shows compile notices without -v (a first run of the walker
 # compiles for about 9 minutes on two cores, silent otherwise), and the Newton tables only with it.
@@ -105,6 +115,10 @@ _PENDING: dict = {}
 _PENDING_MEMO: dict = {}
 _LOCK = threading.Lock()
 _POOL: Optional[ThreadPoolExecutor] = None
+_PROCS: set = set()  # the compiler processes running
+_TMPDIRS: set = set()  # the temporary build directories not yet removed
+_EPOCH = [0]  # raised by cancel_compiles: a compile submitted before it does not start
+_KEY = re.compile(r"[0-9a-f]{24}")
 
 
 COMPILE_JOB_BYTES = 5 * 2 ** 30  # memory per compiler: gcc -O1 peaked at 4.1 GB on the walker's edge Hessians
@@ -148,16 +162,25 @@ def record_path(directory: Path, f_name: str, provenance: str, flags) -> Path:
 def _write_memo(memo: Optional[Path], key: str) -> None:
     if memo is not None:  # written into place, like the library
         memo.parent.mkdir(exist_ok=True)
+        if memo.is_dir():
+            reject(memo, "is a directory, not a provenance record")
         tmp_memo = memo.parent / f".{memo.name}.{os.getpid()}.{threading.get_ident()}.tmp"
         tmp_memo.write_text(key)
         os.replace(tmp_memo, memo)
 
 
 def _recorded_key(memo: Path, name: str, directory: Path) -> Optional[str]:
-    """The key a provenance record holds, if the record and its library both exist."""
+    """The key a provenance record holds, if the record and its library both exist; a record
+    that is not a file of one key is discarded with a warning."""
     if not memo.exists():
         return None
-    key = memo.read_text().strip()
+    try:
+        key = memo.read_bytes().decode("ascii").strip()
+    except (OSError, UnicodeDecodeError):
+        key = None
+    if key is None or not _KEY.fullmatch(key):
+        reject(memo, "is not a provenance record (one key of 24 hex digits)")
+        return None
     return key if (directory / f"{name}_{key}.so").exists() else None
 
 
@@ -165,6 +188,8 @@ def is_cached(name: str, provenance: str, flags=DEFAULT_FLAGS, directory: Option
     """Whether the Function ``name`` built from ``provenance`` has its library in the cache (by
     the provenance record alone: no symbolic build, no serialisation)."""
     directory = Path(directory) if directory is not None else cache_dir()
+    if not directory.is_dir():
+        return False
     return _recorded_key(record_path(directory, name, provenance, flags), name, directory) is not None
 
 
@@ -179,37 +204,93 @@ def _generate(f: ca.Function, key: str) -> tuple:
     """Write ``f``'s C into a new temporary directory: ``(tmpdir, source path, MB)``."""
     tmp = tempfile.mkdtemp(prefix="periodic_ocp_cc_")
     src = f"{f.name()}_{key}.c"
+    with _LOCK:
+        _TMPDIRS.add(tmp)
     try:
         gen = ca.CodeGenerator(src, {"with_header": False})
         gen.add(f)
         gen.generate(tmp + os.sep)  # a prefix, not a chdir: the compiler threads share the working directory
     except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
+        _remove(tmp)
         raise
     path = Path(tmp) / src
     return tmp, path, path.stat().st_size / 1e6
 
 
-def _compile_c(name: str, tmp: str, src: Path, lib: Path, memo: Optional[Path], key: str, flags) -> float:
-    """Compile ``src`` into ``lib`` (renamed into place, so no one sees a half-written library),
-    record the key, remove ``tmp``; returns the seconds taken."""
+def _remove(tmp: str) -> None:
+    shutil.rmtree(tmp, ignore_errors=True)
+    with _LOCK:
+        _TMPDIRS.discard(tmp)
+
+
+def _run_compiler(name: str, cmd: list, cwd: str, epoch: int) -> None:
+    """Run the compiler in ``cwd``; killed at once by an exception here (KeyboardInterrupt) or by
+    :func:`cancel_compiles`. Raises RuntimeError when it fails or was cancelled."""
+    with _LOCK:
+        if epoch != _EPOCH[0]:
+            raise RuntimeError(f"compiling {name} was cancelled")
+        proc = subprocess.Popen(cmd, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        _PROCS.add(proc)
+    try:
+        _, err = proc.communicate()
+    except BaseException:
+        proc.kill()
+        proc.wait()
+        raise
+    finally:
+        with _LOCK:
+            _PROCS.discard(proc)
+    if proc.returncode != 0 or epoch != _EPOCH[0]:
+        raise RuntimeError(f"compiling {name} failed:\n{err[-2000:]}")
+
+
+def _compile_c(name: str, tmp: str, src: Path, lib: Path, memo: Optional[Path], key: str, flags,
+               epoch: Optional[int] = None) -> float:
+    """Compile ``src`` into ``lib`` (its digest recorded first, then the library renamed into
+    place, so no one sees a half-written library), record the key, remove ``tmp``; returns the
+    seconds taken. The compiler runs in ``tmp`` on relative names, so the library's bytes do not
+    depend on the temporary directory's name (racing writers write the same bytes)."""
     t0 = time.perf_counter()
     try:
         out = Path(tmp) / lib.name
-        cmd = [compiler(), *flags, str(src), "-o", str(out), "-lm"]
+        cmd = [compiler(), *flags, src.name, "-o", out.name, "-lm"]
         log.debug("%s", " ".join(cmd))
-        proc = subprocess.run(cmd, capture_output=True, text=True)
-        if proc.returncode != 0:
-            raise RuntimeError(f"compiling {name} failed:\n{proc.stderr[-2000:]}")
+        _run_compiler(name, cmd, tmp, _EPOCH[0] if epoch is None else epoch)
         tmp_lib = lib.parent / f".{lib.name}.{os.getpid()}.{threading.get_ident()}.tmp"
-        shutil.copyfile(out, tmp_lib)
-        os.replace(tmp_lib, lib)
+        try:
+            shutil.copyfile(out, tmp_lib)
+            write_digest(tmp_lib, lib)
+            os.replace(tmp_lib, lib)
+        finally:
+            if tmp_lib.exists():
+                tmp_lib.unlink()
         _write_memo(memo, key)
     finally:
-        shutil.rmtree(tmp, ignore_errors=True)
+        _remove(tmp)
     seconds = time.perf_counter() - t0
     log.info("compiled %s in %.1f s", name, seconds)
     return seconds
+
+
+def cancel_compiles() -> int:
+    """Stop every compile of this process at once (on an interrupt): kill the running compilers,
+    drop the queued compiles, remove their temporary directories. Nothing enters the cache.
+    Returns how many compiles were pending."""
+    with _LOCK:
+        _EPOCH[0] += 1
+        pending = list(_PENDING.values())
+        procs, tmps = list(_PROCS), list(_TMPDIRS)
+        _PENDING.clear()
+        _PENDING_MEMO.clear()
+    for future, _ in pending:
+        future.cancel()
+    for proc in procs:
+        proc.kill()
+    for tmp in tmps:
+        _remove(tmp)
+    if pending or procs:
+        log.warning("interrupted: %d compile(s) stopped; nothing of them was cached", len(pending))
+    return len(pending)
 
 
 def start_compile(f: ca.Function, flags=DEFAULT_FLAGS, directory: Optional[Path] = None,
@@ -220,7 +301,8 @@ def start_compile(f: ca.Function, flags=DEFAULT_FLAGS, directory: Optional[Path]
     Hessians), the compiler runs on one of :func:`compile_jobs` threads. Returns whether a
     compile began."""
     directory = Path(directory) if directory is not None else cache_dir()
-    directory.mkdir(parents=True, exist_ok=True)
+    if not usable(directory):
+        return False
     memo = record_path(directory, f.name(), provenance, flags) if provenance is not None else None
     if memo is not None:
         if memo in _PENDING_MEMO or is_cached(f.name(), provenance, flags, directory):
@@ -230,7 +312,7 @@ def start_compile(f: ca.Function, flags=DEFAULT_FLAGS, directory: Optional[Path]
     with _LOCK:
         if lib in _PENDING:
             return False
-    if lib.exists():
+    if trusted(lib):
         _write_memo(memo, key)
         return False
     tmp, src, size_mb = _generate(f, key)
@@ -238,7 +320,8 @@ def start_compile(f: ca.Function, flags=DEFAULT_FLAGS, directory: Optional[Path]
              directory)
     pool = _pool()  # not under _LOCK, which _pool takes
     with _LOCK:
-        _PENDING[lib] = (pool.submit(_compile_c, f.name(), tmp, src, lib, memo, key, tuple(flags)), memo)
+        _PENDING[lib] = (pool.submit(_compile_c, f.name(), tmp, src, lib, memo, key, tuple(flags), _EPOCH[0]),
+                         memo)
         if memo is not None:
             _PENDING_MEMO[memo] = key
     return True
@@ -256,6 +339,9 @@ def _wait(lib: Path, name: str) -> Optional[tuple]:
     t0 = time.perf_counter()
     try:
         return future.result(), time.perf_counter() - t0
+    except KeyboardInterrupt:
+        cancel_compiles()
+        raise
     finally:
         with _LOCK:
             _PENDING.pop(lib, None)
@@ -280,6 +366,8 @@ def load_recorded(name: str, provenance: str, check: Callable[[ca.Function], boo
     (:func:`periodic_ocp.compiled.checks.product_agrees`): a corrupted record that names
     the other kind's library fails it."""
     directory = Path(directory) if directory is not None else cache_dir()
+    if not directory.is_dir():
+        return None, None
     memo = record_path(directory, name, provenance, flags)
     if memo in _PENDING_MEMO:
         return None, None
@@ -287,9 +375,13 @@ def load_recorded(name: str, provenance: str, check: Callable[[ca.Function], boo
     if key is None:
         return None, None
     lib = directory / f"{name}_{key}.so"
+    if not trusted(lib):  # checked before it is opened
+        return None, None
     g = ca.external(name, str(lib))
     if not check(g):
-        log.warning("the library recorded for %s does not pass its check; not using it", name)
+        # the record or the library is wrong: the record goes; the caller's full key finds out
+        del g
+        reject(memo, f"names a library ({lib.name}) that does not pass its check")
         return None, None
     return g, {"key": key, "path": str(lib), "cached": True, "compile_seconds": 0.0, "compiler_seconds": 0.0,
                "key_from": "provenance", "background": False}
@@ -307,9 +399,38 @@ def compiled(f: ca.Function, flags=DEFAULT_FLAGS, directory: Optional[Path] = No
     library, on a background thread when ``background``; ``compile_seconds`` the part of it
     this call spent (all of it in the foreground; only the wait in the background, so that
     summed over a build it is the wall time the build lost to compiling).
+
+    A cached library is opened only when its bytes have their recorded digest, and used only when
+    it agrees with ``f``; otherwise it is moved aside with a warning and compiled anew. Where the
+    cache directory is unusable, returns ``f`` itself (uncompiled) with ``info["uncompiled"]``.
+    An interrupt stops this and every background compile at once (:func:`cancel_compiles`).
     """
     directory = Path(directory) if directory is not None else cache_dir()
-    directory.mkdir(parents=True, exist_ok=True)
+    if not usable(directory):
+        return f, {"key": None, "path": None, "cached": False, "compile_seconds": 0.0, "compiler_seconds": 0.0,
+                   "key_from": None, "background": False, "uncompiled": True}
+    try:
+        return _compiled(f, flags, directory, provenance)
+    except KeyboardInterrupt:
+        cancel_compiles()
+        raise
+
+
+def _cached(f: ca.Function, lib: Path) -> Optional[ca.Function]:
+    """The cached library ``lib`` of ``f``, if its digest holds and it agrees with ``f`` (else it is
+    moved aside)."""
+    if not trusted(lib):
+        return None
+    g = ca.external(f.name(), str(lib))
+    if agrees(f, g):
+        return g
+    del g  # closed before a new library is compiled to its path
+    reject(lib, f"does not compute {f.name()}")
+    return None
+
+
+def _compiled(f: ca.Function, flags, directory: Path, provenance: Optional[str]) -> tuple:
+    """:func:`compiled` in a usable cache directory."""
     memo = None
     key = None
     if provenance is not None:
@@ -327,10 +448,12 @@ def compiled(f: ca.Function, flags=DEFAULT_FLAGS, directory: Optional[Path] = No
     waited = _wait(lib, f.name())
     if waited is not None:
         info.update(compiler_seconds=waited[0], compile_seconds=waited[1], background=True)
-    elif lib.exists():
-        info["cached"] = True
-        _write_memo(memo, key)
     else:
+        g = _cached(f, lib) if lib.exists() else None
+        if g is not None:
+            info["cached"] = True
+            _write_memo(memo, key)
+            return g, info
         tmp, src, size_mb = _generate(f, key)
         log.info("compiling %s (%.1f MB of C; once, then cached in %s) ...", f.name(), size_mb, directory)
         info["compile_seconds"] = info["compiler_seconds"] = _compile_c(f.name(), tmp, src, lib, memo, key,

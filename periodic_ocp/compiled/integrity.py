@@ -1,0 +1,112 @@
+"""Trust in the on-disk cache by content: a library's SHA-256 is recorded when it is built and
+checked before the library is opened; what fails is moved aside with a one-line warning.
+
+A library ``NAME_KEY.so`` has its digest in ``NAME_KEY.so.sha256`` (64 hex characters), written
+into place before the library itself, so a library that exists has its digest. A library whose
+digest is missing or differs (truncated, overwritten, random bytes, text, empty) is never mapped:
+it is renamed to ``NAME_KEY.so.rejected`` and the caller compiles it anew. A cache directory that
+cannot be created or written gives uncompiled evaluation (the caller's choice) and one warning.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import os
+import shutil
+import threading
+from pathlib import Path
+
+log = logging.getLogger("periodic_ocp.codegen")
+
+_WARNED: set = set()  # the unusable cache directories already warned about in this process
+
+
+def digest_path(lib: Path) -> Path:
+    """Where the digest of library ``lib`` is recorded."""
+    return lib.with_name(lib.name + ".sha256")
+
+
+def file_digest(path: Path) -> str:
+    """The SHA-256 of a file's bytes, as 64 hex characters."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def write_digest(built: Path, lib: Path) -> None:
+    """Record the digest of ``built`` (the library about to be renamed to ``lib``), into place."""
+    target = digest_path(lib)
+    tmp = target.parent / f".{target.name}.{os.getpid()}.{threading.get_ident()}.tmp"
+    tmp.write_text(file_digest(built))
+    os.replace(tmp, target)
+
+
+def reject(path: Path, why: str) -> None:
+    """Move a damaged cache entry aside (to ``PATH.rejected``, or delete it where that fails),
+    and its digest record, with a one-line warning naming it."""
+    aside = path.with_name(path.name + ".rejected")
+    try:
+        if aside.is_dir() and not aside.is_symlink():
+            shutil.rmtree(aside, ignore_errors=True)
+        os.replace(path, aside)
+        where = f"moved aside to {aside.name}"
+    except OSError:
+        try:
+            shutil.rmtree(path) if path.is_dir() else path.unlink()
+            where = "deleted"
+        except OSError as exc:
+            where = f"could not be removed ({exc.strerror}): delete it"
+    if path.suffix == ".so":
+        try:
+            digest_path(path).unlink()
+        except OSError:
+            pass
+    log.warning("periodic_ocp cache: %s %s; %s, it will be rebuilt", path, why, where)
+
+
+def trusted(lib: Path) -> bool:
+    """Whether ``lib`` is a file whose bytes have the recorded digest. Read, never mapped; a
+    library that fails is rejected (:func:`reject`). False, without a warning, if it is absent."""
+    if not lib.exists():
+        return False
+    if not lib.is_file():
+        reject(lib, "is not a file")
+        return False
+    try:
+        want = digest_path(lib).read_bytes().decode("ascii").strip()
+    except (OSError, UnicodeDecodeError):
+        reject(lib, "has no readable digest record")
+        return False
+    try:
+        got = file_digest(lib)
+    except OSError as exc:
+        reject(lib, f"cannot be read ({exc.strerror})")
+        return False
+    if got != want:
+        reject(lib, "does not have its recorded digest (damaged or replaced)")
+        return False
+    return True
+
+
+def usable(directory: Path) -> bool:
+    """Whether ``directory`` can hold the cache (created if missing; a writable directory). An
+    unusable one is warned about once per process."""
+    why = None
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+        if not os.access(directory, os.W_OK | os.X_OK):
+            why = "is not writable"
+    except FileExistsError:
+        why = "is not a directory"
+    except OSError as exc:
+        why = f"cannot be created ({exc.strerror})"
+    if why is None:
+        return True
+    if str(directory) not in _WARNED:
+        _WARNED.add(str(directory))
+        log.warning("periodic_ocp cache: %s %s; evaluating uncompiled (set PERIODIC_OCP_CACHE to a "
+                    "writable directory)", directory, why)
+    return False

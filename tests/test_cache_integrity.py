@@ -1,0 +1,279 @@
+"""A damaged compile cache never gives a wrong answer: the oscillator solved with --compile on a
+cache whose libraries or records were replaced, damaged or made unusable gives the correct cost
+with a warning; an interrupt during a compile stops at once and leaves nothing behind."""
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+COST = 14.204676910116795  # the default oscillator's cost, uncompiled
+
+
+def run_cli(cache, *args, cwd, env=None, timeout=300):
+    """``periodic-ocp solve oscillator --compile --json ARGS`` on cache ``cache``: (rc, payload, stderr)."""
+    env = dict(os.environ if env is None else env, PERIODIC_OCP_CACHE=str(cache))
+    proc = subprocess.run([sys.executable, "-m", "periodic_ocp.cli", "solve", "oscillator", "--compile", "--json",
+                           *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout)
+    payload = json.loads(proc.stdout) if proc.returncode == 0 else None
+    return proc.returncode, payload, proc.stderr
+
+
+@pytest.fixture(scope="module")
+def caches(tmp_path_factory):
+    """Caches of the default oscillator (A), at c_x=5 (B) and with Gauss-Newton Hessians (G)."""
+    root = tmp_path_factory.mktemp("caches")
+    for name, args in (("A", ()), ("B", ("--param", "c_x=5")), ("G", ("--hessian", "gauss-newton"))):
+        rc, payload, err = run_cli(root / name, *args, cwd=root)
+        assert rc == 0, err
+        if name == "A":
+            assert payload["cost"] == pytest.approx(COST, rel=1e-9)
+    return root
+
+
+def fresh(caches, tmp_path, name="A") -> Path:
+    cache = tmp_path / "cache"
+    shutil.copytree(caches / name, cache)
+    return cache
+
+
+def library(cache: Path, stem: str) -> Path:
+    (lib,) = cache.glob(f"{stem}_*.so")
+    return lib
+
+
+def solves_correctly(cache, tmp_path, warning=True):
+    rc, payload, err = run_cli(cache, cwd=tmp_path)
+    assert rc == 0, err
+    assert payload["converged"] and payload["cost"] == pytest.approx(COST, rel=1e-9)
+    if warning:
+        assert "periodic_ocp cache:" in err, err
+    assert "Traceback" not in err
+    return err
+
+
+def test_an_uncompiled_solve_gives_the_reference_cost(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "periodic_ocp.cli", "solve", "oscillator", "--json"],
+                          cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout)["cost"] == pytest.approx(COST, rel=1e-12)
+
+
+def test_a_valid_cache_loads_without_a_warning(caches, tmp_path):
+    err = solves_correctly(fresh(caches, tmp_path), tmp_path, warning=False)
+    assert "compiling" not in err
+
+
+@pytest.mark.parametrize("with_digest", [False, True])
+def test_case1_another_problems_libraries_are_refused(caches, tmp_path, with_digest):
+    """Case 1: B's (c_x=5) libraries copied over A's files of the same names, with or without
+    their digest records: refused (digest, or the check), recompiled, the correct cost."""
+    cache = fresh(caches, tmp_path)
+    for stem in ("map150_edge_value", "edge_derivs"):
+        src, dst = library(caches / "B", stem), library(cache, stem)
+        shutil.copyfile(src, dst)
+        if with_digest:
+            shutil.copyfile(src.with_name(src.name + ".sha256"), dst.with_name(dst.name + ".sha256"))
+    err = solves_correctly(cache, tmp_path)
+    assert "edge_derivs" in err and list(cache.glob("*.rejected"))
+    solves_correctly(cache, tmp_path, warning=False)  # repaired
+
+
+@pytest.mark.parametrize("damage", ["truncate", "random", "text", "empty", "directory"])
+def test_cases2_3_a_damaged_library_is_never_opened(caches, tmp_path, damage):
+    """Case 2 (a truncated library: SIGBUS when mapped) and case 3 (random bytes, text, zero
+    length; a directory in its place)."""
+    cache = fresh(caches, tmp_path)
+    lib = library(cache, "edge_derivs")
+    if damage == "truncate":
+        os.truncate(lib, 4000)
+    elif damage == "random":
+        lib.write_bytes(os.urandom(20000))
+    elif damage == "text":
+        lib.write_text("not a library\n")
+    elif damage == "empty":
+        lib.write_bytes(b"")
+    else:
+        lib.unlink()
+        lib.mkdir()
+    err = solves_correctly(cache, tmp_path)
+    assert lib.name in err
+    solves_correctly(cache, tmp_path, warning=False)
+
+
+@pytest.mark.parametrize("damage", ["not-utf8", "garbage", "directory", "empty"])
+def test_case3_a_damaged_provenance_record_is_discarded(caches, tmp_path, damage):
+    cache = fresh(caches, tmp_path)
+    (record,) = (cache / "keys").glob("edge_derivs_*")
+    if damage == "not-utf8":
+        record.write_bytes(b"\xff\xfe\x00\x81" * 10)
+    elif damage == "garbage":
+        record.write_text("../../etc/passwd\n")
+    elif damage == "empty":
+        record.write_text("")
+    else:
+        record.unlink()
+        record.mkdir()
+        (record / "x").write_text("x")
+    err = solves_correctly(cache, tmp_path)
+    assert record.name in err
+    solves_correctly(cache, tmp_path, warning=False)
+
+
+@pytest.mark.parametrize("with_digest", [False, True])
+def test_case4_a_gauss_newton_library_in_the_exact_ones_place_is_refused(caches, tmp_path, with_digest):
+    cache = fresh(caches, tmp_path)
+    exact = library(cache, "edge_derivs")
+    # G holds the exact edge derivatives too (a Gauss-Newton ring's exact derivatives): the other one
+    (gn,) = [p for p in (caches / "G").glob("edge_derivs_*.so") if p.name != exact.name]
+    shutil.copyfile(gn, exact)
+    if with_digest:
+        shutil.copyfile(gn.with_name(gn.name + ".sha256"), exact.with_name(exact.name + ".sha256"))
+    err = solves_correctly(cache, tmp_path)
+    assert exact.name in err
+
+
+def test_case5_a_cache_that_is_a_file_evaluates_uncompiled(tmp_path):
+    cache = tmp_path / "cache"
+    cache.write_text("not a directory")
+    err = solves_correctly(cache, tmp_path)
+    assert "evaluating uncompiled" in err and cache.read_text() == "not a directory"
+
+
+def test_case5_a_cache_below_a_file_evaluates_uncompiled(tmp_path):
+    (tmp_path / "file").write_text("x")
+    err = solves_correctly(tmp_path / "file" / "cache", tmp_path)
+    assert "evaluating uncompiled" in err
+
+
+@pytest.mark.skipif(hasattr(os, "geteuid") and os.geteuid() == 0, reason="root ignores permissions")
+def test_case5_a_read_only_cache_evaluates_uncompiled(tmp_path):
+    cache = tmp_path / "cache"
+    cache.mkdir()
+    cache.chmod(0o500)
+    try:
+        err = solves_correctly(cache, tmp_path)
+    finally:
+        cache.chmod(0o700)
+    assert "evaluating uncompiled" in err and not list(cache.iterdir())
+
+
+def slow_compiler(tmp_path: Path) -> tuple[Path, Path]:
+    """A compiler that records its pid in a marker file and then runs for a minute."""
+    marker = tmp_path / "compiler.pid"
+    cc = tmp_path / "slowcc"
+    cc.write_text(f"#!/bin/sh\necho $$ > {marker}.tmp\nmv {marker}.tmp {marker}\nexec sleep 60\n")
+    cc.chmod(0o755)
+    return cc, marker
+
+
+@pytest.mark.parametrize("to_group", [False, True])
+def test_case10_an_interrupt_during_a_compile_stops_at_once_and_leaves_nothing(tmp_path, to_group):
+    """SIGINT to the CLI (or to its process group, as a terminal's Ctrl-C) while its compiler
+    runs: it exits within about a second, the compiler is gone, and no temporary directory
+    and no cache entry is left."""
+    cc, marker = slow_compiler(tmp_path)
+    cache, tmp = tmp_path / "cache", tmp_path / "tmp"
+    tmp.mkdir()
+    env = dict(os.environ, PERIODIC_OCP_CACHE=str(cache), CC=str(cc), TMPDIR=str(tmp))
+    proc = subprocess.Popen([sys.executable, "-m", "periodic_ocp.cli", "solve", "oscillator", "--compile"],
+                            cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    try:
+        deadline = time.monotonic() + 120
+        while not marker.exists():
+            assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+            time.sleep(0.05)
+        compiler_pid = int(marker.read_text())
+        time.sleep(0.3)
+        t0 = time.monotonic()
+        if to_group:
+            os.killpg(proc.pid, signal.SIGINT)
+        else:
+            proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=30)
+        seconds = time.monotonic() - t0
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    print(f"exit {proc.returncode} {seconds:.3f} s after SIGINT")
+    assert seconds < 3.0, seconds  # about 1 s; slack for a loaded machine
+    assert proc.returncode == 130, err
+    with pytest.raises(ProcessLookupError):
+        os.kill(compiler_pid, 0)
+    assert not list(tmp.iterdir())
+    left = [p for p in cache.rglob("*") if p.is_file()] if cache.exists() else []
+    assert not left, left
+
+
+def test_case10_an_interrupt_in_a_foreground_compile_kills_the_compiler(tmp_path, monkeypatch):
+    """In process: KeyboardInterrupt while ``compiled`` waits for its own compiler."""
+    import threading
+
+    import casadi as ca
+
+    from periodic_ocp.compiled import codegen
+    cc, marker = slow_compiler(tmp_path)
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    monkeypatch.setenv("CC", str(cc))
+    monkeypatch.setenv("TMPDIR", str(tmp))
+    monkeypatch.setattr("tempfile.tempdir", None)
+    x = ca.SX.sym("x", 2)
+    f = ca.Function("interrupted", [x], [ca.sin(x)])
+
+    def interrupt():
+        while not marker.exists():
+            time.sleep(0.02)
+        os.kill(os.getpid(), signal.SIGINT)
+    threading.Thread(target=interrupt, daemon=True).start()
+    t0 = time.monotonic()
+    with pytest.raises(KeyboardInterrupt):
+        codegen.compiled(f, directory=tmp_path / "cache")
+    assert time.monotonic() - t0 < 30
+    with pytest.raises(ProcessLookupError):
+        os.kill(int(marker.read_text()), 0)
+    assert not list(tmp.iterdir()) and not list((tmp_path / "cache").iterdir())
+    assert not codegen._PROCS and not codegen._TMPDIRS
+
+
+def test_racing_writers_write_the_same_bytes(tmp_path, monkeypatch):
+    """The compiler runs on relative names in its temporary directory, so two compiles of one
+    Function give the same library bytes (and the digest of either holds for both)."""
+    import casadi as ca
+
+    from periodic_ocp.compiled import codegen
+    monkeypatch.delenv("CC", raising=False)
+    x = ca.SX.sym("x", 2)
+    f = ca.Function("twice", [x], [ca.sin(x) * x[0]])
+    digests = []
+    for name in ("a", "b"):
+        _, info = codegen.compiled(f, directory=tmp_path / name)
+        digests.append(Path(info["path"] + ".sha256").read_text())
+    assert digests[0] == digests[1]
+
+
+def test_case5_an_unwritable_cache_gives_the_uncompiled_function(tmp_path, monkeypatch, caplog):
+    """In process, with permissions simulated (root ignores them): the symbolic Function itself,
+    flagged uncompiled, and one warning naming the directory."""
+    import logging
+
+    import casadi as ca
+
+    from periodic_ocp.compiled import codegen, integrity
+    cache = tmp_path / "cache"
+    cache.mkdir()
+    monkeypatch.setattr(integrity.os, "access", lambda path, mode: False)
+    x = ca.SX.sym("x", 2)
+    f = ca.Function("unwritable", [x], [ca.sin(x)])
+    with caplog.at_level(logging.WARNING, logger="periodic_ocp.codegen"):
+        g, info = codegen.compiled(f, directory=cache, provenance=codegen.provenance("unwritable"))
+        assert not codegen.start_compile(f, directory=cache)
+    assert g is f and info["uncompiled"] and not list(cache.iterdir())
+    assert caplog.text.count(str(cache)) == 1 and "not writable" in caplog.text
