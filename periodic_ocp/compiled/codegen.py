@@ -56,7 +56,7 @@ import numpy as np
 
 from ..errors import InputError
 from .checks import agrees
-from .integrity import reject, trusted, usable, write_digest
+from .integrity import reject, trusted, usable, write_digest, write_text_atomic
 
 # its own logger: the command line shows compile notices without -v (a first run of the walker
 # compiles for about 9 minutes on two cores, silent otherwise), and the Newton tables only with it.
@@ -164,9 +164,7 @@ def _write_memo(memo: Optional[Path], key: str) -> None:
         memo.parent.mkdir(exist_ok=True)
         if memo.is_dir():
             reject(memo, "is a directory, not a provenance record")
-        tmp_memo = memo.parent / f".{memo.name}.{os.getpid()}.{threading.get_ident()}.tmp"
-        tmp_memo.write_text(key)
-        os.replace(tmp_memo, memo)
+        write_text_atomic(memo, key)
 
 
 def _recorded_key(memo: Path, name: str, directory: Path) -> Optional[str]:
@@ -339,9 +337,6 @@ def _wait(lib: Path, name: str) -> Optional[tuple]:
     t0 = time.perf_counter()
     try:
         return future.result(), time.perf_counter() - t0
-    except KeyboardInterrupt:
-        cancel_compiles()
-        raise
     finally:
         with _LOCK:
             _PENDING.pop(lib, None)

@@ -36,12 +36,17 @@ def file_digest(path: Path) -> str:
     return h.hexdigest()
 
 
+def write_text_atomic(target: Path, text: str) -> None:
+    """Write ``text`` to ``target`` through a temporary name of this process and thread, then
+    rename it into place: a reader sees the old file or the new one, never a part."""
+    tmp = target.parent / f".{target.name}.{os.getpid()}.{threading.get_ident()}.tmp"
+    tmp.write_text(text)
+    os.replace(tmp, target)
+
+
 def write_digest(built: Path, lib: Path) -> None:
     """Record the digest of ``built`` (the library about to be renamed to ``lib``), into place."""
-    target = digest_path(lib)
-    tmp = target.parent / f".{target.name}.{os.getpid()}.{threading.get_ident()}.tmp"
-    tmp.write_text(file_digest(built))
-    os.replace(tmp, target)
+    write_text_atomic(digest_path(lib), file_digest(built))
 
 
 def reject(path: Path, why: str) -> None:
