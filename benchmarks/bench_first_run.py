@@ -14,6 +14,7 @@ Writes ``benchmarks/results/first_run.json``::
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import re
 import subprocess
@@ -21,10 +22,13 @@ import sys
 import tempfile
 import time
 
-from benchmarks.harness import measure, write_results
+from benchmarks.harness import RESULTS_DIR, measure, write_results
 
 SETTINGS = {"serial": "1", "default": None}  # PERIODIC_OCP_COMPILE_JOBS for each setting
 _COMPILED = re.compile(r"^compiled (\S+) in ([0-9.]+) s$")
+_COMPILING = re.compile(r"^compiling (\S+) \(([0-9.]+) MB of C")
+# the first iteration's line under -v: Ipopt's ("ipopt    0 ...") or the Newton table's first row
+_ITERATION = re.compile(r"^(ipopt +[0-9]+ |\s+1 +-?[0-9.]+e[+-][0-9]+ )")
 _STAGE = re.compile(r"^stage (\d+)/(\d+) (.*): (\S+) after (\d+) iterations")
 
 
@@ -38,24 +42,34 @@ def first_run(jobs) -> dict:
         if jobs is not None:
             env["PERIODIC_OCP_COMPILE_JOBS"] = jobs
         out = os.path.join(tmp, "result")
-        cmd = [sys.executable, "-m", "periodic_ocp.cli", "solve", "walker", "--out", out]
+        cmd = [sys.executable, "-m", "periodic_ocp.cli", "solve", "walker", "--out", out, "-v"]
 
-        def run():
-            return subprocess.run(cmd, env=env, capture_output=True, text=True)
+        def run():  # stderr read line by line, each line timed from the start
+            t0 = time.perf_counter()
+            proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            timed = [(time.perf_counter() - t0, line.rstrip("\n")) for line in proc.stderr]
+            proc.stdout.read()
+            proc.wait()
+            return proc, timed
 
         timing = measure(run, warmup=0, repeat=1)
-        proc = timing["last"]
-        lines = proc.stderr.splitlines()
-        compiles = [dict(name=m[1], seconds=float(m[2])) for m in map(_COMPILED.match, lines) if m]
-        stages = [dict(stage=m[3], status=m[4], iterations=int(m[5])) for m in map(_STAGE.match, lines) if m]
+        proc, timed = timing["last"]
+        lines = [line for _, line in timed]
+        sizes = {m[1]: float(m[2]) for m in map(_COMPILING.match, lines) if m}
+        compiles = [dict(name=m[1], seconds=float(m[2]), c_mb=sizes.get(m[1]))
+                    for m in map(_COMPILED.match, lines) if m]
+        stages = [dict(stage=m[3], status=m[4], iterations=int(m[5]), line=m[0])
+                  for m in map(_STAGE.match, lines) if m]
+        first = next((t for t, line in timed if _ITERATION.match(line)), None)
         row = dict(compile_jobs=int(jobs) if jobs else _default_jobs(),
-                   returncode=proc.returncode, wall_s=timing["median_s"], compiles=compiles,
-                   compiler_s=sum(c["seconds"] for c in compiles), stages=stages)
+                   returncode=proc.returncode, wall_s=timing["median_s"], first_iteration_s=first,
+                   compiles=compiles, compiler_s=sum(c["seconds"] for c in compiles), stages=stages,
+                   still_compiling=[line for line in lines if "still compiling in the background" in line])
         if proc.returncode == 0:
             result = RingResult.load(out)
             row.update(status=result.status.value, cost=result.cost)
         else:
-            row.update(status="failed", stderr_tail=proc.stderr[-2000:])
+            row.update(status="failed", stderr_tail="\n".join(lines[-40:]))
     return row
 
 
@@ -86,6 +100,14 @@ def main(argv=None) -> dict:
         out[name] = dict(first_run(SETTINGS[name]), started_utc=t0)
         print(f"{name}: {out[name]['status']} in {out[name]['wall_s']:.0f} s, {out[name]['compiler_s']:.0f} s "
               f"of compiler time over {len(out[name]['compiles'])} libraries", flush=True)
+    previous = RESULTS_DIR / "first_run.json"
+    if previous.exists():  # the runs of the settings not rerun, and the record before this one, stay
+        before = json.loads(previous.read_text())
+        for name, row in before.get("results", {}).items():
+            if name not in out and name != "before":
+                out[name] = row
+        out["before"] = {"date": before.get("date"), "results": {k: v for k, v in before.get("results", {}).items()
+                                                                 if k != "before"}}
     path = write_results("first_run", out)
     print(f"wrote {path}")
     return out

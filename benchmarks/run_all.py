@@ -78,6 +78,22 @@ def summary() -> str:
                          f"{1e3 * first['selected_inverse']['median_s']:.1f} ms to "
                          f"{1e3 * last['selected_inverse']['median_s']:.0f} ms, log-log slope "
                          f"{slope if isinstance(slope, str) else f'{slope:.2f}'} | - |")
+    scaling = _load("scaling")
+    if scaling:
+        sc = scaling["results"]
+        rows, ex = sc["rows"], sc["exponent"]
+        lines.append(f"| coupled oscillators n = {rows[0]['n']} to {rows[-1]['n']} from a near-cycle start: iterations "
+                     "of the default (auto) / none / period, exact Hessian | "
+                     + "; ".join(f"n={r['n']}: {r['exact']['auto']['iterations']}/{r['exact']['none']['iterations']}/"
+                                 f"{r['exact']['period']['iterations']}" for r in rows) + " | - |")
+        lines.append(f"| per-iteration time n = {rows[0]['n']} to {rows[-1]['n']} ({scaling['date'][:10]}, "
+                     f"{scaling['machine']['cpu']}): exact Hessian, Gauss-Newton | "
+                     f"{1e3 * rows[0]['exact']['per_iteration_s']:.1f} to {1e3 * rows[-1]['exact']['per_iteration_s']:.1f} ms "
+                     f"(log-log slope {ex['exact']['per_iteration_s']['all_n']:.2f}), "
+                     f"{1e3 * rows[0]['gauss-newton']['per_iteration_s']:.1f} to "
+                     f"{1e3 * rows[-1]['gauss-newton']['per_iteration_s']:.1f} ms "
+                     f"(slope {ex['gauss-newton']['per_iteration_s']['all_n']:.2f}) | linear in n (Gauss-Newton), "
+                     "quadratic (exact) |")
     if solve:
         nf = solve["results"]["noise_floor"]
         lines.append("")
@@ -98,8 +114,9 @@ def main():
     ap.add_argument("--summary-only", action="store_true")
     args = ap.parse_args()
     if not args.summary_only:
-        from benchmarks import bench_lmdp, bench_policy, bench_posterior, bench_robustness, bench_solve
+        from benchmarks import bench_lmdp, bench_policy, bench_posterior, bench_robustness, bench_scaling, bench_solve
         bench_solve.main()
+        bench_scaling.main()
         bench_policy.main()
         bench_lmdp.main()
         bench_posterior.main([])

@@ -21,6 +21,7 @@ import os
 import sys
 import sysconfig
 import traceback
+import warnings
 from pathlib import Path
 
 from .baselines.lmdp import solve_lmdp
@@ -29,7 +30,7 @@ from .compare_report import write_report
 from .compiled import cancel_compiles
 from .errors import InputError, PeriodicOCPError
 from .jsonout import finite_json
-from .loading import check_result_source, load, load_with_source, problem_for_result
+from .loading import UncheckedResultWarning, check_result_source, load, load_with_source, problem_for_result
 from .plotting import save_result_figures
 from .recipe import solve_recipe
 from .result import RingResult, check_out_path, save_with_fallback
@@ -66,8 +67,13 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--singular-noise", choices=("floor", "exact"), default=None, help="default floor")
     s.add_argument("--noise-floor", type=float, default=None)
     s.add_argument("--max-iter", type=int, default=None)
-    s.add_argument("--continuation", choices=("period", "floor", "both", "none"), default=None)
-    s.add_argument("--compile", action="store_true", help="generate and compile C (cached on disk)")
+    s.add_argument("--continuation", choices=("auto", "period", "floor", "both", "none"), default=None,
+                   help="default auto: the plain solve first from a given start, the period continuation at once "
+                        "from the generator's")
+    s.add_argument("--compile", nargs="?", const="on", choices=("off", "on", "background"), default=None,
+                   help="generate and compile C, cached on disk: background (the default) starts at once in "
+                        "CasADi's virtual machine and switches to each library as it lands; on waits for "
+                        "them; off never compiles (--compile alone: on)")
     s.add_argument("--threads", type=int, default=None,
                    help="threads for the edge Hessians (default 0: one per core when compiled)")
     s.add_argument("--no-recipe", action="store_true",
@@ -89,6 +95,12 @@ def _parser() -> argparse.ArgumentParser:
     m.add_argument("--burn-in", type=int, default=None, help="steps left out of the average (default N)")
     m.add_argument("--integrator", choices=("euler", "rk4"), default="euler")
     m.add_argument("--substeps", type=int, default=1, help="sub-steps per control step (e.g. 4 with rk4)")
+    m.add_argument("--states", type=Path, default=None, metavar="PATH.npy",
+                   help="write the recorded states, (K, rollouts, n) with K = steps // record-every + 1, "
+                        "to this .npy file as the run goes, chunk by chunk (memory: one chunk; the "
+                        "disk's free space is checked first). Default: no states, only the statistics")
+    m.add_argument("--record-every", type=int, default=None, metavar="K",
+                   help="with --states: record every K-th state (default 1)")
     m.add_argument("--json", action="store_true")
     m.add_argument("--progress", action="store_true", help="progress bar on stderr")
     m.add_argument("--problem", type=Path, default=None, metavar="PATH",
@@ -230,8 +242,15 @@ def _solve_overrides(args) -> dict:
         overrides["max_iter"] = args.max_iter
     if args.continuation is not None:
         overrides["continuation"] = args.continuation
-    if args.compile:
-        overrides["compile"] = True
+    return overrides
+
+
+def _every_stage_overrides(args) -> dict:
+    """The options the user set that apply to every stage of a recipe: how its Functions are
+    evaluated (compiled or not, threads) is the user's machine's choice, not a stage's."""
+    overrides = {}
+    if args.compile is not None:
+        overrides["compile"] = args.compile
     if args.threads is not None:
         overrides["threads"] = args.threads
     return overrides
@@ -248,10 +267,12 @@ def _solve(args) -> int:
         plan.check_for(problem)
         log = (lambda line: print(line, file=sys.stderr, flush=True)) if not args.json else None
         result, reports = solve_recipe(problem, plan, N=args.N, period=args.period, seed=args.seed,
-                                       final_options=overrides, log=log)
+                                       final_options=overrides, every_stage=_every_stage_overrides(args),
+                                       log=log)
         stages = [st.to_dict() for st in reports]
     else:
-        result = solve(problem, args.N, args.period, seed=args.seed, options=overrides, plan=plan)
+        result = solve(problem, args.N, args.period, seed=args.seed,
+                       options={**overrides, **_every_stage_overrides(args)}, plan=plan)
     result = dataclasses.replace(result, problem_spec=_portable_spec(args.problem, source),
                                  problem_source=source)
     summary = result.summary()
@@ -284,10 +305,20 @@ def _solve(args) -> int:
     return EXIT_OK if result.converged else EXIT_NOT_CONVERGED
 
 
-def _result_problem(result: RingResult, problem_path):
-    """The problem of a result, rebuilt by registered name, or from the file the user named."""
+def _result_problem(result: RingResult, problem_path, command: str = "simulate"):
+    """The problem of a result, rebuilt by registered name, or from the file the user named, and
+    checked against the result's fingerprint; a result too old to have one is used with a
+    one-line warning on stderr."""
     try:
-        return problem_for_result(result, problem_path)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", UncheckedResultWarning)
+            problem = problem_for_result(result, problem_path)
+        for w in caught:
+            if issubclass(w.category, UncheckedResultWarning):
+                print(f"periodic-ocp {command}: warning: {w.message}", file=sys.stderr)
+            else:
+                warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+        return problem
     except PeriodicOCPError:
         raise
     except Exception as exc:  # noqa: BLE001 -- the problem's own code, as in _load
@@ -295,6 +326,13 @@ def _result_problem(result: RingResult, problem_path):
 
 
 def _simulate(args) -> int:
+    if args.states is not None:  # the states file's target, before any work
+        if args.states.suffix != ".npy":
+            raise InputError("--states", f"must be a file path ending in .npy, got {str(args.states)!r}")
+        args.states = check_out_path(args.states, "--states")
+    elif args.record_every is not None:
+        raise InputError("--record-every", "only applies with --states (without it no states are kept)")
+    record_every = 1 if args.record_every is None else args.record_every
     result = RingResult.load(args.file)
     check_result_source(result, args.problem)  # refuse before any other work
     if not result.converged:
@@ -303,13 +341,19 @@ def _simulate(args) -> int:
     problem = _result_problem(result, args.problem)
     roll = simulate_result(result, problem, args.policy, steps=args.steps, rollouts=args.rollouts,
                            seed=args.seed, gains=args.gains, burn_in=args.burn_in, progress=args.progress,
-                           integrator=args.integrator, substeps=args.substeps)
+                           integrator=args.integrator, substeps=args.substeps, record_every=record_every,
+                           states_path=args.states)
     summary = roll.summary()
     summary.pop("h")
     summary.update(gains=args.gains, integrator=args.integrator, substeps=args.substeps)
     text = (f"{args.policy} policy ({args.gains} gains), {roll.rollouts} rollouts x {roll.steps} steps: "
             f"average cost rate {roll.cost_rate:.5g} +- {roll.cost_rate_stderr:.2g}"
             f" ({int(roll.diverged.sum())} diverged)")
+    if roll.states_path is not None:
+        shape = list(roll.states.shape)
+        summary.update(states=roll.states_path, states_shape=shape, record_every=record_every)
+        text += (f"\n  states {' x '.join(map(str, shape))} (record_every {record_every}) written to "
+                 f"{roll.states_path}")
     if roll.diverged.all():
         text += "\n  every rollout diverged: no average cost rate (exit status 1)"
     _emit(args, summary, text)

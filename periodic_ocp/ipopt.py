@@ -12,6 +12,7 @@ curvature with it), so the two can be compared under Ipopt too.
 
 from __future__ import annotations
 
+import logging
 import time
 import weakref
 from typing import Callable, Optional
@@ -25,6 +26,7 @@ from .result_types import MeanSolution, Status
 from .ring import Ring
 
 _CACHE: "weakref.WeakKeyDictionary[Ring, dict]" = weakref.WeakKeyDictionary()
+log = logging.getLogger("periodic_ocp")  # the Newton loop's logger: -v shows both tables
 
 IPOPT_STATUS = {  # anything else, Solved_To_Acceptable_Level included, is SOLVER_FAILED
     "Solve_Succeeded": Status.CONVERGED,
@@ -66,6 +68,8 @@ class IterationClock(ca.Callback):
 
     def eval(self, arg):
         self.records.append((time.perf_counter() - self.t0, float(arg[ca.nlpsol_out().index("f")])))
+        # as the Newton loop's table under -v: progress on long stages (and the first iteration's time)
+        log.info("ipopt %4d  %.9e  %.2f s", len(self.records) - 1, self.records[-1][1], self.records[-1][0])
         return [0]
 
 

@@ -18,7 +18,9 @@ BACKENDS = ("newton", "ipopt")
 HESSIANS = ("exact", "gauss-newton")
 SINGULAR_NOISE = ("floor", "exact")
 GAIN_SOURCES = ("ring", "chain", "riccati")
-CONTINUATION = ("period", "floor", "both", "none")
+COMPILE_MODES = ("background", "on", "off")
+EDGE_FORMS = ("auto", "nodes", "symbolic")
+CONTINUATION = ("auto", "period", "floor", "both", "none")
 GLOBALIZATIONS = ("line-search", "trust-region")
 
 
@@ -60,8 +62,24 @@ class Options:
             actual decrease is at least ``tr_accept`` of the predicted one; ``tr_subproblem_iter``
             secular-equation iterations per step). See :func:`periodic_ocp.newton._trust_region`
             for when the trust region pays.
-        compile: generate and compile C for the ring's Functions (cached on disk); worth it for
-            large models, where it is several times faster than CasADi's virtual machine.
+        compile: ``"background"`` (the default), ``"on"`` or ``"off"``: whether the ring's
+            Functions run as compiled C (generated once and cached on disk; for large models
+            many times faster than CasADi's virtual machine). ``"on"`` waits for the compiles
+            before the first iteration; ``"background"`` starts at once in the virtual machine,
+            compiles meanwhile and switches to each library between iterations as it lands
+            (:mod:`periodic_ocp.compiled.background`), and does not compile problems too small
+            to pay (the oscillator); ``"off"`` never compiles. ``True`` and ``False`` mean
+            ``"on"`` and ``"off"``.
+        edge_form: ``"auto"`` (the default), ``"nodes"`` or ``"symbolic"``: how the ring's edge
+            derivatives are built. ``"nodes"`` (constant noise B only) assembles each edge's
+            value, gradient, Hessian and constraints in numpy from per-node derivatives of the
+            problem's drift and cost (:mod:`periodic_ocp.node_derivatives`), whose libraries one
+            compile serves for every ring of the problem (both singular-noise modes, every N,
+            floor and Hessian kind); ``"symbolic"`` differentiates each edge Function whole.
+            They agree to rounding. ``"auto"``: nodes for a problem large enough to compile
+            (:func:`periodic_ocp.compiled.background.pays_to_compile`) with a constant B; else
+            symbolic, cheaper for small problems (the oscillator: 0.29 against 0.51 ms an
+            evaluation, the numpy assembly's overhead).
         threads: threads over which the ring's edge Hessians are evaluated (CasADi's threaded
             ``map``). ``0`` (the default) is automatic: one per CPU core when ``compile`` is on
             and one serial evaluation of the Hessians, timed at build, takes more than 5 ms
@@ -69,11 +87,18 @@ class Options:
             costs about a millisecond per call, so they pay on the walker (57 ms serial, 29 ms
             on two threads) and not on the oscillator. The cheap value and first-order
             Functions always stay serial. The numbers are the same either way (tested).
-        continuation: ``"period"`` (solve first at ``continuation_start * T``, then bring the
-            period down to T in geometric stages of ratio at most ``continuation_ratio``; see
-            :mod:`periodic_ocp.solver` for why), ``"floor"`` (the noise floor brought down from
+        continuation: ``"auto"`` (the default: first the plain solve at T from the start; only
+            if it fails, runs out of ``max_iter`` or collapses onto a fixed point, the
+            ``"period"`` continuation from the same start; see :mod:`periodic_ocp.mean` for the
+            decision and its measurements), ``"period"`` (solve first at
+            ``continuation_start * T``, then bring the period down to T in geometric stages of
+            ratio at most ``continuation_ratio``), ``"floor"`` (the noise floor brought down from
             ``floor_start`` by at most ``floor_ratio`` per stage), ``"both"``, or ``"none"``;
-            see :func:`periodic_ocp.solver.continuation_stages`.
+            see :func:`periodic_ocp.mean.continuation_stages`.
+        collapse_tol: under ``"auto"``, the plain solve has collapsed when the nodes' RMS
+            distance from their centroid falls to ``collapse_tol`` times the start's (a ring
+            shrunk onto one state); it is then stopped (Newton: at that iteration) and the
+            period continuation runs. In (0, 1).
     Posterior and policy:
         gains: default source of feedback gains: ``"ring"`` (the ring's own pairwise
             conditional) or ``"chain"`` (the local model unrolled into an open chain; see
@@ -100,13 +125,15 @@ class Options:
     tr_radius_max: float = 1e3
     tr_accept: float = 1e-4
     tr_subproblem_iter: int = 10
-    compile: bool = False
+    compile: str = "background"
+    edge_form: str = "auto"
     threads: int = 0
-    continuation: str = "period"
+    continuation: str = "auto"
     continuation_start: float = 1.6
     continuation_ratio: float = 1.3
     floor_start: float = 1e-1
     floor_ratio: float = 10.0
+    collapse_tol: float = 1e-3
     gains: str = "chain"
     chain_periods: int = 5
     ipopt: Mapping[str, Any] = dataclasses.field(default_factory=dict)
@@ -127,8 +154,10 @@ class Options:
             raise InputError("tr_accept", f"must be in (0, 0.25), got {tra}")
         object.__setattr__(self, "tr_accept", tra)
         object.__setattr__(self, "tr_subproblem_iter", _integer("tr_subproblem_iter", self.tr_subproblem_iter, 1))
-        if not isinstance(self.compile, bool):
-            raise InputError("compile", f"must be True or False, got {self.compile!r}")
+        if isinstance(self.compile, bool):
+            object.__setattr__(self, "compile", "on" if self.compile else "off")
+        _choice("compile", self.compile, COMPILE_MODES)
+        _choice("edge_form", self.edge_form, EDGE_FORMS)
         object.__setattr__(self, "threads", _integer("threads", self.threads, 0))
         start = _positive("continuation_start", self.continuation_start)
         if start < 1:
@@ -141,6 +170,10 @@ class Options:
         if fr <= 1:
             raise InputError("floor_ratio", f"must be > 1, got {fr}")
         object.__setattr__(self, "floor_ratio", fr)
+        ct = _positive("collapse_tol", self.collapse_tol)
+        if ct >= 1:
+            raise InputError("collapse_tol", f"must be in (0, 1), got {ct}")
+        object.__setattr__(self, "collapse_tol", ct)
         object.__setattr__(self, "continuation_start", start)
         object.__setattr__(self, "continuation_ratio", ratio)
         for name in ("noise_floor", "gtol", "xtol", "min_step", "reg_min", "reg_max", "ridge"):

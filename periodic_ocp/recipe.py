@@ -21,7 +21,7 @@ from .plan import RecipeStage, SolvePlan
 from .problem import Problem
 from .result import RingResult
 from .result_types import Status
-from .solver import resolve_options, result_from_mean, solve, solve_mean
+from .solver import resolve_options, result_from_mean, solve_mean
 from .validation import validate_N, validate_period
 
 
@@ -31,7 +31,9 @@ class StageReport:
 
     label: the stage's label. params: the problem params it set. status, iterations, cost: its
     outcome (cost: l at its means). solve_seconds, build_seconds, compile_seconds: its times.
-    means: (N, n) its last means (the next stage's start).
+    means: (N, n) its last means (the next stage's start). evaluation: how its ring's Functions
+    ran (:func:`stage_evaluation`: ``"compiled"``, ``"virtual machine"``, or the libraries that
+    landed during the stage and the iteration each took over from).
     """
 
     label: str
@@ -43,23 +45,40 @@ class StageReport:
     build_seconds: float
     compile_seconds: float
     means: np.ndarray
+    evaluation: str = ""
 
     def to_dict(self) -> dict:
         """A JSON-ready row: ``stage`` (the label), ``params``, ``status`` (its value),
-        ``iterations``, ``cost``, ``solve_s``, ``build_s``, ``compile_s`` and ``means``."""
+        ``iterations``, ``cost``, ``solve_s``, ``build_s``, ``compile_s``, ``evaluation`` and ``means``."""
         return dict(stage=self.label, params=dict(self.params), status=self.status.value,
                     iterations=self.iterations, cost=self.cost, solve_s=self.solve_seconds,
-                    build_s=self.build_seconds, compile_s=self.compile_seconds, means=self.means)
+                    build_s=self.build_seconds, compile_s=self.compile_seconds, evaluation=self.evaluation,
+                    means=self.means)
 
     def line(self, k: int, total: int) -> str:
         """The progress line of stage k (0-based) of ``total``."""
         return (f"stage {k + 1}/{total} {self.label}: {self.status.value} after {self.iterations} "
-                f"iterations, cost {self.cost:.8g}, {self.solve_seconds:.1f} s")
+                f"iterations, cost {self.cost:.8g}, {self.solve_seconds:.1f} s"
+                + (f" ({self.evaluation})" if self.evaluation else ""))
+
+
+def stage_evaluation(mean) -> str:
+    """How a stage's ring evaluated its Functions: ``"compiled"`` or ``"virtual machine"`` when
+    nothing changed during the stage, else the libraries that landed in it and about which
+    iteration each took over from (``compile="background"``), and any still compiling."""
+    core = mean.ring.core
+    first = core.evaluations - mean.iterations  # about one Hessian evaluation per iteration
+    landed = [s for s in core.switches if s["evaluation"] >= first]
+    if not landed:
+        return core.evaluation()
+    text = "virtual machine, then " + ", ".join(f"{s['name']} compiled from iteration {max(1, s['evaluation'] - first + 1)}"
+                                                for s in landed)
+    return text + "".join(f", compiling {name}" for name in core.compiling)
 
 
 def solve_recipe(problem: Problem, plan: SolvePlan, *, N: Optional[int] = None, period: Optional[float] = None,
                  X0: Optional[np.ndarray] = None, seed: Optional[int] = None,
-                 final_options: Optional[dict] = None,
+                 final_options: Optional[dict] = None, every_stage: Optional[dict] = None,
                  log: Optional[Callable[[str], None]] = None) -> tuple[RingResult, list[StageReport]]:
     """Solve in stages: one :func:`~periodic_ocp.solver.solve` per stage of ``plan.recipe``, each
     from the last stage's means (the first from X0 (N, n), default: the problem's generator with
@@ -68,8 +87,9 @@ def solve_recipe(problem: Problem, plan: SolvePlan, *, N: Optional[int] = None, 
     Earlier stages are warm starts: only their means are found (no posterior), and their status
     does not stop the recipe (an unconverged stage hands on its last iterate) unless their means
     are non-finite. A stage's options are ``plan.stage_options(stage)``; ``final_options`` (the
-    user's own, e.g. from the command line) apply on top of the *last* stage only. Returns
-    ``(result, reports)``: the last stage's :class:`RingResult` (its status is the recipe's) and
+    user's own, e.g. from the command line) apply on top of the *last* stage only, and
+    ``every_stage`` (how the Functions are evaluated: ``compile``, ``threads``) on top of every
+    stage's. Returns ``(result, reports)``: the last stage's :class:`RingResult` (its status is the recipe's) and
     a :class:`StageReport` per stage run. A stage with ``params`` is solved on
     ``plan.factory(**{**problem.params, **params})`` (at the problem's runtime parameters'
     values, less those the stage sets), or on ``problem.with_runtime_params(**params)`` when
@@ -84,6 +104,7 @@ def solve_recipe(problem: Problem, plan: SolvePlan, *, N: Optional[int] = None, 
         opts = plan.stage_options(stage)
         if k == len(recipe) - 1 and final_options:
             opts.update(final_options)
+        opts.update(every_stage or {})
         stages.append((stage, opts, stage_problem(problem, plan, stage.params)))
     compile_ahead(stages, N, period)
     X, reports, result = X0, [], None
@@ -92,10 +113,12 @@ def solve_recipe(problem: Problem, plan: SolvePlan, *, N: Optional[int] = None, 
             X = problem.make_initial_guess(validate_N(problem.N if N is None else N),
                                            validate_period(problem.period if period is None else period), seed)
         if k == len(recipe) - 1:
-            result = solve(variant, N, period, X0=X, seed=seed, options=opts)
+            options = resolve_options(opts)
+            mean = solve_mean(variant, N, period, X0=X, seed=seed, options=options)
+            result = result_from_mean(variant, options, mean)
             report = StageReport(stage.label, dict(stage.params), result.status, result.iterations, result.cost,
                                  result.solve_seconds, result.build_seconds, result.compile_seconds,
-                                 result.means)
+                                 result.means, stage_evaluation(mean))
         else:
             report, result = _warm_start(variant, stage, opts, N, period, X, seed)
         reports.append(report)
@@ -117,7 +140,7 @@ def _warm_start(variant: Problem, stage: RecipeStage, opts: dict, N, period, X, 
         result = result_from_mean(variant, stage_options, mean)  # the failure is the recipe's result
     report = StageReport(stage.label, dict(stage.params), mean.status, mean.iterations,
                          mean.ring.value(mean.X, mean.period), mean.solve_seconds, mean.build_seconds,
-                         compile_seconds(mean.ring), mean.X)
+                         compile_seconds(mean.ring), mean.X, stage_evaluation(mean))
     return report, result
 
 

@@ -38,6 +38,16 @@ each run's start node); ``"feedforward"``: the cycle's open-loop controls
 no state feedback. Simulations are deterministic by default (``noise=0``): the question is
 whether the law brings a perturbed state back, not the stationary spread; ``noise=1`` adds the
 model's noise.
+
+Memory. The M R runs of one key are simulated together, and their recorded states (K = periods
+N' / record_every + 1 per run) are kept for the judging and the figure's projections, which are
+kept for every key: with L = N' / record_every the study needs about
+``8 M R (K (3 n + 2 keys + 2) + 4 n L + n)`` bytes, and a reference orbit
+(:func:`study_memory_need`). That is checked against the available memory
+(:mod:`periodic_ocp.memory`) before any run starts: ``InputError`` naming ``runs``,
+``magnitudes`` or ``periods`` (whichever factor is largest) with the need and the fix.
+:func:`floquet_multipliers` holds only a few copies of the (N', 2n, n) pushed states, a multiple
+of the result's own covariance blocks, with no argument that makes it grow.
 """
 
 from __future__ import annotations
@@ -49,6 +59,7 @@ import numpy as np
 
 from .controls import control_from_target
 from .errors import InputError
+from .memory import require_memory
 from .policy import FeedbackLaw, policy_for_law
 from .problem import Problem
 from .simulate import simulate
@@ -181,13 +192,27 @@ def perturbation_study(result, problem: Problem, *, magnitudes: Sequence[float],
             integrator) or ``"cycle"`` (the ring's cycle); module docstring.
         integrators: (name, substeps) pairs for :func:`periodic_ocp.simulate.simulate`; the
             substep is ``h / substeps``.
+        record_every: record every this-many states of the runs (1 to N', the orbit's nodes: the
+            last period is judged on its records).
+
+    Raises:
+        InputError: naming the field for invalid settings, and ``runs``, ``magnitudes`` or
+            ``periods`` before any run when the study would not fit in the available memory
+            (module docstring, memory).
     """
     mags, R, periods, tol = _checked_study(magnitudes, runs, periods, tol, noise, reference)
+    record_every = integer("record_every", record_every, 1)
+    integrators = _checked_integrators(integrators)
     law = FeedbackLaw.from_result(result, problem, gains)
-    fb = None if feedback == "clock" else policy_for_law(law, feedback)
     n = law.means.shape[1]
     mask = _checked_mask("mask", mask, n)
     dmask = _checked_mask("distance_mask", distance_mask, n)
+    if record_every > law.N:
+        raise InputError("record_every", f"must be at most the orbit's {law.N} nodes (one period), got "
+                                         f"{record_every}: the last period, which the runs are judged "
+                                         "on, would have no recorded state")
+    _require_study_memory(mags.size, R, periods, law.N, record_every, n, 2 * len(integrators))
+    fb = None if feedback == "clock" else policy_for_law(law, feedback)
     scale = spread_scale(law.means)
     rng = np.random.default_rng(seed)
     nodes = rng.integers(0, law.N, size=R)
@@ -225,6 +250,7 @@ def perturbation_study(result, problem: Problem, *, magnitudes: Sequence[float],
             on_cycle[key] = (dcyc <= tol).reshape(M, R)
             last_mean[key] = S[-(law.N // record_every):].mean(axis=0).reshape(M, R, n)
             projections[key] = (((S / scale) - centre) @ V.T).transpose(1, 0, 2).reshape(M, R, S.shape[0], 2)
+            del roll, S  # the next key's run is not to find this one's states still held
     settings = dict(runs=R, periods=periods, feedback=feedback, gains=gains, tol=tol, noise=noise,
                     seed=seed, integrators=[list(i) for i in integrators], steps=steps, h=law.h,
                     perturbed=int(mask.sum()), distance_on=int(dmask.sum()), nodes_in_orbit=law.N,
@@ -247,6 +273,50 @@ def _checked_study(magnitudes, runs, periods, tol, noise, reference):
     if reference not in ("orbit", "cycle"):
         raise InputError("reference", f"must be 'orbit' or 'cycle', got {reference!r}")
     return mags, R, periods, tol
+
+
+def _checked_integrators(integrators) -> tuple:
+    """The ``(name, substeps)`` pairs as a non-empty tuple (names and substeps are checked by
+    :func:`periodic_ocp.simulate.simulate`)."""
+    try:
+        pairs = tuple((name, substeps) for name, substeps in integrators)
+    except (TypeError, ValueError):
+        raise InputError("integrators", f"must be (name, substeps) pairs, got {integrators!r}") from None
+    if not pairs:
+        raise InputError("integrators", "must name at least one (name, substeps) pair")
+    return pairs
+
+
+def study_memory_need(magnitudes: int, runs: int, periods: int, nodes: int, record_every: int,
+                      n: int, keys: int) -> float:
+    """Estimated peak bytes of :func:`perturbation_study`: ``magnitudes x runs`` runs of
+    ``periods x nodes`` steps (N' = ``nodes``), every ``record_every``-th state of ``n``
+    components recorded, for ``keys`` policy/integrator pairs.
+
+    Per run, K = periods N' / record_every + 1 recorded states of 8 n bytes: the simulated states,
+    two temporaries as large while they are projected, the projection (K x 2) and its reshaped
+    copy, and the projections of the other keys kept; judging the last period (N' / record_every
+    states) takes about four temporaries of its size; the starts, n. Besides, one reference orbit
+    at a time: one run of (periods + 1) N' steps, all recorded, and temporaries of its size.
+    """
+    K = periods * nodes // record_every + 1
+    last = nodes // record_every
+    per_run = K * (3 * n + 2 * 2) + 2 * K * (keys - 1) + 4 * last * n + n
+    reference = 4 * ((periods + 1) * nodes + 1) * n
+    return 8.0 * (magnitudes * runs * per_run + reference)
+
+
+def _require_study_memory(M: int, R: int, periods: int, nodes: int, record_every: int, n: int,
+                          keys: int) -> None:
+    """InputError (``runs``, ``magnitudes`` or ``periods``, the largest factor) before any work
+    when the study would not fit in the available memory."""
+    need = study_memory_need(M, R, periods, nodes, record_every, n, keys)
+    K = periods * nodes // record_every + 1
+    field = max((("runs", R), ("magnitudes", M), ("periods", K)), key=lambda fv: fv[1])[0]
+    require_memory(field, need, f"the perturbation study ({M} magnitudes x {R} runs, each {periods} "
+                                f"periods of {nodes} steps with {K} recorded states of n = {n}, for "
+                                f"{keys} policy/integrator pairs)",
+                   "use fewer runs, magnitudes or periods, or a larger record_every")
 
 
 def _checked_mask(field: str, mask, n: int) -> np.ndarray:

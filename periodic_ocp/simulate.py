@@ -5,22 +5,38 @@ same discretisation as the ring, vectorised over rollouts. The reported rate is 
 ``q(x_k) + |u_k|^2 / (2 sigma^2)`` over steps ``k >= burn_in`` and all rollouts: the stochastic
 average cost that compares with the grid optimum (method notes 8), unlike the mean cycle's
 ``l / T``.
+
+Memory. The statistics are running sums: without stored states a run's memory does not depend on
+``steps``. Recorded states (every ``record_every``-th) are kept only when asked, in one of three
+places: in memory (``keep_states=True``, the default of :func:`simulate`: one (K, R, n) array whose
+size is checked against the available memory before the run starts), on disk
+(``states_path="run.npy"``: written chunk by chunk to an ``.npy`` file, the memory held being one
+chunk of at most ``chunk_records`` recorded steps, and ``Rollouts.states`` then the file opened
+read-only as a memory map) or nowhere but a callback (``on_states(first, chunk)`` sees every chunk
+as it is filled, e.g. to keep a reduction of the states).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import os
+import shutil
+import tempfile
+from pathlib import Path
 from typing import Callable, Optional
 
 import numpy as np
 
 from .errors import InputError
-from .memory import require_memory
+from .memory import available_bytes, format_bytes, require_memory
 from .policy import make_policy
 from .problem import Problem
 from .validation import integer, positive_float
 
 Policy = Callable[[np.ndarray, int], np.ndarray]
+StatesCallback = Callable[[int, np.ndarray], None]
+
+CHUNK_BYTES = 32 * 2 ** 20  # default size of one chunk of recorded states (chunk_records=None)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -28,7 +44,8 @@ class Rollouts:
     """Simulated trajectories.
 
     states: (K, R, n) states recorded every ``record_every`` steps (K = steps // record_every + 1),
-    or None when the run kept none (``keep_states=False``: only the running statistics);
+    or None when the run kept none (``keep_states=False``: only the running statistics); with
+    ``states_path`` a read-only ``np.memmap`` of that file (``states_path`` then says where);
     cost_rate: average cost rate over steps >= burn_in and all rollouts; cost_rate_stderr: its
     standard error across rollouts; per_rollout: (R,) each rollout's rate; control_cost_rate and
     state_cost_rate: the two parts; diverged: (R,) rollouts that left the finite range.
@@ -47,6 +64,7 @@ class Rollouts:
     control_cost_rate: float
     per_rollout: np.ndarray
     diverged: np.ndarray
+    states_path: Optional[str] = None
 
     def summary(self) -> dict:
         return dict(policy=self.policy, steps=self.steps, rollouts=self.rollouts, h=self.h,
@@ -59,7 +77,8 @@ def simulate(problem: Problem, policy: Policy, x0: np.ndarray, *, steps: int, h:
              rollouts: int = 1, seed: Optional[int] = None, burn_in: int = 0,
              record_every: int = 1, progress: bool = False, name: str = "",
              integrator: str = "euler", substeps: int = 1, noise_scale: float = 1.0,
-             keep_states: bool = True) -> Rollouts:
+             keep_states: bool = True, states_path=None, on_states: Optional[StatesCallback] = None,
+             chunk_records: Optional[int] = None) -> Rollouts:
     """Roll the closed loop ``u_k = policy(x_k, k)`` forward.
 
     Args:
@@ -71,18 +90,33 @@ def simulate(problem: Problem, policy: Policy, x0: np.ndarray, *, steps: int, h:
             sub-step (``sqrt(h / substeps) sigma B w``); the state cost is averaged over them.
         rollouts: R (ignored when x0 is (R, n)); seed: noise seed (reproducible runs).
         burn_in: steps excluded from the cost average (the transient from x0).
-        record_every: keep every this-many states; progress: show a tqdm progress bar.
-        keep_states: store the recorded states in ``Rollouts.states`` (one (K, R, n) array,
-            allocated once after checking its size against the available memory: InputError
-            ``record_every`` when it does not fit). False keeps only the running statistics
-            (per-rollout sums, divergence flags): memory independent of ``steps``.
+        record_every: record every this-many states (K = steps // record_every + 1 of them, the
+            start first); progress: show a tqdm progress bar.
+        keep_states: keep the recorded states in ``Rollouts.states``: in memory as one (K, R, n)
+            array, its size checked against the available memory before the run (InputError
+            ``record_every`` when it does not fit), or on disk with ``states_path``. False keeps
+            only the running statistics (per-rollout sums, divergence flags): memory independent
+            of ``steps``.
+        states_path: an ``.npy`` file to write the recorded states to instead of memory, chunk by
+            chunk as the run goes (through a temporary file beside it, renamed when the run ends,
+            removed if it fails); the disk's free space is checked first (InputError
+            ``states_path``). ``Rollouts.states`` is then the file opened read-only as a memory
+            map. Needs ``keep_states`` (an error with ``keep_states=False``).
+        on_states: called as ``on_states(first, chunk)`` with each chunk of recorded states, in
+            order: ``chunk`` (c, R, n) holds records ``first .. first + c - 1`` (record j is the
+            state after step ``j * record_every``, record 0 the start). The array is read-only
+            and reused after the call: copy what you keep. Works with any ``keep_states``: with
+            ``keep_states=False`` the callback is the only place the states go.
+        chunk_records: recorded steps per chunk (for ``states_path`` and ``on_states``; default:
+            as many as fit in 32 MiB or an eighth of the available memory, whichever is less, at
+            least 1; checked against the available memory, InputError ``chunk_records``); outside
+            memory only one chunk is held.
         noise_scale: multiplies the noise (0: deterministic closed loop, as in perturbation
             studies; 1: the model's noise).
 
     Rates average the rollouts that stayed finite; a diverged rollout's own rate is inf, and
     when every rollout diverged the rates are inf (the CLI then exits with status 1).
     """
-    n, m, sigma = problem.n, problem.m, problem.sigma
     steps = integer("steps", steps, 1)
     substeps = integer("substeps", substeps, 1)
     if integrator not in ("euler", "rk4"):
@@ -94,9 +128,20 @@ def simulate(problem: Problem, policy: Policy, x0: np.ndarray, *, steps: int, h:
     noise_scale = float(noise_scale)
     if not (np.isfinite(noise_scale) and noise_scale >= 0):
         raise InputError("noise_scale", f"must be a finite number >= 0, got {noise_scale!r}")
-    X = _start_states(x0, rollouts, n)
-    R = X.shape[0]
-    store = _state_store(X, steps, record_every) if keep_states else None
+    X = _start_states(x0, rollouts, problem.n)
+    recorder = _Recorder(X, steps, record_every, keep_states, states_path, on_states, chunk_records)
+    try:
+        return _run(problem, policy, X, recorder, steps=steps, h=h, seed=seed, burn_in=burn_in,
+                    record_every=record_every, progress=progress, name=name, integrator=integrator,
+                    substeps=substeps, noise_scale=noise_scale)
+    finally:
+        recorder.close()  # a run that failed or was interrupted leaves no partial states file
+
+
+def _run(problem, policy, X, recorder, *, steps, h, seed, burn_in, record_every, progress, name,
+         integrator, substeps, noise_scale) -> Rollouts:
+    """The rollouts' loop of :func:`simulate` (arguments validated), recording through ``recorder``."""
+    R, m, sigma = X.shape[0], problem.m, problem.sigma
     rng = np.random.default_rng(seed)
     last = X.copy()  # the last recorded state: where a diverged rollout is frozen
     total = np.zeros(R)
@@ -125,13 +170,119 @@ def simulate(problem: Problem, policy: Policy, x0: np.ndarray, *, steps: int, h:
             X[bad] = last[bad]  # freeze diverged rollouts
         if (k + 1) % record_every == 0:
             last = X.copy()
-            if store is not None:
-                store[(k + 1) // record_every] = X
+            recorder.record((k + 1) // record_every, X)
+    states, path = recorder.finish()
     per, rate, stderr, qrate = _rates(total, q_total, alive, steps - burn_in)
     return Rollouts(policy=name, steps=steps, rollouts=R, h=h, burn_in=int(burn_in), seed=seed,
-                    states=store, cost_rate=rate, cost_rate_stderr=stderr,
+                    states=states, cost_rate=rate, cost_rate_stderr=stderr,
                     state_cost_rate=qrate, control_cost_rate=(rate - qrate) if alive.any() else float("inf"), per_rollout=per,
-                    diverged=~alive)
+                    diverged=~alive, states_path=path)
+
+
+class _Recorder:
+    """Where the recorded states go: records 0 .. K-1 (K = steps // record_every + 1, record 0 =
+    the start X (R, n)) are filled into a buffer of at most ``chunk`` records, and each filled
+    chunk is handed on (written to the states file, given to ``on_states``).
+
+    In memory the buffer is a window of the one (K, R, n) store (so the store is filled in place);
+    otherwise it is one (chunk, R, n) array reused for every chunk, the only states held. Every
+    size is checked before the run: the store or the buffer against the available memory, the
+    file against the disk's free space.
+    """
+
+    def __init__(self, X: np.ndarray, steps: int, record_every: int, keep: bool, path, on_states,
+                 chunk: Optional[int]):
+        R, n = X.shape
+        self.K = K = steps // record_every + 1
+        row = R * n * X.itemsize
+        if on_states is not None and not callable(on_states):
+            raise InputError("on_states", f"must be a callable on_states(first, chunk), got {on_states!r}")
+        if path is not None and not keep:
+            raise InputError("states_path", "was given with keep_states=False; drop one of them "
+                                            "(keep_states=False keeps no states anywhere)")
+        self.path = self.tmp = self.fh = None
+        self.store = self.buffer = None
+        self.on_states = on_states
+        if chunk is not None:
+            self.chunk = min(integer("chunk_records", chunk, 1), K)
+        elif path is None and on_states is None:
+            self.chunk = K  # in memory only: the store is one window
+        else:  # 32 MiB, or an eighth of the available memory if less
+            have = available_bytes()
+            size = CHUNK_BYTES if have is None else min(CHUNK_BYTES, have // 8)
+            self.chunk = max(1, min(K, size // max(row, 1)))
+        if keep and path is None:
+            self.store = _state_store(X, steps, record_every)
+        elif keep or on_states is not None:
+            if path is not None:
+                self.path = _states_target(path, K * row)
+            require_memory("chunk_records", self.chunk * row,
+                           f"a chunk of {self.chunk} x {R} x {n} recorded states",
+                           "pass a smaller chunk_records")
+            self.buffer = np.empty((self.chunk, R, n))
+        self.active = self.store is not None or self.buffer is not None
+        if not self.active:
+            return
+        if self.path is not None:
+            self.fh, self.tmp = _open_npy(self.path, (K, R, n))
+        self.first = 0      # the first record of the chunk being filled
+        try:
+            self._window()
+            self.put(0, X)
+        except BaseException:  # on_states refused the first chunk: no temporary file left
+            self.close()
+            raise
+
+    def _window(self) -> None:
+        size = min(self.chunk, self.K - self.first)
+        self.window = (self.store[self.first:self.first + size] if self.store is not None
+                       else self.buffer[:size])
+
+    def put(self, j: int, X: np.ndarray) -> None:
+        self.window[j - self.first] = X
+        if j - self.first + 1 == len(self.window):
+            self._hand_on()
+
+    def record(self, j: int, X: np.ndarray) -> None:
+        """Record j (the state after step ``j * record_every``), X (R, n)."""
+        if self.active:
+            self.put(j, X)
+
+    def _hand_on(self) -> None:
+        chunk = self.window
+        if self.fh is not None:
+            self.fh.write(np.ascontiguousarray(chunk).data)
+        if self.on_states is not None:
+            view = chunk.view()
+            view.flags.writeable = False
+            self.on_states(self.first, view)
+        self.first += len(chunk)
+        if self.first < self.K:
+            self._window()
+
+    def finish(self) -> tuple[Optional[np.ndarray], Optional[str]]:
+        """After the last record: (Rollouts.states, Rollouts.states_path)."""
+        if self.active and self.first != self.K:  # pragma: no cover -- every record is put
+            raise RuntimeError(f"recorded {self.first} of {self.K} states")
+        if self.fh is None:
+            return self.store, None
+        self.fh.close()
+        self.fh = None
+        os.replace(self.tmp, self.path)
+        self.tmp = None
+        return np.load(self.path, mmap_mode="r"), str(self.path)
+
+    def close(self) -> None:
+        """Remove the temporary states file of a run that did not finish."""
+        if self.fh is not None:
+            self.fh.close()
+            self.fh = None
+        if self.tmp is not None:
+            try:
+                os.unlink(self.tmp)
+            except OSError:
+                pass
+            self.tmp = None
 
 
 def _state_store(X: np.ndarray, steps: int, record_every: int) -> np.ndarray:
@@ -140,11 +291,46 @@ def _state_store(X: np.ndarray, steps: int, record_every: int) -> np.ndarray:
     K = steps // record_every + 1
     needed = K * X.size * X.itemsize
     require_memory("record_every", needed, f"storing {K} x {X.shape[0]} x {X.shape[1]} states",
-                   "record fewer states (a larger record_every, fewer steps or rollouts) or pass "
-                   "keep_states=False to keep only the running statistics")
+                   "record fewer states (a larger record_every, fewer steps or rollouts), write them "
+                   "to disk with states_path=..., or pass keep_states=False to keep only the running "
+                   "statistics")
     store = np.empty((K,) + X.shape)
     store[0] = X
     return store
+
+
+def _states_target(path, needed: int) -> Path:
+    """The states file ``path`` (.npy, in an existing directory) after checking that the disk
+    there has ``needed`` bytes free; InputError("states_path") otherwise."""
+    text = str(path).strip() if path is not None else ""
+    target = Path(text)
+    if not text or target.suffix != ".npy" or target.is_dir():
+        raise InputError("states_path", f"must be a file path ending in .npy, got {str(path)!r}")
+    if not target.parent.is_dir():
+        raise InputError("states_path", f"the directory {str(target.parent)!r} does not exist; create "
+                                        "it first or choose another path")
+    free = shutil.disk_usage(target.parent).free
+    if needed > free:
+        raise InputError("states_path", f"the recorded states need about {format_bytes(needed)} "
+                                        f"({needed} bytes) but {format_bytes(free)} ({free} bytes) is "
+                                        f"free in {str(target.parent)!r}; record fewer states (a larger "
+                                        "record_every) or choose another disk")
+    return target
+
+
+def _open_npy(path: Path, shape: tuple) -> tuple:
+    """A temporary file beside ``path`` holding the .npy header of a C-ordered float64 array of
+    ``shape``, open for appending its data: (file, temporary path)."""
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fh = os.fdopen(fd, "wb")
+    try:
+        np.lib.format.write_array_header_1_0(fh, {"descr": np.lib.format.dtype_to_descr(np.dtype(float)),
+                                                  "fortran_order": False, "shape": tuple(int(d) for d in shape)})
+    except BaseException:
+        fh.close()
+        os.unlink(tmp)
+        raise
+    return fh, tmp
 
 
 def _start_states(x0, rollouts: int, n: int) -> np.ndarray:
@@ -199,15 +385,21 @@ def _rates(total: np.ndarray, q_total: np.ndarray, alive: np.ndarray, count: int
 def simulate_result(result, problem: Problem, policy: str = "nearest", *, steps: int = 20000,
                     rollouts: int = 20, seed: Optional[int] = 0, gains: str = "default",
                     burn_in: Optional[int] = None, progress: bool = False, record_every: int = 1,
-                    integrator: str = "euler", substeps: int = 1, keep_states: bool = False) -> Rollouts:
+                    integrator: str = "euler", substeps: int = 1, keep_states: bool = False,
+                    states_path=None, on_states: Optional[StatesCallback] = None,
+                    chunk_records: Optional[int] = None) -> Rollouts:
     """Simulate a converged ring result's policy from its first mean, at the ring's step.
 
-    Keeps only the running statistics unless ``keep_states`` (then every ``record_every``-th
-    state, see :func:`simulate`).
+    Keeps only the running statistics unless ``keep_states`` (every ``record_every``-th state in
+    memory), ``states_path`` (the same written to an .npy file, chunk by chunk) or ``on_states``
+    (each chunk given to a callback), see :func:`simulate`.
     """
+    if states_path is not None:
+        keep_states = True
     pol = make_policy(result, problem, policy, gains)
     if burn_in is None:
         burn_in = min(result.N, steps // 2)
     return simulate(problem, pol, result.means[0], steps=steps, h=result.h, rollouts=rollouts,
                     seed=seed, burn_in=burn_in, record_every=record_every, progress=progress,
-                    name=pol.name, integrator=integrator, substeps=substeps, keep_states=keep_states)
+                    name=pol.name, integrator=integrator, substeps=substeps, keep_states=keep_states,
+                    states_path=states_path, on_states=on_states, chunk_records=chunk_records)

@@ -32,7 +32,7 @@ from .options import Options
 from .plan import SolvePlan
 from .posterior import Posterior, PosteriorFailure, compute_posterior
 from .problem import Problem
-from .result import RingResult
+from .result import RingResult, problem_fingerprint
 from .result_types import Status
 from .ring import Ring
 from .validation import validate_N, validate_period
@@ -161,6 +161,7 @@ def _result(problem: Problem, options: Options, mean: MeanStage, status: Status,
         posterior_seconds=posterior_seconds,
         compile_seconds=compile_seconds(ring) if mean.build_seconds else 0.0,
         controls=controls,
+        problem_fingerprint=problem_fingerprint(problem, X),  # checked when a result is reused
     )
     if post is not None:
         fields.update(cov=post.cov, cov_next=post.cov_next, gains_ring=gains.ring, gains_chain=gains.chain,

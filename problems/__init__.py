@@ -4,4 +4,10 @@ Each module (or subpackage) exports a pure factory ``make_problem(**params) -> P
 it has advice on solving it, ``solve_plan(**params) -> SolvePlan`` with the same parameters. They
 are loadable by name with :func:`periodic_ocp.load_problem` (``load_problem("oscillator")``) and
 :func:`periodic_ocp.load_plan`.
+
+Registered here: ``oscillator`` (the paper's 2-D oscillator), ``coupled_oscillators`` (k coupled
+copies of it, n = 2k: the scaling-in-n family of ``benchmarks/bench_scaling.py``) and ``walker``
+(the paper's 23-D planar walker, a subpackage). A module in this directory is registered by
+being here (:func:`periodic_ocp.available_problems` lists it); a subpackage must also be named in
+``setup.cfg``'s ``packages``.
 """

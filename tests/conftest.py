@@ -1,10 +1,36 @@
-"""Shared fixtures and small test problems."""
+"""Shared fixtures, helpers and small test problems."""
+
+import os
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
 import pytest
 
+import periodic_ocp
 from periodic_ocp import load_problem, problem_from_expressions
+
+# root ignores file modes: for it a read-only directory is writable (tests of real permissions)
+needs_permissions = pytest.mark.skipif(os.geteuid() == 0, reason="root writes into a read-only directory")
+
+
+def read_only_dir(parent: Path) -> Path:
+    """A new empty directory ``parent / "ro"`` no file can be created in (mode 500; for anyone
+    but root: mark the test ``needs_permissions``). Left so: empty, it is removed with ``parent``."""
+    ro = Path(parent) / "ro"
+    ro.mkdir()
+    ro.chmod(0o500)
+    return ro
+
+
+def source_env(env=None, **extra) -> dict:
+    """``env`` (default ``os.environ``) with ``extra`` and the directory of the periodic_ocp
+    under test first on PYTHONPATH: a subprocess started in another directory runs this code,
+    not an older installed copy."""
+    env = dict(os.environ if env is None else env, **extra)
+    root = str(Path(periodic_ocp.__file__).resolve().parent.parent)
+    env["PYTHONPATH"] = os.pathsep.join([root, *filter(None, [env.get("PYTHONPATH")])])
+    return env
 
 
 @pytest.fixture(scope="session")

@@ -4,6 +4,7 @@ with a warning; an interrupt during a compile stops at once and leaves nothing b
 
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -12,6 +13,7 @@ import time
 from pathlib import Path
 
 import pytest
+from conftest import source_env
 
 COST = 14.204676910116795  # the default oscillator's cost, uncompiled
 
@@ -173,6 +175,31 @@ def slow_compiler(tmp_path: Path) -> tuple[Path, Path]:
     return cc, marker
 
 
+def running(pid: int, settle: float = 5.0) -> bool:
+    """Whether process ``pid`` still runs ``settle`` seconds after it was killed: it exists and is
+    not a zombie. A compiler killed with its worker (its parent) is an orphan until init reaps it,
+    which a container's init may never do; a zombie runs nothing and holds nothing but its pid.
+    A SIGKILL takes effect when the process is next scheduled, milliseconds on a loaded machine."""
+    deadline = time.monotonic() + settle
+    while _alive(pid) and time.monotonic() < deadline:
+        time.sleep(0.01)
+    return _alive(pid)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+    except OSError:  # no /proc: ask the kernel
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return False
+        return True
+
+
 @pytest.mark.parametrize("to_group", [False, True])
 def test_case10_an_interrupt_during_a_compile_stops_at_once_and_leaves_nothing(tmp_path, to_group):
     """SIGINT to the CLI (or to its process group, as a terminal's Ctrl-C) while its compiler
@@ -205,8 +232,7 @@ def test_case10_an_interrupt_during_a_compile_stops_at_once_and_leaves_nothing(t
     print(f"exit {proc.returncode} {seconds:.3f} s after SIGINT")
     assert seconds < 3.0, seconds  # about 1 s; slack for a loaded machine
     assert proc.returncode == 130, err
-    with pytest.raises(ProcessLookupError):
-        os.kill(compiler_pid, 0)
+    assert not running(compiler_pid)
     assert not list(tmp.iterdir())
     left = [p for p in cache.rglob("*") if p.is_file()] if cache.exists() else []
     assert not left, left
@@ -237,8 +263,7 @@ def test_case10_an_interrupt_in_a_foreground_compile_kills_the_compiler(tmp_path
     with pytest.raises(KeyboardInterrupt):
         codegen.compiled(f, directory=tmp_path / "cache")
     assert time.monotonic() - t0 < 30
-    with pytest.raises(ProcessLookupError):
-        os.kill(int(marker.read_text()), 0)
+    assert not running(int(marker.read_text()))
     assert not list(tmp.iterdir()) and not list((tmp_path / "cache").iterdir())
     assert not codegen._PROCS and not codegen._TMPDIRS
 
@@ -277,3 +302,149 @@ def test_case5_an_unwritable_cache_gives_the_uncompiled_function(tmp_path, monke
         assert not codegen.start_compile(f, directory=cache)
     assert g is f and info["uncompiled"] and not list(cache.iterdir())
     assert caplog.text.count(str(cache)) == 1 and "not writable" in caplog.text
+
+
+# ---- kill -9 during a compile: the next process that compiles removes the build directory ------
+def dead_pid() -> int:
+    """The pid of a process that has ended and been reaped."""
+    child = subprocess.Popen([sys.executable, "-c", "pass"])
+    child.wait()
+    with pytest.raises(ProcessLookupError):
+        os.kill(child.pid, 0)
+    return child.pid
+
+
+def build_dir(root: Path, name: str, age: float = 0.0) -> Path:
+    """A build directory with a file and a subdirectory in it, last changed ``age`` seconds ago."""
+    d = root / name
+    (d / "sub").mkdir(parents=True)
+    (d / "f_0123.c").write_text("int x;\n")
+    if age:
+        t = time.time() - age
+        os.utime(d, (t, t))
+    return d
+
+
+def test_the_sweep_removes_ended_processes_build_dirs_and_nothing_else(tmp_path):
+    from periodic_ocp.compiled import codegen, tmpdirs
+    day = 24 * 3600
+    dead = dead_pid()
+    sleeper = subprocess.Popen(["sleep", "60"])
+    try:
+        outside = tmp_path / "outside"
+        outside.mkdir()
+        (outside / "keep.txt").write_text("keep")
+        root = tmp_path / "tmp"
+        root.mkdir()
+        stale = build_dir(root, f"periodic_ocp_cc_{dead}_ab_c1234")
+        mine = build_dir(root, f"periodic_ocp_cc_{os.getpid()}_xyz98765", age=2 * day)  # ours: never
+        running = build_dir(root, f"periodic_ocp_cc_{sleeper.pid}_run01234")  # a live compile elsewhere
+        reused = build_dir(root, f"periodic_ocp_cc_{sleeper.pid}_old01234", age=3600)  # made before it ran
+        legacy_new = build_dir(root, "periodic_ocp_cc_k3j4h5g6")  # an older version's name: by age
+        legacy_old = build_dir(root, "periodic_ocp_cc_q1w2e3r4", age=2 * day)
+        # an older version's 8 random characters that happen to read "<dead pid>_...": not a pid
+        legacy_like = build_dir(root, f"periodic_ocp_cc_{dead}_{'a' * max(1, 7 - len(str(dead)))}")
+        others = [build_dir(root, f"other_{dead}_ab_c1234"), build_dir(root, f"periodic_ocp_c_{dead}_x")]
+        (root / f"periodic_ocp_cc_{dead}_file0000").write_text("a file, not a build directory")
+        (root / f"periodic_ocp_cc_{dead}_link0000").symlink_to(outside, target_is_directory=True)
+        removed = codegen.sweep_stale_tmpdirs(root)
+        gone = {stale, legacy_old} | ({reused} if tmpdirs._process_start(sleeper.pid) is not None else set())
+        assert set(removed) == gone
+        assert not any(p.exists() for p in gone)
+        for kept in (mine, running, legacy_new, legacy_like, *others):
+            assert (kept / "f_0123.c").is_file(), kept
+        if reused not in gone:  # no /proc: the owner cannot be told from a reused pid for a day
+            assert (reused / "f_0123.c").is_file()
+        assert (root / f"periodic_ocp_cc_{dead}_file0000").is_file()
+        assert (root / f"periodic_ocp_cc_{dead}_link0000").is_symlink() and (outside / "keep.txt").is_file()
+        assert codegen.sweep_stale_tmpdirs(tmp_path / "no_such_dir") == []
+    finally:
+        sleeper.kill()
+        sleeper.wait()
+
+
+def test_without_proc_a_running_pids_build_dir_is_stale_after_a_day(tmp_path, monkeypatch):
+    """Where the process start time is unknown (no /proc), a running pid may be a reused one: its
+    directory is kept for a day, then removed."""
+    from periodic_ocp.compiled import codegen, tmpdirs
+    monkeypatch.setattr(tmpdirs, "_process_start", lambda pid: None)
+    sleeper = subprocess.Popen(["sleep", "60"])
+    try:
+        young = build_dir(tmp_path, f"periodic_ocp_cc_{sleeper.pid}_young123", age=3600)
+        old = build_dir(tmp_path, f"periodic_ocp_cc_{sleeper.pid}_old12345", age=2 * 24 * 3600)
+        assert codegen.sweep_stale_tmpdirs(tmp_path) == [old]
+        assert young.is_dir() and not old.exists()
+    finally:
+        sleeper.kill()
+        sleeper.wait()
+
+
+def test_a_compile_sweeps_once_and_builds_in_a_directory_named_by_its_pid(tmp_path, monkeypatch):
+    """The first compile of a process removes a killed process's build directory (and only the
+    first); the compiler runs in ``periodic_ocp_cc_<pid>_...`` under $TMPDIR with TMPDIR set to
+    that directory, so its own temporary files go with it."""
+    import casadi as ca
+
+    from periodic_ocp.compiled import codegen
+    real = shutil.which("gcc") or shutil.which("cc")
+    if real is None:
+        pytest.skip("no C compiler")
+    marker = tmp_path / "compiler.env"
+    cc = tmp_path / "cc_spy"
+    cc.write_text(f'#!/bin/sh\necho "$TMPDIR" >> {marker}\npwd >> {marker}\nexec {real} "$@"\n')
+    cc.chmod(0o755)
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    monkeypatch.setenv("CC", str(cc))
+    monkeypatch.setenv("TMPDIR", str(tmp))
+    monkeypatch.setattr("tempfile.tempdir", None)
+    monkeypatch.setattr(codegen, "_SWEPT", [False])
+    stale = build_dir(tmp, f"periodic_ocp_cc_{dead_pid()}_ab_c1234")
+    x = ca.SX.sym("x", 2)
+    codegen.compiled(ca.Function("swept_first", [x], [ca.sin(x)]), directory=tmp_path / "cache")
+    assert not stale.exists() and not list(tmp.iterdir())
+    tmpdir, cwd = marker.read_text().split()
+    assert tmpdir == cwd and Path(cwd).parent == tmp
+    # the compiler ran in its worker's own directory, named for the worker's pid (now ended)
+    worker = re.fullmatch(r"periodic_ocp_cc_([0-9]+)_[a-z0-9_]+", Path(cwd).name)
+    assert worker and int(worker.group(1)) != os.getpid()
+    stale = build_dir(tmp, f"periodic_ocp_cc_{dead_pid()}_de_f5678")
+    codegen.compiled(ca.Function("swept_once", [x], [ca.cos(x)]), directory=tmp_path / "cache")
+    assert [p.name for p in tmp.iterdir()] == [stale.name]  # once per process
+
+
+def test_kill_9_during_a_compile_leaves_a_directory_the_sweep_removes(tmp_path):
+    """SIGKILL to the CLI while it compiles: its compile workers, in sessions of their own, go on
+    (as after a normal exit in the background mode) in build directories named for their own
+    pids; the CLI leaves its own, named for its pid. The sweep (the next compiling process's)
+    removes the CLI's at once and a worker's only once that worker has ended."""
+    from periodic_ocp.compiled import codegen
+    cc, marker = slow_compiler(tmp_path)
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    env = source_env(PERIODIC_OCP_CACHE=str(tmp_path / "cache"), CC=str(cc), TMPDIR=str(tmp))
+    proc = subprocess.Popen([sys.executable, "-m", "periodic_ocp.cli", "solve", "oscillator", "--compile"],
+                            cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            start_new_session=True)
+    try:
+        deadline = time.monotonic() + 120
+        while not marker.exists():
+            assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+            time.sleep(0.05)
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.communicate()
+    left = sorted(tmp.iterdir())
+    owners = {d: int(re.fullmatch(r"periodic_ocp_cc_([0-9]+)_[a-z0-9_]+", d.name).group(1)) for d in left}
+    mine = [d for d in left if owners[d] == proc.pid]
+    workers = sorted({pid for pid in owners.values() if pid != proc.pid})
+    assert mine and workers, left
+    assert any(list(d.glob("*.c")) for d in left if owners[d] in workers)  # each worker took its C along
+    assert sorted(codegen.sweep_stale_tmpdirs(tmp)) == mine  # the workers still run
+    for pid in workers:
+        os.killpg(pid, signal.SIGKILL)
+    deadline = time.monotonic() + 30
+    while any(running(pid) for pid in workers) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert sorted(codegen.sweep_stale_tmpdirs(tmp)) == sorted(d for d in left if owners[d] in workers)
+    assert not list(tmp.iterdir())

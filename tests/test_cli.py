@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import needs_permissions, read_only_dir
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 SOLVE_KEYS = {"status", "converged", "iterations", "solve_seconds", "build_seconds", "cost", "cost_rate",
@@ -414,25 +415,19 @@ def test_compare_passes_only_the_flags_given_and_the_plan(monkeypatch, capsys):
 
 # ---- --out faults: refused before the solve; a write that fails after it keeps the result ------
 @pytest.mark.parametrize("make, fragments", [
-    (lambda d: d / "no_such_dir" / "r.npz", ("--out:", "does not exist")),
-    (lambda d: d, ("--out:", "is a directory")),
-    (lambda d: "", ("--out:", "empty")),
+    pytest.param(lambda d: d / "no_such_dir" / "r.npz", ("--out:", "does not exist"), id="missing-dir"),
+    pytest.param(lambda d: d, ("--out:", "is a directory"), id="a-directory"),
+    pytest.param(lambda d: "", ("--out:", "empty"), id="empty"),
+    # what check_out_path refuses is tested in test_result.py; here: exit 2 before any work
+    pytest.param(lambda d: read_only_dir(d) / "r.npz", ("--out:", "cannot create files"), id="read-only-dir",
+                 marks=needs_permissions),
 ])
 def test_solve_out_refused_before_any_work(tmp_path, make, fragments):
-    proc = run_cli("solve", "oscillator", "--json", "--max-iter", "1000", "--out", make(tmp_path), cwd=tmp_path)
+    out = make(tmp_path)
+    before = sorted(tmp_path.rglob("*"))
+    proc = run_cli("solve", "oscillator", "--json", "--max-iter", "1000", "--out", out, cwd=tmp_path)
     err = bad_input(proc, *fragments)
-    assert "iterations" not in err and list(tmp_path.iterdir()) == []
-
-
-@pytest.mark.skipif(os.geteuid() == 0, reason="root writes into a read-only directory")
-def test_solve_out_in_read_only_directory_refused(tmp_path):
-    ro = tmp_path / "ro"
-    ro.mkdir()
-    ro.chmod(0o500)
-    try:
-        bad_input(run_cli("solve", "oscillator", "--out", ro / "r.npz", cwd=tmp_path), "--out:", "cannot create files")
-    finally:
-        ro.chmod(0o700)
+    assert "iterations" not in err and sorted(tmp_path.rglob("*")) == before
 
 
 def test_solve_write_failing_after_the_solve_leaves_a_fallback(tmp_path, monkeypatch, capsys):

@@ -2,6 +2,10 @@
 
 import dataclasses
 import math
+import subprocess
+import sys
+import warnings
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -311,6 +315,8 @@ def test_bad_problems(lq):
     (dict(bounds=(float("nan"), 1.0)), "bounds"), (dict(bounds=(0.0, float("inf"))), "bounds"),
     (dict(bounds=(1.0,)), "bounds"), (dict(bounds=None), "bounds"),
     (dict(truncate=0.0), "truncate"),
+    (dict(truncate=0.5), "truncate"), (dict(truncate=1e-300), "truncate"),
+    (dict(bounds=(-1e308, 1e308)), "bounds"),
 ])
 def test_bad_arguments(lq, kwargs, field):
     with pytest.raises(InputError) as ei:
@@ -350,3 +356,126 @@ def test_bad_memory_limit_setting(lq, monkeypatch):
     with pytest.raises(InputError) as ei:
         solve_lmdp(lq, grid=11, bounds=LQ_BOUNDS)
     assert _field(ei) == "PERIODIC_OCP_MEMORY_LIMIT"
+
+
+# ---- extreme steps: refused naming dt, with the direction to change it (issue 18) -----------------
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _limit(msg: str, words: str) -> float:
+    """The number after ``words`` in an error message."""
+    return float(msg.split(words)[1].split()[0])
+
+
+@pytest.mark.parametrize("grid", [5, 51, 201])
+def test_too_large_dt_is_refused_before_the_solve_with_decrease_advice(oscillator, grid):
+    """dt = 1e6 moves (nearly) every node off the grid in one step: refused up front naming dt,
+    the limit and the fix, to decrease it (it used to advise increasing dt, or at grid 51 the
+    factorisation of a kernel whose weights exp(-dt q) had all underflowed failed)."""
+    with pytest.raises(InputError) as ei:
+        solve_lmdp(oscillator, grid=grid, dt=1e6)
+    msg = str(ei.value)
+    assert _field(ei) == "dt"
+    assert "too large" in msg and "decrease dt below" in msg and "increase" not in msg
+    # where the median node steps the domain's width (the oscillator on [-4, 4]: 0.86 on the 5 x 5
+    # grid, 2.2 on the finer ones)
+    limit = _limit(msg, "decrease dt below ")
+    assert 0.5 < limit < 3.0
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)    # the coarse grid's resolution warning
+        res = solve_lmdp(oscillator, grid=min(grid, 41), dt=0.5 * limit)   # below the limit it solves
+    assert np.isfinite(res.cost_rate)
+
+
+def test_noise_wider_than_the_domain_is_refused():
+    """sigma^2 = 1e12: the per-step sd (2e5) dwarfs the domain, the kernel would be the
+    truncation's flat one (at sigma^2 = 1e300 every cell mass rounded to 0 and the mass went to one
+    node): refused naming dt, decrease it or widen the bounds."""
+    for sigma2 in (1e12, 1e300):
+        with pytest.raises(InputError) as ei:
+            solve_lmdp(load_problem("oscillator", sigma2=sigma2), grid=21, dt=0.05)
+        msg = str(ei.value)
+        assert _field(ei) == "dt" and "decrease dt below" in msg and "widen the bounds" in msg
+
+
+def test_too_small_dt_is_refused_with_increase_advice(oscillator):
+    """dt = 1e-15: exp(-dt q) is 1 to round-off, the rate -log(lambda) / dt came out as -0."""
+    with pytest.raises(InputError) as ei:
+        solve_lmdp(oscillator, grid=21, dt=1e-15)
+    msg = str(ei.value)
+    assert _field(ei) == "dt" and "too small" in msg and "increase dt to at least" in msg
+    assert "decrease" not in msg
+
+
+def test_large_cost_level_does_not_underflow(lq):
+    """q + 2e4 at dt = 0.05: exp(-dt q) = exp(-1000) underflows at every node, which used to make
+    the shift-invert factor exactly singular. The solve scales by exp(dt min q): the same
+    solution, the rate shifted by the constant."""
+    x = ca.SX.sym("x", 2)
+    shifted = problem_from_expressions("lq+", x, ca.vertcat(x[1], -K_SPRING * x[0] - C_DAMP * x[1]),
+                                       ca.DM([[0.0], [1.0]]), (x[0] ** 2 + x[1] ** 2) / 2 + 2e4,
+                                       sigma=SIGMA_LQ, state_names=("x1", "x2"), N=10, period=1.0)
+    base = solve_lmdp(lq, grid=41, bounds=LQ_BOUNDS, dt=0.05)
+    res = solve_lmdp(shifted, grid=41, bounds=LQ_BOUNDS, dt=0.05)
+    assert res.cost_rate == pytest.approx(base.cost_rate + 2e4, rel=1e-12)
+    np.testing.assert_allclose(res.z, base.z, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(res.u, base.u, rtol=1e-7, atol=1e-9)
+    assert res.eigenvalue == 0.0   # exp(-1000 - ...) is below the float range; the rate is exact
+
+
+@pytest.mark.parametrize("problem_name, bounds, field, advice", [
+    # the LQ grid resolves the noise (1.5 cells): the step is what to change, decrease it
+    ("lq", LQ_BOUNDS, "dt", "decrease dt"),
+    # the oscillator's 41 grid does not (0.56 cells): refine the grid or increase dt
+    ("oscillator", (-4.0, 4.0), "grid", "refine the grid or increase dt"),
+])
+def test_failed_eigensolve_is_an_input_error_with_the_right_direction(lq, oscillator, monkeypatch,
+                                                                      problem_name, bounds, field, advice):
+    """Where the factorisation or ARPACK still fails, an InputError says what to change (it used
+    to be the bare RuntimeError)."""
+    from periodic_ocp.baselines import lmdp
+
+    def singular(*args, **kwargs):
+        raise RuntimeError("Factor is exactly singular")
+
+    monkeypatch.setattr(lmdp, "_perron_pair", singular)
+    problem = lq if problem_name == "lq" else oscillator
+    with pytest.raises(InputError) as ei:
+        solve_lmdp(problem, grid=41, bounds=bounds, dt=0.05)
+    assert _field(ei) == field
+    assert advice in str(ei.value) and "Factor is exactly singular" in str(ei.value)
+
+
+def test_tiny_dt_eigensolve_stays_fast(oscillator, monkeypatch):
+    """dt = 1e-9: the spectrum spreads only ~1e-9, so the shift's slack above the bound must be
+    smaller still; with a fixed 1e-6 ARPACK took 1736 solves on the 101 grid (and thousands,
+    549 s, on the 201 grid)."""
+    from periodic_ocp.baselines import lmdp
+    solves = []
+    splu = lmdp.spla.splu
+
+    class Counting:
+        def __init__(self, lu):
+            self.lu = lu
+
+        def solve(self, b, trans="N"):
+            solves.append(1)
+            return self.lu.solve(b, trans=trans)
+
+    monkeypatch.setattr(lmdp.spla, "splu", lambda *a, **k: Counting(splu(*a, **k)))
+    with pytest.warns(RuntimeWarning, match="does not resolve"):
+        res = solve_lmdp(oscillator, grid=101, dt=1e-9)
+    assert len(solves) < 300
+    assert res.cost_rate == pytest.approx(build_lmdp(oscillator, grid=101).q.min(), abs=1e-6)
+
+
+@pytest.mark.parametrize("args", [["--grid", "51", "--dt", "1e6"], ["--dt", "1e6"]])
+def test_cli_refuses_too_large_dt_with_exit_2(args):
+    """``periodic-ocp lmdp oscillator --grid 51 --dt 1e6`` was a traceback (a singular factor);
+    ``--dt 1e6`` on the default grid advised increasing dt."""
+    proc = subprocess.run([sys.executable, "-m", "periodic_ocp.cli", "lmdp", "oscillator", *args],
+                          cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 2, (proc.returncode, proc.stdout, proc.stderr)
+    assert "Traceback" not in proc.stderr and proc.stdout == ""
+    assert "periodic-ocp lmdp: error: dt: " in proc.stderr
+    assert "decrease dt below" in proc.stderr and "increase" not in proc.stderr

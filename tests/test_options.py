@@ -31,9 +31,9 @@ def osc():
 def test_defaults_valid():
     o = Options()
     assert (o.backend, o.hessian, o.singular_noise, o.gains, o.continuation) == (
-        "newton", "exact", "floor", "chain", "period")
+        "newton", "exact", "floor", "chain", "auto")
     assert o.max_iter == 200 and o.chain_periods == 5
-    assert o.continuation_start == 1.6 and o.continuation_ratio == 1.3
+    assert o.continuation_start == 1.6 and o.continuation_ratio == 1.3 and o.collapse_tol == 1e-3
     assert o.ipopt == {}
     with pytest.raises(dataclasses.FrozenInstanceError):
         o.max_iter = 3
@@ -163,7 +163,7 @@ def test_solve_options_reach_result(osc):
 @pytest.mark.parametrize("start, ratio", [(1.6, 1.3), (2.0, 1.5), (1.3, 1.3), (1.69, 1.3), (3.0, 1.1),
                                           (1.05, 2.0), (10.0, 1.2)])
 def test_continuation_periods_schedule(period, start, ratio):
-    ps = continuation_periods(period, Options(continuation_start=start, continuation_ratio=ratio))
+    ps = continuation_periods(period, Options(continuation="period", continuation_start=start, continuation_ratio=ratio))
     assert all(isinstance(t, float) for t in ps)
     assert ps[-1] == period
     assert ps[0] == pytest.approx(start * period, rel=1e-12)
@@ -177,13 +177,21 @@ def test_continuation_periods_schedule(period, start, ratio):
 
 
 def test_continuation_default_schedule():
-    assert continuation_periods(7.5, Options()) == pytest.approx([12.0, 12.0 / 1.6 ** 0.5, 7.5], rel=1e-12)
+    """The default ("auto") first runs the plain solve; its fallback is the "period" schedule."""
+    assert continuation_periods(7.5, Options()) == [7.5]
+    assert continuation_periods(7.5, Options(continuation="period")) == pytest.approx(
+        [12.0, 12.0 / 1.6 ** 0.5, 7.5], rel=1e-12)
+
+
+@pytest.mark.parametrize("value", [0, -1e-3, 1.0, 2.0, float("nan"), "x", True])
+def test_collapse_tol(value):
+    raises_field("collapse_tol", Options, collapse_tol=value)
 
 
 def test_continuation_none_and_start_one_give_one_stage():
     assert continuation_periods(7.5, Options(continuation="none")) == [7.5]
     assert continuation_periods(7.5, Options(continuation="none", continuation_start=3.0)) == [7.5]
-    assert continuation_periods(2.0, Options(continuation_start=1.0)) == [2.0]
+    assert continuation_periods(2.0, Options(continuation="period", continuation_start=1.0)) == [2.0]
 
 
 def test_keyword_constructor_suggests_the_closest_name():

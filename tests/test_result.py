@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import needs_permissions, read_only_dir
 
 from periodic_ocp.errors import InputError, ResultFileError
 from periodic_ocp.result import (ARRAY_FIELDS, HISTORY_KEYS, SCALAR_FIELDS, RingResult, check_out_path,
@@ -121,9 +122,19 @@ def test_round_trip_everything_equal(converged, saved):
             assert b.dtype == a.dtype and b.shape == a.shape, k
             assert np.array_equal(a, b), k
             assert not b.flags.writeable, k
-    for k in SCALAR_FIELDS:
+    for k in SCALAR_FIELDS + ("runtime_params", "problem_source", "problem_fingerprint"):
         assert getattr(r2, k) == getattr(converged, k), k
     assert r2.summary() == converged.summary()
+    assert r2.problem_fingerprint["nodes"]  # recorded by the solve (tests/test_stale_result.py)
+
+
+def test_load_a_file_without_the_optional_entries(saved, tmp_path):
+    """Version-2 files written before ``runtime_params`` or ``problem_fingerprint`` existed load,
+    with neither recorded (the fingerprint's check is then skipped, see periodic_ocp.loading)."""
+    meta = {k: v for k, v in _metadata(saved).items() if k not in ("runtime_params", "problem_fingerprint")}
+    path = _rewrite(saved, tmp_path / "old.npz", metadata=_resealed(meta))
+    r = RingResult.load(path)
+    assert r.runtime_params == {} and r.problem_fingerprint == {}
 
 
 def test_round_trip_history(converged, saved):
@@ -371,20 +382,26 @@ def test_load_random_bytes_says_not_a_result_file_without_numpy_advice(tmp_path)
 
 
 @pytest.mark.parametrize("make, fragments", [
-    (lambda d: "", ("out:", "empty")),
-    (lambda d: d, ("out:", "is a directory", "result.npz")),
-    (lambda d: d / "missing" / "r.npz", ("out:", "does not exist", "mkdir")),
+    pytest.param(lambda d: "", ("out:", "empty"), id="empty"),
+    pytest.param(lambda d: d, ("out:", "is a directory", "result.npz"), id="a-directory"),
+    pytest.param(lambda d: d / "missing" / "r.npz", ("out:", "does not exist", "mkdir"), id="missing-dir"),
+    # the command line's exit status for it: test_cli.py's test_solve_out_refused_before_any_work
+    pytest.param(lambda d: read_only_dir(d) / "r.npz", ("out:", "cannot create files in", "Permission denied",
+                                                        "writable"), id="read-only-dir", marks=needs_permissions),
 ])
 def test_check_out_path_refuses(tmp_path, make, fragments):
+    path = make(tmp_path)
+    before = sorted(tmp_path.rglob("*"))
     with pytest.raises(InputError) as info:
-        check_out_path(make(tmp_path))
+        check_out_path(path)
     assert info.value.field == "out"
     for f in fragments:
         assert f in str(info.value), str(info.value)
-    assert list(tmp_path.iterdir()) == []  # the probe leaves nothing
+    assert sorted(tmp_path.rglob("*")) == before  # the probe leaves nothing
 
 
 def test_check_out_path_refuses_an_unwritable_directory(tmp_path, monkeypatch):
+    """The read-only case above with the permission simulated, for root (who writes anyway)."""
     import periodic_ocp.result as result_mod
 
     def denied(*args, **kwargs):
@@ -393,18 +410,6 @@ def test_check_out_path_refuses_an_unwritable_directory(tmp_path, monkeypatch):
     monkeypatch.setattr(result_mod.tempfile, "mkstemp", denied)
     with pytest.raises(InputError, match="cannot create files in .*Permission denied.*writable"):
         check_out_path(tmp_path / "r.npz")
-
-
-@pytest.mark.skipif(os.geteuid() == 0, reason="root writes into a read-only directory")
-def test_check_out_path_refuses_a_read_only_directory(tmp_path):
-    ro = tmp_path / "ro"
-    ro.mkdir()
-    ro.chmod(0o500)
-    try:
-        with pytest.raises(InputError, match="cannot create files"):
-            check_out_path(ro / "r.npz")
-    finally:
-        ro.chmod(0o700)
 
 
 def test_check_out_path_accepts_a_new_or_existing_file(saved, tmp_path):

@@ -193,3 +193,53 @@ def test_floquet_multipliers_bad_input(oscillator, oscillator_result):
         with pytest.raises(InputError) as e:
             floquet_multipliers(oscillator_result, oscillator, **kwargs)
         assert e.value.field == field
+
+
+# ---- memory: a study too large for the machine is refused before any run (issue 18) --------------
+def _no_simulation(*args, **kwargs):
+    raise AssertionError("the study started simulating before refusing")
+
+
+@pytest.mark.parametrize("kwargs, field", [
+    (dict(magnitudes=[1.0], runs=10 ** 5), "runs"),
+    (dict(magnitudes=[1.0], runs=2, periods=10 ** 7), "periods"),
+    (dict(magnitudes=list(np.linspace(0.1, 1.0, 10 ** 4)), runs=2, periods=1), "magnitudes"),
+])
+def test_study_beyond_the_memory_is_refused_up_front(oscillator, oscillator_result, monkeypatch, kwargs, field):
+    """The runs' recorded states and projections grow as magnitudes x runs x periods x keys: the
+    need is checked before the first run (it used to start, and refuse only inside simulate's own
+    store, key by key, naming record_every)."""
+    import periodic_ocp.robustness as robustness
+    monkeypatch.setenv("PERIODIC_OCP_MEMORY_LIMIT", "1M")
+    monkeypatch.setattr(robustness, "simulate", _no_simulation)
+    with pytest.raises(InputError) as e:
+        perturbation_study(oscillator_result, oscillator, **kwargs)
+    msg = str(e.value)
+    assert e.value.field == field
+    assert "perturbation study" in msg and "bytes" in msg and "available" in msg
+    assert "fewer runs, magnitudes or periods" in msg
+
+
+def test_study_memory_estimate_covers_the_peak(oscillator, oscillator_result):
+    """The estimate is at least the study's measured peak (tracemalloc sees numpy's arrays), and
+    not wildly more (measured 1.5 x)."""
+    import tracemalloc
+    from periodic_ocp.robustness import study_memory_need
+    kw = dict(magnitudes=[0.5, 1.0], runs=40, periods=2, integrators=(("euler", 1),))
+    tracemalloc.start()
+    try:
+        st = perturbation_study(oscillator_result, oscillator, **kw)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    need = study_memory_need(2, 40, 2, st.settings["nodes_in_orbit"], 1, 2, 2)
+    assert peak <= need <= 4 * peak
+
+
+def test_record_every_beyond_one_period_is_refused(oscillator, oscillator_result):
+    """With record_every > N' the last period holds no record, and S[-0:] judged every state."""
+    N = oscillator_result.N
+    with pytest.raises(InputError) as e:
+        perturbation_study(oscillator_result, oscillator, magnitudes=[1.0], runs=2, periods=2,
+                           record_every=N + 1, integrators=(("euler", 1),))
+    assert e.value.field == "record_every" and str(N) in str(e.value)

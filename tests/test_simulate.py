@@ -184,3 +184,149 @@ def test_memory_does_not_grow_with_steps():
 
     short, long = peak(100), peak(1000)
     assert long < 1.2 * short + 100_000, (short, long)
+
+
+# ---- stored states in chunks: memory, disk, callback ---------------------------------------------
+def seen_policy(seen):
+    """The OU zero policy that also keeps every state it is given: an independent record."""
+    def policy(X, k):
+        seen.append(X.copy())
+        return np.zeros((X.shape[0], 1))
+    return policy
+
+
+STORE = dict(steps=50, h=0.1, rollouts=4, seed=5, record_every=4, burn_in=3)  # K = 13 records
+
+
+@pytest.mark.parametrize("chunk", [1, 3, 5, 13, 100])
+def test_chunked_states_are_the_one_array_states(chunk):
+    """Every chunk size gives, in memory, on disk and to a callback, the states the one (K, R, n)
+    store holds, and those are the states the policy saw (record j: the state after step 4 j)."""
+    p, x0 = ou_problem(), np.array([[0.4], [-0.2], [1.0], [0.0]])
+    seen = []
+    one = simulate(p, seen_policy(seen), x0, **STORE)
+    assert one.states.shape == (13, 4, 1) and one.states_path is None
+    np.testing.assert_array_equal(one.states, np.stack(seen[::4]))   # steps 0, 4, .., 48 of 50
+    chunks = []
+    streamed = simulate(p, zero_policy, x0, chunk_records=chunk, keep_states=False,
+                        on_states=lambda first, c: chunks.append((first, c.copy())), **STORE)
+    assert streamed.states is None
+    assert [first for first, _ in chunks] == list(range(0, 13, min(chunk, 13)))
+    assert all(0 < len(c) <= chunk for _, c in chunks)
+    np.testing.assert_array_equal(np.concatenate([c for _, c in chunks]), one.states)
+    windowed = simulate(p, zero_policy, x0, chunk_records=chunk, on_states=lambda first, c: None, **STORE)
+    np.testing.assert_array_equal(windowed.states, one.states)
+    for roll in (streamed, windowed):
+        assert roll.summary() == one.summary() and np.array_equal(roll.per_rollout, one.per_rollout)
+
+
+@pytest.mark.parametrize("chunk", [None, 1, 4, 13])
+def test_states_on_disk_are_the_states_in_memory(tmp_path, chunk):
+    p, x0 = ou_problem(), np.array([0.3])
+    mem = simulate(p, zero_policy, x0, **STORE)
+    path = tmp_path / "states.npy"
+    disk = simulate(p, zero_policy, x0, states_path=path, chunk_records=chunk, **STORE)
+    assert isinstance(disk.states, np.memmap) and not disk.states.flags.writeable
+    assert disk.states_path == str(path)
+    np.testing.assert_array_equal(disk.states, mem.states)
+    np.testing.assert_array_equal(np.load(path), mem.states)        # an ordinary .npy file
+    assert disk.summary() == mem.summary() and np.array_equal(disk.per_rollout, mem.per_rollout)
+    assert sorted(f.name for f in tmp_path.iterdir()) == ["states.npy"]   # no temporary left
+
+
+def test_diverged_rollouts_are_frozen_the_same_on_disk(tmp_path):
+    x = ca.SX.sym("x", 1)
+    p = problem_from_expressions("blowup", x, x ** 3, ca.DM([[1.0]]), x ** 2, sigma=0.1, state_names=("x",))
+    X0 = np.array([[0.0], [50.0], [0.3]])
+    mem = simulate(p, zero_policy, X0, steps=30, h=0.1, seed=0, record_every=4)
+    disk = simulate(p, zero_policy, X0, steps=30, h=0.1, seed=0, record_every=4, chunk_records=2,
+                    states_path=tmp_path / "s.npy")
+    assert list(disk.diverged) == [False, True, False]
+    np.testing.assert_array_equal(disk.states, mem.states)
+
+
+def test_states_on_disk_need_one_chunk_of_memory(monkeypatch, tmp_path):
+    """Under a 1 MiB limit the 1.6 MB store is refused, the same states on disk are not (the default
+    chunk fits an eighth of the limit), and an explicit chunk above the limit is refused."""
+    p = ou_problem()
+    kw = dict(steps=2000, h=0.1, rollouts=100, seed=0)       # 2001 x 100 x 1 doubles = 1.6 MB
+    free = simulate(p, zero_policy, np.array([0.0]), **kw)
+    monkeypatch.setenv("PERIODIC_OCP_MEMORY_LIMIT", "1M")
+    with pytest.raises(InputError) as ei:
+        simulate(p, zero_policy, np.array([0.0]), **kw)
+    assert ei.value.field == "record_every" and "states_path" in str(ei.value)
+    chunks = []
+    disk = simulate(p, zero_policy, np.array([0.0]), states_path=tmp_path / "s.npy",
+                    on_states=lambda first, c: chunks.append(len(c)), **kw)
+    assert max(chunks) * 100 * 8 <= 2 ** 20 // 8 and sum(chunks) == 2001
+    np.testing.assert_array_equal(disk.states, free.states)
+    with pytest.raises(InputError) as ei:
+        simulate(p, zero_policy, np.array([0.0]), states_path=tmp_path / "t.npy", chunk_records=2000, **kw)
+    assert ei.value.field == "chunk_records" and "bytes" in str(ei.value)
+    assert not (tmp_path / "t.npy").exists()
+
+
+def test_states_file_beyond_the_disk_is_refused_up_front(monkeypatch, tmp_path):
+    import shutil
+    import periodic_ocp.simulate as sim
+    monkeypatch.setattr(sim.shutil, "disk_usage", lambda path: shutil._ntuple_diskusage(10 ** 9, 10 ** 9 - 1000, 1000))
+    called = []
+    with pytest.raises(InputError) as ei:    # 13 x 4 x 1 doubles = 416 bytes fit; 51 x 40 do not
+        simulate(ou_problem(), seen_policy(called), np.array([0.0]), steps=50, h=0.1, rollouts=40,
+                 states_path=tmp_path / "s.npy")
+    assert ei.value.field == "states_path" and "16320 bytes" in str(ei.value) and "1000 bytes" in str(ei.value)
+    assert not called and list(tmp_path.iterdir()) == []
+    assert simulate(ou_problem(), zero_policy, np.array([0.0]), states_path=tmp_path / "s.npy", **STORE).states.shape == (13, 4, 1)
+
+
+def test_a_failed_run_leaves_no_states_file(tmp_path):
+    def failing(X, k):
+        if k == 20:
+            raise RuntimeError("policy failed")
+        return np.zeros((X.shape[0], 1))
+    with pytest.raises(RuntimeError, match="policy failed"):
+        simulate(ou_problem(), failing, np.array([0.0]), states_path=tmp_path / "s.npy", chunk_records=2, **STORE)
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("kwargs,field", [
+    (dict(states_path="s.txt"), "states_path"), (dict(states_path=""), "states_path"),
+    (dict(states_path="no/such/dir/s.npy"), "states_path"),
+    (dict(states_path="s.npy", keep_states=False), "states_path"),
+    (dict(chunk_records=0, on_states=lambda f, c: None), "chunk_records"),
+    (dict(on_states="print"), "on_states"),
+])
+def test_bad_states_arguments(tmp_path, monkeypatch, kwargs, field):
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(InputError) as ei:
+        simulate(ou_problem(), zero_policy, np.array([0.0]), **STORE, **kwargs)
+    assert ei.value.field == field
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_the_callback_chunk_is_read_only():
+    def write(first, chunk):
+        chunk[0] = 0.0
+    with pytest.raises(ValueError, match="read-only"):
+        simulate(ou_problem(), zero_policy, np.array([0.0]), on_states=write, **STORE)
+
+
+def test_cli_writes_the_states_to_a_file(oscillator, oscillator_result, tmp_path, capsys):
+    import json
+    from periodic_ocp.cli import main
+    from periodic_ocp.simulate import simulate_result
+    result = tmp_path / "osc.npz"
+    oscillator_result.save(result)
+    states = tmp_path / "states.npy"
+    code = main(["simulate", str(result), "--steps", "60", "--rollouts", "3", "--seed", "2",
+                 "--record-every", "5", "--states", str(states), "--json"])
+    out = json.loads(capsys.readouterr().out)
+    assert code == 0 and out["states"] == str(states) and out["states_shape"] == [13, 3, 2]
+    same = simulate_result(oscillator_result, oscillator, steps=60, rollouts=3, seed=2, record_every=5,
+                           keep_states=True)
+    np.testing.assert_array_equal(np.load(states), same.states)
+    assert out["cost_rate"] == same.cost_rate
+    assert main(["simulate", str(result), "--steps", "60", "--record-every", "5"]) == 2
+    assert "--record-every" in capsys.readouterr().err
+    assert main(["simulate", str(result), "--steps", "60", "--states", str(tmp_path / "s.csv")]) == 2
+    assert "--states" in capsys.readouterr().err

@@ -14,14 +14,17 @@ CYCLE_COST = None
 
 
 def test_fifteen_random_starts_reach_the_same_cycle(oscillator):
-    """Acceptance 1: seeds 0..14, means uniform on [-4, 4]^2, N = 150, T = 7.5."""
+    """Acceptance 1: seeds 0..14, means uniform on [-4, 4]^2, N = 150, T = 7.5. Under the default
+    ("auto") a cold start (the generator's, no X0) runs the period continuation at once."""
     ring = build_ring(oscillator)
-    costs, amplitudes = [], []
+    costs, amplitudes, schedules = [], [], set()
     for seed in range(15):
         r = solve(oscillator, seed=seed, ring=ring)
         assert r.status is Status.CONVERGED, (seed, r.message)
         costs.append(r.cost)
         amplitudes.append(np.abs(r.means).max(axis=0))
+        schedules.add(len(r.continuation_periods))
+    assert schedules == {3}  # 12, 9.49, 7.5
     costs = np.array(costs)
     assert (costs.max() - costs.min()) / costs.min() < 1e-6
     # none is the collapsed fixed point (all nodes at the origin, cost T * q(0) = 28.9)
@@ -30,8 +33,8 @@ def test_fifteen_random_starts_reach_the_same_cycle(oscillator):
 
 
 def test_without_continuation_random_starts_collapse(oscillator):
-    """Why continuation is the default: at T = 7.5 the collapsed fixed point is a local minimum
-    that catches most random starts (the solver module's docstring derives it)."""
+    """Why the default falls back to the continuation: at T = 7.5 the collapsed fixed point is a
+    local minimum that catches most random starts (periodic_ocp.mean's docstring derives it)."""
     ring = build_ring(oscillator)
     collapsed = 0
     for seed in range(8):
@@ -232,7 +235,7 @@ def test_stage_reports_give_the_rows_of_todays_reports(oscillator):
     result, stages = solve_recipe(oscillator, plan, seed=0)
     rows = [s.to_dict() for s in stages]
     assert [list(row) for row in rows] == [["stage", "params", "status", "iterations", "cost", "solve_s",
-                                            "build_s", "compile_s", "means"]] * 2
+                                            "build_s", "compile_s", "evaluation", "means"]] * 2
     assert rows[0]["status"] == "max_iterations" and rows[1]["status"] == "converged"
     assert rows[1]["cost"] == result.cost and rows[1]["means"] is result.means
     with pytest.raises(dataclasses.FrozenInstanceError):

@@ -38,7 +38,29 @@ the x1 interpolation a numerical diffusion ~ ``d |a1|``); both errors vanish as 
 at fixed h, leaving the O(h) error of the Euler LMDP itself. Where the grid does not resolve the
 noise the x2 steps round to the nearest node: :func:`solve_lmdp` warns (``RuntimeWarning``)
 when the median noise sd is under half a cell, and where the chain becomes (nearly) reducible, with
-no unique Perron root, raises ``InputError("grid", ...)`` with that advice.
+no unique Perron root, raises ``InputError("grid", ...)`` with that advice (refine the grid or
+increase dt, which widens the noise).
+
+Step limits. The Euler step must be small against the dynamics on the bounds, or the transition
+kernel degenerates; :func:`build_lmdp` refuses such a ``dt`` before any work, with
+``InputError("dt", ...)`` naming the limit, when (measured at the nodes of the grid, and before the
+build on a sample of at most 41 x 41 of them):
+
+* the step is longer than the whole domain, ``dt max_j |a_j(x)| > hi - lo``, at half of the nodes
+  or more: the step moves those nodes off the grid, where they are clamped to the edge (the limit
+  is ``(hi - lo) / median max_j |a_j|``; decrease dt);
+* the median per-step noise sd ``sqrt(dt) sigma |b(x)|`` exceeds ``hi - lo``: the Gaussian is
+  wider than the domain and the kernel is flat, the truncation's and not the dynamics' (the limit
+  is ``((hi - lo) / median sigma |b|)^2``; decrease dt or widen the bounds);
+* the per-step cost spread ``dt (max q - min q)`` exceeds 700: ``exp(-dt q)`` spans more than the
+  floating-point range and the costly nodes' weights underflow to 0 (decrease dt);
+* ``dt (max q - min q)`` is below 1e-10: the cost rate ``-log(lambda) / dt`` would be round-off
+  (increase dt).
+
+The weights are scaled by ``exp(dt min q)`` for the eigensolve (the reported eigenvalue and rate
+are those of ``G`` itself), so a large cost level does not underflow. A factorisation or eigensolve
+that still fails raises ``InputError`` naming ``dt`` (noise resolved: decrease dt) or ``grid``
+(noise unresolved: refine the grid or increase dt) with that advice, never a bare traceback.
 
 The eigenvectors are found with ARPACK in shift-invert mode: the spectral gap of G is O(h), so
 plain Arnoldi converges slowly, while ``(G - s I)^{-1}`` with ``s`` just above the bound
@@ -81,7 +103,68 @@ def _validate_bounds(bounds) -> tuple[float, float]:
         raise InputError("bounds", f"must be finite, got ({lo}, {hi})")
     if not lo < hi:
         raise InputError("bounds", f"need lo < hi, got ({lo}, {hi})")
+    if not math.isfinite(hi - lo):
+        raise InputError("bounds", f"the width hi - lo of ({lo:g}, {hi:g}) overflows; use narrower bounds")
     return lo, hi
+
+
+# ---- the step's limits --------------------------------------------------------------------------
+# h (max q - min q) above this: exp(-h q) spans more than the float range (e^-708 is the smallest
+# normal double); below the other: the rate -log(lambda) / h would be round-off of lambda ~ 1
+COST_SPREAD_MAX, COST_SPREAD_MIN = 700.0, 1e-10
+ZR_MIN = 1e-10  # z . r below this (max z = 1, sum r = 1): the Perron vectors do not overlap
+
+
+def _check_step(h: float, lo: float, hi: float, sigma: float, a, B, q, where: str) -> None:
+    """InputError("dt") when the Euler step ``h`` degenerates the kernel on ``bounds`` (module
+    docstring, step limits), judged at the nodes whose a (S, 2), B (S, 2, 1), q (S,) are given;
+    ``where`` names those nodes in the message."""
+    width = hi - lo
+    step = np.abs(a).max(axis=1)                        # the drift's largest component per node
+    off = h * step > width
+    if off.mean() >= 0.5:
+        limit = width / float(np.median(step))
+        raise InputError("dt", f"dt = {h:g} is too large: the Euler step dt |a(x)| is longer than the "
+                               f"whole domain (hi - lo = {width:g}) at {int(off.sum())} of {where}, "
+                               "so the step moves them off the grid and the transition kernel "
+                               "degenerates (every such node is clamped to the edge); decrease dt below "
+                               f"{limit:.3g} (where the median node steps the domain's width), and well "
+                               "below it for an accurate Euler model")
+    b = float(np.median(sigma * np.abs(B[:, 1, 0])))
+    if math.sqrt(h) * b > width:
+        limit = (width / b) ** 2
+        fix = (f"decrease dt below {limit:.3g} or widen the bounds" if limit > 0 else
+               "widen the bounds (the limit on dt, ((hi - lo) / (sigma |b|))^2, underflows to 0)")
+        raise InputError("dt", f"dt = {h:g} is too large: the per-step noise sd sqrt(dt) sigma |b| = "
+                               f"{math.sqrt(h) * b:.3g} (median over {where}) is wider than the domain "
+                               f"(hi - lo = {width:g}), so the transition kernel degenerates to the "
+                               f"truncation's flat one and forgets the dynamics; {fix}")
+    spread = float(q.max() - q.min())
+    if h * spread > COST_SPREAD_MAX:
+        raise InputError("dt", f"dt = {h:g} is too large: the per-step cost spread dt (max q - min q) = "
+                               f"{h * spread:.3g} (over {where}) exceeds {COST_SPREAD_MAX:g}, so the "
+                               "weights exp(-dt q) of the costly nodes underflow to 0 and the transition "
+                               f"kernel degenerates; decrease dt below {COST_SPREAD_MAX / spread:.3g}")
+    if 0 < h * spread < COST_SPREAD_MIN:
+        raise InputError("dt", f"dt = {h:g} is too small: the per-step cost spread dt (max q - min q) = "
+                               f"{h * spread:.3g} (over {where}) is below {COST_SPREAD_MIN:g}, so the "
+                               "eigenvalue exp(-dt rate) is 1 to round-off and the cost rate "
+                               f"-log(lambda) / dt would be noise; increase dt to at least "
+                               f"{COST_SPREAD_MIN / spread:.3g}")
+
+
+def _half_window(T: float, sd_max: float, d: float, G: int) -> int:
+    """K: the x2 window's half width in nodes, ``ceil(T sd_max / d) + 1`` capped at ``G - 1``
+    (also when the ratio overflows)."""
+    ratio = T * sd_max / d
+    return G - 1 if not ratio < G else min(int(math.ceil(ratio)) + 1, G - 1)
+
+
+def _sample(problem: Problem, G: int, lo: float, hi: float):
+    """a, B, q at a coarse (at most 41 x 41) grid of the bounds: what is judged before the build."""
+    x = np.linspace(lo, hi, min(G, 41))
+    X1, X2 = np.meshgrid(x, x, indexing="ij")
+    return _evaluate_on_grid(problem, np.column_stack([X1.ravel(), X2.ravel()]))
 
 
 def _validate_problem(problem) -> None:
@@ -143,10 +226,19 @@ def build_lmdp(problem: Problem, grid: int = 201, bounds=(-4.0, 4.0), dt: float 
     h = positive_float("dt", dt)
     lo, hi = _validate_bounds(bounds)
     T = positive_float("truncate", truncate)
+    if T < 1.0:
+        raise InputError("truncate", f"must be at least 1 (standard deviations), got {T:g}: a Gaussian cut "
+                                     "closer than one sd keeps under 68 % of its mass and under a third of "
+                                     "its variance (and at 1e-300 every cell's mass rounds to 0)")
+    n_sample = min(G, 41)
+    _check_step(h, lo, hi, problem.sigma, *_sample(problem, G, lo, hi),
+                f"the {n_sample * n_sample} nodes" + (f" of the {G} x {G} grid" if n_sample == G
+                                                      else f" of a {n_sample} x {n_sample} sample of the bounds"))
     need = lmdp_memory_need(problem, G, (lo, hi), h, T)
     require_memory("grid", need["bytes"], f"the {G} x {G} grid LMDP ({G * G} states, about "
                    f"{need['nnz']:.3g} transition nonzeros, {need['lu_nnz']:.3g} LU nonzeros)",
-                   "use a smaller grid (memory grows about as grid^3 at fixed bounds and dt)")
+                   "use a smaller grid (memory grows about as grid^3 at fixed bounds and dt) or a "
+                   "smaller dt (it grows with dt too: the noise window as sqrt(dt), the LU's band as dt)")
 
     x = np.linspace(lo, hi, G)
     d = (hi - lo) / (G - 1)
@@ -155,6 +247,8 @@ def build_lmdp(problem: Problem, grid: int = 201, bounds=(-4.0, 4.0), dt: float 
     S = G * G
 
     a, B, q = _evaluate_on_grid(problem, states)
+    if G > 41:  # the sample judged it before the build; now the grid's own nodes
+        _check_step(h, lo, hi, problem.sigma, a, B, q, f"the {S} nodes of the {G} x {G} grid")
     w1, c1 = _x1_weights(states, a, h, lo, d, G)
     w2, j2 = _x2_weights(states, a, B, h, problem.sigma, lo, d, G, T)
     P = _assemble(w1, c1, w2, j2, G, S)
@@ -178,11 +272,9 @@ def lmdp_memory_need(problem: Problem, grid: int, bounds, dt: float, truncate: f
     """
     G, (lo, hi) = int(grid), bounds
     S, d = G * G, (hi - lo) / (G - 1)
-    x = np.linspace(lo, hi, min(G, 41))
-    X1, X2 = np.meshgrid(x, x, indexing="ij")
-    a, B, _ = _evaluate_on_grid(problem, np.column_stack([X1.ravel(), X2.ravel()]))
+    a, B, _ = _sample(problem, G, lo, hi)
     sd = math.sqrt(dt) * problem.sigma * np.abs(B[:, 1, 0])
-    K = min(int(math.ceil(truncate * float(sd.max()) / d)) + 1, G - 1)
+    K = _half_window(truncate, float(sd.max()), d, G)
     W = 2 * K + 1
     s1 = np.floor(dt * a[:, 0] / d)                  # x1 shift in cells
     s2 = np.rint(dt * a[:, 1] / d)
@@ -205,12 +297,14 @@ def _evaluate_on_grid(problem: Problem, states: np.ndarray):
         bad = ~np.isfinite(arr)
         if bad.any():
             k = int(np.argwhere(bad.reshape(S, -1).any(axis=1))[0, 0])
-            raise InputError("problem", f"{name} is not finite at the grid node {tuple(states[k])}; "
-                                        "the grid LMDP needs finite a, B, q on the whole grid")
+            node = tuple(float(v) for v in states[k])
+            raise InputError("problem", f"{name} is not finite at the grid node {node}; the grid "
+                                        "LMDP needs finite a, B, q on the whole grid (narrow the "
+                                        "bounds if they reach where the model overflows)")
     if np.any(B[:, 0, 0] != 0):
         k = int(np.flatnonzero(B[:, 0, 0] != 0)[0])
         raise InputError("problem", f"noise enters the first state (B(x)[0] = {B[k, 0, 0]:g} at "
-                                    f"{tuple(states[k])}); the grid LMDP supports noise on the second "
+                                    f"{tuple(float(v) for v in states[k])}); the grid LMDP supports noise on the second "
                                     "state only, B(x) = [0, b(x)]^T")
     return a, B, q
 
@@ -235,8 +329,7 @@ def _x2_weights(states, a, B, h: float, sigma: float, lo: float, d: float, G: in
     """
     mean2 = states[:, 1] + h * a[:, 1]
     sd = np.sqrt(h) * sigma * np.abs(B[:, 1, 0])
-    K = int(math.ceil(T * float(sd.max()) / d)) + 1
-    K = min(K, G - 1)
+    K = _half_window(T, float(sd.max()), d, G)
     centre = np.clip(np.rint((mean2 - lo) / d), 0, G - 1).astype(np.intp)
     j2 = centre[:, None] + np.arange(-K, K + 1)[None, :]   # (S, 2K+1)
     inside = (j2 >= 0) & (j2 < G)
@@ -368,7 +461,7 @@ def solve_lmdp(problem: Problem, grid: int = 201, bounds=(-4.0, 4.0), dt: float 
         grid: nodes per axis (>= 3); S = grid^2 states.
         bounds: (lo, hi), the grid is ``linspace(lo, hi, grid)`` on both axes.
         dt: the Euler step h (> 0).
-        truncate: the x2 Gaussian is kept within this many standard deviations (> 0).
+        truncate: the x2 Gaussian is kept within this many standard deviations (>= 1).
 
     Returns:
         :class:`LMDPResult`. The optimal control is the mean shift of the controlled over the
@@ -379,25 +472,30 @@ def solve_lmdp(problem: Problem, grid: int = 201, bounds=(-4.0, 4.0), dt: float 
 
     Raises:
         InputError: naming ``problem``, ``grid``, ``dt``, ``bounds`` or ``truncate`` for an
-            unsupported problem or invalid argument; ``grid`` also when the grid is too coarse
-            for the per-step noise (no unique Perron root).
+            unsupported problem or invalid argument; ``dt`` for a step beyond the limits where
+            the kernel degenerates (module docstring: decrease dt; or below the cost's round-off:
+            increase it); and when the eigensolve finds no unique Perron root, or fails, ``grid``
+            where the grid is too coarse for the per-step noise (refine it or increase dt) and
+            ``dt`` where the noise is resolved (decrease dt).
     """
     t0 = time.perf_counter()
     m = build_lmdp(problem, grid=grid, bounds=bounds, dt=dt, truncate=truncate)
     t1 = time.perf_counter()
 
     h, G = m.dt, m.grid
-    A = m.G
-    lam_right, z, lam_left, r = _perron_pair(A, h, m.q)
-    d = (m.bounds[1] - m.bounds[0]) / (G - 1)
-    sd_cells = float(np.median(np.sqrt(h) * problem.sigma * np.abs(m.noise[:, 1, 0]))) / d
-    advice = (f"the {G} x {G} grid on {list(m.bounds)} does not resolve the per-step noise at "
-              f"dt = {h:g} (noise sd sqrt(dt) sigma |b| = {sd_cells:.3g} cells); refine the grid or "
-              "increase dt so the sd is at least about one cell")
+    field, advice, sd_cells = _advice(m, problem.sigma)
     if sd_cells < 0.5:
         warnings.warn(f"{advice}; the x2 steps round to the nearest node and the solution is a "
                       "discretisation artefact", RuntimeWarning, stacklevel=2)
-    lam, z, r, mu = _stationary(A, lam_right, z, lam_left, r, advice)
+    # G scaled by exp(h min q): the same eigenvectors, the Perron root times exp(h min q) (<= 1,
+    # and 1 at the cheapest node's row), so a large cost level cannot underflow the weights
+    qmin = float(m.q.min())
+    A = sp.csr_matrix(sp.diags(np.exp(-h * (m.q - qmin))) @ m.P)
+    try:
+        lam_right, z, lam_left, r = _perron_pair(A, h, m.q - qmin)
+    except RuntimeError as exc:  # singular shift-invert factor, ARPACK (no) convergence errors
+        raise InputError(field, f"the eigensolver failed ({exc}): {advice}") from None
+    lam, z, r, mu = _stationary(A, lam_right, z, lam_left, r, field, advice)
     u = _optimal_control(m, z)
     t2 = time.perf_counter()
 
@@ -405,19 +503,43 @@ def solve_lmdp(problem: Problem, grid: int = 201, bounds=(-4.0, 4.0), dt: float 
     for arr in arrays.values():
         arr.setflags(write=False)
     return LMDPResult(grid=G, dt=h, bounds=m.bounds, x1=m.x1, x2=m.x2, **arrays,
-                      eigenvalue=lam, cost_rate=float(-np.log(lam) / h), nnz=int(m.P.nnz),
+                      eigenvalue=float(np.exp(-h * qmin) * lam), cost_rate=float(qmin - np.log(lam) / h),
+                      nnz=int(m.P.nnz),
                       build_seconds=t1 - t0, eig_seconds=t2 - t1)
 
 
+def _advice(m: GridLMDP, sigma: float) -> tuple[str, str, float]:
+    """What to change when the chain has no usable Perron pair: ``(field, advice, sd_cells)``, the
+    median per-step noise sd in cells deciding the direction. Unresolved noise (under a cell):
+    refine the grid or increase dt, which widens the noise. Resolved noise: the trouble is not the
+    resolution but the step, so decrease dt (or refine the grid)."""
+    h, G, (lo, hi) = m.dt, m.grid, m.bounds
+    d = (hi - lo) / (G - 1)
+    sd_cells = float(np.median(np.sqrt(h) * sigma * np.abs(m.noise[:, 1, 0]))) / d
+    where = f"the {G} x {G} grid on {[lo, hi]}"
+    if sd_cells < 1.0:
+        return "grid", (f"{where} does not resolve the per-step noise at dt = {h:g} (noise sd sqrt(dt) "
+                        f"sigma |b| = {sd_cells:.3g} cells); refine the grid or increase dt so the sd "
+                        "is at least about one cell"), sd_cells
+    return "dt", (f"{where} resolves the per-step noise at dt = {h:g} (sd {sd_cells:.3g} cells), so "
+                  f"the step is what degenerates the chain; decrease dt (below {h:g}, e.g. to "
+                  f"{h / 10:g}) or refine the grid"), sd_cells
+
+
 def _perron_pair(A: sp.csr_matrix, h: float, q: np.ndarray):
-    """Right and left Perron pairs ``(lam_right, z (S,), lam_left, r (S,))`` of A (S, S) = G.
+    """Right and left Perron pairs ``(lam_right, z (S,), lam_left, r (S,))`` of A (S, S) =
+    ``diag(exp(-h q)) P``.
 
     One shift-invert LU serves both; ``q`` (S,) is the state cost rate that bounds rho(A).
     """
     S = A.shape[0]
     # rho(A) <= max row sum = exp(-h min q); a shift at or above it makes the Perron root the
-    # eigenvalue nearest the shift. The small slack keeps A - shift I nonsingular when lambda = 1.
-    shift = float(np.exp(-h * q.min())) * (1.0 + 1e-6)
+    # eigenvalue nearest the shift. The small slack keeps A - shift I nonsingular when lambda = 1;
+    # it must stay well below the spectrum's spread ~ h (max q - min q), or every shift-inverted
+    # eigenvalue is ~ 1 / slack and ARPACK crawls (the oscillator at dt = 1e-9 on the 201 grid:
+    # thousands of solves with a slack of 1e-6, 21 with 1e-12), hence proportional to it.
+    slack = max(1e-13, 1e-6 * min(1.0, h * float(q.max() - q.min())))
+    shift = float(np.exp(-h * q.min())) * (1.0 + slack)
     # A - shift I is strictly row diagonally dominant (row sums of A <= exp(-h min q) < shift),
     # so LU needs no pivoting for stability. The natural (row-major) order is a band of width
     # ~grid + K, and banded LU fills less and runs faster here than COLAMD or minimum degree
@@ -430,22 +552,25 @@ def _perron_pair(A: sp.csr_matrix, h: float, q: np.ndarray):
     return lam_right, z, lam_left, r
 
 
-def _stationary(A, lam_right: float, z, lam_left: float, r, advice: str):
+def _stationary(A, lam_right: float, z, lam_left: float, r, field: str, advice: str):
     """The Perron root, z (S,) scaled to max 1, r (S,) to sum 1 and the stationary density mu (S,).
 
-    Raises InputError("grid", advice) when the chain has no unique Perron root or splits.
+    Raises InputError(field, advice) when the chain has no unique Perron root or splits.
     """
     if not (lam_right > 0 and np.isfinite(lam_right)) or abs(lam_left - lam_right) > 1e-8 * lam_right:
         # the Perron root is not separated from the rest of the spectrum (a nearly reducible chain)
-        raise InputError("grid", f"the eigensolver found no unique Perron root (right {lam_right!r}, "
+        raise InputError(field, f"the eigensolver found no unique Perron root (right {lam_right!r}, "
                                  f"left {lam_left!r}): {advice}")
     z = z / z.max()
     r = r / r.sum()
     zr = float(z @ r)
-    if not zr > 1e-300:
+    if not zr > ZR_MIN:
         # a reducible chain whose Perron root belongs to several classes: z and r live on
-        # different states and there is no unique stationary density
-        raise InputError("grid", f"the discrete chain splits into disconnected parts (z . r = 0): {advice}")
+        # different states and there is no unique stationary density. With max z = 1 and sum r = 1,
+        # z . r is round-off (~1e-16 S max r) when the two barely overlap: then mu = z r / z . r
+        # would be noise (the 3 x 3 oscillator grid at dt = 1e-3, with absorbing nodes: ~1e-41)
+        raise InputError(field, f"the discrete chain splits into disconnected parts (z . r = {zr:.3g}, "
+                                f"no overlap of the right and left Perron vectors): {advice}")
     # the two-sided Rayleigh quotient is accurate to O(residual^2): it keeps -log(lambda) / h
     # precise when lambda is near 1 (small dt)
     lam = float(r @ (A @ z)) / zr

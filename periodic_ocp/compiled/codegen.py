@@ -20,12 +20,16 @@ the walker, in every process), :func:`load_recorded` loads a recorded library wi
 check instead, and the caller builds symbolically only when that fails.
 
 Compiles can run side by side (:func:`start_compile`): the C is generated in the caller's
-thread, the compiler runs on a background thread (up to :func:`compile_jobs` at once), and the
-:func:`compiled` that needs the library waits for it. A first run of the walker compiles three
+thread, the compiler runs in a worker process (:mod:`periodic_ocp.compiled.worker`, up to
+:func:`compile_jobs` at once), and the :func:`compiled` that needs the library waits for it, or
+(``compile="background"``, :mod:`periodic_ocp.compiled.background`) the ring polls for it between
+iterations without waiting. A first run of the walker compiles three
 large libraries for three objects it builds one after the other (the Ipopt ring, the floor ring,
 the gains' controlled model); started together they share the cores instead of queueing (on two
 cores 517 s against 713 s one at a time, ``benchmarks/bench_first_run.py``). A process that ends
-with compiles running waits for them, so their libraries land in the cache.
+with compiles running does not wait for them: their workers run in sessions of their own and
+land their libraries in the cache for the next run (compiles still queued are dropped, and said
+so at exit).
 
 A damaged cache never gives a wrong answer (:mod:`periodic_ocp.compiled.integrity`): a library is
 opened only when its bytes have the SHA-256 recorded when it was built, and used only after it
@@ -33,21 +37,28 @@ agrees with its Function; one that fails either is moved aside with a warning an
 damaged provenance record is discarded with a warning. An unusable cache directory gives the
 symbolic Functions (uncompiled evaluation) and a warning. An interrupt (Ctrl-C) during a compile
 kills the compilers at once (:func:`cancel_compiles`) and leaves no temporary directory and no
-partial entry.
+partial entry. A process killed outright (``kill -9``) cannot clean up: its build directories
+(``periodic_ocp_cc_<pid>_<random>`` in the temporary directory, ``$TMPDIR``, where its compilers
+also put their own temporary files) are removed by the next process that compiles
+(:func:`sweep_stale_tmpdirs`, once per process).
 """
 
 from __future__ import annotations
 
+import atexit
 import hashlib
+import json
 import logging
 import os
 import re
 import shutil
+import signal
 import subprocess
+import sys
 import tempfile
 import threading
 import time
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future
 from pathlib import Path
 from typing import Callable, Optional
 
@@ -55,8 +66,10 @@ import casadi as ca
 import numpy as np
 
 from ..errors import InputError
+from . import tmpdirs
 from .checks import agrees
-from .integrity import reject, trusted, usable, write_digest, write_text_atomic
+from .integrity import reject, trusted, usable, write_record
+from .tmpdirs import STALE_SECONDS, TMP_PREFIX
 
 # its own logger: the command line shows compile notices without -v (a first run of the walker
 # compiles for about 9 minutes on two cores, silent otherwise), and the Newton tables only with it.
@@ -114,10 +127,12 @@ def source_of(module_file: str) -> bytes:
 _PENDING: dict = {}
 _PENDING_MEMO: dict = {}
 _LOCK = threading.Lock()
-_POOL: Optional[ThreadPoolExecutor] = None
-_PROCS: set = set()  # the compiler processes running
+_POOL = None  # the _DaemonPool, made on first use
+_PROCS: dict = {}  # the compile workers running -> the library each builds
 _TMPDIRS: set = set()  # the temporary build directories not yet removed
 _EPOCH = [0]  # raised by cancel_compiles: a compile submitted before it does not start
+_SWEPT = [False]  # whether this process has swept the temporary directory (sweep_stale_tmpdirs)
+
 _KEY = re.compile(r"[0-9a-f]{24}")
 
 
@@ -144,11 +159,50 @@ def compile_jobs() -> int:
     return jobs
 
 
-def _pool() -> ThreadPoolExecutor:
+class _DaemonPool:
+    """At most ``jobs`` compiles at once, each waited for on a daemon thread. Unlike a
+    ThreadPoolExecutor, whose threads a process waits for at exit, a process ends while its
+    background compiles run: their workers go on and land their libraries without it. A compile
+    submitted while a slot is free starts its worker at once, in the caller's thread, so that
+    even a process that exits right after has handed it over."""
+
+    def __init__(self, jobs: int):
+        self._slots = threading.BoundedSemaphore(jobs)
+
+    def submit(self, start: Callable, finish: Callable) -> Future:
+        """A Future of ``finish(start())``: ``start`` launches, ``finish`` waits."""
+        future: Future = Future()
+
+        def run(started=None, have_slot=False):
+            if not have_slot:
+                self._slots.acquire()
+            try:
+                if not future.set_running_or_notify_cancel():
+                    return
+                try:
+                    if isinstance(started, BaseException):
+                        raise started
+                    future.set_result(finish(start() if started is None else started))
+                except BaseException as exc:
+                    future.set_exception(exc)
+            finally:
+                self._slots.release()
+        if self._slots.acquire(blocking=False):
+            try:
+                started = start()
+            except BaseException as exc:  # raised where the compile is waited for
+                started = exc
+            threading.Thread(target=run, args=(started, True), name="periodic_ocp_cc", daemon=True).start()
+        else:
+            threading.Thread(target=run, name="periodic_ocp_cc", daemon=True).start()
+        return future
+
+
+def _pool() -> _DaemonPool:
     global _POOL
     with _LOCK:
         if _POOL is None:
-            _POOL = ThreadPoolExecutor(max_workers=compile_jobs(), thread_name_prefix="periodic_ocp_cc")
+            _POOL = _DaemonPool(compile_jobs())
         return _POOL
 
 
@@ -160,11 +214,7 @@ def record_path(directory: Path, f_name: str, provenance: str, flags) -> Path:
 
 
 def _write_memo(memo: Optional[Path], key: str) -> None:
-    if memo is not None:  # written into place, like the library
-        memo.parent.mkdir(exist_ok=True)
-        if memo.is_dir():
-            reject(memo, "is a directory, not a provenance record")
-        write_text_atomic(memo, key)
+    write_record(memo, key)
 
 
 def _recorded_key(memo: Path, name: str, directory: Path) -> Optional[str]:
@@ -198,9 +248,46 @@ def is_cached_or_compiling(name: str, provenance: str, flags=DEFAULT_FLAGS, dire
             or is_cached(name, provenance, flags, directory))
 
 
+def compile_state(name: str, provenance: str, flags=DEFAULT_FLAGS, directory: Optional[Path] = None) -> str:
+    """Where the library of Function ``name`` built from ``provenance`` stands, without waiting:
+    ``"compiling"`` (a :func:`start_compile` of this process runs), ``"landed"`` (it has finished,
+    successfully or not; :func:`compiled` collects it), ``"cached"`` (in the cache) or
+    ``"missing"``."""
+    directory = Path(directory) if directory is not None else cache_dir()
+    memo = record_path(directory, name, provenance, flags)
+    with _LOCK:
+        key = _PENDING_MEMO.get(memo)
+        future = _PENDING.get(directory / f"{name}_{key}.so", (None, None))[0] if key is not None else None
+    if future is not None:
+        return "landed" if future.done() else "compiling"
+    return "cached" if is_cached(name, provenance, flags, directory) else "missing"
+
+
+def sweep_stale_tmpdirs(root=None, max_age: float = STALE_SECONDS) -> list:
+    """:func:`periodic_ocp.compiled.tmpdirs.sweep_stale_tmpdirs`, never touching this process's
+    own build directories."""
+    with _LOCK:
+        ours = set(_TMPDIRS)
+    return tmpdirs.sweep_stale_tmpdirs(root, max_age, keep=ours)
+
+
+def _sweep_once() -> None:
+    """:func:`sweep_stale_tmpdirs` of the temporary directory, the first time this process compiles."""
+    with _LOCK:
+        if _SWEPT[0]:
+            return
+        _SWEPT[0] = True
+    try:
+        sweep_stale_tmpdirs()
+    except Exception as exc:  # noqa: BLE001 -- tidying up never stops a compile
+        log.debug("sweeping the temporary directory failed: %r", exc)
+
+
 def _generate(f: ca.Function, key: str) -> tuple:
-    """Write ``f``'s C into a new temporary directory: ``(tmpdir, source path, MB)``."""
-    tmp = tempfile.mkdtemp(prefix="periodic_ocp_cc_")
+    """Write ``f``'s C into a new temporary directory (``TMP_PREFIX<pid>_<random>`` in
+    ``tempfile.gettempdir()``, after :func:`_sweep_once`): ``(tmpdir, source path, MB)``."""
+    _sweep_once()
+    tmp = tempfile.mkdtemp(prefix=f"{TMP_PREFIX}{os.getpid()}_")
     src = f"{f.name()}_{key}.c"
     with _LOCK:
         _TMPDIRS.add(tmp)
@@ -221,53 +308,104 @@ def _remove(tmp: str) -> None:
         _TMPDIRS.discard(tmp)
 
 
-def _run_compiler(name: str, cmd: list, cwd: str, epoch: int) -> None:
-    """Run the compiler in ``cwd``; killed at once by an exception here (KeyboardInterrupt) or by
-    :func:`cancel_compiles`. Raises RuntimeError when it fails or was cancelled."""
+def _start_worker(name: str, spec: dict, epoch: int) -> subprocess.Popen:
+    """Start the compile worker (:mod:`periodic_ocp.compiled.worker`) on ``spec``. The worker has
+    a session of its own: a compile left running when this process exits (``compile="background"``)
+    finishes and lands in the cache. Raises RuntimeError when compiles were cancelled since."""
     with _LOCK:
         if epoch != _EPOCH[0]:
             raise RuntimeError(f"compiling {name} was cancelled")
-        proc = subprocess.Popen(cmd, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        _PROCS.add(proc)
+        proc = subprocess.Popen([sys.executable, str(Path(__file__).with_name("worker.py")), json.dumps(spec)],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                                start_new_session=True)
+        _PROCS[proc] = Path(spec["lib"])
+    return proc
+
+
+def _wait_worker(name: str, proc: subprocess.Popen, spec: dict, epoch: int) -> None:
+    """Wait for a compile worker; killed at once by an exception here (KeyboardInterrupt) or by
+    :func:`cancel_compiles`. Raises RuntimeError when it failed or was cancelled."""
     try:
         _, err = proc.communicate()
     except BaseException:
-        proc.kill()
-        proc.wait()
+        _kill(proc, Path(spec["lib"]))
         raise
     finally:
         with _LOCK:
-            _PROCS.discard(proc)
+            _PROCS.pop(proc, None)
     if proc.returncode != 0 or epoch != _EPOCH[0]:
         raise RuntimeError(f"compiling {name} failed:\n{err[-2000:]}")
 
 
+@atexit.register
+def _report_unfinished() -> None:
+    """At exit, say which background compiles go on without this process (their workers land
+    their libraries in the cache) and how many queued ones never started."""
+    with _LOCK:
+        running = [lib.name for lib in _PROCS.values()]
+        queued = len(_PENDING) - len(running)
+    if running:
+        log.info("%d librar%s still compiling in the background (%s); the next run uses %s",
+                 len(running), "y" if len(running) == 1 else "ies", ", ".join(running),
+                 "it" if len(running) == 1 else "them")
+    if queued > 0:
+        log.info("%d queued compile%s not started; the next run compiles %s", queued,
+                 "" if queued == 1 else "s", "it" if queued == 1 else "them")
+
+
+def _kill(proc: subprocess.Popen, lib: Path) -> None:
+    """Kill a compile worker and remove what it leaves: its build directory (named for its pid)
+    and its staged library next to ``lib``. The worker leads a process group of its own: the
+    compiler it runs goes with it."""
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)
+    except (ProcessLookupError, PermissionError, AttributeError):
+        proc.kill()
+    proc.wait()
+    staged = lib.parent / f".{lib.name}.{proc.pid}.tmp"
+    if staged.exists():
+        staged.unlink()
+    for entry in Path(tempfile.gettempdir()).glob(f"{TMP_PREFIX}{proc.pid}_*"):
+        shutil.rmtree(entry, ignore_errors=True)
+
+
+def _compile_steps(name: str, tmp: str, src: Path, lib: Path, memo: Optional[Path], key: str, flags,
+                   epoch: Optional[int] = None) -> tuple[Callable, Callable]:
+    """``(start, finish)`` of compiling ``src`` into ``lib`` and recording the key in a worker
+    process (:mod:`periodic_ocp.compiled.worker`: the digest recorded first, then the library
+    renamed into place, so no one sees a half-written library): ``start()`` launches the worker,
+    ``finish(worker)`` waits for it, removes ``tmp`` and returns the seconds taken. The compiler
+    runs on relative names, so the library's bytes do not depend on the build directory's name
+    (racing writers write the same bytes)."""
+    t0 = time.perf_counter()
+    epoch = _EPOCH[0] if epoch is None else epoch
+    spec = {"src": str(src), "lib": str(lib), "memo": None if memo is None else str(memo), "key": key,
+            "compiler": compiler(), "flags": list(flags), "tmp_prefix": TMP_PREFIX}
+
+    def start() -> subprocess.Popen:
+        log.debug("%s %s", compiler(), " ".join(flags))
+        try:
+            return _start_worker(name, spec, epoch)
+        except BaseException:
+            _remove(tmp)
+            raise
+
+    def finish(proc: subprocess.Popen) -> float:
+        try:
+            _wait_worker(name, proc, spec, epoch)
+        finally:
+            _remove(tmp)
+        seconds = time.perf_counter() - t0
+        log.info("compiled %s in %.1f s", name, seconds)
+        return seconds
+    return start, finish
+
+
 def _compile_c(name: str, tmp: str, src: Path, lib: Path, memo: Optional[Path], key: str, flags,
                epoch: Optional[int] = None) -> float:
-    """Compile ``src`` into ``lib`` (its digest recorded first, then the library renamed into
-    place, so no one sees a half-written library), record the key, remove ``tmp``; returns the
-    seconds taken. The compiler runs in ``tmp`` on relative names, so the library's bytes do not
-    depend on the temporary directory's name (racing writers write the same bytes)."""
-    t0 = time.perf_counter()
-    try:
-        out = Path(tmp) / lib.name
-        cmd = [compiler(), *flags, src.name, "-o", out.name, "-lm"]
-        log.debug("%s", " ".join(cmd))
-        _run_compiler(name, cmd, tmp, _EPOCH[0] if epoch is None else epoch)
-        tmp_lib = lib.parent / f".{lib.name}.{os.getpid()}.{threading.get_ident()}.tmp"
-        try:
-            shutil.copyfile(out, tmp_lib)
-            write_digest(tmp_lib, lib)
-            os.replace(tmp_lib, lib)
-        finally:
-            if tmp_lib.exists():
-                tmp_lib.unlink()
-        _write_memo(memo, key)
-    finally:
-        _remove(tmp)
-    seconds = time.perf_counter() - t0
-    log.info("compiled %s in %.1f s", name, seconds)
-    return seconds
+    """Compile ``src`` into ``lib`` here and now (:func:`_compile_steps`); returns the seconds taken."""
+    start, finish = _compile_steps(name, tmp, src, lib, memo, key, flags, epoch)
+    return finish(start())
 
 
 def cancel_compiles() -> int:
@@ -277,13 +415,13 @@ def cancel_compiles() -> int:
     with _LOCK:
         _EPOCH[0] += 1
         pending = list(_PENDING.values())
-        procs, tmps = list(_PROCS), list(_TMPDIRS)
+        procs, tmps = list(_PROCS.items()), list(_TMPDIRS)
         _PENDING.clear()
         _PENDING_MEMO.clear()
     for future, _ in pending:
         future.cancel()
-    for proc in procs:
-        proc.kill()
+    for proc, lib in procs:
+        _kill(proc, lib)
     for tmp in tmps:
         _remove(tmp)
     if pending or procs:
@@ -316,10 +454,10 @@ def start_compile(f: ca.Function, flags=DEFAULT_FLAGS, directory: Optional[Path]
     tmp, src, size_mb = _generate(f, key)
     log.info("compiling %s (%.1f MB of C; once, then cached in %s) in the background ...", f.name(), size_mb,
              directory)
-    pool = _pool()  # not under _LOCK, which _pool takes
+    pool = _pool()  # not under _LOCK, which _pool and a worker's start take
+    future = pool.submit(*_compile_steps(f.name(), tmp, src, lib, memo, key, tuple(flags), _EPOCH[0]))
     with _LOCK:
-        _PENDING[lib] = (pool.submit(_compile_c, f.name(), tmp, src, lib, memo, key, tuple(flags), _EPOCH[0]),
-                         memo)
+        _PENDING[lib] = (future, memo)
         if memo is not None:
             _PENDING_MEMO[memo] = key
     return True

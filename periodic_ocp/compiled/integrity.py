@@ -16,6 +16,7 @@ import os
 import shutil
 import threading
 from pathlib import Path
+from typing import Optional
 
 log = logging.getLogger("periodic_ocp.codegen")
 
@@ -47,6 +48,16 @@ def write_text_atomic(target: Path, text: str) -> None:
 def write_digest(built: Path, lib: Path) -> None:
     """Record the digest of ``built`` (the library about to be renamed to ``lib``), into place."""
     write_text_atomic(digest_path(lib), file_digest(built))
+
+
+def write_record(memo: Optional[Path], key: str) -> None:
+    """Write the provenance record ``memo`` (a file under the cache's ``keys/`` holding a
+    library's key) into place; None writes nothing. A directory in its place is moved aside."""
+    if memo is not None:
+        memo.parent.mkdir(exist_ok=True)
+        if memo.is_dir():
+            reject(memo, "is a directory, not a provenance record")
+        write_text_atomic(memo, key)
 
 
 def reject(path: Path, why: str) -> None:

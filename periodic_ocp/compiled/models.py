@@ -17,7 +17,7 @@ from .. import discrete
 from ..discrete import DiscreteModel, checked_step, model_functions
 from ..problem import Problem
 from .checks import agrees, curvature_agrees
-from .codegen import compiled, is_cached_or_compiling, load_recorded, provenance, source_of, start_compile
+from .codegen import compiled, is_cached, is_cached_or_compiling, load_recorded, provenance, source_of, start_compile
 
 # compiled (value, derivatives, curvature) of a model, by what they are built from
 # (model_provenance: the parametric Functions, so every value of the runtime parameters shares them)
@@ -70,6 +70,14 @@ def _load_recorded(problem: Problem, h: float, built_from: str) -> "list | None"
     libs.append(load_recorded("step_curvature", built_from,
                               lambda g: curvature_agrees(libs[1][0], g, problem.n, problem.m, problem.theta)))
     return None if libs[-1][0] is None else libs
+
+
+def model_cached(problem: Problem, h: float) -> bool:
+    """Whether ``compiled_model(problem, h)`` would find its libraries without compiling (kept in
+    this process, or all three in the cache): what ``compile="background"`` loads rather than
+    evaluating the model in the virtual machine."""
+    built_from = model_provenance(problem, checked_step(problem, h))
+    return built_from in LOADED_MODELS or all(is_cached(name, built_from) for name in MODEL_LIBRARIES)
 
 
 def start_model_compiles(problem: Problem, h: float) -> list[str]:

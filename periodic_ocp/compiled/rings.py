@@ -17,16 +17,17 @@ import weakref
 
 import numpy as np
 
-from .. import edges, ring as ring_model
+from .. import edges, node_derivatives, ring as ring_model, ring_core
 from ..discrete import DiscreteModel, discrete_model
 from ..edges import has_exact_constraints
 from ..errors import InputError
 from ..options import Options
 from ..problem import Problem
-from ..ring import Ring
+from ..ring import Ring, resolve_edge_form
+from .background import BackgroundEvaluators, pays_to_compile
 from .codegen import provenance, source_of
 from .libraries import CompiledEvaluators, start_ring_compiles
-from .models import compiled_model, start_model_compiles
+from .models import compiled_model, model_cached, start_model_compiles
 
 # compiled rings built in this process, by what they are built from (ring_key); a problem that
 # differs only in its runtime parameters' values gets one of them rebound
@@ -37,12 +38,23 @@ RING_CACHE_SIZE = 8
 _MODELS: "weakref.WeakKeyDictionary[Ring, dict[float, DiscreteModel]]" = weakref.WeakKeyDictionary()
 
 
+def edge_form_for(problem: Problem, options: Options) -> str:
+    """The edge form a ring of ``problem`` takes under ``options.edge_form``: ``"auto"`` is the
+    nodes form for a problem large enough to compile with a constant B, else the symbolic one
+    (:class:`~periodic_ocp.options.Options`)."""
+    if options.edge_form != "auto":
+        return resolve_edge_form(problem, options.edge_form)
+    return "nodes" if node_derivatives.supports(problem) and pays_to_compile(problem) else "symbolic"
+
+
 def ring_key(problem: Problem, N: int, period: float, options: Options) -> tuple:
     """What a compiled ring is built from, runtime parameters' values excluded: the parametric
     Functions, sigma, closure, ring size, period and the options that shape the build."""
-    return (provenance("ring", source_of(edges.__file__), source_of(ring_model.__file__), *problem.compiled_from(),
+    return (provenance("ring", source_of(edges.__file__), source_of(ring_model.__file__), source_of(ring_core.__file__),
+                       *problem.compiled_from(),
                        problem.closure_P, problem.closure_c, list(problem.runtime_params)),
-            N, float(period), options.hessian, options.singular_noise, options.noise_floor, options.threads)
+            N, float(period), options.hessian, options.singular_noise, options.noise_floor, options.threads,
+            edge_form_for(problem, options))
 
 
 def can_rebind(ring: Ring, problem: Problem) -> bool:
@@ -80,31 +92,48 @@ def start_compiles(problem: Problem, N: int, period: float, options: Options) ->
     for this problem and these options and the cache lacks: the ring's libraries (with the
     first-order map for Ipopt), and the gains' controlled model when the ring has no exact
     constraints. Returns the names started (nothing when all are cached: a few milliseconds)."""
+    if compile_mode(problem, options) == "off":
+        return []
     started = [name for name, _ in start_ring_compiles(problem, N, hessian=options.hessian,
                                                        singular_noise=options.singular_noise,
-                                                       first_derivatives=options.backend == "ipopt")]
+                                                       first_derivatives=options.backend == "ipopt",
+                                                       edge_form=edge_form_for(problem, options))]
     if not has_exact_constraints(problem, options.singular_noise):
         started += start_model_compiles(problem, period / N)
     return started
 
 
+def compile_mode(problem: Problem, options: Options) -> str:
+    """How ``options.compile`` applies to ``problem``: ``"off"``, ``"on"`` or ``"background"``;
+    background is off for a problem too small to pay (:func:`periodic_ocp.compiled.background.pays_to_compile`)."""
+    mode = {True: "on", False: "off"}.get(options.compile, options.compile)
+    if mode == "background" and not pays_to_compile(problem):
+        return "off"
+    return mode
+
+
 def ring_for(problem: Problem, N: int, period: float, options: Options) -> Ring:
     """The ring of ``problem`` at ring size N and ``period`` with these (complete) options.
 
-    A compiled ring (``options.compile``) is kept in this process (the last
-    :data:`RING_CACHE_SIZE`): asking again for the same problem, or for the problem at other
-    values of its runtime parameters, rebinds the kept ring (:func:`rebind`). Otherwise the
-    compiles of its libraries and of its gains' model start side by side
-    (:func:`start_compiles`) and the ring is built, compiled when ``options.compile``."""
-    key = ring_key(problem, N, period, options) if options.compile else None
+    A compiled ring (``options.compile`` on, or background for a problem large enough) is kept
+    in this process (the last :data:`RING_CACHE_SIZE`): asking again for the same problem, or
+    for the problem at other values of its runtime parameters, rebinds the kept ring
+    (:func:`rebind`). Otherwise the compiles of its libraries and of its gains' model start side
+    by side (:func:`start_compiles`) and the ring is built: compiled (``"on"``: waiting for its
+    libraries), or in the background (evaluated in CasADi's virtual machine until each library
+    lands, :mod:`periodic_ocp.compiled.background`)."""
+    mode = compile_mode(problem, options)
+    key = ring_key(problem, N, period, options) if mode != "off" else None
     if key is not None and key in _RINGS:  # the key holds everything can_rebind checks
         _RINGS.move_to_end(key)
         return rebind(_RINGS[key], problem)
-    if options.compile:
+    if mode != "off":
         start_compiles(problem, N, period, options)
+    evaluators = {"on": CompiledEvaluators, "background": lambda: BackgroundEvaluators(problem)}.get(mode)
     ring = Ring(problem, N, period, hessian=options.hessian, singular_noise=options.singular_noise,
                 noise_floor=options.noise_floor, threads=options.threads,
-                evaluators=CompiledEvaluators() if options.compile else None)
+                evaluators=evaluators() if evaluators is not None else None,
+                edge_form=edge_form_for(problem, options))
     if key is not None:
         _RINGS[key] = ring
         while len(_RINGS) > RING_CACHE_SIZE:
@@ -114,11 +143,16 @@ def ring_for(problem: Problem, N: int, period: float, options: Options) -> Ring:
 
 def gains_model(ring: Ring, h: float, options: Options) -> DiscreteModel:
     """The controlled Euler model of ``ring.problem`` at step h for the riccati gains, built once
-    per ring and step (compiled when ``options.compile``); its compiles count in
-    :func:`compile_seconds`."""
+    per ring and step: compiled when ``options.compile`` is on, or in the background with its
+    libraries cached; else in CasADi's virtual machine (its compiles, started with the ring's,
+    land for the next solve). Its compiles count in :func:`compile_seconds`."""
     models = _MODELS.setdefault(ring, {})
     if h not in models:
-        models[h] = compiled_model(ring.problem, h) if options.compile else discrete_model(ring.problem, h)
+        mode = compile_mode(ring.problem, options)
+        if mode == "on" or (mode == "background" and model_cached(ring.problem, h)):
+            models[h] = compiled_model(ring.problem, h)
+        else:
+            models[h] = discrete_model(ring.problem, h)
     return models[h]
 
 

@@ -17,7 +17,7 @@ _IPOPT_STAGE = dict(backend="ipopt", singular_noise="exact", continuation="none"
 # the final stage alone (from a converged neighbour); the whole recipe is the plan's recipe.
 # gains: the control-space stationary law; the state-space chain needs a ridge of 86 here, far
 # above the controls' curvature (0.0056), and falls in closed loop (docs, the walker)
-SOLVER_DEFAULTS = dict(compile=True, continuation="none", noise_floor=1e-6, max_iter=200, gains="riccati")
+SOLVER_DEFAULTS = dict(continuation="none", noise_floor=1e-6, max_iter=200, gains="riccati")
 # DDP from the ring's cycle with the exact backward pass: with compare()'s own defaults (a rollout
 # of zero controls, 2000 iterations) DDP ran 725 iterations without converging on the walker,
 # from the ring in 68 (benchmarks/bench_compare.py)
@@ -69,7 +69,7 @@ def gait_recipe(contact_s: float = 0.3, homotopy: bool = True, first_s: float = 
     stages.append(RecipeStage(f"contact s = {contact_s:g}, Ipopt",
                               ipopt_stage() if homotopy else ipopt_stage(max_soc=0)))
     stages.append(RecipeStage("noise floor 1e-6, Newton",
-                              dict(continuation="none", noise_floor=1e-6, max_iter=200, compile=True)))
+                              dict(continuation="none", noise_floor=1e-6, max_iter=200)))
     return tuple(stages)
 
 

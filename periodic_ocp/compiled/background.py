@@ -1,0 +1,157 @@
+"""Evaluate now, compile meanwhile: the ``compile="background"`` strategy of a ring.
+
+A first solve of a large problem used to wait minutes on the C compiler before its first
+iteration (the walker: about 7 of its 9 minutes on two cores, ``benchmarks/bench_first_run.py``).
+With :class:`BackgroundEvaluators` a ring whose libraries are cached loads them as the compiled
+strategy does; one whose libraries are missing starts their compiles and evaluates its edge
+Functions in CasADi's virtual machine meanwhile. Each library that lands and passes its check
+replaces its virtual-machine Function between two iterations (:meth:`periodic_ocp.ring.RingCore.refresh`,
+called at the start of every Hessian evaluation), so a solve switches as soon as it can and the
+next stage or solve starts compiled. A compile that fails leaves the ring in the virtual machine
+with a warning: the answer never depends on which evaluation computed it (they agree to rounding,
+checked when a library is loaded).
+
+A ring in the nodes form (``edge_form="nodes"``) does the same with its node Functions
+(:meth:`BackgroundEvaluators.nodes`): each stands in, unmapped and mapped by the core, until its
+library lands, and :meth:`~periodic_ocp.ring.RingCore.refresh` maps the library in its place.
+
+Small problems are not compiled at all (:func:`pays_to_compile`): the oscillator's edge Hessians
+take about 0.1 ms in the virtual machine, less than a library's load and check, so compiling
+would only cost it.
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import Optional
+
+import casadi as ca
+
+from ..edges import EdgeFunctions
+from ..node_derivatives import NodeFunctions
+from ..problem import Problem
+from .checks import agrees, product_agrees
+from .codegen import compile_state, compiled, load_recorded, start_compile
+from .libraries import CompiledEvaluators, node_check
+
+log = logging.getLogger("periodic_ocp.codegen")
+
+# The problem's own Functions (drift, noise, cost) below this many CasADi instructions in all run
+# in the virtual machine even with compile="background". The ring's exact edge Hessians cost
+# about 90 times the drift (the walker: 575717 instructions for a drift of 6381) and the virtual
+# machine about 13 ns an instruction, against about 1 ns compiled: at 1000 instructions and
+# N = 80 the Hessians take about 0.1 s an iteration in the virtual machine, where a compile of
+# a few seconds starts to pay within one solve; the oscillator's 32 never would.
+BACKGROUND_MIN_INSTRUCTIONS = 1000
+
+
+def problem_instructions(problem: Problem) -> int:
+    """The CasADi instructions of the problem's own Functions, the size its ring's grow from."""
+    return int(sum(f.n_instructions() for f in problem.compiled_from() if isinstance(f, ca.Function)))
+
+
+def pays_to_compile(problem: Problem) -> bool:
+    """Whether ``compile="background"`` compiles this problem's Functions at all
+    (:data:`BACKGROUND_MIN_INSTRUCTIONS`)."""
+    return problem_instructions(problem) >= BACKGROUND_MIN_INSTRUCTIONS
+
+
+class PendingLibrary:
+    """A library compiling in the background for a Function evaluated in the virtual machine
+    meanwhile: :meth:`poll` says whether it has landed, without waiting."""
+
+    FAILED = "failed"
+
+    def __init__(self, f: ca.Function, provenance: str):
+        self.function, self.provenance = f, provenance
+        self.name = f.name()
+
+    def poll(self):
+        """``(library Function, load info)`` once the compile has landed (and the library passed
+        its check), :data:`FAILED` when the compile failed or was stopped (the caller stays in
+        the virtual machine), None while it runs."""
+        state = compile_state(self.name, self.provenance)
+        if state == "compiling":
+            return None
+        if state == "missing":  # stopped (cancel_compiles) or never started
+            return self.FAILED
+        try:
+            return compiled(self.function, provenance=self.provenance)
+        except Exception as exc:  # a compiler error: the virtual machine carries on, correct
+            log.warning("compiling %s failed (%s); its ring stays in CasADi's virtual machine", self.name, exc)
+            return self.FAILED
+
+
+def _vm_info(name: str, pending: Optional[PendingLibrary]) -> dict:
+    """The load info of a Function that runs in the virtual machine now (as
+    :func:`periodic_ocp.compiled.codegen.compiled`'s, nothing waited), with its pending compile."""
+    info = {"key": None, "path": None, "cached": False, "compile_seconds": 0.0, "compiler_seconds": 0.0,
+            "key_from": None, "background": True, "uncompiled": True, "name": name}
+    if pending is not None:
+        info["pending"] = pending
+    return info
+
+
+class BackgroundEvaluators(CompiledEvaluators):
+    """The background strategy of :class:`periodic_ocp.ring.RingCore`: cached libraries load as
+    with :class:`~periodic_ocp.compiled.libraries.CompiledEvaluators`; missing ones start
+    compiling and the virtual-machine Function stands in, with a :class:`PendingLibrary` in its
+    info (``info["pending"]``) that the core polls. Problems that do not pay
+    (:func:`pays_to_compile`) get plain virtual-machine Functions and no compile."""
+
+    def __init__(self, problem: Problem):
+        super().__init__()
+        self.pays = pays_to_compile(problem)
+        # a ring that will run compiled hands Ipopt its derivative oracles from the start, and
+        # threads its compiled Hessians; one that never compiles is the virtual machine's ring
+        self.compiled = self.pays
+
+    def mapped(self, functions: EdgeFunctions, edge: ca.Function, N: int, hessian: str) -> tuple:
+        """``(the map of edge over N edges: compiled if cached, else the virtual machine's, info)``."""
+        f = edge.map(N)
+        if not self.pays:
+            return f, None
+        return _library_or_stand_in(f, self.provenance(functions, N, hessian))
+
+    def derivatives(self, functions: EdgeFunctions, N: int, kind: str) -> tuple:
+        """``(the edge derivatives with the kind Hessian: compiled if cached, else the virtual
+        machine's, info)``, unmapped."""
+        if not self.pays:
+            return functions.derivatives(kind), None
+        made = self.provenance(functions, N, kind)
+        outputs = (0, 1) + ((3, 4) if functions.exact_constraints else ())
+        g, info = load_recorded("edge_derivs", made,
+                                lambda g: (agrees(functions.edge_first, g, outputs=outputs)
+                                           and product_agrees(functions.hessian_times(kind), g, 2)))
+        if g is not None:
+            return g, info
+        return _library_or_stand_in(functions.derivatives(kind), made)
+
+    def prepare_nodes(self, functions: NodeFunctions, names: tuple) -> None:
+        """Start the node libraries' missing compiles side by side (as the compiled strategy),
+        for a problem that pays."""
+        if self.pays:
+            super().prepare_nodes(functions, names)
+
+    def nodes(self, functions: NodeFunctions, which: str) -> tuple:
+        """``(the node Function which, unmapped: compiled if cached, else the virtual machine's,
+        info)``; a library its record names loads after
+        :func:`~periodic_ocp.compiled.libraries.node_check`, without a symbolic build."""
+        if not self.pays:
+            return functions.function(which), None
+        made = self.node_provenance(functions)
+        g, info = load_recorded(which, made, node_check(functions, which))
+        if g is not None:
+            return g, info
+        return _library_or_stand_in(functions.function(which), made)
+
+
+def _library_or_stand_in(f: ca.Function, made: str) -> tuple:
+    """``f``'s library if it is cached (or has just landed), else ``f`` itself with its compile
+    started: ``(function, info)``."""
+    if compile_state(f.name(), made) == "missing":
+        start_compile(f, provenance=made)
+    state = compile_state(f.name(), made)
+    if state in ("cached", "landed"):
+        return compiled(f, provenance=made)
+    return f, _vm_info(f.name(), PendingLibrary(f, made) if state == "compiling" else None)
