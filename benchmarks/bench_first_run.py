@@ -3,11 +3,14 @@ process, with its compiles one after the other (``PERIODIC_OCP_COMPILE_JOBS=1``)
 (the default: one compiler per core, within the memory), timed with the harness.
 
 One run per setting and no warm-up: a warm-up would fill the cache this measures, and a first run
-takes about ten minutes on two cores. Each run gets its own empty cache directory, deleted after.
-Each library's compile time comes from the command line's notices (``compiled NAME in T s``).
+takes minutes on two cores (163 s on 2026-12-18, 517 s the day before). Each run gets its own
+empty cache directory, deleted after. The command runs with ``-v`` and its stderr is read line by
+line, each line timed: each library's C size and compile time come from its notices
+(``compiling NAME (X MB of C ...``, ``compiled NAME in T s``), the time to the first iteration
+from the first iteration's line, and the libraries still compiling at exit from the exit notice.
 Writes ``benchmarks/results/first_run.json``::
 
-    python -m benchmarks.bench_first_run                 # both settings, about 22 minutes
+    python -m benchmarks.bench_first_run                 # both settings
     python -m benchmarks.bench_first_run --jobs default  # side by side only
 """
 
