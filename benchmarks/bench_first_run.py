@@ -3,7 +3,7 @@ process, with its compiles one after the other (``PERIODIC_OCP_COMPILE_JOBS=1``)
 (the default: one compiler per core, within the memory), timed with the harness.
 
 One run per setting and no warm-up: a warm-up would fill the cache this measures, and a first run
-takes minutes on two cores (163 s on 2026-12-18, 517 s the day before). Each run gets its own
+takes minutes on two cores (``docs/results.md`` has the figures). Each run gets its own
 empty cache directory, deleted after. The command runs with ``-v`` and its stderr is read line by
 line, each line timed: each library's C size and compile time come from its notices
 (``compiling NAME (X MB of C ...``, ``compiled NAME in T s``), the time to the first iteration

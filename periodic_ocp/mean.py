@@ -74,11 +74,9 @@ import numpy as np
 
 from .blas import single_blas_thread
 from .ipopt import ipopt_solve
-from .linalg.blocks import factorize
-from .linalg.kkt import kkt_blocks, ridge_shift
 from .newton import newton_solve
 from .options import Options
-from .posterior import not_a_minimum
+from .posterior import check_minimum
 from .problem import Problem
 from .result_types import MeanSolution, Status
 from .ring import Ring
@@ -248,21 +246,12 @@ def _run_stages(ring: Ring, X: np.ndarray, stages, options: Options, callback, f
 
 
 def is_saddle(ring: Ring, X: np.ndarray, lam: Optional[np.ndarray], period: float, options: Options) -> bool:
-    """True when the stationary point X is a saddle by the posterior's own test (the inertia of
-    the exact Hessian, or of the KKT matrix, with the ridge; an inconclusive exact-mode check is
-    not a saddle): one derivative evaluation and one block LDL^T, about one iteration."""
-    N, n, r = ring.N, ring.n, ring.r
+    """True when the stationary point X is a saddle by the posterior's own test
+    (:func:`periodic_ocp.posterior.check_minimum`; an inconclusive exact-mode check is not a
+    saddle): about one iteration's work."""
     with single_blas_thread():
-        d = ring.derivatives(X, lam, period, exact_hessian=True)
-        shift = ridge_shift(ring, X, d, period, options.ridge)
-        blocks = kkt_blocks(d, shift) if ring.exact_constraints else (d.diag + shift * np.eye(n), d.sub)
-        try:
-            inertia = factorize(*blocks).inertia()
-        except np.linalg.LinAlgError:
-            inertia = None
-        if inertia == (N * n, N * r, 0):
-            return False
-        return not_a_minimum(ring, d, shift, inertia).status is Status.SADDLE_POINT
+        failure = check_minimum(ring, X, lam, period, options)[3]
+    return failure is not None and failure.status is Status.SADDLE_POINT
 
 
 def _plain_verdict(ring: Ring, run: _Run, X0: np.ndarray, options: Options) -> tuple[str, bool]:

@@ -56,20 +56,33 @@ def compute_posterior(ring: Ring, X: np.ndarray, lam: Optional[np.ndarray], peri
                       options: Options) -> Union[Posterior, PosteriorFailure]:
     """The posterior at a converged mean X (N, n) with multipliers lam (N, r) (exact
     singular-noise mode; None otherwise), after checking that it is a minimum."""
-    N, n, r = ring.N, ring.n, ring.r
+    n = ring.n
     with single_blas_thread():
-        d = ring.derivatives(X, lam, period, exact_hessian=True)
-        shift = ridge_shift(ring, X, d, period, options.ridge)
-        blocks = kkt_blocks(d, shift) if ring.exact_constraints else (d.diag + shift * np.eye(n), d.sub)
-        try:
-            fact = factorize(*blocks)
-            inertia = fact.inertia()
-        except np.linalg.LinAlgError:
-            inertia = None
-        if inertia != (N * n, N * r, 0):
-            return not_a_minimum(ring, d, shift, inertia)
+        blocks, fact, shift, failure = check_minimum(ring, X, lam, period, options)
+        if failure is not None:
+            return failure
         Sk, Ck = selected_inverse(*blocks, fact)
     return Posterior(cov=Sk[:, :n, :n], cov_next=Ck[:, :n, :n], blocks=blocks, shift=shift)
+
+
+def check_minimum(ring: Ring, X: np.ndarray, lam: Optional[np.ndarray], period: float,
+                  options: Options) -> tuple:
+    """The posterior's test that X (N, n) is a minimum: the inertia of the exact Hessian (or of
+    the KKT matrix) with the ridge, one derivative evaluation and one block LDL^T. Returns
+    ``(blocks, factorization, shift, failure)``, ``failure`` None at a minimum, else the
+    :func:`not_a_minimum` failure (the factorization then None where it broke down). Call it
+    under :func:`~periodic_ocp.blas.single_blas_thread`, as the factorization wants."""
+    N, n, r = ring.N, ring.n, ring.r
+    d = ring.derivatives(X, lam, period, exact_hessian=True)
+    shift = ridge_shift(ring, X, d, period, options.ridge)
+    blocks = kkt_blocks(d, shift) if ring.exact_constraints else (d.diag + shift * np.eye(n), d.sub)
+    try:
+        fact = factorize(*blocks)
+        inertia = fact.inertia()
+    except np.linalg.LinAlgError:
+        fact, inertia = None, None
+    failure = None if inertia == (N * n, N * r, 0) else not_a_minimum(ring, d, shift, inertia)
+    return blocks, fact, shift, failure
 
 
 def not_a_minimum(ring: Ring, d: RingDerivatives, shift: float, inertia) -> PosteriorFailure:

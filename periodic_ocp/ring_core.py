@@ -325,7 +325,7 @@ class RingCore:
         of the Lagrangian with multipliers ``lam`` (N, r) in the exact mode, None: zero) and
         constraint data of the edges. Counts one evaluation, and first puts in place the
         libraries that have landed (:meth:`refresh`)."""
-        if self.compiling:  # between two iterations: a library that has landed takes over here
+        if self._pending:  # between two iterations: a library that has landed takes over here
             self.refresh()
         self.evaluations += 1
         if self.edge_form == "symbolic":

@@ -1,6 +1,9 @@
 """Shared fixtures, helpers and small test problems."""
 
 import os
+import subprocess
+import sys
+import textwrap
 from pathlib import Path
 
 import casadi as ca
@@ -31,6 +34,46 @@ def source_env(env=None, **extra) -> dict:
     root = str(Path(periodic_ocp.__file__).resolve().parent.parent)
     env["PYTHONPATH"] = os.pathsep.join([root, *filter(None, [env.get("PYTHONPATH")])])
     return env
+
+
+def cli(*args, cwd=None, pythonpath=None):
+    """``periodic-ocp ARGS`` in a fresh process (``pythonpath`` first on PYTHONPATH: a package of
+    problems registered there)."""
+    env = dict(os.environ, PYTHONDONTWRITEBYTECODE="1")
+    if pythonpath is not None:
+        env["PYTHONPATH"] = os.pathsep.join([str(pythonpath), *filter(None, [env.get("PYTHONPATH")])])
+    return subprocess.run([sys.executable, "-m", "periodic_ocp.cli", *map(str, args)], cwd=cwd, env=env,
+                          capture_output=True, text=True, timeout=300)
+
+
+def refused(proc, *fragments):
+    """The command was refused as bad input: exit 2, no traceback, each fragment in its message."""
+    assert proc.returncode == 2, (proc.returncode, proc.stdout, proc.stderr)
+    assert "Traceback" not in proc.stderr, proc.stderr
+    for f in fragments:
+        assert f in proc.stderr, proc.stderr
+
+
+# a user's problem file with a runtime parameter w (the cost's weight), loaded by path
+RUNTIME_PROBLEM = textwrap.dedent('''
+    import casadi as ca
+    import numpy as np
+    from periodic_ocp import problem_from_expressions
+
+
+    def make_problem():
+        x, theta = ca.SX.sym("x", 2), ca.SX.sym("theta", 1)
+        drift = ca.vertcat(x[1], -x[0] - x[1] ** 3)
+        cost = theta[0] * (1 - ca.exp(-(x[0] ** 2 + x[1] ** 2 - 1) ** 2))
+
+        def guess(N, period, rng):
+            t = 2 * np.pi * np.arange(N) / N
+            return np.column_stack([np.cos(t), -np.sin(t)])
+
+        return problem_from_expressions("runtime_user_problem", x, drift, ca.DM([[0.0], [1.0]]), cost,
+                                        theta=theta, runtime_params=dict(w=1.0), sigma=0.5,
+                                        state_names=("p", "v"), N=40, period=6.0, initial_guess=guess)
+''')
 
 
 @pytest.fixture(scope="session")

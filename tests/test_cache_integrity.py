@@ -175,6 +175,27 @@ def slow_compiler(tmp_path: Path) -> tuple[Path, Path]:
     return cc, marker
 
 
+def compiling_cli(tmp_path, cache, tmp) -> tuple:
+    """``periodic-ocp solve oscillator --compile`` in a session of its own, with ``cache`` and the
+    temporary directory ``tmp`` (made here), returned once its (slow) compiler runs: ``(process,
+    the compiler's pid file)``. The caller stops the process; it is killed here if it never gets
+    that far."""
+    cc, marker = slow_compiler(tmp_path)
+    tmp.mkdir()
+    env = source_env(PERIODIC_OCP_CACHE=str(cache), CC=str(cc), TMPDIR=str(tmp))
+    proc = subprocess.Popen([sys.executable, "-m", "periodic_ocp.cli", "solve", "oscillator", "--compile"],
+                            cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    deadline = time.monotonic() + 120
+    while not marker.exists():
+        if proc.poll() is not None or time.monotonic() > deadline:
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGKILL)
+            pytest.fail(f"the compile never started: {proc.communicate()}")
+        time.sleep(0.05)
+    return proc, marker
+
+
 def running(pid: int, settle: float = 5.0) -> bool:
     """Whether process ``pid`` still runs ``settle`` seconds after it was killed: it exists and is
     not a zombie. A compiler killed with its worker (its parent) is an orphan until init reaps it,
@@ -205,18 +226,9 @@ def test_case10_an_interrupt_during_a_compile_stops_at_once_and_leaves_nothing(t
     """SIGINT to the CLI (or to its process group, as a terminal's Ctrl-C) while its compiler
     runs: it exits within about a second, the compiler is gone, and no temporary directory
     and no cache entry is left."""
-    cc, marker = slow_compiler(tmp_path)
     cache, tmp = tmp_path / "cache", tmp_path / "tmp"
-    tmp.mkdir()
-    env = dict(os.environ, PERIODIC_OCP_CACHE=str(cache), CC=str(cc), TMPDIR=str(tmp))
-    proc = subprocess.Popen([sys.executable, "-m", "periodic_ocp.cli", "solve", "oscillator", "--compile"],
-                            cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)
+    proc, marker = compiling_cli(tmp_path, cache, tmp)
     try:
-        deadline = time.monotonic() + 120
-        while not marker.exists():
-            assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
-            time.sleep(0.05)
         compiler_pid = int(marker.read_text())
         time.sleep(0.3)
         t0 = time.monotonic()
@@ -413,27 +425,39 @@ def test_a_compile_sweeps_once_and_builds_in_a_directory_named_by_its_pid(tmp_pa
     assert [p.name for p in tmp.iterdir()] == [stale.name]  # once per process
 
 
+def settle_workers(tmp_path, tmp, timeout: float = 30.0) -> None:
+    """Wait until every compile worker of this test (a process whose command line names
+    ``tmp_path``) has moved its C into its own build directory in ``tmp``, or has ended: a worker
+    the CLI launched just before it was killed may not have yet."""
+    def unsettled():
+        pids = []
+        for entry in Path("/proc").iterdir():
+            try:
+                cmdline = (entry / "cmdline").read_bytes().decode(errors="replace")
+            except (OSError, ValueError):
+                continue
+            if "worker.py" in cmdline and str(tmp_path) in cmdline and entry.name.isdigit():
+                pid = int(entry.name)
+                if _alive(pid) and not any(tmp.glob(f"periodic_ocp_cc_{pid}_*/*.c")):
+                    pids.append(pid)
+        return pids
+    deadline = time.monotonic() + timeout
+    while unsettled():
+        assert time.monotonic() < deadline, unsettled()
+        time.sleep(0.05)
+
+
 def test_kill_9_during_a_compile_leaves_a_directory_the_sweep_removes(tmp_path):
     """SIGKILL to the CLI while it compiles: its compile workers, in sessions of their own, go on
     (as after a normal exit in the background mode) in build directories named for their own
     pids; the CLI leaves its own, named for its pid. The sweep (the next compiling process's)
     removes the CLI's at once and a worker's only once that worker has ended."""
     from periodic_ocp.compiled import codegen
-    cc, marker = slow_compiler(tmp_path)
     tmp = tmp_path / "tmp"
-    tmp.mkdir()
-    env = source_env(PERIODIC_OCP_CACHE=str(tmp_path / "cache"), CC=str(cc), TMPDIR=str(tmp))
-    proc = subprocess.Popen([sys.executable, "-m", "periodic_ocp.cli", "solve", "oscillator", "--compile"],
-                            cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            start_new_session=True)
-    try:
-        deadline = time.monotonic() + 120
-        while not marker.exists():
-            assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
-            time.sleep(0.05)
-    finally:
-        os.killpg(proc.pid, signal.SIGKILL)
-        proc.communicate()
+    proc, marker = compiling_cli(tmp_path, tmp_path / "cache", tmp)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.communicate()
+    settle_workers(tmp_path, tmp)
     left = sorted(tmp.iterdir())
     owners = {d: int(re.fullmatch(r"periodic_ocp_cc_([0-9]+)_[a-z0-9_]+", d.name).group(1)) for d in left}
     mine = [d for d in left if owners[d] == proc.pid]

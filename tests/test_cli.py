@@ -9,7 +9,6 @@ from __future__ import annotations
 import errno
 import json
 import math
-import os
 import shutil
 import subprocess
 import sys
@@ -18,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import needs_permissions, read_only_dir
+from conftest import RUNTIME_PROBLEM, needs_permissions, read_only_dir
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 SOLVE_KEYS = {"status", "converged", "iterations", "solve_seconds", "build_seconds", "cost", "cost_rate",
@@ -328,27 +327,6 @@ def test_json_output_is_strict_json_without_nan_or_infinity():
     payload = {"cost_rate": float("inf"), "cost_rate_stderr": float("nan"), "n": 3, "nested": [1.5, float("-inf")]}
     out = json.loads(json.dumps(finite_json(payload), allow_nan=False))
     assert out == {"cost_rate": None, "cost_rate_stderr": None, "n": 3, "nested": [1.5, None]}
-
-
-RUNTIME_PROBLEM = textwrap.dedent('''
-    import casadi as ca
-    import numpy as np
-    from periodic_ocp import problem_from_expressions
-
-
-    def make_problem():
-        x, theta = ca.SX.sym("x", 2), ca.SX.sym("theta", 1)
-        drift = ca.vertcat(x[1], -x[0] - x[1] ** 3)
-        cost = theta[0] * (1 - ca.exp(-(x[0] ** 2 + x[1] ** 2 - 1) ** 2))
-
-        def guess(N, period, rng):
-            t = 2 * np.pi * np.arange(N) / N
-            return np.column_stack([np.cos(t), -np.sin(t)])
-
-        return problem_from_expressions("runtime_user_problem", x, drift, ca.DM([[0.0], [1.0]]), cost,
-                                        theta=theta, runtime_params=dict(w=1.0), sigma=0.5,
-                                        state_names=("p", "v"), N=40, period=6.0, initial_guess=guess)
-''')
 
 
 def test_simulate_uses_the_runtime_params_the_result_was_solved_at(tmp_path):

@@ -6,8 +6,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import subprocess
-import sys
 import textwrap
 
 import numpy as np
@@ -19,6 +17,8 @@ from periodic_ocp.loading import check_result_source, problem_for_result, proble
 from periodic_ocp.result import RingResult
 from periodic_ocp.solver import solve
 
+from conftest import cli, refused
+
 # a problem file with a side effect at import: it writes the marker file beside itself
 EVIL = textwrap.dedent('''
     from pathlib import Path
@@ -29,18 +29,6 @@ EVIL = textwrap.dedent('''
     def make_problem(**params):
         return load_problem("oscillator", **params)
 ''')
-
-
-def cli(*args, cwd=None):
-    return subprocess.run([sys.executable, "-m", "periodic_ocp.cli", *map(str, args)], cwd=cwd,
-                          capture_output=True, text=True, timeout=300)
-
-
-def refused(proc, *fragments):
-    assert proc.returncode == 2, (proc.returncode, proc.stdout, proc.stderr)
-    assert "Traceback" not in proc.stderr, proc.stderr
-    for f in fragments:
-        assert f in proc.stderr, proc.stderr
 
 
 @pytest.fixture(scope="module")

@@ -11,8 +11,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
-import subprocess
 import sys
 import textwrap
 import warnings
@@ -28,6 +26,8 @@ from periodic_ocp.loading import (UncheckedResultWarning, check_problem_fingerpr
 from periodic_ocp.result import (FINGERPRINT_NODES, FINGERPRINT_RTOL, RingResult, fingerprint_nodes,
                                  metadata_digest, problem_fingerprint)
 from periodic_ocp.solver import solve
+
+from conftest import RUNTIME_PROBLEM, cli, refused
 
 FIX = "re-solve with the current module, or restore the module it was solved with"
 
@@ -95,21 +95,6 @@ def registered(tmp_path, monkeypatch):
         sys.modules.pop(name, None)  # the module of a package that is gone after the test
 
 
-def cli(*args, cwd=None, pythonpath=None):
-    env = dict(os.environ, PYTHONDONTWRITEBYTECODE="1")
-    if pythonpath is not None:
-        env["PYTHONPATH"] = os.pathsep.join([str(pythonpath), *filter(None, [env.get("PYTHONPATH")])])
-    return subprocess.run([sys.executable, "-m", "periodic_ocp.cli", *map(str, args)], cwd=cwd, env=env,
-                          capture_output=True, text=True, timeout=300)
-
-
-def refused(proc, *fragments):
-    assert proc.returncode == 2, (proc.returncode, proc.stdout, proc.stderr)
-    assert "Traceback" not in proc.stderr, proc.stderr
-    for f in fragments:
-        assert f in proc.stderr, proc.stderr
-
-
 def _reseal(path, out, **changes):
     """Copy the result file with metadata entries changed (None deletes one) and its metadata
     checksum recomputed: a file written before the fingerprint existed, or a deliberate forgery."""
@@ -175,24 +160,7 @@ def test_the_runtime_params_are_applied_before_comparing(tmp_path):
     """Solved at w = 3 (the factory makes w = 1): rebuilt at w = 3 it is accepted; the factory's
     problem itself, at w = 1, differs in its cost and is refused."""
     path = tmp_path / "runtime_problem.py"
-    path.write_text(textwrap.dedent('''
-        import casadi as ca
-        import numpy as np
-        from periodic_ocp import problem_from_expressions
-
-        def make_problem():
-            x, theta = ca.SX.sym("x", 2), ca.SX.sym("theta", 1)
-            drift = ca.vertcat(x[1], -x[0] - x[1] ** 3)
-            cost = theta[0] * (1 - ca.exp(-(x[0] ** 2 + x[1] ** 2 - 1) ** 2))
-
-            def guess(N, period, rng):
-                t = 2 * np.pi * np.arange(N) / N
-                return np.column_stack([np.cos(t), -np.sin(t)])
-
-            return problem_from_expressions("runtime_user_problem", x, drift, ca.DM([[0.0], [1.0]]), cost,
-                                            theta=theta, runtime_params=dict(w=1.0), sigma=0.5,
-                                            state_names=("p", "v"), N=40, period=6.0, initial_guess=guess)
-    '''))
+    path.write_text(RUNTIME_PROBLEM)
     problem = load_problem(str(path)).with_runtime_params(w=3.0)
     result = dataclasses.replace(solve(problem, continuation="none"), problem_source=problem_source(path))
     assert result.converged and result.runtime_params == {"w": 3.0}

@@ -30,9 +30,8 @@ import casadi as ca
 from ..edges import EdgeFunctions
 from ..node_derivatives import NodeFunctions
 from ..problem import Problem
-from .checks import agrees, product_agrees
-from .codegen import compile_state, compiled, load_recorded, start_compile
-from .libraries import CompiledEvaluators, node_check
+from .codegen import compile_state, compiled, start_compile
+from .libraries import CompiledEvaluators
 
 log = logging.getLogger("periodic_ocp.codegen")
 
@@ -106,26 +105,23 @@ class BackgroundEvaluators(CompiledEvaluators):
         # threads its compiled Hessians; one that never compiles is the virtual machine's ring
         self.compiled = self.pays
 
+    def library(self, f: ca.Function, made: str) -> tuple:
+        """``(f's library, info)`` if it is cached (or has just landed), else ``(f itself, info)``
+        with its compile started and ``info["pending"]`` watching it."""
+        return _library_or_stand_in(f, made)
+
     def mapped(self, functions: EdgeFunctions, edge: ca.Function, N: int, hessian: str) -> tuple:
         """``(the map of edge over N edges: compiled if cached, else the virtual machine's, info)``."""
-        f = edge.map(N)
         if not self.pays:
-            return f, None
-        return _library_or_stand_in(f, self.provenance(functions, N, hessian))
+            return edge.map(N), None
+        return super().mapped(functions, edge, N, hessian)
 
     def derivatives(self, functions: EdgeFunctions, N: int, kind: str) -> tuple:
         """``(the edge derivatives with the kind Hessian: compiled if cached, else the virtual
         machine's, info)``, unmapped."""
         if not self.pays:
             return functions.derivatives(kind), None
-        made = self.provenance(functions, N, kind)
-        outputs = (0, 1) + ((3, 4) if functions.exact_constraints else ())
-        g, info = load_recorded("edge_derivs", made,
-                                lambda g: (agrees(functions.edge_first, g, outputs=outputs)
-                                           and product_agrees(functions.hessian_times(kind), g, 2)))
-        if g is not None:
-            return g, info
-        return _library_or_stand_in(functions.derivatives(kind), made)
+        return super().derivatives(functions, N, kind)
 
     def prepare_nodes(self, functions: NodeFunctions, names: tuple) -> None:
         """Start the node libraries' missing compiles side by side (as the compiled strategy),
@@ -139,11 +135,7 @@ class BackgroundEvaluators(CompiledEvaluators):
         :func:`~periodic_ocp.compiled.libraries.node_check`, without a symbolic build."""
         if not self.pays:
             return functions.function(which), None
-        made = self.node_provenance(functions)
-        g, info = load_recorded(which, made, node_check(functions, which))
-        if g is not None:
-            return g, info
-        return _library_or_stand_in(functions.function(which), made)
+        return super().nodes(functions, which)
 
 
 def _library_or_stand_in(f: ca.Function, made: str) -> tuple:

@@ -213,10 +213,6 @@ def record_path(directory: Path, f_name: str, provenance: str, flags) -> Path:
     return directory / "keys" / f"{f_name}_{tag.hexdigest()[:24]}"
 
 
-def _write_memo(memo: Optional[Path], key: str) -> None:
-    write_record(memo, key)
-
-
 def _recorded_key(memo: Path, name: str, directory: Path) -> Optional[str]:
     """The key a provenance record holds, if the record and its library both exist; a record
     that is not a file of one key is discarded with a warning."""
@@ -449,7 +445,7 @@ def start_compile(f: ca.Function, flags=DEFAULT_FLAGS, directory: Optional[Path]
         if lib in _PENDING:
             return False
     if trusted(lib):
-        _write_memo(memo, key)
+        write_record(memo, key)
         return False
     tmp, src, size_mb = _generate(f, key)
     log.info("compiling %s (%.1f MB of C; once, then cached in %s) in the background ...", f.name(), size_mb,
@@ -585,7 +581,7 @@ def _compiled(f: ca.Function, flags, directory: Path, provenance: Optional[str])
         g = _cached(f, lib) if lib.exists() else None
         if g is not None:
             info["cached"] = True
-            _write_memo(memo, key)
+            write_record(memo, key)
             return g, info
         tmp, src, size_mb = _generate(f, key)
         log.info("compiling %s (%.1f MB of C; once, then cached in %s) ...", f.name(), size_mb, directory)

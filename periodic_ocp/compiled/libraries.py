@@ -150,9 +150,14 @@ class CompiledEvaluators(Evaluators):
             self._provenance[key] = ring_provenance(functions.problem, hessian, functions.singular_noise, N)
         return self._provenance[key]
 
+    def library(self, f: ca.Function, made: str) -> tuple:
+        """``(f as its compiled library, info)``, built from ``made``: compiled now (or waited
+        for) unless cached. The one step the background strategy does differently."""
+        return compiled(f, provenance=made)
+
     def mapped(self, functions: EdgeFunctions, edge: ca.Function, N: int, hessian: str) -> tuple:
         """``(the compiled map of edge over N edges, info)``."""
-        return compiled(edge.map(N), provenance=self.provenance(functions, N, hessian))
+        return self.library(edge.map(N), self.provenance(functions, N, hessian))
 
     def derivatives(self, functions: EdgeFunctions, N: int, kind: str) -> tuple:
         """``(the compiled edge derivatives with the kind Hessian, info)``. A library that a
@@ -167,7 +172,7 @@ class CompiledEvaluators(Evaluators):
                                            and product_agrees(functions.hessian_times(kind), g, 2)))
         if g is not None:
             return g, info
-        return compiled(functions.derivatives(kind), provenance=made)
+        return self.library(functions.derivatives(kind), made)
 
     def node_provenance(self, functions: NodeFunctions) -> str:
         """:func:`node_provenance` of the problem of these node Functions."""
@@ -193,7 +198,7 @@ class CompiledEvaluators(Evaluators):
         g, info = load_recorded(which, made, node_check(functions, which))
         if g is not None:
             return g, info
-        return compiled(functions.function(which), provenance=made)
+        return self.library(functions.function(which), made)
 
 
 def compiled_ring(problem: Problem, N: int, period: float, *, hessian: str = "exact",

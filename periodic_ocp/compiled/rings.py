@@ -106,10 +106,9 @@ def start_compiles(problem: Problem, N: int, period: float, options: Options) ->
 def compile_mode(problem: Problem, options: Options) -> str:
     """How ``options.compile`` applies to ``problem``: ``"off"``, ``"on"`` or ``"background"``;
     background is off for a problem too small to pay (:func:`periodic_ocp.compiled.background.pays_to_compile`)."""
-    mode = {True: "on", False: "off"}.get(options.compile, options.compile)
-    if mode == "background" and not pays_to_compile(problem):
+    if options.compile == "background" and not pays_to_compile(problem):
         return "off"
-    return mode
+    return options.compile
 
 
 def ring_for(problem: Problem, N: int, period: float, options: Options) -> Ring:
