@@ -6,7 +6,8 @@ One run per setting and no warm-up: a warm-up would fill the cache this measures
 takes minutes on two cores (``docs/results.md`` has the figures). Each run gets its own
 empty cache directory, deleted after. The command runs with ``-v`` and its stderr is read line by
 line, each line timed: each library's C size and compile time come from its notices
-(``compiling NAME (X MB of C ...``, ``compiled NAME in T s``), the time to the first iteration
+(``compiling NAME (X MB of C ...``, ``compiled NAME [(quick build)] in T s``, each with the time
+it landed), the time to the first iteration
 from the first iteration's line, and the libraries still compiling at exit from the exit notice.
 Writes ``benchmarks/results/first_run.json``::
 
@@ -28,7 +29,7 @@ import time
 from benchmarks.harness import RESULTS_DIR, measure, write_results
 
 SETTINGS = {"serial": "1", "default": None}  # PERIODIC_OCP_COMPILE_JOBS for each setting
-_COMPILED = re.compile(r"^compiled (\S+) in ([0-9.]+) s$")
+_COMPILED = re.compile(r"^compiled (\S+)( \(quick build\))? in ([0-9.]+) s$")
 _COMPILING = re.compile(r"^compiling (\S+) \(([0-9.]+) MB of C")
 # the first iteration's line under -v: Ipopt's ("ipopt    0 ...") or the Newton table's first row
 _ITERATION = re.compile(r"^(ipopt +[0-9]+ |\s+1 +-?[0-9.]+e[+-][0-9]+ )")
@@ -59,8 +60,9 @@ def first_run(jobs) -> dict:
         proc, timed = timing["last"]
         lines = [line for _, line in timed]
         sizes = {m[1]: float(m[2]) for m in map(_COMPILING.match, lines) if m}
-        compiles = [dict(name=m[1], seconds=float(m[2]), c_mb=sizes.get(m[1]))
-                    for m in map(_COMPILED.match, lines) if m]
+        compiles = [dict(name=m[1], build="quick" if m[2] else "optimised", seconds=float(m[3]), c_mb=sizes.get(m[1]),
+                         at_s=round(t, 1))
+                    for t, m in ((t, _COMPILED.match(line)) for t, line in timed) if m]
         stages = [dict(stage=m[3], status=m[4], iterations=int(m[5]), line=m[0])
                   for m in map(_STAGE.match, lines) if m]
         first = next((t for t, line in timed if _ITERATION.match(line)), None)

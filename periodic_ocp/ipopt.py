@@ -236,12 +236,17 @@ def prepare(ring: Ring, options: Options) -> None:
 
 def _nlp(ring: Ring, options: Options, use_oracles: Optional[bool] = None) -> dict:
     """The cached nlpsol for this ring and these options. ``use_oracles`` (default: the ring is
-    compiled, or its Hessian is Gauss-Newton) hands Ipopt the ring's derivative Functions;
-    otherwise CasADi differentiates the whole-ring graph itself, which is faster for an
-    uncompiled ring, where both run in CasADi's virtual machine and the oracles add a Python
-    round trip per call. A Gauss-Newton ring always uses them: CasADi's own Hessian is exact."""
+    compiled, or in the nodes form, or its Hessian is Gauss-Newton) hands Ipopt the ring's
+    derivative Functions; otherwise CasADi differentiates the whole-ring graph itself, which is
+    faster for an uncompiled ring in the symbolic form, where both run in CasADi's virtual
+    machine and the oracles add a Python round trip per call. A ring in the nodes form uses them
+    compiled or not: its node libraries compute bit for bit what the virtual machine does, so
+    with the same oracles Ipopt takes the same path either way, where CasADi's own Hessian,
+    rounded differently, sent the walker's recipe elsewhere (308 iterations to another gait,
+    against 239; docs, the recipe's path). A Gauss-Newton ring always uses them: CasADi's own
+    Hessian is exact."""
     if use_oracles is None:
-        use_oracles = ring.compile or ring.hessian != "exact"
+        use_oracles = ring.compile or ring.hessian != "exact" or ring.edge_form == "nodes"
     elif not use_oracles and ring.hessian != "exact":
         raise InputError("use_oracles", "a Gauss-Newton ring needs the ring's oracles (CasADi's own Hessian is exact)")
     use_oracles = bool(use_oracles)

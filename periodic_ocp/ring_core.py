@@ -134,6 +134,7 @@ class RingCore:
         # until their library lands (refresh), and the libraries that replaced them
         self._pending: list[tuple] = []
         self._slot_compiled: dict[str, bool] = {}
+        self._slot_quick: dict[str, bool] = {}  # compiled by the quick build (-O0), the optimised one to come
         self.switches: list[dict] = []
         self.evaluations = 0  # Hessian evaluations so far (refresh's clock: one per iteration)
         self.value_map = fns.edge_value.map(N)
@@ -167,6 +168,7 @@ class RingCore:
         compiling (``info["pending"]``) is watched for :meth:`refresh` to put in ``slot``."""
         f, info = made
         self._slot_compiled[slot] = info is not None and not info.get("uncompiled", False)
+        self._slot_quick[slot] = bool(info is not None and info.get("quick"))
         if info is not None:
             info = dict(info)
             pending = info.pop("pending", None)
@@ -224,7 +226,8 @@ class RingCore:
             got = pending.poll()
             if got is None:
                 continue
-            self._pending.remove((slot, pending))
+            if pending.done:  # else a better build (the optimised after the quick one) is still to come
+                self._pending.remove((slot, pending))
             if got is pending.FAILED:
                 continue
             library, info = got
@@ -241,15 +244,20 @@ class RingCore:
                         setattr(self, name, new)
             self.compile_info.append(dict(info))
             self._slot_compiled[slot] = True
+            self._slot_quick[slot] = bool(info.get("quick"))
             self.switches.append({"name": pending.name, "evaluation": self.evaluations})
             landed.append(pending.name)
         return landed
 
     def evaluation(self) -> str:
         """How the edge Functions run now: ``"compiled"``, ``"virtual machine"`` or ``"partly
-        compiled"``, with ``", compiling NAME, ..."`` while background compiles run."""
+        compiled"``, with ``", K quick build(s)"`` while K of them run a quick build (``-O0``) and
+        ``", compiling NAME, ..."`` while background compiles run."""
         kinds = set(self._slot_compiled.values())
         text = "compiled" if kinds == {True} else "virtual machine" if kinds <= {False} else "partly compiled"
+        quick = sum(self._slot_quick.values())
+        if quick:
+            text += f", {quick} quick build{'s' if quick > 1 else ''}"
         return text + "".join(f", compiling {name}" for name in self.compiling)
 
     def first_derivatives(self) -> tuple:

@@ -27,16 +27,19 @@ pytestmark = pytest.mark.skipif(codegen.shutil.which("gcc") is None and codegen.
 
 @pytest.fixture
 def cache(tmp_path, monkeypatch):
-    """An empty compile cache, and the oscillator counted as large enough to compile."""
+    """An empty compile cache, and the oscillator counted as large enough to compile; the
+    compiles still running at the end are stopped."""
     monkeypatch.setenv("PERIODIC_OCP_CACHE", str(tmp_path / "cache"))
     monkeypatch.setattr(background, "BACKGROUND_MIN_INSTRUCTIONS", 0)
-    return tmp_path / "cache"
+    yield tmp_path / "cache"
+    codegen.cancel_compiles()  # what a test left compiling (the gains' libraries) is not the next test's
 
 
 def wait_landed(ring: Ring, timeout: float = 120.0) -> None:
     """Wait until every library the ring's core watches has finished compiling."""
     deadline = time.monotonic() + timeout
-    while any(codegen.compile_state(p.name, p.provenance) == "compiling" for _, p in ring.core._pending):
+    while any(codegen.compile_state(p.name, p.provenance, flags) == "compiling"
+              for _, p in ring.core._pending for flags in p.tiers):
         assert time.monotonic() < deadline, ring.core.compiling
         time.sleep(0.05)
 
@@ -95,6 +98,45 @@ def test_a_background_solve_gives_the_answer_of_the_virtual_machine(cache):
     np.testing.assert_allclose(a.means, b.means, rtol=1e-9, atol=1e-9)
     for name in ("gains_chain", "cov"):
         np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=1e-7, atol=1e-9)
+
+
+def test_a_large_library_is_built_quickly_first_then_optimised_and_swapped_twice(cache, tmp_path, monkeypatch):
+    """With every library counted as large: each is compiled at -O0 first, all quick builds
+    queued ahead of the optimised ones (one compiler here, so in that order), the optimised ones
+    niced; the ring leaves the virtual machine for the quick builds, then for the optimised ones,
+    and its derivatives agree with the virtual machine's throughout."""
+    log = tmp_path / "cc.log"
+    wrapper = tmp_path / "cc.sh"
+    group = "$(cut -d' ' -f3 /proc/self/autogroup 2>/dev/null || nice)"  # the scheduling group's niceness, if any
+    wrapper.write_text(f'#!/bin/sh\necho "$1 $(nice) {group}" >> {log}\nexec {codegen.compiler()} "$@"\n')
+    wrapper.chmod(0o755)
+    monkeypatch.setenv("CC", str(wrapper))
+    monkeypatch.setenv("PERIODIC_OCP_COMPILE_JOBS", "1")
+    monkeypatch.setattr(codegen, "_POOL", None)
+    monkeypatch.setattr(codegen, "QUICK_MIN_MB", 0.0)
+    problem = load_problem("oscillator")
+    X = problem.make_initial_guess(40, 7.5, 3)
+    reference = Ring(problem, 40, 7.5).derivatives(X)
+    ring = Ring(problem, 40, 7.5, evaluators=BackgroundEvaluators(problem))
+    seen = []
+    deadline = time.monotonic() + 120
+    while ring.core._pending or not seen:
+        assert time.monotonic() < deadline, ring.core.compiling
+        got = ring.derivatives(X)  # each evaluation takes whatever has landed
+        seen.append(ring.evaluation())
+        assert got.value == pytest.approx(reference.value, rel=1e-13)
+        np.testing.assert_allclose(got.diag, reference.diag, rtol=1e-12, atol=1e-12)
+        time.sleep(0.05)
+    ring.derivatives(X)
+    assert ring.evaluation() == "compiled"
+    assert any("quick build" in e for e in seen)
+    builds = [line.split() for line in log.read_text().splitlines()]
+    assert [b[0] for b in builds] == ["-O0", "-O0", "-O1", "-O1"]  # the quick builds first
+    assert [int(b[1]) for b in builds] == [0, 0, codegen.OPTIMISED_NICE, codegen.OPTIMISED_NICE]
+    assert [int(b[2]) for b in builds] == [0, 0, codegen.OPTIMISED_NICE, codegen.OPTIMISED_NICE]
+    names = [s["name"] for s in ring.core.switches]
+    assert sorted(names) == sorted(["map40_edge_value", "edge_derivs"] * 2)  # two switches each
+    assert len(list(cache.glob("edge_derivs_*.so"))) == 2  # both builds stay cached
 
 
 def test_a_failed_compile_leaves_the_ring_in_the_virtual_machine(cache, tmp_path, monkeypatch, caplog):

@@ -189,7 +189,7 @@ def test_background_compiles_run_side_by_side_and_are_waited_for(tmp_path, monke
             assert np.allclose(a, b, rtol=1e-14, atol=0)
         assert codegen.is_cached(f.name(), made, directory=cache)
         assert not codegen.start_compile(f, directory=cache, provenance=made)
-    assert not list(cache.glob("*.tmp")) and not codegen._PENDING
+    assert not list(cache.glob("*.tmp")) and not [lib for lib in codegen._PENDING if lib.parent == cache]
 
 
 def test_a_failed_background_compile_raises_where_it_is_waited_for_and_leaves_nothing(tmp_path, monkeypatch):
@@ -218,32 +218,70 @@ def test_compile_jobs_refuses_a_bad_setting_by_name(monkeypatch, value):
     assert err.value.field == "PERIODIC_OCP_COMPILE_JOBS" and "unset it" in str(err.value)
 
 
-def test_a_recorded_discrete_model_loads_without_its_symbolic_derivatives(oscillator, tmp_path, monkeypatch):
-    """With its three libraries recorded, the gains' compiled model loads them without building
-    their derivatives symbolically, and computes what the symbolic model does; the curvature's
-    check (central differences of the derivatives library) refuses the curvature of another step."""
+def test_a_recorded_discrete_model_loads_without_its_symbolic_derivatives(tmp_path, monkeypatch):
+    """With its three libraries recorded, the gains' compiled model of a problem with a
+    state-dependent B loads them without building their derivatives symbolically, and computes
+    what the symbolic model does; the curvature's check (central differences of the derivatives
+    library) refuses the curvature of another step."""
     from periodic_ocp.discrete import discrete_model
+    from conftest import rotor_problem
+    problem = rotor_problem(state_dependent_noise=True)
     monkeypatch.setenv("PERIODIC_OCP_CACHE", str(tmp_path))
     monkeypatch.setattr(models, "LOADED_MODELS", {})
-    models.compiled_model(oscillator, 0.05)
-    other_step = models.compiled_model(oscillator, 0.1)
+    models.compiled_model(problem, 0.05)
+    other_step = models.compiled_model(problem, 0.1)
     loaded = dict(models.LOADED_MODELS)
     models.LOADED_MODELS.clear()  # a fresh process: only the disk cache
     calls = []
     real = ca.hessian
     monkeypatch.setattr(ca, "hessian", lambda *a: calls.append(1) or real(*a))
-    model = models.compiled_model(oscillator, 0.05)
+    model = models.compiled_model(problem, 0.05)
     assert calls == [] and [i["key_from"] for i in model.compile_info] == ["provenance"] * 3
     monkeypatch.setattr(ca, "hessian", real)
-    plain = discrete_model(oscillator, 0.05)
+    plain = discrete_model(problem, 0.05)
     rng = np.random.default_rng(3)
-    x, u, lam = rng.normal(size=oscillator.n), rng.normal(size=oscillator.m), rng.normal(size=oscillator.n)
+    x, u, lam = rng.normal(size=problem.n), rng.normal(size=problem.m), rng.normal(size=problem.n)
     for a, b in zip(model.step_derivatives(x, u), plain.step_derivatives(x, u)):
         assert np.allclose(np.asarray(a), np.asarray(b), rtol=1e-12, atol=1e-12)
     for a, b in zip(model.step_curvature(x, u, lam), plain.step_curvature(x, u, lam)):
         assert np.allclose(np.asarray(a), np.asarray(b), rtol=1e-12, atol=1e-12)
-    deriv_05, curv_05 = loaded[models.model_provenance(oscillator, 0.05)][1:]
-    curv_10 = loaded[models.model_provenance(oscillator, other_step.h)][2]
-    n, m, theta = oscillator.n, oscillator.m, oscillator.theta
+    deriv_05, curv_05 = loaded[models.model_provenance(problem, 0.05)][1:]
+    curv_10 = loaded[models.model_provenance(problem, other_step.h)][2]
+    n, m, theta = problem.n, problem.m, problem.theta
     assert checks.curvature_agrees(deriv_05, curv_05, n, m, theta)
     assert not checks.curvature_agrees(deriv_05, curv_10, n, m, theta)
+
+
+def test_a_constant_noise_model_is_its_node_libraries_for_every_step(tmp_path, monkeypatch):
+    """A problem with a constant B compiles no step libraries: its model at any step is algebra
+    in its node libraries, equal to the symbolic model's derivatives and curvature, and loaded
+    from their records (no symbolic Hessian) in a fresh process."""
+    from periodic_ocp.discrete import discrete_model
+    from periodic_ocp.loading import load_problem
+    from periodic_ocp import node_derivatives
+    coupled = load_problem("coupled_oscillators", k=2)  # n = 4, m = 2, B constant
+    monkeypatch.setattr(node_derivatives, "SPLIT_MIN_INSTRUCTIONS", 0)  # the curvature in two parts, as the walker's
+    monkeypatch.setenv("PERIODIC_OCP_CACHE", str(tmp_path))
+    monkeypatch.setattr(models, "LOADED_NODES", {})
+    first = models.compiled_model(coupled, 0.05)
+    names = sorted(i["path"].rsplit("/", 1)[1].rsplit("_", 1)[0] for i in first.compile_info)
+    assert names == sorted(models.node_model_names(models.NodeFunctions(coupled))) and "node_curvature_1" in names
+    assert not list(tmp_path.glob("step_*"))
+    assert models.compiled_model(coupled, 0.1).compile_info == ()  # another step: nothing loaded anew
+    models.LOADED_NODES.clear()  # a fresh process: only the disk cache
+    calls = []
+    real = ca.jacobian
+    monkeypatch.setattr(ca, "jacobian", lambda *a, **k: calls.append(1) or real(*a, **k))
+    model = models.compiled_model(coupled, 0.1)
+    assert calls == [] and {i["key_from"] for i in model.compile_info} == {"provenance"}
+    monkeypatch.setattr(ca, "jacobian", real)
+    plain = discrete_model(coupled, 0.1)
+    rng = np.random.default_rng(5)
+    for _ in range(3):
+        x, u, lam = rng.normal(size=coupled.n), rng.normal(size=coupled.m), rng.normal(size=coupled.n)
+        for a, b in zip(model.step_value(x, u), plain.step_value(x, u)):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-13, atol=1e-14)
+        for a, b in zip(model.step_derivatives(x, u), plain.step_derivatives(x, u)):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-13, atol=1e-14)
+        for a, b in zip(model.step_curvature(x, u, lam), plain.step_curvature(x, u, lam)):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-13, atol=1e-14)

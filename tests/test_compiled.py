@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from periodic_ocp.compiled import compile_seconds, gains_model, rebind, ring_for, start_compiles
-from periodic_ocp.compiled import rings
+from periodic_ocp.compiled import models, rings
 from periodic_ocp.errors import InputError
 from periodic_ocp.options import Options
 from periodic_ocp.ring import Evaluators, Ring, RingCore
@@ -73,10 +73,12 @@ def test_gains_model_is_kept_per_ring_without_touching_the_ring(oscillator, tmp_
 
 def test_start_compiles_starts_the_ring_and_the_gains_model_then_nothing(oscillator, tmp_path, monkeypatch):
     monkeypatch.setenv("PERIODIC_OCP_CACHE", str(tmp_path))
+    monkeypatch.setattr(models, "LOADED_NODES", {})  # none loaded in this process yet
     opts = Options(compile=True)
     started = start_compiles(oscillator, 12, 2.0, opts)
-    assert sorted(started) == sorted(["map12_edge_value", "edge_derivs", "step_value", "step_derivatives",
-                                      "step_curvature"])
+    # the oscillator's B is constant: its gains' model is assembled from its node libraries
+    assert sorted(started) == sorted(["map12_edge_value", "edge_derivs", "node_value", "node_first",
+                                      "node_curvature", "node_cost_hessian"])
     assert start_compiles(oscillator, 12, 2.0, opts) == []  # compiling already
     exact = opts.replace(singular_noise="exact", backend="ipopt")  # no gains model, the first-order map
     assert sorted(start_compiles(oscillator, 12, 2.0, exact)) == sorted(

@@ -15,7 +15,7 @@ import pytest
 
 from periodic_ocp import solver
 from periodic_ocp.compiled import can_rebind, compile_seconds, gains_model, rebind
-from periodic_ocp.compiled.models import LOADED_MODELS, compiled_model
+from periodic_ocp.compiled.models import LOADED_NODES, compiled_model
 from periodic_ocp.compiled.rings import ring_key
 from periodic_ocp.discrete import discrete_model
 from periodic_ocp.errors import InputError
@@ -201,7 +201,7 @@ def test_compiled_ring_and_discrete_model_are_shared_across_values(tmp_path, mon
     assert ring1.compile_info and ring1.compile_seconds > 0
     # the riccati gains' controlled model, compiled in the same build, is counted with it
     model = gains_model(ring1, ring1.period / ring1.N, opts)
-    assert any("step_derivatives" in info["path"] and info["compile_seconds"] > 0 for info in model.compile_info)
+    assert any("node_first" in info["path"] and info["compile_seconds"] > 0 for info in model.compile_info)
     assert compile_seconds(ring1) > ring1.compile_seconds
     libraries = sorted(tmp_path.glob("*.so"))
     ring2 = solver.build_ring(p2, options=opts)
@@ -221,9 +221,9 @@ def test_compiled_ring_and_discrete_model_are_shared_across_values(tmp_path, mon
     np.testing.assert_allclose(sol2.X, sol_fresh.X, atol=1e-7)
     # the compiled discrete model: built once, bound to each problem's values
     m1 = compiled_model(p1, 0.1)
-    count = len(LOADED_MODELS)
+    count = len(LOADED_NODES)
     m2 = compiled_model(p2, 0.1)
-    assert len(LOADED_MODELS) == count
+    assert len(LOADED_NODES) == count and m2.compile_info == ()
     ref = discrete_model(oscillator(2.0, 0.25, runtime=False), 0.1)
     x, u = np.array([0.4, -0.9]), np.array([0.3])
     for got, want in zip(m2.step_derivatives(x, u), ref.step_derivatives(x, u)):

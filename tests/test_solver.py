@@ -304,6 +304,8 @@ def test_a_recipe_starts_every_compile_before_its_first_stage(oscillator, tmp_pa
     plan = SolvePlan(recipe=(("ipopt", dict(backend="ipopt", singular_noise="exact", compile=True)),
                              ("newton", dict(continuation="none", compile=True))))
     monkeypatch.setenv("PERIODIC_OCP_CACHE", str(tmp_path))
+    from periodic_ocp.compiled import models
+    monkeypatch.setattr(models, "LOADED_NODES", {})  # the gains' node libraries not loaded in this process
     events = []
 
     class Collect(logging.Handler):
@@ -322,7 +324,7 @@ def test_a_recipe_starts_every_compile_before_its_first_stage(oscillator, tmp_pa
     ahead = [e.split()[1] for e in events[:first_stage] if e.startswith("compiling ") and e.endswith("background ...")]
     expected = ([name for name, _ in library_names(oscillator, oscillator.N, "exact", "exact", True)
                  + library_names(oscillator, oscillator.N, "exact", "floor", False)]
-                + ["step_value", "step_derivatives", "step_curvature"])
+                + ["node_value", "node_first", "node_curvature", "node_cost_hessian"])  # the gains' model
     assert sorted(ahead) == sorted(expected)
     assert not [e for e in events if e.startswith("compiling ") and not e.endswith("background ...")]
     assert sum(e.startswith("compiled ") for e in events) == len(expected)

@@ -402,8 +402,8 @@ def test_gait_recipe_without_the_homotopy_and_its_checks():
     assert [st.params["contact_s"] for st in full[:-2]] == [12.0] + list(walker.CONTACT_HOMOTOPY)
     warm = walker.gait_recipe(homotopy=False)
     assert [st.label for st in warm] == [st.label for st in full[-2:]] and all(not st.params for st in warm)
-    # the warm Ipopt stage alone runs without second-order corrections
-    assert warm[0].options["ipopt"] == {"print_level": 0, "max_soc": 0} and full[-2].options["ipopt"] == {"print_level": 0}
+    # every Ipopt stage runs without second-order corrections (they make the filter cycle)
+    assert all(st.options["ipopt"] == {"print_level": 0, "max_soc": 0} for st in full[:-1] + warm[:1])
     # a problem smoother than the homotopy's last step keeps only the steps above it
     assert [st.params["contact_s"] for st in walker.gait_recipe(1.2)[:-2]] == [12.0, 6.0, 3.0, 1.73]
     # the first smoothing: the cheaper recipe from s = 3, or any other value ahead of the rest

@@ -4,10 +4,16 @@ A first solve of a large problem used to wait minutes on the C compiler before i
 iteration (the walker: about 7 of its 9 minutes on two cores, ``benchmarks/bench_first_run.py``).
 With :class:`BackgroundEvaluators` a ring whose libraries are cached loads them as the compiled
 strategy does; one whose libraries are missing starts their compiles and evaluates its edge
-Functions in CasADi's virtual machine meanwhile. Each library that lands and passes its check
-replaces its virtual-machine Function between two iterations (:meth:`periodic_ocp.ring.RingCore.refresh`,
-called at the start of every Hessian evaluation), so a solve switches as soon as it can and the
-next stage or solve starts compiled. A compile that fails leaves the ring in the virtual machine
+Functions in CasADi's virtual machine meanwhile. Each large library (at least
+:data:`~periodic_ocp.compiled.codegen.QUICK_MIN_MB` of C) is built twice from the same C: a quick
+build at ``-O0`` first, all of them queued ahead of the optimised builds (``-O1``, niced), so
+that a first solve of the walker leaves the virtual machine in seconds instead of minutes (its
+curvature halves: about 15 s at ``-O0`` against 50-90 s at ``-O1``). Each build that lands and
+passes its check replaces what evaluated before it between two iterations
+(:meth:`periodic_ocp.ring.RingCore.refresh`, called at the start of every Hessian evaluation):
+the virtual machine, then the quick build, then the optimised one. So a solve switches as soon
+as it can and the next stage or solve starts compiled; both builds compute bit for bit what the
+virtual machine does, so the iterates do not depend on which one ran. A compile that fails leaves the ring in the virtual machine
 with a warning: the answer never depends on which evaluation computed it (they agree to rounding,
 checked when a library is loaded).
 
@@ -30,7 +36,7 @@ import casadi as ca
 from ..edges import EdgeFunctions
 from ..node_derivatives import NodeFunctions
 from ..problem import Problem
-from .codegen import compile_state, compiled, start_compile
+from .codegen import DEFAULT_FLAGS, QUICK_FLAGS, compile_state, compiled, start_compile
 from .libraries import CompiledEvaluators
 
 log = logging.getLogger("periodic_ocp.codegen")
@@ -56,29 +62,38 @@ def pays_to_compile(problem: Problem) -> bool:
 
 
 class PendingLibrary:
-    """A library compiling in the background for a Function evaluated in the virtual machine
-    meanwhile: :meth:`poll` says whether it has landed, without waiting."""
+    """A library compiling in the background for a Function evaluated meanwhile in the virtual
+    machine or by a quick build: :meth:`poll` says whether a better build has landed, without
+    waiting. ``tiers``: the builds still to come, each a flags tuple, the best last (by default
+    the optimised build alone); :attr:`done` once the best has been handed over or none can come."""
 
     FAILED = "failed"
 
-    def __init__(self, f: ca.Function, provenance: str):
+    def __init__(self, f: ca.Function, provenance: str, tiers: tuple = (DEFAULT_FLAGS,)):
         self.function, self.provenance = f, provenance
         self.name = f.name()
+        self.tiers = list(tiers)
+        self.done = False
 
     def poll(self):
-        """``(library Function, load info)`` once the compile has landed (and the library passed
-        its check), :data:`FAILED` when the compile failed or was stopped (the caller stays in
-        the virtual machine), None while it runs."""
-        state = compile_state(self.name, self.provenance)
-        if state == "compiling":
-            return None
-        if state == "missing":  # stopped (cancel_compiles) or never started
+        """``(library Function, load info)`` of the best build that has landed since the last
+        call (and passed its check), :data:`FAILED` when none can come any more (every compile
+        failed or was stopped: the caller keeps what it has), None while they run."""
+        states = [compile_state(self.name, self.provenance, flags) for flags in self.tiers]
+        for k in reversed(range(len(self.tiers))):
+            if states[k] not in ("landed", "cached"):
+                continue
+            flags = self.tiers[k]
+            self.tiers = self.tiers[k + 1:]
+            self.done = not self.tiers
+            got = _collect(self.function, self.provenance, flags)
+            if got is None:  # the evaluation in place carries on, correct
+                return self.FAILED
+            return got[0], dict(got[1], quick=flags == QUICK_FLAGS)
+        if all(state == "missing" for state in states):  # stopped (cancel_compiles) or never started
+            self.done = True
             return self.FAILED
-        try:
-            return compiled(self.function, provenance=self.provenance)
-        except Exception as exc:  # a compiler error: the virtual machine carries on, correct
-            log.warning("compiling %s failed (%s); its ring stays in CasADi's virtual machine", self.name, exc)
-            return self.FAILED
+        return None
 
 
 def _vm_info(name: str, pending: Optional[PendingLibrary]) -> dict:
@@ -100,6 +115,7 @@ class BackgroundEvaluators(CompiledEvaluators):
 
     def __init__(self, problem: Problem):
         super().__init__()
+        self.quick_first = True
         self.pays = pays_to_compile(problem)
         # a ring that will run compiled hands Ipopt its derivative oracles from the start, and
         # threads its compiled Hessians; one that never compiles is the virtual machine's ring
@@ -139,11 +155,39 @@ class BackgroundEvaluators(CompiledEvaluators):
 
 
 def _library_or_stand_in(f: ca.Function, made: str) -> tuple:
-    """``f``'s library if it is cached (or has just landed), else ``f`` itself with its compile
-    started: ``(function, info)``."""
-    if compile_state(f.name(), made) == "missing":
-        start_compile(f, provenance=made)
-    state = compile_state(f.name(), made)
+    """``f``'s optimised library if it is cached (or has just landed); else its quick build if
+    that is, watching the optimised one; else ``f`` itself, watching both: ``(function, info)``.
+    Starts whatever compiles are missing (:func:`~periodic_ocp.compiled.codegen.start_compile`,
+    quick first). A build whose compile failed is passed over with a warning."""
+    name = f.name()
+    if "missing" in (compile_state(name, made), compile_state(name, made, QUICK_FLAGS)):
+        start_compile(f, provenance=made, quick_first=True)
+    state, quick = compile_state(name, made), compile_state(name, made, QUICK_FLAGS)
     if state in ("cached", "landed"):
-        return compiled(f, provenance=made)
-    return f, _vm_info(f.name(), PendingLibrary(f, made) if state == "compiling" else None)
+        got = _collect(f, made, DEFAULT_FLAGS)
+        if got is not None:
+            return got
+        state = "failed"
+    watch = PendingLibrary(f, made) if state == "compiling" else None
+    if quick in ("cached", "landed"):
+        got = _collect(f, made, QUICK_FLAGS)
+        if got is not None:
+            g, info = got
+            info = dict(info, quick=True)
+            if watch is not None:
+                info["pending"] = watch
+            return g, info
+    if quick == "compiling":
+        watch = PendingLibrary(f, made, (QUICK_FLAGS, DEFAULT_FLAGS) if watch is not None else (QUICK_FLAGS,))
+    return f, _vm_info(name, watch)
+
+
+def _collect(f: ca.Function, made: str, flags) -> Optional[tuple]:
+    """``compiled(f)`` of a build that is cached or has landed, or None (with a warning) when its
+    compile failed: the caller evaluates ``f`` otherwise, correct either way."""
+    try:
+        return compiled(f, flags=flags, provenance=made)
+    except RuntimeError as exc:
+        log.warning("compiling %s (%s) failed (%s); its ring evaluates it otherwise", f.name(), " ".join(flags),
+                    " ".join(str(exc).split())[:300])
+        return None

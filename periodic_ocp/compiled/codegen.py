@@ -69,6 +69,7 @@ from ..errors import InputError
 from . import tmpdirs
 from .checks import agrees
 from .integrity import reject, trusted, usable, write_record
+from .pool import DaemonPool, compile_jobs
 from .tmpdirs import STALE_SECONDS, TMP_PREFIX
 
 # its own logger: the command line shows compile notices without -v (a first run of the walker
@@ -79,6 +80,16 @@ log = logging.getLogger("periodic_ocp.codegen")
 # -O1: on the walker's exact edge Hessians (a 6.6 MB library) -O2 took 1174 s to compile against
 # about 160 s, and evaluated no faster (60.4 against 54.1 ms for the 80 edges)
 DEFAULT_FLAGS = ("-O1", "-fPIC", "-shared")
+# The quick build of compile="background" (start_compile's quick_first), for libraries of at least
+# QUICK_MIN_MB of C: on the walker's node libraries (one at a time, quiet machine) gcc -O0 took
+# 7.3 s on node_first (2.5 MB) and 14.5 s on node_curvature_0 (4.7 MB) against 19.4 s and 53.0 s
+# at -O1, and evaluated 2.3 and 3.7 times slower (16.1 against 6.9 ms, 44.5 against 12.0 ms, 80
+# nodes), still 7 times faster than the virtual machine. Below 1 MB -O1 takes a few seconds and a
+# second build would only add one. The optimised build then runs niced (OPTIMISED_NICE), so that
+# the solve it serves keeps the cores.
+QUICK_FLAGS = ("-O0", "-fPIC", "-shared")
+QUICK_MIN_MB = 1.0
+OPTIMISED_NICE = 10
 
 
 def cache_dir() -> Path:
@@ -93,8 +104,13 @@ def compiler() -> str:
 
 
 def function_key(f: ca.Function, flags=DEFAULT_FLAGS) -> str:
+    return _key(f.serialize(), flags)
+
+
+def _key(serialised: str, flags) -> str:
+    """:func:`function_key` of a Function serialised once (one serialisation for two builds)."""
     h = hashlib.sha256()
-    h.update(f.serialize().encode())
+    h.update(serialised.encode())
     h.update(" ".join((os.path.basename(compiler()),) + tuple(flags)).encode())
     h.update(ca.__version__.encode())
     return h.hexdigest()[:24]
@@ -127,7 +143,7 @@ def source_of(module_file: str) -> bytes:
 _PENDING: dict = {}
 _PENDING_MEMO: dict = {}
 _LOCK = threading.Lock()
-_POOL = None  # the _DaemonPool, made on first use
+_POOL = None  # the DaemonPool, made on first use
 _PROCS: dict = {}  # the compile workers running -> the library each builds
 _TMPDIRS: set = set()  # the temporary build directories not yet removed
 _EPOCH = [0]  # raised by cancel_compiles: a compile submitted before it does not start
@@ -136,73 +152,11 @@ _SWEPT = [False]  # whether this process has swept the temporary directory (swee
 _KEY = re.compile(r"[0-9a-f]{24}")
 
 
-COMPILE_JOB_BYTES = 5 * 2 ** 30  # memory per compiler: gcc -O1 peaked at 4.1 GB on the walker's edge Hessians
-
-
-def compile_jobs() -> int:
-    """How many compilers run at once: ``$PERIODIC_OCP_COMPILE_JOBS``, by default one per core but
-    no more than the memory holds at :data:`COMPILE_JOB_BYTES` each (gcc -O1 on the walker's
-    15 MB of edge-Hessian C: 4 min 21 s and 4.1 GB resident)."""
-    raw = os.environ.get("PERIODIC_OCP_COMPILE_JOBS")
-    if raw is None or raw == "":
-        try:
-            memory = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
-        except (ValueError, OSError, AttributeError):  # not every system says
-            memory = COMPILE_JOB_BYTES
-        return max(1, min(os.cpu_count() or 1, memory // COMPILE_JOB_BYTES))
-    try:
-        jobs = int(raw)
-    except ValueError:
-        jobs = 0
-    if jobs < 1:
-        raise InputError("PERIODIC_OCP_COMPILE_JOBS", f"must be a whole number >= 1, got {raw!r}; unset it for one per core")
-    return jobs
-
-
-class _DaemonPool:
-    """At most ``jobs`` compiles at once, each waited for on a daemon thread. Unlike a
-    ThreadPoolExecutor, whose threads a process waits for at exit, a process ends while its
-    background compiles run: their workers go on and land their libraries without it. A compile
-    submitted while a slot is free starts its worker at once, in the caller's thread, so that
-    even a process that exits right after has handed it over."""
-
-    def __init__(self, jobs: int):
-        self._slots = threading.BoundedSemaphore(jobs)
-
-    def submit(self, start: Callable, finish: Callable) -> Future:
-        """A Future of ``finish(start())``: ``start`` launches, ``finish`` waits."""
-        future: Future = Future()
-
-        def run(started=None, have_slot=False):
-            if not have_slot:
-                self._slots.acquire()
-            try:
-                if not future.set_running_or_notify_cancel():
-                    return
-                try:
-                    if isinstance(started, BaseException):
-                        raise started
-                    future.set_result(finish(start() if started is None else started))
-                except BaseException as exc:
-                    future.set_exception(exc)
-            finally:
-                self._slots.release()
-        if self._slots.acquire(blocking=False):
-            try:
-                started = start()
-            except BaseException as exc:  # raised where the compile is waited for
-                started = exc
-            threading.Thread(target=run, args=(started, True), name="periodic_ocp_cc", daemon=True).start()
-        else:
-            threading.Thread(target=run, name="periodic_ocp_cc", daemon=True).start()
-        return future
-
-
-def _pool() -> _DaemonPool:
+def _pool() -> DaemonPool:
     global _POOL
     with _LOCK:
         if _POOL is None:
-            _POOL = _DaemonPool(compile_jobs())
+            _POOL = DaemonPool(compile_jobs())
         return _POOL
 
 
@@ -366,17 +320,17 @@ def _kill(proc: subprocess.Popen, lib: Path) -> None:
 
 
 def _compile_steps(name: str, tmp: str, src: Path, lib: Path, memo: Optional[Path], key: str, flags,
-                   epoch: Optional[int] = None) -> tuple[Callable, Callable]:
+                   epoch: Optional[int] = None, nice: int = 0) -> tuple[Callable, Callable]:
     """``(start, finish)`` of compiling ``src`` into ``lib`` and recording the key in a worker
     process (:mod:`periodic_ocp.compiled.worker`: the digest recorded first, then the library
     renamed into place, so no one sees a half-written library): ``start()`` launches the worker,
     ``finish(worker)`` waits for it, removes ``tmp`` and returns the seconds taken. The compiler
     runs on relative names, so the library's bytes do not depend on the build directory's name
-    (racing writers write the same bytes)."""
+    (racing writers write the same bytes). ``nice``: the worker's niceness increment."""
     t0 = time.perf_counter()
     epoch = _EPOCH[0] if epoch is None else epoch
     spec = {"src": str(src), "lib": str(lib), "memo": None if memo is None else str(memo), "key": key,
-            "compiler": compiler(), "flags": list(flags), "tmp_prefix": TMP_PREFIX}
+            "compiler": compiler(), "flags": list(flags), "tmp_prefix": TMP_PREFIX, "nice": nice}
 
     def start() -> subprocess.Popen:
         log.debug("%s %s", compiler(), " ".join(flags))
@@ -392,7 +346,7 @@ def _compile_steps(name: str, tmp: str, src: Path, lib: Path, memo: Optional[Pat
         finally:
             _remove(tmp)
         seconds = time.perf_counter() - t0
-        log.info("compiled %s in %.1f s", name, seconds)
+        log.info("compiled %s%s in %.1f s", name, " (quick build)" if tuple(flags) == QUICK_FLAGS else "", seconds)
         return seconds
     return start, finish
 
@@ -426,36 +380,60 @@ def cancel_compiles() -> int:
 
 
 def start_compile(f: ca.Function, flags=DEFAULT_FLAGS, directory: Optional[Path] = None,
-                  provenance: Optional[str] = None) -> bool:
+                  provenance: Optional[str] = None, quick_first: bool = False) -> bool:
     """Begin compiling ``f``'s library in the background, unless it is cached or already being
     compiled; the :func:`compiled` that asks for it waits for that compile. The C is generated
     here (CasADi holds the interpreter meanwhile: about 3 s for the walker's 15 MB edge
-    Hessians), the compiler runs on one of :func:`compile_jobs` threads. Returns whether a
-    compile began."""
+    Hessians), the compiler runs on one of :func:`compile_jobs` threads. ``quick_first``
+    (``compile="background"``): for C of at least :data:`QUICK_MIN_MB`, a :data:`QUICK_FLAGS`
+    build too, from the same C, queued ahead of every optimised build, which then runs niced
+    (:data:`OPTIMISED_NICE`). Returns whether a compile began."""
     directory = Path(directory) if directory is not None else cache_dir()
     if not usable(directory):
         return False
-    memo = record_path(directory, f.name(), provenance, flags) if provenance is not None else None
-    if memo is not None:
-        if memo in _PENDING_MEMO or is_cached(f.name(), provenance, flags, directory):
-            return False
-    key = function_key(f, flags)
-    lib = directory / f"{f.name()}_{key}.so"
-    with _LOCK:
-        if lib in _PENDING:
-            return False
-    if trusted(lib):
-        write_record(memo, key)
+    wanted = [(QUICK_FLAGS, 0, 0), (tuple(flags), 1, OPTIMISED_NICE)] if quick_first else [(tuple(flags), 0, 0)]
+    jobs, serialised = [], None
+    for tier_flags, priority, nice in wanted:
+        memo = record_path(directory, f.name(), provenance, tier_flags) if provenance is not None else None
+        if memo is not None and (memo in _PENDING_MEMO or is_cached(f.name(), provenance, tier_flags, directory)):
+            continue
+        serialised = f.serialize() if serialised is None else serialised
+        key = _key(serialised, tier_flags)
+        lib = directory / f"{f.name()}_{key}.so"
+        with _LOCK:
+            if lib in _PENDING:
+                continue
+        if trusted(lib):
+            write_record(memo, key)
+            continue
+        jobs.append((tier_flags, priority, nice, memo, key, lib))
+    if not jobs:
         return False
-    tmp, src, size_mb = _generate(f, key)
-    log.info("compiling %s (%.1f MB of C; once, then cached in %s) in the background ...", f.name(), size_mb,
-             directory)
+    tmp, src, size_mb = _generate(f, jobs[0][4])
+    if quick_first and size_mb < QUICK_MIN_MB:  # small enough to build optimised at once
+        jobs = [(fl, 0, 0, memo, key, lib) for fl, _, _, memo, key, lib in jobs if fl != QUICK_FLAGS]
+        if not jobs:
+            _remove(tmp)
+            return False
+        if src.name != f"{f.name()}_{jobs[0][4]}.c":
+            src = src.rename(src.with_name(f"{f.name()}_{jobs[0][4]}.c"))
+    quick = " a quick build first, then optimised;" if any(job[0] == QUICK_FLAGS for job in jobs) else ""
+    log.info("compiling %s (%.1f MB of C;%s once, then cached in %s) in the background ...", f.name(), size_mb,
+             quick, directory)
+    builds = [(tmp, src)]
+    for _, _, _, _, key, _ in jobs[1:]:  # each worker moves its C into a directory of its own: a copy each,
+        other = tempfile.mkdtemp(prefix=f"{TMP_PREFIX}{os.getpid()}_")  # made before any worker starts
+        with _LOCK:
+            _TMPDIRS.add(other)
+        builds.append((other, Path(shutil.copyfile(src, Path(other) / f"{f.name()}_{key}.c"))))
     pool = _pool()  # not under _LOCK, which _pool and a worker's start take
-    future = pool.submit(*_compile_steps(f.name(), tmp, src, lib, memo, key, tuple(flags), _EPOCH[0]))
-    with _LOCK:
-        _PENDING[lib] = (future, memo)
-        if memo is not None:
-            _PENDING_MEMO[memo] = key
+    for (tier_flags, priority, nice, memo, key, lib), (build_dir, build_src) in zip(jobs, builds):
+        future = pool.submit(*_compile_steps(f.name(), build_dir, build_src, lib, memo, key, tier_flags, _EPOCH[0],
+                                             nice), priority=priority)
+        with _LOCK:
+            _PENDING[lib] = (future, memo)
+            if memo is not None:
+                _PENDING_MEMO[memo] = key
     return True
 
 

@@ -138,6 +138,7 @@ class CompiledEvaluators(Evaluators):
     :func:`ring_provenance`. ``info`` is :func:`periodic_ocp.compiled.codegen.compiled`'s."""
 
     compiled = True
+    quick_first = False  # start_compile's: the background strategy builds large libraries quickly first
 
     def __init__(self):
         self._provenance: dict = {}  # by (functions, N, hessian): a digest costs about 15 ms on the walker
@@ -188,7 +189,7 @@ class CompiledEvaluators(Evaluators):
         made = self.node_provenance(functions)
         for name in _largest_first(names):
             if not is_cached_or_compiling(name, made):
-                start_compile(functions.function(name), provenance=made)
+                start_compile(functions.function(name), provenance=made, quick_first=self.quick_first)
 
     def nodes(self, functions: NodeFunctions, which: str) -> tuple:
         """``(the compiled node Function which, unmapped, info)``: a library its record names is
@@ -210,22 +211,25 @@ def compiled_ring(problem: Problem, N: int, period: float, *, hessian: str = "ex
                 threads=threads, evaluators=CompiledEvaluators(), edge_form=edge_form)
 
 
-def start_node_compiles(problem: Problem, hessian: str = "exact") -> list[tuple[str, str]]:
+def start_node_compiles(problem: Problem, hessian: str = "exact", quick_first: bool = False) -> list[tuple[str, str]]:
     """Start compiling, in the background, the node libraries a ring of ``problem`` in the nodes
     form with this Hessian kind loads and the cache lacks, the longest first (the curvature's
     parts side by side). Returns the ``(name, "nodes")`` pairs started. Everything cached: a
-    provenance digest and a few file checks, no symbolic build."""
+    provenance digest and a few file checks, no symbolic build. ``quick_first``: as
+    :func:`~periodic_ocp.compiled.codegen.start_compile`'s."""
     made = node_provenance(problem)
     names = [name for name, _ in library_names(problem, 0, hessian, "floor", False, edge_form="nodes")]
     missing = [name for name in _largest_first(names) if not is_cached_or_compiling(name, made)]
     if not missing:
         return []
     functions = NodeFunctions(problem)
-    return [(name, "nodes") for name in missing if start_compile(functions.function(name), provenance=made)]
+    return [(name, "nodes") for name in missing
+            if start_compile(functions.function(name), provenance=made, quick_first=quick_first)]
 
 
 def start_ring_compiles(problem: Problem, N: int, *, hessian: str = "exact", singular_noise: str = "floor",
-                        first_derivatives: bool = False, edge_form: str = "symbolic") -> list[tuple[str, str]]:
+                        first_derivatives: bool = False, edge_form: str = "symbolic",
+                        quick_first: bool = False) -> list[tuple[str, str]]:
     """Start compiling, in the background, the libraries of a compiled ring of ``problem`` with
     these options that the on-disk cache lacks (:func:`periodic_ocp.compiled.codegen.start_compile`);
     the ring's build then waits for them. Returns the ``(name, Hessian)`` pairs started (as
@@ -233,9 +237,10 @@ def start_ring_compiles(problem: Problem, N: int, *, hessian: str = "exact", sin
     provenance digest and a few file checks (no symbolic build); otherwise the edge Functions'
     symbolic build as well (about 1 s on the walker) and the C generation (seconds). In the
     nodes form (``edge_form``, :func:`~periodic_ocp.ring.resolve_edge_form`) the node libraries
-    (:func:`start_node_compiles`), the same for every N and singular-noise mode."""
+    (:func:`start_node_compiles`), the same for every N and singular-noise mode. ``quick_first``:
+    as :func:`~periodic_ocp.compiled.codegen.start_compile`'s."""
     if resolve_edge_form(problem, edge_form) == "nodes":
-        return start_node_compiles(problem, choice("hessian", hessian, ("exact", "gauss-newton")))
+        return start_node_compiles(problem, choice("hessian", hessian, ("exact", "gauss-newton")), quick_first)
     made = {h: ring_provenance(problem, h, singular_noise, N) for h in {hessian, "exact"}}
     names = library_names(problem, N, hessian, singular_noise, first_derivatives)
     if all(is_cached_or_compiling(name, made[h]) for name, h in names):
@@ -246,7 +251,7 @@ def start_ring_compiles(problem: Problem, N: int, *, hessian: str = "exact", sin
     started = []
 
     def start(f: ca.Function, kind: str):
-        if start_compile(f, provenance=made[kind]):
+        if start_compile(f, provenance=made[kind], quick_first=quick_first):
             started.append((f.name(), kind))
     if functions.exact_constraints:
         start(functions.edge_constraint.map(N), hessian)

@@ -25,7 +25,7 @@ from ..options import Options
 from ..problem import Problem
 from ..ring import Ring, resolve_edge_form
 from .background import BackgroundEvaluators, pays_to_compile
-from .codegen import provenance, source_of
+from .codegen import log, provenance, source_of
 from .libraries import CompiledEvaluators, start_ring_compiles
 from .models import compiled_model, model_cached, start_model_compiles
 
@@ -91,15 +91,18 @@ def start_compiles(problem: Problem, N: int, period: float, options: Options) ->
     """Start compiling in the background what :func:`ring_for` and :func:`gains_model` will load
     for this problem and these options and the cache lacks: the ring's libraries (with the
     first-order map for Ipopt), and the gains' controlled model when the ring has no exact
-    constraints. Returns the names started (nothing when all are cached: a few milliseconds)."""
-    if compile_mode(problem, options) == "off":
+    constraints; in the background mode a quick build of each large library first. Returns the
+    names started (nothing when all are cached: a few milliseconds)."""
+    mode = compile_mode(problem, options)
+    if mode == "off":
         return []
+    quick = mode == "background"  # a quick build of each large library first (codegen.start_compile)
     started = [name for name, _ in start_ring_compiles(problem, N, hessian=options.hessian,
                                                        singular_noise=options.singular_noise,
                                                        first_derivatives=options.backend == "ipopt",
-                                                       edge_form=edge_form_for(problem, options))]
+                                                       edge_form=edge_form_for(problem, options), quick_first=quick)]
     if not has_exact_constraints(problem, options.singular_noise):
-        started += start_model_compiles(problem, period / N)
+        started += start_model_compiles(problem, period / N, quick_first=quick)
     return started
 
 
@@ -148,10 +151,15 @@ def gains_model(ring: Ring, h: float, options: Options) -> DiscreteModel:
     models = _MODELS.setdefault(ring, {})
     if h not in models:
         mode = compile_mode(ring.problem, options)
-        if mode == "on" or (mode == "background" and model_cached(ring.problem, h)):
-            models[h] = compiled_model(ring.problem, h)
-        else:
-            models[h] = discrete_model(ring.problem, h)
+        model = None
+        if mode == "on":
+            model = compiled_model(ring.problem, h)
+        elif mode == "background" and model_cached(ring.problem, h):
+            try:  # a library that landed may have failed to compile: the virtual machine then
+                model = compiled_model(ring.problem, h)
+            except RuntimeError as exc:
+                log.warning("the gains' model runs in CasADi's virtual machine: %s", str(exc).splitlines()[0])
+        models[h] = model if model is not None else discrete_model(ring.problem, h)
     return models[h]
 
 

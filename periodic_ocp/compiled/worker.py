@@ -10,7 +10,8 @@ started it, which kills its workers itself (:func:`periodic_ocp.compiled.codegen
 ``SPEC`` is a JSON object: ``src`` (the generated C file, moved here into a build directory of
 this process's own, ``TMP_PREFIX<pid>_<random>``, so that no other process's sweep takes it while
 it runs), ``lib`` (the library's path in the cache), ``memo`` (the provenance record to write, or
-null), ``key``, ``compiler``, ``flags`` and ``tmp_prefix``. The compiler runs in the build directory on relative
+null), ``key``, ``compiler``, ``flags``, ``tmp_prefix`` and ``nice`` (a niceness increment for
+this process and its compiler, 0 for none). The compiler runs in the build directory on relative
 names, its own temporary files there too (``TMPDIR``). The library is copied next to its target,
 its digest recorded, and renamed into place, so no one ever sees a half-written library. Exit
 status 0 when the library is in place; otherwise 1, the compiler's message on stderr.
@@ -32,10 +33,25 @@ else:  # run by path, as compiles run it: importing the package first would cost
     from integrity import write_digest, write_record
 
 
+def lower_priority(nice: int) -> None:
+    """Lower this process's priority (and its compiler's) by ``nice``. Under Linux's autogroup
+    scheduling the worker's session (its own, see the module docstring) is a group of its own,
+    weighted against the solve's group by the group's niceness, not the process's: that is set
+    too, where the kernel has it (``/proc/self/autogroup``)."""
+    os.nice(nice)
+    try:
+        with open("/proc/self/autogroup", "w") as group:
+            group.write(str(nice))
+    except OSError:  # no autogroup scheduling here: the process niceness is what counts
+        pass
+
+
 def build(spec: dict) -> None:
     """Compile ``spec["src"]`` into ``spec["lib"]`` and record it (module docstring); raises
     RuntimeError with the compiler's message when it fails."""
     src, lib = Path(spec["src"]), Path(spec["lib"])
+    if spec.get("nice"):
+        lower_priority(int(spec["nice"]))
     tmp = tempfile.mkdtemp(prefix=f"{spec['tmp_prefix']}{os.getpid()}_")
     try:
         os.replace(src, Path(tmp) / src.name)

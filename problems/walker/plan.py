@@ -12,8 +12,15 @@ from .problem import make_problem
 
 # The contact smoothings of the recipe's homotopy, above the problem's own (default 0.3).
 CONTACT_HOMOTOPY = (6.0, 3.0, 1.73, 1.0, 0.55)
+# max_soc=0: Ipopt's second-order corrections make the filter cycle on this likelihood, so that a
+# stage's iterations hang on rounding. At s = 0.3 the default (max_soc=4) alternated between two
+# iterates for 35 full steps, accepted in turn by the filter, and a 1e-12 relative change of the
+# guess took the recipe from 305 iterations to 228 (44 against 14 at s = 0.3, 81 against 55 at
+# s = 6). Without them the stages after the first took the same iterations from either start
+# (docs, the recipe's path); from a neighbouring gait (no homotopy) they cycled for 500
+# iterations at speed 2.05, against 19 without (docs, warm re-solves)
 _IPOPT_STAGE = dict(backend="ipopt", singular_noise="exact", continuation="none", max_iter=500,
-                    ipopt={"print_level": 0})
+                    ipopt={"print_level": 0, "max_soc": 0})
 # the final stage alone (from a converged neighbour); the whole recipe is the plan's recipe.
 # gains: the control-space stationary law; the state-space chain needs a ridge of 86 here, far
 # above the controls' curvature (0.0056), and falls in closed loop (docs, the walker)
@@ -31,8 +38,8 @@ def gait_recipe(contact_s: float = 0.3, homotopy: bool = True, first_s: float = 
     below it and above ``contact_s``, then the problem itself), then a floor-mode Newton at
     eps = 1e-6 for the posterior. ``homotopy=False`` drops the homotopy: for a start that is
     already a gait of a neighbouring problem (a step of a sweep in speed, say), where Ipopt on the
-    problem itself starts inside the gait's basin; its Ipopt stage runs without second-order
-    corrections (``max_soc=0``, see the comment below).
+    problem itself starts inside the gait's basin. Every Ipopt stage runs without second-order
+    corrections (``max_soc=0``, see :data:`_IPOPT_STAGE`).
 
     Why (docs, the walker, has the measurements): the coupled heel-toe contact makes the
     likelihood very stiff and multimodal at s = 0.3. Started there, Ipopt reached a different gait
@@ -53,8 +60,8 @@ def gait_recipe(contact_s: float = 0.3, homotopy: bool = True, first_s: float = 
     mode at eps = 1e-6 (an SPD factorisation), from the KKT point in a few steps. Warm-start
     stages find the mean only (no posterior).
     """
-    def ipopt_stage(**ipopt):  # each stage its own options, nested Ipopt dict included
-        return dict(_IPOPT_STAGE, ipopt=dict(_IPOPT_STAGE["ipopt"], **ipopt))
+    def ipopt_stage():  # each stage its own options, nested Ipopt dict included
+        return dict(_IPOPT_STAGE, ipopt=dict(_IPOPT_STAGE["ipopt"]))
 
     if not isinstance(homotopy, bool):
         raise InputError("homotopy", f"must be True or False, got {homotopy!r}")
@@ -62,12 +69,7 @@ def gait_recipe(contact_s: float = 0.3, homotopy: bool = True, first_s: float = 
     smoothings = [first_s] + [s for s in CONTACT_HOMOTOPY if s < first_s * (1 - 1e-9)]
     stages = [RecipeStage(f"contact s = {s:g}, Ipopt", ipopt_stage(), dict(contact_s=s))
               for s in smoothings if homotopy and s > contact_s * (1 + 1e-9)]
-    # from a neighbouring gait (no homotopy) Ipopt's second-order corrections make it cycle: at
-    # speed 2.05 from the speed-2 gait, a 4-periodic cycle of full steps for 500 iterations
-    # (dual infeasibility stuck at 1.2e-3); without them 19 iterations, and at 1.8-2.2 the same
-    # or fewer (2.15: 19 against 50; docs, warm re-solves)
-    stages.append(RecipeStage(f"contact s = {contact_s:g}, Ipopt",
-                              ipopt_stage() if homotopy else ipopt_stage(max_soc=0)))
+    stages.append(RecipeStage(f"contact s = {contact_s:g}, Ipopt", ipopt_stage()))
     stages.append(RecipeStage("noise floor 1e-6, Newton",
                               dict(continuation="none", noise_floor=1e-6, max_iter=200)))
     return tuple(stages)
