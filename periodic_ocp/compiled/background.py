@@ -5,7 +5,7 @@ iteration (the walker: about 7 of its 9 minutes on two cores, ``benchmarks/bench
 With :class:`BackgroundEvaluators` a ring whose libraries are cached loads them as the compiled
 strategy does; one whose libraries are missing starts their compiles and evaluates its edge
 Functions in CasADi's virtual machine meanwhile. Each large library (at least
-:data:`~periodic_ocp.compiled.codegen.QUICK_MIN_MB` of C) is built twice from the same C: a quick
+:data:`~periodic_ocp.compiled.keys.QUICK_MIN_MB` of C) is built twice from the same C: a quick
 build at ``-O0`` first, all of them queued ahead of the optimised builds (``-O1``, niced), so
 that a first solve of the walker leaves the virtual machine in seconds instead of minutes (its
 curvature halves: about 15 s at ``-O0`` against 50-90 s at ``-O1``). Each build that lands and
@@ -36,7 +36,8 @@ import casadi as ca
 from ..edges import EdgeFunctions
 from ..node_derivatives import NodeFunctions
 from ..problem import Problem
-from .codegen import DEFAULT_FLAGS, QUICK_FLAGS, compile_state, compiled, start_compile
+from .codegen import compile_state, compiled, start_compile
+from .keys import DEFAULT_FLAGS, QUICK_FLAGS
 from .libraries import CompiledEvaluators
 
 log = logging.getLogger("periodic_ocp.codegen")

@@ -46,11 +46,9 @@ also put their own temporary files) are removed by the next process that compile
 from __future__ import annotations
 
 import atexit
-import hashlib
 import json
 import logging
 import os
-import re
 import shutil
 import signal
 import subprocess
@@ -58,17 +56,16 @@ import sys
 import tempfile
 import threading
 import time
-from concurrent.futures import Future
 from pathlib import Path
 from typing import Callable, Optional
 
 import casadi as ca
-import numpy as np
 
-from ..errors import InputError
 from . import tmpdirs
 from .checks import agrees
 from .integrity import reject, trusted, usable, write_record
+from .keys import (DEFAULT_FLAGS, OPTIMISED_NICE, QUICK_FLAGS, QUICK_MIN_MB, cache_dir, compiler,  # noqa: F401
+                   function_key, provenance, record_path, recorded_key, serialised_key, source_of)
 from .pool import DaemonPool, compile_jobs
 from .tmpdirs import STALE_SECONDS, TMP_PREFIX
 
@@ -76,66 +73,6 @@ from .tmpdirs import STALE_SECONDS, TMP_PREFIX
 # compiles for about 9 minutes on two cores, silent otherwise), and the Newton tables only with it.
 # Its name is part of the interface: the command line and users' logging configurations name it.
 log = logging.getLogger("periodic_ocp.codegen")
-
-# -O1: on the walker's exact edge Hessians (a 6.6 MB library) -O2 took 1174 s to compile against
-# about 160 s, and evaluated no faster (60.4 against 54.1 ms for the 80 edges)
-DEFAULT_FLAGS = ("-O1", "-fPIC", "-shared")
-# The quick build of compile="background" (start_compile's quick_first), for libraries of at least
-# QUICK_MIN_MB of C: on the walker's node libraries (one at a time, quiet machine) gcc -O0 took
-# 7.3 s on node_first (2.5 MB) and 14.5 s on node_curvature_0 (4.7 MB) against 19.4 s and 53.0 s
-# at -O1, and evaluated 2.3 and 3.7 times slower (16.1 against 6.9 ms, 44.5 against 12.0 ms, 80
-# nodes), still 7 times faster than the virtual machine. Below 1 MB -O1 takes a few seconds and a
-# second build would only add one. The optimised build then runs niced (OPTIMISED_NICE), so that
-# the solve it serves keeps the cores.
-QUICK_FLAGS = ("-O0", "-fPIC", "-shared")
-QUICK_MIN_MB = 1.0
-OPTIMISED_NICE = 10
-
-
-def cache_dir() -> Path:
-    return Path(os.environ.get("PERIODIC_OCP_CACHE", Path.home() / ".cache" / "periodic_ocp"))
-
-
-def compiler() -> str:
-    cc = os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc") or shutil.which("clang")
-    if not cc:
-        raise InputError("compile", "no C compiler found (set CC, or install gcc); or build without compile=True")
-    return cc
-
-
-def function_key(f: ca.Function, flags=DEFAULT_FLAGS) -> str:
-    return _key(f.serialize(), flags)
-
-
-def _key(serialised: str, flags) -> str:
-    """:func:`function_key` of a Function serialised once (one serialisation for two builds)."""
-    h = hashlib.sha256()
-    h.update(serialised.encode())
-    h.update(" ".join((os.path.basename(compiler()),) + tuple(flags)).encode())
-    h.update(ca.__version__.encode())
-    return h.hexdigest()[:24]
-
-
-def provenance(*parts) -> str:
-    """A digest of what a Function is built from: strings, bytes, numbers, casadi Functions
-    (serialised), numpy arrays, None; plus the casadi and numpy versions."""
-    h = hashlib.sha256()
-    for part in (ca.__version__, np.__version__) + parts:
-        if isinstance(part, ca.Function):
-            part = part.serialize()
-        elif isinstance(part, np.ndarray):
-            part = repr((part.dtype.str, part.shape)) + part.tobytes().hex()
-        elif not isinstance(part, (str, bytes)):
-            part = repr(part)
-        h.update(part if isinstance(part, bytes) else part.encode())
-        h.update(b"\0")
-    return h.hexdigest()
-
-
-def source_of(module_file: str) -> bytes:
-    """The source text of a module (by its ``__file__``), for :func:`provenance`."""
-    return Path(module_file).read_bytes()
-
 
 # the background compiles of this process: library path -> (Future of its compile seconds, the
 # provenance record it will write), and that record -> the key (a waiting compiled() need not
@@ -149,9 +86,6 @@ _TMPDIRS: set = set()  # the temporary build directories not yet removed
 _EPOCH = [0]  # raised by cancel_compiles: a compile submitted before it does not start
 _SWEPT = [False]  # whether this process has swept the temporary directory (sweep_stale_tmpdirs)
 
-_KEY = re.compile(r"[0-9a-f]{24}")
-
-
 def _pool() -> DaemonPool:
     global _POOL
     with _LOCK:
@@ -160,35 +94,13 @@ def _pool() -> DaemonPool:
         return _POOL
 
 
-def record_path(directory: Path, f_name: str, provenance: str, flags) -> Path:
-    """The provenance record of Function ``f_name`` built from ``provenance`` (a file under
-    ``directory / "keys"`` holding its serialisation key)."""
-    tag = hashlib.sha256(" ".join((provenance, f_name, os.path.basename(compiler()), *flags)).encode())
-    return directory / "keys" / f"{f_name}_{tag.hexdigest()[:24]}"
-
-
-def _recorded_key(memo: Path, name: str, directory: Path) -> Optional[str]:
-    """The key a provenance record holds, if the record and its library both exist; a record
-    that is not a file of one key is discarded with a warning."""
-    if not memo.exists():
-        return None
-    try:
-        key = memo.read_bytes().decode("ascii").strip()
-    except (OSError, UnicodeDecodeError):
-        key = None
-    if key is None or not _KEY.fullmatch(key):
-        reject(memo, "is not a provenance record (one key of 24 hex digits)")
-        return None
-    return key if (directory / f"{name}_{key}.so").exists() else None
-
-
 def is_cached(name: str, provenance: str, flags=DEFAULT_FLAGS, directory: Optional[Path] = None) -> bool:
     """Whether the Function ``name`` built from ``provenance`` has its library in the cache (by
     the provenance record alone: no symbolic build, no serialisation)."""
     directory = Path(directory) if directory is not None else cache_dir()
     if not directory.is_dir():
         return False
-    return _recorded_key(record_path(directory, name, provenance, flags), name, directory) is not None
+    return recorded_key(record_path(directory, name, provenance, flags), name, directory) is not None
 
 
 def is_cached_or_compiling(name: str, provenance: str, flags=DEFAULT_FLAGS, directory: Optional[Path] = None) -> bool:
@@ -385,9 +297,10 @@ def start_compile(f: ca.Function, flags=DEFAULT_FLAGS, directory: Optional[Path]
     compiled; the :func:`compiled` that asks for it waits for that compile. The C is generated
     here (CasADi holds the interpreter meanwhile: about 3 s for the walker's 15 MB edge
     Hessians), the compiler runs on one of :func:`compile_jobs` threads. ``quick_first``
-    (``compile="background"``): for C of at least :data:`QUICK_MIN_MB`, a :data:`QUICK_FLAGS`
-    build too, from the same C, queued ahead of every optimised build, which then runs niced
-    (:data:`OPTIMISED_NICE`). Returns whether a compile began."""
+    (``compile="background"``): for C of at least :data:`~periodic_ocp.compiled.keys.QUICK_MIN_MB`,
+    a :data:`~periodic_ocp.compiled.keys.QUICK_FLAGS` build too, from the same C, queued ahead of
+    every optimised build, which then runs niced (:data:`~periodic_ocp.compiled.keys.OPTIMISED_NICE`).
+    Returns whether a compile began."""
     directory = Path(directory) if directory is not None else cache_dir()
     if not usable(directory):
         return False
@@ -398,7 +311,7 @@ def start_compile(f: ca.Function, flags=DEFAULT_FLAGS, directory: Optional[Path]
         if memo is not None and (memo in _PENDING_MEMO or is_cached(f.name(), provenance, tier_flags, directory)):
             continue
         serialised = f.serialize() if serialised is None else serialised
-        key = _key(serialised, tier_flags)
+        key = serialised_key(serialised, tier_flags)
         lib = directory / f"{f.name()}_{key}.so"
         with _LOCK:
             if lib in _PENDING:
@@ -478,7 +391,7 @@ def load_recorded(name: str, provenance: str, check: Callable[[ca.Function], boo
     memo = record_path(directory, name, provenance, flags)
     if memo in _PENDING_MEMO:
         return None, None
-    key = _recorded_key(memo, name, directory)
+    key = recorded_key(memo, name, directory)
     if key is None:
         return None, None
     lib = directory / f"{name}_{key}.so"

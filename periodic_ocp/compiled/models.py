@@ -26,8 +26,8 @@ from ..discrete import DiscreteModel, checked_step, model_functions
 from ..node_derivatives import NodeFunctions
 from ..problem import Problem
 from .checks import agrees, curvature_agrees
-from .codegen import (DEFAULT_FLAGS, QUICK_FLAGS, compile_state, compiled, is_cached, is_cached_or_compiling,
-                      load_recorded, provenance, source_of, start_compile)
+from .codegen import compile_state, compiled, is_cached, is_cached_or_compiling, load_recorded, start_compile
+from .keys import DEFAULT_FLAGS, QUICK_FLAGS, provenance, source_of
 from .libraries import CompiledEvaluators, node_check, node_provenance
 
 # compiled (value, derivatives, curvature) of a model, by what they are built from
