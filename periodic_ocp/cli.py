@@ -348,16 +348,23 @@ def _simulate(args) -> int:
     summary.update(gains=args.gains, integrator=args.integrator, substeps=args.substeps)
     text = (f"{args.policy} policy ({args.gains} gains), {roll.rollouts} rollouts x {roll.steps} steps: "
             f"average cost rate {roll.cost_rate:.5g} +- {roll.cost_rate_stderr:.2g}"
-            f" ({int(roll.diverged.sum())} diverged)")
+            + (f" ({int(roll.fallen.sum())} fallen, {int(roll.diverged.sum())} diverged)" if roll.fallen.any()
+               else f" ({int(roll.diverged.sum())} diverged)"))
     if roll.states_path is not None:
         shape = list(roll.states.shape)
         summary.update(states=roll.states_path, states_shape=shape, record_every=record_every)
         text += (f"\n  states {' x '.join(map(str, shape))} (record_every {record_every}) written to "
                  f"{roll.states_path}")
-    if roll.diverged.all():
-        text += "\n  every rollout diverged: no average cost rate (exit status 1)"
+    if roll.fallen.any():
+        when = roll.fate_stride[roll.fallen]
+        text += (f"\n  {int(roll.fallen.sum())} of {roll.rollouts} rollouts fell (the problem's fall test) "
+                 f"after {when.min():.3g} to {when.max():.3g} periods")
+    lost = roll.fate != "ok"  # fallen or diverged: no rollout is left to average
+    if lost.all():
+        what = "diverged" if roll.diverged.all() else "fell or diverged"
+        text += f"\n  every rollout {what}: no average cost rate (exit status 1)"
     _emit(args, summary, text)
-    return EXIT_NOT_CONVERGED if roll.diverged.all() else EXIT_OK
+    return EXIT_NOT_CONVERGED if lost.all() else EXIT_OK
 
 
 def _lmdp(args) -> int:

@@ -72,6 +72,11 @@ class Problem:
             must lie in (``None``: unbounded on that side), checked whenever values are set
             (:meth:`with_runtime_params`, result files): a value the model cannot take, such as a
             smoothing of 0, is refused by name instead of reaching the compiled code.
+        fall_test: optional ``f(X (R, n)) -> (R,) bool``, True where a state has failed in a way
+            the model cannot recover from (a walker fallen: trunk low, a body point through the
+            ground); the simulator stops such a rollout at that step (its fate ``"fallen"``,
+            :class:`periodic_ocp.simulate.Rollouts`). Not part of the model: it takes no part in
+            equality or in the compiled code (:meth:`compiled_from`).
     """
 
     name: str
@@ -89,6 +94,7 @@ class Problem:
     params: Mapping[str, Any] = dataclasses.field(default_factory=dict)
     runtime_params: Mapping[str, float] = dataclasses.field(default_factory=dict)
     runtime_param_bounds: Mapping[str, tuple] = dataclasses.field(default_factory=dict)
+    fall_test: Optional[Callable[[np.ndarray], np.ndarray]] = dataclasses.field(default=None, compare=False)
     # {field: (Function of (x, theta), the Function of x derived from it)}, filled in
     # __post_init__; an init field only so that dataclasses.replace carries it (see there)
     _parametric: Optional[dict] = dataclasses.field(default=None, repr=False, compare=False)
@@ -134,6 +140,9 @@ class Problem:
                                                f"{self.noise_perp.size_out(0)}")
         if self.initial_guess is not None and not callable(self.initial_guess):
             raise InputError("initial_guess", "must be callable as f(N, period, rng) -> (N, n) array")
+        if self.fall_test is not None and not callable(self.fall_test):
+            raise InputError("fall_test", f"must be None or callable as f(X (R, n)) -> (R,) bool, got "
+                                          f"{type(self.fall_test).__name__}")
         object.__setattr__(self, "params", dict(self.params))
 
     def _bind_runtime_params(self):

@@ -5,8 +5,9 @@ loop for several periods and classify each run:
 
 * ``recovered``: over the last period every recorded state is within ``tol`` of the reference
   orbit, the distance being the scaled nearest-point distance ``min_i max_j |x_j - r_ij| / s_j``;
-* ``failed``: the problem's failure test fired at some point (for the walker: the trunk fell), or
-  the run diverged;
+* ``failed``: the problem's failure test fired at some point (for the walker: the trunk fell), the
+  simulator stopped the run on the problem's own fall test (``Problem.fall_test``: for the walker
+  also a foot through the ground), or the run diverged;
 * ``other``: neither (still on the way back, or settled elsewhere).
 
 The reference orbit (``reference="orbit"``, the default) is where the same closed loop settles
@@ -355,8 +356,9 @@ class _Study:
         return best.reshape(K, RR)
 
     def failed_runs(self, roll) -> np.ndarray:
-        """(RR,) bool: the runs that diverged or fired the failure test at a recorded state."""
-        failed = roll.diverged.copy()
+        """(RR,) bool: the runs that fell (the problem's fall test stopped them) or diverged, or
+        fired the failure test at a recorded state."""
+        failed = roll.fate != "ok"
         if self.failure is not None:
             for k in range(roll.states.shape[0]):
                 failed |= np.asarray(self.failure(roll.states[k]), dtype=bool)

@@ -6,6 +6,12 @@ same discretisation as the ring, vectorised over rollouts. The reported rate is 
 average cost that compares with the grid optimum (method notes 8), unlike the mean cycle's
 ``l / T``.
 
+Fates. Each rollout ends one of three ways (``Rollouts.fate``): ``"ok"``, it ran to the end;
+``"fallen"``, the problem's own fall test (:attr:`periodic_ocp.problem.Problem.fall_test`, for the
+walker the trunk low or a foot through the ground) fired at some state; ``"diverged"``, the state
+left the finite range (non-finite, or a component beyond 1e8): a numerical blow-up. A fallen
+rollout is stopped at the step its fall is detected, so a fall never goes on to become a blow-up.
+
 Memory. The statistics are running sums: without stored states a run's memory does not depend on
 ``steps``. Recorded states (every ``record_every``-th) are kept only when asked, in one of three
 places: in memory (``keep_states=True``, the default of :func:`simulate`: one (K, R, n) array whose
@@ -48,7 +54,19 @@ class Rollouts:
     ``states_path`` a read-only ``np.memmap`` of that file (``states_path`` then says where);
     cost_rate: average cost rate over steps >= burn_in and all rollouts; cost_rate_stderr: its
     standard error across rollouts; per_rollout: (R,) each rollout's rate; control_cost_rate and
-    state_cost_rate: the two parts; diverged: (R,) rollouts that left the finite range.
+    state_cost_rate: the two parts; diverged: (R,) rollouts that left the finite range (a numerical
+    blow-up: a non-finite state or a component beyond 1e8).
+
+    fate: (R,) str, each rollout's end: ``"ok"`` (it ran to the end: walking, for a walker),
+    ``"fallen"`` (the problem's ``fall_test`` fired) or ``"diverged"`` (numerical blow-up);
+    fate_step: (R,) int, the step after which it fell or diverged, -1 for ``"ok"`` (state
+    ``x_{fate_step}`` is the first fallen or out-of-range one; 0: the start had fallen already);
+    fate_stride: (R,) float, ``fate_step * h / period`` (with the run's ``period``, default the
+    problem's: the period in which it happened, e.g. 2.4 is in the third), nan for ``"ok"``;
+    fallen: (R,) bool, the fallen rollouts. A fallen rollout is frozen at the state where its fall
+    was detected (the recorded states show the fall from then on); a diverged one is set back to
+    its last recorded state. Neither adds to the cost sums after that step, each has
+    ``per_rollout`` inf, and the rates average the ``"ok"`` rollouts only (inf when there are none).
     """
 
     policy: str
@@ -65,12 +83,35 @@ class Rollouts:
     per_rollout: np.ndarray
     diverged: np.ndarray
     states_path: Optional[str] = None
+    fate: Optional[np.ndarray] = None
+    fate_step: Optional[np.ndarray] = None
+    fate_stride: Optional[np.ndarray] = None
+    fallen: Optional[np.ndarray] = None
+
+    def __post_init__(self):
+        # built without fates (only diverged known): every other rollout ran to the end
+        diverged = np.asarray(self.diverged, dtype=bool)
+        R = diverged.shape[0]
+        if self.fallen is None:
+            object.__setattr__(self, "fallen", np.zeros(R, dtype=bool) if self.fate is None
+                               else np.asarray(self.fate) == "fallen")
+        if self.fate is None:
+            object.__setattr__(self, "fate", np.where(diverged, "diverged",
+                                                      np.where(self.fallen, "fallen", "ok")).astype("<U8"))
+        if self.fate_step is None:
+            object.__setattr__(self, "fate_step", np.full(R, -1, dtype=int))
+        if self.fate_stride is None:
+            object.__setattr__(self, "fate_stride", np.full(R, np.nan))
 
     def summary(self) -> dict:
+        """JSON-able scalars: the rates, and the fates counted (``diverged``: numerical blow-ups
+        only; ``fallen``: the problem's fall test fired; ``fates``: all three counts)."""
+        fates = {f: int(np.sum(self.fate == f)) for f in ("ok", "fallen", "diverged")}
         return dict(policy=self.policy, steps=self.steps, rollouts=self.rollouts, h=self.h,
                     burn_in=self.burn_in, seed=self.seed, cost_rate=self.cost_rate,
                     cost_rate_stderr=self.cost_rate_stderr, state_cost_rate=self.state_cost_rate,
-                    control_cost_rate=self.control_cost_rate, diverged=int(self.diverged.sum()))
+                    control_cost_rate=self.control_cost_rate, diverged=int(self.diverged.sum()),
+                    fallen=int(self.fallen.sum()), fates=fates)
 
 
 def simulate(problem: Problem, policy: Policy, x0: np.ndarray, *, steps: int, h: float,
@@ -78,7 +119,7 @@ def simulate(problem: Problem, policy: Policy, x0: np.ndarray, *, steps: int, h:
              record_every: int = 1, progress: bool = False, name: str = "",
              integrator: str = "euler", substeps: int = 1, noise_scale: float = 1.0,
              keep_states: bool = True, states_path=None, on_states: Optional[StatesCallback] = None,
-             chunk_records: Optional[int] = None) -> Rollouts:
+             chunk_records: Optional[int] = None, period: Optional[float] = None) -> Rollouts:
     """Roll the closed loop ``u_k = policy(x_k, k)`` forward.
 
     Args:
@@ -113,9 +154,19 @@ def simulate(problem: Problem, policy: Policy, x0: np.ndarray, *, steps: int, h:
             memory only one chunk is held.
         noise_scale: multiplies the noise (0: deterministic closed loop, as in perturbation
             studies; 1: the model's noise).
+        period: the period ``Rollouts.fate_stride`` counts in (default ``problem.period``; a
+            ring result's own period when it was solved at another).
 
-    Rates average the rollouts that stayed finite; a diverged rollout's own rate is inf, and
-    when every rollout diverged the rates are inf (the CLI then exits with status 1).
+    Falls: with ``problem.fall_test`` set, it is evaluated on the start and after every step on
+    the rollouts still running; a rollout it flags is ``"fallen"`` at that step and frozen there
+    (the recorded states hold the fallen state from then on). A fall test that raises or does not
+    return (R,) booleans is an InputError naming ``fall_test``. Divergence (a non-finite state, or
+    a component beyond 1e8) is checked first: it is a numerical blow-up, ``"diverged"``, whatever
+    the fall test would say.
+
+    Rates average the ``"ok"`` rollouts (those that neither fell nor diverged); a fallen or
+    diverged rollout's own rate is inf, and when every rollout fell or diverged the rates are inf
+    (the CLI then exits with status 1).
     """
     steps = integer("steps", steps, 1)
     substeps = integer("substeps", substeps, 1)
@@ -128,18 +179,35 @@ def simulate(problem: Problem, policy: Policy, x0: np.ndarray, *, steps: int, h:
     noise_scale = float(noise_scale)
     if not (np.isfinite(noise_scale) and noise_scale >= 0):
         raise InputError("noise_scale", f"must be a finite number >= 0, got {noise_scale!r}")
+    period = problem.period if period is None else positive_float("period", period)
     X = _start_states(x0, rollouts, problem.n)
     recorder = _Recorder(X, steps, record_every, keep_states, states_path, on_states, chunk_records)
     try:
         return _run(problem, policy, X, recorder, steps=steps, h=h, seed=seed, burn_in=burn_in,
                     record_every=record_every, progress=progress, name=name, integrator=integrator,
-                    substeps=substeps, noise_scale=noise_scale)
+                    substeps=substeps, noise_scale=noise_scale, period=period)
     finally:
         recorder.close()  # a run that failed or was interrupted leaves no partial states file
 
 
+def _fall_flags(fall_test, X: np.ndarray, step: int) -> np.ndarray:
+    """``fall_test`` on the rows X (r, n) (a copy: the test cannot change the run) as (r,) bool;
+    InputError("fall_test") when it raises or returns anything else."""
+    try:
+        out = fall_test(X)
+    except Exception as exc:  # noqa: BLE001 -- the problem's own code
+        raise InputError("fall_test", f"raised {type(exc).__name__}: {exc} (on {X.shape[0]} states "
+                                      f"after step {step})") from exc
+    flags = np.asarray(out)
+    if flags.shape != (X.shape[0],) or flags.dtype.kind not in "biu":
+        raise InputError("fall_test", f"must return one bool per state, shape ({X.shape[0]},), for "
+                                      f"X of shape {X.shape}; got {type(out).__name__} of shape "
+                                      f"{flags.shape} and dtype {flags.dtype}")
+    return flags.astype(bool)
+
+
 def _run(problem, policy, X, recorder, *, steps, h, seed, burn_in, record_every, progress, name,
-         integrator, substeps, noise_scale) -> Rollouts:
+         integrator, substeps, noise_scale, period) -> Rollouts:
     """The rollouts' loop of :func:`simulate` (arguments validated), recording through ``recorder``."""
     R, m, sigma = X.shape[0], problem.m, problem.sigma
     rng = np.random.default_rng(seed)
@@ -147,6 +215,24 @@ def _run(problem, policy, X, recorder, *, steps, h, seed, burn_in, record_every,
     total = np.zeros(R)
     q_total = np.zeros(R)
     alive = np.ones(R, dtype=bool)
+    fall_test = problem.fall_test
+    fallen = np.zeros(R, dtype=bool)
+    fate_step = np.full(R, -1, dtype=int)
+    held = X.copy()  # rows of the fallen rollouts: the state at which each fell
+
+    def check_falls(step: int) -> None:
+        """Mark and freeze the running rollouts that the fall test flags at X (after ``step`` steps)."""
+        idx = np.flatnonzero(alive)
+        if fall_test is None or idx.size == 0:
+            return
+        hit = idx[_fall_flags(fall_test, X[idx], step)]
+        if hit.size:
+            fallen[hit] = True
+            alive[hit] = False
+            fate_step[hit] = step
+            held[hit] = X[hit]
+
+    check_falls(0)  # a start that has fallen already (and the fall test's shape, before any work)
     iterator = range(steps)
     if progress:
         from tqdm.auto import tqdm  # lazy: tqdm is only needed with a progress bar
@@ -164,19 +250,27 @@ def _run(problem, policy, X, recorder, *, steps, h, seed, burn_in, record_every,
             uc = np.einsum("rm,rm->r", U, U) / (2 * sigma ** 2)
             total += np.where(alive, q_step + uc, 0.0)
             q_total += np.where(alive, q_step, 0.0)
+        if fallen.any():
+            X[fallen] = held[fallen]  # fallen rollouts stay where they fell
         bad = ~np.all(np.isfinite(X), axis=1) | (np.abs(X).max(axis=1) > 1e8)
         if bad.any():
+            fate_step[bad & alive] = k + 1
             alive &= ~bad
             X[bad] = last[bad]  # freeze diverged rollouts
+        check_falls(k + 1)
         if (k + 1) % record_every == 0:
             last = X.copy()
             recorder.record((k + 1) // record_every, X)
     states, path = recorder.finish()
     per, rate, stderr, qrate = _rates(total, q_total, alive, steps - burn_in)
+    diverged = ~alive & ~fallen
+    fate = np.where(fallen, "fallen", np.where(diverged, "diverged", "ok")).astype("<U8")
+    stride = np.where(alive, np.nan, fate_step * h / period)
     return Rollouts(policy=name, steps=steps, rollouts=R, h=h, burn_in=int(burn_in), seed=seed,
                     states=states, cost_rate=rate, cost_rate_stderr=stderr,
                     state_cost_rate=qrate, control_cost_rate=(rate - qrate) if alive.any() else float("inf"), per_rollout=per,
-                    diverged=~alive, states_path=path)
+                    diverged=diverged, states_path=path, fate=fate, fate_step=fate_step,
+                    fate_stride=stride, fallen=fallen)
 
 
 class _Recorder:
@@ -370,9 +464,9 @@ def _substep(problem: Problem, X: np.ndarray, U: np.ndarray, W: np.ndarray, dt: 
 
 def _rates(total: np.ndarray, q_total: np.ndarray, alive: np.ndarray, count: int):
     """``(per_rollout (R,), rate, stderr, state rate)`` from the summed costs (R,) over ``count``
-    steps; a diverged rollout's own rate is inf, and with none alive the rates are inf."""
+    steps; a fallen or diverged rollout's own rate is inf, and with none alive the rates are inf."""
     per = total / count
-    per = np.where(alive, per, np.inf)  # a diverged rollout has no finite average cost
+    per = np.where(alive, per, np.inf)  # a fallen or diverged rollout has no finite average cost
     if alive.any():
         rate = float(per[alive].mean())
         stderr = float(per[alive].std(ddof=1) / np.sqrt(alive.sum())) if alive.sum() > 1 else float("nan")
@@ -402,4 +496,5 @@ def simulate_result(result, problem: Problem, policy: str = "nearest", *, steps:
     return simulate(problem, pol, result.means[0], steps=steps, h=result.h, rollouts=rollouts,
                     seed=seed, burn_in=burn_in, record_every=record_every, progress=progress,
                     name=pol.name, integrator=integrator, substeps=substeps, keep_states=keep_states,
-                    states_path=states_path, on_states=on_states, chunk_records=chunk_records)
+                    states_path=states_path, on_states=on_states, chunk_records=chunk_records,
+                    period=result.period)

@@ -4,8 +4,8 @@ metrics (:mod:`.metrics`) and drawing (:mod:`.drawing`)."""
 
 from . import model
 from .drawing import draw_gait, stick_points
-from .metrics import (STANDING_TIP, body_weight, fallen, gait_distance, gait_metrics, trunk_tip_height,
-                      unfold)
+from .metrics import (FALL_PENETRATION, STANDING_TIP, body_weight, contact_point_heights, fall_test, fallen,
+                      gait_distance, gait_metrics, trunk_tip_height, unfold)
 from .plan import COMPARE_SETTINGS, CONTACT_HOMOTOPY, GAIT_RECIPE, SOLVER_DEFAULTS, gait_recipe, solve_plan
 from .problem import (ACTIVATION_NAMES, CONTACT_FRAMES, JOINT_RANGES, POSITION_NAMES, START_SCALES,
                       STATE_NAMES, VELOCITY_NAMES, ModelParams, WalkerFunctions, contact_forces, gait_guess,
@@ -17,5 +17,6 @@ __all__ = [
     "ACTIVATION_NAMES", "JOINT_RANGES", "CONTACT_FRAMES", "START_SCALES", "STANDING_TIP",
     "ModelParams", "WalkerFunctions", "walker_functions", "mirror_matrix", "gait_guess",
     "perturbed_guess", "contact_forces", "gait_metrics", "gait_distance", "unfold",
-    "trunk_tip_height", "body_weight", "fallen", "stick_points", "draw_gait",
+    "trunk_tip_height", "body_weight", "fallen", "fall_test", "FALL_PENETRATION", "contact_point_heights",
+    "stick_points", "draw_gait",
 ]

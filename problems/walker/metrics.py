@@ -1,5 +1,6 @@
 """Measures of a walker cycle: gait metrics (speed, heights, stance, slip, contact loads), the
-trunk tip's height, the robustness study's failure test, and unfolding and comparing gaits."""
+trunk tip's height, the robustness study's failure test, the simulator's fall test
+(:func:`fall_test`, the walker problem's ``fall_test``), and unfolding and comparing gaits."""
 
 from __future__ import annotations
 
@@ -132,7 +133,7 @@ def trunk_tip_height(X: np.ndarray) -> np.ndarray:
     """Height of the trunk's upper tip for states X (R, 23): (R,)."""
     X = np.atleast_2d(np.asarray(X, dtype=float))
     Q = np.column_stack([np.zeros(len(X)), X[:, :8]]).T
-    return np.asarray(_tip_function().map(Q.shape[1])(Q)).reshape(-1)
+    return np.asarray(_mapped_tip(Q.shape[1])(Q)).reshape(-1)
 
 
 @functools.lru_cache(maxsize=1)
@@ -141,6 +142,13 @@ def _tip_function() -> ca.Function:
     rb = RigidBodyDynamics(wm.build_model())
     q = ca.SX.sym("q", 9)
     return ca.Function("tip", [q], [rb.frame_position(q, "trunk_tip")[2]])
+
+
+@functools.lru_cache(maxsize=16)
+def _mapped_tip(R: int) -> ca.Function:
+    """:func:`_tip_function` mapped over R columns, kept per R (building a map costs more than
+    evaluating it, and the simulator's fall test calls this every step)."""
+    return _tip_function().map(R)
 
 
 def body_weight() -> float:
@@ -154,9 +162,71 @@ STANDING_TIP = wm.SEGMENTS["trunk"][1] + wm.SEGMENTS["thigh"][1] + wm.SEGMENTS["
 def fallen(X: np.ndarray, fraction: float = 0.5) -> np.ndarray:
     """The robustness study's failure test: the trunk tip below ``fraction`` of its standing
     height (6), or the state non-finite. X (R, 23) -> (R,) bool."""
+    return _fell(X, fraction, None)
+
+
+def _fell(X: np.ndarray, fraction: float, penetration) -> np.ndarray:
+    """:func:`fallen` (the trunk tip below ``fraction`` of standing, or X non-finite), and with a
+    ``penetration`` also a contact point deeper than that below the ground. X (R, 23) -> (R,)."""
     X = np.atleast_2d(np.asarray(X, dtype=float))
     ok = np.all(np.isfinite(X), axis=1)
     out = ~ok
     if ok.any():
-        out[ok] = trunk_tip_height(X[ok]) < fraction * STANDING_TIP
+        if penetration is None:
+            out[ok] = trunk_tip_height(X[ok]) < fraction * STANDING_TIP
+        else:  # one CasADi call for the tip and the four points: the simulator calls this every step
+            H = _body_heights(X[ok])
+            out[ok] = (H[:, 0] < fraction * STANDING_TIP) | (H[:, 1:].min(axis=1) < -penetration)
     return out
+
+
+# How deep a contact point (heel or toe) may be below the ground before the walker counts as
+# fallen through it: 5 % of the leg length (thigh + shin = 4), i.e. 0.2. The contact model is a
+# smoothed complementarity, so a foot in stance sits slightly below the ground, but a rigid foot
+# sinking a twentieth of a leg is a fall through the ground, not a smoothed contact (the lost
+# rollouts of issue 20 sank with hip heights of 2.0-3.4 against 4 standing before Euler blew
+# them up). The converged gait (notebooks/data/walker_kkt_means.npz) penetrates at most 0.0164,
+# 0.41 % of the leg length (gait_metrics' max_penetration_over_leg_length 0.0041; docs/walker.md:
+# 0.42 %), so the bound is 12 times the gait's own deepest point.
+FALL_PENETRATION = 0.05 * (wm.SEGMENTS["thigh"][1] + wm.SEGMENTS["shin"][1])
+
+
+def contact_point_heights(X: np.ndarray) -> np.ndarray:
+    """Heights of the contact points :data:`CONTACT_FRAMES` (the heel and toe of each foot, those
+    the contact model uses) for states X (R, 23): (R, 4); negative below the ground."""
+    return _body_heights(X)[:, 1:]
+
+
+def _body_heights(X: np.ndarray) -> np.ndarray:
+    """For states X (R, 23) the trunk tip's height and the contact points' (R, 1 + 4)."""
+    X = np.atleast_2d(np.asarray(X, dtype=float))
+    if len(X) == 0:
+        return np.zeros((0, 1 + len(CONTACT_FRAMES)))
+    return _mapped_heights(len(X))(X[:, :8].T).full().T
+
+
+@functools.lru_cache(maxsize=1)
+def _heights_function() -> ca.Function:
+    """The positions qr (8,) (x dropped) -> the heights of the trunk tip and of the contact
+    points (1 + 4,), built once."""
+    rb = RigidBodyDynamics(wm.build_model())
+    qr = ca.SX.sym("qr", 8)
+    q = ca.vertcat(0, qr)
+    frames = ("trunk_tip",) + CONTACT_FRAMES
+    return ca.Function("body_heights", [qr], [ca.vertcat(*[rb.frame_position(q, f)[2] for f in frames])])
+
+
+@functools.lru_cache(maxsize=16)
+def _mapped_heights(R: int) -> ca.Function:
+    """:func:`_heights_function` mapped over R columns, kept per R: building a map costs more
+    than evaluating it, and the simulator calls the fall test every step with the same number of
+    running rollouts."""
+    return _heights_function().map(R)
+
+
+def fall_test(X: np.ndarray) -> np.ndarray:
+    """The walker's fall test, the problem's ``fall_test`` (the simulator stops a rollout it
+    flags): :func:`fallen` (the trunk tip below half its standing height, or the state
+    non-finite), or a contact point more than :data:`FALL_PENETRATION` below the ground.
+    X (R, 23) -> (R,) bool."""
+    return _fell(X, 0.5, FALL_PENETRATION)

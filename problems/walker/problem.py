@@ -329,7 +329,13 @@ def make_problem(N: int = 80, period: float = 1.0, closure: str = "mirror", spee
     springs, linearised. Explicit Euler at h (h w = 1.4) amplifies that spring, and the optimiser
     uses it: with explicit springs the swing ankle ran 0.11 rad past its range and was flung back
     at 46 rad/s within three steps, a motion no finer integrator reproduces (every RK4 run
-    diverged)."""
+    diverged).
+
+    The problem's ``fall_test`` is :func:`.metrics.fall_test`: the trunk tip below half its
+    standing height, or a heel or toe more than :data:`.metrics.FALL_PENETRATION` (5 % of the
+    leg) below the ground. The simulator stops a rollout there as ``"fallen"``
+    (:class:`periodic_ocp.simulate.Rollouts`), before the sinking body becomes a numerical
+    blow-up."""
     if closure not in ("mirror", "stride"):
         raise InputError("closure", f"must be 'mirror' or 'stride', got {closure!r}")
     if contact_coupling not in ("decoupled", "newton"):
@@ -368,12 +374,13 @@ def make_problem(N: int = 80, period: float = 1.0, closure: str = "mirror", spee
         return perturbed_guess(X, rng, guess_noise) if guess_noise > 0 else X
 
     P = mirror_matrix() if closure == "mirror" else None
+    from .metrics import fall_test  # here: metrics imports this module
     return problem_from_expressions(
         "walker", fns.x, fns.drift, fns.noise, fns.cost, theta=fns.theta,
         runtime_params=dict(speed=speed, contact_s=contact_s),
         runtime_param_bounds=dict(contact_s=(0.0, None)), sigma=sigma,
         state_names=STATE_NAMES, N=N, period=period, initial_guess=initial_guess, closure_P=P,
-        params=params,
+        params=params, fall_test=fall_test,
     )
 
 
