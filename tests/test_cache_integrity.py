@@ -183,9 +183,11 @@ def compiling_cli(tmp_path, cache, tmp) -> tuple:
     cc, marker = slow_compiler(tmp_path)
     tmp.mkdir()
     env = source_env(PERIODIC_OCP_CACHE=str(cache), CC=str(cc), TMPDIR=str(tmp))
+    # SIGINT at its default, whatever this process inherited: a shell's background job starts with
+    # it ignored, and an ignored SIGINT is inherited through exec (the CLI would never see it)
     proc = subprocess.Popen([sys.executable, "-m", "periodic_ocp.cli", "solve", "oscillator", "--compile"],
                             cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)
+                            start_new_session=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.monotonic() + 120
     while not marker.exists():
         if proc.poll() is not None or time.monotonic() > deadline:
@@ -271,9 +273,13 @@ def test_case10_an_interrupt_in_a_foreground_compile_kills_the_compiler(tmp_path
             time.sleep(0.02)
         os.kill(os.getpid(), signal.SIGINT)
     threading.Thread(target=interrupt, daemon=True).start()
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)  # even where it was inherited ignored
     t0 = time.monotonic()
-    with pytest.raises(KeyboardInterrupt):
-        codegen.compiled(f, directory=tmp_path / "cache")
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            codegen.compiled(f, directory=tmp_path / "cache")
+    finally:
+        signal.signal(signal.SIGINT, previous)
     assert time.monotonic() - t0 < 30
     assert not running(int(marker.read_text()))
     assert not list(tmp.iterdir()) and not list((tmp_path / "cache").iterdir())
