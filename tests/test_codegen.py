@@ -276,6 +276,11 @@ def test_a_constant_noise_model_is_its_node_libraries_for_every_step(tmp_path, m
     assert calls == [] and {i["key_from"] for i in model.compile_info} == {"provenance"}
     monkeypatch.setattr(ca, "jacobian", real)
     plain = discrete_model(coupled, 0.1)
+    from periodic_ocp.fastcall import BufferedFunction
+    for name in ("step_value", "step_derivatives", "step_curvature"):  # DDP's evaluation: dense outputs
+        f, g = getattr(model, name), getattr(plain, name)
+        assert [f.sparsity_out(i).is_dense() for i in range(f.n_out())] == [True] * g.n_out()
+        BufferedFunction(f)
     rng = np.random.default_rng(5)
     for _ in range(3):
         x, u, lam = rng.normal(size=coupled.n), rng.normal(size=coupled.m), rng.normal(size=coupled.n)

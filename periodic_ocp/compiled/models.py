@@ -175,15 +175,18 @@ def node_model(problem: Problem, h: float) -> DiscreteModel:
     value = ca.Function("step_value", [x, u], [xn, ell], ["x", "u"], ["xnext", "l"])
     a1, J_a, q1, g_q = libs["node_first"](x, theta)
     H_q = libs["node_cost_hessian"](x, theta)
-    outs = [x + h * a1 + h * ca.mtimes(B, u), h * q1 + h * ca.sumsqr(u) / (2 * sigma2), ca.DM.eye(n) + h * J_a,
-            ca.densify(h * B), h * g_q, h * u / sigma2, h * H_q, ca.DM.eye(m) * (h / sigma2), ca.DM.zeros(n, m)]
+    # every output dense, as the symbolic model's (DDP evaluates them through BufferedFunction)
+    outs = [ca.densify(o) for o in (x + h * a1 + h * ca.mtimes(B, u), h * q1 + h * ca.sumsqr(u) / (2 * sigma2),
+                                    ca.DM.eye(n) + h * J_a, h * B, h * g_q, h * u / sigma2, h * H_q,
+                                    ca.DM.eye(m) * (h / sigma2), ca.DM.zeros(n, m))]
     deriv = ca.Function("step_derivatives", [x, u], outs, ["x", "u"],
                         ["xnext", "l", "Fx", "Fu", "Lx", "Lu", "Lxx", "Luu", "Lxu"])
     parts = []
     for name in functions.curvature_names:
         out = libs[name](x, theta, lam)
         parts.append(out[-1] if isinstance(out, (list, tuple)) else out)
-    curv = ca.Function("step_curvature", [x, u, lam], [h * sum(parts[1:], parts[0]), ca.DM.zeros(m, m), ca.DM.zeros(n, m)],
+    curv = ca.Function("step_curvature", [x, u, lam],
+                       [ca.densify(o) for o in (h * sum(parts[1:], parts[0]), ca.DM.zeros(m, m), ca.DM.zeros(n, m))],
                        ["x", "u", "lam"], ["xx", "uu", "xu"])
     step, stage, _ = model_functions(problem, h, parametric=False, derivatives=False)
     return DiscreteModel(problem, h, step, stage, value, deriv, curv, info)
