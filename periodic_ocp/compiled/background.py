@@ -13,9 +13,9 @@ passes its check replaces what evaluated before it between two iterations
 (:meth:`periodic_ocp.ring.RingCore.refresh`, called at the start of every Hessian evaluation):
 the virtual machine, then the quick build, then the optimised one. So a solve switches as soon
 as it can and the next stage or solve starts compiled; both builds compute bit for bit what the
-virtual machine does, so the iterates do not depend on which one ran. A compile that fails leaves the ring in the virtual machine
-with a warning: the answer never depends on which evaluation computed it (they agree to rounding,
-checked when a library is loaded).
+virtual machine does, so the iterates do not depend on which one ran. A compile that fails
+leaves the ring evaluating as before, with a warning: the answer never depends on which
+evaluation computed it (they agree to rounding, checked when a library is loaded).
 
 A ring in the nodes form (``edge_form="nodes"``) does the same with its node Functions
 (:meth:`BackgroundEvaluators.nodes`): each stands in, unmapped and mapped by the core, until its
@@ -88,9 +88,7 @@ class PendingLibrary:
             self.tiers = self.tiers[k + 1:]
             self.done = not self.tiers
             got = _collect(self.function, self.provenance, flags)
-            if got is None:  # the evaluation in place carries on, correct
-                return self.FAILED
-            return got[0], dict(got[1], quick=flags == QUICK_FLAGS)
+            return self.FAILED if got is None else got  # on a failure the evaluation in place carries on
         if all(state == "missing" for state in states):  # stopped (cancel_compiles) or never started
             self.done = True
             return self.FAILED
@@ -174,7 +172,6 @@ def _library_or_stand_in(f: ca.Function, made: str) -> tuple:
         got = _collect(f, made, QUICK_FLAGS)
         if got is not None:
             g, info = got
-            info = dict(info, quick=True)
             if watch is not None:
                 info["pending"] = watch
             return g, info

@@ -149,10 +149,8 @@ def _generate(f: ca.Function, key: str) -> tuple:
     """Write ``f``'s C into a new temporary directory (``TMP_PREFIX<pid>_<random>`` in
     ``tempfile.gettempdir()``, after :func:`_sweep_once`): ``(tmpdir, source path, MB)``."""
     _sweep_once()
-    tmp = tempfile.mkdtemp(prefix=f"{TMP_PREFIX}{os.getpid()}_")
+    tmp = _build_dir()
     src = f"{f.name()}_{key}.c"
-    with _LOCK:
-        _TMPDIRS.add(tmp)
     try:
         gen = ca.CodeGenerator(src, {"with_header": False})
         gen.add(f)
@@ -162,6 +160,15 @@ def _generate(f: ca.Function, key: str) -> tuple:
         raise
     path = Path(tmp) / src
     return tmp, path, path.stat().st_size / 1e6
+
+
+def _build_dir() -> str:
+    """A new temporary build directory of this process (``TMP_PREFIX<pid>_<random>``), recorded
+    so that :func:`cancel_compiles` and a failed compile remove it."""
+    tmp = tempfile.mkdtemp(prefix=f"{TMP_PREFIX}{os.getpid()}_")
+    with _LOCK:
+        _TMPDIRS.add(tmp)
+    return tmp
 
 
 def _remove(tmp: str) -> None:
@@ -334,10 +341,8 @@ def start_compile(f: ca.Function, flags=DEFAULT_FLAGS, directory: Optional[Path]
     log.info("compiling %s (%.1f MB of C;%s once, then cached in %s) in the background ...", f.name(), size_mb,
              quick, directory)
     builds = [(tmp, src)]
-    for _, _, _, _, key, _ in jobs[1:]:  # each worker moves its C into a directory of its own: a copy each,
-        other = tempfile.mkdtemp(prefix=f"{TMP_PREFIX}{os.getpid()}_")  # made before any worker starts
-        with _LOCK:
-            _TMPDIRS.add(other)
+    for _, _, _, _, key, _ in jobs[1:]:  # each worker moves its C into a directory of its own: a copy
+        other = _build_dir()  # each, made before any worker starts
         builds.append((other, Path(shutil.copyfile(src, Path(other) / f"{f.name()}_{key}.c"))))
     pool = _pool()  # not under _LOCK, which _pool and a worker's start take
     for (tier_flags, priority, nice, memo, key, lib), (build_dir, build_src) in zip(jobs, builds):
@@ -404,7 +409,7 @@ def load_recorded(name: str, provenance: str, check: Callable[[ca.Function], boo
         reject(memo, f"names a library ({lib.name}) that does not pass its check")
         return None, None
     return g, {"key": key, "path": str(lib), "cached": True, "compile_seconds": 0.0, "compiler_seconds": 0.0,
-               "key_from": "provenance", "background": False}
+               "key_from": "provenance", "background": False, "quick": tuple(flags) == QUICK_FLAGS}
 
 
 def compiled(f: ca.Function, flags=DEFAULT_FLAGS, directory: Optional[Path] = None,
@@ -414,7 +419,8 @@ def compiled(f: ca.Function, flags=DEFAULT_FLAGS, directory: Optional[Path] = No
     ``provenance``: a :func:`provenance` digest of what ``f`` is built from, to find its key
     without serialising ``f`` (module docstring). Waits for a :func:`start_compile` of ``f``
     still running. Returns ``(function, info)`` with ``info = {"key", "path", "cached",
-    "compile_seconds", "compiler_seconds", "key_from", "background"}``: ``key_from`` is
+    "compile_seconds", "compiler_seconds", "key_from", "background", "quick"}``: ``quick`` whether
+    ``flags`` are the quick build's (:data:`~periodic_ocp.compiled.keys.QUICK_FLAGS`); ``key_from`` is
     ``"provenance"`` or ``"serialisation"``; ``compiler_seconds`` the compiler's time for this
     library, on a background thread when ``background``; ``compile_seconds`` the part of it
     this call spent (all of it in the foreground; only the wait in the background, so that
@@ -464,7 +470,7 @@ def _compiled(f: ca.Function, flags, directory: Path, provenance: Optional[str])
     key = function_key(f, flags) if key is None else key
     lib = directory / f"{f.name()}_{key}.so"
     info = {"key": key, "path": str(lib), "cached": False, "compile_seconds": 0.0, "compiler_seconds": 0.0,
-            "key_from": key_from, "background": False}
+            "key_from": key_from, "background": False, "quick": tuple(flags) == QUICK_FLAGS}
     waited = _wait(lib, f.name())
     if waited is not None:
         info.update(compiler_seconds=waited[0], compile_seconds=waited[1], background=True)

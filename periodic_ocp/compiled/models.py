@@ -203,5 +203,5 @@ def _node_library(evaluators: CompiledEvaluators, functions: NodeFunctions, made
         elif state == "landed":
             g, info = compiled(functions.function(name), flags=flags, provenance=made)
         if g is not None:
-            return g, dict(info, quick=flags == QUICK_FLAGS)
+            return g, info
     return evaluators.nodes(functions, name)

@@ -158,7 +158,7 @@ def gains_model(ring: Ring, h: float, options: Options) -> DiscreteModel:
             try:  # a library that landed may have failed to compile: the virtual machine then
                 model = compiled_model(ring.problem, h)
             except RuntimeError as exc:
-                log.warning("the gains' model runs in CasADi's virtual machine: %s", str(exc).splitlines()[0])
+                log.warning("the gains' model runs in CasADi's virtual machine: %s", " ".join(str(exc).split())[:300])
         models[h] = model if model is not None else discrete_model(ring.problem, h)
     return models[h]
 

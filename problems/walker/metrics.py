@@ -131,24 +131,7 @@ def gait_distance(A: np.ndarray, B: np.ndarray) -> tuple[float, int]:
 
 def trunk_tip_height(X: np.ndarray) -> np.ndarray:
     """Height of the trunk's upper tip for states X (R, 23): (R,)."""
-    X = np.atleast_2d(np.asarray(X, dtype=float))
-    Q = np.column_stack([np.zeros(len(X)), X[:, :8]]).T
-    return np.asarray(_mapped_tip(Q.shape[1])(Q)).reshape(-1)
-
-
-@functools.lru_cache(maxsize=1)
-def _tip_function() -> ca.Function:
-    """q (9,) -> trunk tip height, built once."""
-    rb = RigidBodyDynamics(wm.build_model())
-    q = ca.SX.sym("q", 9)
-    return ca.Function("tip", [q], [rb.frame_position(q, "trunk_tip")[2]])
-
-
-@functools.lru_cache(maxsize=16)
-def _mapped_tip(R: int) -> ca.Function:
-    """:func:`_tip_function` mapped over R columns, kept per R (building a map costs more than
-    evaluating it, and the simulator's fall test calls this every step)."""
-    return _tip_function().map(R)
+    return _body_heights(X)[:, 0]
 
 
 def body_weight() -> float:
@@ -171,21 +154,17 @@ def _fell(X: np.ndarray, fraction: float, penetration) -> np.ndarray:
     X = np.atleast_2d(np.asarray(X, dtype=float))
     ok = np.all(np.isfinite(X), axis=1)
     out = ~ok
-    if ok.any():
-        if penetration is None:
-            out[ok] = trunk_tip_height(X[ok]) < fraction * STANDING_TIP
-        else:  # one CasADi call for the tip and the four points: the simulator calls this every step
-            H = _body_heights(X[ok])
-            out[ok] = (H[:, 0] < fraction * STANDING_TIP) | (H[:, 1:].min(axis=1) < -penetration)
+    if ok.any():  # one CasADi call for the tip and the four points: the simulator calls this every step
+        H = _body_heights(X[ok])
+        low = H[:, 0] < fraction * STANDING_TIP
+        out[ok] = low if penetration is None else low | (H[:, 1:].min(axis=1) < -penetration)
     return out
 
 
 # How deep a contact point (heel or toe) may be below the ground before the walker counts as
 # fallen through it: 5 % of the leg length (thigh + shin = 4), i.e. 0.2. The contact model is a
 # smoothed complementarity, so a foot in stance sits slightly below the ground, but a rigid foot
-# sinking a twentieth of a leg is a fall through the ground, not a smoothed contact (the lost
-# rollouts of issue 20 sank with hip heights of 2.0-3.4 against 4 standing before Euler blew
-# them up). The converged gait (notebooks/data/walker_kkt_means.npz) penetrates at most 0.0164,
+# sinking a twentieth of a leg is a fall through the ground, not a smoothed contact. The converged gait (notebooks/data/walker_kkt_means.npz) penetrates at most 0.0164,
 # 0.41 % of the leg length (gait_metrics' max_penetration_over_leg_length 0.0041; docs/walker.md:
 # 0.42 %), so the bound is 12 times the gait's own deepest point.
 FALL_PENETRATION = 0.05 * (wm.SEGMENTS["thigh"][1] + wm.SEGMENTS["shin"][1])
