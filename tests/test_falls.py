@@ -243,9 +243,10 @@ def toe_down(standing, depth):
 
 def test_the_walker_has_a_fall_test(walker_parts):
     problem, metrics, standing = walker_parts
-    assert problem.fall_test is metrics.fall_test
+    # the builder's fall test, at the walker's bounds: trunk tip below half of 6, a point 0.2 deep
+    assert (problem.fall_test.floor, problem.fall_test.penetration) == pytest.approx((3.0, 0.2))
     assert metrics.FALL_PENETRATION == pytest.approx(0.05 * 4.0)   # 5 % of thigh + shin
-    assert problem.with_runtime_params(speed=2.1).fall_test is metrics.fall_test
+    assert problem.with_runtime_params(speed=2.1).fall_test is problem.fall_test
     assert problem.fall_test(standing[None]).tolist() == [False]
 
 

@@ -6,25 +6,14 @@ from __future__ import annotations
 import inspect
 
 from ...errors import InputError
-from ...plan import RecipeStage, SolvePlan
+from ...legged.plan import CONTACT_HOMOTOPY, SOLVER_DEFAULTS, contact_recipe
+from ...plan import SolvePlan
 from ...validation import positive_float
 from .problem import make_problem
 
-# The contact smoothings of the recipe's homotopy, above the problem's own (default 0.3).
-CONTACT_HOMOTOPY = (6.0, 3.0, 1.73, 1.0, 0.55)
-# max_soc=0: Ipopt's second-order corrections make the filter cycle on this likelihood, so that a
-# stage's iterations hang on rounding. At s = 0.3 the default (max_soc=4) alternated between two
-# iterates for 35 full steps, accepted in turn by the filter, and a 1e-12 relative change of the
-# guess took the recipe from 305 iterations to 228 (44 against 14 at s = 0.3, 81 against 55 at
-# s = 6). Without them the stages after the first took the same iterations from either start
-# (docs, the recipe's path); from a neighbouring gait (no homotopy) they cycled for 500
-# iterations at speed 2.05, against 19 without (docs, warm re-solves)
-_IPOPT_STAGE = dict(backend="ipopt", singular_noise="exact", continuation="none", max_iter=500,
-                    ipopt={"print_level": 0, "max_soc": 0})
-# the final stage alone (from a converged neighbour); the whole recipe is the plan's recipe.
-# gains: the control-space stationary law; the state-space chain needs a ridge of 86 here, far
-# above the controls' curvature (0.0056), and falls in closed loop (docs, the walker)
-SOLVER_DEFAULTS = dict(continuation="none", noise_floor=1e-6, max_iter=200, gains="riccati")
+# The recipe's homotopy, its Ipopt stages (without second-order corrections, which made the
+# filter cycle here) and the final stage's solver defaults are the legged builder's
+# (periodic_ocp.legged.plan, where the reasons are), measured on this walker.
 # DDP from the ring's cycle with the exact backward pass: with compare()'s own defaults (a rollout
 # of zero controls, 2000 iterations) DDP ran 725 iterations without converging on the walker,
 # from the ring in 68 (benchmarks/bench_compare.py)
@@ -39,7 +28,7 @@ def gait_recipe(contact_s: float = 0.3, homotopy: bool = True, first_s: float = 
     eps = 1e-6 for the posterior. ``homotopy=False`` drops the homotopy: for a start that is
     already a gait of a neighbouring problem (a step of a sweep in speed, say), where Ipopt on the
     problem itself starts inside the gait's basin. Every Ipopt stage runs without second-order
-    corrections (``max_soc=0``, see :data:`_IPOPT_STAGE`).
+    corrections (``max_soc=0``, see :data:`periodic_ocp.legged.plan.IPOPT_STAGE`).
 
     Why (docs, the walker, has the measurements): the coupled heel-toe contact makes the
     likelihood very stiff and multimodal at s = 0.3. Started there, Ipopt reached a different gait
@@ -60,19 +49,7 @@ def gait_recipe(contact_s: float = 0.3, homotopy: bool = True, first_s: float = 
     mode at eps = 1e-6 (an SPD factorisation), from the KKT point in a few steps. Warm-start
     stages find the mean only (no posterior).
     """
-    def ipopt_stage():  # each stage its own options, nested Ipopt dict included
-        return dict(_IPOPT_STAGE, ipopt=dict(_IPOPT_STAGE["ipopt"]))
-
-    if not isinstance(homotopy, bool):
-        raise InputError("homotopy", f"must be True or False, got {homotopy!r}")
-    first_s = positive_float("first_s", first_s)
-    smoothings = [first_s] + [s for s in CONTACT_HOMOTOPY if s < first_s * (1 - 1e-9)]
-    stages = [RecipeStage(f"contact s = {s:g}, Ipopt", ipopt_stage(), dict(contact_s=s))
-              for s in smoothings if homotopy and s > contact_s * (1 + 1e-9)]
-    stages.append(RecipeStage(f"contact s = {contact_s:g}, Ipopt", ipopt_stage()))
-    stages.append(RecipeStage("noise floor 1e-6, Newton",
-                              dict(continuation="none", noise_floor=1e-6, max_iter=200)))
-    return tuple(stages)
+    return contact_recipe(contact_s, homotopy=homotopy, first_s=first_s, steps=CONTACT_HOMOTOPY)
 
 
 GAIT_RECIPE = gait_recipe()

@@ -6,11 +6,14 @@ their 9 velocities (x included) and 6 first-order activations c with time consta
 by the 6 controls: ``dc = (u - c) / tau dt``, and the noise enters with the controls, so
 ``B = [0; I / tau]`` has rank 6. Joint torques are ``gain * c`` plus smooth joint-range torques
 and a light viscous damping; the range springs are stiff (400 beyond the range), so the step
-treats them linearly implicitly (``limit_implicit``, see :func:`make_problem`). Rigid-body
-dynamics come from the pinocchio model of :mod:`.model` through
-:class:`periodic_ocp.dynamics.RigidBodyDynamics`; ground contact at heel and toe uses the
+treats them linearly implicitly (``limit_implicit``, see :func:`make_problem`). The problem is
+data for the legged builder (:func:`walker_spec`, built by :func:`periodic_ocp.legged.build`):
+rigid-body dynamics from the pinocchio model of :mod:`.model` through
+:class:`periodic_ocp.dynamics.RigidBodyDynamics`, ground contact at heel and toe by the
 smoothed stochastic complementarity of :mod:`periodic_ocp.dynamics.contact`, evaluated at the
-ring's own step h.
+ring's own step h. The builder makes the same CasADi graph, operation for operation, as this
+module made by hand before it (every Function serialises to the same bytes, so the compiled
+libraries are shared too).
 
 Cost (eq. 11): ``q = (v_x - 2)^2 - 0.1 h_T + 0.01 |c|^2`` with v_x the centre-of-mass horizontal
 velocity and h_T the height of the trunk's upper tip -- with one change: the height reward is
@@ -62,15 +65,12 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from typing import NamedTuple
 
-import casadi as ca
 import numpy as np
 
-from ...dynamics import RigidBodyDynamics
-from ...dynamics.contact import ContactParams, contact_impulses
 from ...errors import InputError
-from ...problem import Problem, problem_from_expressions
+from ...legged import Actuation, ContactPoint, Cost, Fall, Ground, Height, Legged, LeggedSpec, Ranges, build
+from ...problem import Problem
 from ...validation import finite_float, positive_float
 from . import model as wm
 
@@ -85,19 +85,40 @@ JOINT_RANGES = {"hip": (-1.6, 0.8), "knee": (-2.4, 0.05), "ankle": (-0.7, 0.7)}
 CONTACT_FRAMES = ("left_heel", "left_toe", "right_heel", "right_toe")
 
 
+# the factory parameters that make the model (the rest pick the guess, or are runtime values)
+_SPEC_PARAMS = ("N", "period", "closure", "gain", "sigma", "tau", "damping", "limit_stiffness", "limit_width",
+                "friction", "height_cap", "height_width", "contact_coupling", "contact_iterations",
+                "friction_smoothing", "friction_coupling", "limit_implicit", "friction_work")
+
+
+def walker_spec(N: int = 80, period: float = 1.0, closure: str = "mirror", gain: float = 20.0, sigma: float = 3.0,
+                tau: float = 0.025, damping: float = 0.5, limit_stiffness: float = 400.0, limit_width: float = 0.05,
+                friction: float = 1.0, height_cap: float = 6.25, height_width: float = 0.1,
+                contact_coupling: str = "newton", contact_iterations: int = 4, friction_smoothing: float = 0.02,
+                friction_coupling: bool = True, limit_implicit: bool = True, friction_work: float = 0.0,
+                speed: float = 2.0, contact_s: float = 0.3) -> LeggedSpec:
+    """The walker as data for the legged builder (:mod:`periodic_ocp.legged`): the model of
+    :mod:`.model`, heel and toe contacts on both feet, all six joints actuated, the ranges of
+    :data:`JOINT_RANGES`, eq. 11's cost with the saturated height reward, and the mirror closure
+    (``closure="mirror"``) or none (``"stride"``). The parameters are :func:`make_problem`'s."""
+    return LeggedSpec(
+        name="walker", robot=wm.build_model(),
+        contacts=tuple(ContactPoint(f, f) for f in CONTACT_FRAMES),
+        actuation=Actuation(gain=gain, tau=tau, damping=damping, sigma=sigma),
+        ground=Ground(friction=friction, smoothing=contact_s, friction_smoothing=friction_smoothing,
+                      coupling=contact_coupling, iterations=contact_iterations,
+                      friction_coupling=bool(friction_coupling) and contact_coupling == "newton"),
+        ranges=Ranges(limits={f"{leg}_{joint}": JOINT_RANGES[joint] for leg in wm.LEGS for joint in JOINT_RANGES},
+                      from_model=False, stiffness=limit_stiffness, width=limit_width, implicit=limit_implicit),
+        cost=Cost(speed=speed, height=Height("trunk_tip", 0.1, cap=height_cap, width=height_width), effort=0.01,
+                  friction_work=friction_work),
+        fall=Fall(frame="trunk_tip", height_fraction=0.5, penetration=0.05),
+        mirror=(("left_", "right_"),) if closure == "mirror" else (), N=N, period=period)
+
+
 def mirror_matrix() -> np.ndarray:
     """P (23, 23): swap the left and right legs (angles, rates and activations)."""
-    n = len(STATE_NAMES)
-    perm = np.arange(n)
-    for names in (POSITION_NAMES, VELOCITY_NAMES, ACTIVATION_NAMES):
-        for side_a, side_b in (("left", "right"),):
-            for i, name in enumerate(names):
-                if side_a in name:
-                    j = names.index(name.replace(side_a, side_b))
-                    a, b = STATE_NAMES.index(name), STATE_NAMES.index(names[j])
-                    perm[a], perm[b] = b, a
-    P = np.eye(n)[perm]
-    return P
+    return legged_of().robot.mirror_matrix()
 
 
 def gait_guess(N: int, period: float, speed: float, one_step: bool = True) -> np.ndarray:
@@ -158,145 +179,6 @@ def perturbed_guess(X: np.ndarray, seed, scale: float = 0.3) -> np.ndarray:
     return np.asarray(X, dtype=float) + scale * START_SCALES * rng.standard_normal(np.shape(X))
 
 
-def _softplus_unit(u):
-    """log(1 + exp(u)), written so that neither branch overflows."""
-    return ca.if_else(u > 0, u + ca.log1p(ca.exp(-u)), ca.log1p(ca.exp(u)), True)
-
-
-def _soft_range(theta, lo, hi, stiffness, width):
-    """A C-infinity joint-range torque: zero inside [lo, hi], growing linearly with slope
-    ``stiffness`` beyond, smoothed over ``width`` (softplus)."""
-    def softplus(t):
-        return width * _softplus_unit(t / width)
-    return -stiffness * (softplus(theta - hi) - softplus(lo - theta))
-
-
-
-@dataclasses.dataclass(frozen=True)
-class ModelParams:
-    """The factory parameters the walker's CasADi expressions depend on (the Euler step h, the
-    actuation, the joint ranges, the contact model and the height reward); the runtime
-    parameters (speed, contact smoothing) are the symbols ``theta`` instead."""
-
-    h: float
-    gain: float
-    tau: float
-    damping: float
-    limit_stiffness: float
-    limit_width: float
-    limit_implicit: bool
-    friction: float
-    friction_smoothing: float
-    contact_coupling: str
-    contact_iterations: int
-    friction_coupling: bool
-    height_cap: float
-    height_width: float
-
-    @classmethod
-    def of(cls, params) -> "ModelParams":
-        """The model parameters of a walker's recorded factory params (``Problem.params``)."""
-        names = [f.name for f in dataclasses.fields(cls) if f.name != "h"]
-        return cls(h=positive_float("period", params["period"]) / params["N"], **{k: params[k] for k in names})
-
-
-class WalkerFunctions(NamedTuple):
-    """The walker's expressions in the state ``x`` (23,) and the runtime parameters ``theta``
-    (2,) = (target speed, contact smoothing): ``drift`` (23,), ``noise`` B (23, 6), ``cost``
-    (scalar) and ``contact_force``, a Function of (x, theta) -> (4, 2) forces per contact point."""
-
-    x: ca.SX
-    theta: ca.SX
-    drift: ca.SX
-    noise: ca.DM
-    cost: ca.SX
-    contact_force: ca.Function
-
-
-def _joint_torques(mp: ModelParams, x: ca.SX, rb: RigidBodyDynamics):
-    """Generalised torques (9,) from the activations, the range springs and the damping, the
-    local range stiffness K (9,) and the configuration q (9,) of state x."""
-    qr, v, c = x[:8], x[8:17], x[17:23]
-    q = ca.vertcat(0, qr)  # x position dropped: nothing depends on it
-    joints = qr[2:]
-    rates = v[3:]
-    tau_joint = mp.gain * c - mp.damping * rates
-    stiffness = []  # the range torque's local stiffness -d tau / d theta per joint (>= 0)
-    for k, name in enumerate(("hip", "knee", "ankle") * 2):
-        lo, hi = JOINT_RANGES[name]
-        t_range = _soft_range(joints[k], lo, hi, mp.limit_stiffness, mp.limit_width)
-        tau_joint[k] += t_range
-        stiffness.append(-ca.jacobian(t_range, joints[k]))
-    K = ca.vertcat(0, 0, 0, *stiffness) if mp.limit_implicit else ca.SX.zeros(9)
-    tau_gen = ca.vertcat(0, 0, 0, tau_joint) - mp.h * K * v  # the implicit spring's velocity term
-    return q, K, tau_gen
-
-
-def _contact_points(mp: ModelParams, x: ca.SX, rb: RigidBodyDynamics, q, K, tau_gen):
-    """Free acceleration (9,), ``M^-1 J^T`` (9, 8), the Delassus matrix (8, 8) and per contact
-    point its position, velocity and free acceleration (x and z rows, (2,) each)."""
-    qr, v = x[:8], x[8:17]
-    h = mp.h
-    nle = rb.nonlinear_effects(q, v)
-    # contact points: position, velocity, Jacobian (x and z rows); one factorisation of M + h^2 K
-    # serves the free acceleration and M^-1 J^T
-    Js = [rb.frame_jacobian(q, frame)[[0, 2], :] for frame in CONTACT_FRAMES]
-    Jall = ca.vertcat(*Js)  # (8, 9): rows x, z of each contact
-    sol = rb.mass_solve(q, ca.horzcat(tau_gen - nle, Jall.T), h ** 2 * K if mp.limit_implicit else None)
-    a_free, Minv_Jt = sol[:, 0], sol[:, 1:]
-    pos, vel, acc = [], [], []
-    for frame, J in zip(CONTACT_FRAMES, Js):
-        p = rb.frame_position(q, frame)[[0, 2]]
-        pdot = ca.mtimes(J, v)
-        # d/dt (J v) = J a + (dJ/dt) v, and nothing depends on x, so dJ/dt = (d(J v)/d qr) qr-dot
-        Jdot_v = ca.mtimes(ca.jacobian(pdot, qr), v[1:])
-        pos.append(p)
-        vel.append(pdot)
-        acc.append(ca.mtimes(J, a_free) + Jdot_v)
-    delassus = ca.mtimes(Jall, Minv_Jt)
-    return a_free, Minv_Jt, delassus, pos, vel, acc
-
-
-def walker_functions(mp: ModelParams) -> WalkerFunctions:
-    """The walker's expressions for model parameters ``mp`` (a pure function: about 0.2 s)."""
-    h = mp.h
-    rb = RigidBodyDynamics(wm.build_model())
-    x = ca.SX.sym("x", len(STATE_NAMES))
-    v, c = x[8:17], x[17:23]
-    q, K, tau_gen = _joint_torques(mp, x, rb)
-    a_free, Minv_Jt, delassus, pos, vel, acc = _contact_points(mp, x, rb, q, K, tau_gen)
-    # the runtime parameters theta = (target speed, contact smoothing s): every speed and every
-    # smoothing of the recipe's homotopy share one compiled library (a new value rebinds the ring
-    # instead of compiling for minutes; Problem.runtime_params)
-    theta = ca.SX.sym("theta", 2)
-    # the ring's edges are explicit Euler steps, so the contact aims at the gap two steps ahead
-    params = ContactParams(s=theta[1], mu=mp.friction, eps=mp.friction_smoothing,
-                           integrator="explicit", decoupled=mp.contact_coupling == "decoupled",
-                           sweeps=int(mp.contact_iterations), coupled_solver="newton",
-                           friction_coupling=mp.friction_coupling)
-    z = ca.vertcat(*[p[1] for p in pos])
-    vn = ca.vertcat(*[w[1] for w in vel])
-    vt = ca.vertcat(*[w[0] for w in vel])
-    an = ca.vertcat(*[a[1] for a in acc])
-    at = ca.vertcat(*[a[0] for a in acc])
-    A_n = ca.vertcat(*[delassus[2 * k + 1, 2 * k + 1] for k in range(4)])
-    A_t = ca.vertcat(*[delassus[2 * k, 2 * k] for k in range(4)])
-    order = [2 * k + 1 for k in range(4)] + [2 * k for k in range(4)]  # (n_1..n_4, t_1..t_4)
-    lam_n, lam_t = contact_impulses(z, vn, vt, an, at, A_n, A_t, h, params,
-                                    delassus=None if params.decoupled else delassus[order, order])
-    lam = ca.vertcat(*[ca.vertcat(lam_t[k], lam_n[k]) for k in range(4)])  # (8,) x, z per contact
-    contact_force = ca.Function("contact_force", [x, theta], [ca.reshape(lam / h, 2, 4).T])  # (4, 2) per state
-    vdot = a_free + ca.mtimes(Minv_Jt, lam) / h
-    drift = ca.vertcat(v[1:], vdot, -c / mp.tau)
-    noise = ca.DM(np.vstack([np.zeros((17, 6)), np.eye(6) / mp.tau]))
-    com_v = rb.center_of_mass_velocity(q, v)
-    tip = rb.frame_position(q, "trunk_tip")[2]
-    # eq. 11's height reward, saturated smoothly above `height_cap` (see the module docstring)
-    tip_reward = tip - mp.height_width * _softplus_unit((tip - mp.height_cap) / mp.height_width)
-    cost = (com_v[0] - theta[0]) ** 2 - 0.1 * tip_reward + 0.01 * ca.sumsqr(c)
-    return WalkerFunctions(x, theta, drift, noise, cost, contact_force)
-
-
 def make_problem(N: int = 80, period: float = 1.0, closure: str = "mirror", speed: float = 2.0,
                  gain: float = 20.0, sigma: float = 3.0, tau: float = 0.025, damping: float = 0.5,
                  limit_stiffness: float = 400.0, limit_width: float = 0.05,
@@ -304,7 +186,7 @@ def make_problem(N: int = 80, period: float = 1.0, closure: str = "mirror", spee
                  height_cap: float = 6.25, height_width: float = 0.1,
                  contact_coupling: str = "newton", contact_iterations: int = 4,
                  friction_smoothing: float = 0.02, friction_coupling: bool = True,
-                 limit_implicit: bool = True, guess_noise: float = 0.0) -> Problem:
+                 limit_implicit: bool = True, guess_noise: float = 0.0, friction_work: float = 0.0) -> Problem:
     """The walker (see the module docstring). ``closure``: ``"mirror"`` (one step per ring) or
     ``"stride"`` (two steps, identity closure; give N and period for the stride).
 
@@ -358,8 +240,7 @@ def make_problem(N: int = 80, period: float = 1.0, closure: str = "mirror", spee
                   contact_iterations=contact_iterations,
                   friction_smoothing=positive_float("friction_smoothing", friction_smoothing),
                   friction_coupling=bool(friction_coupling) and contact_coupling == "newton",
-                  guess_noise=guess_noise)
-    fns = walker_functions(ModelParams.of(params))
+                  guess_noise=guess_noise, friction_work=finite_float("friction_work", friction_work))
     standing = wm.standing_configuration()
 
     def initial_guess(N_, period_, rng):
@@ -373,29 +254,26 @@ def make_problem(N: int = 80, period: float = 1.0, closure: str = "mirror", spee
             X = np.tile(x0, (N_, 1))
         return perturbed_guess(X, rng, guess_noise) if guess_noise > 0 else X
 
-    P = mirror_matrix() if closure == "mirror" else None
-    from .metrics import fall_test  # here: metrics imports this module
-    return problem_from_expressions(
-        "walker", fns.x, fns.drift, fns.noise, fns.cost, theta=fns.theta,
-        runtime_params=dict(speed=speed, contact_s=contact_s),
-        runtime_param_bounds=dict(contact_s=(0.0, None)), sigma=sigma,
-        state_names=STATE_NAMES, N=N, period=period, initial_guess=initial_guess, closure_P=P,
-        params=params, fall_test=fall_test,
-    )
+    spec = dataclasses.replace(walker_spec(**{k: v for k, v in params.items() if k in _SPEC_PARAMS}),
+                               guess=initial_guess)
+    return build(spec, params=params, speed=speed, contact_s=contact_s).problem
 
 
 def contact_forces(problem: Problem, X: np.ndarray) -> np.ndarray:
     """The contact model's forces at states X (K, 23): (K, 4, 2), per contact point of
     :data:`CONTACT_FRAMES` its (tangential, normal) force, the impulse over the ring's step / h,
     at the problem's runtime parameters' values."""
-    f = _contact_force(ModelParams.of(problem.params))
-    X = np.atleast_2d(np.asarray(X, dtype=float))
-    out = np.asarray(f.map(X.shape[0])(X.T, problem.theta))  # (4, 2 K); theta broadcast
-    return out.reshape(4, X.shape[0], 2).transpose(1, 0, 2)
+    return legged_of(problem).contact_forces(X, problem)
+
+
+def legged_of(problem: Problem = None) -> Legged:
+    """The builder's :class:`periodic_ocp.legged.Legged` of a walker problem (default: the
+    default walker), built once per model: metrics and drawings call this many times."""
+    params = {} if problem is None else problem.params
+    model = {k: params[k] for k in _SPEC_PARAMS if k in params}
+    return _legged(tuple(sorted(model.items())))
 
 
 @functools.lru_cache(maxsize=8)
-def _contact_force(mp: ModelParams) -> ca.Function:
-    """The contact forces Function of :func:`walker_functions`, built once per model: metrics and
-    drawings call :func:`contact_forces` many times on one walker."""
-    return walker_functions(mp).contact_force
+def _legged(model_params: tuple) -> Legged:
+    return build(walker_spec(**dict(model_params)))

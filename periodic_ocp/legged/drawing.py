@@ -1,0 +1,256 @@
+"""Drawing a legged gait from the model alone: the stick figure's points (:func:`stick_points`)
+and the unfolded cycles as a PNG strip and an animated GIF (:func:`draw_gait`).
+
+The figure is the side view (x, z) of the kinematic tree: a segment from every joint's parent to
+the joint, from a joint to each contact point and the fall frame it carries, contact points as
+dots, one colour per chain below the base.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+
+from ..errors import InputError
+from ..problem import Problem
+
+# forces below this share of the weight draw no arrow: a smoothed contact always carries a trace
+# of force, and a forest of stubs hides the figure
+_TINY_FORCE = 0.02
+_GIF_FRAMES = 120
+_CHAIN_COLOURS = ("tab:blue", "tab:red", "tab:orange", "tab:purple", "tab:brown", "tab:pink", "tab:olive",
+                  "tab:cyan", "tab:gray")  # no green: the forces are green
+
+
+def _states(legged, X) -> np.ndarray:
+    X = np.atleast_2d(np.asarray(X, dtype=float))
+    n = len(legged.robot.state_names)
+    if X.ndim != 2 or X.shape[1] != n or X.shape[0] == 0:
+        raise InputError("X", f"must be states (K, {n}) with K >= 1, got shape {np.shape(X)}")
+    return X
+
+
+def unfold(legged, X: np.ndarray, cycles: int = 2) -> np.ndarray:
+    """The ring X (N, n) unfolded into ``cycles`` rings (cycles N, n): with a mirror closure each
+    next ring is the previous one mapped by P (one step of a symmetric gait becomes the next,
+    legs swapped); with the identity closure the ring repeats."""
+    X = _states(legged, X)
+    if isinstance(cycles, bool) or not isinstance(cycles, (int, np.integer)) or cycles < 1:
+        raise InputError("cycles", f"must be an integer >= 1, got {cycles!r}")
+    P = legged.robot.mirror_matrix() if legged.spec.mirror else np.eye(X.shape[1])
+    out = [X]
+    while len(out) < cycles:
+        out.append(out[-1] @ P.T)
+    return np.vstack(out)
+
+
+def _base_key(robot):
+    """How to find the base origin: ('joint', id) for a planar base (its pitch joint); for a fixed
+    base the frame the locked root left on the universe (its body's, else any), else the world
+    origin (a model fixed to the world)."""
+    import pinocchio as pin
+
+    if robot.nb:
+        return "joint", robot.nb
+    on_world = [k for k, f in enumerate(robot.model.frames) if k and f.parentJoint == 0]
+    body = [k for k in on_world if robot.model.frames[k].type == pin.FrameType.BODY]
+    return ("frame", (body or on_world)[0]) if on_world else ("joint", 0)
+
+
+def stick_points(legged, X: np.ndarray, period: float) -> dict:
+    """World (x, z) of the figure's points for each state of X (K, n) spanning ``period``: arrays
+    (K, 2) keyed by ``"base"`` (the base origin), every joint after the base (its name), every
+    contact frame and the fall frame. A planar base moves forward by its integrated speed vx
+    (``x_0 = 0``, ``x_k = h (vx_0 + ... + vx_{k-1})``, h = period / K, as the walker's drawing);
+    a fixed base stays where the model holds it."""
+    import pinocchio as pin  # optional, as in .robot
+
+    X = _states(legged, X)
+    robot = legged.robot
+    model, npos = robot.model, robot.npos
+    data = model.createData()
+    K = X.shape[0]
+    x_base = np.concatenate([[0.0], np.cumsum(X[:-1, npos]) * (float(period) / K)]) if robot.nb else np.zeros(K)
+    keys = {"base": _base_key(robot), **{name: ("joint", model.getJointId(name)) for name in robot.joint_names}}
+    for name in robot.contact_frames + (legged.fall_frame,):
+        keys.setdefault(name, ("frame", model.getFrameId(name)))
+    pts = {k: np.zeros((K, 2)) for k in keys}
+    for i in range(K):
+        pin.forwardKinematics(model, data, robot.configuration(X[i, :npos], x_base[i]))
+        pin.updateFramePlacements(model, data)
+        for key, (kind, idx) in keys.items():
+            pts[key][i] = (data.oMi[idx] if kind == "joint" else data.oMf[idx]).translation[[0, 2]]
+    return pts
+
+
+def _segments(legged):
+    """The figure's lines (from, to, colour, width) and the chains' (name, colour) for a legend.
+    A chain is named by the first joint after the base it descends from."""
+    robot = legged.robot
+    model, nb = robot.model, robot.nb
+    roots, chains = {}, []
+
+    def root(j):
+        while model.parents[j] > nb:
+            j = model.parents[j]
+        if j not in roots:
+            roots[j] = _CHAIN_COLOURS[len(roots) % len(_CHAIN_COLOURS)]
+            chains.append((model.names[j], roots[j]))
+        return roots[j]
+
+    def start(j):
+        return "base" if j <= nb else model.names[j]
+
+    ids = [model.getJointId(name) for name in robot.joint_names]
+    lines, feet = [(start(model.parents[j]), model.names[j], root(j), 2.0) for j in ids], {}
+    for name in dict.fromkeys(robot.contact_frames + (legged.fall_frame,)):
+        j = model.frames[model.getFrameId(name)].parentJoint
+        colour = "k" if j <= nb else root(j)
+        lines.append((start(j), name, colour, 3.0 if j <= nb else 1.0))
+        if name in robot.contact_frames:
+            feet.setdefault(j, []).append((name, colour))
+    for sole in feet.values():  # a sole: the contact points one joint carries, in a row
+        lines.extend((a, b, colour, 3.0) for (a, colour), (b, _) in zip(sole, sole[1:]))
+    return lines, chains
+
+
+def _checked_path(field: str, path) -> Optional[Path]:
+    if path is None:
+        return None
+    path = Path(os.fspath(path))
+    if not path.parent.is_dir():
+        raise InputError(field, f"directory {str(path.parent)!r} does not exist")
+    return path
+
+
+def _write_atomically(path: Path, write) -> str:
+    """``write(tmp)`` to a temporary file beside ``path``, then rename it over ``path``: a
+    failure mid-way leaves no half-written file (Pillow picks the format by the suffix, so the
+    temporary file keeps it)."""
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=path.suffix, dir=path.parent)
+    os.close(fd)  # the writers open the path themselves
+    try:
+        write(tmp)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise
+    return str(path)
+
+
+def draw_gait(legged, X: np.ndarray, png=None, gif=None, frames: int = 8, cycles: int = 2,
+              problem: Optional[Problem] = None, force_scale: Optional[float] = None) -> list:
+    """The ring X (N, n) unfolded into ``cycles`` rings (:func:`unfold`) as a PNG strip of
+    ``frames`` snapshots and an animated GIF (one frame per node, at most about 120).
+
+    With ``problem`` the contact forces at its runtime parameters are drawn as green arrows,
+    length ``force / force_scale`` (default: the weight per quarter leg length, which for the
+    paper's walker, legs 4, is its own drawing's weight per unit length); forces under 2 % of the
+    weight draw none. Returns the paths written."""
+    png, gif = _checked_path("png", png), _checked_path("gif", gif)
+    if isinstance(frames, bool) or not isinstance(frames, (int, np.integer)) or frames < 1:
+        raise InputError("frames", f"must be an integer >= 1, got {frames!r}")
+    if force_scale is None:
+        force_scale = legged.weight * 4.0 / legged.leg_length
+    if not isinstance(force_scale, (int, float, np.floating)) or not force_scale > 0:
+        raise InputError("force_scale", f"must be a positive number, got {force_scale!r}")
+    Xs = unfold(legged, X, cycles)
+    if png is None and gif is None:
+        return []
+    K, nb = Xs.shape[0], legged.robot.nb
+    period = legged.problem.period * cycles
+    pts = stick_points(legged, Xs, period)
+    lines, chains = _segments(legged)
+    forces = None if problem is None else legged.contact_forces(Xs, problem)  # (K, ncontacts, 2)
+
+    import matplotlib  # lazy: matplotlib's start-up is not for those who only solve
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+    from matplotlib import animation
+    from matplotlib.lines import Line2D
+
+    ground, feet = legged.spec.ground.height, legged.robot.contact_frames
+    allx = np.stack([p[:, 0] for p in pts.values()], axis=1)  # (K, points)
+    allz = np.stack([p[:, 1] for p in pts.values()], axis=1)
+    size = max(float(np.ptp(allx, axis=1).max()), float(np.ptp(allz, axis=1).max()), 1e-9)
+    margin = 0.25 * size
+    # the ground in view unless it is far below (a fixed base hung high)
+    z_lo = (min(allz.min(), ground) if ground > allz.min() - size else allz.min()) - margin
+    z_hi = max(allz.max(), ground) + margin
+
+    def figure(ax, alpha=1.0):
+        """The figure's artists on ``ax``, and ``pose(k, dx)`` that moves them to node k: a GIF
+        updates the same artists, as redrawing the axes from scratch costs most of a frame."""
+        segs = [(a, b, ax.plot([], [], "-", color=c, lw=lw, alpha=alpha)[0]) for a, b, c, lw in lines]
+        dots = ax.plot([], [], "o", color="k", ms=3, alpha=alpha)[0]
+        z = np.zeros(len(feet))
+        arrows = None if forces is None else ax.quiver(
+            z, z, z, z, angles="xy", scale_units="xy", scale=1.0, color="tab:green", alpha=alpha, width=0.005,
+            headwidth=4, minlength=0.0)
+
+        def pose(k, dx=0.0):
+            p = {key: v[k] + (dx, 0.0) for key, v in pts.items()}
+            for a, b, line in segs:
+                line.set_data([p[a][0], p[b][0]], [p[a][1], p[b][1]])
+            at = np.array([p[c] for c in feet])
+            dots.set_data(at[:, 0], at[:, 1])
+            if arrows is not None:
+                f = forces[k] / force_scale
+                f[np.hypot(*forces[k].T) < _TINY_FORCE * legged.weight] = 0.0
+                arrows.set_offsets(at)
+                arrows.set_UVC(f[:, 0], f[:, 1])
+        return pose
+
+    def frame(ax, title):
+        ax.axhline(ground, color="0.3", lw=1)
+        ax.set_ylim(z_lo, z_hi)
+        ax.set_aspect("equal")
+        handles = [Line2D([], [], color=c, lw=2, label=name) for name, c in chains]
+        if forces is not None:
+            handles.append(Line2D([], [], color="tab:green", lw=1.2, label="contact force"))
+        ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7, frameon=False)
+        return ax.set_title(title)
+
+    written = []
+    if png is not None:
+        # a fixed base stays put: its snapshots side by side, else they would all overlap
+        step = 1.3 * size if nb == 0 else 0.0
+        fig, ax = plt.subplots(figsize=(12, 3.5))
+        try:
+            for j, k in enumerate(np.linspace(0, K - 1, frames).astype(int)):
+                figure(ax, alpha=0.35 + 0.65 * j / max(frames - 1, 1))(k, dx=j * step)
+            frame(ax, f"{legged.spec.name}: {frames} frames over {cycles} cycle{'s' * (cycles != 1)}")
+            ax.set_xlim(allx.min() - margin, allx.max() + (frames - 1) * step + margin)
+            fig.tight_layout()
+            written.append(_write_atomically(png, lambda tmp: fig.savefig(tmp, dpi=100, format="png")))
+        finally:
+            plt.close(fig)
+    if gif is not None:
+        base, h = pts["base"][:, 0], period / K
+        reach = float(np.abs(allx - base[:, None]).max()) + margin
+        stride = -(-K // _GIF_FRAMES)  # ceil
+        fig, ax = plt.subplots(figsize=(6, 4))
+
+        def movie(tmp):
+            pose, title = figure(ax), frame(ax, f"{legged.spec.name}: t = 0.000")
+            ax.set_xlim(base[0] - reach, base[0] + reach)
+            fig.tight_layout()  # once: a layout per frame would make the axes jitter
+            # the writer by hand, not FuncAnimation: that draws every frame twice
+            writer = animation.PillowWriter(fps=max(1.0, min(50.0, 1.0 / (stride * h))))  # real time if it can
+            with writer.saving(fig, tmp, dpi=100):
+                for k in range(0, K, stride):
+                    pose(k)
+                    ax.set_xlim(base[k] - reach, base[k] + reach)
+                    title.set_text(f"{legged.spec.name}: t = {k * h:.3f}")
+                    writer.grab_frame()
+        try:
+            written.append(_write_atomically(gif, movie))
+        finally:
+            plt.close(fig)
+    return written
