@@ -471,3 +471,68 @@ def test_a_contact_name_may_name_the_height_frame(biped_path):
     x[0] += 0.05
     assert float(by_name.problem.cost(x)) == float(by_frame.problem.cost(x))
     assert by_name.fall_frame == "left_foot_link"
+
+
+# ---- the friction-work cost term ---------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def walker_pair():
+    """The walker without and with the friction-work term (the same spec otherwise)."""
+    from periodic_ocp.problems.walker import walker_spec
+    return build(walker_spec()), build(walker_spec(friction_work=0.5))
+
+
+def _sliding_stance(standing):
+    """The walker standing with both feet sliding forward at 1 m/s (base and all)."""
+    x = standing.copy()
+    x[8] = 1.0
+    return x
+
+
+def test_friction_work_is_coulombs_sliding_power(walker_pair):
+    """cost(w) - cost(0) = w sum_k mu F_n,k (sqrt(vbar_k^2 + eps^2) - eps), with the points'
+    mid-step tangential velocities from pinocchio's frame Jacobians (before the step J v, after
+    it J (v + h vdot), vdot the drift's), and the normal forces of the contact model."""
+    plain, working = walker_pair
+    robot, spec = working.robot, working.spec
+    model, data = robot.model, robot.model.createData()
+    h = spec.period / spec.N
+    mu, eps = spec.ground.friction, spec.ground.friction_smoothing
+    for x in (working.standing, _sliding_stance(working.standing)):
+        q, v = robot.configuration(x[:robot.npos]), x[robot.npos:robot.npos + model.nv]
+        vdot = np.asarray(working.problem.drift(x)).ravel()[robot.npos:robot.npos + model.nv]
+        pin.computeJointJacobians(model, data, q)
+        pin.updateFramePlacements(model, data)
+        Fn = working.contact_forces(x[None])[0, :, 1]
+        power = 0.0
+        for k, frame in enumerate(robot.contact_frames):
+            J = pin.getFrameJacobian(model, data, model.getFrameId(frame), pin.LOCAL_WORLD_ALIGNED)[0]
+            vbar = (J @ v + J @ (v + h * vdot)) / 2
+            power += mu * Fn[k] * (math.sqrt(vbar ** 2 + eps ** 2) - eps)
+        extra = float(working.problem.cost(x)) - float(plain.problem.cost(x))
+        assert extra == pytest.approx(0.5 * power, rel=1e-9, abs=1e-12)
+    # standing still costs (almost) nothing; sliding on loaded feet costs about mu W |v|
+    still = float(working.problem.cost(working.standing)) - float(plain.problem.cost(working.standing))
+    slide_x = _sliding_stance(working.standing)
+    slide = float(working.problem.cost(slide_x)) - float(plain.problem.cost(slide_x))
+    assert 0 <= still < 1e-3 * slide
+    assert slide > 0.5 * 0.3 * working.weight   # the feet carry the weight while they slide
+
+
+def test_friction_work_gradient_matches_central_differences(walker_pair):
+    """The cost's gradient with the friction-work term against central differences, at a
+    sliding stance (contacts loaded, the term active)."""
+    working = walker_pair[1]
+    f = working.problem.cost
+    # single support (the right leg lifted), the left sole a little into the ground: its heel and
+    # toe loaded. (In a symmetric double support the coupled contact solve's four iterations do
+    # not converge and the impulses jump under 1e-6 perturbations: docs/walker.md.)
+    x0 = _sliding_stance(working.standing)
+    x0[[5, 6]] = -0.5, -1.0
+    x0[0] -= 0.004
+    xs = ca.SX.sym("x", len(x0))
+    grad = ca.Function("g", [xs], [ca.gradient(f(xs), xs)])
+    g = np.asarray(grad(x0)).ravel()
+    step = 1e-6
+    fd = np.array([(float(f(x0 + step * e)) - float(f(x0 - step * e))) / (2 * step) for e in np.eye(len(x0))])
+    np.testing.assert_allclose(g, fd, rtol=1e-5, atol=1e-6 * np.abs(g).max())
