@@ -50,12 +50,18 @@ class FallTest:
         return f(X[:, :self._npos].T).full().T
 
     def __call__(self, X: np.ndarray) -> np.ndarray:
+        return self.test(X, self.floor, self.penetration)
+
+    def test(self, X: np.ndarray, floor: float, penetration: Optional[float]) -> np.ndarray:
+        """The test at other bounds: the fall frame below ``floor`` above the ground, or (unless
+        ``penetration`` is None) a contact point deeper than ``penetration``. X (R, n) -> (R,)."""
         X = np.atleast_2d(np.asarray(X, dtype=float))
         out = ~np.all(np.isfinite(X), axis=1)
         ok = ~out
         if ok.any():
             H = self.heights(X[ok])
-            out[ok] = (H[:, 0] - self.ground < self.floor) | (H[:, 1:].min(axis=1) - self.ground < -self.penetration)
+            low = H[:, 0] - self.ground < floor
+            out[ok] = low if penetration is None else low | (H[:, 1:].min(axis=1) - self.ground < -penetration)
         return out
 
 

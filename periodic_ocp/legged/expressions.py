@@ -16,6 +16,7 @@ import numpy as np
 
 from ..dynamics import RigidBodyDynamics
 from ..dynamics.contact import ContactParams, contact_impulses
+from ..errors import InputError
 from .robot import Robot
 from .spec import LeggedSpec
 
@@ -192,7 +193,6 @@ def _cost(robot: Robot, spec: LeggedSpec, rb, x, theta, q, v, c, lam, h, point_v
         for name, fn in cs.extra.items():
             term = fn(terms)
             if not isinstance(term, (ca.SX, float, int)) or (isinstance(term, ca.SX) and term.shape != (1, 1)):
-                from ..errors import InputError
                 raise InputError(f"cost.extra[{name!r}]", "must return a scalar casadi.SX expression")
             cost = cost + term
     return ca.SX(cost) if not isinstance(cost, ca.SX) else cost

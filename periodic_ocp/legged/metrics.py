@@ -21,7 +21,7 @@ from ..problem import Problem
 LOADED_SHARE = 0.02
 
 
-def kinematics(legged, X: np.ndarray, period: float) -> dict:
+def kinematics(legged, X: np.ndarray) -> dict:
     """Pinocchio's kinematics of the states X (K, n): the centre of mass's velocity (K, 3), the
     fall frame's height (K,), and per contact point its height (K, nc) and world horizontal
     velocity (K, nc)."""
@@ -100,7 +100,7 @@ def gait_metrics(legged, X: np.ndarray, problem: Optional[Problem] = None, perio
     names = robot.contact_frames
     N = X.shape[0]
     h = period / N
-    kin = kinematics(legged, X, period)
+    kin = kinematics(legged, X)
     com_vx, com_vz, z, vx = kin["com_velocity"][:, 0], kin["com_velocity"][:, 2], kin["z"], kin["vx"]
     ground = legged.spec.ground.height
     gap = z - ground

@@ -193,7 +193,7 @@ def _locked_model(model, locked: dict, fixed_height: Optional[float]):
 
     ids, q_ref = [], pin.neutral(model)
     for name, angle in locked.items():
-        if name in PLANAR_JOINTS or name == model.names[1] and model.joints[1].shortname() == "JointModelFreeFlyer":
+        if name in PLANAR_JOINTS:
             raise InputError(f"base.locked[{name!r}]", "is a base joint: the base is set by base.kind "
                                                         "('planar' or 'fixed'), not by locking")
         if not model.existJointName(name):
@@ -203,7 +203,7 @@ def _locked_model(model, locked: dict, fixed_height: Optional[float]):
             raise InputError(f"base.locked[{name!r}]", "only one-angle joints can be locked at an angle")
         q_ref[model.joints[jid].idx_q] = angle
         ids.append(jid)
-    if fixed_height is not None and model.njoints > 1 and model.joints[1].shortname() == "JointModelFreeFlyer":
+    if fixed_height is not None and _has_free_flyer(model):
         q_ref[2] = fixed_height
         ids.append(1)
     if not ids:

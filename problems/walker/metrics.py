@@ -65,20 +65,7 @@ STANDING_TIP = wm.SEGMENTS["trunk"][1] + wm.SEGMENTS["thigh"][1] + wm.SEGMENTS["
 def fallen(X: np.ndarray, fraction: float = 0.5) -> np.ndarray:
     """The robustness study's failure test: the trunk tip below ``fraction`` of its standing
     height (6), or the state non-finite. X (R, 23) -> (R,) bool."""
-    return _fell(X, fraction, None)
-
-
-def _fell(X: np.ndarray, fraction: float, penetration) -> np.ndarray:
-    """:func:`fallen` (the trunk tip below ``fraction`` of standing, or X non-finite), and with a
-    ``penetration`` also a contact point deeper than that below the ground. X (R, 23) -> (R,)."""
-    X = np.atleast_2d(np.asarray(X, dtype=float))
-    ok = np.all(np.isfinite(X), axis=1)
-    out = ~ok
-    if ok.any():  # one CasADi call for the tip and the four points: the simulator calls this every step
-        H = _body_heights(X[ok])
-        low = H[:, 0] < fraction * STANDING_TIP
-        out[ok] = low if penetration is None else low | (H[:, 1:].min(axis=1) < -penetration)
-    return out
+    return legged_of().problem.fall_test.test(X, fraction * STANDING_TIP, None)
 
 
 # How deep a contact point (heel or toe) may be below the ground before the walker counts as
@@ -106,5 +93,5 @@ def fall_test(X: np.ndarray) -> np.ndarray:
     """The walker's fall test, the problem's ``fall_test`` (the simulator stops a rollout it
     flags): :func:`fallen` (the trunk tip below half its standing height, or the state
     non-finite), or a contact point more than :data:`FALL_PENETRATION` below the ground.
-    X (R, 23) -> (R,) bool."""
-    return _fell(X, 0.5, FALL_PENETRATION)
+    X (R, 23) -> (R,) bool. The builder's fall test of the walker's spec, at these bounds."""
+    return legged_of().problem.fall_test(X)
