@@ -261,6 +261,13 @@ def _run(problem, policy, X, recorder, *, steps, h, seed, burn_in, record_every,
         if (k + 1) % record_every == 0:
             last = X.copy()
             recorder.record((k + 1) // record_every, X)
+        if not alive.any():
+            # every rollout has fallen or diverged: nothing adds to the sums any more, and the
+            # remaining records are the states they are frozen at (a noise study at high noise
+            # would otherwise integrate dead rollouts for most of its steps)
+            for j in range((k + 1) // record_every + 1, steps // record_every + 1):
+                recorder.record(j, X)
+            break
     states, path = recorder.finish()
     per, rate, stderr, qrate = _rates(total, q_total, alive, steps - burn_in)
     diverged = ~alive & ~fallen

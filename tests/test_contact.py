@@ -411,3 +411,83 @@ def test_coupled_friction_stops_a_sliding_rigid_foot():
     r = 0.05
     assert out[True] == pytest.approx(0.05 * r / (2 + r), rel=1e-3)
     assert out[False] < -0.04
+
+
+def _slab_on_three_points(dz):
+    """A planar slab (1 kg, inertia 0.1; x, z, pitch) on three collinear contact points at
+    x = -0.2, 0, 0.2, 1 mm into the ground and sliding at 0.5 m/s: a statically indeterminate
+    support (the normal block of D has rank 2), like two flat feet under straight legs. dz (3,)
+    perturbs the gaps."""
+    M = np.diag([1.0, 1.0, 0.1])
+    xs = np.array([-0.2, 0.0, 0.2])
+    Jn = np.stack([np.zeros(3), np.ones(3), xs], 1)
+    Jt = np.stack([np.ones(3), np.zeros(3), np.zeros(3)], 1)
+    v = np.array([0.5, 0.0, 0.0])
+    a_free = np.array([0.0, -G0, 0.0])
+    D = C.delassus_matrix(Jn, Jt, M)
+    return dict(z=-1e-3 + dz, vn=Jn @ v, vt=Jt @ v, an=Jn @ a_free, at=Jt @ a_free, D=D)
+
+
+def _reference_normal_impulses(c, r):
+    """The smoothed normal fixed point lam_i = (s / A_i) g(-(b_i + sum_{j != i} W_ij lam_j) / s),
+    A_i = W_ii + r, solved by scipy (explicit-Euler gap, friction's share left out: the slab's
+    tangential rows do not couple into the normal ones)."""
+    from scipy.optimize import fsolve
+    W = c["D"][:3, :3]
+    b = c["vn"] + H * c["an"] + (c["z"] + H * c["vn"]) / H
+    A = np.diag(W) + r
+    off = W - np.diag(np.diag(W))
+
+    def g(t):
+        return t * norm.cdf(t) + norm.pdf(t)
+
+    def resid(lam):
+        return lam - (S / A) * g(-(b + off @ lam) / S)
+    lam = fsolve(resid, np.full(3, 1 / 3 * G0 * H), xtol=1e-13)
+    assert np.abs(resid(lam)).max() < 1e-12
+    return lam
+
+
+def test_normal_compliance_solve_is_the_fixed_point_and_smooth():
+    """Three collinear points under one slab (a statically indeterminate support) with the normal
+    compliance R = 0.05 / kg (r = 0.05 of the 1 kg slab's inverse mass): 4 Newton iterations land on scipy's root of the compliant fixed point
+    (1e-10) for a dozen perturbations of the gaps, and CasADi's derivative of the impulses matches
+    central differences. (The walker's two flat feet side by side, where rigid contact jumps, are
+    in tests/test_legged.py.)"""
+    rng = np.random.default_rng(4)
+    p = C.ContactParams(s=S, mu=MU, eps=EPS, decoupled=False, sweeps=4, coupled_solver="newton",
+                        integrator="explicit", friction_coupling=True, normal_compliance=0.05)
+    for k in range(12):
+        c = _slab_on_three_points(1e-4 * rng.standard_normal(3) if k else np.zeros(3))
+        D = c["D"]
+        ln, _ = C.contact_impulses(c["z"], c["vn"], c["vt"], c["an"], c["at"], np.diag(D)[:3],
+                                   np.diag(D)[3:], H, p, delassus=D)
+        assert np.allclose(ln, _reference_normal_impulses(c, 0.05), rtol=0, atol=1e-10)
+    # derivative of the impulses in the gaps against central differences
+    z = ca.SX.sym("z", 3)
+    c = _slab_on_three_points(np.zeros(3))
+    D = c["D"]
+    p = C.ContactParams(s=S, mu=MU, eps=EPS, decoupled=False, sweeps=4, coupled_solver="newton",
+                        integrator="explicit", friction_coupling=True, normal_compliance=0.05)
+    ln, lt = C.contact_impulses(z, ca.DM(c["vn"]), ca.DM(c["vt"]), ca.DM(c["an"]), ca.DM(c["at"]),
+                                ca.DM(np.diag(D)[:3]), ca.DM(np.diag(D)[3:]), H, p, delassus=ca.DM(D))
+    f = ca.Function("f", [z], [ca.vertcat(ln, lt)])
+    jac = np.array(ca.Function("j", [z], [ca.jacobian(ca.vertcat(ln, lt), z)])(c["z"]))
+    e = 1e-7
+    fd = np.column_stack([(np.array(f(c["z"] + e * np.eye(3)[i])) - np.array(f(c["z"] - e * np.eye(3)[i]))).ravel()
+                          / (2 * e) for i in range(3)])
+    assert np.allclose(jac, fd, rtol=1e-5, atol=1e-6 * np.abs(jac).max())
+
+
+def test_normal_compliance_is_validated_and_zero_is_rigid():
+    with pytest.raises(InputError, match="normal_compliance"):
+        C.ContactParams(s=S, mu=MU, eps=EPS, normal_compliance=-0.1)
+    c = _slab_on_three_points(np.zeros(3))
+    D = c["D"]
+    args = (c["z"], c["vn"], c["vt"], c["an"], c["at"], np.diag(D)[:3], np.diag(D)[3:], H)
+    rigid = C.contact_impulses(*args, C.ContactParams(s=S, mu=MU, eps=EPS))
+    zero = C.contact_impulses(*args, C.ContactParams(s=S, mu=MU, eps=EPS, normal_compliance=0.0))
+    soft = C.contact_impulses(*args, C.ContactParams(s=S, mu=MU, eps=EPS, normal_compliance=0.5))
+    assert np.array_equal(rigid[0], zero[0]) and np.array_equal(rigid[1], zero[1])
+    # decoupled, each point is one contact with inverse mass W_ii + R
+    assert np.allclose(soft[0], C.normal_impulse(c["vn"] + H * c["an"] + c["z"] / H, np.diag(D)[:3] + 0.5, S))

@@ -111,6 +111,26 @@ def test_every_rollout_fallen_leaves_no_rate():
     assert roll.cost_rate == np.inf and roll.state_cost_rate == np.inf and roll.control_cost_rate == np.inf
 
 
+def test_a_run_whose_rollouts_have_all_ended_stops_there():
+    """Once every rollout has fallen the run stops stepping (the policy is not called again), and
+    the records to the end are the states they fell at, as a full run would record them."""
+    calls = []
+
+    def counting_push(X, k):
+        calls.append(k)
+        return push(X, k)
+    steps = 200
+    roll = simulate(spring(lambda X: X[:, 0] > 0.05), counting_push, np.array([0.0, 1.0]), steps=steps, h=H,
+                    rollouts=4, seed=3, noise_scale=0.0)
+    assert roll.fallen.all() and (roll.fate_step > 0).all()
+    last = int(roll.fate_step.max())
+    assert len(calls) == last < steps
+    assert roll.states.shape == (steps + 1, 4, 2)
+    for r in range(4):
+        k = roll.fate_step[r]
+        np.testing.assert_array_equal(roll.states[k:, r], np.broadcast_to(roll.states[k, r], (steps + 1 - k, 2)))
+
+
 def blowup(fall_test):
     x = ca.SX.sym("x", 1)
     return problem_from_expressions("blowup", x, x ** 3, ca.DM([[1.0]]), x ** 2, sigma=0.1, state_names=("x",),

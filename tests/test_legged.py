@@ -16,7 +16,7 @@ import pytest
 pin = pytest.importorskip("pinocchio")
 
 from periodic_ocp.errors import InputError  # noqa: E402
-from periodic_ocp.legged import (Actuation, Base, ContactPoint, Cost, Fall, Ground, Height, LeggedSpec,  # noqa: E402
+from periodic_ocp.legged import (Actuation, Base, Clearance, ContactPoint, Cost, Fall, Ground, Height, LeggedSpec,  # noqa: E402
                                  Ranges, build, contact_recipe)
 from periodic_ocp.recipe import solve_recipe  # noqa: E402
 from periodic_ocp.result_types import Status  # noqa: E402
@@ -82,11 +82,16 @@ def _biped_spec(path) -> LeggedSpec:
     it). Why these numbers (each measured, see the test's docstring): N=40 over 0.5 s (at N=20
     the optimum is a node-to-node chatter or a hop), the speed weighted 10 (at 1 the recipe ends
     standing still, the local minimum of cost 0.5 * 0.3^2), the torso's pitch held by a posture
-    term (without it the N=20 optimum leans 67 degrees forward)."""
+    term (without it the N=20 optimum leans 67 degrees forward). Rigid contact (compliance 0):
+    one point per foot never makes an indeterminate support, and with the default compliance
+    the test's short homotopy (s = 3, 1, 0.3 in the virtual machine, to keep it at seconds) ran
+    out of Ipopt's iterations at s = 1 (measured; with s = 3, 1.73, 1, 0.55, 0.3 it converged,
+    standing still)."""
     bent = dict(left_hip=0.3, left_knee=-0.6, right_hip=0.3, right_knee=-0.6)  # feet under the hips
     return LeggedSpec(
         name="test_biped", robot=str(path), base=Base("planar"),
         contacts=(ContactPoint("left_foot", "left_foot_link"), ContactPoint("right_foot", "right_foot_link")),
+        ground=Ground(compliance=0.0),
         cost=Cost(speed=BIPED_SPEED, speed_weight=10.0, height=Height("torso", weight=10.0, target=0.5),
                   posture=dict(pitch=0.0), posture_weight=1.0, effort=0.01),
         mirror=(("left_", "right_"),), standing=bent, N=40, period=0.5)
@@ -339,6 +344,11 @@ BAD_SPECS = {
     "friction nan": (lambda m, p: Ground(friction=float("nan")), "ground.friction", ["nan"]),
     "smoothing 0": (lambda m, p: Ground(smoothing=0.0), "ground.smoothing", ["0.0"]),
     "smoothing negative": (lambda m, p: Ground(smoothing=-0.5), "ground.smoothing", ["-0.5"]),
+    "clearance height 0": (lambda m, p: Clearance(height=0.0), "cost.clearance.height", ["0.0"]),
+    "clearance weight negative": (lambda m, p: Clearance(weight=-1.0), "cost.clearance.weight", ["-1.0"]),
+    "clearance not one": (lambda m, p: Cost(clearance=0.5), "cost.clearance", ["Clearance"]),
+    "compliance negative": (lambda m, p: Ground(compliance=-0.1), "ground.compliance", ["-0.1"]),
+    "compliance 2": (lambda m, p: Ground(compliance=2.0), "ground.compliance", ["2.0"]),
     "tau 0": (lambda m, p: Actuation(tau=0.0), "actuation.tau", ["0.0"]),
     "tau 100": (lambda m, p: Actuation(tau=100.0), "actuation.tau", ["100.0"]),
     "urdf missing": (lambda m, p: build(_solo8_spec(str(p / "missing.urdf"))), "robot", ["missing.urdf"]),
@@ -525,8 +535,7 @@ def test_friction_work_gradient_matches_central_differences(walker_pair):
     working = walker_pair[1]
     f = working.problem.cost
     # single support (the right leg lifted), the left sole a little into the ground: its heel and
-    # toe loaded. (In a symmetric double support the coupled contact solve's four iterations do
-    # not converge and the impulses jump under 1e-6 perturbations: docs/walker.md.)
+    # toe loaded (double support is the next test's)
     x0 = _sliding_stance(working.standing)
     x0[[5, 6]] = -0.5, -1.0
     x0[0] -= 0.004
@@ -536,3 +545,70 @@ def test_friction_work_gradient_matches_central_differences(walker_pair):
     step = 1e-6
     fd = np.array([(float(f(x0 + step * e)) - float(f(x0 - step * e))) / (2 * step) for e in np.eye(len(x0))])
     np.testing.assert_allclose(g, fd, rtol=1e-5, atol=1e-6 * np.abs(g).max())
+
+
+def test_double_support_forces_are_symmetric_and_smooth(walker_pair):
+    """Both flat feet side by side under straight legs, pressed 4 mm in and sliding: the normal
+    rows of the contact Jacobian are dependent there, so rigid contact leaves the split between
+    the feet undetermined (the solve's forces jumped 170 N under 1e-5 rad). With the default
+    normal compliance the mirror-symmetric state gets mirror-symmetric forces, they move by less
+    than 1 N under 1e-5 rad of a hip (measured 0.05 N), linearly to 1e-3 N (measured 1e-4), and
+    the drift's Jacobian matches central differences."""
+    legged = walker_pair[0]
+    assert legged.spec.ground.compliance > 0
+    x0 = _sliding_stance(legged.standing)
+    x0[0] -= 0.004
+    F = legged.contact_forces(x0[None])[0]   # (4, 2): left heel, left toe, right heel, right toe
+    assert np.all(F[:, 1] > 1.0)
+    np.testing.assert_allclose(F[:2], F[2:], rtol=1e-9, atol=1e-9)
+    hips = np.linspace(-1e-5, 1e-5, 9)
+    Fs = np.array([legged.contact_forces((x0 + t * np.eye(len(x0))[2])[None])[0][:, 1] for t in hips])
+    assert np.ptp(Fs, axis=0).max() < 1.0
+    slope = (Fs[-1] - Fs[0]) / (hips[-1] - hips[0])
+    assert np.abs(Fs - (Fs[4] + hips[:, None] * slope)).max() < 1e-3
+    problem = legged.problem
+    xs = ca.SX.sym("x", problem.n)
+    J = np.asarray(ca.Function("j", [xs], [ca.jacobian(problem.drift(xs), xs)])(x0))
+    step = 1e-6
+    E = np.eye(problem.n) * step
+    fd = (problem.eval_drift(x0 + E) - problem.eval_drift(x0 - E)).T / (2 * step)
+    rows = np.maximum(1.0, np.abs(J).max(axis=1, keepdims=True))
+    assert (np.abs(J - fd) / rows).max() <= 1e-6, (np.abs(J - fd) / rows).max()
+
+
+def test_clearance_term_against_pinocchio_kinematics(walker_pair):
+    """cost(clearance) - cost(none) = w sum_k sigmoid((c - z_k) / width) (vx_k^2 + a vz_k^2),
+    heights and velocities from pinocchio's frame placements and Jacobians: zero standing still,
+    about w K v^2 for feet sliding at v on the ground, nothing a metre up, and (with a) the
+    vertical speed of a foot coming down near the ground."""
+    plain = walker_pair[0]
+    cl = Clearance(weight=0.5, height=0.03, width=0.01, vertical=2.0)
+    spec = dataclasses.replace(plain.spec, cost=dataclasses.replace(plain.spec.cost, clearance=cl))
+    clear = build(spec)
+    robot = clear.robot
+    model, data = robot.model, robot.model.createData()
+    standing = plain.standing
+    sliding = _sliding_stance(standing)
+    up = sliding.copy()
+    up[0] += 1.0
+    landing = standing.copy()
+    landing[0] += 0.02
+    landing[9] = -0.7
+    extras = []
+    for x in (standing, sliding, up, landing):
+        q, v = robot.configuration(x[:robot.npos]), x[robot.npos:robot.npos + model.nv]
+        pin.computeJointJacobians(model, data, q)
+        pin.updateFramePlacements(model, data)
+        expected = 0.0
+        for frame in robot.contact_frames:
+            fid = model.getFrameId(frame)
+            z = data.oMf[fid].translation[2]
+            vx, _, vz = pin.getFrameJacobian(model, data, fid, pin.LOCAL_WORLD_ALIGNED)[:3] @ v
+            expected += cl.weight / (1 + math.exp((z - cl.height) / cl.width)) * (vx ** 2 + cl.vertical * vz ** 2)
+        extra = float(clear.problem.cost(x)) - float(plain.problem.cost(x))
+        assert extra == pytest.approx(expected, rel=1e-9, abs=1e-12)
+        extras.append(extra)
+    assert extras[0] == pytest.approx(0.0, abs=1e-12)
+    assert extras[1] == pytest.approx(0.5 * 4 * 1.0 ** 2, rel=0.05)   # four points on the ground at 1 m/s
+    assert extras[2] < 1e-12
+    assert extras[3] > 0.1

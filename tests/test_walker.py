@@ -61,7 +61,7 @@ def test_problem_factory_is_pure():
 
 
 def _reference_drift(x, h, gain=20.0, tau_c=0.025, damping=0.5, stiffness=400.0, width=0.05, s=0.3, mu=1.0,
-                     coupling="newton", friction_coupling=True, implicit=True):
+                     coupling="newton", friction_coupling=True, implicit=True, compliance=0.05):
     """The walker's drift recomputed with pinocchio's numeric algorithms and the numpy contact model;
     ``implicit``: the range springs' linearly implicit step, ``(M + h^2 K) a = tau - nle - h K v``."""
     model = walker_model.build_model()
@@ -104,7 +104,8 @@ def _reference_drift(x, h, gain=20.0, tau_c=0.025, damping=0.5, stiffness=400.0,
     W = Jall @ np.linalg.solve(M, Jall.T)
     params = ContactParams(s=s, mu=mu, eps=0.02, integrator="explicit", decoupled=coupling == "decoupled",
                            sweeps=4, coupled_solver="newton",
-                           friction_coupling=friction_coupling and coupling == "newton")
+                           friction_coupling=friction_coupling and coupling == "newton",
+                           normal_compliance=compliance / 7.0)  # r / (the walker's 7 kg)
     order = [1, 3, 5, 7, 0, 2, 4, 6]
     A_n, A_t = np.diag(W)[1::2], np.diag(W)[0::2]
     lam_n, lam_t = contact_impulses(np.array(z), np.array(vn), np.array(vt), np.array(an), np.array(at),
@@ -204,10 +205,11 @@ def test_contact_smoothing_is_a_runtime_parameter():
         # the contact forces follow the problem's own smoothing too
         np.testing.assert_allclose(walker.contact_forces(rebound, x[None]), walker.contact_forces(at_one, x[None]),
                                    rtol=1e-12, atol=1e-9)
-    # ... and differ between smoothings (a foot landing at 0.5 m/s, 1 cm above the ground)
+    # ... and differ between smoothings (feet approaching at 0.5 m/s, 2 cm above the ground: the
+    # wider band of s = 1 pushes already)
     x = np.zeros(23)
     x[:8] = stand[1:]
-    x[0] += 0.01
+    x[0] += 0.02
     x[9] = -0.5
     F_base, F_one = walker.contact_forces(base, x[None]), walker.contact_forces(rebound, x[None])
     assert np.abs(F_base - F_one).max() > 1e-3 * np.abs(F_base).max()
@@ -221,7 +223,9 @@ def test_contact_smoothing_is_a_runtime_parameter():
         walker.make_problem(contact_s=0.0)
 
 
-def test_height_reward_is_eq11_below_the_cap_and_flat_above(problem):
+def test_height_reward_is_eq11_below_the_cap_and_flat_above():
+    # without the clearance term, which the feet sliding on the ground at 2 m/s would pay
+    problem = walker.make_problem(clearance_weight=0.0)
     x = np.zeros(23)
     x[:8] = walker_model.standing_configuration()[1:]  # tip at 6
     x[8] = 2.0  # v_x = 2: the speed term vanishes
@@ -264,16 +268,19 @@ def test_coupled_contacts_stop_a_flat_foot_landing_and_jacobi_does_not():
     explicit-Euler look-ahead must end the *next* step on the ground, so the vertical velocity
     jumps from -1 to +1 in one step: vz_dot = 2 / h = 160. The coupled (Newton) solve gets it; the
     decoupled (Jacobi) impulses do not, because each contact alone sees the light foot rotating
-    about a free ankle -- why the coupled solve is the default."""
+    about a free ankle -- why the coupled solve is the default. The default normal compliance
+    R = r / m (r = 0.05) keeps about r / (K + r) of the approach velocity on K = 4 points."""
     x = np.zeros(23)
     x[:8] = walker_model.standing_configuration()[1:]
     x[9] = -1.0
-    coupled = walker.make_problem(contact_coupling="newton")
+    coupled = walker.make_problem(contact_coupling="newton", contact_compliance=0.0)
     h = coupled.period / coupled.N
     vz_dot = coupled.eval_drift(x[None])[0][9]
     assert abs(vz_dot - 2.0 / h) <= 1e-6 * (2.0 / h)
-    jacobi = walker.make_problem(contact_coupling="decoupled").eval_drift(x[None])[0][9]
+    jacobi = walker.make_problem(contact_coupling="decoupled", contact_compliance=0.0).eval_drift(x[None])[0][9]
     assert jacobi < 0.1 * (2.0 / h)
+    compliant = walker.make_problem().eval_drift(x[None])[0][9]
+    assert compliant * h / 2 == pytest.approx(1 / (1 + 0.05 / 4), rel=1e-2)
 
 
 def test_fallen_is_the_trunk_below_half_its_standing_height():
@@ -303,7 +310,10 @@ def test_gait_recipe_converges_to_a_walking_gait():
 
 
 def test_contact_forces_carry_the_weight_standing_and_stop_a_landing():
-    problem = walker.make_problem()
+    """Rigid contact (no compliance) carries the weight exactly at ground level and stops a
+    landing in one step; the default compliant contact carries it about h^2 r g / K deep."""
+    from scipy.optimize import brentq
+    problem = walker.make_problem(contact_compliance=0.0)
     x = np.zeros(23)
     x[:8] = walker_model.standing_configuration()[1:]
     falling = x.copy()
@@ -316,6 +326,13 @@ def test_contact_forces_carry_the_weight_standing_and_stop_a_landing():
     assert F[1, :, 1].sum() == pytest.approx(weight + 7.0 * 2.0 / h, rel=1e-6)  # -1 -> +1 m/s in one step
     assert np.all(F[:, :, 1] >= 0)
     assert np.all(np.abs(F[:, :, 0]) <= F[:, :, 1] + 1e-9)  # inside the friction cone (mu = 1)
+    compliant = walker.make_problem()
+
+    def excess(sink):
+        return walker.contact_forces(compliant, (x - sink * np.eye(23)[0])[None])[0, :, 1].sum() - weight
+    sink = brentq(excess, 0.0, 1e-3, xtol=1e-12)
+    predicted = h ** 2 * 0.05 * 9.81 / 4
+    assert 0.5 * predicted < sink < 2 * predicted, (sink, predicted)
 
 
 def test_gait_metrics_with_forces_on_the_kinematic_guess():
@@ -332,8 +349,8 @@ def test_gait_metrics_with_forces_on_the_kinematic_guess():
 def test_gait_metrics_tell_flight_and_landing_apart():
     """Standing still carries the weight on the feet (one body weight in all, never airborne);
     the same posture a metre up and falling at 1 m/s carries nothing (airborne) and its centre
-    of mass descends at 1 m/s."""
-    problem = walker.make_problem()
+    of mass descends at 1 m/s (rigid contact, which carries the weight at ground level)."""
+    problem = walker.make_problem(contact_compliance=0.0)
     x = np.zeros(23)
     x[:8] = walker_model.standing_configuration()[1:]
     flying = x.copy()

@@ -239,6 +239,18 @@ class ContactParams:
             default 0.05), a compliance as in the regularised solvers of physics engines.
         integrator: ``"semi_implicit"`` (``z+ = z + h v+``, the default) or ``"explicit"``
             (``z+ = z + h v``, the ring's Euler edge): which gap the contact aims at, see module doc.
+        normal_compliance: R >= 0 (1/kg, the units of ``A_n``): each contact's normal inverse
+            mass is taken as ``A_n + R`` in the decoupled and the coupled solves alike, a compliant
+            contact (the diagonal regulariser of MuJoCo's soft constraints). Rigid contact leaves
+            the load split undetermined whenever the normal rows of ``D`` are dependent, as for two
+            flat feet side by side under straight legs (the normal block is singular there, and
+            the coupled Newton's four iterations then land anywhere along its null space: forces
+            that jump by 170 N between the feet under perturbations of 1e-6). ``W + R I`` is
+            positive definite, so the split is unique and smooth in the state and Newton converges
+            in a few iterations. The price is a resting sink of ``h^2 R F`` under a steady normal
+            force F (a stiffness ``1 / (h^2 R)``). With ``R = r / m``, m the body's whole mass, a
+            body landing flat on K points keeps about ``r / (K + r)`` of its approach velocity over
+            the step and rests about ``h^2 r g / K`` deep. 0 (the default) is rigid.
 
     s, mu and eps may be CasADi symbols (e.g. for a continuation in s).
     """
@@ -253,6 +265,7 @@ class ContactParams:
     integrator: str = "semi_implicit"
     friction_coupling: bool = False
     friction_compliance: float = 0.05
+    normal_compliance: float = 0.0
 
     def __post_init__(self):
         _check_positive("s", self.s)
@@ -269,6 +282,7 @@ class ContactParams:
         if not isinstance(self.friction_coupling, bool):
             raise InputError("friction_coupling", f"must be True or False, got {self.friction_coupling!r}")
         _check_positive("friction_compliance", self.friction_compliance, allow_zero=True)
+        _check_positive("normal_compliance", self.normal_compliance, allow_zero=True)
         if self.friction_coupling and self.friction != "gaussian":
             raise InputError("friction_coupling", "needs friction='gaussian' (its slope is used in Newton)")
         if self.integrator not in ("semi_implicit", "explicit"):
@@ -323,6 +337,8 @@ def contact_impulses(z, vn, vt, an_free, at_free, A_n, A_t, h, params: ContactPa
     else:
         bn = vn + h * an_free + (z + h * vn) / h   # (z+ + h vn+) / h, z+ = z + h vn
     bt = vt + h * at_free
+    if p.normal_compliance:  # R = 0 leaves the rigid graph as it was
+        A_n = A_n + p.normal_compliance
 
     lam_n = normal_impulse(bn, A_n, s)
     lam_t = friction_impulse(bt, A_t, lam_n, mu, eps, p.friction)

@@ -12,10 +12,10 @@ from .build import FallTest, Legged, build
 from .expressions import RUNTIME_PARAMS, Terms
 from .plan import CONTACT_HOMOTOPY, contact_recipe
 from .robot import Robot, load_model, resolve
-from .spec import Actuation, Base, ContactPoint, Cost, Fall, Ground, Height, LeggedSpec, Ranges, describe
+from .spec import Actuation, Base, Clearance, ContactPoint, Cost, Fall, Ground, Height, LeggedSpec, Ranges, describe
 
 __all__ = [
-    "LeggedSpec", "Base", "Actuation", "ContactPoint", "Ground", "Ranges", "Cost", "Height", "Fall",
+    "LeggedSpec", "Base", "Actuation", "ContactPoint", "Ground", "Ranges", "Cost", "Height", "Clearance", "Fall",
     "describe", "build", "Legged", "FallTest", "Robot", "resolve", "load_model", "contact_recipe",
     "CONTACT_HOMOTOPY", "RUNTIME_PARAMS", "Terms",
 ]

@@ -139,7 +139,8 @@ def _contact_impulses(robot: Robot, spec: LeggedSpec, h: float, theta, kin):
     # the ring's edges are explicit Euler steps, so the contact aims at the gap two steps ahead
     params = ContactParams(s=theta[1], mu=g.friction, eps=g.friction_smoothing, integrator="explicit",
                            decoupled=g.coupling == "decoupled", sweeps=int(g.iterations), coupled_solver="newton",
-                           friction_coupling=g.friction_coupling and g.coupling == "newton")
+                           friction_coupling=g.friction_coupling and g.coupling == "newton",
+                           normal_compliance=g.compliance / sum(i.mass for i in robot.model.inertias))
     z = ca.vertcat(*[p[1] for p in pos])
     if g.height != 0:
         z = z - g.height
@@ -188,6 +189,15 @@ def _cost(robot: Robot, spec: LeggedSpec, rb, x, theta, q, v, c, lam, h, point_v
             slip = (before[2 * k] + after[2 * k]) / 2
             power = power + mu * (lam[2 * k + 1] / h) * (ca.sqrt(slip ** 2 + eps ** 2) - eps)
         cost = cost + cs.friction_work * power
+    if cs.clearance is not None and cs.clearance.weight:
+        cl = cs.clearance  # rows 2k of the velocities are horizontal, 2k + 1 vertical
+        clear = 0
+        for k, frame in enumerate(robot.contact_frames):
+            gap = rb.frame_position(q, frame)[2] - spec.ground.height
+            near = 1 / (1 + ca.exp((gap - cl.height) / cl.width))
+            speed2 = before[2 * k] ** 2 + (cl.vertical * before[2 * k + 1] ** 2 if cl.vertical else 0)
+            clear = clear + near * speed2
+        cost = cost + cl.weight * clear
     if cs.extra:
         terms = Terms(x, theta, q, v, c, com_v, lambda frame: rb.frame_position(q, frame), lam / h, before, after)
         for name, fn in cs.extra.items():
@@ -221,7 +231,7 @@ def legged_functions(robot: Robot, spec: LeggedSpec, h: float) -> LeggedFunction
                              else np.eye(m) / tau]))
     # the contact points' (x, z) velocities before the step and after it (v + h vdot)
     before = ca.vertcat(*kin[4])
-    velocities = (before, before + h * ca.mtimes(kin[6], vdot)) if (spec.cost.friction_work or spec.cost.extra) \
-        else (None, None)
+    velocities = (before, before + h * ca.mtimes(kin[6], vdot)) \
+        if (spec.cost.friction_work or spec.cost.extra or spec.cost.clearance is not None) else (None, None)
     cost = _cost(robot, spec, rb, x, theta, q, v, c, lam, h, velocities)
     return LeggedFunctions(x, theta, drift, noise, cost, contact_force)

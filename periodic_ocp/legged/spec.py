@@ -169,6 +169,12 @@ class Ground:
             point alone (Jacobi).
         iterations: Newton iterations of the coupled solve (1 to 20).
         friction_coupling: friction solved coupled too (``coupling="newton"`` only).
+        compliance: r in [0, 1]: the normal compliance ``R = r / m`` (m the robot's mass) of
+            :class:`periodic_ocp.dynamics.contact.ContactParams` (``normal_compliance``), so a
+            body landing flat on K points keeps about ``r / (K + r)`` of its approach velocity over
+            the step and rests about ``h^2 r g / K`` deep (0.02 mm for the walker). Rigid contact (0) leaves the load split
+            between two flat feet under straight legs undetermined; the default 0.05 makes it
+            unique and smooth (``docs/legged.md``).
     """
 
     height: float = 0.0
@@ -178,6 +184,7 @@ class Ground:
     coupling: str = "newton"
     iterations: int = 4
     friction_coupling: bool = True
+    compliance: float = 0.05
 
     def __post_init__(self):
         _number("ground.height", self.height)
@@ -192,6 +199,7 @@ class Ground:
             raise InputError("ground.iterations", f"must be an integer in [1, 20], got {self.iterations!r}")
         if not isinstance(self.friction_coupling, bool):
             raise InputError("ground.friction_coupling", f"must be True or False, got {self.friction_coupling!r}")
+        object.__setattr__(self, "compliance", _number("ground.compliance", self.compliance, 0.0, 1.0))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -261,6 +269,34 @@ class Height:
 
 
 @dataclasses.dataclass(frozen=True)
+class Clearance:
+    """The foot-clearance term: a contact point near the ground pays for moving along it,
+    ``weight sum_k sigmoid((height - z_k) / width) (vx_k^2 + vertical vz_k^2)``, with z_k the
+    point's height above the ground and (vx_k, vz_k) its velocity before the step.
+
+    Why: a point that moves fast within ``height`` of the ground either slides on it (a skid,
+    loaded or not) or skims it, and a skimming foot catches the ground under the slightest noise
+    (a trip: the walker's falls under 1 % of its noise began with the swing heel landing early,
+    docs/walker.md). The term asks a stance point to stay put and a swing point to clear the
+    ground by about ``height`` before it moves fast; ``vertical`` > 0 also slows the touchdown.
+    It needs only kinematics, not the contact forces (friction work's Hessian library is 9.7 MB
+    of C for the walker).
+
+    Fields: weight (>= 0), height (m, > 0), width (m, > 0), vertical (>= 0)."""
+
+    weight: float = 0.5
+    height: float = 0.03
+    width: float = 0.01
+    vertical: float = 0.0
+
+    def __post_init__(self):
+        _number("cost.clearance.weight", self.weight, 0.0)
+        _number("cost.clearance.height", self.height, 0.0, math.inf, True)
+        _number("cost.clearance.width", self.width, 0.0, math.inf, True)
+        _number("cost.clearance.vertical", self.vertical, 0.0)
+
+
+@dataclasses.dataclass(frozen=True)
 class Cost:
     """The state cost q(x), summed in this order:
 
@@ -268,7 +304,7 @@ class Cost:
     sweep in speed compiles nothing), the :class:`Height` term, ``posture_weight sum_j (q_j -
     posture_j)^2`` over ``posture`` (joint names, or ``"pitch"`` for the planar base's pitch),
     ``effort |c|^2`` over the activations, ``friction_work`` times the power the contacts'
-    friction dissipates, and each named ``extra`` term.
+    friction dissipates, the :class:`Clearance` term, and each named ``extra`` term.
 
     ``friction_work`` (a weight, >= 0; cost per watt): the power Coulomb friction dissipates at
     the contact points, ``sum_k mu F_n,k (sqrt(vbar_k^2 + eps^2) - eps)``, with ``vbar_k`` the
@@ -288,6 +324,7 @@ class Cost:
     posture_weight: float = 0.0
     effort: float = 0.01
     friction_work: float = 0.0
+    clearance: Optional[Clearance] = None
     extra: Mapping[str, Callable] = dataclasses.field(default_factory=dict)
 
     def __post_init__(self):
@@ -301,6 +338,9 @@ class Cost:
         _number("cost.posture_weight", self.posture_weight, 0.0)
         _number("cost.effort", self.effort, 0.0)
         _number("cost.friction_work", self.friction_work, 0.0)
+        if self.clearance is not None and not isinstance(self.clearance, Clearance):
+            raise InputError("cost.clearance",
+                             f"must be a periodic_ocp.legged.Clearance or None, got {self.clearance!r}")
         for name, fn in dict(self.extra).items():
             if not isinstance(name, str) or not callable(fn):
                 raise InputError("cost.extra", f"must be {{name: callable(terms)}}, got {name!r}: {fn!r}")

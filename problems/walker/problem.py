@@ -11,16 +11,21 @@ data for the legged builder (:func:`walker_spec`, built by :func:`periodic_ocp.l
 rigid-body dynamics from the pinocchio model of :mod:`.model` through
 :class:`periodic_ocp.dynamics.RigidBodyDynamics`, ground contact at heel and toe by the
 smoothed stochastic complementarity of :mod:`periodic_ocp.dynamics.contact`, evaluated at the
-ring's own step h. The builder makes the same CasADi graph, operation for operation, as this
-module made by hand before it (every Function serialises to the same bytes, so the compiled
-libraries are shared too).
+ring's own step h. With ``contact_compliance=0`` and ``clearance_weight=0`` the builder makes the
+graph this module once built by hand, operation for operation (docs/legged.md).
 
 Cost (eq. 11): ``q = (v_x - 2)^2 - 0.1 h_T + 0.01 |c|^2`` with v_x the centre-of-mass horizontal
 velocity and h_T the height of the trunk's upper tip -- with one change: the height reward is
 saturated smoothly above ``height_cap`` (6.25, a quarter above the standing tip height of 6), so
 ``h_T`` is replaced by ``h_T - w softplus((h_T - cap) / w)``. Below the cap (every posture with a
 foot on the ground) this is eq. 11 to within ``w exp(-(cap - h_T)/w)``; above it the reward is
-flat. Without it the ring likelihood is unbounded below (next paragraph).
+flat. Without it the ring likelihood is unbounded below (next paragraph). And one addition, the
+foot-clearance term of :class:`periodic_ocp.legged.Clearance` (``clearance_weight`` 0.5,
+``clearance_height`` 0.03, ``clearance_width`` 0.01): a heel or toe within about 3 cm of the
+ground pays 0.5 (v_x)^2. Eq. 11 alone lets the landing heel slide 35 % of the step while loaded
+and the swing toe drag along the ground; with the term the worst loaded slide is under 1 %
+(docs/walker.md, the landing skid). Friction work (``friction_work``) removes the skid too, but
+its cost depends on the contact forces and its Hessian library is 9.7 MB of C.
 
 Ring reading of "a step period of 1": by default one *step* per ring (N = 80, h = 1/80, T = 1),
 closed by the mirror map of the general closure: after one step the state is the previous one
@@ -58,7 +63,10 @@ why the floor-mode Newton loops alone creep on it and the recipe (:data:`.plan.G
 through Ipopt on the exact problem. Friction is solved coupled too (``friction_coupling``, the
 default): with Jacobi friction the heel and toe of a flat foot each take the impulse that would
 stop the foot alone, and the optimised stance foot crept forward inside the cone (slip 10-13% of
-the step; coupled: under 2%).
+the step; coupled: under 2%). The contacts are slightly compliant (``contact_compliance`` r =
+0.05: R = r / m added to each normal inverse mass): with both feet flat under straight legs the
+rigid load split is undetermined and the coupled solve's forces jumped between the feet
+(docs/legged.md).
 """
 
 from __future__ import annotations
@@ -69,7 +77,7 @@ import functools
 import numpy as np
 
 from ...errors import InputError
-from ...legged import Actuation, ContactPoint, Cost, Fall, Ground, Height, Legged, LeggedSpec, Ranges, build
+from ...legged import Actuation, Clearance, ContactPoint, Cost, Fall, Ground, Height, Legged, LeggedSpec, Ranges, build
 from ...problem import Problem
 from ...validation import finite_float, positive_float
 from . import model as wm
@@ -88,7 +96,8 @@ CONTACT_FRAMES = ("left_heel", "left_toe", "right_heel", "right_toe")
 # the factory parameters that make the model (the rest pick the guess, or are runtime values)
 _SPEC_PARAMS = ("N", "period", "closure", "gain", "sigma", "tau", "damping", "limit_stiffness", "limit_width",
                 "friction", "height_cap", "height_width", "contact_coupling", "contact_iterations",
-                "friction_smoothing", "friction_coupling", "limit_implicit", "friction_work")
+                "friction_smoothing", "friction_coupling", "limit_implicit", "friction_work",
+                "contact_compliance", "clearance_weight", "clearance_height", "clearance_width")
 
 
 def walker_spec(N: int = 80, period: float = 1.0, closure: str = "mirror", gain: float = 20.0, sigma: float = 3.0,
@@ -96,7 +105,8 @@ def walker_spec(N: int = 80, period: float = 1.0, closure: str = "mirror", gain:
                 friction: float = 1.0, height_cap: float = 6.25, height_width: float = 0.1,
                 contact_coupling: str = "newton", contact_iterations: int = 4, friction_smoothing: float = 0.02,
                 friction_coupling: bool = True, limit_implicit: bool = True, friction_work: float = 0.0,
-                speed: float = 2.0, contact_s: float = 0.3) -> LeggedSpec:
+                contact_compliance: float = 0.05, clearance_weight: float = 0.5, clearance_height: float = 0.03,
+                clearance_width: float = 0.01, speed: float = 2.0, contact_s: float = 0.3) -> LeggedSpec:
     """The walker as data for the legged builder (:mod:`periodic_ocp.legged`): the model of
     :mod:`.model`, heel and toe contacts on both feet, all six joints actuated, the ranges of
     :data:`JOINT_RANGES`, eq. 11's cost with the saturated height reward, and the mirror closure
@@ -107,11 +117,13 @@ def walker_spec(N: int = 80, period: float = 1.0, closure: str = "mirror", gain:
         actuation=Actuation(gain=gain, tau=tau, damping=damping, sigma=sigma),
         ground=Ground(friction=friction, smoothing=contact_s, friction_smoothing=friction_smoothing,
                       coupling=contact_coupling, iterations=contact_iterations,
-                      friction_coupling=bool(friction_coupling) and contact_coupling == "newton"),
+                      friction_coupling=bool(friction_coupling) and contact_coupling == "newton",
+                      compliance=contact_compliance),
         ranges=Ranges(limits={f"{leg}_{joint}": JOINT_RANGES[joint] for leg in wm.LEGS for joint in JOINT_RANGES},
                       from_model=False, stiffness=limit_stiffness, width=limit_width, implicit=limit_implicit),
         cost=Cost(speed=speed, height=Height("trunk_tip", 0.1, cap=height_cap, width=height_width), effort=0.01,
-                  friction_work=friction_work),
+                  friction_work=friction_work,
+                  clearance=Clearance(clearance_weight, clearance_height, clearance_width) if clearance_weight else None),
         fall=Fall(frame="trunk_tip", height_fraction=0.5, penetration=0.05),
         mirror=(("left_", "right_"),) if closure == "mirror" else (), N=N, period=period)
 
@@ -186,7 +198,9 @@ def make_problem(N: int = 80, period: float = 1.0, closure: str = "mirror", spee
                  height_cap: float = 6.25, height_width: float = 0.1,
                  contact_coupling: str = "newton", contact_iterations: int = 4,
                  friction_smoothing: float = 0.02, friction_coupling: bool = True,
-                 limit_implicit: bool = True, guess_noise: float = 0.0, friction_work: float = 0.0) -> Problem:
+                 limit_implicit: bool = True, guess_noise: float = 0.0, friction_work: float = 0.0,
+                 contact_compliance: float = 0.05, clearance_weight: float = 0.5, clearance_height: float = 0.03,
+                 clearance_width: float = 0.01) -> Problem:
     """The walker (see the module docstring). ``closure``: ``"mirror"`` (one step per ring) or
     ``"stride"`` (two steps, identity closure; give N and period for the stride).
 
@@ -233,6 +247,9 @@ def make_problem(N: int = 80, period: float = 1.0, closure: str = "mirror", spee
     gain, sigma, tau = positive_float("gain", gain), positive_float("sigma", sigma), positive_float("tau", tau)
     damping = finite_float("damping", damping)
     contact_s = positive_float("contact_s", 0.3 if contact_s is None else contact_s)
+    contact_compliance = finite_float("contact_compliance", contact_compliance)
+    if not 0.0 <= contact_compliance <= 1.0:
+        raise InputError("contact_compliance", f"must be in [0, 1] (0: rigid), got {contact_compliance!r}")
     params = dict(N=N, period=period, closure=closure, speed=speed, gain=gain, sigma=sigma, tau=tau,
                   damping=damping, limit_stiffness=limit_stiffness, limit_width=limit_width,
                   contact_s=contact_s, friction=friction, guess=guess, height_cap=height_cap,
@@ -240,7 +257,11 @@ def make_problem(N: int = 80, period: float = 1.0, closure: str = "mirror", spee
                   contact_iterations=contact_iterations,
                   friction_smoothing=positive_float("friction_smoothing", friction_smoothing),
                   friction_coupling=bool(friction_coupling) and contact_coupling == "newton",
-                  guess_noise=guess_noise, friction_work=finite_float("friction_work", friction_work))
+                  guess_noise=guess_noise, friction_work=finite_float("friction_work", friction_work),
+                  contact_compliance=contact_compliance,
+                  clearance_weight=finite_float("clearance_weight", clearance_weight),
+                  clearance_height=positive_float("clearance_height", clearance_height),
+                  clearance_width=positive_float("clearance_width", clearance_width))
     standing = wm.standing_configuration()
 
     def initial_guess(N_, period_, rng):
