@@ -1,4 +1,5 @@
-"""The walker's first run on an empty compile cache: ``periodic-ocp solve walker`` in a fresh
+"""A legged problem's first run on an empty compile cache: ``periodic-ocp solve walker`` (or
+``--problem solo8``) in a fresh
 process, with its compiles one after the other (``PERIODIC_OCP_COMPILE_JOBS=1``) and side by side
 (the default: one compiler per core, within the memory), timed with the harness.
 
@@ -9,10 +10,11 @@ line, each line timed: each library's C size and compile time come from its noti
 (``compiling NAME (X MB of C ...``, ``compiled NAME [(quick build)] in T s``, each with the time
 it landed), the time to the first iteration
 from the first iteration's line, and the libraries still compiling at exit from the exit notice.
-Writes ``benchmarks/results/first_run.json``::
+Writes ``benchmarks/results/first_run.json`` (``first_run_<problem>.json`` for another problem)::
 
     python -m benchmarks.bench_first_run                 # both settings
     python -m benchmarks.bench_first_run --jobs default  # side by side only
+    python -m benchmarks.bench_first_run --jobs default --problem solo8
 """
 
 from __future__ import annotations
@@ -36,8 +38,8 @@ _ITERATION = re.compile(r"^(ipopt +[0-9]+ |\s+1 +-?[0-9.]+e[+-][0-9]+ )")
 _STAGE = re.compile(r"^stage (\d+)/(\d+) (.*): (\S+) after (\d+) iterations")
 
 
-def first_run(jobs) -> dict:
-    """One ``periodic-ocp solve walker`` on an empty cache with ``PERIODIC_OCP_COMPILE_JOBS=jobs``
+def first_run(jobs, problem: str = "walker") -> dict:
+    """One ``periodic-ocp solve PROBLEM`` on an empty cache with ``PERIODIC_OCP_COMPILE_JOBS=jobs``
     (None: unset). Returns its exit code, wall time, compiles and stages."""
     from periodic_ocp.result import RingResult
     with tempfile.TemporaryDirectory(prefix="periodic_ocp_first_run_") as tmp:
@@ -46,7 +48,7 @@ def first_run(jobs) -> dict:
         if jobs is not None:
             env["PERIODIC_OCP_COMPILE_JOBS"] = jobs
         out = os.path.join(tmp, "result")
-        cmd = [sys.executable, "-m", "periodic_ocp.cli", "solve", "walker", "--out", out, "-v"]
+        cmd = [sys.executable, "-m", "periodic_ocp.cli", "solve", problem, "--out", out, "-v"]
 
         def run():  # stderr read line by line, each line timed from the start
             t0 = time.perf_counter()
@@ -93,6 +95,7 @@ def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--jobs", default="serial,default",
                     help="comma-separated settings to run: serial (one compiler), default (side by side)")
+    ap.add_argument("--problem", default="walker", help="the registered problem to solve (default walker)")
     args = ap.parse_args(argv)
     names = [s.strip() for s in args.jobs.split(",") if s.strip()]
     unknown = [s for s in names if s not in SETTINGS]
@@ -101,11 +104,12 @@ def main(argv=None) -> dict:
     out = {}
     for name in names:
         t0 = time.strftime("%H:%M:%S", time.gmtime())
-        print(f"{name}: periodic-ocp solve walker on an empty cache (started {t0} UTC) ...", flush=True)
-        out[name] = dict(first_run(SETTINGS[name]), started_utc=t0)
+        print(f"{name}: periodic-ocp solve {args.problem} on an empty cache (started {t0} UTC) ...", flush=True)
+        out[name] = dict(first_run(SETTINGS[name], args.problem), started_utc=t0, problem=args.problem)
         print(f"{name}: {out[name]['status']} in {out[name]['wall_s']:.0f} s, {out[name]['compiler_s']:.0f} s "
               f"of compiler time over {len(out[name]['compiles'])} libraries", flush=True)
-    previous = RESULTS_DIR / "first_run.json"
+    results_name = "first_run" if args.problem == "walker" else f"first_run_{args.problem}"
+    previous = RESULTS_DIR / f"{results_name}.json"
     if previous.exists():  # the runs of the settings not rerun, and the record before this one, stay
         before = json.loads(previous.read_text())
         for name, row in before.get("results", {}).items():
@@ -113,7 +117,7 @@ def main(argv=None) -> dict:
                 out[name] = row
         out["before"] = {"date": before.get("date"), "results": {k: v for k, v in before.get("results", {}).items()
                                                                  if k != "before"}}
-    path = write_results("first_run", out)
+    path = write_results(results_name, out)
     print(f"wrote {path}")
     return out
 

@@ -14,6 +14,7 @@ NOTEBOOKS = Path(__file__).resolve().parent.parent / "notebooks"
 @pytest.mark.parametrize("name, expected", [
     ("oscillator.ipynb", "15 of 15 converged"),
     ("walker.ipynb", "converged - gradient"),
+    ("solo8.ipynb", "converged - gradient"),
     ("compare.ipynb", "ddp-far: cycle distance"),
 ])
 def test_notebook_executes(name, expected, tmp_path, monkeypatch):
@@ -32,7 +33,7 @@ def test_notebook_executes(name, expected, tmp_path, monkeypatch):
     assert expected in text
 
 
-@pytest.mark.parametrize("name", ["oscillator.ipynb", "walker.ipynb", "compare.ipynb"])
+@pytest.mark.parametrize("name", ["oscillator.ipynb", "walker.ipynb", "solo8.ipynb", "compare.ipynb"])
 def test_committed_notebook_carries_its_figures(name):
     """The documentation renders the committed outputs (it executes nothing): each notebook is
     saved executed (``tools/run_notebooks.py``), with its figures and without errors."""
