@@ -16,7 +16,8 @@ problem's recipe is run first (and the gait saved there).
 
 Writes ``benchmarks/results/noise_<problem>.json``. Run from the repository root:
 ``python -m benchmarks.bench_noise walker`` (``--rollouts 20``, ``--scales 0.01,0.03,...``,
-``--laws clock,nearest,mixture``, ``--integrators euler,rk4``). About 15 minutes for the walker's
+``--laws clock,nearest,mixture``, ``--integrators euler,rk4``); ``--markdown`` prints the saved
+table for the docs. About 15 minutes for the walker's
 whole table on the 2-core machine (most of it RK4 and the mixture law's weights).
 """
 
@@ -50,13 +51,13 @@ def gait(name: str, problem, plan):
         try:
             check_problem_fingerprint(result, problem)  # the drift, noise and cost it was solved with
             if result.converged:
-                return result, str(path)
+                return result, str(path.relative_to(RESULTS_DIR.parent.parent))
         except ProblemNotFoundError as err:
             print(f"{path.name} is stale: {err}", flush=True)
     print(f"solving {name} with its recipe (no saved gait for these parameters) ...", flush=True)
     result, _ = solve_recipe(problem, plan, log=lambda line: print(line, flush=True))
     result.save(path)
-    return result, str(path)
+    return result, str(path.relative_to(RESULTS_DIR.parent.parent))
 
 
 def survival(problem, result, law: str, gains: str, integrator: str, substeps: int, scale: float,
@@ -75,15 +76,48 @@ def survival(problem, result, law: str, gains: str, integrator: str, substeps: i
             "wall_s": time.perf_counter() - t0}
 
 
+def markdown_table(data: dict) -> str:
+    """The survival table of a ``noise_<problem>.json`` as markdown: a row per noise scale, a
+    column per integrator and law, each cell the rollouts still ok (the median period in which
+    the lost ones were lost in brackets)."""
+    table = data["table"]
+    columns = [(i, law) for i in INTEGRATORS for law in LAWS if any(k.startswith(f"{i} {law} ") for k in table)]
+    scales = sorted({float(k.split()[2]) for k in table})
+    lines = ["| noise | " + " | ".join(f"{law}, {'Euler' if i == 'euler' else 'RK4 / 4'}" for i, law in columns) + " |",
+             "|---" * (len(columns) + 1) + "|"]
+    for scale in scales:
+        cells = []
+        for i, law in columns:
+            cell = table.get(f"{i} {law} {scale:g}")
+            if cell is None:
+                cells.append("-")
+                continue
+            lost = cell["median_period_lost"]
+            cells.append(f"{cell['ok']}" + (f" ({lost:.1f})" if lost is not None else ""))
+        lines.append(f"| {scale:.0%} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("problem", nargs="?", default="walker")
+    ap.add_argument("--markdown", action="store_true",
+                    help="print the saved table of noise_PROBLEM.json as markdown and exit (no runs)")
     ap.add_argument("--rollouts", type=int, default=20)
     ap.add_argument("--seed", type=int, default=3)
     ap.add_argument("--scales", default=",".join(str(s) for s in SCALES))
     ap.add_argument("--laws", default=",".join(LAWS))
     ap.add_argument("--integrators", default=",".join(INTEGRATORS))
     args = ap.parse_args(argv)
+    if args.markdown:
+        import json
+        saved = RESULTS_DIR / f"noise_{args.problem}.json"
+        if not saved.exists():
+            ap.error(f"--markdown: {saved} does not exist; run without --markdown first")
+        data = json.loads(saved.read_text())
+        print(f"{data['date']}, {data['machine']['cpu']}, {data['machine']['cores']} cores")
+        print(markdown_table(data["results"]))
+        return data
     problem, plan = load(args.problem)
     result, path = gait(args.problem, problem, plan)
     gains = dict(plan.options).get("gains", "default")

@@ -52,10 +52,9 @@ runs and compiles, ``periodic-ocp solve solo8``):
 The recipe's gait (``periodic-ocp solve solo8``): converged, 96 iterations; centre-of-mass speed
 0.3962 (0.95 % under the target: the speed is a penalty); deepest penetration 2.1 mm (0.93 % of
 the leg); worst loaded slide 3.13 % of the step (FL 2.32, FR 3.13, HL 3.00, HR 2.26 %); peak
-force on one foot 0.53 weights, on all four 1.32; never airborne. Solve 37.9 s after compile
-(the libraries' quick builds; the optimised builds were still compiling), 2 min 10 s for the
-first run on an empty cache (``PERIODIC_OCP_CACHE`` pointed at an empty directory), 83 s of it
-solving, mostly in CasADi's virtual machine while the libraries compiled.
+force on one foot 0.53 weights, on all four 1.32; never airborne. ``docs/solo8.md`` has the
+solve times (4.0 s after compile, 63 s for the first run on an empty cache, on the project's
+2-core machine), Fig. 4 and the law under noise.
 
 Oddities of the gait: the swing feet clear the ground by at most 7.5 mm (front) and 6.5 mm
 (hind) (nothing in the cost asks for more), and the diagonal pairs are not in lockstep (the
