@@ -17,6 +17,7 @@ import argparse
 import dataclasses
 import json
 import logging
+import math
 import os
 import sys
 import sysconfig
@@ -101,6 +102,12 @@ def _parser() -> argparse.ArgumentParser:
                         "disk's free space is checked first). Default: no states, only the statistics")
     m.add_argument("--record-every", type=int, default=None, metavar="K",
                    help="with --states: record every K-th state (default 1)")
+    m.add_argument("--neighbourhood", type=float, default=10.0, metavar="SPREADS",
+                   help="a rollout farther than this many marginal spreads from every node of the ring "
+                        "for --neighbourhood-steps consecutive steps has diverged (default 10; 0: not "
+                        "watched, only numerical blow-ups count)")
+    m.add_argument("--neighbourhood-steps", type=int, default=None, metavar="STEPS",
+                   help="see --neighbourhood (default the ring's N, one period)")
     m.add_argument("--json", action="store_true")
     m.add_argument("--progress", action="store_true", help="progress bar on stderr")
     m.add_argument("--problem", type=Path, default=None, metavar="PATH",
@@ -338,18 +345,34 @@ def _simulate(args) -> int:
     if not result.converged:
         raise InputError("file", f"{args.file} holds an unconverged solve (status {result.status.value}): "
                                  "no feedback law to simulate; re-solve first")
+    if not (math.isfinite(args.neighbourhood) and args.neighbourhood >= 0):
+        raise InputError("--neighbourhood", f"must be a finite number of spreads >= 0 (0: not watched), "
+                                            f"got {args.neighbourhood!r}")
+    if args.neighbourhood_steps is not None and args.neighbourhood_steps < 1:
+        raise InputError("--neighbourhood-steps", f"must be an integer >= 1, got {args.neighbourhood_steps}")
+    if args.neighbourhood == 0 and args.neighbourhood_steps is not None:
+        raise InputError("--neighbourhood-steps", "was given with --neighbourhood 0 (not watched); drop one")
     problem = _result_problem(result, args.problem)
     roll = simulate_result(result, problem, args.policy, steps=args.steps, rollouts=args.rollouts,
                            seed=args.seed, gains=args.gains, burn_in=args.burn_in, progress=args.progress,
                            integrator=args.integrator, substeps=args.substeps, record_every=record_every,
-                           states_path=args.states)
+                           states_path=args.states, neighbourhood=args.neighbourhood or None,
+                           neighbourhood_steps=args.neighbourhood_steps)
     summary = roll.summary()
     summary.pop("h")
-    summary.update(gains=args.gains, integrator=args.integrator, substeps=args.substeps)
+    summary.update(gains=args.gains, integrator=args.integrator, substeps=args.substeps,
+                   neighbourhood=args.neighbourhood or None,
+                   neighbourhood_steps=(args.neighbourhood_steps or result.N) if args.neighbourhood else None)
     text = (f"{args.policy} policy ({args.gains} gains), {roll.rollouts} rollouts x {roll.steps} steps: "
             f"average cost rate {roll.cost_rate:.5g} +- {roll.cost_rate_stderr:.2g}"
             + (f" ({int(roll.fallen.sum())} fallen, {int(roll.diverged.sum())} diverged)" if roll.fallen.any()
                else f" ({int(roll.diverged.sum())} diverged)"))
+    if roll.diverged.any():
+        how = summary["diverged_why"]
+        words = {"state": "by a numerical blow-up of the state", "control": "by a blow-up of the control",
+                 "neighbourhood": f"by leaving the ring's neighbourhood (farther than {args.neighbourhood:g} "
+                                  f"marginal spreads for {args.neighbourhood_steps or result.N} steps)"}
+        text += "\n  diverged: " + "; ".join(f"{how[w]} {words[w]}" for w in words if how[w])
     if roll.states_path is not None:
         shape = list(roll.states.shape)
         summary.update(states=roll.states_path, states_shape=shape, record_every=record_every)

@@ -8,9 +8,15 @@ average cost that compares with the grid optimum (method notes 8), unlike the me
 
 Fates. Each rollout ends one of three ways (``Rollouts.fate``): ``"ok"``, it ran to the end;
 ``"fallen"``, the problem's own fall test (:attr:`periodic_ocp.problem.Problem.fall_test`, for the
-walker the trunk low or a foot through the ground) fired at some state; ``"diverged"``, the state
-left the finite range (non-finite, or a component beyond 1e8): a numerical blow-up. A fallen
-rollout is stopped at the step its fall is detected, so a fall never goes on to become a blow-up.
+walker the trunk low or a foot through the ground) fired at some state; ``"diverged"``, and
+``Rollouts.diverged_why`` says how: ``"state"``, the state left the finite range (non-finite, or
+a component beyond 1e8), a numerical blow-up; ``"control"``, the policy's control did (non-finite,
+or beyond ``control_limit``); ``"neighbourhood"``, the state stayed outside the ring's
+neighbourhood (:class:`periodic_ocp.neighbourhood.Neighbourhood`: more than a stated number of
+marginal spreads from every node) for a stated number of steps: it left the cycle, whether or not
+any number overflowed. :func:`simulate_result` watches the ring's neighbourhood by default;
+:func:`simulate` only when given one. A fallen rollout is stopped at the step its fall is
+detected, so a fall never goes on to become a blow-up.
 
 Memory. The statistics are running sums: without stored states a run's memory does not depend on
 ``steps``. Recorded states (every ``record_every``-th) are kept only when asked, in one of three
@@ -35,6 +41,7 @@ import numpy as np
 
 from .errors import InputError
 from .memory import available_bytes, format_bytes, require_memory
+from .neighbourhood import DEFAULT_RADIUS, Neighbourhood
 from .policy import make_policy
 from .problem import Problem
 from .validation import integer, positive_float
@@ -63,7 +70,9 @@ class Rollouts:
     ``x_{fate_step}`` is the first fallen or out-of-range one; 0: the start had fallen already);
     fate_stride: (R,) float, ``fate_step * h / period`` (with the run's ``period``, default the
     problem's: the period in which it happened, e.g. 2.4 is in the third), nan for ``"ok"``;
-    fallen: (R,) bool, the fallen rollouts. A fallen rollout is frozen at the state where its fall
+    fallen: (R,) bool, the fallen rollouts; diverged_why: (R,) str, how each diverged one did
+    (``"state"``, ``"control"`` or ``"neighbourhood"``, see the module docstring), ``""`` for the
+    others. A fallen rollout is frozen at the state where its fall
     was detected (the recorded states show the fall from then on); a diverged one is set back to
     its last recorded state. Neither adds to the cost sums after that step, each has
     ``per_rollout`` inf, and the rates average the ``"ok"`` rollouts only (inf when there are none).
@@ -87,6 +96,7 @@ class Rollouts:
     fate_step: Optional[np.ndarray] = None
     fate_stride: Optional[np.ndarray] = None
     fallen: Optional[np.ndarray] = None
+    diverged_why: Optional[np.ndarray] = None
 
     def __post_init__(self):
         # built without fates (only diverged known): every other rollout ran to the end
@@ -102,16 +112,20 @@ class Rollouts:
             object.__setattr__(self, "fate_step", np.full(R, -1, dtype=int))
         if self.fate_stride is None:
             object.__setattr__(self, "fate_stride", np.full(R, np.nan))
+        if self.diverged_why is None:
+            object.__setattr__(self, "diverged_why", np.where(self.fate == "diverged", "state", "").astype("<U13"))
 
     def summary(self) -> dict:
         """JSON-able scalars: the rates, and the fates counted (``diverged``: numerical blow-ups
-        only; ``fallen``: the problem's fall test fired; ``fates``: all three counts)."""
+        only; ``fallen``: the problem's fall test fired; ``fates``: all three counts; ``diverged_why``:
+        the diverged ones counted by how)."""
         fates = {f: int(np.sum(self.fate == f)) for f in ("ok", "fallen", "diverged")}
+        why = {w: int(np.sum(self.diverged_why == w)) for w in ("state", "control", "neighbourhood")}
         return dict(policy=self.policy, steps=self.steps, rollouts=self.rollouts, h=self.h,
                     burn_in=self.burn_in, seed=self.seed, cost_rate=self.cost_rate,
                     cost_rate_stderr=self.cost_rate_stderr, state_cost_rate=self.state_cost_rate,
                     control_cost_rate=self.control_cost_rate, diverged=int(self.diverged.sum()),
-                    fallen=int(self.fallen.sum()), fates=fates)
+                    fallen=int(self.fallen.sum()), fates=fates, diverged_why=why)
 
 
 def simulate(problem: Problem, policy: Policy, x0: np.ndarray, *, steps: int, h: float,
@@ -119,7 +133,8 @@ def simulate(problem: Problem, policy: Policy, x0: np.ndarray, *, steps: int, h:
              record_every: int = 1, progress: bool = False, name: str = "",
              integrator: str = "euler", substeps: int = 1, noise_scale: float = 1.0,
              keep_states: bool = True, states_path=None, on_states: Optional[StatesCallback] = None,
-             chunk_records: Optional[int] = None, period: Optional[float] = None) -> Rollouts:
+             chunk_records: Optional[int] = None, period: Optional[float] = None,
+             neighbourhood=None, control_limit: float = 1e8) -> Rollouts:
     """Roll the closed loop ``u_k = policy(x_k, k)`` forward.
 
     Args:
@@ -156,6 +171,11 @@ def simulate(problem: Problem, policy: Policy, x0: np.ndarray, *, steps: int, h:
             studies; 1: the model's noise).
         period: the period ``Rollouts.fate_stride`` counts in (default ``problem.period``; a
             ring result's own period when it was solved at another).
+        neighbourhood: a :class:`periodic_ocp.neighbourhood.Neighbourhood` (None: not watched):
+            a rollout whose state is outside it for ``neighbourhood.steps`` consecutive steps is
+            ``"diverged"`` (why ``"neighbourhood"``), its fate step the first of those steps.
+        control_limit: a control with a component beyond this, or non-finite, makes its rollout
+            ``"diverged"`` (why ``"control"``) at the state that produced it.
 
     Falls: with ``problem.fall_test`` set, it is evaluated on the start and after every step on
     the rollouts still running; a rollout it flags is ``"fallen"`` at that step and frozen there
@@ -180,12 +200,20 @@ def simulate(problem: Problem, policy: Policy, x0: np.ndarray, *, steps: int, h:
     if not (np.isfinite(noise_scale) and noise_scale >= 0):
         raise InputError("noise_scale", f"must be a finite number >= 0, got {noise_scale!r}")
     period = problem.period if period is None else positive_float("period", period)
+    control_limit = positive_float("control_limit", control_limit)
+    if neighbourhood is not None:
+        if not isinstance(neighbourhood, Neighbourhood):
+            raise InputError("neighbourhood", f"must be a Neighbourhood or None, got {type(neighbourhood).__name__}")
+        if neighbourhood.means.shape[1] != problem.n:
+            raise InputError("neighbourhood", f"has states of size {neighbourhood.means.shape[1]}; the "
+                                              f"problem's are of size {problem.n}")
     X = _start_states(x0, rollouts, problem.n)
     recorder = _Recorder(X, steps, record_every, keep_states, states_path, on_states, chunk_records)
     try:
         return _run(problem, policy, X, recorder, steps=steps, h=h, seed=seed, burn_in=burn_in,
                     record_every=record_every, progress=progress, name=name, integrator=integrator,
-                    substeps=substeps, noise_scale=noise_scale, period=period)
+                    substeps=substeps, noise_scale=noise_scale, period=period,
+                    neighbourhood=neighbourhood, control_limit=control_limit)
     finally:
         recorder.close()  # a run that failed or was interrupted leaves no partial states file
 
@@ -207,7 +235,7 @@ def _fall_flags(fall_test, X: np.ndarray, step: int) -> np.ndarray:
 
 
 def _run(problem, policy, X, recorder, *, steps, h, seed, burn_in, record_every, progress, name,
-         integrator, substeps, noise_scale, period) -> Rollouts:
+         integrator, substeps, noise_scale, period, neighbourhood, control_limit) -> Rollouts:
     """The rollouts' loop of :func:`simulate` (arguments validated), recording through ``recorder``."""
     R, m, sigma = X.shape[0], problem.m, problem.sigma
     rng = np.random.default_rng(seed)
@@ -219,6 +247,8 @@ def _run(problem, policy, X, recorder, *, steps, h, seed, burn_in, record_every,
     fallen = np.zeros(R, dtype=bool)
     fate_step = np.full(R, -1, dtype=int)
     held = X.copy()  # rows of the fallen rollouts: the state at which each fell
+    why = np.full(R, "", dtype="<U13")  # how each diverged rollout diverged
+    away = np.zeros(R, dtype=int)  # consecutive steps outside the neighbourhood, up to now
 
     def check_falls(step: int) -> None:
         """Mark and freeze the running rollouts that the fall test flags at X (after ``step`` steps)."""
@@ -241,22 +271,35 @@ def _run(problem, policy, X, recorder, *, steps, h, seed, burn_in, record_every,
 
     for k in iterator:
         U = np.asarray(policy(X, k), dtype=float).reshape(R, m)
+        finite_u = np.all(np.isfinite(U), axis=1)
+        wild = alive & (~finite_u | (np.abs(np.where(finite_u[:, None], U, 0.0)).max(axis=1) > control_limit))
+        if wild.any():  # the control blew up at x_k: diverged there, integrated no further
+            fate_step[wild], why[wild], held[wild] = k, "control", X[wild]
+            alive &= ~wild
+        run = np.flatnonzero(alive)  # only the running rollouts are integrated
         q_step = np.zeros(R)
         for _ in range(substeps):
-            W = rng.standard_normal((R, m))
-            X, q = _substep(problem, X, U, W, dt, noise_scale * np.sqrt(dt) * sigma, integrator)
-            q_step += q / substeps
+            W = rng.standard_normal((R, m))  # drawn for every rollout: a rollout's noise is its own
+            if run.size:
+                X[run], q = _substep(problem, X[run], U[run], W[run], dt, noise_scale * np.sqrt(dt) * sigma,
+                                     integrator)
+                q_step[run] += q / substeps
         if k >= burn_in:
-            uc = np.einsum("rm,rm->r", U, U) / (2 * sigma ** 2)
-            total += np.where(alive, q_step + uc, 0.0)
+            uc = np.einsum("rm,rm->r", np.where(alive[:, None], U, 0.0), np.where(alive[:, None], U, 0.0))
+            total += np.where(alive, q_step + uc / (2 * sigma ** 2), 0.0)
             q_total += np.where(alive, q_step, 0.0)
-        if fallen.any():
-            X[fallen] = held[fallen]  # fallen rollouts stay where they fell
-        bad = ~np.all(np.isfinite(X), axis=1) | (np.abs(X).max(axis=1) > 1e8)
-        if bad.any():
-            fate_step[bad & alive] = k + 1
+        bad = alive & (~np.all(np.isfinite(X), axis=1) | (np.abs(np.where(np.isfinite(X), X, np.inf)).max(axis=1) > 1e8))
+        if bad.any():  # a numerical blow-up: set back to its last recorded state
+            fate_step[bad], why[bad], held[bad] = k + 1, "state", last[bad]
             alive &= ~bad
-            X[bad] = last[bad]  # freeze diverged rollouts
+        if neighbourhood is not None and alive.any():
+            idx = np.flatnonzero(alive)
+            away[idx] = np.where(neighbourhood.outside(X[idx]), away[idx] + 1, 0)
+            gone = idx[away[idx] >= neighbourhood.steps]
+            if gone.size:  # off the cycle for the stated steps: diverged from the first of them
+                fate_step[gone], why[gone], held[gone] = k + 2 - away[gone], "neighbourhood", X[gone]
+                alive[gone] = False
+        X[~alive] = held[~alive]  # every ended rollout stays where it ended
         check_falls(k + 1)
         if (k + 1) % record_every == 0:
             last = X.copy()
@@ -272,12 +315,13 @@ def _run(problem, policy, X, recorder, *, steps, h, seed, burn_in, record_every,
     per, rate, stderr, qrate = _rates(total, q_total, alive, steps - burn_in)
     diverged = ~alive & ~fallen
     fate = np.where(fallen, "fallen", np.where(diverged, "diverged", "ok")).astype("<U8")
+    why = np.where(diverged, why, "")
     stride = np.where(alive, np.nan, fate_step * h / period)
     return Rollouts(policy=name, steps=steps, rollouts=R, h=h, burn_in=int(burn_in), seed=seed,
                     states=states, cost_rate=rate, cost_rate_stderr=stderr,
                     state_cost_rate=qrate, control_cost_rate=(rate - qrate) if alive.any() else float("inf"), per_rollout=per,
                     diverged=diverged, states_path=path, fate=fate, fate_step=fate_step,
-                    fate_stride=stride, fallen=fallen)
+                    fate_stride=stride, fallen=fallen, diverged_why=why)
 
 
 class _Recorder:
@@ -488,20 +532,33 @@ def simulate_result(result, problem: Problem, policy: str = "nearest", *, steps:
                     burn_in: Optional[int] = None, progress: bool = False, record_every: int = 1,
                     integrator: str = "euler", substeps: int = 1, keep_states: bool = False,
                     states_path=None, on_states: Optional[StatesCallback] = None,
-                    chunk_records: Optional[int] = None) -> Rollouts:
+                    chunk_records: Optional[int] = None, neighbourhood: Optional[float] = DEFAULT_RADIUS,
+                    neighbourhood_steps: Optional[int] = None) -> Rollouts:
     """Simulate a converged ring result's policy from its first mean, at the ring's step.
 
     Keeps only the running statistics unless ``keep_states`` (every ``record_every``-th state in
     memory), ``states_path`` (the same written to an .npy file, chunk by chunk) or ``on_states``
     (each chunk given to a callback), see :func:`simulate`.
+
+    neighbourhood: the radius, in marginal spreads, of the ring's neighbourhood
+    (:class:`periodic_ocp.neighbourhood.Neighbourhood` of the policy's law, default 10); a rollout
+    outside it for ``neighbourhood_steps`` consecutive steps (default the ring's N, one period) is
+    ``"diverged"``. None does not watch it.
     """
     if states_path is not None:
         keep_states = True
+    if neighbourhood is not None:  # its settings checked before any work
+        radius = positive_float("neighbourhood", neighbourhood)
+        ahead = result.N if neighbourhood_steps is None else integer("neighbourhood_steps", neighbourhood_steps, 1)
+    elif neighbourhood_steps is not None:
+        raise InputError("neighbourhood_steps", "was given with neighbourhood=None; give a radius too, "
+                                                "or drop neighbourhood_steps")
     pol = make_policy(result, problem, policy, gains)
     if burn_in is None:
         burn_in = min(result.N, steps // 2)
+    watch = None if neighbourhood is None else Neighbourhood.of_law(pol.law, radius, ahead)
     return simulate(problem, pol, result.means[0], steps=steps, h=result.h, rollouts=rollouts,
                     seed=seed, burn_in=burn_in, record_every=record_every, progress=progress,
                     name=pol.name, integrator=integrator, substeps=substeps, keep_states=keep_states,
                     states_path=states_path, on_states=on_states, chunk_records=chunk_records,
-                    period=result.period)
+                    period=result.period, neighbourhood=watch)

@@ -576,12 +576,13 @@ def test_double_support_forces_are_symmetric_and_smooth(walker_pair):
     assert (np.abs(J - fd) / rows).max() <= 1e-6, (np.abs(J - fd) / rows).max()
 
 
-def test_clearance_term_against_pinocchio_kinematics(walker_pair):
+def test_clearance_term_against_pinocchio_kinematics():
     """cost(clearance) - cost(none) = w sum_k sigmoid((c - z_k) / width) (vx_k^2 + a vz_k^2),
     heights and velocities from pinocchio's frame placements and Jacobians: zero standing still,
     about w K v^2 for feet sliding at v on the ground, nothing a metre up, and (with a) the
     vertical speed of a foot coming down near the ground."""
-    plain = walker_pair[0]
+    from periodic_ocp.problems.walker import walker_spec
+    plain = build(walker_spec(clearance_weight=0.0))  # the walker's default has a clearance term of its own
     cl = Clearance(weight=0.5, height=0.03, width=0.01, vertical=2.0)
     spec = dataclasses.replace(plain.spec, cost=dataclasses.replace(plain.spec.cost, clearance=cl))
     clear = build(spec)
