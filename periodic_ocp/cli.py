@@ -36,7 +36,10 @@ from .plotting import save_result_figures
 from .recipe import solve_recipe
 from .result import RingResult, check_out_path, save_with_fallback
 from .simulate import simulate_result
-from .solver import solve
+from .compiled.rings import compile_mode
+from .period_search import free_period
+from .period_search import validate_bounds as validate_period_bounds
+from .solver import resolve_options, solve
 from .validation import validate_seed
 
 EXIT_OK, EXIT_NOT_CONVERGED, EXIT_BAD_INPUT = 0, 1, 2
@@ -53,6 +56,16 @@ def _param(text: str):
         return key, value
 
 
+def _period(text: str):
+    """``--period``: a number, or ``free`` (the period chosen by :mod:`periodic_ocp.period_search`)."""
+    if text == "free":
+        return "free"
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--period must be a number or 'free', got {text!r}") from None
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="periodic-ocp", description=(
         "Optimal limit-cycle control as Gaussian inference on a ring (Tassa, Erez and Todorov)."))
@@ -61,7 +74,12 @@ def _parser() -> argparse.ArgumentParser:
     s = sub.add_parser("solve", help="find the limit cycle, covariance and feedback gains")
     s.add_argument("problem", help="problem name (e.g. oscillator) or path/to/problem.py[:factory]")
     s.add_argument("--N", type=int, default=None, help="ring size (default: the problem's)")
-    s.add_argument("--period", type=float, default=None, help="period T (default: the problem's)")
+    s.add_argument("--period", type=_period, default=None,
+                   help="period T (default: the problem's), or 'free': the period in --period-bounds "
+                        "that minimises the closed-loop average cost rate (at most 15 ring solves)")
+    s.add_argument("--period-bounds", type=float, nargs=2, default=None, metavar=("LO", "HI"),
+                   help="with --period free: the search interval, 0 < LO < HI (default: half and "
+                        "twice the problem's period)")
     s.add_argument("--seed", type=int, default=0, help="seed of the initial guess (default 0)")
     s.add_argument("--backend", choices=("newton", "ipopt"), default=None, help="default newton")
     s.add_argument("--hessian", choices=("exact", "gauss-newton"), default=None, help="default exact")
@@ -265,12 +283,19 @@ def _every_stage_overrides(args) -> dict:
 
 def _solve(args) -> int:
     validate_seed(args.seed)  # both before any work
+    if args.period_bounds is not None and args.period != "free":
+        raise InputError("--period-bounds", "applies only with --period free")
+    if args.period == "free" and args.period_bounds is not None:
+        validate_period_bounds(args.period_bounds, field="--period-bounds")
     if args.out is not None:
         args.out = check_out_path(args.out, "--out")
     problem, plan, source = _load(args.problem, dict(args.param), load_with_source)
     overrides = _solve_overrides(args)
     stages = None
-    if plan.recipe and not args.no_recipe:
+    search = None
+    if args.period == "free":
+        result, search = _free_period(args, problem, plan, overrides)
+    elif plan.recipe and not args.no_recipe:
         plan.check_for(problem)
         log = (lambda line: print(line, file=sys.stderr, flush=True)) if not args.json else None
         result, reports = solve_recipe(problem, plan, N=args.N, period=args.period, seed=args.seed,
@@ -283,6 +308,13 @@ def _solve(args) -> int:
     result = dataclasses.replace(result, problem_spec=_portable_spec(args.problem, source),
                                  problem_source=source)
     summary = result.summary()
+    search_line = ""
+    if search is not None:
+        summary["period_search"] = search.to_dict()
+        search_line = (f"  free period: T = {search.period:.6g} of {len(search.evaluations)} ring solves in "
+                       f"[{search.bounds[0]:g}, {search.bounds[1]:g}]"
+                       + ("" if search.found else " -- NO period had a finite closed-loop rate: not a solution")
+                       + "\n")
     recipe_line = ""
     if stages is not None:
         summary["recipe"] = [{k: v for k, v in st.items() if k != "means"} for st in stages]
@@ -299,7 +331,7 @@ def _solve(args) -> int:
         summary["out_error"] = f"could not write {args.out}: {out_error}"
         print(f"periodic-ocp solve: error: --out: could not write {args.out} after the solve ({out_error}); "
               f"the result is saved in {written} instead", file=sys.stderr)
-    text = (f"{result.status.value}: {result.message}\n" + recipe_line +
+    text = (f"{result.status.value}: {result.message}\n" + recipe_line + search_line +
             f"  iterations {result.iterations}, solve {result.solve_seconds * 1e3:.1f} ms, "
             f"build {result.build_seconds * 1e3:.1f} ms (compile {result.compile_seconds * 1e3:.1f} ms), "
             f"posterior {result.posterior_seconds * 1e3:.1f} ms\n"
@@ -309,7 +341,27 @@ def _solve(args) -> int:
     _emit(args, summary, text)
     if out_error is not None:
         return EXIT_BAD_INPUT
+    if search is not None and not search.found:
+        return EXIT_NOT_CONVERGED
     return EXIT_OK if result.converged else EXIT_NOT_CONVERGED
+
+
+def _free_period(args, problem, plan, overrides):
+    """``solve --period free``: the search, its record attached to the best period's result."""
+    if plan.recipe and not args.no_recipe:
+        raise InputError("--period", f"free: {args.problem} is solved by a staged recipe, whose stages and "
+                                     "compiled libraries belong to its period; give a period, or pass "
+                                     "--no-recipe to search over plain solves")
+    options = resolve_options({**overrides, **_every_stage_overrides(args)}, plan)
+    if compile_mode(problem, options) == "on":
+        raise InputError("--period", "free: with --compile on the riccati gains' discrete model is compiled "
+                                     "for each step h, so h is not a runtime input and every period tried "
+                                     "would compile; use --compile background (the default) or off")
+    bounds = args.period_bounds or (0.5 * problem.period, 2.0 * problem.period)
+    log = (lambda line: print(line, file=sys.stderr, flush=True)) if not args.json else None
+    search = free_period(problem, bounds, N=args.N, seed=args.seed, options=options, log=log)
+    result = dataclasses.replace(search.result, period_search=search.to_dict())
+    return result, search
 
 
 def _result_problem(result: RingResult, problem_path, command: str = "simulate"):
@@ -367,6 +419,9 @@ def _simulate(args) -> int:
             f"average cost rate {roll.cost_rate:.5g} +- {roll.cost_rate_stderr:.2g}"
             + (f" ({int(roll.fallen.sum())} fallen, {int(roll.diverged.sum())} diverged)" if roll.fallen.any()
                else f" ({int(roll.diverged.sum())} diverged)"))
+    for name, rate in roll.rotation_rate.items():
+        turn = problem.winding[name]
+        text += f"\n  {name} winds at {rate:.5g} per unit time ({rate / turn:.5g} turns)"
     if roll.diverged.any():
         how = summary["diverged_why"]
         words = {"state": "by a numerical blow-up of the state", "control": "by a blow-up of the control",

@@ -15,6 +15,7 @@ from typing import Iterable
 import numpy as np
 
 from .errors import InputError
+from .winding import wrap
 
 
 def affine_power(P: np.ndarray, c: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
@@ -32,17 +33,21 @@ def affine_power(P: np.ndarray, c: np.ndarray, k: int) -> tuple[np.ndarray, np.n
     return A, b
 
 
-def closure_order(P: np.ndarray, c: np.ndarray, max_order: int = 8) -> int:
+def closure_order(P: np.ndarray, c: np.ndarray, max_order: int = 8, turns=None) -> int:
     """Smallest k <= max_order with ``T^k = id`` for ``T(x) = P x + c``; raises InputError if none.
 
-    P (n, n), c (n,). The identity has order 1, a mirror (``P^2 = I``, ``P c = -c``) order 2.
+    P (n, n), c (n,); turns (n,): each winding coordinate's turn, 0 elsewhere
+    (:mod:`periodic_ocp.winding`), along which ``T^k`` need only return modulo the turn. The
+    identity has order 1, a mirror (``P^2 = I``, ``P c = -c``) order 2, a rotor's whole turn on a
+    winding angle order 1.
     """
     n = P.shape[0]
+    turns = np.zeros(n) if turns is None else np.asarray(turns, dtype=float)
     A, b = np.eye(n), np.zeros(n)
     scale = 1.0 + np.abs(c).max()
     for k in range(1, max_order + 1):
         A, b = P @ A, P @ b + c
-        if np.allclose(A, np.eye(n), atol=1e-12) and np.abs(b).max() <= 1e-12 * scale:
+        if np.allclose(A, np.eye(n), atol=1e-12) and np.abs(wrap(b, turns)).max() <= 1e-12 * scale:
             return k
     raise InputError("closure_P", f"the closure map x -> P x + c is not periodic of order <= {max_order}: "
                                   "a time-invariant law cannot be unfolded over it")
@@ -85,11 +90,12 @@ def cycle_at(means: np.ndarray, P: np.ndarray, c: np.ndarray, phi: np.ndarray) -
     return (1 - f) * pts[: len(i)] + f * pts[len(i):]
 
 
-def orbit(means: np.ndarray, P: np.ndarray, c: np.ndarray) -> np.ndarray:
+def orbit(means: np.ndarray, P: np.ndarray, c: np.ndarray, turns=None) -> np.ndarray:
     """The means over the closure's orbit: means (N, n) -> (order N, n), copy k is ``T^k(xbar)``;
-    one copy when the closure never returns to the identity (a rotor's turn)."""
+    one copy when the closure returns modulo the winding coordinates' ``turns`` at once (a
+    rotor's turn) or never returns."""
     try:
-        order = closure_order(P, c)
+        order = closure_order(P, c, turns=turns)
     except InputError:
         order = 1
     return np.vstack([copies(means, P, c, [k])[k] for k in range(order)])
@@ -114,7 +120,7 @@ def gains_at(L: np.ndarray, tangents: np.ndarray, phi: np.ndarray, P: np.ndarray
     return np.array(Ls), np.array(ts)
 
 
-def unfold_law(means, next_means, gains, cov, P, c):
+def unfold_law(means, next_means, gains, cov, P, c, turns=None):
     """The per-node law over the whole orbit of the closure ``T(x) = P x + c``.
 
     One ring is only part of the orbit in state space when T is not the identity. Copy j of the
@@ -122,8 +128,9 @@ def unfold_law(means, next_means, gains, cov, P, c):
     time-invariant policy finds the state's node in any copy.
 
     means, next_means (N, n), gains, cov (N, n, n), P (n, n), c (n,) -> the same four with k N
-    rows, k the order of T (unchanged for the identity closure)."""
-    k = closure_order(np.asarray(P, dtype=float), np.asarray(c, dtype=float))
+    rows, k the order of T modulo the winding coordinates' ``turns`` (unchanged for the identity
+    closure and for a whole turn of a winding angle)."""
+    k = closure_order(np.asarray(P, dtype=float), np.asarray(c, dtype=float), turns=turns)
     out = [[means], [next_means], [gains], [cov]]
     P_inv = np.linalg.inv(P) if k > 1 else None
     Pj, Pj_inv = np.eye(P.shape[0]), np.eye(P.shape[0])

@@ -24,6 +24,7 @@ on both sides.
 from __future__ import annotations
 
 import dataclasses
+from typing import Optional
 
 import numpy as np
 
@@ -40,13 +41,15 @@ class Neighbourhood:
 
     means: (N, n) the nodes (the law's, unfolded over the closure's orbit); spreads: (N, n) the
     marginal standard deviations, > 0; radius: spreads, > 0; steps: how many consecutive steps
-    outside make a rollout diverged, >= 1.
+    outside make a rollout diverged, >= 1; turns: (n,) the winding coordinates' turns (0 where a
+    coordinate does not wind; None: none winds), along which differences are taken modulo the turn.
     """
 
     means: np.ndarray
     spreads: np.ndarray
     radius: float = DEFAULT_RADIUS
     steps: int = 1
+    turns: Optional[np.ndarray] = None
 
     def __post_init__(self):
         means = np.asarray(self.means, dtype=float)
@@ -63,6 +66,10 @@ class Neighbourhood:
         object.__setattr__(self, "spreads", spreads)
         object.__setattr__(self, "radius", radius)
         object.__setattr__(self, "steps", integer("steps", self.steps, 1))
+        turns = np.zeros(means.shape[1]) if self.turns is None else np.asarray(self.turns, dtype=float)
+        if turns.shape != (means.shape[1],) or not np.all(np.isfinite(turns)) or np.any(turns < 0):
+            raise InputError("turns", f"must be {means.shape[1]} finite turns >= 0 (0: not winding), got {self.turns!r}")
+        object.__setattr__(self, "turns", turns)
 
     @property
     def _by_coordinate(self):
@@ -73,6 +80,12 @@ class Neighbourhood:
             object.__setattr__(self, "_cols", cached)
         return cached
 
+    def _difference(self, Y: np.ndarray, means_t: np.ndarray, j: int) -> np.ndarray:
+        """Coordinate j of every state minus every node, (r, N), modulo its turn if it winds."""
+        D = Y[:, j:j + 1] - means_t[j]
+        turn = self.turns[j]
+        return D - turn * np.floor(D / turn + 0.5) if turn > 0 else D
+
     @classmethod
     def of_law(cls, law, radius: float = DEFAULT_RADIUS, steps: int = 1) -> "Neighbourhood":
         """The neighbourhood of a :class:`periodic_ocp.policy.FeedbackLaw` (its unfolded means and
@@ -81,7 +94,7 @@ class Neighbourhood:
         make every state far."""
         spreads = np.sqrt(np.maximum(np.einsum("nii->ni", np.asarray(law.cov, dtype=float)), 0.0))
         floor = 1e-9 * max(float(spreads.max()), 1e-300)
-        return cls(law.means, np.maximum(spreads, floor), radius, steps)
+        return cls(law.means, np.maximum(spreads, floor), radius, steps, law.turns)
 
     def distance(self, X: np.ndarray) -> np.ndarray:
         """Each state's distance to the ring in marginal spreads: X (R, n) -> (R,), inf for a
@@ -97,9 +110,9 @@ class Neighbourhood:
             Y = X[start:start + block]
             # one coordinate at a time: an (r, N) running maximum is several times faster than a
             # reduction over an (r, N, n) array's short last axis
-            acc = np.abs(Y[:, :1] - means_t[0]) * inv_t[0]
+            acc = np.abs(self._difference(Y, means_t, 0)) * inv_t[0]
             for j in range(1, n):
-                np.maximum(acc, np.abs(Y[:, j:j + 1] - means_t[j]) * inv_t[j], out=acc)
+                np.maximum(acc, np.abs(self._difference(Y, means_t, j)) * inv_t[j], out=acc)
             out[start:start + block] = acc.min(axis=1)
         return np.where(np.all(np.isfinite(X), axis=1), out, np.inf)
 

@@ -37,6 +37,7 @@ import dataclasses
 import numpy as np
 
 from .closure import unfold_law
+from .winding import wrap
 from .controls import control_from_target
 from .errors import InputError
 from .problem import Problem
@@ -75,7 +76,7 @@ class FeedbackLaw:
                                       "noise-floor mode: a result of the exact singular-noise mode has none); "
                                       "choose 'ring' or 'chain', or solve again with singular_noise='floor'")
         means, nxt, K, cov = unfold_law(result.means, result.next_means, K, result.cov,
-                                        result.closure_P, result.closure_c)
+                                        result.closure_P, result.closure_c, turns=problem.turns)
         return cls(problem, means, nxt, K, cov, result.h)
 
     @property
@@ -83,10 +84,25 @@ class FeedbackLaw:
         """The number of node laws (the unfolded orbit's nodes)."""
         return self.means.shape[0]
 
+    @property
+    def turns(self) -> np.ndarray:
+        """The problem's winding turns (n,), 0 where a coordinate does not wind."""
+        return self.problem.turns
+
+    def errors(self, X: np.ndarray, idx: np.ndarray) -> np.ndarray:
+        """``x - xbar_i`` for states X (R, n) and nodes idx (R,), modulo the winding turns: (R, n)."""
+        return wrap(X - self.means[idx], self.turns)
+
     def targets(self, X: np.ndarray, idx: np.ndarray) -> np.ndarray:
-        """Conditional means for states X (R, n) under node laws idx (R,): (R, n)."""
-        dx = X - self.means[idx]
-        return self.next_means[idx] + np.einsum("rij,rj->ri", self.gains[idx], dx)
+        """Conditional means for states X (R, n) under node laws idx (R,): (R, n), in X's own
+        unwrapped frame: ``x + (xbar_{i+1} - xbar_i) + (K_i - I) d`` with ``d`` the error modulo
+        the turns (without winding coordinates exactly ``xbar_{i+1} + K_i (x - xbar_i)``)."""
+        if not np.any(self.turns):
+            dx = X - self.means[idx]
+            return self.next_means[idx] + np.einsum("rij,rj->ri", self.gains[idx], dx)
+        d = self.errors(X, idx)
+        step = self.next_means[idx] - self.means[idx]
+        return X + step + np.einsum("rij,rj->ri", self.gains[idx], d) - d
 
     def controls(self, X: np.ndarray, targets: np.ndarray) -> np.ndarray:
         """The controls (R, m) whose Euler step takes states X (R, n) to ``targets`` (R, n)."""
@@ -98,7 +114,7 @@ class FeedbackLaw:
         cutoff = w.max(axis=1, keepdims=True) * 1e-12
         winv = np.where(w > cutoff, 1.0 / np.maximum(w, cutoff), 0.0)
         Lam = np.einsum("nij,nj,nkj->nik", V, winv, V)
-        chord = np.roll(self.means, -1, axis=0) - np.roll(self.means, 1, axis=0)
+        chord = wrap(np.roll(self.means, -1, axis=0) - np.roll(self.means, 1, axis=0), self.turns)
         s = 0.5 * np.linalg.norm(chord, axis=1)
         s = np.where(s > 0, s, 1.0)
         t = chord / (2 * s[:, None])
@@ -118,10 +134,17 @@ class ClockPolicy:
         return self.law.controls(X, self.law.targets(X, idx))
 
 
-def _quadratic_forms(Lam: np.ndarray, means: np.ndarray):
+def _quadratic_forms(Lam: np.ndarray, means: np.ndarray, turns=None):
     """Precompute ``(x - m_i)^T Lam_i (x - m_i)`` for all nodes as three matrix products
-    (vectorised over states and nodes; the policies call this every simulation step)."""
+    (vectorised over states and nodes; the policies call this every simulation step). With
+    winding coordinates (``turns`` (n,), 0 elsewhere) the differences are taken modulo the turns,
+    node by node: (R, N, n) differences instead of the expansion."""
     N, n = means.shape
+    if turns is not None and np.any(turns):
+        def wrapped_forms(X: np.ndarray) -> np.ndarray:
+            D = wrap(X[:, None, :] - means[None], turns)  # (R, N, n)
+            return np.einsum("rni,nij,rnj->rn", D, Lam, D)
+        return wrapped_forms
     quad = Lam.reshape(N, n * n).T                      # (n^2, N)
     lin = -2 * np.einsum("nij,nj->ni", Lam, means).T    # (n, N)
     const = np.einsum("ni,nij,nj->n", means, Lam, means)
@@ -143,7 +166,7 @@ class NearestMeanPolicy:
         self.name = "nearest" if metric == "euclidean" else "nearest-mahalanobis"
         n = law.means.shape[1]
         Lam = law.selection_precisions() if metric == "mahalanobis" else np.broadcast_to(np.eye(n), law.cov.shape)
-        self._forms = _quadratic_forms(np.ascontiguousarray(Lam), law.means)
+        self._forms = _quadratic_forms(np.ascontiguousarray(Lam), law.means, law.turns)
 
     def select(self, X: np.ndarray) -> np.ndarray:
         """Index (R,) of the selected node for each state of X (R, n)."""
@@ -167,7 +190,7 @@ class MixturePolicy:
         self._Lam = law.selection_precisions()
         sign, logdet = np.linalg.slogdet(self._Lam)
         self._half_logdet = 0.5 * logdet
-        self._forms = _quadratic_forms(self._Lam, law.means)
+        self._forms = _quadratic_forms(self._Lam, law.means, law.turns)
         N, n = law.means.shape
         self._K = law.gains.reshape(N, n * n)
         # E[x'|x] = (sum_i w_i K_i) x + sum_i w_i b_i with b_i = xbar_{i+1} - K_i xbar_i
@@ -183,6 +206,12 @@ class MixturePolicy:
     def __call__(self, X: np.ndarray, k: int = 0) -> np.ndarray:
         W = self.weights(X)
         R, n = X.shape
+        turns = self.law.turns
+        if np.any(turns):  # each component's target in X's own frame (FeedbackLaw.targets)
+            D = wrap(X[:, None, :] - self.law.means[None], turns)  # (R, N, n)
+            step = self.law.next_means - self.law.means
+            parts = step[None] + np.einsum("nij,rnj->rni", self.law.gains, D) - D
+            return self.law.controls(X, X + np.einsum("rn,rni->ri", W, parts))
         Kbar = (W @ self._K).reshape(R, n, n)
         target = np.einsum("rij,rj->ri", Kbar, X) + W @ self._b
         return self.law.controls(X, target)

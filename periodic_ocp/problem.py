@@ -23,6 +23,8 @@ import casadi as ca
 import numpy as np
 
 from . import evaluation
+from . import winding as winding_
+from .closure import closure_order
 from .errors import InputError
 from .validation import finite_float, positive_float, validate_N, validate_period
 
@@ -72,6 +74,11 @@ class Problem:
             must lie in (``None``: unbounded on that side), checked whenever values are set
             (:meth:`with_runtime_params`, result files): a value the model cannot take, such as a
             smoothing of 0, is refused by name instead of reaching the compiled code.
+        winding: ``{state name: turn}`` of the coordinates that live on a circle (an angle that
+            keeps turning: ``{"theta": 2 * pi}``); a closure may shift them by whole turns, and
+            everything that compares a state with the ring takes their difference modulo the turn
+            (:mod:`periodic_ocp.winding`). A closure that never returns otherwise is refused,
+            naming the coordinate to declare.
         fall_test: optional ``f(X (R, n)) -> (R,) bool``, True where a state has failed in a way
             the model cannot recover from (a walker fallen: trunk low, a body point through the
             ground); the simulator stops such a rollout at that step (its fate ``"fallen"``,
@@ -94,6 +101,7 @@ class Problem:
     params: Mapping[str, Any] = dataclasses.field(default_factory=dict)
     runtime_params: Mapping[str, float] = dataclasses.field(default_factory=dict)
     runtime_param_bounds: Mapping[str, tuple] = dataclasses.field(default_factory=dict)
+    winding: Mapping[str, float] = dataclasses.field(default_factory=dict)
     fall_test: Optional[Callable[[np.ndarray], np.ndarray]] = dataclasses.field(default=None, compare=False)
     # {field: (Function of (x, theta), the Function of x derived from it)}, filled in
     # __post_init__; an init field only so that dataclasses.replace carries it (see there)
@@ -132,6 +140,8 @@ class Problem:
         c.setflags(write=False)
         object.__setattr__(self, "closure_P", P)
         object.__setattr__(self, "closure_c", c)
+        object.__setattr__(self, "winding", winding_.validate(self.winding, names))
+        self._check_closure_returns()
         if self.noise_perp is not None:
             if not isinstance(self.noise_perp, ca.Function) or self.noise_perp.size_in(0) != (n, 1):
                 raise InputError("noise_perp", f"must be a casadi.Function of x ({n}, 1)")
@@ -144,6 +154,36 @@ class Problem:
             raise InputError("fall_test", f"must be None or callable as f(X (R, n)) -> (R,) bool, got "
                                           f"{type(self.fall_test).__name__}")
         object.__setattr__(self, "params", dict(self.params))
+
+    def _check_closure_returns(self) -> None:
+        """A shift on a coordinate not declared winding, which P leaves alone, never returns: it is
+        refused here with what to declare. P must respect the winding coordinates
+        (:func:`periodic_ocp.winding.check`)."""
+        turns = self.turns
+        winding_.check(self.closure_P, turns, self.state_names)
+        if self.has_identity_closure:
+            return
+        try:
+            closure_order(self.closure_P, self.closure_c, turns=turns)
+        except InputError:
+            P, c = self.closure_P, self.closure_c
+            # a coordinate P leaves alone and c shifts never comes back: name it and its turn
+            free = [j for j in range(self.n) if turns[j] == 0 and c[j] != 0
+                    and np.array_equal(P[j], np.eye(self.n)[j])]
+            if free:
+                hint = ", ".join(f"{self.state_names[j]!r}: {float(abs(c[j]))!r}" for j in free)
+                raise InputError("closure_c", f"shifts {', '.join(repr(self.state_names[j]) for j in free)} "
+                                              f"every period and the orbit never returns; if "
+                                              f"{'it is an angle that keeps' if len(free) == 1 else 'they are angles that keep'} "
+                                              f"turning, declare winding={{{hint}}} (a "
+                                              "shift of whole turns), else close the ring without the shift") from None
+            # any other closure of infinite order still solves (a ring closes through any P);
+            # only a time-invariant law cannot be unfolded over it, and says so when asked
+
+    @property
+    def turns(self) -> np.ndarray:
+        """Each state coordinate's turn (n,): the winding ones' (:attr:`winding`), 0 elsewhere."""
+        return winding_.turns_vector(self.winding, self.state_names)
 
     def _bind_runtime_params(self):
         """Validate ``runtime_params`` and the Functions, and set the fields to the Functions of

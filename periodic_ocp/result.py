@@ -101,6 +101,8 @@ class RingResult:
     problem_source: dict = dataclasses.field(default_factory=dict)
     # the problem's values at a few nodes of the cycle (problem_fingerprint); {}: not recorded
     problem_fingerprint: dict = dataclasses.field(default_factory=dict)
+    # the free period's search that chose this period (periodic_ocp.period_search); {}: none
+    period_search: dict = dataclasses.field(default_factory=dict)
     multipliers: Optional[np.ndarray] = None
     cov: Optional[np.ndarray] = None
     cov_next: Optional[np.ndarray] = None
@@ -173,6 +175,7 @@ class RingResult:
         meta["runtime_params"] = {k: float(v) for k, v in self.runtime_params.items()}
         meta["problem_source"] = _jsonable(dict(self.problem_source))
         meta["problem_fingerprint"] = _jsonable(dict(self.problem_fingerprint))
+        meta["period_search"] = _jsonable(dict(self.period_search))
         meta.update(format=FORMAT, version=VERSION, status=self.status.value,
                     history_keys=list(HISTORY_KEYS),
                     checksums={k: _digest(v) for k, v in arrays.items()})
@@ -234,6 +237,10 @@ class RingResult:
         fields["runtime_params"] = dict(runtime)
         fields["problem_source"] = _source(path, meta.get("problem_source"))
         fields["problem_fingerprint"] = meta.get("problem_fingerprint", {})
+        search = meta.get("period_search", {})
+        if not isinstance(search, dict):
+            raise ResultFileError(path, f"'period_search' must be a mapping, got {type(search).__name__}")
+        fields["period_search"] = search
         fields["hessian_shape"] = tuple(fields["hessian_shape"])
         fields["continuation_periods"] = tuple(fields["continuation_periods"])
         fields["continuation_floors"] = tuple(fields["continuation_floors"])

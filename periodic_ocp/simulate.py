@@ -74,7 +74,10 @@ class Rollouts:
     (``"state"``, ``"control"`` or ``"neighbourhood"``, see the module docstring), ``""`` for the
     others. A fallen rollout is frozen at the state where its fall
     was detected (the recorded states show the fall from then on); a diverged one is set back to
-    its last recorded state. Neither adds to the cost sums after that step, each has
+    its last recorded state. rotation_rate: ``{name: rate}`` for each winding coordinate of the
+    problem (:attr:`periodic_ocp.problem.Problem.winding`), its mean advance per unit time over
+    steps >= burn_in, averaged over the ``"ok"`` rollouts (nan when none): the states are kept
+    unwrapped, so turns add up. Neither adds to the cost sums after that step, each has
     ``per_rollout`` inf, and the rates average the ``"ok"`` rollouts only (inf when there are none).
     """
 
@@ -97,6 +100,7 @@ class Rollouts:
     fate_stride: Optional[np.ndarray] = None
     fallen: Optional[np.ndarray] = None
     diverged_why: Optional[np.ndarray] = None
+    rotation_rate: Optional[dict] = None
 
     def __post_init__(self):
         # built without fates (only diverged known): every other rollout ran to the end
@@ -121,11 +125,12 @@ class Rollouts:
         the diverged ones counted by how)."""
         fates = {f: int(np.sum(self.fate == f)) for f in ("ok", "fallen", "diverged")}
         why = {w: int(np.sum(self.diverged_why == w)) for w in ("state", "control", "neighbourhood")}
+        rates = {k: float(v) for k, v in (self.rotation_rate or {}).items()}
         return dict(policy=self.policy, steps=self.steps, rollouts=self.rollouts, h=self.h,
                     burn_in=self.burn_in, seed=self.seed, cost_rate=self.cost_rate,
                     cost_rate_stderr=self.cost_rate_stderr, state_cost_rate=self.state_cost_rate,
                     control_cost_rate=self.control_cost_rate, diverged=int(self.diverged.sum()),
-                    fallen=int(self.fallen.sum()), fates=fates, diverged_why=why)
+                    fallen=int(self.fallen.sum()), fates=fates, diverged_why=why, rotation_rate=rates)
 
 
 def simulate(problem: Problem, policy: Policy, x0: np.ndarray, *, steps: int, h: float,
@@ -269,7 +274,10 @@ def _run(problem, policy, X, recorder, *, steps, h, seed, burn_in, record_every,
         iterator = tqdm(iterator, desc=f"simulate {name or ''}".strip(), unit="step", leave=False)
     dt = h / substeps
 
+    at_burn_in = X.copy()  # x_{burn_in}, where the rotation rates start counting
     for k in iterator:
+        if k == burn_in:
+            at_burn_in = X.copy()
         U = np.asarray(policy(X, k), dtype=float).reshape(R, m)
         finite_u = np.all(np.isfinite(U), axis=1)
         wild = alive & (~finite_u | (np.abs(np.where(finite_u[:, None], U, 0.0)).max(axis=1) > control_limit))
@@ -316,12 +324,17 @@ def _run(problem, policy, X, recorder, *, steps, h, seed, burn_in, record_every,
     diverged = ~alive & ~fallen
     fate = np.where(fallen, "fallen", np.where(diverged, "diverged", "ok")).astype("<U8")
     why = np.where(diverged, why, "")
+    rates = {}
+    for name in problem.winding:  # alive rollouts ran every step: their advance over the counted ones
+        j = problem.state_names.index(name)
+        advance = (X[alive, j] - at_burn_in[alive, j]) / ((steps - burn_in) * h)
+        rates[name] = float(advance.mean()) if alive.any() else float("nan")
     stride = np.where(alive, np.nan, fate_step * h / period)
     return Rollouts(policy=name, steps=steps, rollouts=R, h=h, burn_in=int(burn_in), seed=seed,
                     states=states, cost_rate=rate, cost_rate_stderr=stderr,
                     state_cost_rate=qrate, control_cost_rate=(rate - qrate) if alive.any() else float("inf"), per_rollout=per,
                     diverged=diverged, states_path=path, fate=fate, fate_step=fate_step,
-                    fate_stride=stride, fallen=fallen, diverged_why=why)
+                    fate_stride=stride, fallen=fallen, diverged_why=why, rotation_rate=rates)
 
 
 class _Recorder:

@@ -17,6 +17,7 @@ A staged solve (a problem's recipe of several solves) is :func:`periodic_ocp.rec
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from typing import Callable, Optional
 
@@ -76,16 +77,20 @@ def build_ring(problem: Problem, N: Optional[int] = None, period: Optional[float
     return ring
 
 
-def solve(problem: Problem, N: Optional[int] = None, period: Optional[float] = None, *,
+def solve(problem: Problem, N: Optional[int] = None, period=None, *,
           X0: Optional[np.ndarray] = None, seed: Optional[int] = None,
           options: Optional[Options | dict] = None, plan: Optional[SolvePlan] = None,
           ring: Optional[Ring] = None, callback: Optional[Callable[[dict], None]] = None,
-          **option_overrides) -> RingResult:
+          period_bounds=None, **option_overrides) -> RingResult:
     """Find the limit cycle, its posterior covariance and feedback gains.
 
     Args:
         problem: the :class:`~periodic_ocp.problem.Problem`.
-        N, period: ring size and period (default: the problem's); ``h = period / N``.
+        N, period: ring size and period (default: the problem's); ``h = period / N``. ``period="free"``
+            chooses the period in ``period_bounds`` = (lo, hi) (default: half and twice the
+            problem's) that minimises the closed-loop average cost rate, at most 15 ring solves
+            (:func:`periodic_ocp.period_search.free_period`); the result is the ring at that period,
+            with the search in ``result.period_search`` (``found`` False: no period qualified).
         X0: initial node states (N, n); default: the problem's generator with ``seed``.
         options: :class:`~periodic_ocp.options.Options` (used as it is) or a dict, applied over
             ``plan.options``; ``option_overrides`` on top.
@@ -97,6 +102,20 @@ def solve(problem: Problem, N: Optional[int] = None, period: Optional[float] = N
     Returns:
         A :class:`~periodic_ocp.result.RingResult`; check ``result.status`` / ``result.converged``.
     """
+    if isinstance(period, str):
+        if period != "free":
+            raise InputError("period", f"must be a number or 'free', got {period!r}")
+        for name, value in (("X0", X0), ("ring", ring), ("callback", callback)):
+            if value is not None:
+                raise InputError(name, "does not combine with period='free' (the search chooses its own "
+                                       "starts and ring); solve at the period found to use it")
+        from .period_search import free_period
+        bounds = period_bounds if period_bounds is not None else (0.5 * problem.period, 2.0 * problem.period)
+        search = free_period(problem, bounds, N=N, seed=seed if seed is not None else 0, options=options, plan=plan,
+                             **option_overrides)
+        return dataclasses.replace(search.result, period_search=search.to_dict())
+    if period_bounds is not None:
+        raise InputError("period_bounds", "applies only with period='free'")
     options = resolve_options(options, plan, **option_overrides)
     mean = solve_mean(problem, N, period, X0=X0, seed=seed, options=options, ring=ring, callback=callback)
     return result_from_mean(problem, options, mean)

@@ -109,7 +109,8 @@ def rotor_problem(state_dependent_noise: bool = False):
 
     return problem_from_expressions("rotor", x, drift, b, cost, sigma=0.7, state_names=("theta", "omega"),
                                     N=40, period=2 * np.pi, initial_guess=guess,
-                                    closure_c=np.array([2 * np.pi, 0.0]), noise_perp=noise_perp)
+                                    closure_c=np.array([2 * np.pi, 0.0]), noise_perp=noise_perp,
+                                    winding={"theta": 2 * np.pi})
 
 
 def coupled_problem():

@@ -259,7 +259,8 @@ def test_result_api(osc81):
     assert res.z.shape == res.r.shape == res.mu.shape == (G, G) and res.u.shape == (G, G, 1)
     assert res.x1.shape == res.x2.shape == (G,)
     d = res.to_dict()
-    assert set(d) == {"grid", "dt", "cost_rate", "eigenvalue", "nnz", "eig_seconds", "build_seconds"}
+    assert set(d) == {"grid", "dt", "turn", "cost_rate", "eigenvalue", "nnz", "eig_seconds", "build_seconds"}
+    assert d["turn"] == 0.0  # a plane grid: no winding state
     import json
     json.dumps(d)
     assert d["nnz"] > 0 and d["build_seconds"] >= 0 and d["eig_seconds"] >= 0
@@ -479,3 +480,65 @@ def test_cli_refuses_too_large_dt_with_exit_2(args):
     assert "Traceback" not in proc.stderr and proc.stdout == ""
     assert "periodic-ocp lmdp: error: dt: " in proc.stderr
     assert "decrease dt below" in proc.stderr and "increase" not in proc.stderr
+
+
+# ---- the cylinder: a winding first state -------------------------------------------------------
+def _omega_chain_rate(problem, grid, bounds, dt, truncate=4.0):
+    """The free rotor's LMDP on omega alone (theta drops out when nothing depends on it): the same
+    cell integration written out densely, the Gaussian cut at +-truncate sd and renormalised."""
+    from scipy.stats import norm
+    lo, hi = bounds
+    w = np.linspace(lo, hi, grid)
+    d = (hi - lo) / (grid - 1)
+    X = np.column_stack([np.zeros(grid), w])
+    a, B, q = problem.evaluate(X)
+    mean = w + dt * a[:, 1]
+    sd = np.sqrt(dt) * problem.sigma * np.abs(B[:, 1, 0])
+    zhi = np.clip((w[None, :] + d / 2 - mean[:, None]) / sd[:, None], -truncate, truncate)
+    zlo = np.clip((w[None, :] - d / 2 - mean[:, None]) / sd[:, None], -truncate, truncate)
+    P = norm.cdf(zhi) - norm.cdf(zlo)
+    P /= P.sum(axis=1, keepdims=True)
+    lam = np.max(np.linalg.eigvals(np.exp(-dt * q)[:, None] * P).real)
+    return -np.log(lam) / dt
+
+
+def test_a_free_rotor_on_the_cylinder_is_its_velocity_chain():
+    """Without gravity nothing depends on theta: on the cylinder the Perron vector is constant
+    along the circle and the optimal rate is the omega chain's own, to round-off."""
+    free = load_problem("pendulum_rotation", g_over_l=0.0)
+    res = solve_lmdp(free, grid=41, bounds=(-1.0, 5.0), dt=0.05)
+    assert res.turn == pytest.approx(2 * np.pi) and res.x1[-1] < 2 * np.pi
+    assert res.cost_rate == pytest.approx(_omega_chain_rate(free, 41, (-1.0, 5.0), 0.05), rel=1e-9)
+    assert np.allclose(res.z, res.z[:1], rtol=1e-7)  # the same along theta
+
+
+def test_the_cylinder_has_no_boundary_in_theta():
+    pend = load_problem("pendulum_rotation")
+    m = build_lmdp(pend, grid=31, bounds=(-1.0, 5.0), dt=0.05)
+    assert np.allclose(np.asarray(m.P.sum(axis=1)).ravel(), 1.0)
+    G = 31
+    # the last theta column sends the fraction h omega / d1 of its mass across the seam into the
+    # first (theta' = theta + h omega, interpolated; here h omega is under one cell)
+    last = (G - 1) * G + np.arange(5, 25)
+    omega = m.states[last, 1]
+    assert np.all((omega >= 0) & (0.05 * omega < 2 * np.pi / G))
+    across = np.asarray(m.P[last][:, :G].sum(axis=1)).ravel()
+    assert np.allclose(across, 0.05 * omega / (2 * np.pi / G), rtol=1e-12, atol=1e-15)
+    res = solve_lmdp(pend, grid=31, bounds=(-1.0, 5.0), dt=0.05)
+    rng = np.random.default_rng(0)
+    X = np.column_stack([rng.uniform(0, 2 * np.pi, 9), rng.uniform(0, 4, 9)])
+    assert np.allclose(res.policy(X + np.array([4 * np.pi, 0.0])), res.policy(X), rtol=1e-12, atol=1e-12)
+    assert np.allclose(res.policy(X - np.array([2 * np.pi, 0.0])), res.policy(X), rtol=1e-12, atol=1e-12)
+    # halfway between the last theta node and the first (one turn on): the mean of the two
+    j = 12
+    seam = np.array([[2 * np.pi * (G - 0.5) / G, res.x2[j]]])
+    assert res.policy(seam)[0, 0] == pytest.approx(0.5 * (res.u[G - 1, j, 0] + res.u[0, j, 0]), rel=1e-9)
+
+
+def test_a_winding_second_state_is_refused():
+    x = ca.SX.sym("x", 2)
+    p = problem_from_expressions("w2", x, ca.vertcat(x[1], 1.0), ca.DM([[0.0], [1.0]]), x[0] ** 2, sigma=0.5,
+                                 state_names=("p", "phi"), winding={"phi": 2 * np.pi})
+    with pytest.raises(InputError) as err:
+        build_lmdp(p, grid=11)
+    assert err.value.field == "problem" and "first state only" in str(err.value)

@@ -240,7 +240,8 @@ def _synthetic_law():
     for i in range(Nn):
         A = rng.normal(size=(2, 2))
         cov[i] = A @ np.diag([0.02, 0.5]) @ A.T + 0.01 * np.eye(2)
-    law = FeedbackLaw(rotor_problem(), means, np.roll(means, -1, axis=0), np.zeros((Nn, 2, 2)), cov, 0.1)
+    # a carrier problem without winding coordinates: the selection compares plain differences
+    law = FeedbackLaw(closed_problem(np.eye(2), np.zeros(2)), means, np.roll(means, -1, axis=0), np.zeros((Nn, 2, 2)), cov, 0.1)
     chord = np.roll(means, -1, axis=0) - np.roll(means, 1, axis=0)
     s = 0.5 * np.linalg.norm(chord, axis=1)
     tan = chord / np.linalg.norm(chord, axis=1)[:, None]

@@ -104,10 +104,49 @@ def test_valid_problem_fields_normalised():
 
 
 def test_non_identity_closure_kept():
-    p = make_2d(closure_P=[[1, 0], [0, -1]], closure_c=[2 * np.pi, 0])
+    p = make_2d(closure_P=[[1, 0], [0, -1]], closure_c=[2 * np.pi, 0], winding={"p": 2 * np.pi})
     assert not p.has_identity_closure
     assert np.array_equal(p.closure_P, np.diag([1.0, -1.0]))
     assert np.array_equal(p.closure_c, [2 * np.pi, 0.0])
+    assert p.winding == {"p": 2 * np.pi} and np.array_equal(p.turns, [2 * np.pi, 0.0])
+
+
+def test_a_shift_that_never_returns_says_what_to_declare():
+    err = raises_field("closure_c", make_2d, closure_c=[2 * np.pi, 0])
+    assert "'p'" in str(err) and f"winding={{'p': {2 * np.pi!r}}}" in str(err)
+    # declared winding, but no whole number of turns within 8 periods: it solves as a ring, and
+    # a time-invariant law refuses to unfold over it
+    from periodic_ocp.closure import closure_order
+    odd = make_2d(closure_c=[1.0, 0], winding={"p": 2 * np.pi})
+    raises_field("closure_P", closure_order, odd.closure_P, odd.closure_c, turns=odd.turns)
+    assert make_2d(closure_c=[np.pi, 0], winding={"p": 2 * np.pi}).N == 10  # half a turn: order 2
+    # two whole turns of a winding angle, and a mirror of a winding angle: both return
+    assert make_2d(closure_c=[4 * np.pi, 0], winding={"p": 2 * np.pi}).winding == {"p": 2 * np.pi}
+    make_2d(closure_P=[[-1, 0], [0, -1]], winding={"p": 2 * np.pi, "v": 1.0})
+
+
+@pytest.mark.parametrize("winding, fragment", [
+    ({"theta": 2 * np.pi}, "'theta' is not a state name"),
+    ({"p": 0.0}, "finite number > 0"),
+    ({"p": -1.0}, "finite number > 0"),
+    ({"p": float("inf")}, "finite number > 0"),
+    ({"p": float("nan")}, "finite number > 0"),
+    ({"p": "a turn"}, "finite number > 0"),
+    ([("p", 1.0)], "must be a mapping"),
+])
+def test_bad_winding_names_the_field(winding, fragment):
+    err = raises_field("winding", make_2d, winding=winding)
+    assert fragment in str(err)
+
+
+def test_a_closure_must_respect_the_circle():
+    # v, which does not wind, would depend on the winding p
+    err = raises_field("closure_P", make_2d, closure_P=[[1, 0], [1, 1]], winding={"p": 2 * np.pi})
+    assert "'v'" in str(err) and "depend on the winding 'p'" in str(err)
+    # a winding coordinate onto another of a different turn
+    raises_field("closure_P", make_2d, closure_P=[[0, 1], [1, 0]], winding={"p": 2 * np.pi, "v": 1.0})
+    # a fractional coefficient on a winding coordinate
+    raises_field("closure_P", make_2d, closure_P=[[0.5, 0], [0, 1]], winding={"p": 2 * np.pi})
 
 
 def test_with_options_revalidates():

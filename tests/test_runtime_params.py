@@ -169,7 +169,7 @@ def test_rebound_ring_evaluates_at_the_new_values_and_leaves_the_old_ring_alone(
     # a problem built again by the same code: the same parametric Functions by provenance
     assert can_rebind(ring1, oscillator(1.0, 1.0))
     # more than the values differ: refused
-    for other in (oscillator(sigma=0.6), oscillator(runtime=False), dataclasses.replace(p1, closure_c=np.array([1.0, 0.0]))):
+    for other in (oscillator(sigma=0.6), oscillator(runtime=False), dataclasses.replace(p1, closure_c=np.array([1.0, 0.0]), winding={"x1": 1.0})):
         assert not can_rebind(ring1, other)
         with pytest.raises(InputError, match="ring"):
             rebind(ring1, other)

@@ -182,7 +182,7 @@ def test_the_tolerance_and_what_is_compared(oscillator_result, oscillator):
     for changed, what in ((oscillator.with_options(sigma=oscillator.sigma * (1 + 1e-6)), "sigma"),
                           (oscillator.with_options(noise=ca.Function("noise", [x], [ca.DM([[0.0], [1.001]])])),
                            "noise at node"),
-                          (oscillator.with_options(closure_c=np.array([1e-3, 0.0])), "closure_c")):
+                          (oscillator.with_options(closure_c=np.array([1e-3, 0.0]), winding={"x1": 1e-3}), "closure_c")):
         with pytest.raises(ProblemNotFoundError, match=what):
             check_problem_fingerprint(oscillator_result, changed)
     # another state dimension is refused before anything is evaluated

@@ -32,6 +32,13 @@ Index convention: the state index is row-major, ``i = i1 * grid + i2`` for the n
 ``(x1[i1], x2[i2])``, so a length-S vector reshaped to ``(grid, grid)`` is indexed
 ``z[i1, i2]``. The two axes are the same ``linspace(lo, hi, grid)``.
 
+A cylinder. When the first state winds (``problem.winding``, an angle with turn ``tau``), its
+axis is the circle itself, ``x1 = tau * arange(grid) / grid`` with no boundary: the step
+``x1 + h a1`` is taken modulo ``tau`` and interpolated onto its two neighbouring nodes, the last
+node's neighbour being the first, so no mass is clamped and the grid optimum is the reference
+for a rotating problem. ``bounds`` then applies to x2 only. The noise stays on x2 (the
+non-winding coordinate); a winding second state is refused.
+
 Resolution: the cell width ``d = (hi - lo) / (grid - 1)`` should not exceed the per-step noise sd
 ``sqrt(h) sigma |b(x)|`` by much (the cell integration adds ``d^2 / 12`` to the step variance, and
 the x1 interpolation a numerical diffusion ~ ``d |a1|``); both errors vanish as the grid refines
@@ -177,6 +184,10 @@ def _validate_problem(problem) -> None:
         raise InputError("problem", f"{problem.name!r} has n = {problem.n} states; {supported}")
     if problem.m != 1:
         raise InputError("problem", f"{problem.name!r} has m = {problem.m} noise channels; {supported}")
+    if problem.turns[1] > 0:
+        raise InputError("problem", f"{problem.name!r} declares its second state {problem.state_names[1]!r} "
+                                    "winding; the grid LMDP winds the first state only (a cylinder in x1, "
+                                    "the noise on x2): order the states so the angle comes first")
 
 
 # ---- the discrete model -----------------------------------------------------------------------
@@ -187,8 +198,9 @@ class GridLMDP:
     Fields:
         grid: nodes per axis G.
         dt: the Euler step h.
-        bounds: (lo, hi), the same for both axes.
+        bounds: (lo, hi), the same for both axes (for x2 only on a cylinder).
         x1, x2: (G,) the axes.
+        turn: the first state's turn when it winds (a cylinder: x1 is periodic), else 0.
         states: (S, 2) node coordinates, row i = (x1[i // G], x2[i % G]).
         P: (S, S) CSR row-stochastic passive transition matrix.
         q: (S,) state cost rate q(x) at the nodes.
@@ -206,6 +218,7 @@ class GridLMDP:
     q: np.ndarray
     drift: np.ndarray
     noise: np.ndarray
+    turn: float = 0.0
 
     @property
     def G(self) -> sp.csr_matrix:
@@ -242,21 +255,26 @@ def build_lmdp(problem: Problem, grid: int = 201, bounds=(-4.0, 4.0), dt: float 
 
     x = np.linspace(lo, hi, G)
     d = (hi - lo) / (G - 1)
-    X1, X2 = np.meshgrid(x, x, indexing="ij")
+    turn = float(problem.turns[0])
+    x1 = turn * np.arange(G) / G if turn > 0 else x  # a cylinder: the circle, no boundary
+    X1, X2 = np.meshgrid(x1, x, indexing="ij")
     states = np.column_stack([X1.ravel(), X2.ravel()])  # row-major: i = i1 * G + i2
     S = G * G
 
     a, B, q = _evaluate_on_grid(problem, states)
     if G > 41:  # the sample judged it before the build; now the grid's own nodes
         _check_step(h, lo, hi, problem.sigma, a, B, q, f"the {S} nodes of the {G} x {G} grid")
-    w1, c1 = _x1_weights(states, a, h, lo, d, G)
+    if turn > 0:
+        w1, c1 = _x1_weights_periodic(states, a, h, turn, G)
+    else:
+        w1, c1 = _x1_weights(states, a, h, lo, d, G)
     w2, j2 = _x2_weights(states, a, B, h, problem.sigma, lo, d, G, T)
     P = _assemble(w1, c1, w2, j2, G, S)
 
-    for arr in (x, states, q, a, B):
+    for arr in (x, x1, states, q, a, B):
         arr.setflags(write=False)
-    return GridLMDP(grid=G, dt=h, bounds=(lo, hi), x1=x, x2=x, states=states, P=P, q=q,
-                    drift=a, noise=B)
+    return GridLMDP(grid=G, dt=h, bounds=(lo, hi), x1=x1, x2=x, states=states, P=P, q=q,
+                    drift=a, noise=B, turn=turn)
 
 
 def lmdp_memory_need(problem: Problem, grid: int, bounds, dt: float, truncate: float) -> dict[str, float]:
@@ -322,6 +340,22 @@ def _x1_weights(states, a, h: float, lo: float, d: float, G: int):
     return w1, c1
 
 
+def _x1_weights_periodic(states, a, h: float, turn: float, G: int):
+    """x1 on a circle of ``turn``: the deterministic step taken modulo the turn and interpolated
+    onto nodes j1 and j1 + 1 modulo G (the last node's neighbour is the first). Returns w1 (S, 2)
+    and c1 (S, 2), each row's two columns in increasing order (the assembly's CSR needs them
+    sorted)."""
+    d1 = turn / G
+    f1 = np.mod((states[:, 0] + h * a[:, 0]) / d1, G)
+    j1 = np.minimum(np.floor(f1).astype(np.intp), G - 1)
+    t1 = f1 - j1
+    lo_w, hi_w = 1.0 - t1, t1
+    wraps = j1 == G - 1  # neighbours G - 1 and 0: swap so the smaller column comes first
+    w1 = np.stack([np.where(wraps, hi_w, lo_w), np.where(wraps, lo_w, hi_w)], axis=1)
+    c1 = np.stack([np.where(wraps, 0, j1), np.where(wraps, G - 1, j1 + 1)], axis=1)
+    return w1, c1
+
+
 def _x2_weights(states, a, B, h: float, sigma: float, lo: float, d: float, G: int, T: float):
     """x2: Gaussian cell masses on a window of 2K+1 nodes around the (clamped) nearest node.
 
@@ -378,8 +412,9 @@ class LMDPResult:
     Fields:
         grid: G.
         dt: the Euler step h.
-        bounds: (lo, hi) of both axes.
+        bounds: (lo, hi) of both axes (of x2 only on a cylinder).
         x1, x2: (G,) the axes.
+        turn: the first state's turn on a cylinder (x1 periodic), else 0.
         z: (G, G) desirability exp(-v), the right Perron eigenvector, scaled to max 1.
         r: (G, G) forward filtering density, the left Perron eigenvector, scaled to sum 1.
         mu: (G, G) stationary density of the optimally controlled chain, z * r normalised to sum 1.
@@ -405,12 +440,14 @@ class LMDPResult:
     nnz: int
     build_seconds: float
     eig_seconds: float
+    turn: float = 0.0
 
     def policy(self, X: np.ndarray) -> np.ndarray:
         """The grid policy at arbitrary states: (R, 2) -> (R, m).
 
         Bilinear interpolation of ``u`` on the grid; states outside ``bounds`` are clamped to the
-        edge, so the policy is defined everywhere (for closed-loop simulation).
+        edge, so the policy is defined everywhere (for closed-loop simulation). On a cylinder the
+        first state is taken modulo its turn, the last node's neighbour the first.
         """
         X = np.atleast_2d(np.asarray(X, dtype=float))
         if X.ndim != 2 or X.shape[1] != 2:
@@ -423,15 +460,22 @@ class LMDPResult:
         t = f - i
         i1, i2 = i[:, 0], i[:, 1]
         t1, t2 = t[:, :1], t[:, 1:]
+        n1 = i1 + 1
+        if self.turn > 0:  # the circle: x1 modulo the turn, node G - 1's neighbour node 0
+            f1 = np.mod(X[:, 0] / (self.turn / G), G)
+            i1 = np.minimum(np.floor(f1).astype(np.intp), G - 1)
+            t1 = (f1 - i1)[:, None]
+            n1 = (i1 + 1) % G
         u = self.u
         return ((1 - t1) * (1 - t2) * u[i1, i2] + (1 - t1) * t2 * u[i1, i2 + 1]
-                + t1 * (1 - t2) * u[i1 + 1, i2] + t1 * t2 * u[i1 + 1, i2 + 1])
+                + t1 * (1 - t2) * u[n1, i2] + t1 * t2 * u[n1, i2 + 1])
 
     def to_dict(self) -> dict[str, Any]:
         """The JSON-able scalars of the result."""
         return {
             "grid": self.grid,
             "dt": self.dt,
+            "turn": self.turn,
             "cost_rate": self.cost_rate,
             "eigenvalue": self.eigenvalue,
             "nnz": self.nnz,
@@ -502,7 +546,7 @@ def solve_lmdp(problem: Problem, grid: int = 201, bounds=(-4.0, 4.0), dt: float 
     arrays = dict(z=z.reshape(G, G), r=r.reshape(G, G), mu=mu.reshape(G, G), u=u.reshape(G, G, 1))
     for arr in arrays.values():
         arr.setflags(write=False)
-    return LMDPResult(grid=G, dt=h, bounds=m.bounds, x1=m.x1, x2=m.x2, **arrays,
+    return LMDPResult(grid=G, dt=h, bounds=m.bounds, x1=m.x1, x2=m.x2, turn=m.turn, **arrays,
                       eigenvalue=float(np.exp(-h * qmin) * lam), cost_rate=float(qmin - np.log(lam) / h),
                       nnz=int(m.P.nnz),
                       build_seconds=t1 - t0, eig_seconds=t2 - t1)

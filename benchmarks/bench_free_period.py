@@ -1,0 +1,97 @@
+"""Benchmark (issue 21, acceptance 4): the free period against a scan of fixed periods.
+
+For each problem (the oscillator on [4, 20] at N = 150; the rotating pendulum on [2.5, 6] at
+N = 100): :func:`periodic_ocp.period_search.free_period` (at most 15 ring solves), then a scan of
+``SCAN`` fixed periods spread geometrically over the same bounds, each solved as a user would by
+hand (``solve(problem, N, T)`` from the problem's generator, seed 0) and rated by the same
+criterion with the same noise (the nearest law's closed-loop cost rate, RK4 at h / 4, 8 rollouts
+of 20 periods, seed 2024; inf when the ring did not converge, collapsed, goes round its cycle
+more than once, or lost a rollout). Reported: the period found and its rate, every evaluation of
+the search, the scan's rates and mean-cycle rates, and the found rate against the scan's best.
+The figure ``docs/figures/free_period_<problem>.png`` shows the criterion against T for both.
+
+Writes ``benchmarks/results/free_period.json``. Run from the repository root:
+``python -m benchmarks.bench_free_period``. About 5 minutes on the 2-core machine.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+from benchmarks.harness import write_results
+from periodic_ocp import load_problem
+from periodic_ocp.period_search import collapsed, coverings, free_period
+from periodic_ocp.simulate import simulate_result
+from periodic_ocp.solver import solve
+
+ROOT = Path(__file__).resolve().parent.parent
+CASES = {"oscillator": dict(bounds=(4.0, 20.0), N=150), "pendulum_rotation": dict(bounds=(2.5, 6.0), N=100)}
+SCAN = 10
+ROLLOUTS, PERIODS, SEED = 8, 20, 2024  # free_period's defaults: the same criterion
+
+
+def rate(problem, result) -> float:
+    if not result.converged or collapsed(result.means) or coverings(result.means) > 1:
+        return math.inf
+    roll = simulate_result(result, problem, "nearest", steps=PERIODS * result.N, rollouts=ROLLOUTS, seed=SEED,
+                           burn_in=result.N, integrator="rk4", substeps=4)
+    return roll.cost_rate if roll.summary()["fates"]["ok"] == ROLLOUTS else math.inf
+
+
+def case(name: str, bounds, N: int) -> dict:
+    problem = load_problem(name)
+    t0 = time.perf_counter()
+    search = free_period(problem, bounds, N=N, log=lambda line: print(f"{name}: {line}", flush=True))
+    seconds = time.perf_counter() - t0
+    scan = []
+    for T in np.geomspace(*bounds, SCAN):
+        r = solve(problem, N, float(T), seed=0)
+        scan.append(dict(period=float(T), status=r.status.value, mean_cycle_rate=float(r.cost_rate), criterion=rate(problem, r)))
+        print(f"{name}: scan T = {T:.4g}: {scan[-1]['status']}, criterion {scan[-1]['criterion']:.5g}", flush=True)
+    best_scan = min(s["criterion"] for s in scan)
+    found = search.to_dict()
+    found_rate = min(e.criterion for e in search.evaluations)
+    _figure(name, search, scan)
+    return dict(search=found, search_seconds=seconds, solves=len(search.evaluations), found_rate=found_rate,
+                scan=scan, best_scan_rate=best_scan,
+                found_against_best_scan=(found_rate / best_scan - 1) if math.isfinite(best_scan) else None)
+
+
+def _figure(name, search, scan) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(6.4, 3.8))
+    ev = sorted(search.evaluations, key=lambda e: e.period)
+    T = [e.period for e in ev if math.isfinite(e.criterion)]
+    ax.plot(T, [e.criterion for e in ev if math.isfinite(e.criterion)], "o", label="the search's evaluations")
+    sT = [s["period"] for s in scan if math.isfinite(s["criterion"])]
+    ax.plot(sT, [s["criterion"] for s in scan if math.isfinite(s["criterion"])], "s--", mfc="none",
+            label="fixed-period scan (from the generator)")
+    lost = [s["period"] for s in scan if not math.isfinite(s["criterion"])]
+    if lost:
+        top = max([s["criterion"] for s in scan if math.isfinite(s["criterion"])] + [1.0])
+        ax.plot(lost, [top] * len(lost), "rx", label="scan: no cycle (collapsed, lost, or twice round)")
+    ax.axvline(search.period, color="k", ls=":", lw=0.8, label=f"T found = {search.period:.4g}")
+    ax.set_xlabel("period T")
+    ax.set_ylabel("closed-loop cost rate (RK4, h / 4)")
+    ax.set_yscale("log")
+    ax.set_title(f"{name}: the free period's criterion")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(ROOT / "docs" / "figures" / f"free_period_{name}.png", dpi=120)
+    plt.close(fig)
+
+
+def main() -> dict:
+    out = {name: case(name, **kw) for name, kw in CASES.items()}
+    print(f"wrote {write_results('free_period', out)}")
+    return out
+
+
+if __name__ == "__main__":
+    main()

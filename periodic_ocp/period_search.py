@@ -1,0 +1,219 @@
+"""A free period: the ring's period T chosen to minimise the closed-loop system's average cost rate.
+
+N stays fixed, so the step ``h = T / N`` varies; h is a runtime input of the ring, so one ring
+serves every T and nothing recompiles.
+
+The criterion is the quantity itself: the closed-loop average cost rate of the ring's default law
+(the nearest mean with the result's default gains), estimated by simulation with common random
+numbers (the same seed for every T, so that differences between periods are measured more
+precisely than each rate), ``rollouts`` rollouts of ``periods`` periods from the cycle's first
+mean, the first period left out. The control is held over the ring's step h and the system is
+integrated by RK4 at h / 4: at the ring's own Euler step the rate would carry the O(h) error of a
+step that changes with T (the oscillator's cycle run at T = 15, twice round, rated 1.99 under
+Euler at h = 0.1 against 2.12 at T = 7.5, h = 0.05; under RK4 at h / 4, 2.17 and 2.16). A period
+whose ring did not converge, or whose closed loop lost any rollout (fallen, or diverged: the
+simulator's neighbourhood test catches a law that drives the state away without overflowing),
+or whose ring collapsed onto a fixed point (:func:`collapsed`), or goes round its cycle more
+than once (:func:`coverings`: a multiple of the cycle's period, the same cycle), has the
+criterion inf. Why not the ring's own numbers: the mean cycle's rate ``l / T`` rewards the
+collapse at short periods (it is lowest where the cycle has shrunk to the fixed point), and the
+Laplace evidence would need the normalisers that depend on h; the closed-loop rate is what a user
+compares, and measuring it costs a simulation of a few seconds per period.
+
+The search, within ``max_solves`` ring solves: a coarse pass of ``coarse`` periods spaced
+geometrically over the bounds (periods scale), each warm-started from the converged ring of the
+nearest period already solved with a finite criterion (its means: N is the same), or from the
+problem's generator when there is none (a warm start from a collapsed ring would stay collapsed); then a golden-section search in log T on the bracket around the best coarse
+period, with the remaining solves. :class:`PeriodSearch` records every evaluation.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Callable, Optional
+
+import numpy as np
+
+from .errors import InputError
+from .problem import Problem
+from .result import RingResult
+from .simulate import simulate_result
+from .validation import integer
+
+GOLDEN = (math.sqrt(5) - 1) / 2
+
+
+@dataclasses.dataclass(frozen=True)
+class PeriodEvaluation:
+    """One period tried: T, the ring's status, the mean cycle's rate ``l / T``, the closed loop's
+    rate and standard error (inf when the criterion is inf), its fates and the criterion."""
+
+    period: float
+    status: str
+    mean_cycle_rate: float
+    closed_loop_rate: float
+    closed_loop_stderr: float
+    fates: dict
+    criterion: float
+    stage: str
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+@dataclasses.dataclass(frozen=True)
+class PeriodSearch:
+    """The free period's outcome: ``result`` (the ring at the best period), ``period`` (T found),
+    ``bounds``, ``evaluations`` (every period tried, in order), ``criterion`` (what was
+    minimised) and ``found`` (False when no period had a finite criterion: then ``result`` is the
+    last ring solved and must not be taken as the answer)."""
+
+    result: RingResult
+    period: float
+    bounds: tuple
+    evaluations: tuple
+    criterion: str
+    found: bool
+
+    def to_dict(self) -> dict:
+        """JSON-able: the period found, the bounds, the criterion's name and every evaluation."""
+        return dict(period=self.period, bounds=list(self.bounds), criterion=self.criterion, found=self.found,
+                    evaluations=[e.to_dict() for e in self.evaluations])
+
+    def plot(self, path) -> None:
+        """The criterion (and the mean cycle's rate) against T, as a PNG at ``path``."""
+        import matplotlib
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+        ev = sorted(self.evaluations, key=lambda e: e.period)
+        T = np.array([e.period for e in ev])
+        crit = np.array([e.criterion for e in ev])
+        cyc = np.array([e.mean_cycle_rate if e.status == "converged" else np.nan for e in ev])
+        fig, ax = plt.subplots(figsize=(6, 3.6))
+        ok = np.isfinite(crit)
+        ax.errorbar(T[ok], crit[ok], yerr=[e.closed_loop_stderr for e, k in zip(ev, ok) if k], fmt="o-",
+                    label="closed-loop cost rate (the criterion)")
+        if (~ok).any():
+            ax.plot(T[~ok], np.full((~ok).sum(), np.nanmax(crit[ok]) if ok.any() else 1.0), "rx",
+                    label="lost rollouts or no convergence")
+        ax.plot(T, cyc, "s--", alpha=0.6, label="mean cycle's rate l / T")
+        ax.axvline(self.period, color="k", lw=0.8, ls=":", label=f"T found = {self.period:.4g}")
+        ax.set_xlabel("period T")
+        ax.set_ylabel("cost rate")
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        fig.savefig(path, dpi=120)
+        plt.close(fig)
+
+
+def collapsed(means: np.ndarray) -> bool:
+    """Whether the ring's means (N, n) all sit on one point (to 1e-6 of their size): the fixed
+    point a short period collapses to, no cycle at all."""
+    spread = float(np.ptp(means, axis=0).max())
+    return spread <= 1e-6 * (1.0 + float(np.abs(means).max()))
+
+
+def coverings(means: np.ndarray) -> int:
+    """How many times the ring's means (N, n) go round their cycle: 1 plus the interior returns
+    to the first node (a local minimum of ``|x_j - x_0|`` below a tenth of the cycle's diameter,
+    for j between N / 8 and N - N / 8)."""
+    N = means.shape[0]
+    d = np.linalg.norm(means - means[0], axis=1)
+    diameter = float(d.max())
+    if diameter == 0.0:
+        return 1
+    lo, hi = max(1, N // 8), N - max(1, N // 8)
+    inner = d[lo:hi]
+    dips = (inner[1:-1] < inner[:-2]) & (inner[1:-1] <= inner[2:]) & (inner[1:-1] < 0.1 * diameter)
+    return 1 + int(dips.sum())
+
+
+def validate_bounds(bounds, field: str = "period_bounds") -> tuple[float, float]:
+    """``(lo, hi)`` with ``0 < lo < hi``, both finite; InputError(field) otherwise."""
+    try:
+        lo, hi = (float(b) for b in bounds)
+    except (TypeError, ValueError):
+        raise InputError(field, f"must be a pair (lo, hi) of numbers with 0 < lo < hi, got {bounds!r}") from None
+    if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo < hi):
+        raise InputError(field, f"must satisfy 0 < lo < hi, both finite; got ({lo:g}, {hi:g})")
+    return lo, hi
+
+
+def free_period(problem: Problem, bounds, *, N: Optional[int] = None, seed: Optional[int] = 0,
+                options=None, plan=None, max_solves: int = 15, coarse: int = 6, rollouts: int = 8,
+                periods: int = 20, sim_seed: int = 2024, log: Optional[Callable[[str], None]] = None,
+                **option_overrides) -> PeriodSearch:
+    """Choose the ring's period in ``bounds`` = (lo, hi) to minimise the closed-loop average cost
+    rate (module docstring), in at most ``max_solves`` ring solves (``coarse`` of them spread
+    over the bounds first). ``options``, ``plan`` and ``option_overrides`` are resolved as by
+    :func:`periodic_ocp.solver.solve`; ``log`` gets one line per evaluation."""
+    from .solver import build_ring, resolve_options, solve
+    lo, hi = validate_bounds(bounds)
+    max_solves = integer("max_solves", max_solves, 3)
+    coarse = integer("coarse", coarse, 3)
+    if coarse > max_solves:
+        raise InputError("coarse", f"must be at most max_solves = {max_solves}, got {coarse}")
+    rollouts = integer("rollouts", rollouts, 2)
+    periods = integer("periods", periods, 2)
+    N = problem.N if N is None else N
+    options = resolve_options(options, plan, **option_overrides)
+    ring = build_ring(problem, N, lo, options)
+    done: dict[float, tuple[PeriodEvaluation, RingResult]] = {}
+
+    def evaluate(T: float, stage: str) -> float:
+        good = [t for t, (ev, _) in done.items() if math.isfinite(ev.criterion)]
+        X0 = done[min(good, key=lambda t: abs(math.log(t / T)))][1].means if good else None
+        result = solve(problem, N, T, X0=X0, seed=seed, options=options, ring=ring)
+        rate, err, fates = math.inf, math.inf, {}
+        rounds = coverings(result.means) if result.converged else 1
+        flat = result.converged and collapsed(result.means)
+        if result.converged and rounds == 1 and not flat:
+            roll = simulate_result(result, problem, "nearest", steps=periods * result.N, rollouts=rollouts,
+                                   seed=sim_seed, burn_in=result.N, integrator="rk4", substeps=4)
+            fates = roll.summary()["fates"]
+            if fates["ok"] == rollouts:
+                rate, err = roll.cost_rate, roll.cost_rate_stderr
+        if rounds > 1:
+            stage += f"; the ring goes round its cycle {rounds} times"
+        if flat:
+            stage += "; the ring collapsed onto a fixed point"
+        ev = PeriodEvaluation(period=T, status=result.status.value, mean_cycle_rate=float(result.cost_rate),
+                              closed_loop_rate=rate, closed_loop_stderr=err, fates=fates, criterion=rate, stage=stage)
+        done[T] = (ev, result)
+        if log is not None:
+            loop = (f"{rate:.5g} +- {err:.2g}" if math.isfinite(rate) else f"lost ({fates})" if fates
+                    else "not simulated")
+            log(f"T = {T:.5g} ({stage}): ring {ev.status}, mean cycle {ev.mean_cycle_rate:.5g}, closed loop {loop}")
+        return rate
+
+    grid = np.geomspace(lo, hi, coarse)
+    for T in grid:
+        evaluate(float(T), "coarse")
+    values = np.array([done[float(T)][0].criterion for T in grid])
+    if np.isfinite(values).any():
+        k = int(np.argmin(values))
+        a, b = float(grid[max(k - 1, 0)]), float(grid[min(k + 1, coarse - 1)])
+        # golden section in log T on [a, b]; the best coarse point is inside (or at an edge)
+        la, lb = math.log(a), math.log(b)
+        lc, ld = lb - GOLDEN * (lb - la), la + GOLDEN * (lb - la)
+        fc = evaluate(math.exp(lc), "golden section") if len(done) < max_solves else math.inf
+        fd = evaluate(math.exp(ld), "golden section") if len(done) < max_solves else math.inf
+        while len(done) < max_solves:
+            if fc <= fd:  # the minimum is in [a, d]
+                lb, ld, fd = ld, lc, fc
+                lc = lb - GOLDEN * (lb - la)
+                fc = evaluate(math.exp(lc), "golden section")
+            else:         # in [c, b]
+                la, lc, fc = lc, ld, fd
+                ld = la + GOLDEN * (lb - la)
+                fd = evaluate(math.exp(ld), "golden section")
+    evaluations = tuple(ev for ev, _ in done.values())
+    finite = [ev for ev in evaluations if math.isfinite(ev.criterion)]
+    if finite:
+        best = min(finite, key=lambda ev: ev.criterion)
+        return PeriodSearch(result=done[best.period][1], period=best.period, bounds=(lo, hi), evaluations=evaluations,
+                            criterion="closed-loop average cost rate (nearest law, default gains)", found=True)
+    last = evaluations[-1]
+    return PeriodSearch(result=done[last.period][1], period=last.period, bounds=(lo, hi), evaluations=evaluations,
+                        criterion="closed-loop average cost rate (nearest law, default gains)", found=False)

@@ -1,0 +1,111 @@
+"""A free period (periodic_ocp.period_search): the search over T at fixed N, its refusals, the
+CLI's --period free, and the record the result keeps."""
+
+import json
+
+import numpy as np
+import pytest
+from test_cli import bad_input, one_json, run_cli
+
+from periodic_ocp import load_problem
+from periodic_ocp.errors import InputError
+from periodic_ocp.period_search import collapsed, coverings, free_period, validate_bounds
+from periodic_ocp.result import RingResult
+from periodic_ocp.simulate import simulate_result
+from periodic_ocp.solver import solve
+
+
+@pytest.mark.parametrize("bounds", [(9.0, 6.0), (0.0, 9.0), (-1.0, 2.0), (6.0, float("inf")), (float("nan"), 9.0),
+                                    (6.0,), "ab", None])
+def test_bounds_must_be_0_lo_hi(bounds):
+    with pytest.raises(InputError) as err:
+        validate_bounds(bounds)
+    assert err.value.field == "period_bounds"
+
+
+def test_a_ring_that_goes_round_twice_and_one_that_collapsed_are_recognised():
+    t = 2 * np.pi * np.arange(120) / 120
+    once = np.column_stack([np.cos(t), 2 * np.sin(t)])
+    twice = np.column_stack([np.cos(2 * t), 2 * np.sin(2 * t)])
+    assert coverings(once) == 1 and coverings(twice) == 2 and coverings(np.column_stack([np.cos(3 * t), np.sin(3 * t)])) == 3
+    assert not collapsed(once) and collapsed(np.full((50, 2), 0.3)) and collapsed(0.3 + 1e-9 * once)
+
+
+@pytest.fixture(scope="module")
+def search():
+    return free_period(load_problem("oscillator"), (6.0, 9.0), N=150, max_solves=9, coarse=4, rollouts=4, periods=10)
+
+
+def test_the_search_finds_the_valley_within_its_budget(search):
+    """The oscillator's closed-loop valley is at T = 7.5-7.75 (issue 21's scan at N = 150): the
+    search lands there in at most 9 ring solves, and the period found beats both ends of the
+    bracket in an independent closed-loop run (more rollouts, another seed)."""
+    assert search.found and 7.2 <= search.period <= 8.2, search.to_dict()
+    assert len(search.evaluations) <= 9
+    best = min(e.criterion for e in search.evaluations)
+    assert search.period == next(e.period for e in search.evaluations if e.criterion == best)
+    assert search.result.converged and search.result.period == pytest.approx(search.period)
+    problem = load_problem("oscillator")
+    rates = {}
+    for T in (6.3, search.period, 8.8):
+        r = search.result if T == search.period else solve(problem, 150, T, X0=search.result.means)
+        rates[T] = simulate_result(r, problem, "nearest", steps=3000, rollouts=8, seed=77, integrator="rk4",
+                                   substeps=4).cost_rate
+    assert rates[search.period] < min(rates[6.3], rates[8.8]), rates
+    # the criterion is what the docstring says: the nearest law's rate under RK4 at h / 4, the
+    # common seed, 10 periods, the first left out
+    again = simulate_result(search.result, problem, "nearest", steps=10 * 150, rollouts=4, seed=2024, burn_in=150,
+                            integrator="rk4", substeps=4)
+    assert again.cost_rate == pytest.approx(best, rel=1e-12)
+    record = search.to_dict()
+    json.dumps(record)  # JSON-able (inf as Infinity, the file's metadata allows it)
+    assert [e["period"] for e in record["evaluations"]] == [e.period for e in search.evaluations]
+
+
+def test_a_search_with_no_cycle_says_so():
+    """At T = 3.5-5.2 the oscillator's ring collapses onto the fixed point or does not converge:
+    no period qualifies, and the search does not pretend one did."""
+    s = free_period(load_problem("oscillator"), (3.5, 5.2), N=150, max_solves=4, coarse=4, rollouts=4, periods=5)
+    assert not s.found and all(not np.isfinite(e.criterion) for e in s.evaluations)
+
+
+def test_the_cli_chooses_the_period_and_the_file_keeps_the_search(tmp_path):
+    out = tmp_path / "free.npz"
+    proc = run_cli("solve", "oscillator", "--period", "free", "--period-bounds", "6.5", "9", "--json", "--out", out,
+                   timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    summary = one_json(proc)
+    record = summary["period_search"]
+    assert record["found"] and 7.0 < record["period"] < 8.5 and len(record["evaluations"]) <= 15
+    loaded = RingResult.load(out)
+    assert loaded.period == pytest.approx(record["period"]) and loaded.period_search["period"] == record["period"]
+    assert len(loaded.period_search["evaluations"]) == len(record["evaluations"])
+    assert all("criterion" in e and "closed_loop_rate" in e for e in loaded.period_search["evaluations"])
+
+
+@pytest.mark.parametrize("args, fragments", [
+    (["--period", "free", "--period-bounds", "9", "6"], ["--period-bounds", "0 < lo < hi"]),
+    (["--period", "free", "--period-bounds", "0", "6"], ["--period-bounds", "0 < lo < hi"]),
+    (["--period-bounds", "6", "9"], ["--period-bounds", "only with --period free"]),
+    (["--period", "free", "--compile", "on"], ["--period", "not a runtime input"]),
+])
+def test_bad_free_period_requests_exit_2(tmp_path, args, fragments):
+    bad_input(run_cli("solve", "oscillator", *args, "--out", tmp_path / "x.npz"), *fragments)
+    assert not (tmp_path / "x.npz").exists()
+
+
+def test_a_recipe_problem_refuses_a_free_period(tmp_path):
+    bad_input(run_cli("solve", "walker", "--period", "free", "--out", tmp_path / "w.npz"), "--period", "staged recipe")
+
+
+def test_solve_takes_period_free():
+    problem = load_problem("oscillator")
+    r = solve(problem, 150, "free", period_bounds=(7.0, 8.5))
+    assert r.converged and r.period_search["found"] and r.period == pytest.approx(r.period_search["period"])
+    assert 7.0 <= r.period <= 8.5 and len(r.period_search["evaluations"]) <= 15
+    for kwargs, field in ((dict(period="fixed"), "period"), (dict(period=7.5, period_bounds=(6, 9)), "period_bounds"),
+                          (dict(period="free", X0=np.zeros((150, 2))), "X0"),
+                          (dict(period="free", period_bounds=(9, 6)), "period_bounds")):
+        with pytest.raises(InputError) as err:
+            solve(problem, 150, **kwargs)
+        assert err.value.field == field
