@@ -12,6 +12,8 @@ from typing import Optional
 
 import numpy as np
 
+from .winding import wrap, wrap_state
+
 
 def _axes(ax):
     if ax is None:
@@ -37,14 +39,20 @@ def plot_cycle(result, ax=None, dims=(0, 1), ellipses: int = 12, marginal_cov=No
     """
     ax = _axes(ax)
     i, j = dims
-    X = result.means
-    ax.plot(np.append(X[:, i], X[0, i]), np.append(X[:, j], X[0, j]), "r-", lw=2, label=label)
+    turns = _turns(result)
+    closed = np.vstack([result.means, result.means[:1] @ np.asarray(result.closure_P).T + np.asarray(result.closure_c)])
+    path = wrapped_path(closed, turns)
+    ax.plot(path[:, i], path[:, j], "r-", lw=2, label=label)
+    X = wrap_state(result.means, turns)
     if result.cov is not None and ellipses:
         covs = marginal_cov if marginal_cov is not None else _normal_covariances(result)
         for k in np.linspace(0, result.N, ellipses, endpoint=False).astype(int):
             sub = covs[k][np.ix_([i, j], [i, j])]
             e = covariance_ellipse(X[k, [i, j]], sub)
             ax.plot(e[:, 0], e[:, 1], "k-", lw=0.6, alpha=0.7)
+    for d, set_lim in ((i, ax.set_xlim), (j, ax.set_ylim)):
+        if turns[d] > 0:
+            set_lim(0.0, turns[d])
     names = result.state_names
     ax.set_xlabel(names[i])
     ax.set_ylabel(names[j])
@@ -53,10 +61,32 @@ def plot_cycle(result, ax=None, dims=(0, 1), ellipses: int = 12, marginal_cov=No
     return ax
 
 
+def _turns(result) -> np.ndarray:
+    """The result's winding turns (n,), 0 where a coordinate does not wind."""
+    winding = getattr(result, "winding", {}) or {}
+    return np.array([float(winding.get(name, 0.0)) for name in result.state_names])
+
+
+def wrapped_path(X: np.ndarray, turns: np.ndarray) -> np.ndarray:
+    """A path of states X (K, n) for plotting, each winding coordinate in ``[0, turn)``, with a
+    row of NaN wherever it crosses the seam (so the line breaks instead of jumping back)."""
+    X = np.asarray(X, dtype=float)
+    if not np.any(turns):
+        return X
+    W = wrap_state(X, turns)
+    jumps = np.any(np.abs(np.diff(W, axis=0)) > 0.5 * np.where(turns > 0, turns, np.inf), axis=1)
+    out = []
+    for k in range(len(W)):
+        out.append(W[k])
+        if k < len(jumps) and jumps[k]:
+            out.append(np.full(X.shape[1], np.nan))
+    return np.array(out)
+
+
 def _normal_covariances(result) -> np.ndarray:
     """S_i with the tangent (phase) component removed: (I - t t^T) S_i (I - t t^T)."""
     X = result.means
-    chord = np.roll(X, -1, axis=0) - np.roll(X, 1, axis=0)
+    chord = wrap(np.roll(X, -1, axis=0) - np.roll(X, 1, axis=0), _turns(result))  # across a winding seam
     t = chord / np.maximum(np.linalg.norm(chord, axis=1, keepdims=True), 1e-300)
     Pi = np.eye(result.n)[None] - np.einsum("ni,nj->nij", t, t)
     return np.einsum("nij,njk,nlk->nil", Pi, result.cov, Pi)

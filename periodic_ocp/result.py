@@ -103,6 +103,8 @@ class RingResult:
     problem_fingerprint: dict = dataclasses.field(default_factory=dict)
     # the free period's search that chose this period (periodic_ocp.period_search); {}: none
     period_search: dict = dataclasses.field(default_factory=dict)
+    # the problem's winding coordinates {name: turn} (Problem.winding), for plots; {}: none
+    winding: dict = dataclasses.field(default_factory=dict)
     multipliers: Optional[np.ndarray] = None
     cov: Optional[np.ndarray] = None
     cov_next: Optional[np.ndarray] = None
@@ -176,6 +178,7 @@ class RingResult:
         meta["problem_source"] = _jsonable(dict(self.problem_source))
         meta["problem_fingerprint"] = _jsonable(dict(self.problem_fingerprint))
         meta["period_search"] = _jsonable(dict(self.period_search))
+        meta["winding"] = {str(k): float(v) for k, v in self.winding.items()}
         meta.update(format=FORMAT, version=VERSION, status=self.status.value,
                     history_keys=list(HISTORY_KEYS),
                     checksums={k: _digest(v) for k, v in arrays.items()})
@@ -241,6 +244,11 @@ class RingResult:
         if not isinstance(search, dict):
             raise ResultFileError(path, f"'period_search' must be a mapping, got {type(search).__name__}")
         fields["period_search"] = search
+        winding = meta.get("winding", {})
+        if not isinstance(winding, dict) or not all(isinstance(v, (int, float)) and v > 0 for v in winding.values()) \
+                or not set(winding) <= set(meta["state_names"]):
+            raise ResultFileError(path, f"'winding' must map state names to turns > 0, got {winding!r}")
+        fields["winding"] = dict(winding)
         fields["hessian_shape"] = tuple(fields["hessian_shape"])
         fields["continuation_periods"] = tuple(fields["continuation_periods"])
         fields["continuation_floors"] = tuple(fields["continuation_floors"])

@@ -150,3 +150,21 @@ def test_bad_winding_from_a_users_module_exits_2(tmp_path, params, fragments):
         args += ["--param", p]
     bad_input(run_cli(*args), *fragments)
     assert not (tmp_path / "o.npz").exists()
+
+
+def test_plots_show_the_angle_wrapped_and_break_at_the_seam(rotor_pair, tmp_path):
+    from periodic_ocp.plotting import plot_cycle, wrapped_path
+    from periodic_ocp.result import RingResult
+    path = wrapped_path(np.array([[6.0, 1.0], [6.2, 1.0], [6.4, 1.1], [6.6, 1.2]]), np.array([TURN, 0.0]))
+    assert np.isnan(path[2]).all() and np.allclose(path[3], [6.4 - TURN, 1.1]) and path.shape == (5, 2)
+    problem, result = rotor_pair
+    assert result.winding == {"theta": TURN}
+    result.save(tmp_path / "rotor.npz")
+    loaded = RingResult.load(tmp_path / "rotor.npz")
+    assert loaded.winding == {"theta": TURN}
+    import matplotlib
+    matplotlib.use("Agg")
+    ax = plot_cycle(loaded)
+    x = np.concatenate([line.get_xdata() for line in ax.get_lines()[:1]])
+    x = x[np.isfinite(x)]
+    assert x.min() >= 0.0 and x.max() < TURN and ax.get_xlim() == (0.0, TURN)
