@@ -8,7 +8,8 @@ criterion with the same noise (the nearest law's closed-loop cost rate, RK4 at h
 of 20 periods, seed 2024; inf when the ring did not converge, collapsed, goes round its cycle
 more than once, or lost a rollout). Reported: the period found and its rate, every evaluation of
 the search, the scan's rates and mean-cycle rates, and the found rate against the scan's best.
-The figure ``docs/figures/free_period_<problem>.png`` shows the criterion against T for both.
+The figure ``docs/figures/free_period_<problem>.png`` (``periodic_ocp.plotting.plot_period_search``)
+shows the criterion against T for both.
 
 Writes ``benchmarks/results/free_period.json``. Run from the repository root:
 ``python -m benchmarks.bench_free_period``. About 5 minutes on the 2-core machine.
@@ -25,6 +26,7 @@ import numpy as np
 from benchmarks.harness import write_results
 from periodic_ocp import load_problem
 from periodic_ocp.period_search import collapsed, coverings, free_period
+from periodic_ocp.plotting import plot_period_search
 from periodic_ocp.simulate import simulate_result
 from periodic_ocp.solver import solve
 
@@ -55,36 +57,11 @@ def case(name: str, bounds, N: int) -> dict:
     best_scan = min(s["criterion"] for s in scan)
     found = search.to_dict()
     found_rate = min(e.criterion for e in search.evaluations)
-    _figure(name, search, scan)
+    plot_period_search(search, ROOT / "docs" / "figures" / f"free_period_{name}.png",
+                       scan=[(s["period"], s["criterion"], s["mean_cycle_rate"]) for s in scan])
     return dict(search=found, search_seconds=seconds, solves=len(search.evaluations), found_rate=found_rate,
                 scan=scan, best_scan_rate=best_scan,
                 found_against_best_scan=(found_rate / best_scan - 1) if math.isfinite(best_scan) else None)
-
-
-def _figure(name, search, scan) -> None:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    fig, ax = plt.subplots(figsize=(6.4, 3.8))
-    ev = sorted(search.evaluations, key=lambda e: e.period)
-    T = [e.period for e in ev if math.isfinite(e.criterion)]
-    ax.plot(T, [e.criterion for e in ev if math.isfinite(e.criterion)], "o", label="the search's evaluations")
-    sT = [s["period"] for s in scan if math.isfinite(s["criterion"])]
-    ax.plot(sT, [s["criterion"] for s in scan if math.isfinite(s["criterion"])], "s--", mfc="none",
-            label="fixed-period scan (from the generator)")
-    lost = [s["period"] for s in scan if not math.isfinite(s["criterion"])]
-    if lost:
-        top = max([s["criterion"] for s in scan if math.isfinite(s["criterion"])] + [1.0])
-        ax.plot(lost, [top] * len(lost), "rx", label="scan: no cycle (collapsed, lost, or twice round)")
-    ax.axvline(search.period, color="k", ls=":", lw=0.8, label=f"T found = {search.period:.4g}")
-    ax.set_xlabel("period T")
-    ax.set_ylabel("closed-loop cost rate (RK4, h / 4)")
-    ax.set_yscale("log")
-    ax.set_title(f"{name}: the free period's criterion")
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(ROOT / "docs" / "figures" / f"free_period_{name}.png", dpi=120)
-    plt.close(fig)
 
 
 def main() -> dict:

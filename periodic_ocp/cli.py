@@ -357,11 +357,9 @@ def _free_period(args, problem, plan, overrides):
         raise InputError("--period", "free: with --compile on the riccati gains' discrete model is compiled "
                                      "for each step h, so h is not a runtime input and every period tried "
                                      "would compile; use --compile background (the default) or off")
-    bounds = args.period_bounds or (0.5 * problem.period, 2.0 * problem.period)
     log = (lambda line: print(line, file=sys.stderr, flush=True)) if not args.json else None
-    search = free_period(problem, bounds, N=args.N, seed=args.seed, options=options, log=log)
-    result = dataclasses.replace(search.result, period_search=search.to_dict())
-    return result, search
+    search = free_period(problem, args.period_bounds, N=args.N, seed=args.seed, options=options, log=log)
+    return search.result, search
 
 
 def _result_problem(result: RingResult, problem_path, command: str = "simulate"):

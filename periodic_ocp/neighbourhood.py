@@ -30,6 +30,7 @@ import numpy as np
 
 from .errors import InputError
 from .validation import integer
+from .winding import wrap
 
 DEFAULT_RADIUS = 10.0  # marginal spreads: far beyond any noisy excursion of a cycle that holds
 _CHUNK_ELEMENTS = 2 ** 20  # states x nodes per block of the distance computation
@@ -82,9 +83,7 @@ class Neighbourhood:
 
     def _difference(self, Y: np.ndarray, means_t: np.ndarray, j: int) -> np.ndarray:
         """Coordinate j of every state minus every node, (r, N), modulo its turn if it winds."""
-        D = Y[:, j:j + 1] - means_t[j]
-        turn = self.turns[j]
-        return D - turn * np.floor(D / turn + 0.5) if turn > 0 else D
+        return wrap(Y[:, j:j + 1] - means_t[j], self.turns[j])
 
     @classmethod
     def of_law(cls, law, radius: float = DEFAULT_RADIUS, steps: int = 1) -> "Neighbourhood":

@@ -64,7 +64,8 @@ class PeriodEvaluation:
 
 @dataclasses.dataclass(frozen=True)
 class PeriodSearch:
-    """The free period's outcome: ``result`` (the ring at the best period), ``period`` (T found),
+    """The free period's outcome: ``result`` (the ring at the best period, its ``period_search``
+    this record, :meth:`to_dict`; ``periodic_ocp.plotting.plot_period_search`` draws it), ``period`` (T found),
     ``bounds``, ``evaluations`` (every period tried, in order), ``criterion`` (what was
     minimised) and ``found`` (False when no period had a finite criterion: then ``result`` is the
     last ring solved and must not be taken as the answer)."""
@@ -80,31 +81,6 @@ class PeriodSearch:
         """JSON-able: the period found, the bounds, the criterion's name and every evaluation."""
         return dict(period=self.period, bounds=list(self.bounds), criterion=self.criterion, found=self.found,
                     evaluations=[e.to_dict() for e in self.evaluations])
-
-    def plot(self, path) -> None:
-        """The criterion (and the mean cycle's rate) against T, as a PNG at ``path``."""
-        import matplotlib
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-        ev = sorted(self.evaluations, key=lambda e: e.period)
-        T = np.array([e.period for e in ev])
-        crit = np.array([e.criterion for e in ev])
-        cyc = np.array([e.mean_cycle_rate if e.status == "converged" else np.nan for e in ev])
-        fig, ax = plt.subplots(figsize=(6, 3.6))
-        ok = np.isfinite(crit)
-        ax.errorbar(T[ok], crit[ok], yerr=[e.closed_loop_stderr for e, k in zip(ev, ok) if k], fmt="o-",
-                    label="closed-loop cost rate (the criterion)")
-        if (~ok).any():
-            ax.plot(T[~ok], np.full((~ok).sum(), np.nanmax(crit[ok]) if ok.any() else 1.0), "rx",
-                    label="lost rollouts or no convergence")
-        ax.plot(T, cyc, "s--", alpha=0.6, label="mean cycle's rate l / T")
-        ax.axvline(self.period, color="k", lw=0.8, ls=":", label=f"T found = {self.period:.4g}")
-        ax.set_xlabel("period T")
-        ax.set_ylabel("cost rate")
-        ax.legend(fontsize=7)
-        fig.tight_layout()
-        fig.savefig(path, dpi=120)
-        plt.close(fig)
 
 
 def collapsed(means: np.ndarray) -> bool:
@@ -140,16 +116,17 @@ def validate_bounds(bounds, field: str = "period_bounds") -> tuple[float, float]
     return lo, hi
 
 
-def free_period(problem: Problem, bounds, *, N: Optional[int] = None, seed: Optional[int] = 0,
+def free_period(problem: Problem, bounds=None, *, N: Optional[int] = None, seed: Optional[int] = 0,
                 options=None, plan=None, max_solves: int = 15, coarse: int = 6, rollouts: int = 8,
                 periods: int = 20, sim_seed: int = 2024, log: Optional[Callable[[str], None]] = None,
                 **option_overrides) -> PeriodSearch:
-    """Choose the ring's period in ``bounds`` = (lo, hi) to minimise the closed-loop average cost
-    rate (module docstring), in at most ``max_solves`` ring solves (``coarse`` of them spread
-    over the bounds first). ``options``, ``plan`` and ``option_overrides`` are resolved as by
+    """Choose the ring's period in ``bounds`` = (lo, hi) (default: half and twice the problem's)
+    to minimise the closed-loop average cost rate (module docstring), in at most ``max_solves``
+    ring solves (``coarse`` of them spread over the bounds first). The search's record is also in
+    ``PeriodSearch.result.period_search``. ``options``, ``plan`` and ``option_overrides`` are resolved as by
     :func:`periodic_ocp.solver.solve`; ``log`` gets one line per evaluation."""
     from .solver import build_ring, resolve_options, solve
-    lo, hi = validate_bounds(bounds)
+    lo, hi = validate_bounds((0.5 * problem.period, 2.0 * problem.period) if bounds is None else bounds)
     max_solves = integer("max_solves", max_solves, 3)
     coarse = integer("coarse", coarse, 3)
     if coarse > max_solves:
@@ -210,10 +187,8 @@ def free_period(problem: Problem, bounds, *, N: Optional[int] = None, seed: Opti
                 fd = evaluate(math.exp(ld), "golden section")
     evaluations = tuple(ev for ev, _ in done.values())
     finite = [ev for ev in evaluations if math.isfinite(ev.criterion)]
-    if finite:
-        best = min(finite, key=lambda ev: ev.criterion)
-        return PeriodSearch(result=done[best.period][1], period=best.period, bounds=(lo, hi), evaluations=evaluations,
-                            criterion="closed-loop average cost rate (nearest law, default gains)", found=True)
-    last = evaluations[-1]
-    return PeriodSearch(result=done[last.period][1], period=last.period, bounds=(lo, hi), evaluations=evaluations,
-                        criterion="closed-loop average cost rate (nearest law, default gains)", found=False)
+    pick = min(finite, key=lambda ev: ev.criterion) if finite else evaluations[-1]
+    search = PeriodSearch(result=done[pick.period][1], period=pick.period, bounds=(lo, hi), evaluations=evaluations,
+                          criterion="closed-loop average cost rate (nearest law, default gains)", found=bool(finite))
+    # the result carries its search, so that a saved file records how its period was chosen
+    return dataclasses.replace(search, result=dataclasses.replace(search.result, period_search=search.to_dict()))

@@ -12,7 +12,7 @@ from typing import Optional
 
 import numpy as np
 
-from .winding import wrap, wrap_state
+from .winding import turns_vector, wrap, wrap_state
 
 
 def _axes(ax):
@@ -63,8 +63,7 @@ def plot_cycle(result, ax=None, dims=(0, 1), ellipses: int = 12, marginal_cov=No
 
 def _turns(result) -> np.ndarray:
     """The result's winding turns (n,), 0 where a coordinate does not wind."""
-    winding = getattr(result, "winding", {}) or {}
-    return np.array([float(winding.get(name, 0.0)) for name in result.state_names])
+    return turns_vector(result.winding, result.state_names)
 
 
 def wrapped_path(X: np.ndarray, turns: np.ndarray) -> np.ndarray:
@@ -75,12 +74,7 @@ def wrapped_path(X: np.ndarray, turns: np.ndarray) -> np.ndarray:
         return X
     W = wrap_state(X, turns)
     jumps = np.any(np.abs(np.diff(W, axis=0)) > 0.5 * np.where(turns > 0, turns, np.inf), axis=1)
-    out = []
-    for k in range(len(W)):
-        out.append(W[k])
-        if k < len(jumps) and jumps[k]:
-            out.append(np.full(X.shape[1], np.nan))
-    return np.array(out)
+    return np.insert(W, np.flatnonzero(jumps) + 1, np.nan, axis=0)
 
 
 def _normal_covariances(result) -> np.ndarray:
@@ -220,5 +214,50 @@ def plot_robustness(study, path=None, max_runs: int = 10):
     fig.tight_layout()
     if path is not None:
         fig.savefig(path, dpi=100)
+        plt.close(fig)
+    return fig
+
+
+def plot_period_search(search, path=None, scan=None):
+    """The free period's criterion against T (:class:`periodic_ocp.period_search.PeriodSearch`):
+    every evaluation of the search with its standard error, the mean cycle's rate ``l / T``
+    beside it, and, given ``scan`` (a sequence of ``(T, closed-loop rate, mean-cycle rate)``,
+    inf or nan where there is none), fixed periods rated the same way; the periods without a
+    cycle (a ring collapsed, twice round, not converged, or rollouts lost) as crosses on top, the
+    period found as a dotted line. Writes ``path`` (PNG) when given; returns the figure."""
+    import matplotlib
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 3.8))
+    ev = sorted(search.evaluations, key=lambda e: e.period)
+    T = np.array([e.period for e in ev])
+    crit = np.array([e.criterion for e in ev])
+    ok = np.isfinite(crit)
+    ax.errorbar(T[ok], crit[ok], yerr=np.array([e.closed_loop_stderr for e in ev])[ok], fmt="o",
+                label="the search: closed-loop cost rate (the criterion)")
+    cycle = np.array([e.mean_cycle_rate if e.status == "converged" else np.nan for e in ev])
+    ax.plot(T[ok], cycle[ok], "^", alpha=0.5, label="the search: mean cycle's rate l / T")
+    lost = list(T[~ok])
+    rated = list(crit[ok])
+    if scan is not None:
+        S = np.array([[float(v) for v in row] for row in scan]).reshape(-1, 3)
+        good = np.isfinite(S[:, 1])
+        ax.plot(S[good, 0], S[good, 1], "s--", mfc="none", label="fixed periods: closed-loop cost rate")
+        ax.plot(S[good, 0], S[good, 2], "v:", alpha=0.6, label="fixed periods: mean cycle's rate")
+        lost += list(S[~good, 0])
+        rated += list(S[good, 1])
+    if lost:
+        ax.plot(lost, [max(rated) if rated else 1.0] * len(lost), "rx",
+                label="no cycle (collapsed, twice round, not converged, or lost)")
+    ax.axvline(search.period, color="k", ls=":", lw=0.8, label=f"T found = {search.period:.4g}")
+    if rated and max(rated) > 10 * min(rated):
+        ax.set_yscale("log")
+    ax.set_xlabel("period T")
+    ax.set_ylabel("cost rate")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    if path is not None:
+        fig.savefig(path, dpi=110)
         plt.close(fig)
     return fig

@@ -141,10 +141,7 @@ def _quadratic_forms(Lam: np.ndarray, means: np.ndarray, turns=None):
     node by node: (R, N, n) differences instead of the expansion."""
     N, n = means.shape
     if turns is not None and np.any(turns):
-        def wrapped_forms(X: np.ndarray) -> np.ndarray:
-            D = wrap(X[:, None, :] - means[None], turns)  # (R, N, n)
-            return np.einsum("rni,nij,rnj->rn", D, Lam, D)
-        return wrapped_forms
+        return lambda X: _forms_of(_wrapped_differences(X, means, turns), Lam)
     quad = Lam.reshape(N, n * n).T                      # (n^2, N)
     lin = -2 * np.einsum("nij,nj->ni", Lam, means).T    # (n, N)
     const = np.einsum("ni,nij,nj->n", means, Lam, means)
@@ -154,6 +151,16 @@ def _quadratic_forms(Lam: np.ndarray, means: np.ndarray, turns=None):
         return XX @ quad + X @ lin + const[None, :]     # (R, N)
 
     return forms
+
+
+def _wrapped_differences(X: np.ndarray, means: np.ndarray, turns: np.ndarray) -> np.ndarray:
+    """``x - m_i`` for every state X (R, n) and node means (N, n), modulo the turns: (R, N, n)."""
+    return wrap(X[:, None, :] - means[None], turns)
+
+
+def _forms_of(D: np.ndarray, Lam: np.ndarray) -> np.ndarray:
+    """``d_ri^T Lam_i d_ri`` for differences D (R, N, n): (R, N)."""
+    return np.einsum("rni,nij,rnj->rn", D, Lam, D)
 
 
 class NearestMeanPolicy:
@@ -198,20 +205,25 @@ class MixturePolicy:
 
     def weights(self, X: np.ndarray) -> np.ndarray:
         """Mixture responsibilities (R, N), rows sum to 1."""
-        logw = -0.5 * self._forms(X) + self._half_logdet[None, :]
+        return self._weights_of(self._forms(X))
+
+    def _weights_of(self, forms: np.ndarray) -> np.ndarray:
+        """The responsibilities (R, N) from the quadratic forms (R, N) of the states."""
+        logw = -0.5 * forms + self._half_logdet[None, :]
         logw -= logw.max(axis=1, keepdims=True)
         w = np.exp(logw)
         return w / w.sum(axis=1, keepdims=True)
 
     def __call__(self, X: np.ndarray, k: int = 0) -> np.ndarray:
-        W = self.weights(X)
         R, n = X.shape
         turns = self.law.turns
         if np.any(turns):  # each component's target in X's own frame (FeedbackLaw.targets)
-            D = wrap(X[:, None, :] - self.law.means[None], turns)  # (R, N, n)
+            D = _wrapped_differences(X, self.law.means, turns)  # (R, N, n), for the weights too
+            W = self._weights_of(_forms_of(D, self._Lam))
             step = self.law.next_means - self.law.means
             parts = step[None] + np.einsum("nij,rnj->rni", self.law.gains, D) - D
             return self.law.controls(X, X + np.einsum("rn,rni->ri", W, parts))
+        W = self.weights(X)
         Kbar = (W @ self._K).reshape(R, n, n)
         target = np.einsum("rij,rj->ri", Kbar, X) + W @ self._b
         return self.law.controls(X, target)

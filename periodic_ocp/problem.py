@@ -141,6 +141,9 @@ class Problem:
         object.__setattr__(self, "closure_P", P)
         object.__setattr__(self, "closure_c", c)
         object.__setattr__(self, "winding", winding_.validate(self.winding, names))
+        turns = winding_.turns_vector(self.winding, names)
+        turns.setflags(write=False)
+        object.__setattr__(self, "_turns", turns)  # read by the laws every simulation step
         self._check_closure_returns()
         if self.noise_perp is not None:
             if not isinstance(self.noise_perp, ca.Function) or self.noise_perp.size_in(0) != (n, 1):
@@ -183,7 +186,7 @@ class Problem:
     @property
     def turns(self) -> np.ndarray:
         """Each state coordinate's turn (n,): the winding ones' (:attr:`winding`), 0 elsewhere."""
-        return winding_.turns_vector(self.winding, self.state_names)
+        return self._turns
 
     def _bind_runtime_params(self):
         """Validate ``runtime_params`` and the Functions, and set the fields to the Functions of

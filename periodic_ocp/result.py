@@ -34,6 +34,7 @@ import numpy as np
 
 from .errors import InputError, ResultFileError
 from .result_types import Status
+from .winding import validate as validate_winding
 
 FORMAT = "periodic_ocp.result"
 VERSION = 2
@@ -244,11 +245,10 @@ class RingResult:
         if not isinstance(search, dict):
             raise ResultFileError(path, f"'period_search' must be a mapping, got {type(search).__name__}")
         fields["period_search"] = search
-        winding = meta.get("winding", {})
-        if not isinstance(winding, dict) or not all(isinstance(v, (int, float)) and v > 0 for v in winding.values()) \
-                or not set(winding) <= set(meta["state_names"]):
-            raise ResultFileError(path, f"'winding' must map state names to turns > 0, got {winding!r}")
-        fields["winding"] = dict(winding)
+        try:  # the problem's own check of a winding declaration
+            fields["winding"] = validate_winding(meta.get("winding", {}), tuple(meta["state_names"]))
+        except InputError as exc:
+            raise ResultFileError(path, f"'winding' is not a valid declaration: {exc}") from None
         fields["hessian_shape"] = tuple(fields["hessian_shape"])
         fields["continuation_periods"] = tuple(fields["continuation_periods"])
         fields["continuation_floors"] = tuple(fields["continuation_floors"])

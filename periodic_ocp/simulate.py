@@ -279,8 +279,7 @@ def _run(problem, policy, X, recorder, *, steps, h, seed, burn_in, record_every,
         if k == burn_in:
             at_burn_in = X.copy()
         U = np.asarray(policy(X, k), dtype=float).reshape(R, m)
-        finite_u = np.all(np.isfinite(U), axis=1)
-        wild = alive & (~finite_u | (np.abs(np.where(finite_u[:, None], U, 0.0)).max(axis=1) > control_limit))
+        wild = alive & (~np.all(np.isfinite(U), axis=1) | (np.abs(U).max(axis=1) > control_limit))
         if wild.any():  # the control blew up at x_k: diverged there, integrated no further
             fate_step[wild], why[wild], held[wild] = k, "control", X[wild]
             alive &= ~wild
@@ -293,10 +292,10 @@ def _run(problem, policy, X, recorder, *, steps, h, seed, burn_in, record_every,
                                      integrator)
                 q_step[run] += q / substeps
         if k >= burn_in:
-            uc = np.einsum("rm,rm->r", np.where(alive[:, None], U, 0.0), np.where(alive[:, None], U, 0.0))
-            total += np.where(alive, q_step + uc / (2 * sigma ** 2), 0.0)
+            Ua = np.where(alive[:, None], U, 0.0)  # an ended rollout's control may be non-finite
+            total += np.where(alive, q_step + np.einsum("rm,rm->r", Ua, Ua) / (2 * sigma ** 2), 0.0)
             q_total += np.where(alive, q_step, 0.0)
-        bad = alive & (~np.all(np.isfinite(X), axis=1) | (np.abs(np.where(np.isfinite(X), X, np.inf)).max(axis=1) > 1e8))
+        bad = alive & (~np.all(np.isfinite(X), axis=1) | (np.abs(X).max(axis=1) > 1e8))
         if bad.any():  # a numerical blow-up: set back to its last recorded state
             fate_step[bad], why[bad], held[bad] = k + 1, "state", last[bad]
             alive &= ~bad
@@ -307,7 +306,8 @@ def _run(problem, policy, X, recorder, *, steps, h, seed, burn_in, record_every,
             if gone.size:  # off the cycle for the stated steps: diverged from the first of them
                 fate_step[gone], why[gone], held[gone] = k + 2 - away[gone], "neighbourhood", X[gone]
                 alive[gone] = False
-        X[~alive] = held[~alive]  # every ended rollout stays where it ended
+        if not alive.all():
+            X[~alive] = held[~alive]  # every ended rollout stays where it ended
         check_falls(k + 1)
         if (k + 1) % record_every == 0:
             last = X.copy()

@@ -17,7 +17,6 @@ A staged solve (a problem's recipe of several solves) is :func:`periodic_ocp.rec
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from typing import Callable, Optional
 
@@ -110,10 +109,8 @@ def solve(problem: Problem, N: Optional[int] = None, period=None, *,
                 raise InputError(name, "does not combine with period='free' (the search chooses its own "
                                        "starts and ring); solve at the period found to use it")
         from .period_search import free_period
-        bounds = period_bounds if period_bounds is not None else (0.5 * problem.period, 2.0 * problem.period)
-        search = free_period(problem, bounds, N=N, seed=seed if seed is not None else 0, options=options, plan=plan,
-                             **option_overrides)
-        return dataclasses.replace(search.result, period_search=search.to_dict())
+        return free_period(problem, period_bounds, N=N, seed=seed if seed is not None else 0, options=options,
+                           plan=plan, **option_overrides).result
     if period_bounds is not None:
         raise InputError("period_bounds", "applies only with period='free'")
     options = resolve_options(options, plan, **option_overrides)

@@ -18,6 +18,7 @@ which entry breaks this.
 
 from __future__ import annotations
 
+import numbers
 from typing import Mapping, Sequence
 
 import numpy as np
@@ -45,10 +46,8 @@ def validate(winding, state_names: Sequence[str]) -> dict:
     for name, turn in winding.items():
         if name not in state_names:
             raise InputError("winding", f"{name!r} is not a state name; the states are {list(state_names)}")
-        try:
-            value = float(turn)
-        except (TypeError, ValueError):
-            value = float("nan")
+        # a number, not a string or a flag that float() would turn into one
+        value = float(turn) if isinstance(turn, numbers.Real) and not isinstance(turn, bool) else float("nan")
         if not (np.isfinite(value) and value > 0):
             raise InputError("winding", f"the turn of {name!r} must be a finite number > 0 (2 pi for an "
                                         f"angle in radians), got {turn!r}")

@@ -109,3 +109,13 @@ def test_solve_takes_period_free():
         with pytest.raises(InputError) as err:
             solve(problem, 150, **kwargs)
         assert err.value.field == field
+
+
+def test_the_search_is_drawn_with_a_scan_beside_it(search, tmp_path):
+    from periodic_ocp.plotting import plot_period_search
+    path = tmp_path / "search.png"
+    fig = plot_period_search(search, path, scan=[(6.5, 2.4, 2.1), (8.5, float("inf"), 3.8)])
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    labels = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
+    assert any("fixed periods" in t for t in labels) and any("T found" in t for t in labels)
+    assert any("no cycle" in t for t in labels)  # the scan's period without a rate

@@ -493,3 +493,19 @@ def test_two_writers_and_a_reader_on_one_path(converged, saved, tmp_path):
     assert set(seen) <= {"A", "B"} and sum(seen.values()) > 0, seen
     assert RingResult.load(target).message in ("A", "B")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["done", "shared.npz"]
+
+
+@pytest.mark.parametrize("winding, fragment", [
+    ({"x9": 1.0}, "not a state name"), ({"x1": -1.0}, "finite number > 0"), ({"x1": "6.28"}, "finite number > 0"),
+    ([1.0], "must be a mapping"),
+])
+def test_a_forged_winding_or_search_is_refused(saved, tmp_path, winding, fragment):
+    """A resealed file whose winding declaration is not one the problem would accept, or whose
+    period search is not a mapping, is refused by name; without either entry it loads with none."""
+    meta = dict(_metadata(saved), winding=winding)
+    _refused(_rewrite(saved, tmp_path / "w.npz", metadata=_resealed(meta)), "winding", fragment)
+    meta = dict(_metadata(saved), period_search=[1, 2])
+    _refused(_rewrite(saved, tmp_path / "s.npz", metadata=_resealed(meta)), "period_search")
+    meta = {k: v for k, v in _metadata(saved).items() if k not in ("winding", "period_search")}
+    r = RingResult.load(_rewrite(saved, tmp_path / "old.npz", metadata=_resealed(meta)))
+    assert r.winding == {} and r.period_search == {}

@@ -26,7 +26,7 @@ from IPython.display import Image, display
 from periodic_ocp import load_problem, solve
 from periodic_ocp.baselines.lmdp import solve_lmdp
 from periodic_ocp.period_search import free_period
-from periodic_ocp.plotting import plot_cycle, wrapped_path
+from periodic_ocp.plotting import plot_cycle, plot_period_search, wrapped_path
 from periodic_ocp.policy import make_policy
 from periodic_ocp.simulate import simulate, simulate_result
 
@@ -87,21 +87,13 @@ def criterion(T):
     r = solve(problem, problem.N, T, seed=0)
     roll = simulate_result(r, problem, "nearest", steps=10 * r.N, rollouts=4, seed=2024, burn_in=r.N,
                            integrator="rk4", substeps=4)
-    return roll.cost_rate, r.cost_rate
+    return T, roll.cost_rate, r.cost_rate
 
-scan = {float(T): criterion(float(T)) for T in np.geomspace(2.5, 6.0, 6)}
-for T, (closed, cycle) in scan.items():
+scan = [criterion(float(T)) for T in np.geomspace(2.5, 6.0, 6)]
+for T, closed, cycle in scan:
     print(f"scan T = {T:.3f}: closed-loop {closed:.4f}, mean cycle {cycle:.4f}")
-fig, ax = plt.subplots(figsize=(6.4, 3.8))
-ev = sorted(search.evaluations, key=lambda e: e.period)
-ax.plot([e.period for e in ev], [e.criterion for e in ev], "o", label="the search's evaluations")
-ax.plot(list(scan), [c for c, _ in scan.values()], "s--", mfc="none", label="fixed periods, closed loop")
-ax.plot(list(scan), [m for _, m in scan.values()], "^:", alpha=0.6, label="fixed periods, mean cycle l / T")
-ax.axvline(search.period, color="k", ls=":", lw=0.8, label=f"T found = {search.period:.3f}")
-ax.set_xlabel("period T"); ax.set_ylabel("cost rate"); ax.legend(fontsize=7)
-fig.tight_layout()
 path = os.path.join(FIG_DIR, "rotation_free_period.png")
-fig.savefig(path, dpi=90); plt.close(fig)
+plot_period_search(search, path, scan=scan)
 display(Image(filename=path))""")
 md("""## Reading it
 * The laws that choose their node by the state (nearest, mixture) keep the pendulum's own phase and run
