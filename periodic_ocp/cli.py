@@ -37,6 +37,7 @@ from .recipe import solve_recipe
 from .result import RingResult, check_out_path, save_with_fallback
 from .simulate import simulate_result
 from .compiled.rings import compile_mode
+from .period_search import CRITERIA as PERIOD_CRITERIA
 from .period_search import free_period
 from .period_search import validate_bounds as validate_period_bounds
 from .solver import resolve_options, solve
@@ -46,10 +47,17 @@ EXIT_OK, EXIT_NOT_CONVERGED, EXIT_BAD_INPUT = 0, 1, 2
 EXIT_INTERRUPTED = 130  # 128 + SIGINT, as a shell reports an interrupted command
 
 
+# Python's spellings of the JSON constants: a factory's flag given as declare=False must not
+# arrive as the string "False", which is true
+PYTHON_CONSTANTS = {"True": True, "False": False, "None": None}
+
+
 def _param(text: str):
     key, sep, value = text.partition("=")
     if not sep or not key.isidentifier():
         raise argparse.ArgumentTypeError(f"--param must be NAME=VALUE, got {text!r}")
+    if value in PYTHON_CONSTANTS:
+        return key, PYTHON_CONSTANTS[value]
     try:  # JSON: numbers, true/false (refused where a number is due: validation.finite_float), ...
         return key, json.loads(value)
     except json.JSONDecodeError:
@@ -80,6 +88,10 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--period-bounds", type=float, nargs=2, default=None, metavar=("LO", "HI"),
                    help="with --period free: the search interval, 0 < LO < HI (default: half and "
                         "twice the problem's period)")
+    s.add_argument("--period-criterion", choices=tuple(PERIOD_CRITERIA), default=None,
+                   help="with --period free: what the period minimises, closed-loop (the default: the "
+                        "closed loop's average cost rate, simulated) or mean-cycle (the mean cycle's "
+                        "rate l / T, no simulation)")
     s.add_argument("--seed", type=int, default=0, help="seed of the initial guess (default 0)")
     s.add_argument("--backend", choices=("newton", "ipopt"), default=None, help="default newton")
     s.add_argument("--hessian", choices=("exact", "gauss-newton"), default=None, help="default exact")
@@ -285,6 +297,8 @@ def _solve(args) -> int:
     validate_seed(args.seed)  # both before any work
     if args.period_bounds is not None and args.period != "free":
         raise InputError("--period-bounds", "applies only with --period free")
+    if args.period_criterion is not None and args.period != "free":
+        raise InputError("--period-criterion", "applies only with --period free")
     if args.period == "free" and args.period_bounds is not None:
         validate_period_bounds(args.period_bounds, field="--period-bounds")
     if args.out is not None:
@@ -358,7 +372,8 @@ def _free_period(args, problem, plan, overrides):
                                      "for each step h, so h is not a runtime input and every period tried "
                                      "would compile; use --compile background (the default) or off")
     log = (lambda line: print(line, file=sys.stderr, flush=True)) if not args.json else None
-    search = free_period(problem, args.period_bounds, N=args.N, seed=args.seed, options=options, log=log)
+    search = free_period(problem, args.period_bounds, N=args.N, seed=args.seed, options=options, log=log,
+                         criterion=args.period_criterion or "closed-loop")
     return search.result, search
 
 

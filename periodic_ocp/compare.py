@@ -18,6 +18,10 @@ same machine) and measures them against the ring's cycle. The measures, as the r
   a(x))``, linearised at each node) against DDP's in the middle period at the matched node:
   relative Frobenius error over the period, and split into the cycle's tangent direction (phase)
   and the directions across it (``L t`` and ``L (I - t t^T)``, t the unit tangent).
+* **winding coordinates** (``Problem.winding``): every difference above is taken modulo the
+  turn, so a run that has gone round once more than the copy of the ring it is matched with is
+  as close; the long horizon's states stay unwrapped, and ``middle_period_turns`` counts the
+  turns each winding coordinate made over the middle period (the ring: its closure's).
 * **attachment asymmetry**: the jump at the attachment point, ``|x_T - x_0|`` in the state and
   ``|u_0 - u_{T-1}|`` in the control, against the ring's largest step-to-step change of the means
   and of the feed-forward controls; all in the components' spreads (controls in those of the
@@ -46,6 +50,7 @@ from .recipe import solve_recipe
 from .result import RingResult
 from .solver import solve
 from .validation import finite_vector, integer, positive_float
+from .winding import wrap
 
 METHODS = ("ring", "ddp", "attached", "transcription")
 
@@ -68,14 +73,19 @@ def amplitude(means: np.ndarray) -> float:
 
 
 def align_phase(segment: np.ndarray, means: np.ndarray, P: np.ndarray, c: np.ndarray,
-                search: Optional[range] = None) -> tuple[float, float]:
+                search: Optional[range] = None, turns: Optional[np.ndarray] = None) -> tuple[float, float]:
     """Best constant phase shift of ``segment`` (K, n) onto the ring: ``(shift, rms)``.
 
     Integer search over ``search`` (default: one ring before to two after, enough for a
     segment within a period of the ring's copies), then a golden-section refinement in the
-    neighbouring node interval.
+    neighbouring node interval. ``turns`` (n,): the winding coordinates' turns (0 elsewhere), in
+    the segment's units; their differences are taken modulo the turn, so a segment that has gone
+    round more or fewer times than the copy it is matched with is as close. Copies that differ
+    by whole turns then match equally well; of those the one nearest in the unwrapped angle is
+    taken, so that the shift counts the segment's turns as well as its phase.
     """
     N = means.shape[0]
+    turns = np.zeros(means.shape[1]) if turns is None else np.asarray(turns, dtype=float)
     j = np.arange(segment.shape[0], dtype=float)
     if search is None:
         search = range(-N, 2 * N)
@@ -85,14 +95,20 @@ def align_phase(segment: np.ndarray, means: np.ndarray, P: np.ndarray, c: np.nda
     copies = closure.copies(means, P, c, ks)
     orbit = np.vstack([copies[k] for k in ks])
     base = ks[0] * N
-    D = ((segment[:, None, :] - orbit[None, :, :]) ** 2).sum(axis=2)  # (K, nodes)
+    diff = segment[:, None, :] - orbit[None, :, :]
+    D = (wrap(diff, turns) ** 2).sum(axis=2)  # (K, nodes)
     starts = np.array([s for s in search if 0 <= s - base and s - base + segment.shape[0] <= orbit.shape[0]])
     idx = (starts[:, None] - base) + np.arange(segment.shape[0])[None, :]
-    costs = D[np.arange(segment.shape[0])[None, :], idx].mean(axis=1)
+    rows = np.arange(segment.shape[0])[None, :]
+    costs = D[rows, idx].mean(axis=1)
+    if np.any(turns):  # of the shifts as good modulo the turns, the nearest in the unwrapped angle
+        ties = costs <= costs.min() * (1 + 1e-9) + 1e-300
+        unwrapped = (diff ** 2).sum(axis=2)[rows, idx].mean(axis=1)
+        costs = np.where(ties, unwrapped, np.inf)
     s0 = int(starts[int(np.argmin(costs))])
 
     def mse(s):
-        return float(np.mean(np.sum((segment - closure.cycle_at(means, P, c, j + s)) ** 2, axis=1)))
+        return float(np.mean(np.sum(wrap(segment - closure.cycle_at(means, P, c, j + s), turns) ** 2, axis=1)))
 
     a, b = s0 - 1.0, s0 + 1.0
     g = (math.sqrt(5) - 1) / 2
@@ -258,10 +274,11 @@ class _Reference:
                    unit_tangents(X, X_next, X_prev), measures)
 
     def distance(self, segment: np.ndarray, search=None) -> tuple[float, float]:
-        """(phase shift, cycle distance) of a segment of states (K, n) against the ring."""
+        """(phase shift, cycle distance) of a segment of states (K, n) against the ring (winding
+        coordinates modulo their turn)."""
         sx = self.sx
         s, rms = align_phase(segment / sx, self.X / sx, self.P * sx[None, :] / sx[:, None], self.c / sx,
-                             search=search)
+                             search=search, turns=self.problem.turns / sx)
         return s, rms / math.sqrt(self.problem.n)
 
     def cost_rate(self, X: np.ndarray, U: np.ndarray) -> float:
@@ -299,6 +316,12 @@ def _long_horizon(ref: _Reference, starts: dict, periods: int, opts: dict, warm_
                     cost_rate=ref.cost_rate(run.X[mid:mid + N], run.U[mid:mid + N]),
                     seconds=run.solve_seconds, iterations=run.iterations,
                     speedup_ring=run.solve_seconds / ref.measures["seconds"] if ref.measures["seconds"] > 0 else None)
+        winding = ref.problem.winding
+        if winding:  # the horizon keeps its angles unwrapped: the turns it made in the middle period
+            names = list(ref.problem.state_names)
+            meas["middle_period_turns"] = {
+                name: float((run.X[mid + N, names.index(name)] - run.X[mid, names.index(name)]) / turn)
+                for name, turn in winding.items()}
         if periods >= 3:
             s0 = int(round(shift)) + N
             s_next, _ = ref.distance(run.X[mid + N:mid + 2 * N], search=range(s0 - N // 2, s0 + N // 2))
@@ -329,7 +352,7 @@ def _attached(ref: _Reference, x_att: np.ndarray, weights, opts: dict, warm_star
             else:
                 run = solve_horizon(ref.model, x0, N, terminal_weight=w, terminal_target=x_end, **common)
             shift, dist = ref.distance(run.X[:N])  # a one-period run lies in copies -1..1
-            xj = float(np.linalg.norm((run.X[-1] - (P @ run.X[0] + c)) / sx))
+            xj = float(np.linalg.norm(wrap(run.X[-1] - (P @ run.X[0] + c), ref.problem.turns) / sx))
             uj = float(np.linalg.norm((Q @ run.U[0] - run.U[-1]) / su))
             r = ref.measures
             meas = dict(start=x0.tolist(), phase_shift=shift, cycle_distance=dist,

@@ -17,6 +17,8 @@ import numpy as np
 from .closure import orbit
 from .compare import Comparison
 from .jsonout import finite_json
+from .plotting import wrapped_path
+from .winding import turns_vector
 
 DEFINITIONS = """\
 ## Definitions
@@ -74,13 +76,18 @@ def _projector(cmp: Comparison):
     in units of its spread (as the distances are), so that a few fast velocities do not fill
     the picture."""
     X = np.asarray(cmp.ring.means)
+    turns = turns_vector(cmp.ring.winding, cmp.ring.state_names)
+
+    def frame(Y):  # winding coordinates in the turn that starts at the ring's first mean, seams broken
+        return X[0] + wrapped_path(np.asarray(Y) - X[0], turns)
+
     if X.shape[1] == 2:
-        return (lambda Y: np.asarray(Y)), tuple(cmp.ring.state_names)
+        return frame, tuple(cmp.ring.state_names)
     s = np.asarray(cmp.ring_measures["state_spread"])
     scaled = orbit(X, np.asarray(cmp.ring.closure_P), np.asarray(cmp.ring.closure_c)) / s
     center = scaled.mean(axis=0)
     _, _, Vt = np.linalg.svd(scaled - center, full_matrices=False)
-    return ((lambda Y: (np.asarray(Y) / s - center) @ Vt[:2].T),
+    return ((lambda Y: (frame(Y) / s - center) @ Vt[:2].T),
             ("principal direction 1 (scaled states)", "principal direction 2 (scaled states)"))
 
 

@@ -20,6 +20,13 @@ collapse at short periods (it is lowest where the cycle has shrunk to the fixed 
 Laplace evidence would need the normalisers that depend on h; the closed-loop rate is what a user
 compares, and measuring it costs a simulation of a few seconds per period.
 
+``criterion="mean-cycle"`` minimises the mean cycle's rate ``l / T`` instead, over the same
+qualified rings (converged, not collapsed, once round), with no simulation: the period of the
+best deterministic cycle at N nodes, what a deterministic periodic planner would choose. It is a
+cheap reference beside the closed-loop choice, not a substitute for it: the rotating pendulum's
+best deterministic period is 3.583 and its closed loop's 3.540, the oscillator's 7.582 and 7.647
+(``docs/rotation.md``).
+
 The search, within ``max_solves`` ring solves: a coarse pass of ``coarse`` periods spaced
 geometrically over the bounds (periods scale), each warm-started from the converged ring of the
 nearest period already solved with a finite criterion (its means: N is the same), or from the
@@ -42,12 +49,15 @@ from .simulate import simulate_result
 from .validation import integer
 
 GOLDEN = (math.sqrt(5) - 1) / 2
+CRITERIA = {"closed-loop": "closed-loop average cost rate (nearest law, default gains)",
+            "mean-cycle": "the mean cycle's cost rate l / T"}
 
 
 @dataclasses.dataclass(frozen=True)
 class PeriodEvaluation:
     """One period tried: T, the ring's status, the mean cycle's rate ``l / T``, the closed loop's
-    rate and standard error (inf when the criterion is inf), its fates and the criterion."""
+    rate and standard error (inf when not simulated, or when a rollout was lost), its fates and
+    the criterion's value (inf for a ring that does not qualify)."""
 
     period: float
     status: str
@@ -119,13 +129,17 @@ def validate_bounds(bounds, field: str = "period_bounds") -> tuple[float, float]
 def free_period(problem: Problem, bounds=None, *, N: Optional[int] = None, seed: Optional[int] = 0,
                 options=None, plan=None, max_solves: int = 15, coarse: int = 6, rollouts: int = 8,
                 periods: int = 20, sim_seed: int = 2024, log: Optional[Callable[[str], None]] = None,
-                **option_overrides) -> PeriodSearch:
+                criterion: str = "closed-loop", **option_overrides) -> PeriodSearch:
     """Choose the ring's period in ``bounds`` = (lo, hi) (default: half and twice the problem's)
-    to minimise the closed-loop average cost rate (module docstring), in at most ``max_solves``
-    ring solves (``coarse`` of them spread over the bounds first). The search's record is also in
+    to minimise the closed-loop average cost rate (``criterion="closed-loop"``) or the mean
+    cycle's rate (``"mean-cycle"``; module docstring), in at most ``max_solves`` ring solves
+    (``coarse`` of them spread over the bounds first). The search's record is also in
     ``PeriodSearch.result.period_search``. ``options``, ``plan`` and ``option_overrides`` are resolved as by
     :func:`periodic_ocp.solver.solve`; ``log`` gets one line per evaluation."""
+    from .compiled.rings import compile_mode
     from .solver import build_ring, resolve_options, solve
+    if criterion not in CRITERIA:
+        raise InputError("criterion", f"choose from {', '.join(CRITERIA)}, got {criterion!r}")
     lo, hi = validate_bounds((0.5 * problem.period, 2.0 * problem.period) if bounds is None else bounds)
     max_solves = integer("max_solves", max_solves, 3)
     coarse = integer("coarse", coarse, 3)
@@ -135,6 +149,10 @@ def free_period(problem: Problem, bounds=None, *, N: Optional[int] = None, seed:
     periods = integer("periods", periods, 2)
     N = problem.N if N is None else N
     options = resolve_options(options, plan, **option_overrides)
+    if compile_mode(problem, options) == "on":
+        raise InputError("compile", "'on' compiles the riccati gains' discrete model for each step h, so h is "
+                                    "not a runtime input and every period tried would compile; use "
+                                    "'background' (the default) or 'off' with a free period")
     ring = build_ring(problem, N, lo, options)
     done: dict[float, tuple[PeriodEvaluation, RingResult]] = {}
 
@@ -145,7 +163,8 @@ def free_period(problem: Problem, bounds=None, *, N: Optional[int] = None, seed:
         rate, err, fates = math.inf, math.inf, {}
         rounds = coverings(result.means) if result.converged else 1
         flat = result.converged and collapsed(result.means)
-        if result.converged and rounds == 1 and not flat:
+        qualified = result.converged and rounds == 1 and not flat
+        if qualified and criterion == "closed-loop":
             roll = simulate_result(result, problem, "nearest", steps=periods * result.N, rollouts=rollouts,
                                    seed=sim_seed, burn_in=result.N, integrator="rk4", substeps=4)
             fates = roll.summary()["fates"]
@@ -155,14 +174,16 @@ def free_period(problem: Problem, bounds=None, *, N: Optional[int] = None, seed:
             stage += f"; the ring goes round its cycle {rounds} times"
         if flat:
             stage += "; the ring collapsed onto a fixed point"
+        value = rate if criterion == "closed-loop" else float(result.cost_rate) if qualified else math.inf
         ev = PeriodEvaluation(period=T, status=result.status.value, mean_cycle_rate=float(result.cost_rate),
-                              closed_loop_rate=rate, closed_loop_stderr=err, fates=fates, criterion=rate, stage=stage)
+                              closed_loop_rate=rate, closed_loop_stderr=err, fates=fates, criterion=value,
+                              stage=stage)
         done[T] = (ev, result)
         if log is not None:
             loop = (f"{rate:.5g} +- {err:.2g}" if math.isfinite(rate) else f"lost ({fates})" if fates
                     else "not simulated")
             log(f"T = {T:.5g} ({stage}): ring {ev.status}, mean cycle {ev.mean_cycle_rate:.5g}, closed loop {loop}")
-        return rate
+        return value
 
     grid = np.geomspace(lo, hi, coarse)
     for T in grid:
@@ -189,6 +210,6 @@ def free_period(problem: Problem, bounds=None, *, N: Optional[int] = None, seed:
     finite = [ev for ev in evaluations if math.isfinite(ev.criterion)]
     pick = min(finite, key=lambda ev: ev.criterion) if finite else evaluations[-1]
     search = PeriodSearch(result=done[pick.period][1], period=pick.period, bounds=(lo, hi), evaluations=evaluations,
-                          criterion="closed-loop average cost rate (nearest law, default gains)", found=bool(finite))
+                          criterion=CRITERIA[criterion], found=bool(finite))
     # the result carries its search, so that a saved file records how its period was chosen
     return dataclasses.replace(search, result=dataclasses.replace(search.result, period_search=search.to_dict()))

@@ -234,8 +234,9 @@ def plot_period_search(search, path=None, scan=None):
     T = np.array([e.period for e in ev])
     crit = np.array([e.criterion for e in ev])
     ok = np.isfinite(crit)
-    ax.errorbar(T[ok], crit[ok], yerr=np.array([e.closed_loop_stderr for e in ev])[ok], fmt="o",
-                label="the search: closed-loop cost rate (the criterion)")
+    err = np.array([e.closed_loop_stderr for e in ev])  # inf where nothing was simulated
+    ax.errorbar(T[ok], crit[ok], yerr=np.where(np.isfinite(err), err, 0.0)[ok], fmt="o",
+                label=f"the search: {search.criterion} (the criterion)")
     cycle = np.array([e.mean_cycle_rate if e.status == "converged" else np.nan for e in ev])
     ax.plot(T[ok], cycle[ok], "^", alpha=0.5, label="the search: mean cycle's rate l / T")
     lost = list(T[~ok])

@@ -21,6 +21,8 @@ that orbit; README). Measured against the Euler cycle no run could ever count as
 well the law holds it. Under the Euler step the reference is the cycle itself (to rounding).
 The reference falls back to the cycle, and says why in ``reference[key]``, when the unperturbed run fails or has not settled (its last period further
 than ``tol`` from the one before: an open-loop replay of an unstable cycle, say).
+On a winding coordinate (``Problem.winding``) every distance is taken modulo the turn: a run
+that has gone round once more than the reference, or once less, is as close to it.
 Distances to the ring's cycle itself are kept beside (``cycle_distance``, ``on_cycle``), so both
 readings are reported; ``reference="cycle"`` measures against the cycle for the outcomes too.
 
@@ -65,6 +67,7 @@ from .policy import FeedbackLaw, policy_for_law
 from .problem import Problem
 from .simulate import simulate
 from .validation import integer, positive_float
+from .winding import wrap, wrap_state
 
 OUTCOMES = ("recovered", "failed", "other")
 
@@ -223,7 +226,8 @@ def perturbation_study(result, problem: Problem, *, magnitudes: Sequence[float],
     X0 = law.means[start_nodes] + (np.repeat(mags, R)[:, None] * W[None].repeat(M, 0).reshape(M * R, n)) * scale
     steps = periods * law.N
     centre, V = principal_directions(law.means, scale)
-    study = _Study(problem, law, scale, dmask, (law.means / scale)[:, dmask], centre, V, failure, tol, seed, steps)
+    study = _Study(problem, law, scale, dmask, (law.means / scale)[:, dmask], centre, V, failure, tol, seed, steps,
+                   (law.turns / scale)[dmask])
 
     outcome, final_distance, projections, last_mean = {}, {}, {}, {}
     cycle_distance, on_cycle, references = {}, {}, {}
@@ -250,7 +254,7 @@ def perturbation_study(result, problem: Problem, *, magnitudes: Sequence[float],
             cycle_distance[key] = dcyc.reshape(M, R)
             on_cycle[key] = (dcyc <= tol).reshape(M, R)
             last_mean[key] = S[-(law.N // record_every):].mean(axis=0).reshape(M, R, n)
-            projections[key] = (((S / scale) - centre) @ V.T).transpose(1, 0, 2).reshape(M, R, S.shape[0], 2)
+            projections[key] = study.project(S).transpose(1, 0, 2).reshape(M, R, S.shape[0], 2)
             del roll, S  # the next key's run is not to find this one's states still held
     settings = dict(runs=R, periods=periods, feedback=feedback, gains=gains, tol=tol, noise=noise,
                     seed=seed, integrators=[list(i) for i in integrators], steps=steps, h=law.h,
@@ -345,15 +349,27 @@ class _Study:
     tol: float
     seed: int
     steps: int
+    turns: np.ndarray  # (n',) the winding turns of the masked components, in units of the scale
 
     def distance(self, S: np.ndarray, points: np.ndarray) -> np.ndarray:
-        """S (K, RR, n), points (P, n') scaled -> (K, RR) nearest-point distance."""
+        """S (K, RR, n), points (P, n') scaled -> (K, RR) nearest-point distance (winding
+        components modulo their turn: a run that has gone round k more times is as close)."""
         K, RR, _ = S.shape
         Z = (S / self.scale)[..., self.dmask].reshape(K * RR, int(self.dmask.sum()))
         best = np.full(K * RR, np.inf)
         for p in points:  # points in a loop keep memory at O(K R n)
-            best = np.minimum(best, np.abs(Z - p).max(axis=1))
+            best = np.minimum(best, np.abs(wrap(Z - p, self.turns)).max(axis=1))
         return best.reshape(K, RR)
+
+    def project(self, S: np.ndarray) -> np.ndarray:
+        """States S (..., n) on the cycle's principal directions: (..., 2). Winding components
+        are first brought into the turn that starts at the cycle's first mean, where the
+        cycle's own projection lies."""
+        turns = self.law.turns
+        if np.any(turns):
+            x0 = self.law.means[0]
+            S = x0 + wrap_state(S - x0, turns)
+        return ((S / self.scale) - self.centre) @ self.V.T
 
     def failed_runs(self, roll) -> np.ndarray:
         """(RR,) bool: the runs that fell (the problem's fall test stopped them) or diverged, or
@@ -380,7 +396,7 @@ class _Study:
         if drift > tol:
             return Mz, dict(kind="cycle", offset=offset, drift=drift,
                             note=f"the unperturbed run had not settled (drift {drift:.3g} > tol)")
-        projected = (((lastp[:, 0] / scale) - self.centre) @ self.V.T).tolist()  # for the figure
+        projected = self.project(lastp[:, 0]).tolist()  # for the figure
         return points, dict(kind="orbit", offset=offset, drift=drift, note="", projection=projected)
 
     def judge(self, roll, points: np.ndarray, last: int):

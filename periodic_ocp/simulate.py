@@ -325,10 +325,10 @@ def _run(problem, policy, X, recorder, *, steps, h, seed, burn_in, record_every,
     fate = np.where(fallen, "fallen", np.where(diverged, "diverged", "ok")).astype("<U8")
     why = np.where(diverged, why, "")
     rates = {}
-    for name in problem.winding:  # alive rollouts ran every step: their advance over the counted ones
-        j = problem.state_names.index(name)
+    for coord in problem.winding:  # alive rollouts ran every step: their advance over the counted ones
+        j = problem.state_names.index(coord)
         advance = (X[alive, j] - at_burn_in[alive, j]) / ((steps - burn_in) * h)
-        rates[name] = float(advance.mean()) if alive.any() else float("nan")
+        rates[coord] = float(advance.mean()) if alive.any() else float("nan")
     stride = np.where(alive, np.nan, fate_step * h / period)
     return Rollouts(policy=name, steps=steps, rollouts=R, h=h, burn_in=int(burn_in), seed=seed,
                     states=states, cost_rate=rate, cost_rate_stderr=stderr,

@@ -26,6 +26,7 @@ import casadi as ca
 import numpy as np
 
 from ..errors import InputError
+from ..plan import SolvePlan
 from ..problem import Problem, problem_from_expressions
 from ..validation import finite_float, positive_float
 
@@ -73,3 +74,16 @@ def make_problem(g_over_l: float = 1.0, damping: float = 0.3, target_rate: float
         params=dict(g_over_l=g_over_l, damping=damping, target_rate=target_rate, weight=weight,
                     sigma2=sigma2, N=N, period=period),
     )
+
+
+# compare()'s defaults for this problem (docs/rotation.md, the ring against long-horizon DDP):
+# from zero controls DDP converges on a swing about the bottom and never turns, so it starts from
+# the ring's cycle; and the free ends leave a phase spread over the horizon, the middle period
+# 19.6 % from the cycle at K = 5 and 4.6 % at K = 25 (2.5 s of DDP), so K = 25
+COMPARE_SETTINGS = {"warm_start": True, "periods": 25}
+
+
+def solve_plan(g_over_l: float = 1.0, damping: float = 0.3, target_rate: float = 2.0, weight: float = 1.0,
+               sigma2: float = 0.25, N: int = 100, period: float = 3.5) -> SolvePlan:
+    """The solver's defaults serve; the plan carries :data:`COMPARE_SETTINGS` for ``compare``."""
+    return SolvePlan(compare=COMPARE_SETTINGS)

@@ -239,9 +239,21 @@ def test_missing_problem_file(workdir):
     (("--threads", "-1"), ("threads:", ">= 0")),
     (("--seed", "-1"), ("seed:", ">= 0")),
     (("--param", "sigma2=true"), ("sigma2:", "boolean")),
+    (("--param", "sigma2=True"), ("sigma2:", "boolean")),
 ])
 def test_solve_bad_input(workdir, args, fragments):
     bad_input(run_cli("solve", "oscillator", "--json", *args, cwd=workdir), *fragments)
+
+
+@pytest.mark.parametrize("text, value", [("flag=False", False), ("flag=false", False), ("flag=True", True),
+                                         ("x=None", None), ("x=null", None), ("n=1.5", 1.5), ("s=abc", "abc"),
+                                         ("s=Falsely", "Falsely")])
+def test_param_values_are_json_or_python_constants(text, value):
+    """A factory's flag given as ``--param declare=False`` arrives as False, not as the string
+    "False" (which is true)."""
+    from periodic_ocp.cli import _param
+    key, got = _param(text)
+    assert key == text.split("=")[0] and got == value and type(got) is type(value)
 
 
 def test_simulate_missing_file(workdir):

@@ -37,6 +37,45 @@ def test_align_phase_recovers_a_fractional_shift():
     assert rms / amplitude(X) == pytest.approx(0.01, rel=0.05)
 
 
+def test_align_phase_takes_winding_differences_modulo_the_turn():
+    """A rotor's cycle seen five turns on, and with one sample a whole turn off: on a winding
+    coordinate both are the cycle itself, at the same phase; the copy taken is the one nearest in
+    the unwrapped angle, so the shift counts the turns (500 nodes on: five rings)."""
+    N = 100
+    th = 2 * np.pi * np.arange(N) / N
+    X = np.column_stack([th + 0.3 * np.sin(th), 1 + 0.3 * np.cos(th)])
+    P, c, turns = np.eye(2), np.array([2 * np.pi, 0.0]), np.array([2 * np.pi, 0.0])
+    seg = cycle_at(X, P, c, np.arange(N) + 512.4)
+    shift, rms = align_phase(seg, X, P, c, search=range(-N, 8 * N), turns=turns)
+    assert shift == pytest.approx(512.4, abs=1e-6)
+    assert rms < 1e-9
+    seg[40, 0] -= 2 * np.pi
+    shift, rms = align_phase(seg, X, P, c, search=range(-N, 8 * N), turns=turns)
+    assert shift % N == pytest.approx(12.4, abs=1e-6)
+    assert rms < 1e-9
+    # without the turns the stray sample is a whole turn away
+    assert align_phase(seg, X, P, c, search=range(-N, 8 * N))[1] > 0.5
+
+
+def test_compare_unwinds_the_rotating_pendulum():
+    """compare's long horizon on pendulum_rotation keeps its angle unwrapped (one turn per middle
+    period, counted) and is measured against the ring modulo the turn."""
+    from periodic_ocp import load_problem
+    problem = load_problem("pendulum_rotation")
+    cmp = compare(problem, ["ddp"], periods=5, warm_start=True)
+    for label in ("ddp-on-cycle", "ddp-far"):
+        run, meas = cmp.runs[label], cmp.measures[label]
+        assert run.converged
+        theta = run.X[:, 0]
+        assert theta[-1] - theta[0] > 4.5 * 2 * np.pi  # five turns, the angle never wrapped
+        assert meas["middle_period_turns"]["theta"] == pytest.approx((theta[300] - theta[200]) / (2 * np.pi))
+        assert 0.95 < meas["middle_period_turns"]["theta"] < 1.15
+        # a horizon of five periods is 20-40 % off in distance (the free ends' phase, docs/rotation.md),
+        # not a whole turn off
+        assert meas["cycle_distance"] < 0.5
+        assert meas["gains_vs_riccati"]["relative_frobenius"] < 0.2
+
+
 def test_cycle_at_continues_through_the_closure():
     X = _ellipse(10)
     P = np.diag([-1.0, 1.0])  # a mirror: the second copy is the reflection
@@ -160,6 +199,20 @@ def test_cli_compare_writes_the_report(tmp_path):
     assert set(payload["methods"]) == {"ddp-on-cycle", "ddp-far", "transcription"}
     assert (tmp_path / "rep" / "report.md").is_file()
     assert "ddp-far" in proc.stderr  # progress, one line per run
+
+
+def test_cli_compare_of_the_rotating_pendulum_starts_ddp_on_the_cycle(tmp_path):
+    """pendulum_rotation's plan asks compare for a warm start (cold, DDP swings and never turns)
+    over 25 periods: from the command line the long horizon turns once per middle period."""
+    proc = run_cli("compare", "pendulum_rotation", "--methods", "ring,ddp", "--out", tmp_path / "rep", "--json",
+                   cwd=tmp_path, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    payload = one_json(proc)
+    assert payload["settings"]["warm_start"] is True and payload["settings"]["periods"] == 25
+    for label in ("ddp-on-cycle", "ddp-far"):
+        run = payload["methods"][label]
+        assert 0.98 < run["middle_period_turns"]["theta"] < 1.05
+        assert run["cycle_distance"] < 0.1  # 4.6 % and 9.2 % at K = 25 (docs/rotation.md)
 
 
 @pytest.mark.parametrize("args, fragments", [

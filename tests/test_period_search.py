@@ -88,6 +88,7 @@ def test_the_cli_chooses_the_period_and_the_file_keeps_the_search(tmp_path):
     (["--period", "free", "--period-bounds", "0", "6"], ["--period-bounds", "0 < lo < hi"]),
     (["--period-bounds", "6", "9"], ["--period-bounds", "only with --period free"]),
     (["--period", "free", "--compile", "on"], ["--period", "not a runtime input"]),
+    (["--period-criterion", "mean-cycle"], ["--period-criterion", "only with --period free"]),
 ])
 def test_bad_free_period_requests_exit_2(tmp_path, args, fragments):
     bad_input(run_cli("solve", "oscillator", *args, "--out", tmp_path / "x.npz"), *fragments)
@@ -119,3 +120,49 @@ def test_the_search_is_drawn_with_a_scan_beside_it(search, tmp_path):
     labels = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
     assert any("fixed periods" in t for t in labels) and any("T found" in t for t in labels)
     assert any("no cycle" in t for t in labels)  # the scan's period without a rate
+
+
+def test_the_mean_cycle_criterion_finds_the_best_deterministic_period():
+    """criterion="mean-cycle": the period whose ring's mean cycle has the least rate l / T, no
+    simulation; on the rotating pendulum it beats fixed periods on both sides of it, solved
+    independently, and the criterion of each evaluation is its ring's own rate."""
+    problem = load_problem("pendulum_rotation")
+    s = free_period(problem, (2.5, 6.0), criterion="mean-cycle")
+    assert s.found and len(s.evaluations) <= 15
+    assert s.criterion == "the mean cycle's cost rate l / T"
+    for e in s.evaluations:
+        assert e.fates == {} and e.criterion == pytest.approx(e.mean_cycle_rate, rel=1e-12)
+    rates = {T: solve(problem, period=T, seed=0).cost_rate for T in (3.3, 3.5, 3.7, 4.0)}
+    assert s.result.cost_rate < min(rates.values()), (s.period, rates)
+    assert 3.5 < s.period < 3.7
+
+
+def test_an_unknown_criterion_is_refused():
+    with pytest.raises(InputError) as e:
+        free_period(load_problem("oscillator"), (6.0, 9.0), criterion="evidence")
+    assert e.value.field == "criterion" and "mean-cycle" in str(e.value)
+
+
+def test_the_mean_cycle_criterion_disqualifies_rings_that_are_no_cycle():
+    """On the oscillator in [4, 20] the ring goes round its cycle twice at T = 14.5, at a mean
+    rate (1.82) below the single cycle's best (1.89), and collapses at 5.5: neither may win."""
+    s = free_period(load_problem("oscillator"), (4.0, 20.0), N=150, criterion="mean-cycle")
+    twice = [e for e in s.evaluations if "twice" in e.stage or "2 times" in e.stage]
+    assert twice and all(e.criterion == np.inf for e in twice)
+    assert s.found and 7.0 < s.period < 8.3, s.to_dict()
+
+
+def test_the_cli_chooses_the_best_deterministic_period(tmp_path):
+    proc = run_cli("solve", "pendulum_rotation", "--period", "free", "--period-criterion", "mean-cycle",
+                   "--period-bounds", "2.5", "6", "--json", "--out", tmp_path / "p.npz", timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    record = one_json(proc)["period_search"]
+    assert record["criterion"] == "the mean cycle's cost rate l / T" and 3.5 < record["period"] < 3.7
+    bad_input(run_cli("solve", "pendulum_rotation", "--period", "free", "--period-criterion", "evidence"),
+              "--period-criterion", "closed-loop", "mean-cycle")
+
+
+def test_the_api_refuses_a_free_period_with_compile_on():
+    with pytest.raises(InputError) as e:
+        free_period(load_problem("oscillator"), (6.0, 9.0), compile="on")
+    assert e.value.field == "compile" and "runtime input" in str(e.value)

@@ -243,3 +243,21 @@ def test_record_every_beyond_one_period_is_refused(oscillator, oscillator_result
         perturbation_study(oscillator_result, oscillator, magnitudes=[1.0], runs=2, periods=2,
                            record_every=N + 1, integrators=(("euler", 1),))
     assert e.value.field == "record_every" and str(N) in str(e.value)
+
+
+def test_a_winding_cycle_is_judged_modulo_the_turn():
+    """pendulum_rotation: the runs go on turning, so after five periods their angles are five
+    turns from where they started; measured modulo the turn they are back on the orbit (the
+    unperturbed run's, itself five turns on), and the figure's projections lie in the cycle's own
+    turn."""
+    from periodic_ocp import load_problem
+    from periodic_ocp.solver import solve
+    problem = load_problem("pendulum_rotation")
+    result = solve(problem, seed=0)
+    st = perturbation_study(result, problem, magnitudes=[0.1, 1.0], runs=6, periods=5, feedback="clock",
+                            integrators=(("euler", 1),))
+    assert st.fraction("feedback/euler").tolist() == [1.0, 1.0]
+    assert st.fraction("feedback/euler", "on_cycle").tolist() == [1.0, 1.0]
+    lo, hi = st.cycle_projection.min(axis=0), st.cycle_projection.max(axis=0)
+    P = st.projections["feedback/euler"][:, :, -result.N:]  # the last period, back on the orbit
+    assert np.all(P.min(axis=(0, 1, 2)) > lo - 0.5 * (hi - lo)) and np.all(P.max(axis=(0, 1, 2)) < hi + 0.5 * (hi - lo))

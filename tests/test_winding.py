@@ -84,6 +84,7 @@ def test_the_rotor_keeps_turning_and_the_turns_are_counted(rotor_pair, policy):
     problem, result = rotor_pair
     roll = simulate_result(result, problem, policy, steps=3000, rollouts=6, seed=2, keep_states=True, burn_in=100)
     assert list(roll.fate) == ["ok"] * 6 and np.isfinite(roll.cost_rate)
+    assert roll.policy == policy and roll.summary()["policy"] == policy  # not a winding coordinate's name
     advance = (roll.states[-1, :, 0] - roll.states[100, :, 0]) / (2900 * result.h)
     assert roll.rotation_rate["theta"] == pytest.approx(advance.mean(), rel=1e-12)
     assert roll.states[-1, :, 0].min() > 60 * TURN  # unwrapped: the turns add up

@@ -95,13 +95,48 @@ for T, closed, cycle in scan:
 path = os.path.join(FIG_DIR, "rotation_free_period.png")
 plot_period_search(search, path, scan=scan)
 display(Image(filename=path))""")
+md("""## The double pendulum from example-robot-data
+
+`double_pendulum`: the URDF through the Pinocchio-to-CasADi bridge, both joints driven through
+first-order motor filters that take the noise, the cost asking the first link to turn at 4 pi rad/s;
+both angles wind, and the closure turns the first once per period. Solved by its plan (Ipopt on the
+exact singular-noise ring). The default seed finds the cycle with the elbow folded back.""")
+code("""from periodic_ocp import load_plan
+from periodic_ocp.robustness import perturbation_study
+
+dp = load_problem("double_pendulum")
+dp_result = solve(dp, seed=0, plan=load_plan("double_pendulum"))
+print(dp_result.status.value, f"{dp_result.iterations} iterations; state {dp.state_names}, winding {sorted(dp.winding)}")
+q2 = dp_result.means[:, 1]
+print(f"elbow q2 on the cycle: {q2.min():.2f} to {q2.max():.2f}; v1 {dp_result.means[:, 2].min():.2f} to {dp_result.means[:, 2].max():.2f}")
+assert dp_result.converged
+for integrator, substeps in (("euler", 1), ("rk4", 4)):
+    roll = simulate_result(dp_result, dp, "nearest", steps=2000, rollouts=6, seed=2024,
+                           integrator=integrator, substeps=substeps)
+    print(f"{integrator} / {substeps}: fates {roll.summary()['fates']}, cost rate {roll.cost_rate:.2f}, "
+          f"q1 at {roll.rotation_rate['q1']:.2f} rad/s (the ring's {2 * np.pi / dp_result.period:.2f}), "
+          f"q2 at {roll.rotation_rate['q2']:.3f}")
+study = perturbation_study(dp_result, dp, magnitudes=[0.3, 1.0], runs=6, periods=3, integrators=(("euler", 1),))
+for row in study.table():
+    print(f"perturbed {row['magnitude']:.1f} spreads: feedback back {row['feedback/euler recovered']:.2f}, "
+          f"feed-forward back {row['feedforward/euler recovered']:.2f}")
+fig, ax = plt.subplots(1, 2, figsize=(11, 4))
+plot_cycle(dp_result, ax=ax[0], dims=(0, 1))
+plot_cycle(dp_result, ax=ax[1], dims=(0, 2))
+fig.tight_layout()
+path = os.path.join(FIG_DIR, "rotation_double_pendulum.png")
+fig.savefig(path, dpi=90); plt.close(fig)
+display(Image(filename=path))""")
 md("""## Reading it
 * The laws that choose their node by the state (nearest, mixture) keep the pendulum's own phase and run
   within a few percent of the cylinder's optimum with the chain or riccati gains, as close as the grid's
   own policy simulated on these few rollouts (the benchmark's 20 x 20,000 steps: 0.8 % and 0.5 %); the
   ring's bridge gains cost more, and the clock law, which holds the pendulum to the ring's clock, far more.
 * The closed-loop rate has its valley where the ring turns at the optimum's own rate, under the cost's
-  target of 2 rad per unit time; the mean cycle's rate is lowest near there too.""")
+  target of 2 rad per unit time; the mean cycle's rate is lowest near there too.
+* The double pendulum keeps turning under its noise with both integrators, the angles unwrapped in the
+  simulation and compared modulo the turn by the laws and the perturbation study; its folded cycle is
+  unstable open-loop, so feed-forward does not bring a perturbed start back, and feedback does.""")
 nb["cells"] = cells
 nb["metadata"]["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
 nbf.write(nb, "notebooks/rotation.ipynb")
