@@ -464,9 +464,12 @@ from periodic_ocp.result import RingResult
 seen, deadline = {}, time.time() + 60
 procs_done = sys.argv[2]
 import os
-while not os.path.exists(procs_done) and time.time() < deadline:
+open(sys.argv[3], "w").close()  # imported: the writers may start
+while True:  # at least one load, however fast the writers were
     msg = RingResult.load(sys.argv[1]).message  # raises on a corrupt read
     seen[msg] = seen.get(msg, 0) + 1
+    if os.path.exists(procs_done) or time.time() > deadline:
+        break
 print(repr(seen))
 """
 
@@ -476,11 +479,17 @@ def test_two_writers_and_a_reader_on_one_path(converged, saved, tmp_path):
     crashes, every load is one complete result or the other, and no temporary file is left."""
     import subprocess
     import sys
-    target, done = tmp_path / "shared.npz", tmp_path / "done"
+    import time
+    target, done, ready = tmp_path / "shared.npz", tmp_path / "done", tmp_path / "ready"
     converged.save(target)
     dataclasses.replace(converged, message="A").save(target)
-    reader = subprocess.Popen([sys.executable, "-c", READER, str(target), str(done)],
+    reader = subprocess.Popen([sys.executable, "-c", READER, str(target), str(done), str(ready)],
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # the reader's imports can take longer than the writers' saves on a busy machine: without
+    # this wait it could start reading after they had finished
+    deadline = time.time() + 60
+    while not ready.exists() and reader.poll() is None and time.time() < deadline:
+        time.sleep(0.05)
     writers = [subprocess.Popen([sys.executable, "-c", WRITER, str(saved), str(target), tag, "20"],
                                 stderr=subprocess.PIPE, text=True) for tag in ("A", "B")]
     for w in writers:
@@ -492,7 +501,7 @@ def test_two_writers_and_a_reader_on_one_path(converged, saved, tmp_path):
     seen = eval(out)  # noqa: S307 -- the dict our reader printed
     assert set(seen) <= {"A", "B"} and sum(seen.values()) > 0, seen
     assert RingResult.load(target).message in ("A", "B")
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["done", "shared.npz"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["done", "ready", "shared.npz"]
 
 
 @pytest.mark.parametrize("winding, fragment", [
