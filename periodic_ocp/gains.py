@@ -24,7 +24,7 @@ sources (see :mod:`periodic_ocp.policy` for the law that uses them):
   noise-floor precision ``1/(eps h)``, and needs no ridge: on a stiff model (the walker, whose
   floor-mode Hessian has entries up to 1e13) the state-space chain needs a diagonal ridge far
   above the physical curvature of the controls to factorise, and that ridge shapes its gains.
-  Measured against Crocoddyl's DDP over a long horizon: 2.8 % on the oscillator, against 18 %
+  Measured against Crocoddyl's DDP over a long horizon: 2.9 % on the oscillator, against 18 %
   for the state-space chain (``benchmarks/bench_compare.py``). Computed with the floor-mode
   posterior only (None in the exact mode, which the walker's recipe uses for the mean alone).
 
@@ -136,13 +136,23 @@ def ring_costates(Fx: np.ndarray, Lx: np.ndarray, P: np.ndarray) -> np.ndarray:
 
 def riccati_gains(problem: Problem, means: np.ndarray, controls: np.ndarray, P: np.ndarray, h: float,
                   periods: int = 5, model=None) -> tuple[np.ndarray, np.ndarray]:
+    """``(K, L)`` of :func:`riccati_pass` (its docstring)."""
+    K, L, _, _ = riccati_pass(problem, means, controls, P, h, periods, model)
+    return K, L
+
+
+def riccati_pass(problem: Problem, means: np.ndarray, controls: np.ndarray, P: np.ndarray, h: float,
+                 periods: int = 5, model=None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The stationary law by a backward pass around the cycle (the ``"riccati"`` source).
 
     means (N, n), controls (N, m): the ring's cycle and feed-forward controls. Returns
-    ``(K, L)``: state gains K (N, n, n) of ``E[x'|x] = xbar' + K (x - xbar)`` (the last mapped
-    through the closure, like the other sources) and control gains L (N, m, n),
-    ``u = ubar + L (x - xbar)``. Per node, with the next node's value Hessian V and costate mu
-    (:func:`ring_costates`)::
+    ``(K, L, V0, g0)``: state gains K (N, n, n) of ``E[x'|x] = xbar' + K (x - xbar)`` (the last
+    mapped through the closure, like the other sources), control gains L (N, m, n),
+    ``u = ubar + L (x - xbar)``, and the ring's cost-to-go at node 0 to second order,
+    ``V(x) ~ V(xbar_0) + g0 . (x - xbar_0) + 1/2 (x - xbar_0)^T V0 (x - xbar_0)``: the pass's
+    value Hessian V0 (n, n) there and the value gradient g0 (n,) of the adjoint equations
+    (``P^T m_{N-1}``, :func:`ring_costates`). Per node, with the next node's value Hessian V and
+    costate mu::
 
         Qxx = l_xx + mu.f_xx + Fx^T V Fx,  Quu = l_uu + mu.f_uu + Fu^T V Fu,
         Qux = l_ux + mu.f_ux + Fu^T V Fx,  L = -Quu^-1 Qux,  V <- Qxx + Qux^T L,  K = Fx + Fu L
@@ -184,7 +194,7 @@ def riccati_gains(problem: Problem, means: np.ndarray, controls: np.ndarray, P: 
             if t < N:
                 L[i] = Li
                 K[i] = fx + fu @ Li
-    return K, L
+    return K, L, V, np.asarray(P, dtype=float).T @ mu[N - 1]
 
 
 @dataclasses.dataclass(frozen=True)

@@ -34,7 +34,8 @@ benchmarks.bench_double_pendulum``, ``docs/double_pendulum_draft.md``):
   ``("joint2",)`` is the acrobot (the first joint passive and noiseless): at these defaults its
   rings converge (93-248 iterations) on violent cycles (v1 from -49 to 162 rad/s, cost 868-900
   per period, 80 times the fully actuated one's) whose nearest law loses 12 of 20 rollouts
-  within 2,000 steps: it is offered, not tuned.
+  within 2,000 steps, and slower targets (one turn or half a turn a second) do no better
+  (``docs/rotation.md``): it is offered, not tuned.
 - ``damping``: the URDF's own joint damping, 0.05 N m s/rad on each joint (``model.damping``):
   turning at the target then takes about 0.6 N m, as much as gravity's largest torque on the
   first joint (0.75 N m), so the law has real work to do, as on the pendulum.

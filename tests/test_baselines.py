@@ -14,7 +14,7 @@ from periodic_ocp.baselines.ddp import (INSTALL_HINT, MissingDependencyError, re
 from periodic_ocp.discrete import discrete_model
 from periodic_ocp.baselines.transcription import solve_transcription
 from periodic_ocp.errors import InputError
-from periodic_ocp.problem import Problem
+from periodic_ocp.problem import Problem, problem_from_expressions
 
 from conftest import coupled_problem
 
@@ -188,10 +188,55 @@ def test_transcription_reproduces_the_exact_mode_ring(oscillator):
     assert run.history and all(np.diff([h["time"] for h in run.history]) >= 0)
 
 
+def test_a_stationary_cost_to_go_as_final_cost_gives_the_stationary_gains_at_every_step():
+    """A linear plant with a quadratic cost: with the discrete algebraic Riccati solution
+    (scipy's, the reference) as its final cost, three steps of DDP have the infinite-horizon
+    LQR gain at every step, and its cost is the quadratic form of that solution."""
+    from scipy.linalg import solve_discrete_are
+    x = ca.SX.sym("x", 2)
+    problem = problem_from_expressions("lq", x, ca.vertcat(x[1], -x[0] - 0.2 * x[1]), ca.DM([[0.0], [1.0]]),
+                                       x[0] ** 2 + 0.5 * x[1] ** 2, sigma=0.8, state_names=("p", "v"), N=20,
+                                       period=2.0)
+    h = 0.1
+    model = discrete_model(problem, h)
+    A, Bm = np.eye(2) + h * np.array([[0, 1], [-1, -0.2]]), h * np.array([[0.0], [1.0]])
+    Q, R = 2 * h * np.diag([1.0, 0.5]), np.array([[h / 0.8 ** 2]])  # l = 1/2 x^T Q x + 1/2 u^T R u
+    S = solve_discrete_are(A, Bm, Q, R)
+    L_star = -np.linalg.solve(R + Bm.T @ S @ Bm, Bm.T @ S @ A)
+    x0 = np.array([0.7, -0.3])
+    run = solve_horizon(model, x0, 3, terminal_target=np.zeros(2), terminal_hessian=S)
+    assert run.converged
+    np.testing.assert_allclose(run.control_gains, np.repeat(L_star[None], 3, axis=0), rtol=1e-6, atol=1e-9)
+    assert run.cost == pytest.approx(0.5 * x0 @ S @ x0, rel=1e-8)
+
+
+def test_the_rings_cost_to_go_as_final_cost_reproduces_the_riccati_gains(oscillator, oscillator_result):
+    """On the cycle, with the riccati pass's value at node 0 as the final cost of K = 3 periods,
+    DDP is already at its optimum (two iterations) and its gains are the ring's riccati gains in
+    every period: the two backward passes (Crocoddyl's, this project's) agree. FDDP raised its
+    regularisation to 1e-3 on the way; the gains are recomputed at the least (at 1e-3 they were
+    40 % off)."""
+    from periodic_ocp.gains import riccati_pass
+    r = oscillator_result
+    X, U, P, h = r.means, r.controls, np.asarray(r.closure_P), r.period / r.N
+    model = discrete_model(oscillator, h)
+    _, L, V0, g0 = riccati_pass(oscillator, X, U, P, h, 5, model=model)
+    K = 3
+    run = solve_horizon(model, X[0], K * r.N, us_init=np.tile(U, (K, 1)), xs_init=np.vstack([X] * K + [X[:1]]),
+                        terminal_target=X[0], terminal_gradient=g0, terminal_hessian=V0)
+    assert run.converged
+    np.testing.assert_allclose(run.X[:-1], np.vstack([X] * K), atol=1e-4)  # the floor mode's mean: 1e-5 off
+    for k in range(K):
+        np.testing.assert_allclose(run.control_gains[k * r.N:(k + 1) * r.N], L, rtol=1e-3, atol=1e-4)
+
+
 @pytest.mark.parametrize("kwargs, field", [
     (dict(steps=0), "steps"), (dict(x0=[1.0]), "x0"), (dict(x0=[np.nan, 0.0]), "x0"),
     (dict(terminal_weight=-1.0), "terminal_weight"), (dict(hessian="newton"), "hessian"),
-    (dict(us_init=np.zeros((3, 1))), "us_init")])
+    (dict(us_init=np.zeros((3, 1))), "us_init"), (dict(terminal_gradient=[1.0]), "terminal_gradient"),
+    (dict(terminal_hessian=np.ones((2, 3))), "terminal_hessian"),
+    (dict(terminal_hessian=[[1.0, 2.0], [0.0, 1.0]]), "terminal_hessian"),
+    (dict(terminal_hessian=[[np.inf, 0.0], [0.0, 1.0]]), "terminal_hessian")])
 def test_horizon_bad_input(kwargs, field, oscillator):
     model = discrete_model(oscillator, 0.05)
     args = dict(x0=[1.0, 0.0], steps=10)

@@ -109,24 +109,26 @@ def _terminal_model_class(crocoddyl):
     """The terminal action model, defined against the imported Crocoddyl."""
 
     class TerminalModel(crocoddyl.ActionModelAbstract):
-        """``lam^T (x - x_ref) + w/2 |x - x_ref|^2`` (both zero: no terminal cost); x (n,)."""
+        """``lam^T e + 1/2 e^T W e``, ``e = x - x_ref``, ``W = w I`` plus an optional matrix
+        (all zero: no terminal cost); x (n,)."""
 
-        def __init__(self, n: int, m: int, weight: float, target: np.ndarray, lam: np.ndarray):
+        def __init__(self, n: int, m: int, weight: float, target: np.ndarray, lam: np.ndarray,
+                     matrix: Optional[np.ndarray] = None):
             crocoddyl.ActionModelAbstract.__init__(self, crocoddyl.StateVector(n), m, 1)
-            self.weight = float(weight)
+            self.W = float(weight) * np.eye(n) + (0.0 if matrix is None else np.asarray(matrix, dtype=float))
             self.target = np.array(target, dtype=float)
             self.lam = np.array(lam, dtype=float)
 
         def calc(self, data, x, u=None):
             e = x - self.target
-            data.cost = float(self.lam @ e + 0.5 * self.weight * (e @ e))
+            data.cost = float(self.lam @ e + 0.5 * (e @ self.W @ e))
             if u is not None:
                 data.xnext = x
 
         def calcDiff(self, data, x, u=None):
             e = x - self.target
-            data.Lx = self.lam + self.weight * e
-            data.Lxx = self.weight * np.eye(len(x))
+            data.Lx = self.lam + self.W @ e
+            data.Lxx = self.W
 
     return TerminalModel
 
@@ -195,15 +197,17 @@ class _Horizon:
         self.steps = steps
         self.build_seconds = time.perf_counter() - t
 
-    def solve(self, us_init, weight, target, lam, max_iter, tol, t0, offset, on_iteration, xs_init=None):
-        """One FDDP solve with the terminal cost ``lam^T e + weight/2 |e|^2``, ``e = x_T - target``.
+    def solve(self, us_init, weight, target, lam, max_iter, tol, t0, offset, on_iteration, xs_init=None,
+              matrix=None):
+        """One FDDP solve with the terminal cost ``lam^T e + 1/2 e^T (weight I + matrix) e``,
+        ``e = x_T - target``.
 
         us_init (steps, m); target, lam (n,); xs_init (steps + 1, n) or None (the rollout of
         us_init). Returns ``(solver, ok, history)``: the Crocoddyl solver after the solve, whether
         it met its stopping test, and one record per iteration (iteration numbers from ``offset``).
         """
         croc = self.crocoddyl
-        terminal = self.Terminal(self.model.n, self.model.m, weight, target, lam)
+        terminal = self.Terminal(self.model.n, self.model.m, weight, target, lam, matrix)
         problem = croc.ShootingProblem(self.x0, self.running, terminal)
         solver = croc.SolverFDDP(problem)
         solver.th_stop = tol
@@ -212,7 +216,35 @@ class _Horizon:
         if xs_init is None:
             xs_init = problem.rollout(list(us_init))
         ok = bool(solver.solve(list(xs_init), list(us_init), max_iter, False, 1e-9))
+        if self.hessian == "exact":
+            self._gains_at_least_regularisation(solver)
         return solver, ok, rec.history
+
+    @staticmethod
+    def _gains_at_least_regularisation(solver) -> None:
+        """Recompute the backward pass at the solution with the smallest regularisation, the
+        costates of the last iteration in place, so that the gains are the solution's own. FDDP
+        raises its regularisation when a step fails and lowers it only on later successes; a
+        solve that stops soon after (a warm start already at the optimum, in two iterations) keeps
+        gains shaped by it (measured: with the ring's cost-to-go as the final cost, the
+        oscillator's stopped at 1e-3 with gains 40 % from riccati; recomputed, 0.4 %). Left as
+        they are when that pass fails (Quu not positive definite): the pass is then redone at the
+        solve's own regularisation and, if it fails there too (the last costates differ from
+        the ones its pass used), at ten times more each time, as FDDP itself would."""
+        if solver.preg <= solver.reg_min:
+            return
+        regs = [solver.reg_min]
+        reg = solver.preg
+        while reg <= solver.reg_max:
+            regs.append(reg)
+            reg *= 10.0
+        for reg in regs:
+            solver.preg = solver.dreg = reg
+            try:
+                solver.computeDirection(True)
+                return
+            except Exception:  # noqa: BLE001,S112 -- Crocoddyl raises a plain error on a failed Cholesky
+                continue
 
 
 def _finish(method, solver, ok, history, steps, h, t0, build_seconds, settings, message=None, status=None):
@@ -236,13 +268,17 @@ def _finish(method, solver, ok, history, steps, h, t0, build_seconds, settings, 
 
 
 def solve_horizon(model: DiscreteModel, x0, steps: int, *, terminal_weight: float = 0.0,
-                  terminal_target=None, us_init=None, xs_init=None, max_iter: int = 1000, tol: float = 1e-9,
+                  terminal_target=None, terminal_gradient=None, terminal_hessian=None, us_init=None,
+                  xs_init=None, max_iter: int = 1000, tol: float = 1e-9,
                   hessian: str = "exact", method: str = "ddp",
                   on_iteration: Optional[Callable] = None) -> TrajectoryRun:
     """DDP (Crocoddyl FDDP) over ``steps`` steps from ``x0`` (n,).
 
-    Terminal cost ``terminal_weight / 2 |x_T - terminal_target|^2`` (``terminal_target`` defaults
-    to ``x0``: the final-cost attachment; weight 0 is the plain long horizon). ``us_init``
+    Terminal cost ``terminal_weight / 2 |e|^2``, ``e = x_T - terminal_target``
+    (``terminal_target`` defaults to ``x0``: the final-cost attachment; weight 0 is the plain
+    long horizon), plus ``g^T e + 1/2 e^T H e`` with ``terminal_gradient`` g (n,) and
+    ``terminal_hessian`` H (n, n, symmetric) when given: a quadratic
+    cost-to-go, such as the ring's (:func:`periodic_ocp.gains.riccati_pass`). ``us_init``
     (steps, m) defaults to zeros; the states start from their rollout, or from ``xs_init``
     (steps + 1, n; its first row is replaced by x0), an infeasible start that FDDP closes. ``tol`` is FDDP's
     ``th_stop`` (its stopping quantity is the squared norm of the control gradient, summed over
@@ -260,15 +296,31 @@ def solve_horizon(model: DiscreteModel, x0, steps: int, *, terminal_weight: floa
     weight = finite_float("terminal_weight", terminal_weight)
     if weight < 0:
         raise InputError("terminal_weight", f"must be >= 0, got {terminal_weight!r}")
+    grad = (np.zeros(model.n) if terminal_gradient is None
+            else finite_vector("terminal_gradient", terminal_gradient, model.n))
+    H = None if terminal_hessian is None else _terminal_hessian(terminal_hessian, model.n)
     us = np.zeros((steps, model.m)) if us_init is None else validate_guess(us_init, steps, model.m, "us_init")
     xs = _initial_states(xs_init, x0, steps, model.n)
     horizon = _Horizon(model, x0, steps, hessian)
     t0 = time.perf_counter()
-    solver, ok, hist = horizon.solve(us, weight, target, np.zeros(model.n), max_iter, tol, t0, 0, on_iteration, xs)
-    settings = dict(steps=steps, terminal_weight=weight, max_iter=max_iter, tol=tol,
+    solver, ok, hist = horizon.solve(us, weight, target, grad, max_iter, tol, t0, 0, on_iteration, xs, H)
+    settings = dict(steps=steps, terminal_weight=weight, terminal_cost_to_go=H is not None, max_iter=max_iter, tol=tol,
                     x0=x0.tolist(), solver="crocoddyl.SolverFDDP", hessian=hessian,
                     regularization=float(solver.preg))
     return _finish(method, solver, ok, hist, steps, model.h, t0, horizon.build_seconds, settings)
+
+
+def _terminal_hessian(H, n: int) -> np.ndarray:
+    """A terminal cost's Hessian (n, n): finite and symmetric; InputError ("terminal_hessian")
+    otherwise. It may be indefinite: an exact backward pass's value Hessian can be (the pass's
+    second-order dynamics term), and what DDP needs positive is each step's Quu, which FDDP's
+    regularisation keeps."""
+    H = np.asarray(H, dtype=float)
+    if H.shape != (n, n) or not np.all(np.isfinite(H)):
+        raise InputError("terminal_hessian", f"must be a finite ({n}, {n}) matrix, got shape {H.shape}")
+    if not np.allclose(H, H.T, rtol=1e-10, atol=1e-12 * max(1.0, float(np.abs(H).max()))):
+        raise InputError("terminal_hessian", "must be symmetric")
+    return 0.5 * (H + H.T)
 
 
 def solve_attached_constraint(model: DiscreteModel, x0, steps: int, *, target=None, us_init=None, xs_init=None,
