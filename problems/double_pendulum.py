@@ -28,7 +28,7 @@ the cost chooses the cycle. The control cost ``|u|^2 / (2 sigma^2)`` is then on 
 input, in N m.
 
 Defaults and their reasons (measured on the 2-core AMD EPYC machine; ``python -m
-benchmarks.bench_double_pendulum``, ``docs/double_pendulum_draft.md``):
+benchmarks.bench_double_pendulum``, ``docs/rotation.md``):
 
 - ``actuated = ("joint1", "joint2")``: a fully actuated double pendulum, noise of rank 2.
   ``("joint2",)`` is the acrobot (the first joint passive and noiseless): at these defaults its
