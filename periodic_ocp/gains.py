@@ -146,13 +146,13 @@ def riccati_pass(problem: Problem, means: np.ndarray, controls: np.ndarray, P: n
     """The stationary law by a backward pass around the cycle (the ``"riccati"`` source).
 
     means (N, n), controls (N, m): the ring's cycle and feed-forward controls. Returns
-    ``(K, L, V0, g0)``: state gains K (N, n, n) of ``E[x'|x] = xbar' + K (x - xbar)`` (the last
+    ``(K, L, V, g)``: state gains K (N, n, n) of ``E[x'|x] = xbar' + K (x - xbar)`` (the last
     mapped through the closure, like the other sources), control gains L (N, m, n),
-    ``u = ubar + L (x - xbar)``, and the ring's cost-to-go at node 0 to second order,
-    ``V(x) ~ V(xbar_0) + g0 . (x - xbar_0) + 1/2 (x - xbar_0)^T V0 (x - xbar_0)``: the pass's
-    value Hessian V0 (n, n) there and the value gradient g0 (n,) of the adjoint equations
-    (``P^T m_{N-1}``, :func:`ring_costates`). Per node, with the next node's value Hessian V and
-    costate mu::
+    ``u = ubar + L (x - xbar)``, and the ring's cost-to-go at each node to second order,
+    ``V_i(x) ~ V_i(xbar_i) + g_i . (x - xbar_i) + 1/2 (x - xbar_i)^T V_i (x - xbar_i)``: the
+    pass's value Hessians V (N, n, n) and the value gradients g (N, n) of the adjoint equations
+    (``g_i = m_{i-1}``, ``g_0 = P^T m_{N-1}``, :func:`ring_costates`). Per node, with the next
+    node's value Hessian V and costate mu::
 
         Qxx = l_xx + mu.f_xx + Fx^T V Fx,  Quu = l_uu + mu.f_uu + Fu^T V Fu,
         Qux = l_ux + mu.f_ux + Fu^T V Fx,  L = -Quu^-1 Qux,  V <- Qxx + Qux^T L,  K = Fx + Fu L
@@ -179,6 +179,7 @@ def riccati_pass(problem: Problem, means: np.ndarray, controls: np.ndarray, P: n
     V = np.zeros((n, n))
     K = np.empty((N, n, n))
     L = np.empty((N, m, n))
+    values = np.empty((N, n, n))
     with single_blas_thread():
         for t in range(periods * N - 1, -1, -1):
             i = t % N
@@ -194,7 +195,9 @@ def riccati_pass(problem: Problem, means: np.ndarray, controls: np.ndarray, P: n
             if t < N:
                 L[i] = Li
                 K[i] = fx + fu @ Li
-    return K, L, V, np.asarray(P, dtype=float).T @ mu[N - 1]
+                values[i] = V
+    gradients = np.vstack([(np.asarray(P, dtype=float).T @ mu[N - 1])[None], mu[:N - 1]])
+    return K, L, values, gradients
 
 
 @dataclasses.dataclass(frozen=True)

@@ -220,7 +220,8 @@ def test_the_rings_cost_to_go_as_final_cost_reproduces_the_riccati_gains(oscilla
     r = oscillator_result
     X, U, P, h = r.means, r.controls, np.asarray(r.closure_P), r.period / r.N
     model = discrete_model(oscillator, h)
-    _, L, V0, g0 = riccati_pass(oscillator, X, U, P, h, 5, model=model)
+    _, L, V, g = riccati_pass(oscillator, X, U, P, h, 5, model=model)
+    V0, g0 = V[0], g[0]
     K = 3
     run = solve_horizon(model, X[0], K * r.N, us_init=np.tile(U, (K, 1)), xs_init=np.vstack([X] * K + [X[:1]]),
                         terminal_target=X[0], terminal_gradient=g0, terminal_hessian=V0)
@@ -228,6 +229,13 @@ def test_the_rings_cost_to_go_as_final_cost_reproduces_the_riccati_gains(oscilla
     np.testing.assert_allclose(run.X[:-1], np.vstack([X] * K), atol=1e-4)  # the floor mode's mean: 1e-5 off
     for k in range(K):
         np.testing.assert_allclose(run.control_gains[k * r.N:(k + 1) * r.N], L, rtol=1e-3, atol=1e-4)
+    # from another node, one period to the same node's cost-to-go: the gains of every node again
+    j = 37
+    Xj, Uj = np.roll(X, -j, axis=0), np.roll(U, -j, axis=0)
+    run = solve_horizon(model, X[j], r.N, us_init=Uj, xs_init=np.vstack([Xj, X[j:j + 1]]), terminal_target=X[j],
+                        terminal_gradient=g[j], terminal_hessian=V[j])
+    assert run.converged
+    np.testing.assert_allclose(run.control_gains, np.roll(L, -j, axis=0), rtol=1e-3, atol=1e-4)
 
 
 @pytest.mark.parametrize("kwargs, field", [
