@@ -25,7 +25,7 @@ import time
 import numpy as np
 
 from benchmarks.harness import RESULTS_DIR, write_results
-from periodic_ocp.baselines.ddp import _Horizon
+from periodic_ocp.baselines.ddp import solve_horizon
 from periodic_ocp.compiled import compiled_model
 from periodic_ocp.controls import control_from_target
 from periodic_ocp.gains import riccati_pass
@@ -75,12 +75,10 @@ class RecedingHorizon:
             if not np.all(np.isfinite(x)):
                 out[r] = 0.0
                 continue
-            horizon = _Horizon(self.model, x, H, "gauss-newton")
-            xs = law.means[nodes].copy()
-            xs[0] = x
-            solver, _, _ = horizon.solve(self.U[nodes[:-1]], 0.0, law.means[end], self.g[end], self.iterations,
-                                         1e-9, t0, 0, None, xs, self.V[end])
-            out[r] = np.asarray(solver.us[0])
+            plan = solve_horizon(self.model, x, H, terminal_target=law.means[end], terminal_gradient=self.g[end],
+                                 terminal_hessian=self.V[end], us_init=self.U[nodes[:-1]], xs_init=law.means[nodes],
+                                 max_iter=self.iterations, hessian="gauss-newton", method="receding horizon")
+            out[r] = plan.U[0]
             self.solves += 1
         self.seconds += time.perf_counter() - t0
         return out
