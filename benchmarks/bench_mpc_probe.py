@@ -7,14 +7,17 @@ steps of the ring's discrete model (the controlled Euler step and its stage cost
 current state, warm-started from the ring's cycle and feed-forward controls on the clock's
 nodes, with the final cost the riccati pass's quadratic cost-to-go at the node the horizon ends
 on (:func:`periodic_ocp.gains.riccati_pass`, unfolded over the closure's copies); ``iterations``
-FDDP iterations (Gauss-Newton backward pass), and the plan's first control is applied. The
+FDDP iterations (Crocoddyl's Gauss-Newton backward pass, or with ``--hessian exact`` the exact
+one from the second iteration on, with the first's costates), and the plan's first control is
+applied. ``docs/solo8.md`` has the table (both robots). The
 clock fixes the phase, as the clock law's does; the comparison is that law with the same noise.
 
 A probe, not a controller of the toolbox: one rollout at a time, in Python, with the compiled
 discrete model (about 1 ms a node for Solo-8), so each step costs ``H`` ms or more. Writes
 ``benchmarks/results/mpc_probe_<problem>_<percent>pct.json``. Run from the repository root:
-``python -m benchmarks.bench_mpc_probe solo8 [--rollouts 5] [--scale 0.1] [--horizons 5 20 40]
-[--iterations 1 3]`` (about 2 minutes at 10 %, where every run falls within a few periods).
+``python -m benchmarks.bench_mpc_probe {solo8,walker} [--rollouts 5] [--scale 0.1] [--horizons 5 20 40]
+[--iterations 1 3] [--hessian exact]`` (about 2 minutes at 10 %, where every run falls within a
+few periods; a surviving walker rollout takes 3-4 minutes with the exact pass).
 """
 
 from __future__ import annotations
@@ -57,12 +60,12 @@ class RecedingHorizon:
 
     name = "receding-horizon"
 
-    def __init__(self, result, problem, horizon: int, iterations: int):
+    def __init__(self, result, problem, horizon: int, iterations: int, hessian: str = "gauss-newton"):
         self.law = FeedbackLaw.from_result(result, problem, "default")
         self.model = compiled_model(problem, result.h)
         self.V, self.g = unfolded_values(result, problem, self.law, self.model)
         self.U = control_from_target(problem, self.law.means, self.law.next_means, self.law.h)
-        self.H, self.iterations = horizon, iterations
+        self.H, self.iterations, self.hessian = horizon, iterations, hessian
         self.solves, self.seconds = 0, 0.0
 
     def __call__(self, X: np.ndarray, k: int) -> np.ndarray:
@@ -77,7 +80,7 @@ class RecedingHorizon:
                 continue
             plan = solve_horizon(self.model, x, H, terminal_target=law.means[end], terminal_gradient=self.g[end],
                                  terminal_hessian=self.V[end], us_init=self.U[nodes[:-1]], xs_init=law.means[nodes],
-                                 max_iter=self.iterations, hessian="gauss-newton", method="receding horizon")
+                                 max_iter=self.iterations, hessian=self.hessian, method="receding horizon")
             out[r] = plan.U[0]
             self.solves += 1
         self.seconds += time.perf_counter() - t0
@@ -85,12 +88,12 @@ class RecedingHorizon:
 
 
 def run(name: str, rollouts: int, scale: float, horizons, iterations, seed: int, integrator: str,
-        substeps: int) -> dict:
+        substeps: int, hessian: str = "gauss-newton") -> dict:
     problem, _ = load(name)
     result = RingResult.load(RESULTS_DIR / f"{name}_gait.npz")
     out = {}
     policies = [("clock law", make_policy(result, problem, "clock", "default"))]
-    policies += [(f"receding horizon H = {H}, {it} iterations", RecedingHorizon(result, problem, H, it))
+    policies += [(f"receding horizon H = {H}, {it} iterations, {hessian}", RecedingHorizon(result, problem, H, it, hessian))
                  for H in horizons for it in iterations]
     for label, policy in policies:
         t0 = time.perf_counter()
@@ -116,12 +119,15 @@ def main(argv=None) -> dict:
     ap.add_argument("--iterations", type=int, nargs="+", default=[1, 3])
     ap.add_argument("--seed", type=int, default=3)
     ap.add_argument("--integrator", choices=("euler", "rk4"), default="euler")
+    ap.add_argument("--hessian", choices=("gauss-newton", "exact"), default="gauss-newton",
+                    help="FDDP's backward pass (exact: from the second iteration, with the first's costates)")
     args = ap.parse_args(argv)
     substeps = 1 if args.integrator == "euler" else 4
     out = dict(settings=vars(args), periods=PERIODS,
                table=run(args.problem, args.rollouts, args.scale, args.horizons, args.iterations, args.seed,
-                         args.integrator, substeps))
-    print(f"wrote {write_results(f'mpc_probe_{args.problem}_{round(100 * args.scale)}pct', out)}")
+                         args.integrator, substeps, args.hessian))
+    tag = "" if args.hessian == "gauss-newton" else "_exact"
+    print(f"wrote {write_results(f'mpc_probe_{args.problem}_{round(100 * args.scale)}pct{tag}', out)}")
     return out
 
 
