@@ -36,9 +36,8 @@ from .plotting import save_result_figures
 from .recipe import solve_recipe
 from .result import RingResult, check_out_path, save_with_fallback
 from .simulate import simulate_result
-from .compiled.rings import compile_mode
 from .period_search import CRITERIA as PERIOD_CRITERIA
-from .period_search import free_period
+from .period_search import free_period, require_runtime_step
 from .period_search import validate_bounds as validate_period_bounds
 from .solver import resolve_options, solve
 from .validation import validate_seed
@@ -327,7 +326,8 @@ def _solve(args) -> int:
         summary["period_search"] = search.to_dict()
         search_line = (f"  free period: T = {search.period:.6g} of {len(search.evaluations)} ring solves in "
                        f"[{search.bounds[0]:g}, {search.bounds[1]:g}]"
-                       + ("" if search.found else " -- NO period had a finite closed-loop rate: not a solution")
+                       + ("" if search.found else f" -- NO period had a finite criterion ({search.criterion}): "
+                                                  "not a solution")
                        + "\n")
     recipe_line = ""
     if stages is not None:
@@ -367,10 +367,7 @@ def _free_period(args, problem, plan, overrides):
                                      "compiled libraries belong to its period; give a period, or pass "
                                      "--no-recipe to search over plain solves")
     options = resolve_options({**overrides, **_every_stage_overrides(args)}, plan)
-    if compile_mode(problem, options) == "on":
-        raise InputError("--period", "free: with --compile on the riccati gains' discrete model is compiled "
-                                     "for each step h, so h is not a runtime input and every period tried "
-                                     "would compile; use --compile background (the default) or off")
+    require_runtime_step(problem, options, field="--period")  # named for the flag, before the search
     log = (lambda line: print(line, file=sys.stderr, flush=True)) if not args.json else None
     search = free_period(problem, args.period_bounds, N=args.N, seed=args.seed, options=options, log=log,
                          criterion=args.period_criterion or "closed-loop")

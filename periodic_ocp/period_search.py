@@ -126,6 +126,17 @@ def validate_bounds(bounds, field: str = "period_bounds") -> tuple[float, float]
     return lo, hi
 
 
+def require_runtime_step(problem: Problem, options, field: str = "compile") -> None:
+    """InputError(field) when the options compile the step h into the code (``compile`` "on":
+    the riccati gains' discrete model is compiled for each h), so that every period tried would
+    compile; a free period needs h as a runtime input."""
+    from .compiled.rings import compile_mode
+    if compile_mode(problem, options) == "on":
+        raise InputError(field, "with compile 'on' the riccati gains' discrete model is compiled for each "
+                                "step h, so h is not a runtime input and every period tried would compile; "
+                                "use compile 'background' (the default) or 'off' with a free period")
+
+
 def free_period(problem: Problem, bounds=None, *, N: Optional[int] = None, seed: Optional[int] = 0,
                 options=None, plan=None, max_solves: int = 15, coarse: int = 6, rollouts: int = 8,
                 periods: int = 20, sim_seed: int = 2024, log: Optional[Callable[[str], None]] = None,
@@ -136,7 +147,6 @@ def free_period(problem: Problem, bounds=None, *, N: Optional[int] = None, seed:
     (``coarse`` of them spread over the bounds first). The search's record is also in
     ``PeriodSearch.result.period_search``. ``options``, ``plan`` and ``option_overrides`` are resolved as by
     :func:`periodic_ocp.solver.solve`; ``log`` gets one line per evaluation."""
-    from .compiled.rings import compile_mode
     from .solver import build_ring, resolve_options, solve
     if criterion not in CRITERIA:
         raise InputError("criterion", f"choose from {', '.join(CRITERIA)}, got {criterion!r}")
@@ -149,10 +159,7 @@ def free_period(problem: Problem, bounds=None, *, N: Optional[int] = None, seed:
     periods = integer("periods", periods, 2)
     N = problem.N if N is None else N
     options = resolve_options(options, plan, **option_overrides)
-    if compile_mode(problem, options) == "on":
-        raise InputError("compile", "'on' compiles the riccati gains' discrete model for each step h, so h is "
-                                    "not a runtime input and every period tried would compile; use "
-                                    "'background' (the default) or 'off' with a free period")
+    require_runtime_step(problem, options)
     ring = build_ring(problem, N, lo, options)
     done: dict[float, tuple[PeriodEvaluation, RingResult]] = {}
 

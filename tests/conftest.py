@@ -81,12 +81,27 @@ def oscillator():
     return load_problem("oscillator")
 
 
-@pytest.fixture(scope="session")
-def oscillator_result(oscillator):
+def _solved(problem):
     from periodic_ocp.solver import solve
-    result = solve(oscillator, seed=0)
+    result = solve(problem, seed=0)
     assert result.converged, result.message
     return result
+
+
+@pytest.fixture(scope="session")
+def oscillator_result(oscillator):
+    return _solved(oscillator)
+
+
+@pytest.fixture(scope="session")
+def pendulum():
+    """The rotating pendulum, a winding angle (problems/pendulum_rotation.py)."""
+    return load_problem("pendulum_rotation")
+
+
+@pytest.fixture(scope="session")
+def pendulum_result(pendulum):
+    return _solved(pendulum)
 
 
 def rotor_problem(state_dependent_noise: bool = False):

@@ -57,12 +57,10 @@ def test_align_phase_takes_winding_differences_modulo_the_turn():
     assert align_phase(seg, X, P, c, search=range(-N, 8 * N))[1] > 0.5
 
 
-def test_compare_unwinds_the_rotating_pendulum():
+def test_compare_unwinds_the_rotating_pendulum(pendulum, pendulum_result):
     """compare's long horizon on pendulum_rotation keeps its angle unwrapped (one turn per middle
     period, counted) and is measured against the ring modulo the turn."""
-    from periodic_ocp import load_problem
-    problem = load_problem("pendulum_rotation")
-    cmp = compare(problem, ["ddp"], periods=5, warm_start=True)
+    cmp = compare(pendulum, ["ddp"], periods=5, warm_start=True, ring=pendulum_result)
     for label in ("ddp-on-cycle", "ddp-far"):
         run, meas = cmp.runs[label], cmp.measures[label]
         assert run.converged

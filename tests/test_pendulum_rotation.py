@@ -13,18 +13,6 @@ from periodic_ocp.solver import solve
 TURN = 2 * np.pi
 
 
-@pytest.fixture(scope="module")
-def pendulum():
-    return load_problem("pendulum_rotation")
-
-
-@pytest.fixture(scope="module")
-def pendulum_result(pendulum):
-    result = solve(pendulum, seed=0)
-    assert result.converged, result.message
-    return result
-
-
 def test_the_model_is_the_damped_driven_pendulum(pendulum):
     rng = np.random.default_rng(0)
     X = np.column_stack([rng.uniform(-10, 10, 7), rng.uniform(-3, 5, 7)])

@@ -245,15 +245,12 @@ def test_record_every_beyond_one_period_is_refused(oscillator, oscillator_result
     assert e.value.field == "record_every" and str(N) in str(e.value)
 
 
-def test_a_winding_cycle_is_judged_modulo_the_turn():
+def test_a_winding_cycle_is_judged_modulo_the_turn(pendulum, pendulum_result):
     """pendulum_rotation: the runs go on turning, so after five periods their angles are five
     turns from where they started; measured modulo the turn they are back on the orbit (the
     unperturbed run's, itself five turns on), and the figure's projections lie in the cycle's own
     turn."""
-    from periodic_ocp import load_problem
-    from periodic_ocp.solver import solve
-    problem = load_problem("pendulum_rotation")
-    result = solve(problem, seed=0)
+    problem, result = pendulum, pendulum_result
     st = perturbation_study(result, problem, magnitudes=[0.1, 1.0], runs=6, periods=5, feedback="clock",
                             integrators=(("euler", 1),))
     assert st.fraction("feedback/euler").tolist() == [1.0, 1.0]

@@ -216,22 +216,19 @@ class _Horizon:
         if xs_init is None:
             xs_init = problem.rollout(list(us_init))
         ok = bool(solver.solve(list(xs_init), list(us_init), max_iter, False, 1e-9))
-        if self.hessian == "exact":
-            self._gains_at_least_regularisation(solver)
         return solver, ok, rec.history
 
-    @staticmethod
-    def _gains_at_least_regularisation(solver) -> None:
-        """Recompute the backward pass at the solution with the smallest regularisation, the
-        costates of the last iteration in place, so that the gains are the solution's own. FDDP
-        raises its regularisation when a step fails and lowers it only on later successes; a
-        solve that stops soon after (a warm start already at the optimum, in two iterations) keeps
-        gains shaped by it (measured: with the ring's cost-to-go as the final cost, the
-        oscillator's stopped at 1e-3 with gains 40 % from riccati; recomputed, 0.4 %). Left as
-        they are when that pass fails (Quu not positive definite): the pass is then redone at the
-        solve's own regularisation and, if it fails there too (the last costates differ from
-        the ones its pass used), at ten times more each time, as FDDP itself would."""
-        if solver.preg <= solver.reg_min:
+    def final_gains(self, solver) -> None:
+        """In exact mode, recompute the backward pass at the solution with the smallest
+        regularisation, the costates of the last iteration in place, so that the gains are the
+        solution's own; called once on a run's last solver. FDDP raises its regularisation when a
+        step fails and lowers it only on later successes; a solve that stops soon after (a warm
+        start already at the optimum, in two iterations) keeps gains shaped by it (measured: with
+        the ring's cost-to-go as the final cost, the oscillator's stopped at 1e-3 with gains 40 %
+        from riccati; recomputed, 1e-5). When that pass fails (Quu not positive definite) it is
+        redone at the solve's own regularisation and, if it fails there too (the last costates
+        differ from the ones its pass used), at ten times more each time, as FDDP itself would."""
+        if self.hessian != "exact" or solver.preg <= solver.reg_min:
             return
         regs = [solver.reg_min]
         reg = solver.preg
@@ -304,6 +301,7 @@ def solve_horizon(model: DiscreteModel, x0, steps: int, *, terminal_weight: floa
     horizon = _Horizon(model, x0, steps, hessian)
     t0 = time.perf_counter()
     solver, ok, hist = horizon.solve(us, weight, target, grad, max_iter, tol, t0, 0, on_iteration, xs, H)
+    horizon.final_gains(solver)
     settings = dict(steps=steps, terminal_weight=weight, terminal_cost_to_go=H is not None, max_iter=max_iter, tol=tol,
                     x0=x0.tolist(), solver="crocoddyl.SolverFDDP", hessian=hessian,
                     regularization=float(solver.preg))
@@ -367,6 +365,7 @@ def solve_attached_constraint(model: DiscreteModel, x0, steps: int, *, target=No
         if err > 0.25 * last_err:
             rho *= 10.0
         last_err = err
+    horizon.final_gains(solver)
     settings = dict(steps=steps, rho_final=rho, outer_iterations=outer + 1, closure_tol=closure_tol,
                     max_iter=max_iter, tol=tol, x0=x0.tolist(), solver="crocoddyl.SolverFDDP + AL",
                     hessian=hessian, regularization=float(solver.preg))
