@@ -33,6 +33,7 @@ from .errors import InputError, PeriodicOCPError
 from .jsonout import finite_json
 from .loading import UncheckedResultWarning, check_result_source, load, load_with_source, problem_for_result
 from .plotting import save_result_figures
+from .policy import POLICIES
 from .recipe import solve_recipe
 from .result import RingResult, check_out_path, save_with_fallback
 from .simulate import simulate_result
@@ -117,7 +118,13 @@ def _parser() -> argparse.ArgumentParser:
 
     m = sub.add_parser("simulate", help="closed-loop rollouts of a result's feedback policy")
     m.add_argument("file", type=Path)
-    m.add_argument("--policy", choices=("nearest", "nearest-mahalanobis", "mixture", "clock"), default="nearest")
+    m.add_argument("--policy", choices=POLICIES, default="nearest",
+                   help="the feedback policy (default nearest); receding re-plans a finite horizon "
+                        "ending in the ring's cost-to-go at every step (needs Crocoddyl)")
+    m.add_argument("--horizon", type=int, default=None, metavar="STEPS",
+                   help="with --policy receding: the steps each plan looks ahead (default 20)")
+    m.add_argument("--plan-iterations", type=int, default=None, metavar="K",
+                   help="with --policy receding: FDDP iterations per plan (default 3)")
     m.add_argument("--gains", choices=("default", "ring", "chain", "riccati"), default="default")
     m.add_argument("--steps", type=int, default=20000)
     m.add_argument("--rollouts", type=int, default=20)
@@ -414,12 +421,19 @@ def _simulate(args) -> int:
         raise InputError("--neighbourhood-steps", f"must be an integer >= 1, got {args.neighbourhood_steps}")
     if args.neighbourhood == 0 and args.neighbourhood_steps is not None:
         raise InputError("--neighbourhood-steps", "was given with --neighbourhood 0 (not watched); drop one")
+    for flag, value in (("--horizon", args.horizon), ("--plan-iterations", args.plan_iterations)):
+        if value is not None and value < 1:
+            raise InputError(flag, f"must be an integer >= 1, got {value}")
+    options = {k: v for k, v in (("horizon", args.horizon), ("iterations", args.plan_iterations)) if v is not None}
+    if options and args.policy != "receding":
+        flag = "--horizon" if args.horizon is not None else "--plan-iterations"
+        raise InputError(flag, f"only applies with --policy receding (the {args.policy} policy does not plan)")
     problem = _result_problem(result, args.problem)
     roll = simulate_result(result, problem, args.policy, steps=args.steps, rollouts=args.rollouts,
                            seed=args.seed, gains=args.gains, burn_in=args.burn_in, progress=args.progress,
                            integrator=args.integrator, substeps=args.substeps, record_every=record_every,
                            states_path=args.states, neighbourhood=args.neighbourhood or None,
-                           neighbourhood_steps=args.neighbourhood_steps)
+                           neighbourhood_steps=args.neighbourhood_steps, policy_options=options)
     summary = roll.summary()
     summary.pop("h")
     summary.update(gains=args.gains, integrator=args.integrator, substeps=args.substeps,

@@ -229,16 +229,31 @@ class MixturePolicy:
         return self.law.controls(X, target)
 
 
-POLICIES = ("nearest", "nearest-mahalanobis", "mixture", "clock")
+POLICIES = ("nearest", "nearest-mahalanobis", "mixture", "clock", "receding")
 
 
-def make_policy(result, problem: Problem, kind: str = "nearest", gains: str = "default"):
-    """A policy ``u = pi(X, k)`` (X (R, n) -> U (R, m)) from a converged result."""
+def make_policy(result, problem: Problem, kind: str = "nearest", gains: str = "default", **options):
+    """A policy ``u = pi(X, k)`` (X (R, n) -> U (R, m)) from a converged result.
+
+    ``options`` are the receding-horizon policy's (``horizon``, ``iterations``, ``hessian``, ``start``:
+    :class:`periodic_ocp.receding.RecedingHorizonPolicy`); the other policies take none."""
+    if kind == "receding":
+        from .receding import RecedingHorizonPolicy  # lazy: it needs Crocoddyl, an optional extra
+
+        unknown = sorted(set(options) - {"horizon", "iterations", "hessian", "start"})
+        if unknown:
+            raise InputError(unknown[0], "is not an option of the receding policy; it takes horizon, iterations, "
+                                         "hessian and start")
+        return RecedingHorizonPolicy(result, problem, gains=gains, **options)
+    if options:
+        raise InputError(sorted(options)[0], f"is an option of the receding policy only; the {kind!r} policy "
+                                             "takes none")
     return policy_for_law(FeedbackLaw.from_result(result, problem, gains), kind)
 
 
 def policy_for_law(law: FeedbackLaw, kind: str = "nearest"):
-    """The policy of :data:`POLICIES` named ``kind`` over an existing law."""
+    """The policy of :data:`POLICIES` named ``kind`` over an existing law (all but the receding
+    one, which plans with the result's model)."""
     if kind == "nearest":
         return NearestMeanPolicy(law, "euclidean")
     if kind == "nearest-mahalanobis":
@@ -247,4 +262,6 @@ def policy_for_law(law: FeedbackLaw, kind: str = "nearest"):
         return MixturePolicy(law)
     if kind == "clock":
         return ClockPolicy(law)
+    if kind == "receding":
+        raise InputError("policy", "the receding policy is built from a result, not a law: use make_policy")
     raise InputError("policy", f"unknown policy {kind!r}; choose one of {', '.join(POLICIES)}")

@@ -142,6 +142,10 @@ def simulate(problem: Problem, policy: Policy, x0: np.ndarray, *, steps: int, h:
              neighbourhood=None, control_limit: float = 1e8) -> Rollouts:
     """Roll the closed loop ``u_k = policy(x_k, k)`` forward.
 
+    The policy gets every rollout's row (R, n), the ended ones held where they ended, unless it
+    has ``running_rows_only = True``: then only the running rollouts' rows (a planning policy,
+    :class:`periodic_ocp.receding.RecedingHorizonPolicy`, would pay for the others).
+
     Args:
         x0: (n,) start for every rollout, or (R, n) one per rollout.
         steps: number of control steps; h: step length (the policy's step).
@@ -243,6 +247,8 @@ def _run(problem, policy, X, recorder, *, steps, h, seed, burn_in, record_every,
          integrator, substeps, noise_scale, period, neighbourhood, control_limit) -> Rollouts:
     """The rollouts' loop of :func:`simulate` (arguments validated), recording through ``recorder``."""
     R, m, sigma = X.shape[0], problem.m, problem.sigma
+    # a policy whose rows are independent and costly may ask for the running rollouts' rows only
+    running_rows = bool(getattr(policy, "running_rows_only", False))
     rng = np.random.default_rng(seed)
     last = X.copy()  # the last recorded state: where a diverged rollout is frozen
     total = np.zeros(R)
@@ -278,7 +284,13 @@ def _run(problem, policy, X, recorder, *, steps, h, seed, burn_in, record_every,
     for k in iterator:
         if k == burn_in:
             at_burn_in = X.copy()
-        U = np.asarray(policy(X, k), dtype=float).reshape(R, m)
+        if alive.all() or not running_rows:
+            U = np.asarray(policy(X, k), dtype=float).reshape(R, m)
+        else:  # a planning policy would pay for an ended rollout's control
+            U = np.zeros((R, m))
+            idx = np.flatnonzero(alive)
+            if idx.size:
+                U[idx] = np.asarray(policy(X[idx], k), dtype=float).reshape(idx.size, m)
         wild = alive & (~np.all(np.isfinite(U), axis=1) | (np.abs(U).max(axis=1) > control_limit))
         if wild.any():  # the control blew up at x_k: diverged there, integrated no further
             fate_step[wild], why[wild], held[wild] = k, "control", X[wild]
@@ -546,8 +558,11 @@ def simulate_result(result, problem: Problem, policy: str = "nearest", *, steps:
                     integrator: str = "euler", substeps: int = 1, keep_states: bool = False,
                     states_path=None, on_states: Optional[StatesCallback] = None,
                     chunk_records: Optional[int] = None, neighbourhood: Optional[float] = DEFAULT_RADIUS,
-                    neighbourhood_steps: Optional[int] = None) -> Rollouts:
+                    neighbourhood_steps: Optional[int] = None, policy_options: Optional[dict] = None) -> Rollouts:
     """Simulate a converged ring result's policy from its first mean, at the ring's step.
+
+    ``policy_options``: the receding policy's options (``horizon``, ``iterations``, ``hessian``;
+    :func:`periodic_ocp.policy.make_policy`).
 
     Keeps only the running statistics unless ``keep_states`` (every ``record_every``-th state in
     memory), ``states_path`` (the same written to an .npy file, chunk by chunk) or ``on_states``
@@ -566,7 +581,7 @@ def simulate_result(result, problem: Problem, policy: str = "nearest", *, steps:
     elif neighbourhood_steps is not None:
         raise InputError("neighbourhood_steps", "was given with neighbourhood=None; give a radius too, "
                                                 "or drop neighbourhood_steps")
-    pol = make_policy(result, problem, policy, gains)
+    pol = make_policy(result, problem, policy, gains, **(policy_options or {}))
     if burn_in is None:
         burn_in = min(result.N, steps // 2)
     watch = None if neighbourhood is None else Neighbourhood.of_law(pol.law, radius, ahead)

@@ -196,6 +196,21 @@ def test_simulate_mixture_policy(solved):
     assert s["diverged"] == 0
 
 
+def test_simulate_receding_policy(solved):
+    """``--policy receding`` with its options; the options without it, or below 1, refused."""
+    pytest.importorskip("crocoddyl")
+    _, out = solved
+    proc = run_cli("simulate", out, "--steps", "40", "--rollouts", "2", "--policy", "receding", "--horizon", "5",
+                   "--plan-iterations", "2", "--gains", "riccati", "--json")
+    assert proc.returncode == 0, proc.stderr
+    s = one_json(proc)
+    assert s["policy"] == "receding" and (s["steps"], s["rollouts"], s["diverged"]) == (40, 2, 0)
+    for args, flag in ((("--horizon", "5"), "--horizon"), (("--policy", "receding", "--horizon", "0"), "--horizon"),
+                       (("--policy", "receding", "--plan-iterations", "0"), "--plan-iterations")):
+        proc = run_cli("simulate", out, "--steps", "40", *args)
+        assert proc.returncode == 2 and flag in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
+
+
 # ---- lmdp and plot ---------------------------------------------------------------------------
 def test_lmdp_json(workdir):
     proc = run_cli("lmdp", "oscillator", "--grid", "41", "--json", cwd=workdir)

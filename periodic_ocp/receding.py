@@ -1,0 +1,167 @@
+"""A receding-horizon policy whose horizon ends in the ring's cost-to-go (the paper's Discussion).
+
+The ring's law is local: linear about the cycle, it holds the states its linearisation
+describes. The paper suggests widening the basin with model-predictive control whose finite
+horizon ends in the ring's infinite-horizon value. :class:`RecedingHorizonPolicy` does that: at
+step k, for each rollout's state x, Crocoddyl's FDDP (:func:`periodic_ocp.baselines.ddp.solve_horizon`)
+plans ``horizon`` Euler steps of the ring's own discrete model (the controlled step and its
+stage cost, exact derivatives) from x, with the final cost the riccati pass's quadratic
+cost-to-go at the node the horizon ends on (:func:`ring_cost_to_go`), and the plan's first
+control is applied.
+
+Decisions, and why:
+
+- **The clock fixes the phase**, as :class:`~periodic_ocp.policy.ClockPolicy`'s does: the plan
+  from step k ends on node ``k + horizon``'s cost-to-go.
+- **Two warm starts** (``start``): ``"cycle"``, the cycle's nodes ``k, k + 1, ...`` and their
+  feed-forward controls (an infeasible start, whose gaps FDDP closes), or ``"clock"``, the clock
+  law's own closed loop from x through the ring's model (a feasible start: a plan that accepts
+  no step applies the clock law's control). The default is ``"cycle"``, by measurement: on the
+  walker under 3 % of its noise (``docs/solo8.md``) the plans started on the cycle kept 10 of 10
+  runs walking, the plans started on the clock law's loop none (that loop from a noisy state
+  drifts, in 20 steps, into the contact states that end in a fall). From a state several nodes off its clock node the
+  cycle start can accept no step in a few iterations (its first control then the feed-forward
+  one); a plan whose first control is not finite falls back to the clock law's.
+- **Few iterations, exact backward pass** by default (3, ``hessian="exact"``): measured on the
+  walker under noise, three iterations of the exact pass held runs that one Gauss-Newton
+  iteration lost (``docs/solo8.md``, "The receding-horizon policy"). Each step costs ``horizon``
+  node evaluations per iteration per rollout (36 ms a plan on the walker, 240 ms on Solo-8, on
+  the project's 2-core machine), so this is a policy for studies, not a real-time one.
+- **Winding coordinates**: the horizon's states are unwrapped from x (the cycle's nodes shifted
+  by whole turns to x's frame, and by the closure's shift each time the horizon passes the
+  orbit's seam), so the plan and the cost-to-go see one continuous reference.
+- Crocoddyl is an optional extra (``pip install 'periodic_ocp[ddp]'``); without it the policy
+  says so when it is built.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from .baselines.ddp import require_crocoddyl, solve_horizon
+from .compiled import compiled_model
+from .controls import control_from_target
+from .errors import InputError
+from .gains import riccati_pass
+from .policy import FeedbackLaw
+from .problem import Problem
+from .validation import choice, integer
+from .winding import wrap
+
+HESSIANS = ("exact", "gauss-newton")
+STARTS = ("cycle", "clock")
+
+
+def ring_cost_to_go(result, problem: Problem, law: FeedbackLaw, model=None) -> tuple[np.ndarray, np.ndarray]:
+    """The ring's quadratic cost-to-go on the law's unfolded nodes: V (N', n, n), g (N', n).
+
+    :func:`periodic_ocp.gains.riccati_pass` gives ``V_r``, ``g_r`` on the ring's N nodes (in
+    ``x - xbar_r``). Node ``r + jN`` of the unfolded orbit is copy j of node r, whose states are
+    ``y = T^j(x) = P^j x + c_j``; its value is node r's at ``T^-j(y)``, so ``V = A^T V_r A`` and
+    ``g = A^T g_r`` with ``A = P^-j`` (covariances transform the other way, which is why
+    :func:`periodic_ocp.closure.unfold_law` does not serve)."""
+    P = np.asarray(result.closure_P, dtype=float)
+    _, _, V, g = riccati_pass(problem, result.means, result.controls, P, result.h,
+                              int(result.options.get("chain_periods", 5)), model=model)
+    copies = law.N // result.N
+    P_inv = np.linalg.inv(P)
+    A = np.eye(P.shape[0])
+    Vs, gs = [], []
+    for _ in range(copies):
+        Vs.append(np.einsum("ji,njk,kl->nil", A, V, A))
+        gs.append(g @ A)
+        A = A @ P_inv
+    return np.concatenate(Vs), np.concatenate(gs)
+
+
+class RecedingHorizonPolicy:
+    """``u = pi(X, k)`` (X (R, n) -> U (R, m)): FDDP over ``horizon`` steps from each state, ending
+    in the ring's cost-to-go, the first control applied (see the module docstring).
+
+    ``iterations``: FDDP iterations per plan (>= 1); ``hessian``: ``"exact"`` (the dynamics'
+    second-order term with the last pass's costates) or ``"gauss-newton"`` (Crocoddyl's own pass);
+    ``start``: the plans' warm start, ``"cycle"`` or ``"clock"`` (the module docstring).
+    ``solves``, ``seconds`` and ``failed`` count the plans, their time, and the plans whose first
+    control was not finite (then the clock law's control is applied instead)."""
+
+    name = "receding"
+    running_rows_only = True  # each row is a plan: the simulator passes only the running rollouts
+
+    def __init__(self, result, problem: Problem, horizon: int = 20, iterations: int = 3, hessian: str = "exact",
+                 gains: str = "default", start: str = "cycle"):
+        require_crocoddyl()
+        self.H = integer("horizon", horizon, 1)
+        self.iterations = integer("iterations", iterations, 1)
+        self.hessian = choice("hessian", hessian, HESSIANS)
+        self.start = choice("start", start, STARTS)
+        self.law = FeedbackLaw.from_result(result, problem, gains)
+        self.model = compiled_model(problem, result.h)
+        self.V, self.g = ring_cost_to_go(result, problem, self.law, self.model)
+        self.U = control_from_target(problem, self.law.means, self.law.next_means, self.law.h)
+        self.turns = np.asarray(problem.turns, dtype=float)
+        # what the unfolded orbit's seam adds to the winding coordinates (zero elsewhere)
+        seam = self.law.next_means[-1] - self.law.means[0]
+        self.seam = np.where(self.turns > 0, np.round(seam / np.where(self.turns > 0, self.turns, 1.0)) * self.turns,
+                             0.0)
+        self.solves, self.seconds, self.failed = 0, 0.0, 0
+
+    def reference(self, x: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """The horizon's warm start from state x (n,) at step k: nodes (H + 1,) and states
+        (H + 1, n), the cycle's from node ``k mod N'`` in x's unwrapped frame."""
+        law, H = self.law, self.H
+        steps = k + np.arange(H + 1)
+        nodes = steps % law.N
+        start = nodes[0]
+        d = x - law.means[start]
+        shift = d - wrap(d, self.turns)  # whole turns between x and its clock node
+        laps = steps // law.N - steps[0] // law.N
+        return nodes, law.means[nodes] + shift + laps[:, None] * self.seam
+
+    def warm_start(self, x: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The ``"clock"`` start from state x at step k: the clock law's closed loop through the
+        ring's model, states (H + 1, n) and controls (H, m), with the reference's target (n,) at
+        its end. A feasible start: a plan that accepts no step applies the clock law's control.
+        Where that loop leaves the finite numbers, the cycle's nodes (an infeasible start, which
+        FDDP closes) instead."""
+        law = self.law
+        nodes, ref = self.reference(x, k)
+        xs = np.empty((self.H + 1, x.size))
+        us = np.empty((self.H, self.U.shape[1]))
+        xs[0] = x
+        for t in range(self.H):
+            xt = xs[t][None]
+            us[t] = law.controls(xt, law.targets(xt, nodes[t:t + 1]))[0]
+            xs[t + 1] = np.asarray(self.model.step(xs[t], us[t])).reshape(-1)
+        if not (np.all(np.isfinite(xs)) and np.all(np.isfinite(us))):
+            return nodes, ref, self.U[nodes[:-1]]
+        return nodes, xs, us
+
+    def plan(self, x: np.ndarray, k: int):
+        """The FDDP run (:class:`periodic_ocp.baselines.run.TrajectoryRun`) from state x at step k."""
+        nodes, ref = self.reference(x, k)
+        xs, us = (ref, self.U[nodes[:-1]]) if self.start == "cycle" else self.warm_start(x, k)[1:]
+        end = nodes[-1]
+        return solve_horizon(self.model, x, self.H, terminal_target=ref[-1], terminal_gradient=self.g[end],
+                             terminal_hessian=self.V[end], us_init=us, xs_init=xs,
+                             max_iter=self.iterations, hessian=self.hessian, method="receding horizon")
+
+    def __call__(self, X: np.ndarray, k: int) -> np.ndarray:
+        X = np.atleast_2d(np.asarray(X, dtype=float))
+        if X.shape[1] != self.law.means.shape[1]:
+            raise InputError("X", f"must have {self.law.means.shape[1]} columns (the state), got shape {X.shape}")
+        out = np.zeros((X.shape[0], self.U.shape[1]))
+        t0 = time.perf_counter()
+        for r, x in enumerate(X):
+            if not np.all(np.isfinite(x)):
+                continue  # a rollout the simulator has already given up on
+            u = self.plan(x, k).U[0]
+            self.solves += 1
+            if not np.all(np.isfinite(u)):
+                self.failed += 1
+                idx = np.array([(k) % self.law.N])
+                u = self.law.controls(x[None], self.law.targets(x[None], idx))[0]
+            out[r] = u
+        self.seconds += time.perf_counter() - t0
+        return out
