@@ -108,8 +108,9 @@ class RecedingHorizonPolicy:
         self.solves, self.seconds, self.failed = 0, 0.0, 0
 
     def reference(self, x: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
-        """The horizon's warm start from state x (n,) at step k: nodes (H + 1,) and states
-        (H + 1, n), the cycle's from node ``k mod N'`` in x's unwrapped frame."""
+        """The horizon's reference from state x (n,) at step k: nodes (H + 1,) and the cycle's states
+        at them (H + 1, n), from node ``k mod N'`` on, in x's unwrapped frame (the ``"cycle"``
+        start, and the final cost's target at its end)."""
         law, H = self.law, self.H
         steps = k + np.arange(H + 1)
         nodes = steps % law.N
@@ -120,11 +121,11 @@ class RecedingHorizonPolicy:
         return nodes, law.means[nodes] + shift + laps[:, None] * self.seam
 
     def warm_start(self, x: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The ``"clock"`` start from state x at step k: the clock law's closed loop through the
-        ring's model, states (H + 1, n) and controls (H, m), with the reference's target (n,) at
-        its end. A feasible start: a plan that accepts no step applies the clock law's control.
-        Where that loop leaves the finite numbers, the cycle's nodes (an infeasible start, which
-        FDDP closes) instead."""
+        """The ``"clock"`` start from state x at step k: nodes (H + 1,), then the clock law's closed
+        loop through the ring's model, states (H + 1, n) and controls (H, m). A feasible start: a
+        plan that accepts no step applies the clock law's control. Where that loop leaves the
+        finite numbers, the cycle's nodes and feed-forward controls (the ``"cycle"`` start)
+        instead."""
         law = self.law
         nodes, ref = self.reference(x, k)
         xs = np.empty((self.H + 1, x.size))
