@@ -158,15 +158,15 @@ def irreducible_spread(name: str, problem, result, scales) -> dict:
     def node(j):  # the cycle's state and Jacobian j nodes on, in the copy the closure maps it to
         return (X[j], Fx[j]) if j < N else (P @ X[j - N], P @ Fx[j - N] @ P_inv)
 
-    eps = 1e-6
+    eps, E = 1e-6, np.eye(n)
     spread, height = np.empty((N, len(legged.robot.contact_frames))), np.empty((N, len(legged.robot.contact_frames)))
     for k in range(N):
         (_, A1), (_, A2), (x3, _) = node(k + 1), node(k + 2), node(k + 3)
-        z = lambda x: kinematics(legged, x[None])["z"][0]  # noqa: E731
-        J = np.array([(z(x3 + eps * e) - z(x3 - eps * e)) / (2 * eps) for e in np.eye(n)]).T
+        z = kinematics(legged, np.vstack([x3 + eps * E, x3 - eps * E, x3[None]]))["z"]  # (2n + 1, points)
+        J = ((z[:n] - z[n:2 * n]) / (2 * eps)).T
         M = J @ A2 @ A1 @ B
         spread[k] = np.sqrt(np.einsum("ij,ij->i", M, M) * h) * problem.sigma
-        height[k] = z(x3)
+        height[k] = z[-1]
     swing = height > 0.005
     out = {"swing_height_max_m": float(height.max()), "by_scale": {}}
     for scale in scales:

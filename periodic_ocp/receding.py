@@ -45,7 +45,7 @@ from .compiled import compiled_model
 from .controls import control_from_target
 from .errors import InputError
 from .gains import riccati_pass
-from .policy import FeedbackLaw
+from .policy import ClockPolicy, FeedbackLaw
 from .problem import Problem
 from .validation import choice, integer
 from .winding import wrap
@@ -97,14 +97,13 @@ class RecedingHorizonPolicy:
         self.hessian = choice("hessian", hessian, HESSIANS)
         self.start = choice("start", start, STARTS)
         self.law = FeedbackLaw.from_result(result, problem, gains)
+        self.clock = ClockPolicy(self.law)  # the warm start's loop and the fallback of a failed plan
         self.model = compiled_model(problem, result.h)
         self.V, self.g = ring_cost_to_go(result, problem, self.law, self.model)
         self.U = control_from_target(problem, self.law.means, self.law.next_means, self.law.h)
-        self.turns = np.asarray(problem.turns, dtype=float)
-        # what the unfolded orbit's seam adds to the winding coordinates (zero elsewhere)
+        # what the unfolded orbit's seam adds to the winding coordinates: whole turns (zero elsewhere)
         seam = self.law.next_means[-1] - self.law.means[0]
-        self.seam = np.where(self.turns > 0, np.round(seam / np.where(self.turns > 0, self.turns, 1.0)) * self.turns,
-                             0.0)
+        self.seam = seam - wrap(seam, self.law.turns)
         self.solves, self.seconds, self.failed = 0, 0.0, 0
 
     def reference(self, x: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
@@ -116,7 +115,7 @@ class RecedingHorizonPolicy:
         nodes = steps % law.N
         start = nodes[0]
         d = x - law.means[start]
-        shift = d - wrap(d, self.turns)  # whole turns between x and its clock node
+        shift = d - wrap(d, law.turns)  # whole turns between x and its clock node
         laps = steps // law.N - steps[0] // law.N
         return nodes, law.means[nodes] + shift + laps[:, None] * self.seam
 
@@ -126,23 +125,25 @@ class RecedingHorizonPolicy:
         plan that accepts no step applies the clock law's control. Where that loop leaves the
         finite numbers, the cycle's nodes and feed-forward controls (the ``"cycle"`` start)
         instead."""
-        law = self.law
         nodes, ref = self.reference(x, k)
+        return (nodes, *self._clock_loop(x, k, nodes, ref))
+
+    def _clock_loop(self, x: np.ndarray, k: int, nodes: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`warm_start`'s states and controls, given the reference ``(nodes, ref)``."""
         xs = np.empty((self.H + 1, x.size))
         us = np.empty((self.H, self.U.shape[1]))
         xs[0] = x
         for t in range(self.H):
-            xt = xs[t][None]
-            us[t] = law.controls(xt, law.targets(xt, nodes[t:t + 1]))[0]
+            us[t] = self.clock(xs[t][None], k + t)[0]
             xs[t + 1] = np.asarray(self.model.step(xs[t], us[t])).reshape(-1)
         if not (np.all(np.isfinite(xs)) and np.all(np.isfinite(us))):
-            return nodes, ref, self.U[nodes[:-1]]
-        return nodes, xs, us
+            return ref, self.U[nodes[:-1]]
+        return xs, us
 
     def plan(self, x: np.ndarray, k: int):
         """The FDDP run (:class:`periodic_ocp.baselines.run.TrajectoryRun`) from state x at step k."""
         nodes, ref = self.reference(x, k)
-        xs, us = (ref, self.U[nodes[:-1]]) if self.start == "cycle" else self.warm_start(x, k)[1:]
+        xs, us = (ref, self.U[nodes[:-1]]) if self.start == "cycle" else self._clock_loop(x, k, nodes, ref)
         end = nodes[-1]
         return solve_horizon(self.model, x, self.H, terminal_target=ref[-1], terminal_gradient=self.g[end],
                              terminal_hessian=self.V[end], us_init=us, xs_init=xs,
@@ -161,8 +162,7 @@ class RecedingHorizonPolicy:
             self.solves += 1
             if not np.all(np.isfinite(u)):
                 self.failed += 1
-                idx = np.array([(k) % self.law.N])
-                u = self.law.controls(x[None], self.law.targets(x[None], idx))[0]
+                u = self.clock(x[None], k)[0]
             out[r] = u
         self.seconds += time.perf_counter() - t0
         return out

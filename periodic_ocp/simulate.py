@@ -561,8 +561,8 @@ def simulate_result(result, problem: Problem, policy: str = "nearest", *, steps:
                     neighbourhood_steps: Optional[int] = None, policy_options: Optional[dict] = None) -> Rollouts:
     """Simulate a converged ring result's policy from its first mean, at the ring's step.
 
-    ``policy_options``: the receding policy's options (``horizon``, ``iterations``, ``hessian``;
-    :func:`periodic_ocp.policy.make_policy`).
+    ``policy_options``: the receding policy's options (``horizon``, ``iterations``, ``hessian``,
+    ``start``; :func:`periodic_ocp.policy.make_policy`).
 
     Keeps only the running statistics unless ``keep_states`` (every ``record_every``-th state in
     memory), ``states_path`` (the same written to an .npy file, chunk by chunk) or ``on_states``
