@@ -25,8 +25,8 @@ import statistics
 import time
 
 from benchmarks.harness import RESULTS_DIR, write_results
-from periodic_ocp.loading import load
-from periodic_ocp.recipe import solve_recipe
+from periodic_ocp.problem.loading import load
+from periodic_ocp.solver.recipe import solve_recipe
 
 GOALS = {"iterations": 60, "solve_s": 5.0, "first_run_s": 120.0}
 

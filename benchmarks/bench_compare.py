@@ -27,9 +27,9 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks.harness import write_results
-from periodic_ocp.compare import compare
-from periodic_ocp.compare_report import write_report
-from periodic_ocp.loading import load_problem
+from periodic_ocp.studies.compare import compare
+from periodic_ocp.studies.compare_report import write_report
+from periodic_ocp.problem.loading import load_problem
 
 ROOT = Path(__file__).resolve().parents[1]
 WALKER_PERIODS = 7
@@ -84,7 +84,7 @@ def oscillator(repeat: int) -> dict:
 
 
 def walker(max_iter: int) -> dict:
-    from periodic_ocp.solver import solve
+    from periodic_ocp.solver.pipeline import solve
     from periodic_ocp.problems import walker as wk
     problem, plan = wk.make_problem(guess="gait"), wk.solve_plan(guess="gait")
     start = np.load(ROOT / "notebooks" / "data" / "walker_kkt_means.npz")["means"]

@@ -1,7 +1,7 @@
 """The ring against long-horizon DDP on a rotation (issue 21, acceptance 3): ``pendulum_rotation``.
 
 Crocoddyl's FDDP over K periods (exact backward pass), its angle kept unwrapped, compared with the
-ring by :func:`periodic_ocp.compare.compare` (distances modulo the turn): the middle period's
+ring by :func:`periodic_ocp.studies.compare.compare` (distances modulo the turn): the middle period's
 cycle distance, cost rate, own period and turns, and its gains against the ring's riccati, chain
 and bridge gains.
 
@@ -18,7 +18,7 @@ Two findings shape the runs (``docs/rotation.md`` has the tables):
   period of the best deterministic cycle (at h = 0.035 that is about 102 steps against the
   ring's 100). The comparison is made at the ring's default period (3.5) and, as a check that
   nothing hangs on it, at the period whose mean cycle's rate ``l / T`` is least
-  (:func:`periodic_ocp.period_search.free_period`, ``criterion="mean-cycle"``, bounds
+  (:func:`periodic_ocp.studies.period_search.free_period`, ``criterion="mean-cycle"``, bounds
   [2.5, 6], 15 solves).
 
 - **The gains' horizon.** The riccati gains are an exact DDP backward pass over
@@ -38,11 +38,11 @@ import time
 from pathlib import Path
 
 from benchmarks.harness import write_results
-from periodic_ocp.compare import compare
-from periodic_ocp.compare_report import write_report
-from periodic_ocp.loading import load_problem
-from periodic_ocp.period_search import free_period
-from periodic_ocp.solver import solve
+from periodic_ocp.studies.compare import compare
+from periodic_ocp.studies.compare_report import write_report
+from periodic_ocp.problem.loading import load_problem
+from periodic_ocp.studies.period_search import free_period
+from periodic_ocp.solver.pipeline import solve
 
 ROOT = Path(__file__).resolve().parents[1]
 BOUNDS = (2.5, 6.0)
@@ -57,7 +57,7 @@ GAINS = ("gains_vs_riccati", "gains_vs_chain", "gains_vs_ring")
 def _row(cmp, label: str) -> dict:
     run, meas = cmp.runs[label], cmp.measures[label]
     return dict(status=run.status.value, iterations=run.iterations, seconds=run.solve_seconds,
-                cost_rate=meas["cost_rate"], cost_rate_vs_ring=meas["cost_rate"] / cmp.ring.cost_rate - 1.0,
+                cost_rate=meas["cost_rate"], cost_rate_vs_ring=meas["cost_rate"] / cmp.ring.mean_cycle_rate - 1.0,
                 cycle_distance=meas["cycle_distance"], own_period=meas.get("own_period"),
                 middle_period_turns=meas["middle_period_turns"],
                 **{g: meas[g] for g in GAINS})
@@ -72,13 +72,13 @@ def main(argv=None) -> dict:
     search = free_period(problem, BOUNDS, criterion="mean-cycle")
     print(f"deterministic period (least mean-cycle rate in {BOUNDS}): {search.period:.5g}, "
           f"{len(search.evaluations)} solves, {time.perf_counter() - t0:.1f} s", flush=True)
-    out = dict(deterministic_period=dict(period=search.period, mean_cycle_rate=search.result.cost_rate,
+    out = dict(deterministic_period=dict(period=search.period, mean_cycle_rate=search.result.mean_cycle_rate,
                                          search=search.to_dict()),
                by_period={})
     for T in (problem.period, search.period):
         ring = solve(problem, period=T, seed=0)
         assert ring.converged, ring.message
-        entry = dict(period=T, ring=dict(cost_rate=ring.cost_rate, iterations=ring.iterations), horizons={})
+        entry = dict(period=T, ring=dict(cost_rate=ring.mean_cycle_rate, iterations=ring.iterations), horizons={})
         cold = compare(problem, ["ddp"], periods=5, ring=ring, warm_start=False)
         entry["cold_start_K5"] = {k: _row(cold, k) for k in cold.runs}
         print(f"T = {T:.5g}, K = 5, cold: " + ", ".join(

@@ -13,7 +13,7 @@ angles wind; solved by its plan: Ipopt on the exact singular-noise ring). Measur
    step and RK4 at h / 4; fates, rotation rates and cost rates (first period left out). The
    simulator's neighbourhood test (10 marginal spreads for one period) counts a stray rollout as
    diverged.
-3. **Basins** (Fig. 4): :func:`periodic_ocp.robustness.perturbation_study`, feedback (nearest and
+3. **Basins** (Fig. 4): :func:`periodic_ocp.studies.robustness.perturbation_study`, feedback (nearest and
    clock) against feed-forward, deterministic, Euler and RK4 at h / 4, ``RUNS`` runs at each size.
    Checked beside it by this script's own judge (the last period's winding angles modulo the
    turn against the unperturbed closed loop's orbit).
@@ -35,9 +35,9 @@ import numpy as np
 
 from benchmarks.harness import measure, write_results
 from periodic_ocp import load_plan, load_problem, solve
-from periodic_ocp.robustness import perturbation_study
-from periodic_ocp.simulate import simulate_result
-from periodic_ocp.winding import wrap
+from periodic_ocp.studies.robustness import perturbation_study
+from periodic_ocp.simulation.simulate import simulate_result
+from periodic_ocp.problem.winding import wrap
 
 FIGURES = Path(__file__).resolve().parent.parent / "docs" / "figures"
 SEEDS = range(10)
@@ -97,8 +97,8 @@ def noise_table(problem, result, steps, rollouts, label):
                                    integrator=integrator, substeps=substeps)
             s = roll.summary()
             rows.append(dict(cycle=label, law=law, integrator=integrator, substeps=substeps,
-                             fates=s["fates"], diverged_why=s["diverged_why"], cost_rate=roll.cost_rate,
-                             stderr=roll.cost_rate_stderr, control_cost_rate=roll.control_cost_rate,
+                             fates=s["fates"], diverged_why=s["diverged_why"], cost_rate=roll.closed_loop_rate,
+                             stderr=roll.closed_loop_stderr, control_cost_rate=roll.control_cost_rate,
                              state_cost_rate=roll.state_cost_rate, rotation_rate=s["rotation_rate"],
                              ring_rate=2 * np.pi / result.period, seconds=time.perf_counter() - t0))
             print({k: (round(v, 4) if isinstance(v, float) else v) for k, v in rows[-1].items()}, flush=True)
@@ -137,7 +137,7 @@ def figures(problem, result, other):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from periodic_ocp.plotting import plot_cycle
-    from periodic_ocp.winding import wrap_state
+    from periodic_ocp.problem.winding import wrap_state
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
     plot_cycle(result, ax=axes[0], dims=(0, 1), label="default seed's cycle")

@@ -41,7 +41,7 @@ _STAGE = re.compile(r"^stage (\d+)/(\d+) (.*): (\S+) after (\d+) iterations")
 def first_run(jobs, problem: str = "walker") -> dict:
     """One ``periodic-ocp solve PROBLEM`` on an empty cache with ``PERIODIC_OCP_COMPILE_JOBS=jobs``
     (None: unset). Returns its exit code, wall time, compiles and stages."""
-    from periodic_ocp.result import RingResult
+    from periodic_ocp.results.result import RingResult
     with tempfile.TemporaryDirectory(prefix="periodic_ocp_first_run_") as tmp:
         env = dict(os.environ, PERIODIC_OCP_CACHE=os.path.join(tmp, "cache"))
         env.pop("PERIODIC_OCP_COMPILE_JOBS", None)
@@ -82,7 +82,7 @@ def first_run(jobs, problem: str = "walker") -> dict:
 
 def _default_jobs() -> int:
     """How many compilers run at once on this machine with the setting unset."""
-    from periodic_ocp.compiled.codegen import compile_jobs
+    from periodic_ocp.compiled.pool import compile_jobs
     saved = os.environ.pop("PERIODIC_OCP_COMPILE_JOBS", None)
     try:
         return compile_jobs()

@@ -1,7 +1,7 @@
 """Benchmark (issue 21, acceptance 4): the free period against a scan of fixed periods.
 
 For each problem (the oscillator on [4, 20] at N = 150; the rotating pendulum on [2.5, 6] at
-N = 100): :func:`periodic_ocp.period_search.free_period` (at most 15 ring solves), then a scan of
+N = 100): :func:`periodic_ocp.studies.period_search.free_period` (at most 15 ring solves), then a scan of
 ``SCAN`` fixed periods spread geometrically over the same bounds, each solved as a user would by
 hand (``solve(problem, N, T)`` from the problem's generator, seed 0) and rated by the same
 criterion with the same noise (the nearest law's closed-loop cost rate, RK4 at h / 4, 8 rollouts
@@ -25,10 +25,10 @@ import numpy as np
 
 from benchmarks.harness import write_results
 from periodic_ocp import load_problem
-from periodic_ocp.period_search import collapsed, coverings, free_period
+from periodic_ocp.studies.period_search import collapsed, coverings, free_period
 from periodic_ocp.plotting import plot_period_search
-from periodic_ocp.simulate import simulate_result
-from periodic_ocp.solver import solve
+from periodic_ocp.simulation.simulate import simulate_result
+from periodic_ocp.solver.pipeline import solve
 
 ROOT = Path(__file__).resolve().parent.parent
 CASES = {"oscillator": dict(bounds=(4.0, 20.0), N=150), "pendulum_rotation": dict(bounds=(2.5, 6.0), N=100)}
@@ -41,7 +41,7 @@ def rate(problem, result) -> float:
         return math.inf
     roll = simulate_result(result, problem, "nearest", steps=PERIODS * result.N, rollouts=ROLLOUTS, seed=SEED,
                            burn_in=result.N, integrator="rk4", substeps=4)
-    return roll.cost_rate if roll.summary()["fates"]["ok"] == ROLLOUTS else math.inf
+    return roll.closed_loop_rate if roll.summary()["fates"]["ok"] == ROLLOUTS else math.inf
 
 
 def case(name: str, bounds, N: int) -> dict:
@@ -52,7 +52,7 @@ def case(name: str, bounds, N: int) -> dict:
     scan = []
     for T in np.geomspace(*bounds, SCAN):
         r = solve(problem, N, float(T), seed=0)
-        scan.append(dict(period=float(T), status=r.status.value, mean_cycle_rate=float(r.cost_rate), criterion=rate(problem, r)))
+        scan.append(dict(period=float(T), status=r.status.value, mean_cycle_rate=float(r.mean_cycle_rate), criterion=rate(problem, r)))
         print(f"{name}: scan T = {T:.4g}: {scan[-1]['status']}, criterion {scan[-1]['criterion']:.5g}", flush=True)
     best_scan = min(s["criterion"] for s in scan)
     found = search.to_dict()

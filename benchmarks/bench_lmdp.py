@@ -17,7 +17,7 @@ import statistics
 
 from benchmarks.harness import measure, write_results
 from periodic_ocp.baselines.lmdp import solve_lmdp
-from periodic_ocp.loading import load_problem
+from periodic_ocp.problem.loading import load_problem
 
 GRID, BOUNDS, DT, TRUNCATE = 201, (-4.0, 4.0), 0.05, 4.0
 TARGET_S = 15.0

@@ -115,7 +115,7 @@ def simulate_run(cli: list[str], result: Path, rollouts: int, steps: int, extra=
 def saved_oscillator(folder: Path) -> Path:
     """A converged oscillator result saved under ``folder``."""
     path = folder / "oscillator.npz"
-    code = ("from periodic_ocp import load_problem; from periodic_ocp.solver import solve; "
+    code = ("from periodic_ocp import load_problem; from periodic_ocp.solver.pipeline import solve; "
             f"r = solve(load_problem('oscillator'), seed=0); assert r.converged; r.save({str(path)!r})")
     subprocess.run([sys.executable, "-c", code], check=True, cwd=ROOT, env=_child_env())
     return path

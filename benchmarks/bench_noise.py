@@ -31,11 +31,12 @@ import numpy as np
 
 from benchmarks.harness import RESULTS_DIR, write_results
 from periodic_ocp.errors import ProblemNotFoundError
-from periodic_ocp.loading import check_problem_fingerprint, load
-from periodic_ocp.policy import make_policy
-from periodic_ocp.recipe import solve_recipe
-from periodic_ocp.result import RingResult
-from periodic_ocp.simulate import simulate
+from periodic_ocp.results.provenance import check_problem_fingerprint
+from periodic_ocp.problem.loading import load
+from periodic_ocp.control.factory import make_policy
+from periodic_ocp.solver.recipe import solve_recipe
+from periodic_ocp.results.result import RingResult
+from periodic_ocp.simulation.simulate import simulate
 
 SCALES = (0.01, 0.03, 0.1, 0.3, 1.0)
 LAWS = ("clock", "nearest", "mixture")
@@ -144,7 +145,7 @@ def irreducible_spread(name: str, problem, result, scales) -> dict:
     ground, whatever the law does next)."""
     import importlib
 
-    from periodic_ocp.discrete import discrete_model
+    from periodic_ocp.ring.euler_model import discrete_model
     from periodic_ocp.legged.metrics import kinematics
 
     legged = importlib.import_module(f"periodic_ocp.problems.{name}").legged_of(problem)

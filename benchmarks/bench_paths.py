@@ -44,8 +44,8 @@ VARIATIONS = {
 _CHILD = r"""
 import json, sys
 import numpy as np
-from periodic_ocp.loading import load
-from periodic_ocp.recipe import solve_recipe
+from periodic_ocp.problem.loading import load
+from periodic_ocp.solver.recipe import solve_recipe
 every, scale = json.loads(sys.argv[1]), float(sys.argv[2])
 problem, plan = load("walker")
 X0 = problem.make_initial_guess(problem.N, problem.period, None)

@@ -24,9 +24,9 @@ import numpy as np
 from benchmarks.harness import write_results
 from periodic_ocp import load_problem
 from periodic_ocp.baselines.lmdp import solve_lmdp
-from periodic_ocp.policy import make_policy
-from periodic_ocp.simulate import simulate
-from periodic_ocp.solver import solve
+from periodic_ocp.control.factory import make_policy
+from periodic_ocp.simulation.simulate import simulate
+from periodic_ocp.solver.pipeline import solve
 
 PAPER = {"source": "Tassa, Erez & Todorov, section 5.1 / Fig. 2(d)-(f)",
          "note": "the paper shows the policies but reports no closed-loop cost rate"}
@@ -48,16 +48,16 @@ def main(quick: bool = False) -> dict:
 
     rows, per = [], {}
     grid_roll, secs = run("grid", lambda X, k: grid.policy(X))
-    rows.append(dict(policy="grid optimal policy (simulated)", gains="-", rate=grid_roll.cost_rate,
-                     stderr=grid_roll.cost_rate_stderr, diverged=int(grid_roll.diverged.sum()), seconds=secs))
+    rows.append(dict(policy="grid optimal policy (simulated)", gains="-", rate=grid_roll.closed_loop_rate,
+                     stderr=grid_roll.closed_loop_stderr, diverged=int(grid_roll.diverged.sum()), seconds=secs))
     for kind in ("nearest", "nearest-mahalanobis", "mixture", "clock"):
         for gains in ("ring", "chain", "riccati"):
             roll, secs = run(kind, make_policy(result, problem, kind, gains))
             paired = roll.per_rollout - grid_roll.per_rollout
             per[(kind, gains)] = roll.per_rollout
-            rows.append(dict(policy=kind, gains=gains, rate=roll.cost_rate, stderr=roll.cost_rate_stderr,
+            rows.append(dict(policy=kind, gains=gains, rate=roll.closed_loop_rate, stderr=roll.closed_loop_stderr,
                              diverged=int(roll.diverged.sum()), seconds=secs,
-                             vs_grid_optimum=roll.cost_rate / grid.cost_rate - 1,
+                             vs_grid_optimum=roll.closed_loop_rate / grid.cost_rate - 1,
                              paired_difference_vs_grid_policy=float(paired.mean()),
                              paired_stderr=float(paired.std(ddof=1) / np.sqrt(len(paired)))))
     def paired(a, b):
@@ -70,7 +70,7 @@ def main(quick: bool = False) -> dict:
     comparisons += [paired((k, "riccati"), (k, "chain")) for k in ("nearest", "nearest-mahalanobis", "mixture")]
     out = dict(N=result.N, period=result.period, h=result.h, steps=steps, rollouts=rollouts,
                burn_in=burn, seed=2024, grid=201, grid_optimum=grid.cost_rate,
-               mean_cycle_rate=result.cost_rate, rows=rows, paired_comparisons=comparisons, quick=quick)
+               mean_cycle_rate=result.mean_cycle_rate, rows=rows, paired_comparisons=comparisons, quick=quick)
     path = write_results("policy" if not quick else "policy_quick", out, paper=PAPER)
     print(f"wrote {path}; grid optimum {grid.cost_rate:.4f}")
     for r in rows:

@@ -1,7 +1,7 @@
 """Benchmark (issue 20): the receding-horizon policy against the clock law, under a legged gait's
 own noise.
 
-:class:`periodic_ocp.receding.RecedingHorizonPolicy` (the paper's suggestion for a wider basin:
+:class:`periodic_ocp.control.receding.RecedingHorizonPolicy` (the paper's suggestion for a wider basin:
 a finite horizon ending in the ring's cost-to-go) plans ``H`` steps of the ring's discrete model
 from each rollout's state at every step, warm-started on the cycle's nodes (``--start cycle``, the
 default) or on the clock law's closed loop (``--start clock``), ``iterations`` FDDP iterations with the exact backward pass (or Crocoddyl's Gauss-Newton one), and applies the
@@ -27,11 +27,11 @@ import time
 import numpy as np
 
 from benchmarks.harness import RESULTS_DIR, write_results
-from periodic_ocp.loading import load
-from periodic_ocp.policy import make_policy
-from periodic_ocp.receding import RecedingHorizonPolicy
-from periodic_ocp.result import RingResult
-from periodic_ocp.simulate import simulate
+from periodic_ocp.problem.loading import load
+from periodic_ocp.control.factory import make_policy
+from periodic_ocp.control.receding import RecedingHorizonPolicy
+from periodic_ocp.results.result import RingResult
+from periodic_ocp.simulation.simulate import simulate
 
 PERIODS = 20
 

@@ -4,7 +4,7 @@ feed-forward, Euler at the ring's step and RK4 at a quarter step.
 Starts on the converged cycle pushed off by m times the cycle's spread per component (m from
 0.25 to 8), 30 runs per size, 5 periods, deterministic closed loop; a run has recovered when its
 scaled distance to the reference orbit (the unperturbed closed loop's own, the cycle itself under
-Euler; :mod:`periodic_ocp.robustness`) stays below 0.25 over the last period, failed when a state
+Euler; :mod:`periodic_ocp.studies.robustness`) stays below 0.25 over the last period, failed when a state
 exceeds 20 in magnitude. The fractions on the cycle itself are reported beside. The paper runs this protocol on the walker; ``benchmarks/bench_walker.py`` does, and this
 is the oscillator's. Writes ``benchmarks/results/robustness.json``
 and ``docs/figures/oscillator_robustness.png``.
@@ -21,9 +21,9 @@ import numpy as np
 
 from benchmarks.harness import write_results
 from periodic_ocp.plotting import plot_robustness
-from periodic_ocp.loading import load_problem
-from periodic_ocp.robustness import perturbation_study
-from periodic_ocp.solver import solve
+from periodic_ocp.problem.loading import load_problem
+from periodic_ocp.studies.robustness import perturbation_study
+from periodic_ocp.solver.pipeline import solve
 
 MAGNITUDES = [0.25, 0.5, 1.0, 2.0, 4.0, 8.0]
 PAPER = {"source": "Tassa, Erez & Todorov, section 5.2 and Fig. 4 (the walker)",

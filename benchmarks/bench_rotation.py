@@ -23,9 +23,9 @@ import time
 from benchmarks.harness import measure, write_results
 from periodic_ocp import load_problem
 from periodic_ocp.baselines.lmdp import solve_lmdp
-from periodic_ocp.policy import make_policy
-from periodic_ocp.simulate import simulate
-from periodic_ocp.solver import solve
+from periodic_ocp.control.factory import make_policy
+from periodic_ocp.simulation.simulate import simulate
+from periodic_ocp.solver.pipeline import solve
 
 BOUNDS = (-0.5, 4.5)  # omega: the cycle runs at 1.6 to 2.5; the stationary density is far inside
 GRIDS = (201, 301)
@@ -42,7 +42,7 @@ def main(argv=None) -> dict:
     result = timing["last"]
     assert result.converged, result.message
     out = {"ring": dict(status=result.status.value, iterations=result.iterations, cost=result.cost,
-                        mean_cycle_cost_rate=result.cost_rate, solve_median_s=timing["median_s"],
+                        mean_cycle_cost_rate=result.mean_cycle_rate, solve_median_s=timing["median_s"],
                         N=result.N, period=result.period, h=result.h),
            "grid": {}, "policies": [], "settings": dict(steps=steps, rollouts=rollouts, seed=2024,
                                                         burn_in=result.N, bounds=BOUNDS)}
@@ -58,7 +58,7 @@ def main(argv=None) -> dict:
         t0 = time.perf_counter()
         roll = simulate(problem, pol, result.means[0], steps=steps, h=result.h, rollouts=rollouts, seed=2024,
                         burn_in=result.N, name=name)
-        return dict(rate=roll.cost_rate, stderr=roll.cost_rate_stderr, vs_grid_optimum=roll.cost_rate / best.cost_rate - 1,
+        return dict(rate=roll.closed_loop_rate, stderr=roll.closed_loop_stderr, vs_grid_optimum=roll.closed_loop_rate / best.cost_rate - 1,
                     fates=roll.summary()["fates"], rotation_rate=roll.rotation_rate["theta"],
                     seconds=time.perf_counter() - t0)
 

@@ -38,11 +38,11 @@ import numpy as np
 
 from benchmarks.harness import measure, write_results
 from periodic_ocp import load_problem
-from periodic_ocp.blas import single_blas_thread
+from periodic_ocp.linalg.threads import single_blas_thread
 from periodic_ocp.linalg.banded import cyclic_banded
 from periodic_ocp.options import Options
 from periodic_ocp.problems.coupled_oscillators import near_cycle_guess
-from periodic_ocp.solver import build_ring, solve, solve_mean
+from periodic_ocp.solver.pipeline import build_ring, solve, solve_mean
 
 PAPER = {"source": "Tassa, Erez & Todorov, section 4 (complexity)",
          "claim": "cost per iteration linear in n with Gauss-Newton (the linear dynamics model), "

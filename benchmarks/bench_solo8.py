@@ -4,7 +4,7 @@
    cache is ``benchmarks/bench_first_run.py --problem solo8``): stage iterations, solve seconds,
    and the gait's bars measured with pinocchio's kinematics (centre-of-mass speed against the
    target, penetration over the leg length, worst loaded slide over the step).
-2. The perturbation study of the paper's Fig. 4 (:func:`periodic_ocp.robustness.perturbation_study`):
+2. The perturbation study of the paper's Fig. 4 (:func:`periodic_ocp.studies.robustness.perturbation_study`):
    20 runs per size, positions and velocities pushed off the cycle by m times their spread, 5
    strides, deterministic closed loop, Euler at the ring's step and RK4 at a quarter step; failed
    when the problem's fall test fires (base below half its standing height, or a foot deeper
@@ -30,8 +30,8 @@ import numpy as np
 from benchmarks.harness import write_results
 from periodic_ocp.plotting import plot_robustness
 from periodic_ocp.problems import solo8
-from periodic_ocp.recipe import solve_recipe
-from periodic_ocp.robustness import floquet_multipliers, perturbation_study
+from periodic_ocp.solver.recipe import solve_recipe
+from periodic_ocp.studies.robustness import floquet_multipliers, perturbation_study
 
 ROOT = Path(__file__).resolve().parent.parent
 MAGNITUDES = [0.01, 0.03, 0.1, 0.3]

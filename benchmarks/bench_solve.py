@@ -1,7 +1,7 @@
 """Benchmark: the ring on the paper's oscillator (section 5.1): solve time, random starts,
 convergence order, back ends, exact Hessian against Gauss-Newton, the noise floor's limit.
 
-* ``solve``: median wall time of :func:`periodic_ocp.solver.solve` from a random start (means
+* ``solve``: median wall time of :func:`periodic_ocp.solver.pipeline.solve` from a random start (means
   uniform on [-4, 4]^2) at N = 150, T = 7.5, with the CasADi functions already built (one ring
   reused): the mean solve (``solve_seconds``, continuation stages included) and, separately, the
   posterior and gains and the one-time build. The paper: 0.3 s average to full convergence.
@@ -24,7 +24,7 @@ import numpy as np
 
 from benchmarks.harness import measure, write_results
 from periodic_ocp import load_problem
-from periodic_ocp.solver import build_ring, solve
+from periodic_ocp.solver.pipeline import build_ring, solve
 
 PAPER = {"source": "Tassa, Erez & Todorov, section 5.1", "solve_seconds_average": 0.3,
          "hessian": "300 x 300, 1800 nonzeros", "random_starts": "15 of 15 reached the cycle"}

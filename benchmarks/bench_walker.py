@@ -2,7 +2,7 @@
 Fig. 4 perturbation study.
 
 1. Solve: the walker plan's recipe (:func:`periodic_ocp.problems.walker.gait_recipe`, run by
-   :func:`periodic_ocp.recipe.solve_recipe`) from the kinematic walking guess (``guess="gait"``):
+   :func:`periodic_ocp.solver.recipe.solve_recipe`) from the kinematic walking guess (``guess="gait"``):
    Ipopt on the exact singular-noise problem along the contact-smoothing homotopy s = 12, 6, 3,
    1.73, 1, 0.55, 0.3, then a floor-mode Newton at eps = 1e-6 (stage times, iterations, compile time
    reported apart). Then the same recipe from five perturbed gait guesses
@@ -27,11 +27,11 @@ Fig. 4 perturbation study.
    loop, Euler at the ring's step and RK4 at a quarter step; fallen: trunk tip below half its
    standing height; recovered: within 0.5 spreads of the reference orbit over the last stride
    (the unperturbed closed loop's own orbit: the cycle itself under Euler, a neighbouring orbit
-   under RK4; :mod:`periodic_ocp.robustness`), with the distance to the ring's cycle reported
+   under RK4; :mod:`periodic_ocp.studies.robustness`), with the distance to the ring's cycle reported
    beside. Two feedback laws of the posterior, with the walker's default gains (``riccati``, its
    plan's options): the clock law (node ``start + k``, time-indexed) and the time-invariant
    mixture law. Beside it the largest Floquet multipliers over a stride of the Euler closed loop
-   (:func:`periodic_ocp.robustness.floquet_multipliers`). ``--robustness-only`` reruns just this
+   (:func:`periodic_ocp.studies.robustness.floquet_multipliers`). ``--robustness-only`` reruns just this
    section on the saved gait, ``--warm-only`` the warm re-solves.
 4. Figures: ``docs/figures/walker_gait.png`` (frames), ``walker_gait.gif``, ``walker_robustness.png``
    (clock law), ``walker_robustness_mixture.png``.
@@ -60,11 +60,11 @@ import numpy as np
 
 from benchmarks.harness import measure, write_results
 from periodic_ocp.plotting import plot_robustness
-from periodic_ocp.ring import Ring
-from periodic_ocp.robustness import floquet_multipliers, perturbation_study
-from periodic_ocp.recipe import solve_recipe
-from periodic_ocp.solver import build_ring, solve
-from periodic_ocp.plan import RecipeStage
+from periodic_ocp.ring.likelihood import Ring
+from periodic_ocp.studies.robustness import floquet_multipliers, perturbation_study
+from periodic_ocp.solver.recipe import solve_recipe
+from periodic_ocp.solver.pipeline import build_ring, solve
+from periodic_ocp.problem.plan import RecipeStage
 from periodic_ocp.problems.walker import draw_gait, fallen, gait_metrics, make_problem, solve_plan
 
 PAPER = {"source": "Tassa, Erez & Todorov, section 5.2", "hessian": "1840 x 1840, 105840 nonzeros",
@@ -81,7 +81,7 @@ def main(reuse: bool = False) -> dict:
     kkt_file = ROOT / "notebooks" / "data" / "walker_kkt_means.npz"
     gait_file = ROOT / "benchmarks" / "results" / "walker_gait.npz"
     if reuse:  # the recipe's outputs from the last full run (its JSON keeps the recipe section)
-        from periodic_ocp.result import RingResult
+        from periodic_ocp.results.result import RingResult
         result, X_ipopt = RingResult.load(gait_file), np.load(kkt_file)["means"]
         out = dict(recipe=json.loads((ROOT / "benchmarks" / "results" / "walker.json").read_text())["results"]["recipe"])
     else:
@@ -174,7 +174,7 @@ def _robustness(result, problem) -> dict:
 
 def _last_run():
     """The last full run's sections of ``walker.json`` and its saved gait (a RingResult)."""
-    from periodic_ocp.result import RingResult
+    from periodic_ocp.results.result import RingResult
     path = ROOT / "benchmarks" / "results" / "walker.json"
     gait = ROOT / "benchmarks" / "results" / "walker_gait.npz"
     if not gait.exists():  # not in git: written by a full run
@@ -337,9 +337,9 @@ FRESH_SPEED = 2.05
 _FRESH_SCRIPT = """
 import dataclasses, json, sys, time
 t0 = time.perf_counter()
-from periodic_ocp.result import RingResult
+from periodic_ocp.results.result import RingResult
 from periodic_ocp.problems.walker import gait_recipe, make_problem, solve_plan
-from periodic_ocp.recipe import solve_recipe
+from periodic_ocp.solver.recipe import solve_recipe
 gait = RingResult.load(sys.argv[1])
 p = make_problem(speed=float(sys.argv[2]))
 plan = dataclasses.replace(solve_plan(speed=float(sys.argv[2])), recipe=gait_recipe(p.params["contact_s"], homotopy=False))

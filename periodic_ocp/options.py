@@ -54,47 +54,47 @@ class Options:
             smooth periodic cycle is spectrally insensitive to sliding it), so H is singular
             there to working precision; the shift pins that mode (variance 1/shift) and moves
             the physical curvatures by a relative ``ridge``. See
-            :func:`periodic_ocp.newton.ridge_shift`.
+            :func:`periodic_ocp.solver.newton.ridge_shift`.
         globalization: how the floor-mode Newton loop is kept on course far from the solution:
             ``"line-search"`` (inertia correction by a diagonal shift, then Armijo backtracking)
             or ``"trust-region"`` (More-Sorensen: the exact model minimised in a ball of radius
             ``tr_radius``, adapted between ``0`` and ``tr_radius_max``; a step is taken when the
             actual decrease is at least ``tr_accept`` of the predicted one; ``tr_subproblem_iter``
-            secular-equation iterations per step). See :func:`periodic_ocp.newton._trust_region`
+            secular-equation iterations per step). See :func:`periodic_ocp.solver.newton._trust_region`
             for when the trust region pays.
         compile: ``"background"`` (the default), ``"on"`` or ``"off"``: whether the ring's
             Functions run as compiled C (generated once and cached on disk; for large models
             many times faster than CasADi's virtual machine). ``"on"`` waits for the compiles
             before the first iteration; ``"background"`` starts at once in the virtual machine,
             compiles meanwhile and switches to each library between iterations as it lands
-            (:mod:`periodic_ocp.compiled.background`), and does not compile problems too small
+            (:mod:`periodic_ocp.ring.background`), and does not compile problems too small
             to pay (the oscillator); ``"off"`` never compiles. ``True`` and ``False`` mean
             ``"on"`` and ``"off"``.
         edge_form: ``"auto"`` (the default), ``"nodes"`` or ``"symbolic"``: how the ring's edge
             derivatives are built. ``"nodes"`` (constant noise B only) assembles each edge's
             value, gradient, Hessian and constraints in numpy from per-node derivatives of the
-            problem's drift and cost (:mod:`periodic_ocp.node_derivatives`), whose libraries one
+            problem's drift and cost (:mod:`periodic_ocp.ring.node_derivatives`), whose libraries one
             compile serves for every ring of the problem (both singular-noise modes, every N,
             floor and Hessian kind); ``"symbolic"`` differentiates each edge Function whole.
             They agree to rounding. ``"auto"``: nodes for a problem large enough to compile
-            (:func:`periodic_ocp.compiled.background.pays_to_compile`) with a constant B; else
+            (:func:`periodic_ocp.ring.background.pays_to_compile`) with a constant B; else
             symbolic, cheaper for small problems (the oscillator: 0.29 against 0.51 ms an
             evaluation, the numpy assembly's overhead).
         threads: threads over which the ring's edge Hessians are evaluated (CasADi's threaded
             ``map``). ``0`` (the default) is automatic: one per CPU core when ``compile`` is on
             and one serial evaluation of the Hessians, timed at build, takes more than 5 ms
-            (:data:`periodic_ocp.ring.THREAD_MIN_SECONDS`); otherwise one. Starting the threads
+            (:data:`periodic_ocp.ring.mapped_edges.THREAD_MIN_SECONDS`); otherwise one. Starting the threads
             costs about a millisecond per call, so they pay on the walker (57 ms serial, 29 ms
             on two threads) and not on the oscillator. The cheap value and first-order
             Functions always stay serial. The numbers are the same either way (tested).
         continuation: ``"auto"`` (the default: first the plain solve at T from the start; only
             if it fails, runs out of ``max_iter`` or collapses onto a fixed point, the
-            ``"period"`` continuation from the same start; see :mod:`periodic_ocp.mean` for the
+            ``"period"`` continuation from the same start; see :mod:`periodic_ocp.solver.mean` for the
             decision and its measurements), ``"period"`` (solve first at
             ``continuation_start * T``, then bring the period down to T in geometric stages of
             ratio at most ``continuation_ratio``), ``"floor"`` (the noise floor brought down from
             ``floor_start`` by at most ``floor_ratio`` per stage), ``"both"``, or ``"none"``;
-            see :func:`periodic_ocp.mean.continuation_stages`.
+            see :func:`periodic_ocp.solver.mean.continuation_stages`.
         collapse_tol: under ``"auto"``, the plain solve has collapsed when the nodes' RMS
             distance from their centroid falls to ``collapse_tol`` times the start's (a ring
             shrunk onto one state); it is then stopped (Newton: at that iteration) and the
@@ -102,7 +102,7 @@ class Options:
     Posterior and policy:
         gains: default source of feedback gains: ``"ring"`` (the ring's own pairwise
             conditional) or ``"chain"`` (the local model unrolled into an open chain; see
-            :mod:`periodic_ocp.policy` for why this is the default).
+            :mod:`periodic_ocp.control.policies` for why this is the default).
         chain_periods: periods in the unrolled chain (odd, >= 3).
     Ipopt:
         ipopt: extra Ipopt options (name -> number or string), passed through.

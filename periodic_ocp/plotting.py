@@ -12,7 +12,7 @@ from typing import Optional
 
 import numpy as np
 
-from .winding import turns_vector, wrap, wrap_state
+from .problem.winding import turns_vector, wrap, wrap_state
 
 
 def _axes(ax):
@@ -164,7 +164,7 @@ def save_result_figures(result, out_dir, prefix: Optional[str] = None) -> list[P
 
 def plot_robustness(study, path=None, max_runs: int = 10):
     """Fig. 4: the fractions of runs back (solid: on the reference orbit, the unperturbed closed
-    loop's own, see :mod:`periodic_ocp.robustness`) and not failed (dotted) against perturbation
+    loop's own, see :mod:`periodic_ocp.studies.robustness`) and not failed (dotted) against perturbation
     size for every policy and integrator (left), and the runs projected on the cycle's two leading
     principal directions (right; the largest magnitude, ``max_runs`` runs per policy, green
     recovered, red failed, grey other; the cycle thick, the reference orbit dashed where it is
@@ -219,7 +219,7 @@ def plot_robustness(study, path=None, max_runs: int = 10):
 
 
 def plot_period_search(search, path=None, scan=None):
-    """The free period's criterion against T (:class:`periodic_ocp.period_search.PeriodSearch`):
+    """The free period's criterion against T (:class:`periodic_ocp.studies.period_search.PeriodSearch`):
     every evaluation of the search with its standard error, the mean cycle's rate ``l / T``
     beside it, and, given ``scan`` (a sequence of ``(T, closed-loop rate, mean-cycle rate)``,
     inf or nan where there is none), fixed periods rated the same way; the periods without a

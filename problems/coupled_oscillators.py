@@ -29,7 +29,9 @@ import casadi as ca
 import numpy as np
 
 from ..errors import InputError
-from ..problem import Problem, problem_from_expressions
+from ..problem.problem import Problem, problem_from_expressions
+from . import oscillator
+from ..solver.pipeline import solve
 from ..validation import finite_float, integer, validate_N, validate_period, validate_seed
 
 ENDS = ("free", "fixed")
@@ -100,8 +102,6 @@ def make_problem(k: int = 4, coupling: float = 0.2, ends: str = "free", c_x: flo
 def _oscillator_cycle(c_x: float, sigma2: float, N: int, period: float) -> np.ndarray:
     """The single oscillator's limit cycle (N, 2) at this N and period, solved once per process
     (default options, seed 0; read-only)."""
-    from .. import solve
-    from . import oscillator
     result = solve(oscillator.make_problem(c_x=c_x, sigma2=sigma2, N=N, period=period), seed=0)
     if not result.converged:
         raise RuntimeError(f"the oscillator did not converge at N = {N}, period = {period}: {result.message}")

@@ -69,9 +69,10 @@ import functools
 import casadi as ca
 import numpy as np
 
+from ..dynamics import RigidBodyDynamics
 from ..errors import InputError
-from ..plan import SolvePlan
-from ..problem import Problem, problem_from_expressions
+from ..problem.plan import SolvePlan
+from ..problem.problem import Problem, problem_from_expressions
 from ..validation import finite_float, integer, positive_float
 
 TURN = 2 * np.pi
@@ -124,7 +125,6 @@ def dynamics_expressions(x: ca.SX, actuated: tuple, damping: np.ndarray, tau_mot
     """The drift a(x) (n, 1) and the constant noise B (n, m) of the double pendulum in the symbol
     x (n, 1) = (q1, q2, v1, v2, one motor torque per actuated joint), through
     :class:`periodic_ocp.dynamics.RigidBodyDynamics` (``gravity`` (3,): default the model's)."""
-    from ..dynamics import RigidBodyDynamics
     rb = RigidBodyDynamics(pinocchio_model(), gravity=gravity)
     m = len(actuated)
     q, v, c = x[0:2], x[2:4], x[4:4 + m]

@@ -12,7 +12,7 @@ import casadi as ca
 import numpy as np
 
 from ..errors import InputError
-from ..problem import Problem, problem_from_expressions
+from ..problem.problem import Problem, problem_from_expressions
 from ..validation import finite_float
 
 

@@ -26,8 +26,8 @@ import casadi as ca
 import numpy as np
 
 from ..errors import InputError
-from ..plan import SolvePlan
-from ..problem import Problem, problem_from_expressions
+from ..problem.plan import SolvePlan
+from ..problem.problem import Problem, problem_from_expressions
 from ..validation import finite_float, positive_float
 
 TURN = 2 * np.pi

@@ -42,7 +42,7 @@ runs and compiles, ``periodic-ocp solve solo8``):
   17.4 % (FL), 0.86 W of sliding power on average (``mu F_n |v_x|`` at the nodes) against a
   cost rate of 0.092, so a weight of 0.05 per watt prices that skid at 0.04 per second, half
   the cost. With 0.05 the recipe converges on a trot, FL with HR, the sliding power 0.23 W.
-- **Recipe**: the builder's (:func:`periodic_ocp.legged.plan.contact_recipe`) from s = 3
+- **Recipe**: the builder's (:func:`periodic_ocp.legged.contact_recipe.contact_recipe`) from s = 3
   (:data:`FIRST_S`) instead of 12. From s = 12 (the builder's default, on the contact model
   before the compliance change) it took 330 iterations (52, 62, 99, 57, 21, 10, 21, 8) to a
   trot of cost 0.026083; from s = 3, 96 iterations (31, 17, 10, 12, 18, 8) to a trot of cost
@@ -71,10 +71,11 @@ import inspect
 import numpy as np
 
 from ..errors import InputError
-from ..legged import Actuation, Base, ContactPoint, Cost, Fall, Ground, Height, Legged, LeggedSpec, Ranges, build
-from ..legged.plan import SOLVER_DEFAULTS, contact_recipe
-from ..plan import SolvePlan
-from ..problem import Problem
+from ..legged import (Actuation, Base, ContactPoint, Cost, Fall, Ground, Height, Legged, LeggedSpec, Ranges,
+                      build)
+from ..legged.contact_recipe import SOLVER_DEFAULTS, contact_recipe
+from ..problem.plan import SolvePlan
+from ..problem.problem import Problem
 from ..validation import finite_float, integer, positive_float
 
 JOINTS = ("FL_HFE", "FL_KFE", "FR_HFE", "FR_KFE", "HL_HFE", "HL_KFE", "HR_HFE", "HR_KFE")

@@ -1,9 +1,16 @@
 """Shared fixtures, helpers and small test problems."""
 
+import contextlib
+import io
+import json
+import logging
 import os
+import shutil
 import subprocess
 import sys
 import textwrap
+import traceback
+import warnings
 from pathlib import Path
 
 import casadi as ca
@@ -36,22 +43,82 @@ def source_env(env=None, **extra) -> dict:
     return env
 
 
-def cli(*args, cwd=None, pythonpath=None):
-    """``periodic-ocp ARGS`` in a fresh process (``pythonpath`` first on PYTHONPATH: a package of
-    problems registered there)."""
-    env = dict(os.environ, PYTHONDONTWRITEBYTECODE="1")
+def run_cli(*args, cwd=None, process=False, script=False, env=None, pythonpath=None, timeout=300):
+    """``periodic-ocp ARGS``: by default in this process (``main([...])`` with stdout and stderr
+    captured, logging and warnings on that stderr, ``cwd`` the working directory), which costs
+    no interpreter start. A fresh process where the case needs one, and only there:
+    ``process=True`` (signals, module caches that must be empty, several processes at once),
+    ``script=True`` (the installed console script's exit codes), or an ``env`` or a
+    ``pythonpath`` (a package of problems registered there) of its own. Returns a
+    ``subprocess.CompletedProcess``; an exception that escapes ``main`` is a returncode 1 and
+    its traceback on stderr, as a process would show it."""
+    args = [str(a) for a in args]
+    if process or script or env is not None or pythonpath is not None:
+        return _cli_process(args, cwd=cwd, script=script, env=env, pythonpath=pythonpath, timeout=timeout)
+    return _cli_in_process(args, cwd=cwd)
+
+
+def _cli_process(args, *, cwd, script, env, pythonpath, timeout):
+    env = source_env(env, PYTHONDONTWRITEBYTECODE="1")
     if pythonpath is not None:
-        env["PYTHONPATH"] = os.pathsep.join([str(pythonpath), *filter(None, [env.get("PYTHONPATH")])])
-    return subprocess.run([sys.executable, "-m", "periodic_ocp.cli", *map(str, args)], cwd=cwd, env=env,
-                          capture_output=True, text=True, timeout=300)
+        env["PYTHONPATH"] = os.pathsep.join([str(pythonpath), env["PYTHONPATH"]])
+    if script:
+        exe = shutil.which("periodic-ocp")
+        assert exe is not None, "the periodic-ocp console script is not on PATH"
+        cmd = [exe]
+    else:
+        cmd = [sys.executable, "-m", "periodic_ocp.cli"]
+    return subprocess.run(cmd + args, cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout)
 
 
-def refused(proc, *fragments):
-    """The command was refused as bad input: exit 2, no traceback, each fragment in its message."""
+def _cli_in_process(args, *, cwd):
+    from periodic_ocp.cli import main
+    out, err = io.StringIO(), io.StringIO()
+    root, compile_log = logging.getLogger(), logging.getLogger("periodic_ocp.codegen")
+    saved = root.handlers[:], root.level, compile_log.level
+    here = os.getcwd()
+    try:
+        root.handlers = []  # main's logging.basicConfig then logs to this run's stderr, as a process would
+        if cwd is not None:
+            os.chdir(cwd)
+        with warnings.catch_warnings(), contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            warnings.simplefilter("default")
+            warnings.showwarning = lambda message, category, filename, lineno, file=None, line=None: err.write(
+                warnings.formatwarning(message, category, filename, lineno, line))
+            try:
+                code = main(args)
+            except SystemExit as exc:  # argparse's usage errors
+                code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+            except Exception:  # noqa: BLE001 -- what a process would print and exit 1 with
+                traceback.print_exc(file=err)
+                code = 1
+    finally:
+        os.chdir(here)
+        root.handlers, _, _ = saved
+        root.setLevel(saved[1])
+        compile_log.setLevel(saved[2])
+    return subprocess.CompletedProcess(["periodic-ocp", *args], code, out.getvalue(), err.getvalue())
+
+
+def one_json(proc) -> dict:
+    """The one JSON object a ``--json`` run printed: exactly one line on stdout."""
+    out = proc.stdout.strip()
+    assert out, f"no stdout; stderr: {proc.stderr}"
+    assert len(out.splitlines()) == 1, f"stdout is not one line: {proc.stdout!r}"
+    payload = json.loads(out)
+    assert isinstance(payload, dict)
+    return payload
+
+
+def bad_input(proc, *fragments):
+    """The command was refused as bad input: exit 2, no traceback, nothing on stdout, and each
+    fragment in its message on stderr. Returns stderr."""
     assert proc.returncode == 2, (proc.returncode, proc.stdout, proc.stderr)
     assert "Traceback" not in proc.stderr, proc.stderr
+    assert proc.stdout == "", proc.stdout
     for f in fragments:
         assert f in proc.stderr, proc.stderr
+    return proc.stderr
 
 
 # a user's problem file with a runtime parameter w (the cost's weight), loaded by path
@@ -82,7 +149,7 @@ def oscillator():
 
 
 def _solved(problem):
-    from periodic_ocp.solver import solve
+    from periodic_ocp.solver.pipeline import solve
     result = solve(problem, seed=0)
     assert result.converged, result.message
     return result
@@ -91,6 +158,31 @@ def _solved(problem):
 @pytest.fixture(scope="session")
 def oscillator_result(oscillator):
     return _solved(oscillator)
+
+
+@pytest.fixture(scope="session")
+def walker_problem():
+    """The walker at its defaults, built once for the session (a build takes about half a second)."""
+    return load_problem("walker")
+
+
+@pytest.fixture(scope="session")
+def solo8_problem():
+    """Solo-8 at its defaults, built once for the session (about a second a build)."""
+    return load_problem("solo8")
+
+
+@pytest.fixture(scope="session")
+def half_ring(oscillator):
+    """The oscillator's cycle is point-symmetric, x(t + T/2) = -x(t): a ring of half the period
+    closed by P = -I holds it (the walker's mirror closure in miniature). (problem, result)."""
+    import dataclasses
+
+    from periodic_ocp.solver.pipeline import solve
+    half = dataclasses.replace(oscillator, closure_P=-np.eye(2), name="half-oscillator")
+    r = solve(half, N=75, period=3.75, seed=0)
+    assert r.converged, r.message
+    return half, r
 
 
 @pytest.fixture(scope="session")

@@ -14,12 +14,13 @@ import numpy as np
 import pytest
 
 from periodic_ocp import Options, solve
-from periodic_ocp.compiled import background, codegen
-from periodic_ocp.compiled.background import BackgroundEvaluators, pays_to_compile
+from periodic_ocp.ring import background
+from periodic_ocp.compiled import codegen
+from periodic_ocp.ring.background import BackgroundEvaluators, pays_to_compile
 from periodic_ocp.compiled.integrity import trusted
-from periodic_ocp.loading import load, load_problem
-from periodic_ocp.recipe import solve_recipe
-from periodic_ocp.ring import Ring
+from periodic_ocp.problem.loading import load, load_problem
+from periodic_ocp.solver.recipe import solve_recipe
+from periodic_ocp.ring.likelihood import Ring
 
 pytestmark = pytest.mark.skipif(codegen.shutil.which("gcc") is None and codegen.shutil.which("cc") is None,
                                 reason="no C compiler")
@@ -157,7 +158,7 @@ def test_a_failed_compile_leaves_the_ring_in_the_virtual_machine(cache, tmp_path
 
 def test_a_recipe_reports_how_each_stage_evaluated(cache):
     """A two-stage plan on the oscillator: each stage's report says how its ring ran."""
-    from periodic_ocp.plan import RecipeStage, SolvePlan
+    from periodic_ocp.problem.plan import RecipeStage, SolvePlan
     problem, _ = load("oscillator")
     plan = SolvePlan(recipe=(RecipeStage("first", {"continuation": "period"}),
                                            RecipeStage("second", {"continuation": "none"})))

@@ -8,13 +8,14 @@ import sys
 import casadi as ca
 import numpy as np
 import pytest
+from finite_differences import central_jacobian
 
 from periodic_ocp.baselines.ddp import (INSTALL_HINT, MissingDependencyError, require_crocoddyl,
                                         solve_attached_constraint, solve_horizon)
-from periodic_ocp.discrete import discrete_model
+from periodic_ocp.ring.euler_model import discrete_model
 from periodic_ocp.baselines.transcription import solve_transcription
 from periodic_ocp.errors import InputError
-from periodic_ocp.problem import Problem, problem_from_expressions
+from periodic_ocp.problem.problem import Problem, problem_from_expressions
 
 from conftest import coupled_problem
 
@@ -24,14 +25,11 @@ crocoddyl = pytest.importorskip("crocoddyl")
 def _fd_check(f, args, index, out_index, expected, eps=1e-6, rtol=1e-6, atol=1e-7):
     """Central differences of output ``out_index`` of f in input ``index`` against ``expected``."""
     base = [np.array(a, dtype=float) for a in args]
-    cols = []
-    for j in range(base[index].size):
-        plus = [a.copy() for a in base]
-        minus = [a.copy() for a in base]
-        plus[index][j] += eps
-        minus[index][j] -= eps
-        cols.append((np.array(f(*plus)[out_index]).reshape(-1) - np.array(f(*minus)[out_index]).reshape(-1)) / (2 * eps))
-    np.testing.assert_allclose(np.column_stack(cols), expected, rtol=rtol, atol=atol)
+
+    def output(a):
+        return np.array(f(*base[:index], a, *base[index + 1:])[out_index])
+
+    np.testing.assert_allclose(central_jacobian(output, base[index], eps), expected, rtol=rtol, atol=atol)
 
 
 @pytest.mark.parametrize("which", ["oscillator", "coupled"])
@@ -98,7 +96,7 @@ def test_problem_without_derivatives_gives_a_clear_error():
     problem = _callback_problem()
     with pytest.raises(InputError, match="drift.*cannot differentiate"):
         discrete_model(problem, 0.1)
-    from periodic_ocp.solver import solve
+    from periodic_ocp.solver.pipeline import solve
     with pytest.raises(InputError, match="drift.*cannot differentiate"):
         solve(problem, N=10, period=1.0)
 
@@ -139,15 +137,8 @@ def test_ddp_meets_first_order_optimality(short_horizon):
 def test_exact_ddp_gains_are_the_optimal_policy_derivative(short_horizon):
     """The exact backward pass's first gain is d u_0^*(x0) / d x0 (re-solving from perturbed starts)."""
     model, x0, run = short_horizon
-    eps = 1e-4
-    cols = []
-    for j in range(2):
-        e = np.zeros(2)
-        e[j] = eps
-        up = solve_horizon(model, x0 + e, 60, us_init=run.U, max_iter=300, tol=1e-14).U[0]
-        um = solve_horizon(model, x0 - e, 60, us_init=run.U, max_iter=300, tol=1e-14).U[0]
-        cols.append((up - um) / (2 * eps))
-    fd = np.column_stack(cols)
+    fd = central_jacobian(lambda x: solve_horizon(model, x, 60, us_init=run.U, max_iter=300, tol=1e-14).U[0],
+                          x0, 1e-4)
     np.testing.assert_allclose(run.control_gains[0], fd, rtol=1e-4, atol=1e-6)
     gn = solve_horizon(model, x0, 60, max_iter=1000, tol=1e-14, hessian="gauss-newton")
     assert gn.converged
@@ -176,7 +167,7 @@ def test_final_cost_attachment_leaves_a_gap_that_shrinks_with_the_weight(oscilla
 
 
 def test_transcription_reproduces_the_exact_mode_ring(oscillator):
-    from periodic_ocp.solver import solve
+    from periodic_ocp.solver.pipeline import solve
     ring = solve(oscillator, N=60, period=7.5, seed=0, singular_noise="exact")
     assert ring.converged
     model = discrete_model(oscillator, 7.5 / 60)
@@ -216,7 +207,7 @@ def test_the_rings_cost_to_go_as_final_cost_reproduces_the_riccati_gains(oscilla
     every period: the two backward passes (Crocoddyl's, this project's) agree. FDDP raised its
     regularisation to 1e-3 on the way; the gains are recomputed at the least (at 1e-3 they were
     40 % off)."""
-    from periodic_ocp.gains import riccati_pass
+    from periodic_ocp.solver.gains import riccati_pass
     r = oscillator_result
     X, U, P, h = r.means, r.controls, np.asarray(r.closure_P), r.period / r.N
     model = discrete_model(oscillator, h)

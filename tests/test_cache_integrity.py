@@ -13,16 +13,16 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import source_env
+from conftest import run_cli, source_env
 
 COST = 14.204676910116795  # the default oscillator's cost, uncompiled
 
 
-def run_cli(cache, *args, cwd, env=None, timeout=300):
-    """``periodic-ocp solve oscillator --compile --json ARGS`` on cache ``cache``: (rc, payload, stderr)."""
+def solve_on_cache(cache, *args, cwd, env=None, timeout=300):
+    """``periodic-ocp solve oscillator --compile --json ARGS`` on cache ``cache``, in a fresh process
+    (a process keeps the libraries it loaded): (rc, payload, stderr)."""
     env = dict(os.environ if env is None else env, PERIODIC_OCP_CACHE=str(cache))
-    proc = subprocess.run([sys.executable, "-m", "periodic_ocp.cli", "solve", "oscillator", "--compile", "--json",
-                           *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout)
+    proc = run_cli("solve", "oscillator", "--compile", "--json", *args, cwd=cwd, env=env, timeout=timeout)
     payload = json.loads(proc.stdout) if proc.returncode == 0 else None
     return proc.returncode, payload, proc.stderr
 
@@ -32,7 +32,7 @@ def caches(tmp_path_factory):
     """Caches of the default oscillator (A), at c_x=5 (B) and with Gauss-Newton Hessians (G)."""
     root = tmp_path_factory.mktemp("caches")
     for name, args in (("A", ()), ("B", ("--param", "c_x=5")), ("G", ("--hessian", "gauss-newton"))):
-        rc, payload, err = run_cli(root / name, *args, cwd=root)
+        rc, payload, err = solve_on_cache(root / name, *args, cwd=root)
         assert rc == 0, err
         if name == "A":
             assert payload["cost"] == pytest.approx(COST, rel=1e-9)
@@ -51,7 +51,7 @@ def library(cache: Path, stem: str) -> Path:
 
 
 def solves_correctly(cache, tmp_path, warning=True):
-    rc, payload, err = run_cli(cache, cwd=tmp_path)
+    rc, payload, err = solve_on_cache(cache, cwd=tmp_path)
     assert rc == 0, err
     assert payload["converged"] and payload["cost"] == pytest.approx(COST, rel=1e-9)
     if warning:
@@ -61,8 +61,7 @@ def solves_correctly(cache, tmp_path, warning=True):
 
 
 def test_an_uncompiled_solve_gives_the_reference_cost(tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "periodic_ocp.cli", "solve", "oscillator", "--json"],
-                          cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    proc = run_cli("solve", "oscillator", "--json", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     assert json.loads(proc.stdout)["cost"] == pytest.approx(COST, rel=1e-12)
 
@@ -309,14 +308,14 @@ def test_case5_an_unwritable_cache_gives_the_uncompiled_function(tmp_path, monke
 
     import casadi as ca
 
-    from periodic_ocp.compiled import codegen, integrity
+    from periodic_ocp.compiled import codegen, integrity, keys
     cache = tmp_path / "cache"
     cache.mkdir()
     monkeypatch.setattr(integrity.os, "access", lambda path, mode: False)
     x = ca.SX.sym("x", 2)
     f = ca.Function("unwritable", [x], [ca.sin(x)])
     with caplog.at_level(logging.WARNING, logger="periodic_ocp.codegen"):
-        g, info = codegen.compiled(f, directory=cache, provenance=codegen.provenance("unwritable"))
+        g, info = codegen.compiled(f, directory=cache, provenance=keys.provenance("unwritable"))
         assert not codegen.start_compile(f, directory=cache)
     assert g is f and info["uncompiled"] and not list(cache.iterdir())
     assert caplog.text.count(str(cache)) == 1 and "not writable" in caplog.text

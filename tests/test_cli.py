@@ -1,4 +1,5 @@
-"""Tests of the ``periodic-ocp`` command, run as a real subprocess.
+"""Tests of the ``periodic-ocp`` command, run in this process (``conftest.run_cli``), and as a real
+process where the case needs one (the console script, signals).
 
 Exit codes: 0 converged / ok, 1 a solve that did not converge, 2 bad usage or bad input (a message
 naming the field on stderr, no traceback). ``--json`` prints exactly one JSON object on stdout.
@@ -9,50 +10,16 @@ from __future__ import annotations
 import errno
 import json
 import math
-import shutil
-import subprocess
-import sys
 import textwrap
 from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import RUNTIME_PROBLEM, needs_permissions, read_only_dir
+from conftest import RUNTIME_PROBLEM, bad_input, needs_permissions, one_json, read_only_dir, run_cli
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 SOLVE_KEYS = {"status", "converged", "iterations", "solve_seconds", "build_seconds", "cost", "cost_rate",
               "period", "N", "n", "hessian_nnz"}
-
-
-def run_cli(*args, cwd=None, script=False, timeout=180):
-    """Run the command; ``script=True`` uses the installed ``periodic-ocp`` entry point."""
-    if script:
-        exe = shutil.which("periodic-ocp")
-        assert exe is not None, "the periodic-ocp console script is not on PATH"
-        cmd = [exe]
-    else:
-        cmd = [sys.executable, "-m", "periodic_ocp.cli"]
-    return subprocess.run(cmd + [str(a) for a in args], cwd=cwd, capture_output=True, text=True,
-                          timeout=timeout)
-
-
-def one_json(proc) -> dict:
-    out = proc.stdout.strip()
-    assert out, f"no stdout; stderr: {proc.stderr}"
-    assert len(out.splitlines()) == 1, f"stdout is not one line: {proc.stdout!r}"
-    payload = json.loads(out)
-    assert isinstance(payload, dict)
-    return payload
-
-
-def bad_input(proc, *fragments):
-    """Exit status 2, no traceback, nothing on stdout, and the fragments named on stderr."""
-    assert proc.returncode == 2, (proc.returncode, proc.stdout, proc.stderr)
-    assert "Traceback" not in proc.stderr, proc.stderr
-    assert proc.stdout == ""
-    for f in fragments:
-        assert f in proc.stderr, proc.stderr
-    return proc.stderr
 
 
 USER_PROBLEM = textwrap.dedent('''
@@ -115,7 +82,7 @@ def test_solve_json(solved):
 
 
 def test_solve_file_matches_json(solved):
-    from periodic_ocp.result import RingResult
+    from periodic_ocp.results.result import RingResult
     proc, out = solved
     s = one_json(proc)
     r = RingResult.load(out)
@@ -266,7 +233,7 @@ def test_solve_bad_input(workdir, args, fragments):
 def test_param_values_are_json_or_python_constants(text, value):
     """A factory's flag given as ``--param declare=False`` arrives as False, not as the string
     "False" (which is true)."""
-    from periodic_ocp.cli import _param
+    from periodic_ocp.cli.parser import param_type as _param
     key, got = _param(text)
     assert key == text.split("=")[0] and got == value and type(got) is type(value)
 
@@ -350,9 +317,9 @@ def test_solve_runs_a_declared_recipe_unless_told_not_to(workdir):
 def test_json_output_is_strict_json_without_nan_or_infinity():
     """A rate that does not exist (every rollout diverged: inf) or a spread of one rollout (nan)
     is written as null, so the output parses as strict JSON."""
-    from periodic_ocp.jsonout import finite_json
+    from periodic_ocp.results.strict_json import strict_json
     payload = {"cost_rate": float("inf"), "cost_rate_stderr": float("nan"), "n": 3, "nested": [1.5, float("-inf")]}
-    out = json.loads(json.dumps(finite_json(payload), allow_nan=False))
+    out = json.loads(json.dumps(strict_json(payload), allow_nan=False))
     assert out == {"cost_rate": None, "cost_rate_stderr": None, "n": 3, "nested": [1.5, None]}
 
 
@@ -362,9 +329,9 @@ def test_simulate_uses_the_runtime_params_the_result_was_solved_at(tmp_path):
     import dataclasses
 
     from periodic_ocp import load_problem
-    from periodic_ocp.loading import problem_source
-    from periodic_ocp.simulate import simulate_result
-    from periodic_ocp.solver import solve
+    from periodic_ocp.problem.loading import problem_source
+    from periodic_ocp.simulation.simulate import simulate_result
+    from periodic_ocp.solver.pipeline import solve
     path = tmp_path / "runtime_problem.py"
     path.write_text(RUNTIME_PROBLEM)
     problem = load_problem(str(path)).with_runtime_params(w=3.0)
@@ -375,8 +342,8 @@ def test_simulate_uses_the_runtime_params_the_result_was_solved_at(tmp_path):
                    "--problem", path)
     assert proc.returncode == 0, proc.stderr
     kw = dict(steps=500, rollouts=2, seed=1)
-    at_3 = simulate_result(result, problem, "nearest", **kw).cost_rate
-    at_1 = simulate_result(result, problem.with_runtime_params(w=1.0), "nearest", **kw).cost_rate
+    at_3 = simulate_result(result, problem, "nearest", **kw).closed_loop_rate
+    at_1 = simulate_result(result, problem.with_runtime_params(w=1.0), "nearest", **kw).closed_loop_rate
     assert one_json(proc)["cost_rate"] == pytest.approx(at_3, rel=1e-12)
     assert at_1 != pytest.approx(at_3, rel=1e-3)
 
@@ -399,15 +366,17 @@ def test_compare_passes_only_the_flags_given_and_the_plan(monkeypatch, capsys):
     """Unset flags are left to the problem's plan (the walker's: warm start, exact DDP) and then
     to compare()'s defaults; the plan comes with the problem."""
     from periodic_ocp import cli
-    from periodic_ocp.compare import RingNotConverged
+    from periodic_ocp.cli import commands
+    from periodic_ocp.cli.common import EXIT_NOT_CONVERGED
+    from periodic_ocp.studies.compare import RingNotConverged
     calls = []
 
     def fake_compare(problem, methods, *, plan=None, **settings):
         calls.append((problem.name, methods, plan, settings))
         raise RingNotConverged("ring: stopped by the test")
 
-    monkeypatch.setattr(cli, "compare", fake_compare)
-    assert cli.main(["compare", "oscillator", "--periods", "3", "--ddp-starts", "on-cycle"]) == cli.EXIT_NOT_CONVERGED
+    monkeypatch.setattr(commands, "compare", fake_compare)
+    assert cli.main(["compare", "oscillator", "--periods", "3", "--ddp-starts", "on-cycle"]) == EXIT_NOT_CONVERGED
     assert cli.main(["compare", "walker", "--methods", "ring,ddp", "--periods", "7", "--warm-start"]) == 1
     (name, methods, plan, settings), (wname, _, wplan, wsettings) = calls
     assert name == "oscillator" and methods == "ring,ddp,attached,transcription"
@@ -437,7 +406,7 @@ def test_solve_out_refused_before_any_work(tmp_path, make, fragments):
 
 def test_solve_write_failing_after_the_solve_leaves_a_fallback(tmp_path, monkeypatch, capsys):
     from periodic_ocp import cli
-    from periodic_ocp.result import RingResult
+    from periodic_ocp.results.result import RingResult
     target = tmp_path / "out" / "osc.npz"
     target.parent.mkdir()
     real_save = RingResult.save

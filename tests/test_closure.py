@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from periodic_ocp import closure
+from periodic_ocp.problem import closure
 from periodic_ocp.errors import InputError
 
 MIRROR = np.diag([-1.0, 1.0, -1.0])

@@ -5,7 +5,8 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from periodic_ocp.compiled import checks, codegen, models
+from periodic_ocp.compiled import checks, codegen, keys
+from periodic_ocp.ring import compiled_models as models
 
 
 def function(power: float, name: str = "f") -> ca.Function:
@@ -20,7 +21,7 @@ def outputs(f, x, h):
 
 def test_provenance_finds_the_library_without_serialising(tmp_path, monkeypatch):
     f = function(3.0)
-    made = codegen.provenance("test", b"source", f, 1.5, np.eye(2), None)
+    made = keys.provenance("test", b"source", f, 1.5, np.eye(2), None)
     first, info1 = codegen.compiled(f, directory=tmp_path, provenance=made)
     assert info1["key_from"] == "serialisation" and not info1["cached"]
 
@@ -38,7 +39,7 @@ def test_provenance_finds_the_library_without_serialising(tmp_path, monkeypatch)
 def test_a_recorded_key_that_does_not_compute_the_function_is_not_used(tmp_path):
     """Same name, shapes and provenance, another function (as after an edit the provenance missed):
     the check catches it and the full key gives the right library."""
-    made = codegen.provenance("same")
+    made = keys.provenance("same")
     old, _ = codegen.compiled(function(3.0), directory=tmp_path, provenance=made)
     new_f = function(2.0)
     new, info = codegen.compiled(new_f, directory=tmp_path, provenance=made)
@@ -58,7 +59,7 @@ def test_load_recorded_checks_a_library_against_part_of_its_outputs(tmp_path, ca
     (None, None) and the caller builds symbolically."""
     import logging
     x, h = ca.SX.sym("x", 3), ca.SX.sym("h")
-    made = codegen.provenance("partial")
+    made = keys.provenance("partial")
     f = function(3.0)
     y = f(x, h)[0]
     first_part = ca.Function("first", [x, h], [y])  # f's output 0 alone
@@ -94,14 +95,14 @@ def test_product_agrees_checks_a_matrix_output_against_its_product_with_a_vector
 
 
 def test_provenance_digests_every_part():
-    base = codegen.provenance("a", b"src", function(3.0), 1.0, np.eye(2), None)
-    assert base == codegen.provenance("a", b"src", function(3.0), 1.0, np.eye(2), None)
-    for other in (codegen.provenance("b", b"src", function(3.0), 1.0, np.eye(2), None),
-                  codegen.provenance("a", b"src2", function(3.0), 1.0, np.eye(2), None),
-                  codegen.provenance("a", b"src", function(2.0), 1.0, np.eye(2), None),
-                  codegen.provenance("a", b"src", function(3.0), 1.5, np.eye(2), None),
-                  codegen.provenance("a", b"src", function(3.0), 1.0, -np.eye(2), None),
-                  codegen.provenance("a", b"src", function(3.0), 1.0, np.eye(2), "x")):
+    base = keys.provenance("a", b"src", function(3.0), 1.0, np.eye(2), None)
+    assert base == keys.provenance("a", b"src", function(3.0), 1.0, np.eye(2), None)
+    for other in (keys.provenance("b", b"src", function(3.0), 1.0, np.eye(2), None),
+                  keys.provenance("a", b"src2", function(3.0), 1.0, np.eye(2), None),
+                  keys.provenance("a", b"src", function(2.0), 1.0, np.eye(2), None),
+                  keys.provenance("a", b"src", function(3.0), 1.5, np.eye(2), None),
+                  keys.provenance("a", b"src", function(3.0), 1.0, -np.eye(2), None),
+                  keys.provenance("a", b"src", function(3.0), 1.0, np.eye(2), "x")):
         assert other != base
 
 
@@ -122,7 +123,7 @@ def test_agrees_detects_a_different_function(change):
 
 
 def test_compiled_ring_records_provenance_and_reuses_it(oscillator, tmp_path, monkeypatch):
-    from periodic_ocp.compiled import compiled_ring
+    from periodic_ocp.ring.libraries import compiled_ring
     monkeypatch.setenv("PERIODIC_OCP_CACHE", str(tmp_path))
     first = compiled_ring(oscillator, 12, 2.0)
     assert {i["key_from"] for i in first.compile_info} == {"serialisation"}
@@ -172,7 +173,7 @@ def test_background_compiles_run_side_by_side_and_are_waited_for(tmp_path, monke
     monkeypatch.setenv("PERIODIC_OCP_COMPILE_JOBS", "2")
     monkeypatch.setattr(codegen, "_POOL", None)
     fs = [function(2.0, name="first"), function(3.0, name="second")]
-    made = codegen.provenance("side by side")
+    made = keys.provenance("side by side")
     assert [codegen.start_compile(f, directory=cache, provenance=made) for f in fs] == [True, True]
     assert not codegen.start_compile(fs[0], directory=cache, provenance=made)  # already compiling
     loaded = [codegen.compiled(f, directory=cache, provenance=made) for f in fs]
@@ -197,7 +198,7 @@ def test_a_failed_background_compile_raises_where_it_is_waited_for_and_leaves_no
     monkeypatch.setenv("CC", wrapper_compiler(tmp_path, 'echo "cc: out of luck" >&2\nfalse'))
     monkeypatch.setattr(codegen, "_POOL", None)
     f = function(2.0, name="doomed")
-    made = codegen.provenance("doomed")
+    made = keys.provenance("doomed")
     assert codegen.start_compile(f, directory=cache, provenance=made)
     with pytest.raises(RuntimeError, match="compiling doomed failed:\n.*out of luck"):
         codegen.compiled(f, directory=cache, provenance=made)
@@ -223,7 +224,7 @@ def test_a_recorded_discrete_model_loads_without_its_symbolic_derivatives(tmp_pa
     state-dependent B loads them without building their derivatives symbolically, and computes
     what the symbolic model does; the curvature's check (central differences of the derivatives
     library) refuses the curvature of another step."""
-    from periodic_ocp.discrete import discrete_model
+    from periodic_ocp.ring.euler_model import discrete_model
     from conftest import rotor_problem
     problem = rotor_problem(state_dependent_noise=True)
     monkeypatch.setenv("PERIODIC_OCP_CACHE", str(tmp_path))
@@ -256,9 +257,9 @@ def test_a_constant_noise_model_is_its_node_libraries_for_every_step(tmp_path, m
     """A problem with a constant B compiles no step libraries: its model at any step is algebra
     in its node libraries, equal to the symbolic model's derivatives and curvature, and loaded
     from their records (no symbolic Hessian) in a fresh process."""
-    from periodic_ocp.discrete import discrete_model
-    from periodic_ocp.loading import load_problem
-    from periodic_ocp import node_derivatives
+    from periodic_ocp.ring.euler_model import discrete_model
+    from periodic_ocp.problem.loading import load_problem
+    from periodic_ocp.ring import node_derivatives
     coupled = load_problem("coupled_oscillators", k=2)  # n = 4, m = 2, B constant
     monkeypatch.setattr(node_derivatives, "SPLIT_MIN_INSTRUCTIONS", 0)  # the curvature in two parts, as the walker's
     monkeypatch.setenv("PERIODIC_OCP_CACHE", str(tmp_path))
@@ -276,7 +277,7 @@ def test_a_constant_noise_model_is_its_node_libraries_for_every_step(tmp_path, m
     assert calls == [] and {i["key_from"] for i in model.compile_info} == {"provenance"}
     monkeypatch.setattr(ca, "jacobian", real)
     plain = discrete_model(coupled, 0.1)
-    from periodic_ocp.fastcall import BufferedFunction
+    from periodic_ocp.compiled.fastcall import BufferedFunction
     for name in ("step_value", "step_derivatives", "step_curvature"):  # DDP's evaluation: dense outputs
         f, g = getattr(model, name), getattr(plain, name)
         assert [f.sparsity_out(i).is_dense() for i in range(f.n_out())] == [True] * g.n_out()

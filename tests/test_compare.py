@@ -8,14 +8,16 @@ import json
 import numpy as np
 import pytest
 
-from periodic_ocp.closure import cycle_at
-from periodic_ocp.compare import (DEFAULTS, align_phase, amplitude, compare, compare_settings, gain_errors,
-                                  ring_control_gains)
+from periodic_ocp.problem.closure import cycle_at
+from periodic_ocp.ring.measures import rms_spread as amplitude
+from periodic_ocp.studies.compare import DEFAULTS, compare, compare_settings
+from periodic_ocp.studies.compare_measures import align_phase, gain_errors, ring_control_gains
 from periodic_ocp.errors import InputError
-from periodic_ocp.plan import SolvePlan
+from periodic_ocp.problem.plan import SolvePlan
 
 from conftest import rotor_problem
-from test_cli import PNG_MAGIC, bad_input, one_json, run_cli
+from conftest import bad_input, one_json, run_cli
+from test_cli import PNG_MAGIC
 
 pytest.importorskip("crocoddyl")
 
@@ -103,7 +105,7 @@ def test_ring_control_gains_are_the_law_derivative(oscillator, oscillator_result
     K = np.asarray(r.gains_chain)
     h = r.period / r.N
     L = ring_control_gains(oscillator, X, Xn, K, h)
-    from periodic_ocp.controls import control_from_target
+    from periodic_ocp.ring.controls import control_from_target
     i, eps = 17, 1e-6
     cols = []
     for j in range(2):
@@ -131,7 +133,7 @@ def test_oscillator_acceptance_figures(oscillator_comparison):
     assert m["ddp-far"]["own_period"] == pytest.approx(7.5, rel=0.01)
     # periodic transcription is the exact-mode ring: the floor-mode ring within its floor
     assert m["transcription"]["cycle_distance"] < 1e-3
-    assert m["transcription"]["cost_rate"] == pytest.approx(cmp.ring.cost_rate, rel=1e-4)
+    assert m["transcription"]["cost_rate"] == pytest.approx(cmp.ring.mean_cycle_rate, rel=1e-4)
     # 3. gains: within 10 % of the stationary law computed in control space (riccati); the
     # state-space chain only across the cycle (its phase-direction gains differ, README)
     for label in ("ddp-on-cycle", "ddp-far"):
@@ -148,7 +150,7 @@ def test_oscillator_acceptance_figures(oscillator_comparison):
 
 
 def test_report_files(oscillator_comparison, tmp_path):
-    from periodic_ocp.compare_report import write_report
+    from periodic_ocp.studies.compare_report import write_report
     files = write_report(oscillator_comparison, tmp_path / "out")
     text = open(files["report"]).read()
     for fragment in ("| ddp-far |", "## Attachment asymmetry", "## Definitions", "across the cycle", "cycles.png"):
@@ -250,7 +252,7 @@ def test_cli_compare_ring_not_converged_exits_1(tmp_path):
 def test_cli_compare_problem_without_derivatives(tmp_path):
     (tmp_path / "opaque.py").write_text('''
 import casadi as ca
-from periodic_ocp.problem import Problem
+from periodic_ocp.problem.problem import Problem
 
 class Opaque(ca.Callback):
     def __init__(self):

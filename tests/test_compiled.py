@@ -3,11 +3,12 @@
 import numpy as np
 import pytest
 
-from periodic_ocp.compiled import compile_seconds, gains_model, rebind, ring_for, start_compiles
-from periodic_ocp.compiled import models, rings
+from periodic_ocp.ring.build import compile_seconds, gains_model, rebind, ring_for, start_compiles
+from periodic_ocp.ring import compiled_models as models, build as rings
 from periodic_ocp.errors import InputError
 from periodic_ocp.options import Options
-from periodic_ocp.ring import Evaluators, Ring, RingCore
+from periodic_ocp.ring.mapped_edges import Evaluators, MappedEdges
+from periodic_ocp.ring.likelihood import Ring
 
 
 def test_a_ring_on_anothers_core_evaluates_as_its_own_build(oscillator):
@@ -25,7 +26,7 @@ def test_a_ring_on_anothers_core_evaluates_as_its_own_build(oscillator):
         with pytest.raises(InputError) as err:
             Ring(q, args.pop("N"), 2.0, core=built.core, **args)
         assert err.value.field == "core"
-    assert isinstance(built.core, RingCore) and isinstance(built.core.evaluators, Evaluators)
+    assert isinstance(built.core, MappedEdges) and isinstance(built.core.evaluators, Evaluators)
 
 
 def test_ring_for_keeps_compiled_rings_and_rebinds_them(oscillator, tmp_path, monkeypatch):
@@ -55,6 +56,8 @@ def test_gains_model_is_kept_per_ring_without_touching_the_ring(oscillator, tmp_
     """The riccati gains' model is made once per ring and step, held by the layer (no attribute
     on the ring), and its compiles count in compile_seconds(ring)."""
     monkeypatch.setenv("PERIODIC_OCP_CACHE", str(tmp_path))
+    monkeypatch.setattr(models, "LOADED_MODELS", {})  # none loaded in this process yet: they compile here
+    monkeypatch.setattr(models, "LOADED_NODES", {})
     opts = Options(compile=True)
     ring = Ring(oscillator, 12, 2.0)
     attributes = set(vars(ring))

@@ -10,7 +10,7 @@ near the cycle), yet a repetition is two process start-ups: 1.5 to 1.7 s on two 
 (``python3 -m pytest -m slow``; 34 s idle) and the default suite runs three (about 5 s idle).
 
 Result files are written to a temporary name unique to the writer and renamed over the target
-(:func:`periodic_ocp.result._atomic_write`); a writer that ``np.savez``-es straight to the target
+(:func:`periodic_ocp.results.file_format._atomic_write`); a writer that ``np.savez``-es straight to the target
 fails this test (the reader loads a truncated archive).
 """
 
@@ -27,7 +27,7 @@ import pytest
 from conftest import source_env
 
 from periodic_ocp.errors import ResultFileError
-from periodic_ocp.result import RingResult
+from periodic_ocp.results.result import RingResult
 
 # quick and converging (exit 0): N = 30 nodes from the ellipse through the cost wells
 SOLVE = ("solve", "oscillator", "--N", "30", "--param", "guess=circle")

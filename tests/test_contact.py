@@ -12,6 +12,7 @@ import math
 import casadi as ca
 import numpy as np
 import pytest
+from finite_differences import central_jacobian
 from scipy.optimize import brentq
 from scipy.stats import norm
 
@@ -473,9 +474,7 @@ def test_normal_compliance_solve_is_the_fixed_point_and_smooth():
                                 ca.DM(np.diag(D)[:3]), ca.DM(np.diag(D)[3:]), H, p, delassus=ca.DM(D))
     f = ca.Function("f", [z], [ca.vertcat(ln, lt)])
     jac = np.array(ca.Function("j", [z], [ca.jacobian(ca.vertcat(ln, lt), z)])(c["z"]))
-    e = 1e-7
-    fd = np.column_stack([(np.array(f(c["z"] + e * np.eye(3)[i])) - np.array(f(c["z"] - e * np.eye(3)[i]))).ravel()
-                          / (2 * e) for i in range(3)])
+    fd = central_jacobian(lambda zz: np.array(f(zz)), np.asarray(c["z"], dtype=float), 1e-7)
     assert np.allclose(jac, fd, rtol=1e-5, atol=1e-6 * np.abs(jac).max())
 
 

@@ -6,11 +6,12 @@ import pytest
 
 from periodic_ocp import load_problem, solve
 from periodic_ocp.errors import InputError
-from periodic_ocp.mean import spread
+from periodic_ocp.ring.measures import rms_spread as spread
 from periodic_ocp.options import Options
 from periodic_ocp.problems.coupled_oscillators import near_cycle_guess, oscillator_cycle
-from periodic_ocp.result_types import MeanSolution, Status
-from periodic_ocp.solver import build_ring, solve_mean
+from periodic_ocp.solver.outcome import MeanSolution
+from periodic_ocp.results.status import Status
+from periodic_ocp.solver.pipeline import build_ring, solve_mean
 
 CYCLE_COST = 14.2046769101168  # the oscillator's cycle at N = 150, T = 7.5
 FIXED_POINT_COST = 28.901062   # T q(0): every node at the origin
@@ -188,7 +189,7 @@ def test_auto_falls_back_from_a_saddle(oscillator):
 
 def test_auto_falls_back_when_the_plain_solve_fails(oscillator, monkeypatch):
     """A plain solve that fails (here: its line search, injected) is followed by the continuation."""
-    from periodic_ocp import mean as mean_module
+    from periodic_ocp.solver import mean as mean_module
     real = mean_module.solve_stage
     calls = []
 
@@ -212,7 +213,7 @@ def test_a_converged_plain_minimum_beats_a_worse_continuation(oscillator, monkey
     """A plain solve that converged onto the fixed point (as Ipopt's, judged at its end, can) is
     still compared with the continuation: it is kept over a continuation that fails, or that
     converges to a higher cost (both injected), and reported as stage 0."""
-    from periodic_ocp import mean as mean_module
+    from periodic_ocp.solver import mean as mean_module
     calls = []
     fixed_point = np.zeros((150, 2))
 

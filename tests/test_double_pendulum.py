@@ -17,7 +17,7 @@ import casadi as ca  # noqa: E402
 
 from periodic_ocp import load_plan, load_problem, solve  # noqa: E402
 from periodic_ocp.errors import InputError  # noqa: E402
-from periodic_ocp.simulate import simulate_result  # noqa: E402
+from periodic_ocp.simulation.simulate import simulate_result  # noqa: E402
 
 TURN = 2 * np.pi
 

@@ -9,7 +9,7 @@ import pytest
 
 from periodic_ocp import problem_from_expressions
 from periodic_ocp.errors import InputError
-from periodic_ocp.simulate import Rollouts, simulate
+from periodic_ocp.simulation.simulate import Rollouts, simulate
 
 H = 0.05
 PUSH = np.array([0.0, 0.3, 1.0, 2.0])  # per rollout: a constant force on the velocity
@@ -71,7 +71,7 @@ def test_fallen_rollouts_stop_at_the_step_they_fall():
     per = C[burn_in:, :2].sum(axis=0) / (steps - burn_in)
     np.testing.assert_allclose(roll.per_rollout[:2], per, rtol=1e-12)
     assert roll.per_rollout[2] == np.inf and roll.per_rollout[3] == np.inf
-    assert roll.cost_rate == pytest.approx(per.mean(), rel=1e-12)
+    assert roll.closed_loop_rate == pytest.approx(per.mean(), rel=1e-12)
     s = roll.summary()
     assert (s["fallen"], s["diverged"]) == (2, 0)
     assert s["fates"] == {"ok": 2, "fallen": 2, "diverged": 0}
@@ -108,7 +108,7 @@ def test_every_rollout_fallen_leaves_no_rate():
     roll = simulate(spring(lambda X: np.ones(len(X), dtype=bool)), push, np.zeros(2), steps=5, h=H,
                     rollouts=4, seed=0)
     assert roll.fallen.all() and not roll.diverged.any() and (roll.fate_step == 0).all()
-    assert roll.cost_rate == np.inf and roll.state_cost_rate == np.inf and roll.control_cost_rate == np.inf
+    assert roll.closed_loop_rate == np.inf and roll.state_cost_rate == np.inf and roll.control_cost_rate == np.inf
 
 
 def test_a_run_whose_rollouts_have_all_ended_stops_there():
@@ -163,8 +163,8 @@ def test_without_a_fall_test_nothing_falls():
 
 
 def test_rollouts_built_without_fates_read_as_ok_or_diverged():
-    r = Rollouts(policy="p", steps=1, rollouts=2, h=0.1, burn_in=0, seed=None, states=None, cost_rate=1.0,
-                 cost_rate_stderr=0.0, state_cost_rate=1.0, control_cost_rate=0.0,
+    r = Rollouts(policy="p", steps=1, rollouts=2, h=0.1, burn_in=0, seed=None, states=None, closed_loop_rate=1.0,
+                 closed_loop_stderr=0.0, state_cost_rate=1.0, control_cost_rate=0.0,
                  per_rollout=np.array([1.0, np.inf]), diverged=np.array([False, True]))
     assert r.fate.tolist() == ["ok", "diverged"] and r.summary()["fallen"] == 0
 
@@ -202,7 +202,7 @@ def test_a_fall_test_that_is_not_callable_is_refused():
 
 
 def test_the_fall_test_is_carried_and_not_part_of_equality(oscillator):
-    import periodic_ocp.problem as pp
+    import periodic_ocp.problem.problem as pp
     with_test = dataclasses.replace(oscillator, fall_test=crossed)
     assert with_test.fall_test is crossed and oscillator.fall_test is None
     field = {f.name: f for f in dataclasses.fields(pp.Problem)}["fall_test"]
@@ -220,13 +220,14 @@ def test_the_cli_reports_fallen_rollouts(oscillator, oscillator_result, tmp_path
     import json
 
     from periodic_ocp import cli
+    from periodic_ocp.cli import simulate as simulate_command
     path = tmp_path / "osc.npz"
     oscillator_result.save(path)
     start = oscillator_result.means[0]
     # a fall test that fires once a rollout leaves a box around the start: every one does
     box = np.abs(oscillator_result.means - start).max(axis=0) * 0.5
     falls = dataclasses.replace(oscillator, fall_test=lambda X: (np.abs(X - start) > box).any(axis=1))
-    monkeypatch.setattr(cli, "_result_problem", lambda result, problem_path, command="simulate": falls)
+    monkeypatch.setattr(simulate_command, "result_problem", lambda result, problem_path, command="simulate": falls)
     assert cli.main(["simulate", str(path), "--steps", "400", "--rollouts", "4", "--seed", "1", "--json"]) == 1
     out = json.loads(capsys.readouterr().out)
     assert out["fallen"] == 4 and out["fates"] == {"ok": 0, "fallen": 4, "diverged": 0}
@@ -236,21 +237,20 @@ def test_the_cli_reports_fallen_rollouts(oscillator, oscillator_result, tmp_path
     assert "(4 fallen, 0 diverged)" in text and "4 of 4 rollouts fell" in text
     assert "every rollout fell or diverged" in text
     keep = dataclasses.replace(oscillator, fall_test=lambda X: np.zeros(len(X), dtype=bool))
-    monkeypatch.setattr(cli, "_result_problem", lambda result, problem_path, command="simulate": keep)
+    monkeypatch.setattr(simulate_command, "result_problem", lambda result, problem_path, command="simulate": keep)
     assert cli.main(["simulate", str(path), "--steps", "400", "--rollouts", "4", "--seed", "1"]) == 0
     assert "fell" not in capsys.readouterr().out
 
 
 # ---- the walker's fall test ----------------------------------------------------------------------
 @pytest.fixture(scope="module")
-def walker_parts():
+def walker_parts(walker_problem):
     pytest.importorskip("pinocchio")
-    from periodic_ocp import load_problem
     from periodic_ocp.problems.walker import metrics
     from periodic_ocp.problems.walker import model as wm
     standing = np.zeros(23)
     standing[:8] = wm.standing_configuration()[1:]
-    return load_problem("walker"), metrics, standing
+    return walker_problem, metrics, standing
 
 
 def toe_down(standing, depth):

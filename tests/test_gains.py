@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from periodic_ocp.discrete import discrete_model
-from periodic_ocp.gains import Gains, compute_gains
-from periodic_ocp.solver import build_ring
+from periodic_ocp.ring.euler_model import discrete_model
+from periodic_ocp.solver.gains import Gains, compute_gains
+from periodic_ocp.solver.pipeline import build_ring
 
 
 def test_compute_gains_reproduces_the_solved_gains(oscillator, oscillator_result):

@@ -7,12 +7,12 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from periodic_ocp.ipopt import _nlp, ipopt_solve
+from periodic_ocp.solver.ipopt import _nlp, ipopt_solve
 from periodic_ocp.options import Options
 from periodic_ocp.linalg.blocks import dense_from_blocks
-from periodic_ocp.compiled import compiled_ring
-from periodic_ocp.ring import Ring
-from periodic_ocp.result_types import Status
+from periodic_ocp.ring.libraries import compiled_ring
+from periodic_ocp.ring.likelihood import Ring
+from periodic_ocp.results.status import Status
 
 from conftest import coupled_problem, rotor_problem
 
@@ -112,7 +112,7 @@ def test_gauss_newton_ipopt_uses_the_rings_gauss_newton_hessian(oscillator, mode
     """hessian="gauss-newton" reaches Ipopt: its Lagrangian Hessian is the ring's Gauss-Newton
     one (no constraint curvature: the same for any multipliers), through the oracles even for an
     uncompiled ring, and the solve reaches the exact-Hessian solve's cycle."""
-    from periodic_ocp.solver import solve
+    from periodic_ocp.solver.pipeline import solve
     ring = Ring(oscillator, 12, 7.5, singular_noise=mode, hessian="gauss-newton", noise_floor=0.05)
     entry = _nlp(ring, Options(backend="ipopt", hessian="gauss-newton"))
     assert set(entry["oracles"]) >= {"grad_f", "hess_lag"}

@@ -12,14 +12,15 @@ import math
 import casadi as ca
 import numpy as np
 import pytest
+from finite_differences import central_jacobian
 
 pin = pytest.importorskip("pinocchio")
 
 from periodic_ocp.errors import InputError  # noqa: E402
-from periodic_ocp.legged import (Actuation, Base, Clearance, ContactPoint, Cost, Fall, Ground, Height, LeggedSpec,  # noqa: E402
-                                 Ranges, build, contact_recipe)
-from periodic_ocp.recipe import solve_recipe  # noqa: E402
-from periodic_ocp.result_types import Status  # noqa: E402
+from periodic_ocp.legged import (Actuation, Base, Clearance, ContactPoint, Cost, Fall, Ground, Height,  # noqa: E402
+                                 LeggedSpec, Ranges, build, contact_recipe)
+from periodic_ocp.solver.recipe import solve_recipe  # noqa: E402
+from periodic_ocp.results.status import Status  # noqa: E402
 
 SOLO8_FEET = ("FL_FOOT", "FR_FOOT", "HL_FOOT", "HR_FOOT")
 SOLO8_JOINTS = ("FL_HFE", "FL_KFE", "FR_HFE", "FR_KFE", "HL_HFE", "HL_KFE", "HR_HFE", "HR_KFE")
@@ -413,8 +414,7 @@ def test_drift_jacobian_matches_central_differences(solo8_ground):
         forces = legged.contact_forces(x[None])[0]
         assert np.all(forces[:, 1] > 0.5)  # every foot pushed on: the contact model is in the Jacobian
         J = np.asarray(jac(x))
-        E = np.eye(n) * step
-        fd = (problem.eval_drift(x + E) - problem.eval_drift(x - E)).T / (2 * step)
+        fd = central_jacobian(lambda y: problem.eval_drift(y[None])[0], x, step)
         # central differences: truncation ~ step^2 |f'''| / 6, rounding ~ 1e-16 |f| / step (|f|
         # up to 1e3 here); measured 1e-9 to 6e-9 of each row's largest entry at this step, and
         # falling as step^2 (5e-5, 5e-7, 5e-9 at 1e-4, 1e-5, 1e-6): 1e-7 per row leaves 15x
@@ -543,7 +543,7 @@ def test_friction_work_gradient_matches_central_differences(walker_pair):
     grad = ca.Function("g", [xs], [ca.gradient(f(xs), xs)])
     g = np.asarray(grad(x0)).ravel()
     step = 1e-6
-    fd = np.array([(float(f(x0 + step * e)) - float(f(x0 - step * e))) / (2 * step) for e in np.eye(len(x0))])
+    fd = central_jacobian(lambda y: float(f(y)), x0, step)[0]
     np.testing.assert_allclose(g, fd, rtol=1e-5, atol=1e-6 * np.abs(g).max())
 
 
@@ -569,9 +569,7 @@ def test_double_support_forces_are_symmetric_and_smooth(walker_pair):
     problem = legged.problem
     xs = ca.SX.sym("x", problem.n)
     J = np.asarray(ca.Function("j", [xs], [ca.jacobian(problem.drift(xs), xs)])(x0))
-    step = 1e-6
-    E = np.eye(problem.n) * step
-    fd = (problem.eval_drift(x0 + E) - problem.eval_drift(x0 - E)).T / (2 * step)
+    fd = central_jacobian(lambda y: problem.eval_drift(y[None])[0], x0, 1e-6)
     rows = np.maximum(1.0, np.abs(J).max(axis=1, keepdims=True))
     assert (np.abs(J - fd) / rows).max() <= 1e-6, (np.abs(J - fd) / rows).max()
 

@@ -9,8 +9,7 @@ import pytest
 pin = pytest.importorskip("pinocchio")
 
 from periodic_ocp.errors import InputError  # noqa: E402
-from periodic_ocp.legged import (Actuation, Base, ContactPoint, Cost, Ground, Height, LeggedSpec,  # noqa: E402
-                                 Ranges, build)
+from periodic_ocp.legged import Actuation, Base, ContactPoint, Cost, Ground, Height, LeggedSpec, Ranges, build  # noqa: E402
 from periodic_ocp.legged import drawing  # noqa: E402
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"

@@ -7,9 +7,7 @@ import numpy as np
 import pytest
 
 from periodic_ocp.errors import InputError
-from periodic_ocp.linalg.blocks import (
-    BlockLDL, check_blocks, dense_from_blocks, factorize, selected_inverse,
-)
+from periodic_ocp.linalg.blocks import BlockLDL, check_blocks, dense_from_blocks, factorize, selected_inverse
 from periodic_ocp.linalg.kkt import reduced_hessian_min_eig
 
 SIZES = [(3, 1), (3, 2), (4, 3), (10, 2), (25, 5), (50, 20)]

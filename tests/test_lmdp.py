@@ -13,7 +13,8 @@ import pytest
 import scipy.linalg as sla
 import scipy.sparse.csgraph as csgraph
 
-from periodic_ocp.baselines.lmdp import LMDPResult, build_lmdp, solve_lmdp
+from periodic_ocp.baselines.lmdp import LMDPResult, solve_lmdp
+from periodic_ocp.baselines.lmdp_grid import build_lmdp
 from periodic_ocp.errors import InputError
 from periodic_ocp import load_problem, problem_from_expressions
 
@@ -345,7 +346,7 @@ def test_grid_beyond_the_memory_is_refused_up_front(lq, monkeypatch):
 
 
 def test_memory_estimate_covers_the_real_matrix(lq):
-    from periodic_ocp.baselines.lmdp import lmdp_memory_need
+    from periodic_ocp.baselines.lmdp_grid import lmdp_memory_need
     need = lmdp_memory_need(lq, 41, LQ_BOUNDS, 0.05, 4.0)
     m = build_lmdp(lq, grid=41, bounds=LQ_BOUNDS)
     assert need["nnz"] >= m.P.nnz

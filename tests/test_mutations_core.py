@@ -10,17 +10,20 @@ assembled here, and a NumPy DDP backward pass written here.
 import casadi as ca
 import numpy as np
 import pytest
+from finite_differences import central_jacobian
 
 from periodic_ocp import problem_from_expressions
-from periodic_ocp.baselines.lmdp import build_lmdp, solve_lmdp
-from periodic_ocp.discrete import discrete_model
-from periodic_ocp.gains import chain_gains, conditional_gains, riccati_gains, ring_costates
+from periodic_ocp.baselines.lmdp_grid import build_lmdp
+from periodic_ocp.baselines.lmdp import solve_lmdp
+from periodic_ocp.ring.euler_model import discrete_model
+from periodic_ocp.solver.gains import chain_gains, conditional_gains, riccati_gains, ring_costates
 from periodic_ocp.linalg.kkt import kkt_blocks, ridge_shift
 from periodic_ocp.options import Options
-from periodic_ocp.policy import FeedbackLaw, NearestMeanPolicy
-from periodic_ocp.posterior import Posterior, compute_posterior
-from periodic_ocp.ring import Ring
-from periodic_ocp.robustness import perturbation_study
+from periodic_ocp.control.law import FeedbackLaw
+from periodic_ocp.control.policies import NearestMeanPolicy
+from periodic_ocp.solver.posterior import Posterior, compute_posterior
+from periodic_ocp.ring.likelihood import Ring
+from periodic_ocp.studies.robustness import perturbation_study
 
 from conftest import rotor_problem
 
@@ -89,14 +92,12 @@ def test_ring_derivatives_with_nonsymmetric_closure(name):
     X = states()
     d = ring.derivatives(X, exact_hessian=True)
     x0 = X.ravel()
-    n_ = x0.size
 
     def val(x):
         return ring.value(x.reshape(N, 2))
 
     step = 1e-5
-    E = np.eye(n_)
-    g_fd = np.array([(val(x0 + step * e) - val(x0 - step * e)) / (2 * step) for e in E])
+    g_fd = central_jacobian(val, x0, step)[0]
     g_scale = np.abs(g_fd).max()
     # truncation O(step^2 |l'''|) and rounding O(eps |l| / step): both far below this
     assert np.abs(d.grad.ravel() - g_fd).max() <= 1e-7 * g_scale + 1e-9
@@ -105,14 +106,9 @@ def test_ring_derivatives_with_nonsymmetric_closure(name):
     np.testing.assert_allclose(np.asarray(grad_full).ravel(), d.grad.ravel(), rtol=0, atol=1e-11 * g_scale)
     H_full = np.array(H_full)
     assert np.abs(H - H_full).max() <= 1e-10 * np.abs(H_full).max()
-    hs = 1e-4
-    H_fd = np.zeros((n_, n_))
+    hs = 1e-4  # the differences of the value's differences: second differences of l itself
+    H_fd = central_jacobian(lambda y: central_jacobian(val, y, hs)[0], x0, hs)
     f0 = val(x0)
-    for a in range(n_):
-        for b in range(a, n_):
-            ea, eb = hs * E[a], hs * E[b]
-            H_fd[a, b] = H_fd[b, a] = (val(x0 + ea + eb) - val(x0 + ea - eb) - val(x0 - ea + eb)
-                                       + val(x0 - ea - eb)) / (4 * hs * hs)
     assert abs(f0 - d.value) <= 1e-12 * max(1.0, abs(f0))
     assert np.abs(H - H_fd).max() <= 1e-5 * np.abs(H).max()
 

@@ -5,14 +5,14 @@ rollouts run away without any number overflowing."""
 import casadi as ca
 import numpy as np
 import pytest
-from test_cli import bad_input, run_cli
+from conftest import bad_input, run_cli
 
-from periodic_ocp import neighbourhood as nbmod
+from periodic_ocp.simulation import neighbourhood as nbmod
 from periodic_ocp import problem_from_expressions
 from periodic_ocp.errors import InputError
-from periodic_ocp.neighbourhood import Neighbourhood
-from periodic_ocp.policy import FeedbackLaw
-from periodic_ocp.simulate import simulate, simulate_result
+from periodic_ocp.simulation.neighbourhood import Neighbourhood
+from periodic_ocp.control.law import FeedbackLaw
+from periodic_ocp.simulation.simulate import simulate, simulate_result
 
 
 def reference_distance(X, means, spreads):
@@ -68,7 +68,7 @@ def test_the_spreads_are_the_laws_marginal_standard_deviations(oscillator, oscil
 @pytest.fixture(scope="module")
 def collapsed(oscillator):
     """The oscillator's ring at T = 5, N = 100 (h = 0.05): it converges on the fixed point."""
-    from periodic_ocp.solver import solve
+    from periodic_ocp.solver.pipeline import solve
     result = solve(oscillator, N=100, period=5.0, seed=0)
     assert result.converged, result.message
     assert np.ptp(result.means, axis=0).max() < 0.5  # collapsed: the nodes nearly coincide
@@ -81,10 +81,10 @@ def test_a_collapsed_ring_is_called_diverged(oscillator, collapsed):
     and from its fate step on its states really are farther than the radius for the stated steps
     (distances by loops from the law's means and marginals)."""
     blind = simulate_result(collapsed, oscillator, "clock", steps=2000, rollouts=8, seed=1, neighbourhood=None)
-    assert list(blind.fate) == ["ok"] * 8 and blind.cost_rate > 1e6
+    assert list(blind.fate) == ["ok"] * 8 and blind.closed_loop_rate > 1e6
     roll = simulate_result(collapsed, oscillator, "clock", steps=2000, rollouts=8, seed=1, keep_states=True)
     assert list(roll.fate) == ["diverged"] * 8 and list(roll.diverged_why) == ["neighbourhood"] * 8
-    assert roll.cost_rate == float("inf")
+    assert roll.closed_loop_rate == float("inf")
     assert roll.summary()["diverged_why"] == {"state": 0, "control": 0, "neighbourhood": 8}
     law = FeedbackLaw.from_result(collapsed, oscillator)
     spreads = np.sqrt(np.einsum("nii->ni", law.cov))
@@ -99,7 +99,7 @@ def test_a_collapsed_ring_is_called_diverged(oscillator, collapsed):
 @pytest.mark.parametrize("policy", ["nearest", "mixture"])
 def test_no_rollout_of_the_collapsed_ring_is_reported_walking_off(oscillator, collapsed, policy):
     roll = simulate_result(collapsed, oscillator, policy, steps=3000, rollouts=8, seed=2)
-    assert not np.any(roll.fate == "ok") or roll.cost_rate < 10.0
+    assert not np.any(roll.fate == "ok") or roll.closed_loop_rate < 10.0
     assert set(roll.diverged_why[roll.fate == "diverged"]) <= {"control", "neighbourhood", "state"}
 
 
@@ -109,7 +109,7 @@ def test_a_cycle_that_holds_is_not_disturbed(oscillator, oscillator_result):
     a = simulate_result(oscillator_result, oscillator, "nearest", steps=4000, rollouts=10, seed=5, keep_states=True)
     b = simulate_result(oscillator_result, oscillator, "nearest", steps=4000, rollouts=10, seed=5, keep_states=True,
                         neighbourhood=None)
-    assert list(a.fate) == ["ok"] * 10 and np.array_equal(a.states, b.states) and a.cost_rate == b.cost_rate
+    assert list(a.fate) == ["ok"] * 10 and np.array_equal(a.states, b.states) and a.closed_loop_rate == b.closed_loop_rate
 
 
 def ou_problem():
@@ -132,7 +132,7 @@ def test_a_control_that_blows_up_ends_its_rollout_at_the_state_that_made_it():
     assert list(roll.diverged_why) == ["control", "control", ""]
     assert list(roll.fate_step) == [5, 7, -1]
     assert np.all(roll.states[5:, 0] == roll.states[5, 0]) and np.all(roll.states[7:, 1] == roll.states[7, 1])
-    assert np.isfinite(roll.cost_rate)
+    assert np.isfinite(roll.closed_loop_rate)
     looser = simulate(ou_problem(), policy, np.zeros(1), steps=20, h=0.1, rollouts=3, seed=0, control_limit=1e10)
     assert list(looser.diverged_why) == ["", "control", ""]
 

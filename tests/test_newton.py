@@ -6,11 +6,11 @@ import pytest
 
 from periodic_ocp.linalg.banded import cyclic_banded
 from periodic_ocp.errors import InputError
-from periodic_ocp.newton import _row_sum_bound, _tr_step
+from periodic_ocp.solver.newton import _row_sum_bound, _tr_step
 from periodic_ocp.options import Options
 from periodic_ocp.linalg.blocks import dense_from_blocks
-from periodic_ocp.result_types import Status
-from periodic_ocp.solver import build_ring, solve
+from periodic_ocp.results.status import Status
+from periodic_ocp.solver.pipeline import build_ring, solve
 
 
 def _indefinite_blocks(N=9, k=3, seed=0, shift=0.0):

@@ -1,7 +1,7 @@
 """The nodes form of a ring's edges (issue 19): each edge's value, gradient, Hessian, constraints
 and constraint Jacobian assembled in numpy from per-node derivatives of the drift and the state
-cost (:mod:`periodic_ocp.node_derivatives`), against the symbolic edge Functions
-(``edge_form="symbolic"``, :mod:`periodic_ocp.edges`), at random states, in both singular-noise
+cost (:mod:`periodic_ocp.ring.node_derivatives`), against the symbolic edge Functions
+(``edge_form="symbolic"``, :mod:`periodic_ocp.ring.edges`), at random states, in both singular-noise
 modes and both Hessian kinds, with identity and non-symmetric closures; against central
 differences of the value (an independent reference); through a whole Newton solve; and the
 compiled node libraries: one set shared by every ring of a problem, loaded from their records
@@ -17,16 +17,20 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 import pytest
+from finite_differences import central_jacobian
 
-from periodic_ocp import load_problem, node_derivatives, problem_from_expressions
-from periodic_ocp.compiled import background, codegen
-from periodic_ocp.compiled.background import BackgroundEvaluators
-from periodic_ocp.compiled.libraries import (compiled_ring, library_names, node_check, node_provenance,
-                                             start_ring_compiles)
+from periodic_ocp import load_problem, problem_from_expressions
+from periodic_ocp.ring import node_derivatives
+from periodic_ocp.ring import background
+from periodic_ocp.compiled import codegen
+from periodic_ocp.ring.background import BackgroundEvaluators
+from periodic_ocp.ring.libraries import (compiled_ring, library_names, node_check, node_provenance,
+                                         start_ring_compiles)
 from periodic_ocp.errors import InputError
-from periodic_ocp.node_derivatives import NodeFunctions, curvature_columns
-from periodic_ocp.ring import Ring, RingCore, resolve_edge_form
-from periodic_ocp.solver import solve
+from periodic_ocp.ring.node_derivatives import NodeFunctions, curvature_columns
+from periodic_ocp.ring.likelihood import Ring
+from periodic_ocp.ring.mapped_edges import MappedEdges, resolve_edge_form
+from periodic_ocp.solver.pipeline import solve
 
 from conftest import coupled_problem
 from test_mutations_core import CLOSURES, closed_problem
@@ -57,8 +61,8 @@ def problems():
 
 
 @pytest.fixture(scope="module")
-def walker():
-    return load_problem("walker")
+def walker(walker_problem):
+    return walker_problem
 
 
 def rel(got, want) -> float:
@@ -176,7 +180,6 @@ def test_nodes_gradient_and_hessian_against_finite_differences(problems, name, m
     X = states(p, N, 7, scale=0.3)
     d = ring.derivatives(X)
     x0 = X.ravel()
-    E = np.eye(x0.size)
 
     def val(x):
         return ring.value(x.reshape(X.shape))
@@ -185,9 +188,9 @@ def test_nodes_gradient_and_hessian_against_finite_differences(problems, name, m
         return ring.derivatives(x.reshape(X.shape)).grad.ravel()
 
     step = 1e-5
-    g_fd = np.array([(val(x0 + step * e) - val(x0 - step * e)) / (2 * step) for e in E])
+    g_fd = central_jacobian(val, x0, step)[0]
     assert np.abs(d.grad.ravel() - g_fd).max() <= 1e-7 * np.abs(g_fd).max() + 1e-9
-    H_fd = np.array([(grad(x0 + step * e) - grad(x0 - step * e)) / (2 * step) for e in E]).T
+    H_fd = central_jacobian(grad, x0, step)
     H_fd = 0.5 * (H_fd + H_fd.T)
     n = p.n
     for i in range(N):
@@ -195,8 +198,7 @@ def test_nodes_gradient_and_hessian_against_finite_differences(problems, name, m
         assert np.abs(d.diag[i] - H_fd[i * n:(i + 1) * n, i * n:(i + 1) * n]).max() <= 1e-6 * np.abs(H_fd).max()
         assert np.abs(d.sub[i] - H_fd[j * n:(j + 1) * n, i * n:(i + 1) * n]).max() <= 1e-6 * np.abs(H_fd).max()
     if ring.exact_constraints:  # the constraint Jacobian blocks against differences of the constraints
-        J_fd = np.array([(ring.constraints((x0 + step * e).reshape(X.shape))
-                          - ring.constraints((x0 - step * e).reshape(X.shape))).ravel() / (2 * step) for e in E]).T
+        J_fd = central_jacobian(lambda x: ring.constraints(x.reshape(X.shape)), x0, step)
         r = ring.r
         for i in range(N):
             j = (i + 1) % N
@@ -238,7 +240,7 @@ def test_the_edge_form_is_chosen_by_the_noise(problems):
     assert again.edge_form == "nodes" and again.core is ring.core
     with pytest.raises(InputError, match="core"):
         Ring(osc, 6, 1.0, core=ring.core, edge_form="symbolic")
-    assert RingCore(osc, 6, hessian="exact", singular_noise="floor").edge_form == "symbolic"
+    assert MappedEdges(osc, 6, hessian="exact", singular_noise="floor").edge_form == "symbolic"
 
 
 # ---- compiled node libraries -------------------------------------------------------------------------

@@ -10,9 +10,9 @@ import pytest
 
 from periodic_ocp import load_problem
 from periodic_ocp.errors import InputError
-from periodic_ocp.mean import continuation_periods
+from periodic_ocp.solver.mean import continuation_periods
 from periodic_ocp.options import Options
-from periodic_ocp.solver import solve
+from periodic_ocp.solver.pipeline import solve
 
 
 def raises_field(expected, fn, *args, **kwargs):

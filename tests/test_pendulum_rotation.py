@@ -3,12 +3,12 @@ ring it solves to, and its closed loop turning under the model's noise."""
 
 import numpy as np
 import pytest
-from test_cli import bad_input, run_cli
+from conftest import bad_input, run_cli
 
 from periodic_ocp import load_problem
 from periodic_ocp.errors import InputError
-from periodic_ocp.simulate import simulate_result
-from periodic_ocp.solver import solve
+from periodic_ocp.simulation.simulate import simulate_result
+from periodic_ocp import solve
 
 TURN = 2 * np.pi
 
@@ -44,7 +44,7 @@ def test_the_closed_loop_keeps_turning_under_the_models_noise(pendulum, pendulum
     roll = simulate_result(pendulum_result, pendulum, policy, gains="riccati", steps=5000, rollouts=8, seed=3)
     assert list(roll.fate) == ["ok"] * 8
     assert roll.rotation_rate["theta"] == pytest.approx(TURN / pendulum_result.period, rel=0.03)
-    assert roll.cost_rate < 3.0  # bounded: a pendulum that stopped would pay (0 - 2)^2 = 4 per unit time
+    assert roll.closed_loop_rate < 3.0  # bounded: a pendulum that stopped would pay (0 - 2)^2 = 4 per unit time
 
 
 @pytest.mark.parametrize("params, field", [(dict(target_rate=0.0), "target_rate"), (dict(damping=-1.0), "damping"),

@@ -1,18 +1,18 @@
-"""A free period (periodic_ocp.period_search): the search over T at fixed N, its refusals, the
+"""A free period (periodic_ocp.studies.period_search): the search over T at fixed N, its refusals, the
 CLI's --period free, and the record the result keeps."""
 
 import json
 
 import numpy as np
 import pytest
-from test_cli import bad_input, one_json, run_cli
+from conftest import bad_input, one_json, run_cli
 
 from periodic_ocp import load_problem
 from periodic_ocp.errors import InputError
-from periodic_ocp.period_search import collapsed, coverings, free_period, validate_bounds
-from periodic_ocp.result import RingResult
-from periodic_ocp.simulate import simulate_result
-from periodic_ocp.solver import solve
+from periodic_ocp.studies.period_search import collapsed, coverings, free_period, validate_bounds
+from periodic_ocp.results.result import RingResult
+from periodic_ocp.simulation.simulate import simulate_result
+from periodic_ocp import solve
 
 
 @pytest.mark.parametrize("bounds", [(9.0, 6.0), (0.0, 9.0), (-1.0, 2.0), (6.0, float("inf")), (float("nan"), 9.0),
@@ -50,13 +50,13 @@ def test_the_search_finds_the_valley_within_its_budget(search):
     for T in (6.3, search.period, 8.8):
         r = search.result if T == search.period else solve(problem, 150, T, X0=search.result.means)
         rates[T] = simulate_result(r, problem, "nearest", steps=3000, rollouts=8, seed=77, integrator="rk4",
-                                   substeps=4).cost_rate
+                                   substeps=4).closed_loop_rate
     assert rates[search.period] < min(rates[6.3], rates[8.8]), rates
     # the criterion is what the docstring says: the nearest law's rate under RK4 at h / 4, the
     # common seed, 10 periods, the first left out
     again = simulate_result(search.result, problem, "nearest", steps=10 * 150, rollouts=4, seed=2024, burn_in=150,
                             integrator="rk4", substeps=4)
-    assert again.cost_rate == pytest.approx(best, rel=1e-12)
+    assert again.closed_loop_rate == pytest.approx(best, rel=1e-12)
     record = search.to_dict()
     json.dumps(record)  # JSON-able (inf as Infinity, the file's metadata allows it)
     assert [e["period"] for e in record["evaluations"]] == [e.period for e in search.evaluations]
@@ -132,8 +132,8 @@ def test_the_mean_cycle_criterion_finds_the_best_deterministic_period():
     assert s.criterion == "the mean cycle's cost rate l / T"
     for e in s.evaluations:
         assert e.fates == {} and e.criterion == pytest.approx(e.mean_cycle_rate, rel=1e-12)
-    rates = {T: solve(problem, period=T, seed=0).cost_rate for T in (3.3, 3.5, 3.7, 4.0)}
-    assert s.result.cost_rate < min(rates.values()), (s.period, rates)
+    rates = {T: solve(problem, period=T, seed=0).mean_cycle_rate for T in (3.3, 3.5, 3.7, 4.0)}
+    assert s.result.mean_cycle_rate < min(rates.values()), (s.period, rates)
     assert 3.5 < s.period < 3.7
 
 

@@ -5,10 +5,12 @@ import numpy as np
 import pytest
 
 from periodic_ocp.errors import InputError
-from periodic_ocp.gains import chain_gains
-from periodic_ocp.policy import FeedbackLaw, MixturePolicy, make_policy
+from periodic_ocp.solver.gains import chain_gains
+from periodic_ocp.control.law import FeedbackLaw
+from periodic_ocp.control.policies import MixturePolicy
+from periodic_ocp.control.factory import make_policy
 from periodic_ocp.linalg.blocks import dense_from_blocks
-from periodic_ocp.solver import build_ring, solve
+from periodic_ocp.solver.pipeline import build_ring, solve
 
 
 @pytest.fixture(scope="module")
@@ -120,7 +122,7 @@ def test_chain_gains_converge_with_the_number_of_periods(oscillator, oscillator_
     rel = lambda A, B: np.linalg.norm(A - B) / np.linalg.norm(B)
     steps = [rel(K[a], K[b]) for a, b in ((3, 5), (5, 7), (7, 9))]
     # the phase direction is neutral, so its end effect decays like 1/periods, not geometrically
-    # (see periodic_ocp.gains); the changes shrink steadily and are already small at 5 periods
+    # (see periodic_ocp.solver.gains); the changes shrink steadily and are already small at 5 periods
     assert steps[0] > steps[1] > steps[2]
     assert steps[1] < 5e-3
 
@@ -142,19 +144,19 @@ def test_nearest_mean_policy_within_five_percent_of_grid_optimum(oscillator, osc
     """Acceptance 4 (the correctness half): the ring's nearest-mean policy in closed loop costs
     within 5% of the optimal average cost rate of the 201 x 201 grid LMDP at the same step."""
     from periodic_ocp.baselines.lmdp import solve_lmdp
-    from periodic_ocp.simulate import simulate_result
+    from periodic_ocp.simulation.simulate import simulate_result
     grid = solve_lmdp(oscillator, grid=201, dt=oscillator_result.h)
     roll = simulate_result(oscillator_result, oscillator, "nearest", steps=20000, rollouts=16, seed=3)
     assert roll.diverged.sum() == 0
-    assert roll.cost_rate >= grid.cost_rate - 3 * roll.cost_rate_stderr  # nobody beats the optimum
-    assert roll.cost_rate <= 1.05 * grid.cost_rate
+    assert roll.closed_loop_rate >= grid.cost_rate - 3 * roll.closed_loop_stderr  # nobody beats the optimum
+    assert roll.closed_loop_rate <= 1.05 * grid.cost_rate
 
 
 def test_chain_recursion_equals_the_chain_posterior_conditional(oscillator, oscillator_result):
     """The backward recursion gives the same gains as conditioning the selected inverse of the
     whole unrolled chain (the Markov property), to rounding."""
     from periodic_ocp.linalg import blocks
-    from periodic_ocp.gains import conditional_gains
+    from periodic_ocp.solver.gains import conditional_gains
     ring = build_ring(oscillator)
     r = oscillator_result
     d = ring.derivatives(r.means, exact_hessian=True)
@@ -167,17 +169,6 @@ def test_chain_recursion_equals_the_chain_posterior_conditional(oscillator, osci
     reference = conditional_gains(S[mid], C[mid], ring.P)
     got = chain_gains(diag, sub, periods, ring.P, 2)
     assert np.abs(got - reference).max() <= 1e-9 * np.abs(reference).max()  # measured 1e-10
-
-
-@pytest.fixture(scope="module")
-def half_ring(oscillator):
-    """The oscillator's cycle is point-symmetric, x(t + T/2) = -x(t): a ring of half the period
-    closed by P = -I holds it (the walker's mirror closure in miniature)."""
-    import dataclasses
-    half = dataclasses.replace(oscillator, closure_P=-np.eye(2), name="half-oscillator")
-    r = solve(half, N=75, period=3.75, seed=0)
-    assert r.converged, r.message
-    return half, r
 
 
 def test_mirror_closure_law_is_unfolded_over_the_orbit(oscillator, oscillator_result, half_ring):
@@ -196,11 +187,11 @@ def test_mirror_closure_law_is_unfolded_over_the_orbit(oscillator, oscillator_re
 
 def test_half_ring_policy_controls_the_whole_cycle(oscillator, oscillator_result, half_ring):
     """Closed loop with the unfolded half-ring law costs what the full ring's law costs."""
-    from periodic_ocp.simulate import simulate_result
+    from periodic_ocp.simulation.simulate import simulate_result
     half, r = half_ring
     a = simulate_result(r, half, steps=4000, rollouts=10, seed=5)
     b = simulate_result(oscillator_result, oscillator, steps=4000, rollouts=10, seed=5)
-    assert abs(a.cost_rate - b.cost_rate) < 3 * np.hypot(a.cost_rate_stderr, b.cost_rate_stderr)
+    assert abs(a.closed_loop_rate - b.closed_loop_rate) < 3 * np.hypot(a.closed_loop_stderr, b.closed_loop_stderr)
 
 
 # ---- the stationary law in control space ("riccati") ------------------------------------------
@@ -210,7 +201,7 @@ def test_riccati_gains_at_a_fixed_point_solve_the_discrete_riccati_equation():
     import casadi as ca
     from scipy.linalg import solve_discrete_are
     from periodic_ocp import problem_from_expressions
-    from periodic_ocp.gains import riccati_gains
+    from periodic_ocp.solver.gains import riccati_gains
     x = ca.SX.sym("x", 2)
     A = np.array([[0.0, 1.0], [-2.0, -0.3]])
     W = np.array([[3.0, 0.5], [0.5, 1.0]])
@@ -227,7 +218,7 @@ def test_riccati_gains_at_a_fixed_point_solve_the_discrete_riccati_equation():
 
 
 def _model_derivatives(problem, X, U, h):
-    from periodic_ocp.discrete import discrete_model
+    from periodic_ocp.ring.euler_model import discrete_model
     N, n = X.shape
     der = discrete_model(problem, h).step_derivatives.map(N)(X.T, U.T)
     return np.asarray(der[2]).reshape(n, N, n).transpose(1, 0, 2), np.asarray(der[4]).reshape(n, N).T
@@ -236,7 +227,7 @@ def _model_derivatives(problem, X, U, h):
 def test_ring_costates_solve_the_adjoint_equations_and_match_the_multipliers(oscillator, oscillator_result):
     """At the converged mean the adjoint costates are the ring's multipliers Sigma^-1 d (the
     noise floor's residual form); unlike that form, they barely move when the mean does."""
-    from periodic_ocp.gains import ring_costates
+    from periodic_ocp.solver.gains import ring_costates
     r = oscillator_result
     X, U, h, P = r.means, r.controls, r.h, np.eye(2)
     Fx, Lx = _model_derivatives(oscillator, X, U, h)
@@ -262,7 +253,7 @@ def test_ring_costates_solve_the_adjoint_equations_and_match_the_multipliers(osc
 
 def test_ring_costates_follow_the_closure():
     """A one-node ring closed by P: P^T m = Lx + Fx^T m."""
-    from periodic_ocp.gains import ring_costates
+    from periodic_ocp.solver.gains import ring_costates
     rng = np.random.default_rng(1)
     Fx, Lx, P = rng.standard_normal((1, 3, 3)), rng.standard_normal((1, 3)), rng.standard_normal((3, 3))
     np.testing.assert_allclose(ring_costates(Fx, Lx, P)[0], np.linalg.solve(P.T - Fx[0].T, Lx[0]), rtol=1e-12)
@@ -276,7 +267,7 @@ def test_ring_costates_follow_the_closure():
 
 
 def test_riccati_gains_stored_and_used(oscillator, oscillator_result, tmp_path):
-    from periodic_ocp.result import RingResult
+    from periodic_ocp.results.result import RingResult
     r = oscillator_result
     assert r.gains_riccati is not None and r.gains_riccati.shape == (r.N, 2, 2)
     path = tmp_path / "r.npz"

@@ -8,9 +8,9 @@ import numpy as np
 
 from periodic_ocp.linalg.kkt import reduced_hessian_min_eig, ridge_shift
 from periodic_ocp.options import Options
-from periodic_ocp.posterior import Posterior, PosteriorFailure, compute_posterior, not_a_minimum
-from periodic_ocp.result_types import Status
-from periodic_ocp.solver import build_ring, solve
+from periodic_ocp.solver.posterior import Posterior, PosteriorFailure, compute_posterior, not_a_minimum
+from periodic_ocp.results.status import Status
+from periodic_ocp.solver.pipeline import build_ring, solve
 
 
 def test_posterior_stage_gives_the_results_covariance(oscillator, oscillator_result):

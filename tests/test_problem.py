@@ -15,9 +15,9 @@ import pytest
 
 from periodic_ocp import available_problems, load_problem, problem_from_expressions
 from periodic_ocp.errors import InputError, ProblemNotFoundError
-from periodic_ocp.problem import Problem
+from periodic_ocp.problem.problem import Problem
 from periodic_ocp.validation import validate_guess
-from periodic_ocp.solver import solve
+from periodic_ocp.solver.pipeline import solve
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -116,7 +116,7 @@ def test_a_shift_that_never_returns_says_what_to_declare():
     assert "'p'" in str(err) and f"winding={{'p': {2 * np.pi!r}}}" in str(err)
     # declared winding, but no whole number of turns within 8 periods: it solves as a ring, and
     # a time-invariant law refuses to unfold over it
-    from periodic_ocp.closure import closure_order
+    from periodic_ocp.problem.closure import closure_order
     odd = make_2d(closure_c=[1.0, 0], winding={"p": 2 * np.pi})
     raises_field("closure_P", closure_order, odd.closure_P, odd.closure_c, turns=odd.turns)
     assert make_2d(closure_c=[np.pi, 0], winding={"p": 2 * np.pi}).N == 10  # half a turn: order 2
@@ -501,7 +501,7 @@ def test_problem_is_pure_data(osc):
 
 
 def test_batch_evaluators_are_cached_outside_the_problem(osc):
-    from periodic_ocp import evaluation
+    from periodic_ocp.problem import batched as evaluation
     X = np.random.default_rng(0).normal(size=(7, 2))
     first = evaluation.batch_evaluator(osc, 7)
     assert evaluation.batch_evaluator(osc, 7) is first

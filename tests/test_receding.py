@@ -1,4 +1,4 @@
-"""The receding-horizon policy (periodic_ocp.receding): a finite horizon ending in the ring's
+"""The receding-horizon policy (periodic_ocp.control.receding): a finite horizon ending in the ring's
 cost-to-go, re-planned at every step."""
 
 import dataclasses
@@ -11,11 +11,11 @@ import pytest
 pytest.importorskip("crocoddyl")
 
 from periodic_ocp.errors import InputError  # noqa: E402
-from periodic_ocp.policy import make_policy  # noqa: E402
-from periodic_ocp.problem import problem_from_expressions  # noqa: E402
-from periodic_ocp.receding import RecedingHorizonPolicy  # noqa: E402
-from periodic_ocp.simulate import simulate, simulate_result  # noqa: E402
-from periodic_ocp.solver import solve  # noqa: E402
+from periodic_ocp.control.factory import make_policy  # noqa: E402
+from periodic_ocp.problem.problem import problem_from_expressions  # noqa: E402
+from periodic_ocp.control.receding import RecedingHorizonPolicy  # noqa: E402
+from periodic_ocp.simulation.simulate import simulate, simulate_result  # noqa: E402
+from periodic_ocp.solver.pipeline import solve  # noqa: E402
 
 
 def test_on_a_linear_plant_the_first_control_is_the_infinite_horizon_lqr_law():

@@ -13,10 +13,11 @@ import pytest
 from conftest import needs_permissions, read_only_dir
 
 from periodic_ocp.errors import InputError, ResultFileError
-from periodic_ocp.result import (ARRAY_FIELDS, HISTORY_KEYS, SCALAR_FIELDS, RingResult, check_out_path,
-                                 metadata_digest, save_with_fallback)
-from periodic_ocp.result_types import Status
-from periodic_ocp.solver import solve
+from periodic_ocp.results.result import ARRAY_FIELDS, RingResult
+from periodic_ocp.results.file_format import (HISTORY_KEYS, SCALAR_FIELDS, check_out_path, metadata_digest,
+                                              save_with_fallback)
+from periodic_ocp.results.status import Status
+from periodic_ocp.solver.pipeline import solve
 
 
 @pytest.fixture(scope="module")
@@ -94,7 +95,7 @@ def test_converged_result_shapes(converged):
         assert getattr(r, k).shape == (N, n, n)
     assert r.multipliers is None
     assert r.h == pytest.approx(0.05, rel=1e-15)
-    assert r.cost_rate == pytest.approx(r.cost / r.period, rel=1e-15)
+    assert r.mean_cycle_rate == pytest.approx(r.cost / r.period, rel=1e-15)
     assert r.iterations == len(r.history)
     for k in ARRAY_FIELDS:
         a = getattr(r, k)
@@ -130,7 +131,7 @@ def test_round_trip_everything_equal(converged, saved):
 
 def test_load_a_file_without_the_optional_entries(saved, tmp_path):
     """Version-2 files written before ``runtime_params`` or ``problem_fingerprint`` existed load,
-    with neither recorded (the fingerprint's check is then skipped, see periodic_ocp.loading)."""
+    with neither recorded (the fingerprint's check is then skipped, see periodic_ocp.problem.loading)."""
     meta = {k: v for k, v in _metadata(saved).items() if k not in ("runtime_params", "problem_fingerprint")}
     path = _rewrite(saved, tmp_path / "old.npz", metadata=_resealed(meta))
     r = RingResult.load(path)
@@ -208,7 +209,7 @@ def test_save_to_missing_directory(converged, tmp_path):
 def test_failed_save_keeps_old_file(converged, unconverged, tmp_path, monkeypatch):
     path = unconverged.save(tmp_path / "r.npz")
     before = path.read_bytes()
-    import periodic_ocp.result as result_mod
+    import periodic_ocp.results.file_format as result_mod
 
     def broken_savez(fh, **arrays):
         fh.write(b"PK\x03\x04 partial bytes")
@@ -402,7 +403,7 @@ def test_check_out_path_refuses(tmp_path, make, fragments):
 
 def test_check_out_path_refuses_an_unwritable_directory(tmp_path, monkeypatch):
     """The read-only case above with the permission simulated, for root (who writes anyway)."""
-    import periodic_ocp.result as result_mod
+    import periodic_ocp.results.file_format as result_mod
 
     def denied(*args, **kwargs):
         raise PermissionError(13, "Permission denied")
@@ -435,7 +436,7 @@ def test_save_with_fallback_writes_the_target_when_it_can(converged, tmp_path):
 
 
 def test_save_uses_a_unique_temporary_name_per_writer(converged, tmp_path, monkeypatch):
-    import periodic_ocp.result as result_mod
+    import periodic_ocp.results.file_format as result_mod
     seen = []
     real = result_mod.os.replace
 
@@ -451,7 +452,7 @@ def test_save_uses_a_unique_temporary_name_per_writer(converged, tmp_path, monke
 
 WRITER = """
 import dataclasses, sys
-from periodic_ocp.result import RingResult
+from periodic_ocp.results.result import RingResult
 base = RingResult.load(sys.argv[1])
 mine = dataclasses.replace(base, message=sys.argv[3])
 for _ in range(int(sys.argv[4])):
@@ -460,7 +461,7 @@ for _ in range(int(sys.argv[4])):
 
 READER = """
 import sys, time
-from periodic_ocp.result import RingResult
+from periodic_ocp.results.result import RingResult
 seen, deadline = {}, time.time() + 60
 procs_done = sys.argv[2]
 import os

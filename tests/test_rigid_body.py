@@ -8,6 +8,7 @@ relative to the batch's largest magnitude where they are large, e.g. acceleratio
 import casadi as ca
 import numpy as np
 import pytest
+from finite_differences import central_jacobian
 
 pin = pytest.importorskip("pinocchio")
 
@@ -328,11 +329,8 @@ def test_aba_derivatives_exact_walker():
             err = np.max(np.abs(ours - ref))
             assert err <= 1e-8 * max(1.0, np.max(np.abs(ref))), f"walker aba {label} vs pinocchio: {err:.2e}"
             worst[f"{label} vs computeABADerivatives"] = max(worst.get(f"{label} vs computeABADerivatives", 0), err)
-        E = np.eye(model.nv)
-        fd_q = np.column_stack([(pin.aba(model, data, qq + h * e, vv, tt) - pin.aba(model, data, qq - h * e, vv, tt))
-                                / (2 * h) for e in E])
-        fd_v = np.column_stack([(pin.aba(model, data, qq, vv + h * e, tt) - pin.aba(model, data, qq, vv - h * e, tt))
-                                / (2 * h) for e in E])
+        fd_q = central_jacobian(lambda q: pin.aba(model, data, q, vv, tt), qq, h)
+        fd_v = central_jacobian(lambda v: pin.aba(model, data, qq, v, tt), vv, h)
         for label, ours, ref in (("dq", dq, fd_q), ("dv", dv, fd_v)):
             err = np.max(np.abs(ours - ref))
             assert err <= 1e-5 * max(1.0, np.max(np.abs(ref))), f"walker aba {label} vs FD: {err:.2e}"

@@ -4,12 +4,13 @@ whole-ring Hessian), Gauss-Newton, closures, sparsity."""
 import casadi as ca
 import numpy as np
 import pytest
+from finite_differences import central_jacobian
 
-from periodic_ocp.compiled import compiled_ring
+from periodic_ocp.ring.libraries import compiled_ring
 from periodic_ocp.compiled import codegen
-from periodic_ocp.compiled.libraries import library_names, ring_provenance, start_ring_compiles
-from periodic_ocp.edges import EdgeFunctions
-from periodic_ocp.ring import Ring
+from periodic_ocp.ring.libraries import library_names, ring_provenance, start_ring_compiles
+from periodic_ocp.ring.edges import EdgeFunctions
+from periodic_ocp.ring.likelihood import Ring
 
 from conftest import coupled_problem, rotor_problem
 
@@ -37,7 +38,7 @@ def reference_value(problem, X, period, eps):
         S = h * (problem.sigma ** 2 * B[i] @ B[i].T + eps * np.eye(n))
         total += h * q[i] + 0.5 * d @ np.linalg.solve(S, d)
         if not problem.noise_is_constant:
-            # normaliser, less the X-independent floor constant (see periodic_ocp.ring)
+            # normaliser, less the X-independent floor constant (see periodic_ocp.ring.likelihood)
             total += 0.5 * np.linalg.slogdet(S)[1] - 0.5 * (n - problem.m) * np.log(eps * h)
     return total
 
@@ -69,14 +70,8 @@ def test_gradient_and_hessian_against_finite_differences(name, eps, oscillator):
     X = 0.8 * rng.normal(size=(N, p.n))
     d = ring.derivatives(X)
     step = 1e-6
-    g_fd = np.zeros_like(X)
-    H_fd = np.zeros((N * p.n, N * p.n))
-    for k in range(N * p.n):
-        E = np.zeros(N * p.n)
-        E[k] = step
-        E = E.reshape(N, p.n)
-        g_fd.flat[k] = (ring.value(X + E) - ring.value(X - E)) / (2 * step)
-        H_fd[:, k] = (ring.derivatives(X + E).grad - ring.derivatives(X - E).grad).reshape(-1) / (2 * step)
+    g_fd = central_jacobian(ring.value, X, step).reshape(X.shape)
+    H_fd = central_jacobian(lambda Y: ring.derivatives(Y).grad, X, step)
     # central differences: truncation O(step^2 |l'''|), a small fraction of the gradient's scale,
     # and rounding O(eps sum|l_i| / step) from the edge terms' magnitudes
     scale_g = np.abs(g_fd).max()
@@ -132,7 +127,7 @@ def test_hessian_nonzeros_as_in_the_paper(oscillator):
 def two_oscillators(P=None):
     """n = 4: two uncoupled oscillators, so an edge's Hessian is sparse (two 4 x 4 blocks of the
     eight states) and a closure that swaps or mixes them changes the ring's pattern."""
-    from periodic_ocp.problem import problem_from_expressions
+    from periodic_ocp.problem.problem import problem_from_expressions
     x = ca.SX.sym("x", 4)
     drift = ca.vertcat(x[1], -x[0] - x[1] * (x[0] ** 2 - 1), x[3], -x[2] - 0.5 * x[3] * (x[2] ** 2 - 1))
     B = ca.DM([[0, 0], [1, 0], [0, 0], [0, 1]])
@@ -180,7 +175,7 @@ def test_affine_closure_is_folded_into_the_graph():
 def test_mirror_closure_half_ring_reproduces_full_cycle(oscillator):
     """The oscillator is odd: its cycle satisfies x(t + T/2) = -x(t). A half-period ring with the
     closure P = -I must then find the same cycle at half the cost."""
-    from periodic_ocp.solver import solve
+    from periodic_ocp.solver.pipeline import solve
     full = solve(oscillator, seed=0)
     half_problem = oscillator.with_options(closure_P=-np.eye(2))
     # started on the full cycle (no continuation, which would let the phase slide) it stays there
@@ -199,14 +194,11 @@ def test_exact_singular_noise_constraints(oscillator):
     # N_perp spans the x1 direction: the constraint is the x1 residual (up to sign)
     assert np.allclose(np.abs(c[:, 0]), np.abs(ring.residuals(X)[:, 0]))
     d = ring.derivatives(X, lam=np.zeros((12, 1)))
-    step = 1e-6
+    J = central_jacobian(ring.constraints, X, 1e-6).reshape(12, 1, 12, 2)  # (edge, r, node, n)
     for i in (0, 11):
         for j in range(2):
-            E = np.zeros_like(X)
-            E[i, j] = step
-            fd = (ring.constraints(X + E) - ring.constraints(X - E)) / (2 * step)
-            assert np.isclose(fd[i, 0], d.jac_self[i, 0, j], atol=1e-8)
-            assert np.isclose(fd[(i - 1) % 12, 0], d.jac_next[(i - 1) % 12, 0, j], atol=1e-8)
+            assert np.isclose(J[i, 0, i, j], d.jac_self[i, 0, j], atol=1e-8)
+            assert np.isclose(J[(i - 1) % 12, 0, i, j], d.jac_next[(i - 1) % 12, 0, j], atol=1e-8)
 
 
 def test_state_dependent_noise_exact_mode_needs_noise_perp(coupled):

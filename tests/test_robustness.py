@@ -7,7 +7,7 @@ import pytest
 
 from periodic_ocp.errors import InputError
 from periodic_ocp.plotting import plot_robustness
-from periodic_ocp.robustness import OUTCOMES, perturbation_study
+from periodic_ocp.studies.robustness import OUTCOMES, perturbation_study
 
 
 @pytest.fixture(scope="module")
@@ -75,7 +75,7 @@ def test_bad_input(oscillator, oscillator_result, kwargs, field):
 
 
 def test_unconverged_result_is_refused(oscillator):
-    from periodic_ocp.solver import solve
+    from periodic_ocp.solver.pipeline import solve
     r = solve(oscillator, seed=0, max_iter=2, continuation="none")
     assert not r.converged
     with pytest.raises(InputError) as e:
@@ -114,7 +114,7 @@ def test_last_period_mean_is_the_average_state(study, oscillator_result):
 def coarse_oscillator():
     """The oscillator on a coarse ring (N = 20, h = 0.375): the Euler cycle is far from an orbit of
     the same closed loop integrated by RK4, which settles on its own orbit instead."""
-    from periodic_ocp.solver import solve
+    from periodic_ocp.solver.pipeline import solve
     from periodic_ocp.problems import oscillator
     problem = oscillator.make_problem(N=20, guess="circle")
     result = solve(problem, seed=0)
@@ -170,9 +170,10 @@ def test_floquet_multipliers_predict_a_perturbed_orbit(oscillator, oscillator_re
     the same multipliers
     (this checks the product's order and the node each step's law is taken from). The
     oscillator's clock law is stable (all inside the unit circle)."""
-    from periodic_ocp.policy import FeedbackLaw
-    from periodic_ocp.robustness import FeedforwardPolicy, StartClockPolicy, floquet_multipliers
-    from periodic_ocp.simulate import simulate
+    from periodic_ocp.control.law import FeedbackLaw
+    from periodic_ocp.control.policies import ClockPolicy, FeedforwardPolicy
+    from periodic_ocp.studies.robustness import floquet_multipliers
+    from periodic_ocp.simulation.simulate import simulate
     mult = floquet_multipliers(oscillator_result, oscillator, policy=policy)
     assert mult.shape == (2,)
     if policy == "clock":
@@ -180,7 +181,7 @@ def test_floquet_multipliers_predict_a_perturbed_orbit(oscillator, oscillator_re
     law = FeedbackLaw.from_result(oscillator_result, oscillator)
     eps = 1e-5 * law.means.std(axis=0)
     X0 = law.means[[0, 0, 0]] + np.vstack([np.diag(eps), np.zeros(2)])  # one push per component, one none
-    make = StartClockPolicy if policy == "clock" else FeedforwardPolicy
+    make = ClockPolicy if policy == "clock" else FeedforwardPolicy
     roll = simulate(oscillator, make(law, np.zeros(3, dtype=int)), X0, steps=law.N, h=law.h, noise_scale=0.0)
     # against the unperturbed run: the cycle is an orbit to the solver's tolerance only
     M = ((roll.states[-1, :2] - roll.states[-1, 2]) / eps[:, None]).T  # columns: where each push went
@@ -188,7 +189,7 @@ def test_floquet_multipliers_predict_a_perturbed_orbit(oscillator, oscillator_re
 
 
 def test_floquet_multipliers_bad_input(oscillator, oscillator_result):
-    from periodic_ocp.robustness import floquet_multipliers
+    from periodic_ocp.studies.robustness import floquet_multipliers
     for kwargs, field in ((dict(policy="mixture"), "policy"), (dict(delta=0.0), "delta")):
         with pytest.raises(InputError) as e:
             floquet_multipliers(oscillator_result, oscillator, **kwargs)
@@ -209,7 +210,7 @@ def test_study_beyond_the_memory_is_refused_up_front(oscillator, oscillator_resu
     """The runs' recorded states and projections grow as magnitudes x runs x periods x keys: the
     need is checked before the first run (it used to start, and refuse only inside simulate's own
     store, key by key, naming record_every)."""
-    import periodic_ocp.robustness as robustness
+    import periodic_ocp.studies.robustness as robustness
     monkeypatch.setenv("PERIODIC_OCP_MEMORY_LIMIT", "1M")
     monkeypatch.setattr(robustness, "simulate", _no_simulation)
     with pytest.raises(InputError) as e:
@@ -224,7 +225,7 @@ def test_study_memory_estimate_covers_the_peak(oscillator, oscillator_result):
     """The estimate is at least the study's measured peak (tracemalloc sees numpy's arrays), and
     not wildly more (measured 1.5 x)."""
     import tracemalloc
-    from periodic_ocp.robustness import study_memory_need
+    from periodic_ocp.studies.robustness import study_memory_need
     kw = dict(magnitudes=[0.5, 1.0], runs=40, periods=2, integrators=(("euler", 1),))
     tracemalloc.start()
     try:

@@ -13,19 +13,19 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from periodic_ocp import solver
-from periodic_ocp.compiled import can_rebind, compile_seconds, gains_model, rebind
-from periodic_ocp.compiled.models import LOADED_NODES, compiled_model
-from periodic_ocp.compiled.rings import ring_key
-from periodic_ocp.discrete import discrete_model
+from periodic_ocp.solver import pipeline as solver
+from periodic_ocp.ring.build import can_rebind, compile_seconds, gains_model, rebind
+from periodic_ocp.ring.compiled_models import LOADED_NODES, compiled_model
+from periodic_ocp.ring.build import ring_key
+from periodic_ocp.ring.euler_model import discrete_model
 from periodic_ocp.errors import InputError
-from periodic_ocp.ipopt import ipopt_solve
+from periodic_ocp.solver.ipopt import ipopt_solve
 from periodic_ocp.options import Options
-from periodic_ocp.plan import SolvePlan
-from periodic_ocp.recipe import solve_recipe
-from periodic_ocp.result import metadata_digest
-from periodic_ocp.problem import Problem, problem_from_expressions
-from periodic_ocp.ring import Ring
+from periodic_ocp.problem.plan import SolvePlan
+from periodic_ocp.solver.recipe import solve_recipe
+from periodic_ocp.results.file_format import metadata_digest
+from periodic_ocp.problem.problem import Problem, problem_from_expressions
+from periodic_ocp.ring.likelihood import Ring
 
 
 def oscillator(c_x=4.0, k=1 / 6, runtime=True, sigma=0.5):
@@ -234,9 +234,9 @@ def test_compiled_ring_and_discrete_model_are_shared_across_values(tmp_path, mon
     assert float(m1.step_value(x, u)[1]) != pytest.approx(float(m2.step_value(x, u)[1]), rel=1e-3)
 
 
-def test_walker_speed_is_a_runtime_parameter():
+def test_walker_speed_is_a_runtime_parameter(walker_problem):
     from periodic_ocp.problems import walker
-    p, q = walker.make_problem(), walker.make_problem(speed=2.1)
+    p, q = walker_problem, walker.make_problem(speed=2.1)
     assert p.runtime_params == {"speed": 2.0, "contact_s": 0.3} and q.params["speed"] == 2.1
     opts = solver.resolve_options(None, walker.solve_plan())
     # one compiled ring for every speed
@@ -254,7 +254,7 @@ def test_results_record_the_runtime_params_and_old_files_still_load(tmp_path):
     import json
 
     from periodic_ocp.errors import ResultFileError
-    from periodic_ocp.result import RingResult
+    from periodic_ocp.results.result import RingResult
     p = oscillator(3.5, 0.2)
     r = solver.solve(p, X0=_cycle(), continuation="none", max_iter=100)
     assert r.converged and r.runtime_params == {"c_x": 3.5, "k": 0.2}

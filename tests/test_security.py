@@ -13,11 +13,12 @@ import pytest
 
 from periodic_ocp import load_problem
 from periodic_ocp.errors import ProblemNotFoundError, ResultFileError
-from periodic_ocp.loading import check_result_source, problem_for_result, problem_source
-from periodic_ocp.result import RingResult
-from periodic_ocp.solver import solve
+from periodic_ocp.results.provenance import check_result_source, problem_for_result
+from periodic_ocp.problem.loading import problem_source
+from periodic_ocp.results.result import RingResult
+from periodic_ocp.solver.pipeline import solve
 
-from conftest import cli, refused
+from conftest import bad_input, run_cli
 
 # a problem file with a side effect at import: it writes the marker file beside itself
 EVIL = textwrap.dedent('''
@@ -53,37 +54,37 @@ def test_a_path_in_problem_spec_is_never_run(solved, evil, tmp_path):
     """The issue's attack: problem_spec set to a Python file (no digest recorded)."""
     out = _save(solved, tmp_path / "r.npz", problem_spec=str(evil))
     marker = evil.with_name("marker.txt")
-    refused(cli("simulate", out, "--steps", "100", "--rollouts", "1"), str(evil), "never runs code")
-    refused(cli("plot", out, "--out-dir", tmp_path), str(evil), "--problem")
+    bad_input(run_cli("simulate", out, "--steps", "100", "--rollouts", "1"), str(evil), "never runs code")
+    bad_input(run_cli("plot", out, "--out-dir", tmp_path), str(evil), "--problem")
     with pytest.raises(ProblemNotFoundError, match="never runs code"):
         problem_for_result(RingResult.load(out))
     # named explicitly, it is still refused: the result records no digest to check it against
-    refused(cli("simulate", out, "--steps", "100", "--rollouts", "1", "--problem", evil), "no SHA-256")
+    bad_input(run_cli("simulate", out, "--steps", "100", "--rollouts", "1", "--problem", evil), "no SHA-256")
     assert not marker.exists()
 
 
 def test_a_file_problem_runs_only_when_named_and_matching(solved, evil, tmp_path):
     out = _save(solved, tmp_path / "r.npz", problem_spec=str(evil), problem_source=problem_source(evil))
     marker = evil.with_name("marker.txt")
-    refused(cli("simulate", out, "--steps", "100", "--rollouts", "1"), str(evil), "--problem PATH")
-    refused(cli("plot", out, "--out-dir", tmp_path), str(evil))
+    bad_input(run_cli("simulate", out, "--steps", "100", "--rollouts", "1"), str(evil), "--problem PATH")
+    bad_input(run_cli("plot", out, "--out-dir", tmp_path), str(evil))
     assert not marker.exists()
     # a different file under the name is refused by its digest, before it runs
     other = tmp_path / "other" / "evil.py"
     other.parent.mkdir()
     other.write_text(EVIL + "\n# changed\n")
-    refused(cli("simulate", out, "--steps", "100", "--rollouts", "1", "--problem", other),
+    bad_input(run_cli("simulate", out, "--steps", "100", "--rollouts", "1", "--problem", other),
             str(other), "SHA-256")
-    refused(cli("plot", out, "--out-dir", tmp_path, "--problem", other), str(other), "SHA-256")
+    bad_input(run_cli("plot", out, "--out-dir", tmp_path, "--problem", other), str(other), "SHA-256")
     with pytest.raises(ProblemNotFoundError, match="SHA-256"):
         problem_for_result(RingResult.load(out), other)
     assert not marker.exists() and not other.with_name("marker.txt").exists()
     # plot with the matching file checks it and draws, running nothing
-    proc = cli("plot", out, "--out-dir", tmp_path, "--problem", evil, "--json")
+    proc = run_cli("plot", out, "--out-dir", tmp_path, "--problem", evil, "--json")
     assert proc.returncode == 0, proc.stderr
     assert not marker.exists()
     # the matching file, named explicitly, is the user's own choice: it runs
-    proc = cli("simulate", out, "--steps", "100", "--rollouts", "1", "--json", "--problem", evil)
+    proc = run_cli("simulate", out, "--steps", "100", "--rollouts", "1", "--json", "--problem", evil)
     assert proc.returncode == 0, proc.stderr
     assert marker.read_text() == "ran"
 
@@ -102,13 +103,13 @@ def test_a_registered_name_is_rebuilt_and_a_path_as_name_is_refused(solved, evil
                 problem_source=problem_source("oscillator"))
     problem = problem_for_result(RingResult.load(out))
     assert problem.name == "oscillator" and problem.params == solved.problem_params
-    proc = cli("simulate", out, "--steps", "100", "--rollouts", "1", "--json")
+    proc = run_cli("simulate", out, "--steps", "100", "--rollouts", "1", "--json")
     assert proc.returncode == 0, proc.stderr
     with pytest.raises(ProblemNotFoundError, match="registered"):
         check_result_source(RingResult.load(out), evil)
     # a "name" that is a path is not a registered name
     out = _save(solved, tmp_path / "n.npz", problem_source={"kind": "name", "name": str(evil)})
-    refused(cli("simulate", out, "--steps", "100", "--rollouts", "1"), "not a registered problem name")
+    bad_input(run_cli("simulate", out, "--steps", "100", "--rollouts", "1"), "not a registered problem name")
     assert not evil.with_name("marker.txt").exists()
 
 
@@ -128,6 +129,6 @@ def test_edited_metadata_is_a_result_file_error(solved, evil, tmp_path):
         edited = _edit_metadata(saved, tmp_path / "edited.npz", **change)
         with pytest.raises(ResultFileError, match="metadata fails its checksum"):
             RingResult.load(edited)
-        refused(cli("simulate", edited, "--steps", "100", "--rollouts", "1"), "metadata fails its checksum")
-        refused(cli("plot", edited, "--out-dir", tmp_path), "metadata fails its checksum")
+        bad_input(run_cli("simulate", edited, "--steps", "100", "--rollouts", "1"), "metadata fails its checksum")
+        bad_input(run_cli("plot", edited, "--out-dir", tmp_path), "metadata fails its checksum")
     assert not evil.with_name("marker.txt").exists()

@@ -6,7 +6,7 @@ import pytest
 
 from periodic_ocp import problem_from_expressions
 from periodic_ocp.errors import InputError
-from periodic_ocp.simulate import simulate
+from periodic_ocp.simulation.simulate import simulate
 
 
 def ou_problem(sigma=0.8):
@@ -32,7 +32,7 @@ def test_stationary_cost_of_an_ou_process():
     p, h, sigma = ou_problem(), 0.05, 0.8
     roll = simulate(p, zero_policy, np.array([0.0]), steps=40000, h=h, rollouts=16, seed=1, burn_in=2000)
     expect = sigma ** 2 / (2 - h)
-    assert abs(roll.cost_rate - expect) < 4 * roll.cost_rate_stderr
+    assert abs(roll.closed_loop_rate - expect) < 4 * roll.closed_loop_stderr
     assert roll.control_cost_rate == pytest.approx(0.0, abs=1e-15)
 
 
@@ -43,12 +43,12 @@ def test_control_cost_is_counted():
 
 
 def test_seeded_runs_are_reproducible(oscillator, oscillator_result):
-    from periodic_ocp.simulate import simulate_result
+    from periodic_ocp.simulation.simulate import simulate_result
     a = simulate_result(oscillator_result, oscillator, "nearest", steps=500, rollouts=3, seed=11, keep_states=True)
     b = simulate_result(oscillator_result, oscillator, "nearest", steps=500, rollouts=3, seed=11, keep_states=True)
     c = simulate_result(oscillator_result, oscillator, "nearest", steps=500, rollouts=3, seed=12)
-    assert a.cost_rate == b.cost_rate and np.array_equal(a.states, b.states)
-    assert a.cost_rate != c.cost_rate
+    assert a.closed_loop_rate == b.closed_loop_rate and np.array_equal(a.states, b.states)
+    assert a.closed_loop_rate != c.closed_loop_rate
     assert a.states.shape == (501, 3, 2)
 
 
@@ -57,11 +57,11 @@ def test_diverging_rollouts_are_flagged():
     p = problem_from_expressions("blowup", x, x ** 3, ca.DM([[1.0]]), x ** 2, sigma=0.1, state_names=("x",))
     roll = simulate(p, zero_policy, np.array([[0.0], [50.0]]), steps=20, h=0.1, seed=0)
     assert list(roll.diverged) == [False, True]
-    assert np.isfinite(roll.cost_rate)
+    assert np.isfinite(roll.closed_loop_rate)
     assert np.isfinite(roll.per_rollout[0]) and roll.per_rollout[1] == np.inf
     everything = simulate(p, zero_policy, np.array([[50.0], [60.0]]), steps=20, h=0.1, seed=0)
     assert everything.diverged.all()
-    assert everything.cost_rate == np.inf and everything.state_cost_rate == np.inf
+    assert everything.closed_loop_rate == np.inf and everything.state_cost_rate == np.inf
 
 
 @pytest.mark.parametrize("kwargs,field", [
@@ -107,7 +107,7 @@ def test_substeps_keep_the_stationary_statistics():
     roll = simulate(p, zero_policy, np.array([0.0]), steps=20000, h=h, rollouts=16, seed=2, burn_in=1000,
                     substeps=4)
     expect = sigma ** 2 / (2 - h / 4)
-    assert abs(roll.cost_rate - expect) < 4 * roll.cost_rate_stderr
+    assert abs(roll.closed_loop_rate - expect) < 4 * roll.closed_loop_stderr
 
 
 def test_bad_integrator():
@@ -117,7 +117,7 @@ def test_bad_integrator():
 
 
 def test_noise_scale_zero_is_deterministic(oscillator, oscillator_result):
-    from periodic_ocp.policy import make_policy
+    from periodic_ocp.control.factory import make_policy
     pol = make_policy(oscillator_result, oscillator, "nearest")
     x0 = oscillator_result.means[0] + 0.3
     runs = [simulate(oscillator, pol, x0, steps=200, h=oscillator_result.h, seed=s, noise_scale=0.0).states
@@ -133,7 +133,7 @@ def test_noise_scale_zero_is_deterministic(oscillator, oscillator_result):
 # ---- bounded memory ----------------------------------------------------------------------------
 def test_statistics_are_the_same_without_stored_states(oscillator, oscillator_result):
     """keep_states only decides what is stored: every statistic is bit for bit the same."""
-    from periodic_ocp.policy import make_policy
+    from periodic_ocp.control.factory import make_policy
     pol = make_policy(oscillator_result, oscillator, "nearest")
     kw = dict(steps=300, h=oscillator_result.h, rollouts=5, seed=3, burn_in=20, record_every=7)
     kept = simulate(oscillator, pol, oscillator_result.means[0], keep_states=True, **kw)
@@ -145,7 +145,7 @@ def test_statistics_are_the_same_without_stored_states(oscillator, oscillator_re
 
 
 def test_simulate_result_stores_no_states_unless_asked(oscillator, oscillator_result):
-    from periodic_ocp.simulate import simulate_result
+    from periodic_ocp.simulation.simulate import simulate_result
     assert simulate_result(oscillator_result, oscillator, steps=50, rollouts=2, seed=0).states is None
 
 
@@ -156,7 +156,7 @@ def test_diverged_rollouts_freeze_the_same_without_stored_states():
     kept = simulate(p, zero_policy, X0, steps=30, h=0.1, seed=0, record_every=4)
     bare = simulate(p, zero_policy, X0, steps=30, h=0.1, seed=0, record_every=4, keep_states=False)
     assert list(bare.diverged) == [False, True, False]
-    assert np.array_equal(kept.per_rollout, bare.per_rollout) and kept.cost_rate == bare.cost_rate
+    assert np.array_equal(kept.per_rollout, bare.per_rollout) and kept.closed_loop_rate == bare.closed_loop_rate
 
 
 def test_stored_states_beyond_the_memory_are_refused_up_front(monkeypatch):
@@ -167,7 +167,7 @@ def test_stored_states_beyond_the_memory_are_refused_up_front(monkeypatch):
     assert ei.value.field == "record_every"
     assert "bytes" in str(ei.value) and "keep_states=False" in str(ei.value)
     roll = simulate(p, zero_policy, np.array([0.0]), steps=100, h=0.1, rollouts=1000, seed=0, keep_states=False)
-    assert roll.states is None and np.isfinite(roll.cost_rate)
+    assert roll.states is None and np.isfinite(roll.closed_loop_rate)
 
 
 def test_memory_does_not_grow_with_steps():
@@ -268,7 +268,7 @@ def test_states_on_disk_need_one_chunk_of_memory(monkeypatch, tmp_path):
 
 def test_states_file_beyond_the_disk_is_refused_up_front(monkeypatch, tmp_path):
     import shutil
-    import periodic_ocp.simulate as sim
+    import periodic_ocp.simulation.recording as sim
     monkeypatch.setattr(sim.shutil, "disk_usage", lambda path: shutil._ntuple_diskusage(10 ** 9, 10 ** 9 - 1000, 1000))
     called = []
     with pytest.raises(InputError) as ei:    # 13 x 4 x 1 doubles = 416 bytes fit; 51 x 40 do not
@@ -314,7 +314,7 @@ def test_the_callback_chunk_is_read_only():
 def test_cli_writes_the_states_to_a_file(oscillator, oscillator_result, tmp_path, capsys):
     import json
     from periodic_ocp.cli import main
-    from periodic_ocp.simulate import simulate_result
+    from periodic_ocp.simulation.simulate import simulate_result
     result = tmp_path / "osc.npz"
     oscillator_result.save(result)
     states = tmp_path / "states.npy"
@@ -325,7 +325,7 @@ def test_cli_writes_the_states_to_a_file(oscillator, oscillator_result, tmp_path
     same = simulate_result(oscillator_result, oscillator, steps=60, rollouts=3, seed=2, record_every=5,
                            keep_states=True)
     np.testing.assert_array_equal(np.load(states), same.states)
-    assert out["cost_rate"] == same.cost_rate
+    assert out["cost_rate"] == same.closed_loop_rate
     assert main(["simulate", str(result), "--steps", "60", "--record-every", "5"]) == 2
     assert "--record-every" in capsys.readouterr().err
     assert main(["simulate", str(result), "--steps", "60", "--states", str(tmp_path / "s.csv")]) == 2

@@ -11,15 +11,15 @@ import periodic_ocp  # noqa: E402
 from periodic_ocp.errors import InputError  # noqa: E402
 from periodic_ocp.legged.metrics import kinematics  # noqa: E402
 from periodic_ocp.problems import solo8  # noqa: E402
-from periodic_ocp.recipe import solve_recipe  # noqa: E402
-from periodic_ocp.result_types import Status  # noqa: E402
+from periodic_ocp.solver.recipe import solve_recipe  # noqa: E402
+from periodic_ocp.results.status import Status  # noqa: E402
 
 JOINTS = ("FL_HFE", "FL_KFE", "FR_HFE", "FR_KFE", "HL_HFE", "HL_KFE", "HR_HFE", "HR_KFE")
 
 
 @pytest.fixture(scope="module")
-def problem():
-    return solo8.make_problem()
+def problem(solo8_problem):
+    return solo8_problem
 
 
 @pytest.fixture(scope="module")

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from periodic_ocp import SolvePlan, load_plan, load_problem
-from periodic_ocp.recipe import solve_recipe
-from periodic_ocp.result_types import Status
-from periodic_ocp.solver import build_ring, solve
+from periodic_ocp.solver.recipe import solve_recipe
+from periodic_ocp.results.status import Status
+from periodic_ocp.solver.pipeline import build_ring, solve
 
 CYCLE_COST = None
 
@@ -34,7 +34,7 @@ def test_fifteen_random_starts_reach_the_same_cycle(oscillator):
 
 def test_without_continuation_random_starts_collapse(oscillator):
     """Why the default falls back to the continuation: at T = 7.5 the collapsed fixed point is a
-    local minimum that catches most random starts (periodic_ocp.mean's docstring derives it)."""
+    local minimum that catches most random starts (periodic_ocp.solver.mean's docstring derives it)."""
     ring = build_ring(oscillator)
     collapsed = 0
     for seed in range(8):
@@ -164,7 +164,7 @@ def test_ring_reuse_must_match(oscillator, rotor):
 
 def test_continuation_stages_schedules():
     from periodic_ocp.options import Options
-    from periodic_ocp.mean import continuation_stages
+    from periodic_ocp.solver.mean import continuation_stages
     T = 7.5
     floor = continuation_stages(T, Options(continuation="floor", floor_start=1e-1, noise_floor=1e-6))
     assert [t for t, _ in floor] == [T] * 6
@@ -202,7 +202,7 @@ def test_solve_is_the_mean_stage_then_the_rest(oscillator):
     """solve = solve_mean (a frozen MeanStage) then result_from_mean, bit for bit; an unconverged
     continuation names its stage in the message."""
     from periodic_ocp.options import Options
-    from periodic_ocp.solver import result_from_mean, solve_mean
+    from periodic_ocp.solver.pipeline import result_from_mean, solve_mean
     options = Options()
     mean = solve_mean(oscillator, seed=0, options=options)
     assert mean.status is Status.CONVERGED and mean.X.shape == (oscillator.N, 2)
@@ -257,8 +257,8 @@ def test_recipe_stage_with_params_solves_a_variant_then_the_problem(oscillator):
 
 def test_recipe_stops_at_a_warm_start_stage_that_blows_up(oscillator, monkeypatch):
     """Non-finite means in a warm-start stage end the recipe with that stage's failure as the result."""
-    from periodic_ocp import mean as mean_module
-    from periodic_ocp.result_types import MeanSolution
+    from periodic_ocp.solver import mean as mean_module
+    from periodic_ocp.solver.outcome import MeanSolution
 
     def blow_up(ring, X, *args):
         return MeanSolution(Status.NUMERICAL_ERROR, np.full_like(X, np.nan), None, 1, (), "blew up")
@@ -300,11 +300,11 @@ def test_a_recipe_starts_every_compile_before_its_first_stage(oscillator, tmp_pa
     ring's and the gains' model's all begin in the background before stage 1 solves, and no
     stage compiles in the foreground."""
     import logging
-    from periodic_ocp.compiled.libraries import library_names
+    from periodic_ocp.ring.libraries import library_names
     plan = SolvePlan(recipe=(("ipopt", dict(backend="ipopt", singular_noise="exact", compile=True)),
                              ("newton", dict(continuation="none", compile=True))))
     monkeypatch.setenv("PERIODIC_OCP_CACHE", str(tmp_path))
-    from periodic_ocp.compiled import models
+    from periodic_ocp.ring import compiled_models as models
     monkeypatch.setattr(models, "LOADED_NODES", {})  # the gains' node libraries not loaded in this process
     events = []
 

@@ -21,13 +21,16 @@ import pytest
 
 from periodic_ocp import load_problem, problem_from_expressions
 from periodic_ocp.errors import ProblemNotFoundError, ResultFileError
-from periodic_ocp.loading import (UncheckedResultWarning, check_problem_fingerprint, problem_for_result,
-                                  problem_source)
-from periodic_ocp.result import (FINGERPRINT_NODES, FINGERPRINT_RTOL, RingResult, fingerprint_nodes,
-                                 metadata_digest, problem_fingerprint)
-from periodic_ocp.solver import solve
+from periodic_ocp.results.provenance import (UncheckedResultWarning, check_problem_fingerprint,
+                                             problem_for_result)
+from periodic_ocp.problem.loading import problem_source
+from periodic_ocp.results.fingerprint import (FINGERPRINT_NODES, FINGERPRINT_RTOL, fingerprint_nodes,
+                                              problem_fingerprint)
+from periodic_ocp.results.result import RingResult
+from periodic_ocp.results.file_format import metadata_digest
+from periodic_ocp.solver.pipeline import solve
 
-from conftest import RUNTIME_PROBLEM, cli, refused
+from conftest import RUNTIME_PROBLEM, bad_input, run_cli
 
 FIX = "re-solve with the current module, or restore the module it was solved with"
 
@@ -134,7 +137,7 @@ def test_an_edited_problem_under_a_builtin_name_is_refused(oscillator_result, os
     """The repository's own ``problems/oscillator.py`` edited (stood in for by its module)."""
     import types
 
-    from periodic_ocp.loading import problems_package
+    from periodic_ocp.problem.loading import problems_package
     problems_package()
     original = sys.modules["periodic_ocp.problems.oscillator"]
     saved = dataclasses.replace(oscillator_result, problem_source=problem_source("oscillator"))
@@ -196,7 +199,7 @@ def test_the_tolerance_and_what_is_compared(oscillator_result, oscillator):
 
 def test_a_solve_is_unchanged_by_the_fingerprint(oscillator, oscillator_result, monkeypatch):
     """The fingerprint only reads the problem's values: a solve without it gives the same numbers."""
-    import periodic_ocp.solver as solver
+    import periodic_ocp.solver.pipeline as solver
     again = problem_fingerprint(oscillator, oscillator_result.means)
     assert again == oscillator_result.problem_fingerprint
     A, B, q = oscillator.evaluate(oscillator_result.means[again["nodes"]])
@@ -217,13 +220,13 @@ def test_cli_a_problem_file_edited_after_the_solve_is_refused(tmp_path):
     path = tmp_path / "mine.py"
     path.write_text(module_source("mine"))
     out = tmp_path / "mine.npz"
-    proc = cli("solve", path, "--continuation", "none", "--out", out, "--json")
+    proc = run_cli("solve", path, "--continuation", "none", "--out", out, "--json")
     assert proc.returncode == 0, proc.stderr
     assert RingResult.load(out).problem_fingerprint["nodes"]
-    ok = cli("simulate", out, "--problem", path, "--steps", "100", "--rollouts", "1", "--json")
+    ok = run_cli("simulate", out, "--problem", path, "--steps", "100", "--rollouts", "1", "--json")
     assert ok.returncode == 0, ok.stderr
     path.write_text(module_source("mine", EDITED))
-    refused(cli("simulate", out, "--problem", path, "--steps", "100", "--rollouts", "1"),
+    bad_input(run_cli("simulate", out, "--problem", path, "--steps", "100", "--rollouts", "1"),
             str(path), "SHA-256", "not the file it was solved with")
 
 
@@ -232,13 +235,13 @@ def test_cli_a_registered_module_edited_after_the_solve_is_refused(tmp_path):
     name = "stale_osc_cli"
     register(tmp_path, name)
     out = tmp_path / "r.npz"
-    proc = cli("solve", name, "--continuation", "none", "--out", out, "--json", pythonpath=tmp_path)
+    proc = run_cli("solve", name, "--continuation", "none", "--out", out, "--json", pythonpath=tmp_path)
     assert proc.returncode == 0, proc.stderr
     (tmp_path / f"{name}.py").write_text(module_source(name, EDITED))
-    refused(cli("simulate", out, "--steps", "100", "--rollouts", "1", pythonpath=tmp_path),
+    bad_input(run_cli("simulate", out, "--steps", "100", "--rollouts", "1", pythonpath=tmp_path),
             "periodic-ocp simulate: error: problem:", f"registered problem {name!r}", "drift", FIX)
     (tmp_path / f"{name}.py").write_text(module_source(name) + "\n# edited, the model unchanged\n")
-    proc = cli("simulate", out, "--steps", "100", "--rollouts", "1", "--json", pythonpath=tmp_path)
+    proc = run_cli("simulate", out, "--steps", "100", "--rollouts", "1", "--json", pythonpath=tmp_path)
     assert proc.returncode == 0 and "warning" not in proc.stderr, proc.stderr
 
 
@@ -247,7 +250,7 @@ def test_cli_a_result_without_a_fingerprint_is_used_with_one_warning(registered,
     name, _, out = registered
     old = _reseal(out, tmp_path / "old.npz", problem_fingerprint=None)
     assert RingResult.load(old).problem_fingerprint == {}
-    proc = cli("simulate", old, "--steps", "100", "--rollouts", "1", "--json", pythonpath=tmp_path)
+    proc = run_cli("simulate", old, "--steps", "100", "--rollouts", "1", "--json", pythonpath=tmp_path)
     assert proc.returncode == 0, proc.stderr
     json.loads(proc.stdout)
     lines = [ln for ln in proc.stderr.splitlines() if "fingerprint" in ln]
@@ -275,7 +278,7 @@ def test_the_fingerprint_survives_a_round_trip_and_is_sealed(registered, tmp_pat
         np.savez(fh, **dict(arrays, metadata=np.array(json.dumps(meta))))
     with pytest.raises(ResultFileError, match="metadata fails its checksum"):
         RingResult.load(tampered)
-    refused(cli("simulate", tampered, "--steps", "100", "--rollouts", "1"), "metadata fails its checksum")
+    bad_input(run_cli("simulate", tampered, "--steps", "100", "--rollouts", "1"), "metadata fails its checksum")
     # resealed (a deliberate forger): well-formed values load, and then fail the check
     forged = _reseal(out, tmp_path / "forged.npz", problem_fingerprint=meta["problem_fingerprint"])
     with pytest.raises(ProblemNotFoundError, match=r"drift at node 0 of the cycle differs"):

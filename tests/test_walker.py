@@ -13,8 +13,8 @@ from periodic_ocp.problems.walker import model as walker_model  # noqa: E402
 
 
 @pytest.fixture(scope="module")
-def problem():
-    return walker.make_problem()
+def problem(walker_problem):
+    return walker_problem
 
 
 def test_model_matches_the_paper():
@@ -184,9 +184,9 @@ def test_contact_smoothing_is_a_runtime_parameter():
     """Every smoothing of the recipe's homotopy is one compiled library: the factory's problems at
     two smoothings have the same provenance, and the problem rebound to s = 1 is the contact model
     at s = 1 (against the NumPy reference)."""
-    from periodic_ocp.compiled.codegen import provenance
+    from periodic_ocp.compiled.keys import provenance
     from periodic_ocp.options import Options
-    from periodic_ocp.compiled.rings import ring_key
+    from periodic_ocp.ring.build import ring_key
     base, at_one = walker.make_problem(), walker.make_problem(contact_s=1.0)
     assert base.runtime_params == {"speed": 2.0, "contact_s": 0.3}
     assert provenance(*base.compiled_from()) == provenance(*at_one.compiled_from())
@@ -263,7 +263,7 @@ def test_unfold_and_draw_gait(tmp_path):
     assert len(paths) == 2
 
 
-def test_coupled_contacts_stop_a_flat_foot_landing_and_jacobi_does_not():
+def test_coupled_contacts_stop_a_flat_foot_landing_and_jacobi_does_not(problem):
     """The whole body falling at 1 m/s onto flat feet at ground level. Rigid contact with the
     explicit-Euler look-ahead must end the *next* step on the ground, so the vertical velocity
     jumps from -1 to +1 in one step: vz_dot = 2 / h = 160. The coupled (Newton) solve gets it; the
@@ -279,7 +279,7 @@ def test_coupled_contacts_stop_a_flat_foot_landing_and_jacobi_does_not():
     assert abs(vz_dot - 2.0 / h) <= 1e-6 * (2.0 / h)
     jacobi = walker.make_problem(contact_coupling="decoupled", contact_compliance=0.0).eval_drift(x[None])[0][9]
     assert jacobi < 0.1 * (2.0 / h)
-    compliant = walker.make_problem().eval_drift(x[None])[0][9]
+    compliant = problem.eval_drift(x[None])[0][9]
     assert compliant * h / 2 == pytest.approx(1 / (1 + 0.05 / 4), rel=1e-2)
 
 
@@ -298,7 +298,7 @@ def test_fallen_is_the_trunk_below_half_its_standing_height():
 @pytest.mark.slow
 def test_gait_recipe_converges_to_a_walking_gait():
     """The full recipe (minutes, compiled C): a converged posterior and the gait bars that hold."""
-    from periodic_ocp.recipe import solve_recipe
+    from periodic_ocp.solver.recipe import solve_recipe
     problem = walker.make_problem(guess="gait")
     result, stages = solve_recipe(problem, walker.solve_plan(guess="gait"))
     assert result.converged, result.message
@@ -309,7 +309,7 @@ def test_gait_recipe_converges_to_a_walking_gait():
     assert m["max_penetration_over_leg_length"] < 0.02
 
 
-def test_contact_forces_carry_the_weight_standing_and_stop_a_landing():
+def test_contact_forces_carry_the_weight_standing_and_stop_a_landing(walker_problem):
     """Rigid contact (no compliance) carries the weight exactly at ground level and stops a
     landing in one step; the default compliant contact carries it about h^2 r g / K deep."""
     from scipy.optimize import brentq
@@ -326,7 +326,7 @@ def test_contact_forces_carry_the_weight_standing_and_stop_a_landing():
     assert F[1, :, 1].sum() == pytest.approx(weight + 7.0 * 2.0 / h, rel=1e-6)  # -1 -> +1 m/s in one step
     assert np.all(F[:, :, 1] >= 0)
     assert np.all(np.abs(F[:, :, 0]) <= F[:, :, 1] + 1e-9)  # inside the friction cone (mu = 1)
-    compliant = walker.make_problem()
+    compliant = walker_problem
 
     def excess(sink):
         return walker.contact_forces(compliant, (x - sink * np.eye(23)[0])[None])[0, :, 1].sum() - weight
@@ -335,8 +335,7 @@ def test_contact_forces_carry_the_weight_standing_and_stop_a_landing():
     assert 0.5 * predicted < sink < 2 * predicted, (sink, predicted)
 
 
-def test_gait_metrics_with_forces_on_the_kinematic_guess():
-    problem = walker.make_problem()
+def test_gait_metrics_with_forces_on_the_kinematic_guess(problem):
     X = walker.gait_guess(problem.N, problem.period, 2.0)
     m = walker.gait_metrics(X, problem.period, problem=problem)
     for key in ("loaded_fraction", "loaded_slip_over_step_length"):
@@ -373,7 +372,7 @@ def test_symmetric_starts_cannot_leave_the_symmetric_subspace():
     decided by rounding (from standing, bench_walker's recipe ends on a lopsided motion that does
     not walk). The benchmark's standing and neutral starts therefore also get a seeded
     perturbation to break the symmetry. A non-symmetric X shows that the check can fail."""
-    from periodic_ocp.ring import Ring
+    from periodic_ocp.ring.likelihood import Ring
     N = 10
     ring = Ring(walker.make_problem(N=N), N, 1.0, singular_noise="exact")
     P = walker.mirror_matrix()

@@ -5,19 +5,20 @@ once per period, ``closure_c = (2 pi, 0)``, ``winding={"theta": 2 pi}``) is the 
 import numpy as np
 import pytest
 from conftest import rotor_problem
-from test_cli import run_cli
+from conftest import run_cli
 
-from periodic_ocp.neighbourhood import Neighbourhood
-from periodic_ocp.policy import FeedbackLaw, make_policy
-from periodic_ocp.simulate import simulate_result
-from periodic_ocp.winding import wrap, wrap_state
+from periodic_ocp.simulation.neighbourhood import Neighbourhood
+from periodic_ocp.control.law import FeedbackLaw
+from periodic_ocp.control.factory import make_policy
+from periodic_ocp.simulation.simulate import simulate_result
+from periodic_ocp.problem.winding import wrap, wrap_state
 
 TURN = 2 * np.pi
 
 
 @pytest.fixture(scope="module")
 def rotor_pair():
-    from periodic_ocp.solver import solve
+    from periodic_ocp.solver.pipeline import solve
     problem = rotor_problem()
     result = solve(problem, seed=0)
     assert result.converged, result.message
@@ -83,7 +84,7 @@ def test_the_rotor_keeps_turning_and_the_turns_are_counted(rotor_pair, policy):
     turn per period on average (the cycle's own rate), measured from the recorded states too."""
     problem, result = rotor_pair
     roll = simulate_result(result, problem, policy, steps=3000, rollouts=6, seed=2, keep_states=True, burn_in=100)
-    assert list(roll.fate) == ["ok"] * 6 and np.isfinite(roll.cost_rate)
+    assert list(roll.fate) == ["ok"] * 6 and np.isfinite(roll.closed_loop_rate)
     assert roll.policy == policy and roll.summary()["policy"] == policy  # not a winding coordinate's name
     advance = (roll.states[-1, :, 0] - roll.states[100, :, 0]) / (2900 * result.h)
     assert roll.rotation_rate["theta"] == pytest.approx(advance.mean(), rel=1e-12)
@@ -143,7 +144,7 @@ def make_problem(turn=2 * np.pi, name="theta"):
     (["name="], ["closure_c:", "declare winding={'theta': 6.283185307179586}"]),
 ])
 def test_bad_winding_from_a_users_module_exits_2(tmp_path, params, fragments):
-    from test_cli import bad_input
+    from conftest import bad_input
     path = tmp_path / "rot.py"
     path.write_text(ROTOR_FILE)
     args = ["solve", path, "--out", tmp_path / "o.npz"]
@@ -155,7 +156,7 @@ def test_bad_winding_from_a_users_module_exits_2(tmp_path, params, fragments):
 
 def test_plots_show_the_angle_wrapped_and_break_at_the_seam(rotor_pair, tmp_path):
     from periodic_ocp.plotting import plot_cycle, wrapped_path
-    from periodic_ocp.result import RingResult
+    from periodic_ocp.results.result import RingResult
     path = wrapped_path(np.array([[6.0, 1.0], [6.2, 1.0], [6.4, 1.1], [6.6, 1.2]]), np.array([TURN, 0.0]))
     assert np.isnan(path[2]).all() and np.allclose(path[3], [6.4 - TURN, 1.1]) and path.shape == (5, 2)
     problem, result = rotor_pair

@@ -25,8 +25,8 @@ from IPython.display import Image, display
 from periodic_ocp import build_ring, load_plan, load_problem, solve
 from periodic_ocp.baselines.lmdp import solve_lmdp
 from periodic_ocp.errors import InputError
-from periodic_ocp.policy import make_policy, FeedbackLaw
-from periodic_ocp.simulate import simulate
+from periodic_ocp.control.policies import make_policy, FeedbackLaw
+from periodic_ocp.simulation.simulate import simulate
 
 FIG_DIR = os.environ.get("PERIODIC_OCP_FIG_DIR", "figures")
 os.makedirs(FIG_DIR, exist_ok=True)
@@ -58,13 +58,13 @@ rates = {}
 for name, pol in [("grid optimum (policy simulated)", grid_policy), ("ring, nearest mean", ring_policy),
                   ("ring, mixture", make_policy(result, problem, "mixture"))]:
     roll = simulate(problem, pol, result.means[0], steps=8000, h=result.h, rollouts=8, seed=1, burn_in=150)
-    rates[name] = (roll.cost_rate, roll.cost_rate_stderr)
+    rates[name] = (roll.closed_loop_rate, roll.closed_loop_stderr)
 print(f"grid optimum (eigenvalue): {grid.cost_rate:.4f}")
 for name, (rate, err) in rates.items():
     print(f"{name:32s} {rate:.4f} +- {err:.4f}  ({100 * (rate / grid.cost_rate - 1):+.1f}% vs optimum)")""")
 md("""## The receding-horizon policy (needs Crocoddyl)
 At every step FDDP plans `horizon` steps of the ring's own model from the state, ending in the
-ring's quadratic cost-to-go, and applies the first control (`periodic_ocp.receding`). It keeps the
+ring's quadratic cost-to-go, and applies the first control (`periodic_ocp.control.receding`). It keeps the
 clock's phase, as the clock law does, but re-plans from wherever the noise has put the state. A plan
 per rollout per step is slow, so fewer, shorter rollouts here.""")
 code("""try:
@@ -75,8 +75,8 @@ else:
     t0 = time.perf_counter()
     for name, pol in [("ring, clock law", make_policy(result, problem, "clock")), ("ring, receding horizon", receding)]:
         roll = simulate(problem, pol, result.means[0], steps=1000, h=result.h, rollouts=2, seed=1, burn_in=150)
-        print(f"{name:24s} {roll.cost_rate:.4f} +- {roll.cost_rate_stderr:.4f}  "
-              f"({100 * (roll.cost_rate / grid.cost_rate - 1):+.1f}% vs optimum)")
+        print(f"{name:24s} {roll.closed_loop_rate:.4f} +- {roll.closed_loop_stderr:.4f}  "
+              f"({100 * (roll.closed_loop_rate / grid.cost_rate - 1):+.1f}% vs optimum)")
     print(f"{receding.solves} plans, {1e3 * receding.seconds / receding.solves:.1f} ms each")""")
 md("## Cost convergence over 15 random starts (panel i)")
 code("""runs = []

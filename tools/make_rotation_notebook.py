@@ -25,10 +25,10 @@ from IPython.display import Image, display
 
 from periodic_ocp import load_problem, solve
 from periodic_ocp.baselines.lmdp import solve_lmdp
-from periodic_ocp.period_search import free_period
+from periodic_ocp.studies.period_search import free_period
 from periodic_ocp.plotting import plot_cycle, plot_period_search, wrapped_path
-from periodic_ocp.policy import make_policy
-from periodic_ocp.simulate import simulate, simulate_result
+from periodic_ocp.control.policies import make_policy
+from periodic_ocp.simulation.simulate import simulate, simulate_result
 
 FIG_DIR = os.environ.get("PERIODIC_OCP_FIG_DIR", "figures")
 os.makedirs(FIG_DIR, exist_ok=True)
@@ -37,12 +37,12 @@ print(problem.name, "winding:", problem.winding, "closure_c:", problem.closure_c
 md("## The ring")
 code("""result = solve(problem, seed=0)
 print(result.status.value, "-", result.message)
-print(f"{result.iterations} iterations, {result.solve_seconds * 1e3:.1f} ms; mean-cycle cost rate {result.cost_rate:.4f}")
+print(f"{result.iterations} iterations, {result.solve_seconds * 1e3:.1f} ms; mean-cycle cost rate {result.mean_cycle_rate:.4f}")
 print(f"omega on the cycle: {result.means[:, 1].min():.3f} (over the top) to {result.means[:, 1].max():.3f}")
 assert result.converged""")
 md("## The closed loop under the model's noise, the angle wrapped")
 code("""roll = simulate_result(result, problem, "nearest", steps=3000, rollouts=4, seed=1, keep_states=True)
-print(f"nearest law: cost rate {roll.cost_rate:.4f} +- {roll.cost_rate_stderr:.3f}, fates {roll.summary()['fates']}")
+print(f"nearest law: cost rate {roll.closed_loop_rate:.4f} +- {roll.closed_loop_stderr:.3f}, fates {roll.summary()['fates']}")
 print(f"theta winds at {roll.rotation_rate['theta']:.4f} rad per unit time "
       f"({roll.rotation_rate['theta'] / (2 * np.pi):.4f} turns); the cycle's own: {2 * np.pi / result.period:.4f}")
 print(f"the unwrapped angle at the end: {roll.states[-1, :, 0].round(1)} (about {roll.states[-1, 0, 0] / (2 * np.pi):.0f} turns)")
@@ -72,7 +72,7 @@ rows += [(f"{kind}, {gains} gains", make_policy(result, problem, kind, gains))
                              ("mixture", "chain"), ("clock", "chain"))]
 for name, pol in rows:
     r = simulate(problem, pol, result.means[0], steps=6000, h=result.h, rollouts=6, seed=7, burn_in=result.N)
-    print(f"{name:34s} {r.cost_rate:.4f} +- {r.cost_rate_stderr:.4f} ({100 * (r.cost_rate / grid.cost_rate - 1):+.1f} %), "
+    print(f"{name:34s} {r.closed_loop_rate:.4f} +- {r.closed_loop_stderr:.4f} ({100 * (r.closed_loop_rate / grid.cost_rate - 1):+.1f} %), "
           f"turning at {r.rotation_rate['theta']:.3f}")""")
 md("""## A free period
 
@@ -87,7 +87,7 @@ def criterion(T):
     r = solve(problem, problem.N, T, seed=0)
     roll = simulate_result(r, problem, "nearest", steps=10 * r.N, rollouts=4, seed=2024, burn_in=r.N,
                            integrator="rk4", substeps=4)
-    return T, roll.cost_rate, r.cost_rate
+    return T, roll.closed_loop_rate, r.mean_cycle_rate
 
 scan = [criterion(float(T)) for T in np.geomspace(2.5, 6.0, 6)]
 for T, closed, cycle in scan:
@@ -102,7 +102,7 @@ first-order motor filters that take the noise, the cost asking the first link to
 both angles wind, and the closure turns the first once per period. Solved by its plan (Ipopt on the
 exact singular-noise ring). The default seed finds the cycle with the elbow folded back.""")
 code("""from periodic_ocp import load_plan
-from periodic_ocp.robustness import perturbation_study
+from periodic_ocp.studies.robustness import perturbation_study
 
 dp = load_problem("double_pendulum")
 dp_result = solve(dp, seed=0, plan=load_plan("double_pendulum"))
@@ -113,7 +113,7 @@ assert dp_result.converged
 for integrator, substeps in (("euler", 1), ("rk4", 4)):
     roll = simulate_result(dp_result, dp, "nearest", steps=2000, rollouts=6, seed=2024,
                            integrator=integrator, substeps=substeps)
-    print(f"{integrator} / {substeps}: fates {roll.summary()['fates']}, cost rate {roll.cost_rate:.2f}, "
+    print(f"{integrator} / {substeps}: fates {roll.summary()['fates']}, cost rate {roll.closed_loop_rate:.2f}, "
           f"q1 at {roll.rotation_rate['q1']:.2f} rad/s (the ring's {2 * np.pi / dp_result.period:.2f}), "
           f"q2 at {roll.rotation_rate['q2']:.3f}")
 study = perturbation_study(dp_result, dp, magnitudes=[0.3, 1.0], runs=6, periods=3, integrators=(("euler", 1),))

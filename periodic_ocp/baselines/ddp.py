@@ -33,12 +33,12 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from ..discrete import DiscreteModel
-from ..errors import InputError
-from ..fastcall import BufferedFunction
-from ..result_types import Status
-from ..validation import choice, finite_float, finite_vector, integer, positive_float, validate_guess
 from .run import TrajectoryRun
+from ..compiled.fastcall import BufferedFunction
+from ..errors import InputError
+from ..results.status import Status
+from ..ring.euler_model import DiscreteModel
+from ..validation import choice, finite_float, finite_vector, integer, positive_float, validate_guess
 
 INSTALL_HINT = ("the DDP baselines need Crocoddyl, an optional extra: install it with "
                 "pip install 'periodic_ocp[ddp]' (or pip install crocoddyl)")
@@ -275,7 +275,7 @@ def solve_horizon(model: DiscreteModel, x0, steps: int, *, terminal_weight: floa
     (``terminal_target`` defaults to ``x0``: the final-cost attachment; weight 0 is the plain
     long horizon), plus ``g^T e + 1/2 e^T H e`` with ``terminal_gradient`` g (n,) and
     ``terminal_hessian`` H (n, n, symmetric) when given: a quadratic
-    cost-to-go, such as the ring's (:func:`periodic_ocp.gains.riccati_pass`). ``us_init``
+    cost-to-go, such as the ring's (:func:`periodic_ocp.solver.gains.riccati_pass`). ``us_init``
     (steps, m) defaults to zeros; the states start from their rollout, or from ``xs_init``
     (steps + 1, n; its first row is replaced by x0), an infeasible start that FDDP closes. ``tol`` is FDDP's
     ``th_stop`` (its stopping quantity is the squared norm of the control gradient, summed over

@@ -7,7 +7,7 @@ from typing import Any, Optional
 
 import numpy as np
 
-from ..result_types import Status
+from ..results.status import Status
 
 
 @dataclasses.dataclass(frozen=True)

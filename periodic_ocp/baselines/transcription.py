@@ -20,11 +20,11 @@ from typing import Optional
 import casadi as ca
 import numpy as np
 
-from ..discrete import DiscreteModel
-from ..ipopt import IPOPT_STATUS, IterationClock
-from ..result_types import Status
-from ..validation import finite_vector, integer, validate_guess
 from .run import TrajectoryRun
+from ..results.status import Status
+from ..ring.euler_model import DiscreteModel
+from ..solver.ipopt import IPOPT_STATUS, IterationClock
+from ..validation import finite_vector, integer, validate_guess
 
 
 def solve_transcription(model: DiscreteModel, N: int, X0, U0=None, *, closure_P=None, closure_c=None,

@@ -1,18 +1,13 @@
-"""The compiled-code layer: C generation of the ring's and the discrete models' CasADi Functions,
-their on-disk cache and provenance records, loading and checking the libraries, and the rings and
-controlled models built in this process.
+"""Compiled code: C generation of CasADi Functions, compiled once and cached on disk (their
+provenance, integrity records and build directories), the compile queue and its worker
+processes, the checks that a loaded library computes the Function it stands for, and fast
+buffer calls of CasADi Functions. The rings and controlled models built on this layer are in
+:mod:`periodic_ocp.ring`.
 
 Modules: :mod:`~periodic_ocp.compiled.codegen` (C generation, the cache, background compiles),
-:mod:`~periodic_ocp.compiled.checks` (checks of a loaded library),
-:mod:`~periodic_ocp.compiled.libraries` (a ring's libraries and its compiled evaluators),
-:mod:`~periodic_ocp.compiled.models` (the compiled controlled models),
-:mod:`~periodic_ocp.compiled.rings` (the in-process ring cache, rebinding, the gains' models).
+:mod:`~periodic_ocp.compiled.keys` (cache directory, compiler, provenance),
+:mod:`~periodic_ocp.compiled.integrity` (digests), :mod:`~periodic_ocp.compiled.pool` (the queue),
+:mod:`~periodic_ocp.compiled.worker` (one compile in a process of its own),
+:mod:`~periodic_ocp.compiled.tmpdirs` (build directories), :mod:`~periodic_ocp.compiled.checks`
+(checks of a loaded library), :mod:`~periodic_ocp.compiled.fastcall` (buffer calls).
 """
-
-from .codegen import cancel_compiles
-from .libraries import CompiledEvaluators, compiled_ring
-from .models import compiled_model
-from .rings import can_rebind, compile_seconds, gains_model, rebind, ring_for, start_compiles
-
-__all__ = ["ring_for", "start_compiles", "gains_model", "compile_seconds", "rebind", "can_rebind",
-           "compiled_ring", "compiled_model", "CompiledEvaluators", "cancel_compiles"]

@@ -73,7 +73,7 @@ def curvature_agrees(deriv: ca.Function, curv: ca.Function, n: int, m: int, thet
                      delta: float = 1e-6) -> bool:
     """Whether ``curv`` computes the second derivatives of ``lam^T f`` that central differences
     of ``deriv``'s ``Fx`` and ``Fu`` give along one random direction (to 1e-5 relative): the
-    check of a discrete model's curvature library (:class:`periodic_ocp.discrete.DiscreteModel`)
+    check of a discrete model's curvature library (:class:`periodic_ocp.ring.euler_model.DiscreteModel`)
     against its checked derivatives library. Both take theta (k,) last (the compiled, parametric
     Functions); states have n entries, controls m."""
     if (deriv.n_in(), curv.n_in(), curv.n_out()) != (3, 4, 3) or curv.size1_in(2) != n:

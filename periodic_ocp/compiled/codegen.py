@@ -22,7 +22,7 @@ check instead, and the caller builds symbolically only when that fails.
 Compiles can run side by side (:func:`start_compile`): the C is generated in the caller's
 thread, the compiler runs in a worker process (:mod:`periodic_ocp.compiled.worker`, up to
 :func:`compile_jobs` at once), and the :func:`compiled` that needs the library waits for it, or
-(``compile="background"``, :mod:`periodic_ocp.compiled.background`) the ring polls for it between
+(``compile="background"``, :mod:`periodic_ocp.ring.background`) the ring polls for it between
 iterations without waiting. A first run of the walker compiles three
 large libraries for three objects it builds one after the other (the Ipopt ring, the floor ring,
 the gains' controlled model); started together they share the cores instead of queueing (on two
@@ -64,8 +64,8 @@ import casadi as ca
 from . import tmpdirs
 from .checks import agrees
 from .integrity import reject, trusted, usable, write_record
-from .keys import (DEFAULT_FLAGS, OPTIMISED_NICE, QUICK_FLAGS, QUICK_MIN_MB, cache_dir, compiler,  # noqa: F401
-                   function_key, provenance, record_path, recorded_key, serialised_key, source_of)
+from .keys import (DEFAULT_FLAGS, OPTIMISED_NICE, QUICK_FLAGS, QUICK_MIN_MB, cache_dir, compiler,
+                   function_key, record_path, recorded_key, serialised_key)
 from .pool import DaemonPool, compile_jobs
 from .tmpdirs import STALE_SECONDS, TMP_PREFIX
 

@@ -15,8 +15,8 @@ from typing import Optional
 import casadi as ca
 import numpy as np
 
-from ..errors import InputError
 from .integrity import reject
+from ..errors import InputError
 
 # -O1: on the walker's exact edge Hessians (a 6.6 MB library) -O2 took 1174 s to compile against
 # about 160 s, and evaluated no faster (60.4 against 54.1 ms for the 80 edges)

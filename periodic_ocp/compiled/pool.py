@@ -1,7 +1,7 @@
 """How many compilers run at once, and in what order: the compile queue of one process.
 
 Compiles are queued by priority, then in the order they were asked for. ``compile="background"``
-asks for each large library twice (:mod:`periodic_ocp.compiled.background`): a quick build at
+asks for each large library twice (:mod:`periodic_ocp.ring.background`): a quick build at
 ``-O0`` first (priority 0), so that a first solve leaves the virtual machine within seconds, and
 the optimised build after every quick one (priority 1), which replaces it when it lands.
 """

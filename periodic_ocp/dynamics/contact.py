@@ -89,7 +89,7 @@ import casadi as ca
 import numpy as np
 from scipy import special as _special
 
-from periodic_ocp.errors import InputError
+from ..errors import InputError
 
 __all__ = [
     "ContactParams", "smoothed_ramp", "normal_impulse", "friction_impulse", "contact_impulses",

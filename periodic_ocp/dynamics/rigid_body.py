@@ -273,20 +273,24 @@ class RigidBodyDynamics:
         if self._tree.mass <= 0:
             raise ValueError("the model's moving bodies have zero total mass; the centre of mass is undefined")
 
+    def _mass_average(self, terms) -> ca.SX:
+        """``sum_i sum(terms(i, m_i, h_i)) / M`` over the moving bodies of mass m_i > 0 (h_i: the
+        body's first moment of mass in its frame, M the total mass), each term added in turn."""
+        acc = ca.DM.zeros(3, 1)
+        for i in range(1, self.njoints):
+            m, h, _, _ = self._tree.inertias[i]
+            if m != 0:
+                for term in terms(i, m, ca.DM(h)):
+                    acc = acc + term
+        return acc / self._tree.mass
+
     def center_of_mass(self, q) -> ca.SX:
         """World position (3,) of the centre of mass of all moving bodies."""
         self._check_mass()
 
         def impl(q, fx):
             oM = self._tree.world_transforms(self._tree.local_transforms(q))
-            acc = ca.DM.zeros(3, 1)
-            for i in range(1, self.njoints):
-                m, h, _, _ = self._tree.inertias[i]
-                if m == 0:
-                    continue
-                R, p = oM[i]
-                acc = acc + m * p + ca.mtimes(R, ca.DM(h))
-            return acc / self._tree.mass
+            return self._mass_average(lambda i, m, h: (m * oM[i][1], ca.mtimes(oM[i][0], h)))
         return self._dispatch("com", impl, (q,), (("q", self.nq),))
 
     def center_of_mass_velocity(self, q, v) -> ca.SX:
@@ -297,15 +301,7 @@ class RigidBodyDynamics:
             X = self._tree.local_transforms(q)
             oM = self._tree.world_transforms(X)
             vel = self._tree.velocities(X, v)
-            acc = ca.DM.zeros(3, 1)
-            for i in range(1, self.njoints):
-                m, h, _, _ = self._tree.inertias[i]
-                if m == 0:
-                    continue
-                R, _ = oM[i]
-                vl, va = vel[i]
-                acc = acc + ca.mtimes(R, m * vl + cross(va, ca.DM(h)))
-            return acc / self._tree.mass
+            return self._mass_average(lambda i, m, h: (ca.mtimes(oM[i][0], m * vel[i][0] + cross(vel[i][1], h)),))
         return self._dispatch("com_velocity", impl, (q, v), (("q", self.nq), ("v", self.nv)))
 
     def functions(self) -> Dict[str, ca.Function]:

@@ -5,14 +5,15 @@ suggested plan, metrics and drawing) out, by :func:`build`.
 The parts, in the order the data flows: :mod:`.spec` (the spec's dataclasses), :mod:`.robot`
 (the model loaded, its base made planar or fixed, names checked), :mod:`.expressions` (the
 CasADi drift, noise, cost and contact forces), :mod:`.build` (the Problem and its fall test),
-:mod:`.plan` (the contact-smoothing recipe), :mod:`.metrics` and :mod:`.drawing`.
+:mod:`.contact_recipe` (the contact-smoothing recipe), :mod:`.metrics` and :mod:`.drawing`.
 """
 
 from .build import FallTest, Legged, build
+from .contact_recipe import CONTACT_HOMOTOPY, contact_recipe
 from .expressions import RUNTIME_PARAMS, Terms
-from .plan import CONTACT_HOMOTOPY, contact_recipe
 from .robot import Robot, load_model, resolve
-from .spec import Actuation, Base, Clearance, ContactPoint, Cost, Fall, Ground, Height, LeggedSpec, Ranges, describe
+from .spec import (Actuation, Base, Clearance, ContactPoint, Cost, Fall, Ground, Height, LeggedSpec, Ranges,
+                   describe)
 
 __all__ = [
     "LeggedSpec", "Base", "Actuation", "ContactPoint", "Ground", "Ranges", "Cost", "Height", "Clearance", "Fall",

@@ -17,13 +17,16 @@ from typing import Mapping, Optional
 import casadi as ca
 import numpy as np
 
+from ..dynamics import RigidBodyDynamics
 from ..errors import InputError
-from ..plan import SolvePlan
-from ..problem import Problem, problem_from_expressions
+from .contact_recipe import SOLVER_DEFAULTS, contact_recipe
+from .drawing import draw_gait
 from .expressions import RUNTIME_PARAMS, LeggedFunctions, legged_functions
-from .plan import SOLVER_DEFAULTS, contact_recipe
+from .metrics import gait_metrics
 from .robot import Robot, resolve
 from .spec import LeggedSpec, describe
+from ..problem.plan import SolvePlan
+from ..problem.problem import Problem, problem_from_expressions
 
 
 class FallTest:
@@ -73,7 +76,7 @@ class Legged:
         spec: the :class:`.spec.LeggedSpec`; robot: its resolved :class:`.robot.Robot`.
         problem: the ring :class:`periodic_ocp.Problem` (runtime parameters ``speed`` and
             ``contact_s``).
-        plan: the suggested :class:`periodic_ocp.plan.SolvePlan`: Ipopt along a homotopy in the
+        plan: the suggested :class:`periodic_ocp.problem.plan.SolvePlan`: Ipopt along a homotopy in the
             contact smoothing, then Newton for the posterior (:func:`.plan.contact_recipe`).
         standing: the standing state (n,) (the spec's pose, the lowest contact point on the
             ground, still).
@@ -94,7 +97,7 @@ class Legged:
 
     @property
     def weight(self) -> float:
-        """The robot's total weight (N): its masses times |g|."""
+        """The robot's total weight (N): its masses times ``|g|``."""
         m = self.robot.model
         return float(sum(i.mass for i in m.inertias) * np.linalg.norm(m.gravity.linear))
 
@@ -108,13 +111,11 @@ class Legged:
         return out.reshape(nc, X.shape[0], 2).transpose(1, 0, 2)
 
     def metrics(self, X: np.ndarray, problem: Optional[Problem] = None, **options) -> dict:
-        """:func:`.metrics.gait_metrics` of the cycle X (N, n) (imported lazily)."""
-        from .metrics import gait_metrics
+        """:func:`periodic_ocp.legged.metrics.gait_metrics` of the cycle X (N, n)."""
         return gait_metrics(self, X, problem=problem, **options)
 
     def draw(self, X: np.ndarray, png=None, gif=None, **options):
-        """:func:`.drawing.draw_gait` of the cycle X (N, n)."""
-        from .drawing import draw_gait
+        """:func:`periodic_ocp.legged.drawing.draw_gait` of the cycle X (N, n)."""
         return draw_gait(self, X, png=png, gif=gif, **options)
 
 
@@ -157,7 +158,6 @@ def _standing(robot: Robot, spec: LeggedSpec, fall_frame: str):
 
 
 def _fall_test(robot: Robot, spec: LeggedSpec, fall_frame: str, standing_height: float, leg: float) -> FallTest:
-    from ..dynamics import RigidBodyDynamics
     rb = RigidBodyDynamics(robot.model)
     qr = ca.SX.sym("qr", robot.npos)
     q = ca.vertcat(0, qr) if robot.nb == 3 else qr

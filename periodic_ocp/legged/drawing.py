@@ -16,7 +16,7 @@ from typing import Optional
 import numpy as np
 
 from ..errors import InputError
-from ..problem import Problem
+from ..problem.problem import Problem
 
 # forces below this share of the weight draw no arrow: a smoothed contact always carries a trace
 # of force, and a forest of stubs hides the figure
@@ -163,94 +163,113 @@ def draw_gait(legged, X: np.ndarray, png=None, gif=None, frames: int = 8, cycles
     Xs = unfold(legged, X, cycles)
     if png is None and gif is None:
         return []
-    K, nb = Xs.shape[0], legged.robot.nb
-    period = legged.problem.period * cycles
-    pts = stick_points(legged, Xs, period)
-    lines, chains = _segments(legged)
-    forces = None if problem is None else legged.contact_forces(Xs, problem)  # (K, ncontacts, 2)
-
+    scene = _Scene(legged, Xs, cycles, problem, force_scale)
     import matplotlib  # lazy: matplotlib's start-up is not for those who only solve
     matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
-    from matplotlib import animation
-    from matplotlib.lines import Line2D
+    written = []
+    if png is not None:
+        written.append(_strip(scene, png, frames, cycles))
+    if gif is not None:
+        written.append(_movie(scene, gif))
+    return written
 
-    ground, feet = legged.spec.ground.height, legged.robot.contact_frames
-    allx = np.stack([p[:, 0] for p in pts.values()], axis=1)  # (K, points)
-    allz = np.stack([p[:, 1] for p in pts.values()], axis=1)
-    size = max(float(np.ptp(allx, axis=1).max()), float(np.ptp(allz, axis=1).max()), 1e-9)
-    margin = 0.25 * size
-    # the ground in view unless it is far below (a fixed base hung high)
-    z_lo = (min(allz.min(), ground) if ground > allz.min() - size else allz.min()) - margin
-    z_hi = max(allz.max(), ground) + margin
 
-    def figure(ax, alpha=1.0):
+class _Scene:
+    """A drawing's content: the stick figure's points over the unfolded nodes, its segments and
+    chains, the contact forces, and the view's extent."""
+
+    def __init__(self, legged, Xs: np.ndarray, cycles: int, problem: Optional[Problem], force_scale: float):
+        self.legged, self.force_scale = legged, force_scale
+        self.K = Xs.shape[0]
+        self.period = legged.problem.period * cycles
+        self.pts = stick_points(legged, Xs, self.period)
+        self.lines, self.chains = _segments(legged)
+        self.forces = None if problem is None else legged.contact_forces(Xs, problem)  # (K, ncontacts, 2)
+        self.ground, self.feet = legged.spec.ground.height, legged.robot.contact_frames
+        self.allx = np.stack([p[:, 0] for p in self.pts.values()], axis=1)  # (K, points)
+        allz = np.stack([p[:, 1] for p in self.pts.values()], axis=1)
+        self.size = max(float(np.ptp(self.allx, axis=1).max()), float(np.ptp(allz, axis=1).max()), 1e-9)
+        self.margin = 0.25 * self.size
+        # the ground in view unless it is far below (a fixed base hung high)
+        self.z_lo = (min(allz.min(), self.ground) if self.ground > allz.min() - self.size else allz.min()) - self.margin
+        self.z_hi = max(allz.max(), self.ground) + self.margin
+
+    def artists(self, ax, alpha: float = 1.0):
         """The figure's artists on ``ax``, and ``pose(k, dx)`` that moves them to node k: a GIF
         updates the same artists, as redrawing the axes from scratch costs most of a frame."""
-        segs = [(a, b, ax.plot([], [], "-", color=c, lw=lw, alpha=alpha)[0]) for a, b, c, lw in lines]
+        segs = [(a, b, ax.plot([], [], "-", color=c, lw=lw, alpha=alpha)[0]) for a, b, c, lw in self.lines]
         dots = ax.plot([], [], "o", color="k", ms=3, alpha=alpha)[0]
-        z = np.zeros(len(feet))
-        arrows = None if forces is None else ax.quiver(
+        z = np.zeros(len(self.feet))
+        arrows = None if self.forces is None else ax.quiver(
             z, z, z, z, angles="xy", scale_units="xy", scale=1.0, color="tab:green", alpha=alpha, width=0.005,
             headwidth=4, minlength=0.0)
 
         def pose(k, dx=0.0):
-            p = {key: v[k] + (dx, 0.0) for key, v in pts.items()}
+            p = {key: v[k] + (dx, 0.0) for key, v in self.pts.items()}
             for a, b, line in segs:
                 line.set_data([p[a][0], p[b][0]], [p[a][1], p[b][1]])
-            at = np.array([p[c] for c in feet])
+            at = np.array([p[c] for c in self.feet])
             dots.set_data(at[:, 0], at[:, 1])
             if arrows is not None:
-                f = forces[k] / force_scale
-                f[np.hypot(*forces[k].T) < _TINY_FORCE * legged.weight] = 0.0
+                f = self.forces[k] / self.force_scale
+                f[np.hypot(*self.forces[k].T) < _TINY_FORCE * self.legged.weight] = 0.0
                 arrows.set_offsets(at)
                 arrows.set_UVC(f[:, 0], f[:, 1])
         return pose
 
-    def frame(ax, title):
-        ax.axhline(ground, color="0.3", lw=1)
-        ax.set_ylim(z_lo, z_hi)
+    def frame(self, ax, title: str):
+        """The ground, the vertical extent, the legend and the title on ``ax``; the title's artist."""
+        from matplotlib.lines import Line2D
+        ax.axhline(self.ground, color="0.3", lw=1)
+        ax.set_ylim(self.z_lo, self.z_hi)
         ax.set_aspect("equal")
-        handles = [Line2D([], [], color=c, lw=2, label=name) for name, c in chains]
-        if forces is not None:
+        handles = [Line2D([], [], color=c, lw=2, label=name) for name, c in self.chains]
+        if self.forces is not None:
             handles.append(Line2D([], [], color="tab:green", lw=1.2, label="contact force"))
         ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7, frameon=False)
         return ax.set_title(title)
 
-    written = []
-    if png is not None:
-        # a fixed base stays put: its snapshots side by side, else they would all overlap
-        step = 1.3 * size if nb == 0 else 0.0
-        fig, ax = plt.subplots(figsize=(12, 3.5))
-        try:
-            for j, k in enumerate(np.linspace(0, K - 1, frames).astype(int)):
-                figure(ax, alpha=0.35 + 0.65 * j / max(frames - 1, 1))(k, dx=j * step)
-            frame(ax, f"{legged.spec.name}: {frames} frames over {cycles} cycle{'s' * (cycles != 1)}")
-            ax.set_xlim(allx.min() - margin, allx.max() + (frames - 1) * step + margin)
-            fig.tight_layout()
-            written.append(_write_atomically(png, lambda tmp: fig.savefig(tmp, dpi=100, format="png")))
-        finally:
-            plt.close(fig)
-    if gif is not None:
-        base, h = pts["base"][:, 0], period / K
-        reach = float(np.abs(allx - base[:, None]).max()) + margin
-        stride = -(-K // _GIF_FRAMES)  # ceil
-        fig, ax = plt.subplots(figsize=(6, 4))
 
-        def movie(tmp):
-            pose, title = figure(ax), frame(ax, f"{legged.spec.name}: t = 0.000")
-            ax.set_xlim(base[0] - reach, base[0] + reach)
-            fig.tight_layout()  # once: a layout per frame would make the axes jitter
-            # the writer by hand, not FuncAnimation: that draws every frame twice
-            writer = animation.PillowWriter(fps=max(1.0, min(50.0, 1.0 / (stride * h))))  # real time if it can
-            with writer.saving(fig, tmp, dpi=100):
-                for k in range(0, K, stride):
-                    pose(k)
-                    ax.set_xlim(base[k] - reach, base[k] + reach)
-                    title.set_text(f"{legged.spec.name}: t = {k * h:.3f}")
-                    writer.grab_frame()
-        try:
-            written.append(_write_atomically(gif, movie))
-        finally:
-            plt.close(fig)
-    return written
+def _strip(scene: _Scene, png: Path, frames: int, cycles: int) -> Path:
+    """The PNG strip of ``frames`` snapshots; its path."""
+    import matplotlib.pyplot as plt
+    # a fixed base stays put: its snapshots side by side, else they would all overlap
+    step = 1.3 * scene.size if scene.legged.robot.nb == 0 else 0.0
+    fig, ax = plt.subplots(figsize=(12, 3.5))
+    try:
+        for j, k in enumerate(np.linspace(0, scene.K - 1, frames).astype(int)):
+            scene.artists(ax, alpha=0.35 + 0.65 * j / max(frames - 1, 1))(k, dx=j * step)
+        scene.frame(ax, f"{scene.legged.spec.name}: {frames} frames over {cycles} cycle{'s' * (cycles != 1)}")
+        ax.set_xlim(scene.allx.min() - scene.margin, scene.allx.max() + (frames - 1) * step + scene.margin)
+        fig.tight_layout()
+        return _write_atomically(png, lambda tmp: fig.savefig(tmp, dpi=100, format="png"))
+    finally:
+        plt.close(fig)
+
+
+def _movie(scene: _Scene, gif: Path) -> Path:
+    """The animated GIF, one frame per node (at most about :data:`_GIF_FRAMES`); its path."""
+    import matplotlib.pyplot as plt
+    from matplotlib import animation
+    name, K = scene.legged.spec.name, scene.K
+    base, h = scene.pts["base"][:, 0], scene.period / K
+    reach = float(np.abs(scene.allx - base[:, None]).max()) + scene.margin
+    stride = -(-K // _GIF_FRAMES)  # ceil
+    fig, ax = plt.subplots(figsize=(6, 4))
+
+    def movie(tmp):
+        pose, title = scene.artists(ax), scene.frame(ax, f"{name}: t = 0.000")
+        ax.set_xlim(base[0] - reach, base[0] + reach)
+        fig.tight_layout()  # once: a layout per frame would make the axes jitter
+        # the writer by hand, not FuncAnimation: that draws every frame twice
+        writer = animation.PillowWriter(fps=max(1.0, min(50.0, 1.0 / (stride * h))))  # real time if it can
+        with writer.saving(fig, tmp, dpi=100):
+            for k in range(0, K, stride):
+                pose(k)
+                ax.set_xlim(base[k] - reach, base[k] + reach)
+                title.set_text(f"{name}: t = {k * h:.3f}")
+                writer.grab_frame()
+    try:
+        return _write_atomically(gif, movie)
+    finally:
+        plt.close(fig)

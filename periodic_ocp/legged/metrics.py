@@ -13,7 +13,9 @@ from typing import Optional
 
 import numpy as np
 
-from ..problem import Problem
+from ..errors import InputError
+from .drawing import unfold
+from ..problem.problem import Problem
 
 # "Loaded" for the loaded slide: a normal force above this share of the cycle's mean total
 # normal force (issue 20's definition). The mean total normal force is the weight when the
@@ -148,9 +150,6 @@ def gait_distance(legged, A: np.ndarray, B: np.ndarray) -> tuple:
     difference between A and B shifted by k nodes, minimised over the shifts (with a mirror
     closure over the two-ring unfolding: a ring started on the other leg is the same gait).
     Returns ``(distance, k)``."""
-    from ..errors import InputError
-    from .drawing import unfold
-
     cycles = 2 if legged.spec.mirror else 1
     SA, SB = unfold(legged, A, cycles), unfold(legged, B, cycles)
     if SA.shape != SB.shape:

@@ -49,15 +49,14 @@ which yields ``Z[j, j]``, ``Z[j+1, j]`` and ``Z[0, j]`` for every j -- the ring'
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 from typing import Any
 
 import numpy as np
 from scipy.linalg import get_lapack_funcs
 
-from ..blas import single_blas_thread
 from ..errors import InputError
+from .threads import single_blas_thread
 
 __all__ = ["BlockLDL", "check_blocks", "dense_from_blocks", "factorize", "selected_inverse"]
 
@@ -69,18 +68,6 @@ _getrf, _getrs = get_lapack_funcs(("getrf", "getrs"), dtype=np.float64)
 # Asymmetry of the diagonal blocks above this (relative to the largest entry) is taken as a
 # layout error rather than rounding.
 _SYMMETRY_RTOL = 1e-8
-
-def _blas_single_thread(enabled: bool = True):
-    """Context limiting BLAS to one thread (or a no-op when ``enabled`` is false).
-
-    The loops here do thousands of k x k products and solves; for such small blocks a
-    multi-threaded BLAS only adds synchronisation overhead (measured: 2.7x to 3x faster at
-    N = 1000 with one core busy, no difference on an idle machine).
-    """
-    if not enabled:
-        return contextlib.nullcontext()
-    return single_blas_thread()
-
 
 def _float_array(field: str, value: Any) -> np.ndarray:
     if np.iscomplexobj(value):
@@ -196,7 +183,7 @@ class BlockLDL:
         vector = b.ndim == 2
         w = b[:, :, None] if vector else b  # b is our own copy: overwritten in place
         L_sub, L_border, lu, piv = self.L_sub, self.L_border, self.lu, self.piv
-        with _blas_single_thread(single_thread):
+        with single_blas_thread(single_thread):
             # Forward substitution with L: the chain recurrence, then node 0 collects the border.
             for j in range(2, n):
                 w[j] -= L_sub[j - 2] @ w[j - 1]
@@ -253,7 +240,7 @@ def factorize(diag: Any, sub: Any, *, single_thread: bool = True) -> BlockLDL:
     S = d[1].copy()         # current diagonal block of node j
     C = s[0].T.copy()       # current coupling A'[0, j], fill included
     S0 = d[0].copy()        # node 0's diagonal block, collecting every elimination's update
-    with _blas_single_thread(single_thread):
+    with single_blas_thread(single_thread):
         for j in range(1, n):
             S = 0.5 * (S + S.T)  # keep D exactly symmetric, so eigvalsh/Sylvester apply
             lu, piv, info = _getrf(S)
@@ -304,7 +291,7 @@ def selected_inverse(diag: Any, sub: Any, factor: BlockLDL | None = None, *,
     eye = np.eye(k)
     S_diag = np.empty((n, k, k))
     S_sub = np.empty((n, k, k))
-    with _blas_single_thread(single_thread):
+    with single_blas_thread(single_thread):
         # D_j^{-1} is formed explicitly only as the leading term of the output block Z[j, j].
         Z00 = _getrs(lu[0], piv[0], eye)[0]
         Z00 = 0.5 * (Z00 + Z00.T)

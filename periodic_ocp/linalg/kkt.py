@@ -1,6 +1,6 @@
 """The ring's KKT system and Hessian shifts, shared by the Newton back end and the posterior stage.
 
-The derivatives ``d`` are a :class:`~periodic_ocp.ring.RingDerivatives` at N nodes of n states
+The derivatives ``d`` are a :class:`~periodic_ocp.ring.likelihood.RingDerivatives` at N nodes of n states
 with r constraints per edge (exact singular-noise mode): ``grad`` (N, n), ``diag`` and ``sub``
 (N, n, n) the block-cyclic Hessian, ``constraints`` (N, r), ``jac_self`` and ``jac_next``
 (N, r, n) the constraint Jacobians ``dc_i/dx_i`` and ``dc_i/dx_{i+1}``.
@@ -15,7 +15,7 @@ import numpy as np
 from .blocks import dense_from_blocks
 
 if TYPE_CHECKING:  # annotations only: the ring sits above this layer
-    from ..ring import Ring, RingDerivatives
+    from ..ring.likelihood import Ring, RingDerivatives
 
 
 def kkt_blocks(d: RingDerivatives, shift: float = 0.0):

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ...problem import Problem
+from ...problem.problem import Problem
 from . import model as wm
 from .metrics import body_weight, unfold
 from .problem import CONTACT_FRAMES, contact_forces

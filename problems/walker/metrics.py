@@ -7,9 +7,10 @@ from __future__ import annotations
 import numpy as np
 
 from ...legged import metrics as generic
-from ...problem import Problem
+from ...legged.drawing import unfold as unfold_cycles
+from ...problem.problem import Problem
 from . import model as wm
-from .problem import CONTACT_FRAMES, legged_of
+from .problem import legged_of
 
 
 def gait_metrics(X: np.ndarray, period: float, contact_height: float = 0.01, problem: Problem = None,
@@ -36,7 +37,6 @@ def gait_metrics(X: np.ndarray, period: float, contact_height: float = 0.01, pro
 def unfold(X: np.ndarray, steps: int = 2) -> np.ndarray:
     """The mirror ring's one step (N, 23) unfolded into ``steps`` steps (steps N, 23): each next
     step is the previous one with the legs swapped (``P x``)."""
-    from ...legged.drawing import unfold as unfold_cycles
     return unfold_cycles(legged_of(), X, steps)
 
 

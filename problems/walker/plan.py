@@ -6,14 +6,14 @@ from __future__ import annotations
 import inspect
 
 from ...errors import InputError
-from ...legged.plan import CONTACT_HOMOTOPY, SOLVER_DEFAULTS, contact_recipe
-from ...plan import SolvePlan
-from ...validation import positive_float
+from ...legged.contact_recipe import CONTACT_HOMOTOPY, SOLVER_DEFAULTS, contact_recipe
+from ...problem.plan import SolvePlan
 from .problem import make_problem
+from ...validation import positive_float
 
 # The recipe's homotopy, its Ipopt stages (without second-order corrections, which made the
 # filter cycle here) and the final stage's solver defaults are the legged builder's
-# (periodic_ocp.legged.plan, where the reasons are), measured on this walker.
+# (periodic_ocp.legged.contact_recipe, where the reasons are), measured on this walker.
 # DDP from the ring's cycle with the exact backward pass: with compare()'s own defaults (a rollout
 # of zero controls, 2000 iterations) DDP ran 725 iterations without converging on the walker,
 # from the ring in 68 (benchmarks/bench_compare.py)
@@ -28,7 +28,7 @@ def gait_recipe(contact_s: float = 0.3, homotopy: bool = True, first_s: float = 
     eps = 1e-6 for the posterior. ``homotopy=False`` drops the homotopy: for a start that is
     already a gait of a neighbouring problem (a step of a sweep in speed, say), where Ipopt on the
     problem itself starts inside the gait's basin. Every Ipopt stage runs without second-order
-    corrections (``max_soc=0``, see :data:`periodic_ocp.legged.plan.IPOPT_STAGE`).
+    corrections (``max_soc=0``, see :data:`periodic_ocp.legged.contact_recipe.IPOPT_STAGE`).
 
     Why (docs, the walker, has the measurements): the coupled heel-toe contact makes the
     likelihood very stiff and multimodal at s = 0.3. Started there, Ipopt reached a different gait

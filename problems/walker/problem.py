@@ -77,10 +77,11 @@ import functools
 import numpy as np
 
 from ...errors import InputError
-from ...legged import Actuation, Clearance, ContactPoint, Cost, Fall, Ground, Height, Legged, LeggedSpec, Ranges, build
-from ...problem import Problem
-from ...validation import finite_float, positive_float
+from ...legged import (Actuation, Clearance, ContactPoint, Cost, Fall, Ground, Height, Legged, LeggedSpec,
+                       Ranges, build)
+from ...problem.problem import Problem
 from . import model as wm
+from ...validation import finite_float, positive_float
 
 POSITION_NAMES = ("z", "pitch", "left_hip", "left_knee", "left_ankle", "right_hip", "right_knee", "right_ankle")
 VELOCITY_NAMES = ("vx", "vz", "pitch_rate", "left_hip_rate", "left_knee_rate", "left_ankle_rate",
@@ -230,7 +231,7 @@ def make_problem(N: int = 80, period: float = 1.0, closure: str = "mirror", spee
     The problem's ``fall_test`` is :func:`.metrics.fall_test`: the trunk tip below half its
     standing height, or a heel or toe more than :data:`.metrics.FALL_PENETRATION` (5 % of the
     leg) below the ground. The simulator stops a rollout there as ``"fallen"``
-    (:class:`periodic_ocp.simulate.Rollouts`), before the sinking body becomes a numerical
+    (:class:`periodic_ocp.simulation.simulate.Rollouts`), before the sinking body becomes a numerical
     blow-up."""
     if closure not in ("mirror", "stride"):
         raise InputError("closure", f"must be 'mirror' or 'stride', got {closure!r}")

@@ -1,0 +1,58 @@
+"""``periodic-ocp lmdp``, ``plot`` and ``compare``: the grid baseline, a result's figures and the
+comparison report."""
+
+from __future__ import annotations
+
+import sys
+
+from ..baselines.lmdp import solve_lmdp
+from .common import EXIT_NOT_CONVERGED, EXIT_OK, emit, load_problem_spec
+from ..plotting import save_result_figures
+from ..results.provenance import check_result_source
+from ..results.result import RingResult
+from ..studies.compare import RingNotConverged, compare
+from ..studies.compare_report import write_report
+
+
+def lmdp_command(args) -> int:
+    problem, _ = load_problem_spec(args.problem, dict(args.param))
+    res = solve_lmdp(problem, grid=args.grid, bounds=tuple(args.bounds), dt=args.dt)
+    summary = res.to_dict()
+    text = (f"grid {res.grid}x{res.grid}, dt {res.dt:g}: optimal average cost rate {res.cost_rate:.6g} "
+            f"(eigenvalue {res.eigenvalue:.10g}); eigensolve {res.eig_seconds:.2f} s, "
+            f"build {res.build_seconds:.2f} s, {res.nnz} nonzeros")
+    emit(args, summary, text)
+    return EXIT_OK
+
+
+def plot_command(args) -> int:
+    result = RingResult.load(args.file)
+    # the figures need no problem; a result of a file problem is still refused unless its file
+    # is named and matches, as for every command that reads a result
+    check_result_source(result, args.problem)
+    out_dir = args.out_dir or args.file.parent
+    paths = save_result_figures(result, out_dir, prefix=args.file.stem)
+    emit(args, {"figures": [str(p) for p in paths]}, "\n".join(f"wrote {p}" for p in paths))
+    return EXIT_OK
+
+
+_COMPARE_FLAGS = (("periods", "periods"), ("N", "N"), ("period", "period"), ("seed", "seed"),
+                  ("ddp_hessian", "ddp_hessian"), ("warm_start", "warm_start"),
+                  ("ddp_iterations", "ddp_max_iter"), ("compile", "compile"), ("ddp_starts", "ddp_starts"))
+
+
+def compare_command(args) -> int:
+    problem, plan = load_problem_spec(args.problem, dict(args.param))
+    # only the flags the user gave: the problem's plan, then compare()'s defaults, fill in the rest
+    given = {setting: getattr(args, flag) for flag, setting in _COMPARE_FLAGS if getattr(args, flag) is not None}
+    try:
+        cmp = compare(problem, args.methods, plan=plan, **given,
+                      progress=lambda line: print(line, file=sys.stderr, flush=True))
+    except RingNotConverged as exc:
+        print(f"periodic-ocp compare: {exc}; no report written", file=sys.stderr)
+        return EXIT_NOT_CONVERGED
+    files = write_report(cmp, args.out)
+    failed = [k for k, run in cmp.runs.items() if not run.converged]
+    payload = dict(cmp.summary(), files=files, not_converged=failed)
+    emit(args, payload, f"report: {files['report']}" + (f"; not converged: {', '.join(failed)}" if failed else ""))
+    return EXIT_NOT_CONVERGED if failed else EXIT_OK

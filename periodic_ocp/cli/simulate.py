@@ -1,0 +1,80 @@
+"""``periodic-ocp simulate``: closed-loop rollouts of a result's feedback policy."""
+
+from __future__ import annotations
+
+import math
+
+from .common import EXIT_NOT_CONVERGED, EXIT_OK, emit, result_problem
+from ..errors import InputError
+from ..results.file_format import check_out_path
+from ..results.provenance import check_result_source
+from ..results.result import RingResult
+from ..simulation.simulate import simulate_result
+
+
+def simulate_command(args) -> int:
+    if args.states is not None:  # the states file's target, before any work
+        if args.states.suffix != ".npy":
+            raise InputError("--states", f"must be a file path ending in .npy, got {str(args.states)!r}")
+        args.states = check_out_path(args.states, "--states")
+    elif args.record_every is not None:
+        raise InputError("--record-every", "only applies with --states (without it no states are kept)")
+    record_every = 1 if args.record_every is None else args.record_every
+    result = RingResult.load(args.file)
+    check_result_source(result, args.problem)  # refuse before any other work
+    if not result.converged:
+        raise InputError("file", f"{args.file} holds an unconverged solve (status {result.status.value}): "
+                                 "no feedback law to simulate; re-solve first")
+    if not (math.isfinite(args.neighbourhood) and args.neighbourhood >= 0):
+        raise InputError("--neighbourhood", f"must be a finite number of spreads >= 0 (0: not watched), "
+                                            f"got {args.neighbourhood!r}")
+    if args.neighbourhood_steps is not None and args.neighbourhood_steps < 1:
+        raise InputError("--neighbourhood-steps", f"must be an integer >= 1, got {args.neighbourhood_steps}")
+    if args.neighbourhood == 0 and args.neighbourhood_steps is not None:
+        raise InputError("--neighbourhood-steps", "was given with --neighbourhood 0 (not watched); drop one")
+    for flag, value in (("--horizon", args.horizon), ("--plan-iterations", args.plan_iterations)):
+        if value is not None and value < 1:
+            raise InputError(flag, f"must be an integer >= 1, got {value}")
+    options = {k: v for k, v in (("horizon", args.horizon), ("iterations", args.plan_iterations)) if v is not None}
+    if options and args.policy != "receding":
+        flag = "--horizon" if args.horizon is not None else "--plan-iterations"
+        raise InputError(flag, f"only applies with --policy receding (the {args.policy} policy does not plan)")
+    problem = result_problem(result, args.problem)
+    roll = simulate_result(result, problem, args.policy, steps=args.steps, rollouts=args.rollouts,
+                           seed=args.seed, gains=args.gains, burn_in=args.burn_in, progress=args.progress,
+                           integrator=args.integrator, substeps=args.substeps, record_every=record_every,
+                           states_path=args.states, neighbourhood=args.neighbourhood or None,
+                           neighbourhood_steps=args.neighbourhood_steps, policy_options=options)
+    summary = roll.summary()
+    summary.pop("h")
+    summary.update(gains=args.gains, integrator=args.integrator, substeps=args.substeps,
+                   neighbourhood=args.neighbourhood or None,
+                   neighbourhood_steps=(args.neighbourhood_steps or result.N) if args.neighbourhood else None)
+    text = (f"{args.policy} policy ({args.gains} gains), {roll.rollouts} rollouts x {roll.steps} steps: "
+            f"average cost rate {roll.closed_loop_rate:.5g} +- {roll.closed_loop_stderr:.2g}"
+            + (f" ({int(roll.fallen.sum())} fallen, {int(roll.diverged.sum())} diverged)" if roll.fallen.any()
+               else f" ({int(roll.diverged.sum())} diverged)"))
+    for name, rate in roll.rotation_rate.items():
+        turn = problem.winding[name]
+        text += f"\n  {name} winds at {rate:.5g} per unit time ({rate / turn:.5g} turns)"
+    if roll.diverged.any():
+        how = summary["diverged_why"]
+        words = {"state": "by a numerical blow-up of the state", "control": "by a blow-up of the control",
+                 "neighbourhood": f"by leaving the ring's neighbourhood (farther than {args.neighbourhood:g} "
+                                  f"marginal spreads for {args.neighbourhood_steps or result.N} steps)"}
+        text += "\n  diverged: " + "; ".join(f"{how[w]} {words[w]}" for w in words if how[w])
+    if roll.states_path is not None:
+        shape = list(roll.states.shape)
+        summary.update(states=roll.states_path, states_shape=shape, record_every=record_every)
+        text += (f"\n  states {' x '.join(map(str, shape))} (record_every {record_every}) written to "
+                 f"{roll.states_path}")
+    if roll.fallen.any():
+        when = roll.fate_stride[roll.fallen]
+        text += (f"\n  {int(roll.fallen.sum())} of {roll.rollouts} rollouts fell (the problem's fall test) "
+                 f"after {when.min():.3g} to {when.max():.3g} periods")
+    lost = roll.fate != "ok"  # fallen or diverged: no rollout is left to average
+    if lost.all():
+        what = "diverged" if roll.diverged.all() else "fell or diverged"
+        text += f"\n  every rollout {what}: no average cost rate (exit status 1)"
+    emit(args, summary, text)
+    return EXIT_NOT_CONVERGED if lost.all() else EXIT_OK

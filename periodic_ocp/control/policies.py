@@ -1,0 +1,189 @@
+"""The policies a simulation runs: which node's feedback law applies to a state.
+
+A policy is called as ``policy(X, k) -> U``: states X (R, n) at control step k to controls
+U (R, m) (:class:`Policy`). The clock policy takes node ``k mod N`` (the ring's own clock, from a
+start node per rollout if given); the feed-forward policy plays the cycle's open-loop controls
+on that clock; the time-invariant policies choose the node by the state: the nearest mean
+(Euclidean, or Mahalanobis in the selection precisions of :mod:`periodic_ocp.control.law`) or
+the Gaussian-mixture conditional over all pairwise joints ``p(x_i, x_{i+1})``. The
+receding-horizon policy (:mod:`periodic_ocp.control.receding`) plans instead;
+:func:`periodic_ocp.control.factory.make_policy` builds any of them from a result.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from .law import FeedbackLaw
+from ..errors import InputError
+from ..problem.winding import wrap
+
+LAW_POLICIES = ("nearest", "nearest-mahalanobis", "mixture", "clock")
+
+
+@runtime_checkable
+class Policy(Protocol):
+    """What the simulator runs: ``name``; ``law``, the :class:`~periodic_ocp.control.law.FeedbackLaw`
+    it applies (the simulator's neighbourhood test measures against its nodes);
+    ``running_rows_only``, whether it is given only the running rollouts' rows (a costly policy
+    whose rows are independent: a planner) or every row, the ended ones held where they ended (a
+    policy with per-rollout state, such as start nodes); and the call ``(X (R, n), k) -> U (R, m)``."""
+
+    name: str
+    law: FeedbackLaw
+    running_rows_only: bool
+
+    def __call__(self, X: np.ndarray, k: int) -> np.ndarray: ...
+
+
+class ClockPolicy:
+    """The time-varying law: node ``(start + k) mod N`` at step k (the ring's own clock).
+
+    ``start``: the node at step 0, one for every rollout (an int) or one per rollout ((R,) ints:
+    the robustness study's runs each start on their own node)."""
+
+    name = "clock"
+    running_rows_only = False
+
+    def __init__(self, law: FeedbackLaw, start=0):
+        self.law = law
+        self.start = start if np.isscalar(start) else np.asarray(start, dtype=int)
+
+    def nodes(self, R: int, k: int) -> np.ndarray:
+        """The node (R,) of each of R rollouts at step k."""
+        if np.isscalar(self.start):
+            return np.full(R, (k + self.start) % self.law.N)
+        return (self.start + k) % self.law.N
+
+    def __call__(self, X: np.ndarray, k: int) -> np.ndarray:
+        return self.law.controls(X, self.law.targets(X, self.nodes(X.shape[0], k)))
+
+
+class FeedforwardPolicy(ClockPolicy):
+    """The cycle's open-loop controls on the ring's clock (no feedback), from ``start`` as
+    :class:`ClockPolicy`."""
+
+    name = "feedforward"
+
+    def __init__(self, law: FeedbackLaw, start=0):
+        super().__init__(law, start)
+        self.u = law.feedforward()  # (N', m)
+
+    def __call__(self, X: np.ndarray, k: int) -> np.ndarray:
+        return self.u[self.nodes(X.shape[0], k)]
+
+
+def _quadratic_forms(Lam: np.ndarray, means: np.ndarray, turns=None):
+    """Precompute ``(x - m_i)^T Lam_i (x - m_i)`` for all nodes as three matrix products
+    (vectorised over states and nodes; the policies call this every simulation step). With
+    winding coordinates (``turns`` (n,), 0 elsewhere) the differences are taken modulo the turns,
+    node by node: (R, N, n) differences instead of the expansion."""
+    N, n = means.shape
+    if turns is not None and np.any(turns):
+        return lambda X: _forms_of(_wrapped_differences(X, means, turns), Lam)
+    quad = Lam.reshape(N, n * n).T                      # (n^2, N)
+    lin = -2 * np.einsum("nij,nj->ni", Lam, means).T    # (n, N)
+    const = np.einsum("ni,nij,nj->n", means, Lam, means)
+
+    def forms(X: np.ndarray) -> np.ndarray:
+        XX = np.einsum("ri,rj->rij", X, X).reshape(X.shape[0], n * n)
+        return XX @ quad + X @ lin + const[None, :]     # (R, N)
+
+    return forms
+
+
+def _wrapped_differences(X: np.ndarray, means: np.ndarray, turns: np.ndarray) -> np.ndarray:
+    """``x - m_i`` for every state X (R, n) and node means (N, n), modulo the turns: (R, N, n)."""
+    return wrap(X[:, None, :] - means[None], turns)
+
+
+def _forms_of(D: np.ndarray, Lam: np.ndarray) -> np.ndarray:
+    """``d_ri^T Lam_i d_ri`` for differences D (R, N, n): (R, N)."""
+    return np.einsum("rni,nij,rnj->rn", D, Lam, D)
+
+
+class NearestMeanPolicy:
+    """Time-invariant: the law of the nearest mean, Euclidean or Mahalanobis."""
+
+    running_rows_only = False
+
+    def __init__(self, law: FeedbackLaw, metric: str = "euclidean"):
+        if metric not in ("euclidean", "mahalanobis"):
+            raise InputError("metric", f"must be 'euclidean' or 'mahalanobis', got {metric!r}")
+        self.law, self.metric = law, metric
+        self.name = "nearest" if metric == "euclidean" else "nearest-mahalanobis"
+        n = law.means.shape[1]
+        Lam = law.selection_precisions() if metric == "mahalanobis" else np.broadcast_to(np.eye(n), law.cov.shape)
+        self._forms = _quadratic_forms(np.ascontiguousarray(Lam), law.means, law.turns)
+
+    def select(self, X: np.ndarray) -> np.ndarray:
+        """Index (R,) of the selected node for each state of X (R, n)."""
+        return np.argmin(self._forms(X), axis=1)
+
+    def __call__(self, X: np.ndarray, k: int = 0) -> np.ndarray:
+        return self.law.controls(X, self.law.targets(X, self.select(X)))
+
+
+class MixturePolicy:
+    """Time-invariant: the conditional mean under the Gaussian mixture of the pairwise joints.
+
+    ``E[x' | x] = sum_i w_i(x) (xbar_{i+1} + K_i (x - xbar_i))`` with ``w_i`` proportional to
+    ``N(x; xbar_i, Lambda_i^-1)`` (equal mixture weights: the ring's nodes are equally likely).
+    """
+
+    name = "mixture"
+    running_rows_only = False
+
+    def __init__(self, law: FeedbackLaw):
+        self.law = law
+        self._Lam = law.selection_precisions()
+        sign, logdet = np.linalg.slogdet(self._Lam)
+        self._half_logdet = 0.5 * logdet
+        self._forms = _quadratic_forms(self._Lam, law.means, law.turns)
+        N, n = law.means.shape
+        self._K = law.gains.reshape(N, n * n)
+        # E[x'|x] = (sum_i w_i K_i) x + sum_i w_i b_i with b_i = xbar_{i+1} - K_i xbar_i
+        self._b = law.next_means - np.einsum("nij,nj->ni", law.gains, law.means)
+
+    def weights(self, X: np.ndarray) -> np.ndarray:
+        """Mixture responsibilities (R, N), rows sum to 1."""
+        return self._weights_of(self._forms(X))
+
+    def _weights_of(self, forms: np.ndarray) -> np.ndarray:
+        """The responsibilities (R, N) from the quadratic forms (R, N) of the states."""
+        logw = -0.5 * forms + self._half_logdet[None, :]
+        logw -= logw.max(axis=1, keepdims=True)
+        w = np.exp(logw)
+        return w / w.sum(axis=1, keepdims=True)
+
+    def __call__(self, X: np.ndarray, k: int = 0) -> np.ndarray:
+        R, n = X.shape
+        turns = self.law.turns
+        if np.any(turns):  # each component's target in X's own frame (FeedbackLaw.targets)
+            D = _wrapped_differences(X, self.law.means, turns)  # (R, N, n), for the weights too
+            W = self._weights_of(_forms_of(D, self._Lam))
+            step = self.law.next_means - self.law.means
+            parts = step[None] + np.einsum("nij,rnj->rni", self.law.gains, D) - D
+            return self.law.controls(X, X + np.einsum("rn,rni->ri", W, parts))
+        W = self.weights(X)
+        Kbar = (W @ self._K).reshape(R, n, n)
+        target = np.einsum("rij,rj->ri", Kbar, X) + W @ self._b
+        return self.law.controls(X, target)
+
+
+def policy_for_law(law: FeedbackLaw, kind: str = "nearest"):
+    """The policy of :data:`LAW_POLICIES` named ``kind`` over an existing law (every policy but the
+    receding one, which plans with the result's model:
+    :func:`periodic_ocp.control.factory.make_policy`)."""
+    if kind == "nearest":
+        return NearestMeanPolicy(law, "euclidean")
+    if kind == "nearest-mahalanobis":
+        return NearestMeanPolicy(law, "mahalanobis")
+    if kind == "mixture":
+        return MixturePolicy(law)
+    if kind == "clock":
+        return ClockPolicy(law)
+    raise InputError("policy", f"the policies over a law are {', '.join(LAW_POLICIES)}, not {kind!r}; the receding "
+                               "policy is built from a result (periodic_ocp.control.factory.make_policy)")

@@ -1,0 +1,122 @@
+"""How a problem is best solved: the solver defaults, a staged recipe and comparison settings.
+
+A :class:`Problem` says what the problem is; a :class:`SolvePlan` says how to solve it. A problem
+module exports ``make_problem(**params)`` and, when it has advice, ``solve_plan(**params)`` with
+the same parameters; :func:`periodic_ocp.problem.loading.load_plan` finds it (an empty ``SolvePlan()``
+when the module has none). ``solve(problem, plan=plan)`` applies ``plan.options`` under the
+user's own options, :func:`periodic_ocp.solver.recipe.solve_recipe` runs ``plan.recipe`` and
+:func:`periodic_ocp.studies.compare.compare` takes ``plan.compare`` as the defaults of its settings.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Callable, Mapping, Optional
+
+from ..errors import InputError
+from ..options import Options
+from .problem import Problem
+
+
+@dataclasses.dataclass(frozen=True)
+class RecipeStage:
+    """One stage of a staged solve: solved in turn, each warm-started from the last.
+
+    Fields:
+        label: a short name for logs and reports.
+        options: option values of this stage (names of :class:`Options`), over ``SolvePlan.options``.
+        params: problem parameters of this stage: the stage then solves a variant of the problem,
+            ``problem.with_runtime_params(**params)`` when every name is a runtime parameter (no
+            rebuild), else ``SolvePlan.factory(**{**problem.params, **params})`` (a homotopy in a
+            model parameter). Empty: the problem itself.
+    """
+
+    label: str
+    options: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    params: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+
+    def __post_init__(self):
+        if not isinstance(self.label, str) or not self.label:
+            raise InputError("recipe", f"a stage's label must be a non-empty string, got {self.label!r}")
+        for field in ("options", "params"):
+            value = getattr(self, field)
+            if not isinstance(value, Mapping):
+                raise InputError(f"recipe[{self.label!r}].{field}", f"must be a mapping, got "
+                                                                    f"{type(value).__name__}")
+            object.__setattr__(self, field, dict(value))
+
+
+@dataclasses.dataclass(frozen=True)
+class SolvePlan:
+    """A problem's advice on solving it (immutable, validated on construction).
+
+    options: the problem's solver defaults (names of :class:`Options`), applied by ``solve``
+        under the user's own options.
+    recipe: the stages of a staged solve (:class:`RecipeStage`, or ``(label, options)`` /
+        ``(label, options, params)`` tuples, converted), for problems one continuation cannot
+        carry. The last stage must solve the problem itself (no params). Empty: one solve.
+    compare: defaults of :func:`periodic_ocp.studies.compare.compare`'s keyword settings (a setting the
+        caller gives wins).
+    factory: the problem's factory ``factory(**params) -> Problem``, needed by recipe stages
+        whose params are not runtime parameters.
+    """
+
+    options: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    recipe: tuple = ()
+    compare: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    factory: Optional[Callable[..., Problem]] = dataclasses.field(default=None, repr=False, compare=False)
+
+    def __post_init__(self):
+        if not isinstance(self.options, Mapping):
+            raise InputError("options", "must be a mapping of option names to values")
+        Options.from_mapping(dict(self.options))  # unknown names and bad values fail here
+        object.__setattr__(self, "options", dict(self.options))
+        if not isinstance(self.compare, Mapping):
+            raise InputError("compare", "must be a mapping of compare() settings to values")
+        object.__setattr__(self, "compare", dict(self.compare))
+        if self.factory is not None and not callable(self.factory):
+            raise InputError("factory", "must be callable as factory(**params) -> Problem")
+        if isinstance(self.recipe, (str, bytes, Mapping)) or not hasattr(self.recipe, "__iter__"):
+            raise InputError("recipe", "must be a sequence of stages")
+        stages = tuple(_as_stage(k, stage) for k, stage in enumerate(self.recipe))
+        for k, stage in enumerate(stages):
+            try:
+                Options.from_mapping(self.stage_options(stage))
+            except InputError as e:
+                raise InputError("recipe", f"stage {k} ({stage.label!r}): {e}") from None
+        if stages and stages[-1].params:
+            raise InputError("recipe", f"the last stage ({stages[-1].label!r}) must solve the problem "
+                                       "itself, not a variant with other params")
+        object.__setattr__(self, "recipe", stages)
+
+    def stage_options(self, stage: RecipeStage) -> dict:
+        """The option values of ``stage``: ``{**self.options, **stage.options}``."""
+        return {**self.options, **stage.options}
+
+    def check_for(self, problem: Problem) -> None:
+        """Raise :class:`InputError` (field ``recipe``) if this plan's recipe cannot be run on
+        ``problem``: a stage names a parameter the problem does not have, or changes a factory
+        parameter when the plan has no factory."""
+        names = set(problem.params) | set(problem.runtime_params)
+        for k, stage in enumerate(self.recipe):
+            if not stage.params:
+                continue
+            unknown = sorted(set(stage.params) - names)
+            if unknown:
+                raise InputError("recipe", f"stage {k} ({stage.label!r}): unknown problem params "
+                                           f"{unknown}; this problem's are {sorted(names)}")
+            if self.factory is None and not set(stage.params) <= set(problem.runtime_params):
+                raise InputError("recipe", f"stage {k} ({stage.label!r}) changes the problem's "
+                                           "parameters: the plan needs the problem's factory (factory=)")
+
+
+def _as_stage(k: int, stage) -> RecipeStage:
+    """A recipe entry as a :class:`RecipeStage`: one already, or a ``(label, options)`` pair or
+    ``(label, options, params)`` triple."""
+    if isinstance(stage, RecipeStage):
+        return stage
+    if not (isinstance(stage, (tuple, list)) and len(stage) in (2, 3) and isinstance(stage[0], str)
+            and all(isinstance(part, Mapping) for part in stage[1:])):
+        raise InputError("recipe", f"stage {k} must be a RecipeStage, a (label, options) pair or a "
+                                   "(label, options, problem params) triple of mappings")
+    return RecipeStage(*stage)

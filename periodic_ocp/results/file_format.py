@@ -1,0 +1,282 @@
+"""The result file format (``.npz`` without pickle, JSON metadata), its checks, and safe writes.
+
+File format, version 2: a numpy ``.npz`` archive holding the arrays below plus ``metadata``, a
+0-d unicode array with a JSON object: ``format`` ("periodic_ocp.result"), ``version``, the scalar
+fields, the problem's name, parameters, state names and source (``problem_source``: a registered
+name, or a file path with the SHA-256 of its source), the options, the SHA-256 of every array
+(dtype, shape and bytes) and ``metadata_sha256``, the SHA-256 of the rest of the metadata
+(:func:`metadata_digest`), so a truncated or edited file is refused rather than half-read. The
+checksums prove integrity, not trust: loading a file never runs code, and the problem it names is
+rebuilt by :func:`periodic_ocp.results.provenance.problem_for_result`. ``problem_fingerprint`` (optional:
+files written before it existed leave it out, and load with ``{}``) is what that rebuild is
+checked against: the problem's a(x), B(x), q(x) and sigma at a few of the cycle's nodes
+(:func:`periodic_ocp.results.fingerprint.problem_fingerprint`), so that a result is not used with a problem edited since its solve
+(:func:`periodic_ocp.results.fingerprint.fingerprint_difference`). Files are written to a temporary name
+unique to the writer (``.NAME.<pid>.<random>.tmp`` in the same directory) and renamed over the
+target, so a failed save never leaves a partial file, two concurrent writers never collide, and a
+concurrent reader always loads one complete file or the other. :func:`check_out_path` validates a
+target before any work; :func:`save_with_fallback` keeps a result whose target fails at write time.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import secrets
+import tempfile
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+
+from ..errors import InputError, ResultFileError
+from ..problem.winding import validate as validate_winding
+from .fingerprint import check_fingerprint
+from .status import Status
+
+FORMAT = "periodic_ocp.result"
+VERSION = 2
+HISTORY_KEYS = ("iter", "cost", "grad_inf", "step_inf", "alpha", "reg", "cons_inf", "time", "stage", "period")
+ARRAY_FIELDS = ("means", "controls", "cov", "cov_next", "gains_ring", "gains_chain", "gains_riccati", "multipliers",
+                "closure_P", "closure_c")
+SCALAR_FIELDS = ("message", "iterations", "cost", "mean_cycle_rate", "N", "period", "n", "m", "problem_name",
+                 "problem_params", "state_names", "options", "continuation_periods", "continuation_floors",
+                 "problem_spec", "hessian_nnz", "hessian_shape", "build_seconds", "solve_seconds",
+                 "posterior_seconds", "compile_seconds", "ridge_shift")
+# a field whose key in the metadata is another name: the format keeps the key a file was written with
+METADATA_KEYS = {"mean_cycle_rate": "cost_rate"}
+
+
+def write_result(result, path) -> Path:
+    """Write a :class:`~periodic_ocp.results.result.RingResult` to ``path`` (``.npz``); returns the path.
+    Atomic: all or nothing."""
+    path = Path(path)
+    arrays = {k: getattr(result, k) for k in ARRAY_FIELDS if getattr(result, k) is not None}
+    hist = np.array([[float(h.get(k, np.nan)) for k in HISTORY_KEYS] for h in result.history],
+                    dtype=float).reshape(len(result.history), len(HISTORY_KEYS))
+    arrays["history"] = hist
+    meta = {METADATA_KEYS.get(k, k): _jsonable(getattr(result, k)) for k in SCALAR_FIELDS}
+    meta["runtime_params"] = {k: float(v) for k, v in result.runtime_params.items()}
+    meta["problem_source"] = _jsonable(dict(result.problem_source))
+    meta["problem_fingerprint"] = _jsonable(dict(result.problem_fingerprint))
+    meta["period_search"] = _jsonable(dict(result.period_search))
+    meta["winding"] = {str(k): float(v) for k, v in result.winding.items()}
+    meta.update(format=FORMAT, version=VERSION, status=result.status.value,
+                history_keys=list(HISTORY_KEYS),
+                checksums={k: _digest(v) for k, v in arrays.items()})
+    meta["metadata_sha256"] = metadata_digest(meta)
+    arrays["metadata"] = np.array(json.dumps(meta))
+    _atomic_write(path, arrays)
+    return path
+
+
+def _read_archive(path: Path) -> tuple[dict, dict]:
+    """The metadata and arrays of a result file, checked: a zip archive, JSON metadata of this
+    format and version, every checksum right."""
+    if not path.is_file():
+        raise ResultFileError(path, "no such result file")
+    _check_archive(path)
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            arrays = {k: data[k] for k in data.files}
+    except Exception as exc:  # noqa: BLE001 -- a damaged archive fails in zipfile, zlib or numpy's
+        # header parser (ValueError, BadZipFile, zlib.error, SyntaxError, tokenize.TokenError, ...):
+        # every one of them means the same thing here
+        raise ResultFileError(path, "not a readable .npz result file: not a periodic_ocp result file "
+                                    f"(a damaged archive: {exc.__class__.__name__})") from None
+    if "metadata" not in arrays:
+        raise ResultFileError(path, "no 'metadata' entry: not a periodic_ocp result file")
+    try:
+        meta = json.loads(str(arrays.pop("metadata")))
+    except (json.JSONDecodeError, TypeError) as exc:
+        raise ResultFileError(path, f"metadata is not valid JSON ({exc})") from None
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        raise ResultFileError(path, f"metadata 'format' is {meta.get('format') if isinstance(meta, dict) else None!r}, "
+                                    f"expected {FORMAT!r}")
+    if meta.get("version") != VERSION:
+        raise ResultFileError(path, f"unknown format version {meta.get('version')!r}; this periodic_ocp "
+                                    f"reads version {VERSION}: re-solve or upgrade periodic_ocp")
+    if meta.pop("metadata_sha256", None) != metadata_digest(meta):
+        raise ResultFileError(path, "metadata fails its checksum: file edited or corrupt")
+    sums = meta.get("checksums")
+    if not isinstance(sums, dict) or set(sums) != set(arrays):
+        raise ResultFileError(path, "array list does not match the metadata's checksums: file tampered with")
+    for k, v in arrays.items():
+        if _digest(v) != sums[k]:
+            raise ResultFileError(path, f"array {k!r} fails its checksum: file corrupt or tampered with")
+    return meta, arrays
+
+
+def read_fields(path) -> dict:
+    """The fields of the result in a file written by :func:`write_result` (the keyword arguments of
+    :class:`~periodic_ocp.results.result.RingResult`); raises :class:`ResultFileError` if it is not one."""
+    path = Path(path)
+    meta, arrays = _read_archive(path)
+    missing = [METADATA_KEYS.get(k, k) for k in SCALAR_FIELDS + ("status",) if METADATA_KEYS.get(k, k) not in meta]
+    if missing or "means" not in arrays:
+        raise ResultFileError(path, f"missing fields: {', '.join(missing or ['means'])}")
+    try:
+        status = Status(meta["status"])
+    except ValueError:
+        raise ResultFileError(path, f"unknown status {meta['status']!r}") from None
+    hist = arrays.pop("history", np.zeros((0, len(HISTORY_KEYS))))
+    keys = meta.get("history_keys", list(HISTORY_KEYS))
+    history = tuple(dict(zip(keys, (float(v) for v in row))) for row in hist)
+    fields = {k: meta[METADATA_KEYS.get(k, k)] for k in SCALAR_FIELDS}
+    # optional: a file of a problem without runtime parameters may leave the entry out
+    runtime = meta.get("runtime_params", {})
+    if not isinstance(runtime, dict) or not all(isinstance(v, (int, float)) for v in runtime.values()):
+        raise ResultFileError(path, f"'runtime_params' must map names to numbers, got {runtime!r}")
+    fields["runtime_params"] = dict(runtime)
+    fields["problem_source"] = _source(path, meta.get("problem_source"))
+    fields["problem_fingerprint"] = meta.get("problem_fingerprint", {})
+    search = meta.get("period_search", {})
+    if not isinstance(search, dict):
+        raise ResultFileError(path, f"'period_search' must be a mapping, got {type(search).__name__}")
+    fields["period_search"] = search
+    try:  # the problem's own check of a winding declaration
+        fields["winding"] = validate_winding(meta.get("winding", {}), tuple(meta["state_names"]))
+    except InputError as exc:
+        raise ResultFileError(path, f"'winding' is not a valid declaration: {exc}") from None
+    fields["hessian_shape"] = tuple(fields["hessian_shape"])
+    fields["continuation_periods"] = tuple(fields["continuation_periods"])
+    fields["continuation_floors"] = tuple(fields["continuation_floors"])
+    fields.update({k: arrays.get(k) for k in ARRAY_FIELDS})
+    return dict(status=status, history=history, **fields)
+
+
+def check_result(res, path) -> None:
+    """The checks a loaded result must pass beyond its fields' forms: the arrays' shapes, a
+    converged result's covariance, the fingerprint's form."""
+    N, n = res.N, res.n
+    expect = {"means": (N, n), "controls": (N, res.m), "cov": (N, n, n), "cov_next": (N, n, n),
+              "gains_ring": (N, n, n), "gains_chain": (N, n, n), "gains_riccati": (N, n, n), "closure_P": (n, n), "closure_c": (n,)}
+    for k, shape in expect.items():
+        a = getattr(res, k)
+        if a is not None and a.shape != shape:
+            raise ResultFileError(path, f"array {k!r} has shape {a.shape}, expected {shape}")
+    if res.converged and res.cov is None:
+        raise ResultFileError(path, "status is converged but the covariance blocks are missing")
+    # optional: files written before the fingerprint existed leave it out ({}: not checked)
+    check_fingerprint(path, res.problem_fingerprint, res.N, res.n, res.m)
+
+
+ZIP_MAGIC = (b"PK\x03\x04", b"PK\x05\x06")  # an .npz archive: a zip file, with entries or empty
+
+
+def _check_archive(path: Path) -> None:
+    """Refuse a file that is not a zip archive before numpy guesses at it (as ``.npy`` or pickle)."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(4)
+    except OSError as exc:
+        raise ResultFileError(path, f"cannot be read ({exc.strerror or exc})") from None
+    if head not in ZIP_MAGIC:
+        raise ResultFileError(path, "not a readable .npz result file: not a periodic_ocp result file "
+                                    "(not a zip archive; result files are written by periodic-ocp "
+                                    "solve --out or RingResult.save)")
+
+
+def check_out_path(path, field: str = "out") -> Path:
+    """Validate a result file's target before any work: a non-empty path, not a directory, in an
+    existing directory that this process can create files in (checked by creating and removing
+    a probe file there). Returns it as a Path; raises :class:`InputError` naming ``field``."""
+    if path is None or str(path).strip() == "":
+        raise InputError(field, "is empty; give a file path such as result.npz")
+    path = Path(path)
+    if path.is_dir():
+        raise InputError(field, f"{str(path)!r} is a directory; give a file path such as "
+                                f"{str(path / 'result.npz')!r}")
+    parent = path.parent
+    if not parent.is_dir():
+        raise InputError(field, f"the directory {str(parent)!r} does not exist; create it first "
+                                "(mkdir -p) or choose another path")
+    try:
+        fd, probe = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".probe", dir=parent)
+    except OSError as exc:
+        raise InputError(field, f"cannot create files in {str(parent)!r} ({exc.strerror or exc}); "
+                                "choose a writable directory") from None
+    os.close(fd)
+    os.unlink(probe)
+    return path
+
+
+def save_with_fallback(result, path) -> tuple[Path, Optional[str]]:
+    """Save ``result`` to ``path``; if that fails (OSError), save it to a fallback file with a
+    unique name, in the current directory or else the temporary directory, so that the work is
+    not lost. Returns ``(the path written, None)``, or ``(the fallback path, why path failed)``;
+    raises the first OSError when no fallback can be written either."""
+    path = Path(path)
+    try:
+        return result.save(path), None
+    except OSError as exc:
+        first = exc
+    why = f"{first.strerror or first} ({first.__class__.__name__})"
+    for folder in (Path.cwd(), Path(tempfile.gettempdir())):
+        try:
+            fd, name = tempfile.mkstemp(prefix=f"{path.stem or 'result'}.fallback.", suffix=".npz", dir=folder)
+        except OSError:
+            continue
+        os.close(fd)
+        try:
+            return result.save(name), why
+        except OSError:
+            Path(name).unlink(missing_ok=True)
+    raise first
+
+
+def _atomic_write(path: Path, arrays: dict) -> None:
+    """``np.savez`` to a temporary name unique to this writer in ``path``'s directory, then
+    renamed over ``path``; the temporary file is removed if anything fails."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(6)}.tmp")
+    try:
+        with open(tmp, "xb") as fh:
+            np.savez(fh, **arrays)
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def metadata_digest(meta: dict) -> str:
+    """SHA-256 (hex) of a metadata dict without its ``metadata_sha256`` entry, over its JSON
+    with sorted keys."""
+    rest = {k: v for k, v in meta.items() if k != "metadata_sha256"}
+    return hashlib.sha256(json.dumps(rest, sort_keys=True).encode()).hexdigest()
+
+
+def _source(path, source) -> dict:
+    """The metadata's ``problem_source``, checked for its form (see the module docstring)."""
+    if not isinstance(source, dict):
+        raise ResultFileError(path, f"'problem_source' must be an object, got {source!r}")
+    if not source:
+        return {}
+    text = all(isinstance(v, str) for v in source.values())
+    if source.get("kind") == "name" and text and set(source) == {"kind", "name"}:
+        return dict(source)
+    if source.get("kind") == "file" and text and set(source) == {"kind", "path", "factory", "sha256"}:
+        return dict(source)
+    raise ResultFileError(path, f"'problem_source' is neither a registered name nor a file with its "
+                                f"digest: {source!r}")
+
+
+def _digest(a: np.ndarray) -> str:
+    a = np.ascontiguousarray(a)
+    h = hashlib.sha256()
+    h.update(str(a.dtype).encode())
+    h.update(str(a.shape).encode())
+    h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def _jsonable(v):
+    if isinstance(v, dict):
+        return {str(k): _jsonable(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_jsonable(x) for x in v]
+    if isinstance(v, np.generic):
+        return v.item()
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    return v

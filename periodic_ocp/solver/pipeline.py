@@ -1,0 +1,193 @@
+"""The one-period solve: problem -> ring -> mean -> posterior -> gains -> one result object.
+
+Each stage has its own module and a typed result:
+
+1. the ring (:func:`build_ring`): the problem's likelihood as CasADi Functions, compiled when
+   ``options.compile`` (through :mod:`periodic_ocp.compiled`);
+2. the mean (:mod:`periodic_ocp.solver.mean` -> :class:`~periodic_ocp.solver.mean.MeanStage`): the
+   continuation stages on the Newton or Ipopt back end;
+3. the posterior (:mod:`periodic_ocp.solver.posterior` -> :class:`~periodic_ocp.solver.posterior.Posterior`),
+   at a converged mean only: the ridge, the check that it is a minimum and the selected inverse;
+4. the gains (:func:`periodic_ocp.solver.gains.compute_gains` -> :class:`~periodic_ocp.solver.gains.Gains`),
+   from the posterior and the cycle's feed-forward controls;
+5. the result (:class:`~periodic_ocp.results.result.RingResult`).
+
+A staged solve (a problem's recipe of several solves) is :func:`periodic_ocp.solver.recipe.solve_recipe`; a
+free period is :func:`periodic_ocp.studies.period_search.free_period`; :mod:`periodic_ocp.front` chooses
+between the three.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Callable, Optional
+
+import numpy as np
+
+from ..errors import InputError
+from ..options import Options
+from ..problem.plan import SolvePlan
+from ..problem.problem import Problem
+from ..results.fingerprint import problem_fingerprint
+from ..results.result import RingResult
+from ..results.status import Status
+from ..ring.build import can_rebind, compile_seconds, gains_model, rebind, ring_for
+from ..ring.controls import feedforward_controls
+from ..ring.likelihood import Ring
+from .gains import Gains, compute_gains
+from .ipopt import prepare
+from .mean import MeanStage, solve_on_ring
+from .posterior import Posterior, PosteriorFailure, compute_posterior
+from ..validation import validate_N, validate_period
+
+
+def resolve_options(options, plan: Optional[SolvePlan] = None, **overrides) -> Options:
+    """Options from ``plan.options`` (the problem's solver defaults), then ``options`` (a dict on
+    top of them; an ``Options`` object as it is), then keyword overrides."""
+    if isinstance(options, Options):
+        return options.replace(**overrides) if overrides else options
+    if options is None or isinstance(options, dict):
+        merged = dict(plan.options if plan is not None else {})
+        merged.update(options or {})
+        return Options.from_mapping(merged, **overrides)
+    raise InputError("options", f"must be an Options or a dict, got {type(options).__name__}")
+
+
+def build_ring(problem: Problem, N: Optional[int] = None, period: Optional[float] = None,
+               options: Optional[Options | dict] = None, plan: Optional[SolvePlan] = None) -> Ring:
+    """Build the ring likelihood (CasADi Functions) once, for reuse across solves.
+
+    ``options`` as in :func:`solve` (over ``plan.options``). A compiled ring
+    (``options.compile``) is also kept in this process (:func:`periodic_ocp.compiled.ring_for`):
+    building one for the same problem again, or for the problem at other values of its runtime
+    parameters (a sweep in the walker's speed), rebinds the kept ring instead (no symbolic build
+    and no library loads; measured on the walker, about 1 s of each ring build). Rings from the
+    cache share their evaluation buffers: solve with them one at a time, not from several
+    threads at once (separate processes are fine; for threads, build each ring with
+    ``Ring(...)`` directly). The ring's Ipopt NLP (``backend="ipopt"``) and, without exact
+    constraints, the riccati gains' controlled model at its step are built here too."""
+    options = resolve_options(options, plan)
+    problem.check_derivatives()
+    N = problem.N if N is None else validate_N(N)
+    period = problem.period if period is None else validate_period(period)
+    ring = ring_for(problem, N, period, options)
+    ring.hessian_nnz()  # the whole-ring sparsity is part of the one-time build, not of a solve
+    if options.backend == "ipopt":
+        prepare(ring, options)
+    if not ring.exact_constraints:  # the controlled model of the riccati gains, at the final step
+        gains_model(ring, ring.period / ring.N, options)
+    return ring
+
+
+def solve(problem: Problem, N: Optional[int] = None, period: Optional[float] = None, *,
+          X0: Optional[np.ndarray] = None, seed: Optional[int] = None,
+          options: Optional[Options | dict] = None, plan: Optional[SolvePlan] = None,
+          ring: Optional[Ring] = None, callback: Optional[Callable[[dict], None]] = None,
+          **option_overrides) -> RingResult:
+    """The ring at one period: its limit cycle, posterior covariance and feedback gains.
+
+    Args:
+        problem: the :class:`~periodic_ocp.problem.problem.Problem`.
+        N, period: ring size and period (default: the problem's); ``h = period / N``. A free
+            period is a strategy built on this solve: :func:`periodic_ocp.solve` with
+            ``period="free"`` (:mod:`periodic_ocp.front`).
+        X0: initial node states (N, n); default: the problem's generator with ``seed``.
+        options: :class:`~periodic_ocp.options.Options` (used as it is) or a dict, applied over
+            ``plan.options``; ``option_overrides`` on top.
+        plan: the problem's :class:`~periodic_ocp.problem.plan.SolvePlan` (its solver defaults; a
+            staged recipe is run by :func:`periodic_ocp.solver.recipe.solve_recipe`).
+        ring: a ring from :func:`build_ring` to reuse (its N and ring options must match).
+        callback: called every iteration with the history entry plus ``X`` and ``stage``.
+
+    Returns:
+        A :class:`~periodic_ocp.results.result.RingResult`; check ``result.status`` / ``result.converged``.
+    """
+    if isinstance(period, str):
+        raise InputError("period", f"must be a number here, got {period!r}; a free period is "
+                                   "periodic_ocp.solve(problem, period='free')")
+    options = resolve_options(options, plan, **option_overrides)
+    mean = solve_mean(problem, N, period, X0=X0, seed=seed, options=options, ring=ring, callback=callback)
+    return result_from_mean(problem, options, mean)
+
+
+def solve_mean(problem: Problem, N: Optional[int] = None, period: Optional[float] = None, *,
+               X0: Optional[np.ndarray] = None, seed: Optional[int] = None, options: Options,
+               ring: Optional[Ring] = None, callback: Optional[Callable[[dict], None]] = None) -> MeanStage:
+    """The ring (built, or ``ring`` checked and rebound to the problem) and the mean stage on it."""
+    N = validate_N(problem.N if N is None else N)
+    period = validate_period(problem.period if period is None else period)
+    build_seconds = 0.0
+    if ring is None:
+        t0 = time.perf_counter()
+        ring = build_ring(problem, N, period, options)
+        build_seconds = time.perf_counter() - t0
+    else:
+        ring = _check_ring(ring, problem, N, options)
+    return solve_on_ring(problem, ring, period, X0=X0, seed=seed, options=options, callback=callback,
+                         build_seconds=build_seconds)
+
+
+def result_from_mean(problem: Problem, options: Options, mean: MeanStage) -> RingResult:
+    """The stages after the mean -- the posterior and the gains, at a converged mean only -- and
+    the one result object."""
+    ring, X = mean.ring, mean.X
+    status, message = mean.status, mean.message
+    h = mean.period / mean.N
+    controls = feedforward_controls(problem, X, ring.next_states(X), h)
+    t0 = time.perf_counter()
+    post, gains = None, None
+    if status is Status.CONVERGED:
+        post = compute_posterior(ring, X, mean.solution.lam, mean.period, options)
+        if isinstance(post, PosteriorFailure):
+            status, message, post = post.status, post.message, None
+        else:
+            model = None if ring.exact_constraints else gains_model(ring, h, options)
+            gains = compute_gains(problem=ring.problem, means=X, controls=controls, cov=post.cov,
+                                  cov_next=post.cov_next, blocks=post.blocks, P=ring.P, h=h,
+                                  chain_periods=options.chain_periods, model=model)
+    posterior_seconds = time.perf_counter() - t0
+    return _result(problem, options, mean, status, message, controls, post, gains, posterior_seconds)
+
+
+def _result(problem: Problem, options: Options, mean: MeanStage, status: Status, message: str,
+            controls: np.ndarray, post: Optional[Posterior], gains: Optional[Gains],
+            posterior_seconds: float) -> RingResult:
+    """The :class:`RingResult` of the stages' results (post and gains None: no posterior)."""
+    ring, X, period = mean.ring, mean.X, mean.period
+    value = ring.value(X, period)
+    fields = dict(
+        status=status, message=message, iterations=mean.iterations, history=mean.history,
+        means=X, multipliers=mean.solution.lam, cost=value, mean_cycle_rate=value / period,
+        N=mean.N, period=period, problem_name=problem.name, problem_params=dict(problem.params),
+        runtime_params=dict(problem.runtime_params), winding=dict(problem.winding),
+        state_names=problem.state_names, n=problem.n, m=problem.m,
+        closure_P=np.asarray(problem.closure_P), closure_c=np.asarray(problem.closure_c),
+        options=options.to_dict(), continuation_periods=mean.periods,
+        continuation_floors=tuple(e for _, e in mean.stages),
+        hessian_nnz=ring.hessian_nnz(), hessian_shape=ring.hessian_shape(),
+        build_seconds=mean.build_seconds, solve_seconds=mean.solve_seconds,
+        posterior_seconds=posterior_seconds,
+        compile_seconds=compile_seconds(ring) if mean.build_seconds else 0.0,
+        controls=controls,
+        problem_fingerprint=problem_fingerprint(problem, X),  # checked when a result is reused
+    )
+    if post is not None:
+        fields.update(cov=post.cov, cov_next=post.cov_next, gains_ring=gains.ring, gains_chain=gains.chain,
+                      gains_riccati=gains.riccati, ridge_shift=post.shift)
+    return RingResult(**fields)
+
+
+def _check_ring(ring: Ring, problem: Problem, N: int, options: Options) -> Ring:
+    """The ring for this problem (rebound to its runtime parameters' values if need be), or
+    ``InputError`` if it cannot serve these options."""
+    if ring.problem is not problem:
+        if not can_rebind(ring, problem):
+            raise InputError("ring", "was built for another problem; build it with build_ring(problem, ...)")
+        ring = rebind(ring, problem)  # the same problem at other runtime parameters' values
+    if ring.N != N:
+        raise InputError("ring", f"was built for N = {ring.N}, not N = {N}")
+    for name in ("hessian", "singular_noise", "noise_floor"):
+        if getattr(ring, name) != getattr(options, name):
+            raise InputError("ring", f"was built with {name} = {getattr(ring, name)!r}, options say "
+                                     f"{getattr(options, name)!r}; rebuild it or match the options")
+    return ring
