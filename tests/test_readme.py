@@ -9,7 +9,6 @@ Architecture section, its set-up commands, and that its results table quotes the
 import re
 from pathlib import Path
 
-import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 README = ROOT / "README.md"

@@ -10,7 +10,7 @@ md("""# The ring against the tools you know: long-horizon DDP, attached ends, di
 
 The paper validates its cycle against a finite-horizon method run over several periods with the
 transients cut off, and explains why attaching the first and last states of a finite-horizon
-problem leaves an asymmetry (section 2). `periodic_ocp.compare` runs all of it on one problem in
+problem leaves an asymmetry (section 2). `periodic_ocp.studies.compare` runs all of it on one problem in
 one process, on the ring's own discrete model (`x' = x + h a(x) + h B(x) u`, stage cost
 `h q(x) + h |u|^2 / (2 sigma^2)`):
 
@@ -30,8 +30,8 @@ if not os.environ.get("DISPLAY"):
 from IPython.display import Image, Markdown, display
 
 from periodic_ocp import load_problem
-from periodic_ocp.compare import compare
-from periodic_ocp.compare_report import markdown, write_report
+from periodic_ocp.studies.compare import compare
+from periodic_ocp.studies.compare_report import markdown, write_report
 
 FIG_DIR = os.environ.get("PERIODIC_OCP_FIG_DIR", "figures")
 os.makedirs(FIG_DIR, exist_ok=True)""")

@@ -17,7 +17,7 @@ One *step* per ring (N = 80, h = 1/80), closed by the mirror map: after a step t
 previous one with the legs swapped.
 
 The full solve from a kinematic walking guess (the recipe of the walker's plan, run by
-`periodic_ocp.recipe.solve_recipe(problem, plan)` or `periodic-ocp solve walker`: Ipopt on the
+`periodic_ocp.solver.recipe.solve_recipe(problem, plan)` or `periodic-ocp solve walker`: Ipopt on the
 exact problem along a homotopy in the contact smoothing, s = 12, 6, 3, 1.73, 1, 0.55 and the
 problem's own 0.3, then a last Newton stage) takes 314 iterations and about 15 s of solves once
 its C is compiled (measured on two quiet cores; a first run on an empty cache takes about a
@@ -35,9 +35,9 @@ import matplotlib.pyplot as plt
 from IPython.display import Image, display
 
 from periodic_ocp import build_ring, solve
-from periodic_ocp.policy import FeedbackLaw, make_policy
-from periodic_ocp.simulate import simulate
-from periodic_ocp.robustness import floquet_multipliers, perturbation_study
+from periodic_ocp.control.policies import FeedbackLaw, make_policy
+from periodic_ocp.simulation.simulate import simulate
+from periodic_ocp.studies.robustness import floquet_multipliers, perturbation_study
 from periodic_ocp.plotting import plot_robustness
 from periodic_ocp.problems import walker
 
