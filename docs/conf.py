@@ -56,6 +56,13 @@ def _packages() -> list:
 
 
 autosummary_context = {"packages": _packages()}
+
+# the stubs are generated anew at every build: a stub of a module that has since moved would be a
+# page outside every toctree (a warning, so a failed build)
+import shutil as _shutil  # noqa: E402
+from pathlib import Path as _Path  # noqa: E402
+
+_shutil.rmtree(_Path(__file__).resolve().parent / "api", ignore_errors=True)
 # each object is documented once, on the page of the module that defines it: the package's
 # re-exports (its __all__) are not documented again on the package's page
 autodoc_default_options = {

@@ -25,7 +25,8 @@ from IPython.display import Image, display
 from periodic_ocp import build_ring, load_plan, load_problem, solve
 from periodic_ocp.baselines.lmdp import solve_lmdp
 from periodic_ocp.errors import InputError
-from periodic_ocp.control.policies import make_policy, FeedbackLaw
+from periodic_ocp.control.factory import make_policy
+from periodic_ocp.control.law import FeedbackLaw
 from periodic_ocp.simulation.simulate import simulate
 
 FIG_DIR = os.environ.get("PERIODIC_OCP_FIG_DIR", "figures")

@@ -27,7 +27,7 @@ from periodic_ocp import load_problem, solve
 from periodic_ocp.baselines.lmdp import solve_lmdp
 from periodic_ocp.studies.period_search import free_period
 from periodic_ocp.plotting import plot_cycle, plot_period_search, wrapped_path
-from periodic_ocp.control.policies import make_policy
+from periodic_ocp.control.factory import make_policy
 from periodic_ocp.simulation.simulate import simulate, simulate_result
 
 FIG_DIR = os.environ.get("PERIODIC_OCP_FIG_DIR", "figures")

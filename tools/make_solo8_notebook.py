@@ -29,7 +29,7 @@ if not os.environ.get("DISPLAY"):
 from IPython.display import Image, display
 
 from periodic_ocp import build_ring, solve
-from periodic_ocp.control.policies import make_policy
+from periodic_ocp.control.factory import make_policy
 from periodic_ocp.simulation.simulate import simulate
 from periodic_ocp.studies.robustness import perturbation_study
 from periodic_ocp.plotting import plot_robustness

@@ -19,9 +19,9 @@ previous one with the legs swapped.
 The full solve from a kinematic walking guess (the recipe of the walker's plan, run by
 `periodic_ocp.solver.recipe.solve_recipe(problem, plan)` or `periodic-ocp solve walker`: Ipopt on the
 exact problem along a homotopy in the contact smoothing, s = 12, 6, 3, 1.73, 1, 0.55 and the
-problem's own 0.3, then a last Newton stage) takes 314 iterations and about 15 s of solves once
-its C is compiled (measured on two quiet cores; a first run on an empty cache takes about a
-minute, once, cached on disk) and is run by `python -m benchmarks.bench_walker`. Since issue 20 the contacts are
+problem's own 0.3, then a last Newton stage) takes 238 iterations and about 15 s of solves once
+its C is compiled (`python -m benchmarks.bench_walker`, `benchmarks/results/walker.json`; a first
+run on an empty cache compiles for a few minutes, once, cached on disk). The contacts are
 slightly compliant and the cost has a foot-clearance term (`docs/walker.md`). To run headless in the
 test suite without a compiler this notebook starts from the last Ipopt stage's KKT point, saved
 by that recipe in `notebooks/data/walker_kkt_means.npz`, and runs the last stage itself: the
@@ -35,7 +35,8 @@ import matplotlib.pyplot as plt
 from IPython.display import Image, display
 
 from periodic_ocp import build_ring, solve
-from periodic_ocp.control.policies import FeedbackLaw, make_policy
+from periodic_ocp.control.factory import make_policy
+from periodic_ocp.control.law import FeedbackLaw
 from periodic_ocp.simulation.simulate import simulate
 from periodic_ocp.studies.robustness import floquet_multipliers, perturbation_study
 from periodic_ocp.plotting import plot_robustness
