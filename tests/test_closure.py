@@ -122,3 +122,27 @@ def test_unfold_law_over_a_mirror_and_the_identity():
         np.testing.assert_allclose(n2[N + i], MIRROR @ nxt[i] + c, atol=1e-15)
         np.testing.assert_allclose(K2[N + i], MIRROR @ K[i] @ MIRROR, atol=1e-14)
         np.testing.assert_allclose(S2[N + i], MIRROR @ S[i] @ MIRROR.T, atol=1e-14)
+
+
+def test_unfold_law_over_a_closure_of_order_three():
+    """A cyclic permutation of three coordinates (order 3, not an involution) with a shift that
+    its orbit cancels: copy j of the law is T^j(means), P^j K P^-j and P^j S P^jT, the powers
+    accumulated over the copies (an order-two closure cannot tell P^-j from P^-1)."""
+    rng = np.random.default_rng(5)
+    N, n = 4, 3
+    P = np.roll(np.eye(n), 1, axis=0)  # x -> (x3, x1, x2)
+    c = np.array([0.5, -0.2, -0.3])    # P^2 c + P c + c = 0: the orbit closes after three maps
+    assert np.allclose(c + P @ c + P @ P @ c, 0)
+    means, nxt = rng.standard_normal((N, n)), rng.standard_normal((N, n))
+    K = rng.standard_normal((N, n, n))
+    A = rng.standard_normal((N, n, n))
+    S = A @ A.transpose(0, 2, 1)
+    m3, n3, K3, S3 = closure.unfold_law(means, nxt, K, S, P, c)
+    assert m3.shape == (3 * N, n)
+    for j in range(3):
+        Pj = np.linalg.matrix_power(P, j)
+        for i in range(N):
+            np.testing.assert_allclose(m3[j * N + i], _apply(P, c, means[i], j), atol=1e-14)
+            np.testing.assert_allclose(n3[j * N + i], _apply(P, c, nxt[i], j), atol=1e-14)
+            np.testing.assert_allclose(K3[j * N + i], Pj @ K[i] @ np.linalg.inv(Pj), atol=1e-13)
+            np.testing.assert_allclose(S3[j * N + i], Pj @ S[i] @ Pj.T, atol=1e-13)

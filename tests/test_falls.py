@@ -253,11 +253,11 @@ def walker_parts(walker_problem):
     return walker_problem, metrics, standing
 
 
-def toe_down(standing, depth):
-    """Standing, the left ankle turned so that the left toe (0.75 before the ankle) is ``depth``
-    below the ground and its heel above it."""
+def toe_down(standing, depth, ankle=4):
+    """Standing, the left ankle (``ankle=7``: the right one) turned so that its toe (0.75 before
+    the ankle) is ``depth`` below the ground and its heel above it."""
     x = standing.copy()
-    x[4] = np.arcsin(depth / 0.75)
+    x[ankle] = np.arcsin(depth / 0.75)
     return x
 
 
@@ -299,6 +299,12 @@ def test_the_walker_falls_through_the_ground(walker_parts):
     bad = standing.copy()
     bad[3] = np.nan
     assert problem.fall_test(bad[None]).tolist() == [True]               # as metrics.fallen says
+    # the last contact point, the right toe, counts too
+    right = toe_down(standing, 0.4, ankle=7)
+    heights = metrics.contact_point_heights(right[None])[0]
+    np.testing.assert_allclose(heights[3], -0.4, atol=1e-9)
+    assert (heights[:3] >= -1e-12).all()
+    assert problem.fall_test(np.vstack([right, toe_down(standing, 0.12, ankle=7)])).tolist() == [True, False]
 
 
 def test_the_converged_gait_has_not_fallen(walker_parts):

@@ -611,3 +611,59 @@ def test_clearance_term_against_pinocchio_kinematics():
     assert extras[1] == pytest.approx(0.5 * 4 * 1.0 ** 2, rel=0.05)   # four points on the ground at 1 m/s
     assert extras[2] < 1e-12
     assert extras[3] > 0.1
+
+
+def test_the_clearance_term_measures_from_a_raised_ground():
+    """The ground at 0.1 and every state raised by 0.1 with it: the clearance term is the one of
+    the ground at 0 (heights from the ground, not from zero), about w K v^2 for four points
+    sliding at 1 m/s on it."""
+    from periodic_ocp.problems.walker import walker_spec
+    cl = Clearance(weight=0.5, height=0.03, width=0.01, vertical=2.0)
+
+    def pair(height):
+        plain = build(walker_spec(clearance_weight=0.0))
+        ground = dataclasses.replace(plain.spec.ground, height=height)
+        plain = build(dataclasses.replace(plain.spec, ground=ground))
+        clear = build(dataclasses.replace(plain.spec, cost=dataclasses.replace(plain.spec.cost, clearance=cl)))
+        return plain, clear
+
+    flat, raised = pair(0.0), pair(0.1)
+    sliding = _sliding_stance(flat[0].standing)
+    lifted = sliding.copy()
+    lifted[0] += 0.1
+
+    def extra(legs, x):
+        return float(legs[1].problem.cost(x)) - float(legs[0].problem.cost(x))
+
+    on_flat, on_raised = extra(flat, sliding), extra(raised, lifted)
+    assert on_flat == pytest.approx(0.5 * 4 * 1.0 ** 2, rel=0.05)
+    assert on_raised == pytest.approx(on_flat, rel=1e-9)
+
+
+def test_the_loaded_slide_counts_a_point_above_its_share_of_the_total_load():
+    """``loaded`` is a normal force above ``share`` of the cycle's mean *total* normal force (the
+    weight for a walk), not of the mean force per point: with four points sharing a load of 100,
+    a point at 1.5 is unloaded at the 2 % share (the threshold is 2) and one at 2.5 is loaded, and
+    only the loaded node's slide counts."""
+    from periodic_ocp.legged.metrics import loaded_slide
+    Fn = np.array([[97.5, 0.5, 1.5, 0.5],
+                   [96.5, 0.5, 0.5, 2.5]])     # total 100 at both nodes
+    vx = np.array([[0.0, 1.0, 2.0, 3.0],
+                   [0.0, 1.0, 2.0, 3.0]])
+    slide, loaded = loaded_slide(Fn, vx, 0.1)
+    assert loaded.tolist() == [[True, False, False, False], [True, False, False, True]]
+    np.testing.assert_allclose(slide, [0.0, 0.0, 0.0, 0.3], atol=1e-15)
+
+
+def test_the_angle_step_includes_the_planar_base_pitch_rate(walker_problem):
+    """``max_angle_step`` is h times the largest angular rate, the planar base's pitch rate
+    included (the base's two linear rates are not angles): a pitch rate of 200 at h = 1/80."""
+    from periodic_ocp.legged.metrics import gait_metrics
+    from periodic_ocp.problems.walker import legged_of
+    legged = legged_of(walker_problem)
+    X = np.tile(legged.standing, (walker_problem.N, 1))
+    npos = legged.robot.npos
+    X[:, npos] = 50.0                 # forward speed, m/s: not an angle
+    X[:, npos + 2] = 200.0            # the trunk's pitch rate, rad/s
+    m = gait_metrics(legged, X, walker_problem)
+    assert m["max_angle_step"] == pytest.approx(200.0 * walker_problem.period / walker_problem.N)

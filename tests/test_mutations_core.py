@@ -174,17 +174,11 @@ def test_exact_mode_chain_gains_against_dense_kkt_conditional(name):
 
 
 # ---- the riccati gains -----------------------------------------------------------------------------
-@pytest.mark.parametrize("name", sorted(CLOSURES))
-def test_riccati_gains_against_numpy_backward_pass(name):
-    """riccati_gains against a DDP backward pass written here over the unrolled periods, the value
-    Hessian carried across each seam by the closure's chain rule (x_N = P x_0 + c)."""
-    P, c = CLOSURES[name]
-    prob = closed_problem(P, c)
-    h = T / N
-    rng = np.random.default_rng(7)
-    X, U = states(), 0.2 * rng.normal(size=(N, 2))
-    periods = 3
-    K, L = riccati_gains(prob, X, U, P, h, periods)
+def _numpy_riccati(prob, X, U, P, h, periods, seam=True):
+    """A DDP backward pass written here over the unrolled periods: (K, L) of the first period.
+    The value Hessian is carried across each seam by the closure's chain rule (x_N = P x_0 + c),
+    or (``seam=False``) left as it is, the costates through the closure either way."""
+    N = X.shape[0]
     model = discrete_model(prob, h)
     out = [np.asarray(v) for v in model.step_derivatives.map(N)(X.T, U.T)]
     n, m = 2, 2
@@ -199,7 +193,7 @@ def test_riccati_gains_against_numpy_backward_pass(name):
     V = np.zeros((n, n))  # value Hessian at x_{i+1} of the node being processed
     K_ref, L_ref = np.zeros((N, n, n)), np.zeros((N, m, n))
     for p in range(periods - 1, -1, -1):
-        if p < periods - 1:  # V is over x_0 of period p + 1; x_0' = P^-1 (x_N - c)
+        if p < periods - 1 and seam:  # V is over x_0 of period p + 1; x_0' = P^-1 (x_N - c)
             V = Pinv.T @ V @ Pinv
         for i in range(N - 1, -1, -1):
             Qxx = Lxx[i] + Fx[i].T @ V @ Fx[i]
@@ -210,19 +204,32 @@ def test_riccati_gains_against_numpy_backward_pass(name):
             V = 0.5 * (V + V.T)
             if p == 0:
                 K_ref[i], L_ref[i] = Fx[i] + Fu[i] @ Li, Li
+    return K_ref, L_ref
+
+
+@pytest.mark.parametrize("name", sorted(CLOSURES))
+def test_riccati_gains_against_numpy_backward_pass(name):
+    """riccati_gains against the backward pass written here (:func:`_numpy_riccati`)."""
+    P, c = CLOSURES[name]
+    prob = closed_problem(P, c)
+    h = T / N
+    X, U = states(), 0.2 * np.random.default_rng(7).normal(size=(N, 2))
+    K, L = riccati_gains(prob, X, U, P, h, 3)
+    K_ref, L_ref = _numpy_riccati(prob, X, U, P, h, 3)
     assert np.abs(L - L_ref).max() <= 1e-9 * np.abs(L_ref).max()
     assert np.abs(K - K_ref).max() <= 1e-9 * np.abs(K_ref).max()
 
 
 def test_riccati_seam_map_matters_for_a_swap():
-    """The seam map of V changes the swap closure's gains (so the backward-pass check above
-    distinguishes it): with P^-T V P^-1 replaced by V the NumPy pass gives other gains."""
+    """The seam map of V matters for the swap closure: the gains differ from those of the same
+    pass with V carried across the seam unmapped (the costates through the closure in both), so
+    the check above would see it dropped."""
     P, c = CLOSURES["swap"]
     prob = closed_problem(P, c)
     X, U = states(), 0.2 * np.random.default_rng(7).normal(size=(N, 2))
     K_swap, _ = riccati_gains(prob, X, U, P, T / N, 3)
-    K_id, _ = riccati_gains(prob, X, U, np.eye(2), T / N, 3)
-    assert np.abs(K_swap - K_id).max() > 1e-4 * np.abs(K_swap).max()
+    K_unmapped, _ = _numpy_riccati(prob, X, U, P, T / N, 3, seam=False)
+    assert np.abs(K_swap - K_unmapped).max() > 1e-4 * np.abs(K_swap).max()
 
 
 # ---- the node selection ----------------------------------------------------------------------------

@@ -98,9 +98,14 @@ def test_a_collapsed_ring_is_called_diverged(oscillator, collapsed):
 
 @pytest.mark.parametrize("policy", ["nearest", "mixture"])
 def test_no_rollout_of_the_collapsed_ring_is_reported_walking_off(oscillator, collapsed, policy):
+    """The nearest and mixture laws on the collapsed ring run away too (measured: every rollout,
+    within 50 to 700 steps, its control past the limit or the state out of the neighbourhood):
+    each is called diverged, with its way and its step, and no rate is averaged over them."""
     roll = simulate_result(collapsed, oscillator, policy, steps=3000, rollouts=8, seed=2)
-    assert not np.any(roll.fate == "ok") or roll.closed_loop_rate < 10.0
-    assert set(roll.diverged_why[roll.fate == "diverged"]) <= {"control", "neighbourhood", "state"}
+    assert list(roll.fate) == ["diverged"] * 8
+    assert all(why in ("control", "neighbourhood") for why in roll.diverged_why), roll.diverged_why
+    assert np.all((roll.fate_step > 0) & (roll.fate_step < 3000)) and np.all(np.isinf(roll.per_rollout))
+    assert roll.closed_loop_rate == float("inf") and roll.summary()["fates"]["diverged"] == 8
 
 
 def test_a_cycle_that_holds_is_not_disturbed(oscillator, oscillator_result):

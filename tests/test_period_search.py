@@ -125,13 +125,20 @@ def test_the_search_is_drawn_with_a_scan_beside_it(search, tmp_path):
 def test_the_mean_cycle_criterion_finds_the_best_deterministic_period():
     """criterion="mean-cycle": the period whose ring's mean cycle has the least rate l / T, no
     simulation; on the rotating pendulum it beats fixed periods on both sides of it, solved
-    independently, and the criterion of each evaluation is its ring's own rate."""
+    independently, and the criterion of each period tried is l / T of that period's ring solved
+    on its own from the generator (the cost over the period, not a field the search copied)."""
     problem = load_problem("pendulum_rotation")
     s = free_period(problem, (2.5, 6.0), criterion="mean-cycle")
     assert s.found and len(s.evaluations) <= 15
     assert s.criterion == "the mean cycle's cost rate l / T"
     for e in s.evaluations:
-        assert e.fates == {} and e.criterion == pytest.approx(e.mean_cycle_rate, rel=1e-12)
+        assert e.fates == {} and e.closed_loop_rate == float("inf")  # nothing simulated
+        if e.criterion == float("inf"):
+            continue
+        alone = solve(problem, period=e.period, seed=0)
+        assert alone.converged and e.criterion == pytest.approx(alone.cost / e.period, rel=1e-8)
+    picked = min(s.evaluations, key=lambda e: e.criterion)
+    assert s.period == picked.period and picked.criterion == pytest.approx(s.result.cost / s.result.period, rel=1e-12)
     rates = {T: solve(problem, period=T, seed=0).mean_cycle_rate for T in (3.3, 3.5, 3.7, 4.0)}
     assert s.result.mean_cycle_rate < min(rates.values()), (s.period, rates)
     assert 3.5 < s.period < 3.7
@@ -166,3 +173,31 @@ def test_the_api_refuses_a_free_period_with_compile_on():
     with pytest.raises(InputError) as e:
         free_period(load_problem("oscillator"), (6.0, 9.0), compile="on")
     assert e.value.field == "compile" and "runtime input" in str(e.value)
+
+
+@pytest.mark.parametrize("budget", [1, 2, 3, 9])
+def test_the_golden_section_closes_on_the_minimum_in_its_budget(budget):
+    """On (x - 0.3)^2 over [0, 1]: exactly ``budget`` calls, the bracket shrinking by the golden
+    ratio a call, so that the best point found is within 0.618^(budget - 1) of the minimum (a
+    search that kept the wrong half would leave the bracket)."""
+    from periodic_ocp.studies.search import GOLDEN, golden_section
+    seen = []
+    calls = golden_section(lambda x: seen.append(x) or (x - 0.3) ** 2, 0.0, 1.0, budget)
+    assert [x for x, _ in calls] == seen and len(seen) == budget
+    best = min(calls, key=lambda c: c[1])[0]
+    assert abs(best - 0.3) <= GOLDEN ** (budget - 1) * 0.5 + 1e-12
+    if budget == 9:
+        assert abs(best - 0.3) < 0.01
+
+
+def test_a_period_where_a_rollout_fell_does_not_qualify(oscillator):
+    """A fall test that one or two of the eight seeded rollouts meet at every period tried (|v|
+    above 2.39; each rollout's largest |v| lies 0.01 or more from it): those periods are rated
+    inf, not on their survivors, and the search says it found none."""
+    import dataclasses
+    falls = dataclasses.replace(oscillator, fall_test=lambda X: np.abs(X[:, 1]) > 2.39)
+    s = free_period(falls, (7.3, 7.7), N=150, max_solves=3, coarse=3, rollouts=8, periods=10)
+    fell = [e for e in s.evaluations if e.fates.get("fallen", 0) > 0]
+    assert fell and all(0 < e.fates["fallen"] < 8 and e.fates["diverged"] == 0 for e in fell)
+    assert all(e.criterion == float("inf") and e.closed_loop_rate == float("inf") for e in fell)
+    assert not s.found

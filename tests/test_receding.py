@@ -94,6 +94,31 @@ def test_winding_states_plan_in_their_own_frame(pendulum, pendulum_result):
     np.testing.assert_allclose(policy(x + 3 * turn, k), policy(x, k), atol=1e-8)
     on = r.means[k][None]
     np.testing.assert_allclose(policy(on, k), clock(on, k), atol=1e-4)
+    # a later period: the clock has gone round (k >= N) and the state with it, a turn on; the
+    # horizon from there crosses the seam again and still sees one continuous reference
+    for laps in (1, 2):
+        later = on + laps * turn
+        np.testing.assert_allclose(policy(later, k + laps * r.N), clock(later, k + laps * r.N), atol=1e-4)
+
+
+def test_the_cost_to_go_of_each_copy_is_its_nodes_through_the_closure(oscillator, oscillator_result):
+    """Copy j of node r values the state y by node r's cost-to-go at T^-j(y): V = A^T V_r A and
+    g = A^T g_r with A = P^-j, written out here. A quarter-turn closure (order four, P^T V P not V)
+    tells each copy from the others, which the mirror P = -I cannot."""
+    from periodic_ocp.control.law import FeedbackLaw
+    from periodic_ocp.control.receding import ring_cost_to_go
+    from periodic_ocp.solver.gains import riccati_pass
+    P = np.array([[0.0, -1.0], [1.0, 0.0]])
+    r = dataclasses.replace(oscillator_result, closure_P=P)
+    law = FeedbackLaw.from_result(r, oscillator, "riccati")
+    assert law.N == 4 * r.N
+    V, g = ring_cost_to_go(r, oscillator, law)
+    _, _, Vr, gr = riccati_pass(oscillator, r.means, r.controls, P, r.h, int(r.options.get("chain_periods", 5)))
+    for j in range(4):
+        A = np.linalg.matrix_power(np.linalg.inv(P), j)
+        rows = slice(j * r.N, (j + 1) * r.N)
+        np.testing.assert_allclose(V[rows], np.einsum("ji,njk,kl->nil", A, Vr, A), rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(g[rows], gr @ A, rtol=1e-12, atol=1e-12)
 
 
 def test_the_clock_start_is_the_clock_laws_closed_loop(oscillator, oscillator_result):
