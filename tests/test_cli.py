@@ -449,3 +449,15 @@ def test_simulate_random_bytes_is_not_a_result_file(tmp_path):
     path.write_bytes(np.random.default_rng(11).bytes(2048))
     err = bad_input(run_cli("simulate", path), "noise.npz", "not a periodic_ocp result file")
     assert "allow_pickle" not in err
+
+
+def test_simulate_refuses_a_negative_seed_before_any_work(tmp_path, oscillator_result):
+    path = oscillator_result.save(tmp_path / "osc.npz")
+    bad_input(run_cli("simulate", path, "--seed", "-1"), "seed:", ">= 0")
+
+
+def test_solve_without_out_says_that_nothing_was_written(tmp_path):
+    proc = run_cli("solve", "oscillator", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert "no result file written" in proc.stdout and "--out" in proc.stdout
+    assert list(tmp_path.iterdir()) == []

@@ -10,9 +10,11 @@ from ..results.file_format import check_out_path
 from ..results.provenance import check_result_source
 from ..results.result import RingResult
 from ..simulation.simulate import simulate_result
+from ..validation import validate_seed
 
 
 def simulate_command(args) -> int:
+    validate_seed(args.seed)  # before any work, as solve and compare do
     if args.states is not None:  # the states file's target, before any work
         if args.states.suffix != ".npy":
             raise InputError("--states", f"must be a file path ending in .npy, got {str(args.states)!r}")

@@ -69,7 +69,8 @@ def solve_command(args) -> int:
             f"posterior {result.posterior_seconds * 1e3:.1f} ms\n"
             f"  cost {result.cost:.10g}, mean-cycle cost rate {result.mean_cycle_rate:.6g}, "
             f"Hessian {result.hessian_shape[0]}x{result.hessian_shape[1]} with {result.hessian_nnz} nonzeros"
-            + (f"\n  wrote {written}" if written is not None else ""))
+            + (f"\n  wrote {written}" if written is not None else
+               "\n  no result file written (--out FILE.npz keeps it for simulate and plot)"))
     emit(args, summary, text)
     if out_error is not None:
         return EXIT_BAD_INPUT
