@@ -227,6 +227,14 @@ def test_closure_P_invalid(P):
     raises_field("closure_P", make_2d, closure_P=P)
 
 
+@pytest.mark.parametrize("P", [[[1.0, 0.0], [0.0, 0.0]], [[1.0, 2.0], [0.5, 1.0]], np.zeros((2, 2))])
+def test_a_singular_closure_is_refused_up_front(P):
+    """A closure map that is not invertible (it crashed the riccati pass after the solve, with
+    nothing saved): refused when the problem is made, the field and the fix named."""
+    err = raises_field("closure_P", make_2d, closure_P=P)
+    assert "invertible" in str(err) and "rank" in str(err)
+
+
 @pytest.mark.parametrize("c", [[0.0, 0.0, 0.0], [1.0], [0.0, np.nan], [np.inf, 0.0]])
 def test_closure_c_invalid(c):
     raises_field("closure_c", make_2d, closure_c=c)
