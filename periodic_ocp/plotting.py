@@ -56,9 +56,14 @@ def plot_cycle(result, ax=None, dims=(0, 1), ellipses: int = 12, marginal_cov=No
     names = result.state_names
     ax.set_xlabel(names[i])
     ax.set_ylabel(names[j])
-    ax.set_title(f"{result.problem_name}: limit cycle (N={result.N}, T={result.period:g})\n"
+    ax.set_title(f"{_plain(result.problem_name)}: limit cycle (N={result.N}, T={result.period:g})\n"
                  "black: 2-sigma posterior spread across the cycle", fontsize=10)
     return ax
+
+
+def _plain(text: str) -> str:
+    """``text`` shown as it is in a figure: a ``$`` would start matplotlib's mathtext."""
+    return str(text).replace("$", r"\$")
 
 
 def _turns(result) -> np.ndarray:

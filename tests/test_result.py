@@ -519,3 +519,52 @@ def test_a_forged_winding_or_search_is_refused(saved, tmp_path, winding, fragmen
     meta = {k: v for k, v in _metadata(saved).items() if k not in ("winding", "period_search")}
     r = RingResult.load(_rewrite(saved, tmp_path / "old.npz", metadata=_resealed(meta)))
     assert r.winding == {} and r.period_search == {}
+
+
+@pytest.mark.parametrize("edit, fragment", [
+    (dict(hessian_shape=["300", "300"]), "'hessian_shape'"),
+    (dict(continuation_periods="7.5"), "'continuation_periods'"),
+    (dict(continuation_periods=[7.5, "long"]), "'continuation_periods'"),
+    (dict(options=[]), "'options'"),
+    (dict(period="abc"), "'period'"),
+    (dict(period=-1.0), "'period'"),
+    (dict(problem_params=[1, 2]), "'problem_params'"),
+    (dict(state_names=["x1"]), "'state_names' has 1 names"),
+    (dict(state_names=[1, 2]), "'state_names'"),
+    (dict(history_keys=["iter", "cost"]), "'history_keys' names 2 columns"),
+    (dict(iterations=-3), "'iterations'"),
+    (dict(N=True), "'N'"),
+    (dict(message=None), "'message'"),
+])
+def test_a_resealed_file_with_a_wrong_type_is_a_result_file_error(saved, tmp_path, edit, fragment):
+    """Checksums valid, a field of the wrong type or range: refused by name at the load, not a
+    ValueError, TypeError or IndexError later (the red-team's forgeries)."""
+    path = _rewrite(saved, tmp_path / "forged.npz", metadata=_resealed(dict(_metadata(saved), **edit)))
+    _refused(path, "metadata", fragment)
+
+
+def test_deeply_nested_metadata_is_refused_not_a_recursion_error(tmp_path):
+    """No forging needed: a metadata entry of 5000 nested brackets."""
+    path = tmp_path / "x.npz"
+    np.savez(path, metadata=np.array("[" * 5000 + "]" * 5000))
+    _refused(path, "nested too deeply")
+
+
+def test_a_dollar_in_the_problems_name_is_drawn_as_it_is(saved, tmp_path):
+    """matplotlib would parse ``$...`` as mathtext (and fail on an odd one): the title shows it."""
+    import dataclasses
+    from periodic_ocp.plotting import plot_cycle
+    result = dataclasses.replace(RingResult.load(saved), problem_name="cost $5 a $")
+    ax = plot_cycle(result)
+    ax.figure.canvas.draw()  # mathtext is parsed when the figure is drawn
+    assert ax.get_title().startswith(r"cost \$5 a \$")
+
+
+@pytest.mark.parametrize("command", ["simulate", "plot"])
+def test_the_commands_refuse_a_forged_file_with_exit_2(saved, tmp_path, command):
+    from conftest import bad_input, run_cli
+    nested = tmp_path / "nested.npz"
+    np.savez(nested, metadata=np.array("[" * 5000 + "]" * 5000))
+    bad_input(run_cli(command, nested), "nested too deeply")
+    forged = _rewrite(saved, tmp_path / "forged.npz", metadata=_resealed(dict(_metadata(saved), options=[])))
+    bad_input(run_cli(command, forged), "'options'")

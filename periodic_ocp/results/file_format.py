@@ -33,6 +33,7 @@ import numpy as np
 from ..errors import InputError, ResultFileError
 from ..problem.winding import validate as validate_winding
 from .fingerprint import check_fingerprint
+from .schema import check_forms
 from .status import Status
 
 FORMAT = "periodic_ocp.result"
@@ -91,6 +92,8 @@ def _read_archive(path: Path) -> tuple[dict, dict]:
         meta = json.loads(str(arrays.pop("metadata")))
     except (json.JSONDecodeError, TypeError) as exc:
         raise ResultFileError(path, f"metadata is not valid JSON ({exc})") from None
+    except RecursionError:
+        raise ResultFileError(path, "metadata is nested too deeply to be a result's") from None
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
         raise ResultFileError(path, f"metadata 'format' is {meta.get('format') if isinstance(meta, dict) else None!r}, "
                                     f"expected {FORMAT!r}")
@@ -121,6 +124,7 @@ def read_fields(path) -> dict:
     except ValueError:
         raise ResultFileError(path, f"unknown status {meta['status']!r}") from None
     hist = arrays.pop("history", np.zeros((0, len(HISTORY_KEYS))))
+    check_forms(path, meta, hist.shape[1] if hist.ndim == 2 else -1)
     keys = meta.get("history_keys", list(HISTORY_KEYS))
     history = tuple(dict(zip(keys, (float(v) for v in row))) for row in hist)
     fields = {k: meta[METADATA_KEYS.get(k, k)] for k in SCALAR_FIELDS}
