@@ -24,6 +24,10 @@ CONTINUATION = ("auto", "period", "floor", "both", "none")
 GLOBALIZATIONS = ("line-search", "trust-region")
 
 
+# the largest chain_periods: a riccati pass of this many periods of a ring of N nodes takes N times
+# as many node steps, seconds on the walker; a forged result file's 10**9 would never finish
+MAX_CHAIN_PERIODS = 1001
+
 @dataclasses.dataclass(frozen=True)
 class Options:
     """Options of :func:`periodic_ocp.solve`.
@@ -103,7 +107,8 @@ class Options:
         gains: default source of feedback gains: ``"ring"`` (the ring's own pairwise
             conditional) or ``"chain"`` (the local model unrolled into an open chain; see
             :mod:`periodic_ocp.control.policies` for why this is the default).
-        chain_periods: periods in the unrolled chain (odd, >= 3).
+        chain_periods: periods in the unrolled chain and the riccati pass (odd, 3 to
+            :data:`MAX_CHAIN_PERIODS`: a pass costs this many times the ring's N node steps).
     Ipopt:
         ipopt: extra Ipopt options (name -> number or string), passed through.
     """
@@ -188,6 +193,9 @@ class Options:
         cp = _integer("chain_periods", self.chain_periods, 3)
         if cp % 2 == 0:
             raise InputError("chain_periods", f"must be odd (the middle period is used), got {cp}")
+        if cp > MAX_CHAIN_PERIODS:
+            raise InputError("chain_periods", f"must be at most {MAX_CHAIN_PERIODS} (a pass takes this many "
+                                              f"times N node steps), got {cp}")
         object.__setattr__(self, "chain_periods", cp)
         if not isinstance(self.ipopt, Mapping):
             raise InputError("ipopt", "must be a mapping of Ipopt option names to values")

@@ -97,7 +97,7 @@ def test_max_iter(value):
     raises_field("max_iter", Options, max_iter=value)
 
 
-@pytest.mark.parametrize("value", [4, 6, 1, 2, -1, 3.0, True])
+@pytest.mark.parametrize("value", [4, 6, 1, 2, -1, 3.0, True, 1003, 10 ** 9 + 1])
 def test_chain_periods(value):
     raises_field("chain_periods", Options, chain_periods=value)
 

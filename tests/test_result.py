@@ -568,3 +568,13 @@ def test_the_commands_refuse_a_forged_file_with_exit_2(saved, tmp_path, command)
     bad_input(run_cli(command, nested), "nested too deeply")
     forged = _rewrite(saved, tmp_path / "forged.npz", metadata=_resealed(dict(_metadata(saved), options=[])))
     bad_input(run_cli(command, forged), "'options'")
+
+
+def test_options_of_a_resealed_file_are_checked_as_options(saved, tmp_path):
+    """A chain_periods of 10**9 (the receding policy's riccati pass would never end) or a gain
+    source that does not exist: refused at the load by the options' own checks."""
+    for edit, fragment in (({"chain_periods": 10 ** 9}, "chain_periods"), ({"gains": "psychic"}, "gains")):
+        meta = _metadata(saved)
+        meta["options"] = dict(meta["options"], **edit)
+        path = _rewrite(saved, tmp_path / "options.npz", metadata=_resealed(meta))
+        _refused(path, "'options'", fragment)

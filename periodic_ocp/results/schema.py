@@ -5,10 +5,12 @@ never an error from deep inside the loader or a later command."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Callable
 
-from ..errors import ResultFileError
+from ..errors import InputError, ResultFileError
+from ..options import Options
 
 
 def _number(v) -> bool:
@@ -69,6 +71,11 @@ def check_forms(path, meta: dict, history_columns: int) -> None:
     if len(meta["state_names"]) != meta["n"]:
         raise ResultFileError(path, f"metadata 'state_names' has {len(meta['state_names'])} names for "
                                     f"n = {meta['n']} states")
+    known = {f.name for f in dataclasses.fields(Options)}
+    try:  # the options' own checks: a forged chain_periods of 10**9 would hang a later riccati pass
+        Options.from_mapping({k: v for k, v in meta["options"].items() if k in known})
+    except (InputError, TypeError) as exc:
+        raise ResultFileError(path, f"metadata 'options' are not valid options: {exc}") from None
     keys = meta.get("history_keys")
     if keys is not None and len(keys) != history_columns:
         raise ResultFileError(path, f"metadata 'history_keys' names {len(keys)} columns, the history has "
