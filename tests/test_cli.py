@@ -461,3 +461,16 @@ def test_solve_without_out_says_that_nothing_was_written(tmp_path):
     assert proc.returncode == 0, proc.stderr
     assert "no result file written" in proc.stdout and "--out" in proc.stdout
     assert list(tmp_path.iterdir()) == []
+
+
+def test_every_flag_says_what_it_is_and_its_default():
+    """Each option of each command has a help text naming its default, and ``solve``'s problem
+    argument lists the registered problems."""
+    from periodic_ocp import available_problems
+    from periodic_ocp.cli.parser import build_parser
+    sub = next(a for a in build_parser()._actions if a.__class__.__name__ == "_SubParsersAction")
+    missing = [(name, a.option_strings or a.dest) for name, parser in sub.choices.items() for a in parser._actions
+               if a.dest != "help" and (not a.help or (a.option_strings and "default" not in a.help.lower()))]
+    assert not missing, missing
+    problem = next(a for a in sub.choices["solve"]._actions if a.dest == "problem")
+    assert all(name in problem.help for name in available_problems())

@@ -136,7 +136,8 @@ def _add_simulate(sub) -> None:
     m.add_argument("--progress", action="store_true", help="progress bar on stderr (default: off)")
     m.add_argument("--problem", type=Path, default=None, metavar="PATH",
                    help="the problem file that a result of a file problem was solved with (checked "
-                        "against the SHA-256 the result records); results of registered problems need none")
+                        "against the SHA-256 the result records); results of registered problems need none "
+                        "(default: none)")
 
 
 def _add_lmdp(sub) -> None:
@@ -185,5 +186,5 @@ def _add_plot(sub) -> None:
     f.add_argument("file", type=Path, help="a result file (.npz)")
     f.add_argument("--out-dir", type=Path, default=None, help="where the PNG files go (default: next to the file)")
     f.add_argument("--problem", type=Path, default=None, metavar="PATH",
-                   help="as for simulate: the problem file of a result of a file problem")
+                   help="as for simulate: the problem file of a result of a file problem (default: none)")
     f.add_argument("--json", action="store_true", help="print one JSON object on stdout (default: text)")
