@@ -203,7 +203,9 @@ def test_a_failed_background_compile_raises_where_it_is_waited_for_and_leaves_no
     with pytest.raises(RuntimeError, match="compiling doomed failed:\n.*out of luck"):
         codegen.compiled(f, directory=cache, provenance=made)
     assert not list(cache.glob("doomed*")) and not list(cache.glob(".*")) and not list(cache.glob("keys/*"))
-    assert not codegen.is_cached("doomed", made, directory=cache) and not codegen._PENDING
+    # nothing of its own pending (other tests' background compiles may still run in this process)
+    assert not codegen.is_cached("doomed", made, directory=cache)
+    assert not [lib for lib in codegen._PENDING if lib.parent == cache]
     monkeypatch.delenv("CC")  # with a working compiler the next call compiles it in place
     g, info = codegen.compiled(f, directory=cache, provenance=made)
     assert not info["background"] and info["compile_seconds"] == info["compiler_seconds"] > 0
