@@ -352,12 +352,13 @@ def test_one_time_compiles_are_announced_without_verbose(tmp_path, monkeypatch):
     """A first run that compiles says so on stderr (the walker's first run compiles for minutes);
     the second, from the cache, does not; stdout stays one JSON object."""
     monkeypatch.setenv("PERIODIC_OCP_CACHE", str(tmp_path / "cache"))
-    first = run_cli("solve", "oscillator", "--compile", "--json", "--seed", "0", cwd=tmp_path)
+    # fresh processes: a process keeps the compiled rings it built, whatever their cache
+    first = run_cli("solve", "oscillator", "--compile", "--json", "--seed", "0", cwd=tmp_path, process=True)
     assert first.returncode == 0, first.stderr
     assert "compiling " in first.stderr and "once, then cached in" in first.stderr
     assert "compiled " in first.stderr
     one_json(first)
-    second = run_cli("solve", "oscillator", "--compile", "--json", "--seed", "0", cwd=tmp_path)
+    second = run_cli("solve", "oscillator", "--compile", "--json", "--seed", "0", cwd=tmp_path, process=True)
     assert second.returncode == 0 and "compiling " not in second.stderr
     assert one_json(second)["cost"] == one_json(first)["cost"]
 
