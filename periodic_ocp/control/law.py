@@ -63,17 +63,10 @@ class FeedbackLaw:
         result's ``Options.gains``), unfolded over the closure's orbit (N' = order x N rows)."""
         if not result.converged or result.cov is None:
             raise InputError("result", f"has status {result.status.value!r}: no posterior, no feedback law")
-        if gains == "default":
-            gains = result.options.get("gains", "chain")
-        if gains not in ("ring", "chain", "riccati"):
-            raise InputError("gains", f"must be 'default', 'ring', 'chain' or 'riccati', got {gains!r}")
+        source = result.gain_source(gains)
         if problem.n != result.n or problem.m != result.m:
             raise InputError("problem", f"has n={problem.n}, m={problem.m}; the result has n={result.n}, m={result.m}")
-        K = {"ring": result.gains_ring, "chain": result.gains_chain, "riccati": result.gains_riccati}[gains]
-        if K is None:
-            raise InputError("gains", f"the result has no {gains!r} gains (the riccati source needs the "
-                                      "noise-floor mode: a result of the exact singular-noise mode has none); "
-                                      "choose 'ring' or 'chain', or solve again with singular_noise='floor'")
+        K = result.gains_from(source)
         means, nxt, K, cov = unfold_law(result.means, result.next_means, K, result.cov,
                                         result.closure_P, result.closure_c, turns=problem.turns)
         return cls(problem, means, nxt, K, cov, result.h)

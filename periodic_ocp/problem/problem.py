@@ -136,8 +136,9 @@ class Problem:
             raise InputError("closure_P", f"must be a finite ({n}, {n}) matrix, got shape {P.shape}")
         if c.shape != (n,) or not np.all(np.isfinite(c)):
             raise InputError("closure_c", f"must be a finite vector of length {n}, got shape {c.shape}")
-        if np.linalg.matrix_rank(P) < n:  # x_N = P x_0 + c must be a map the ring can run backwards
-            raise InputError("closure_P", f"must be invertible (rank {n}); this one has rank {np.linalg.matrix_rank(P)}: "
+        rank = np.linalg.matrix_rank(P)
+        if rank < n:  # x_N = P x_0 + c must be a map the ring can run backwards
+            raise InputError("closure_P", f"must be invertible (rank {n}); this one has rank {rank}: "
                                           "a closure maps the last node onto the first state, e.g. the identity, a "
                                           "mirror or a permutation")
         P.setflags(write=False)

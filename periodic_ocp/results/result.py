@@ -11,9 +11,12 @@ from typing import Any, Optional
 
 import numpy as np
 
+from ..errors import InputError
 from .file_format import ARRAY_FIELDS, check_result, read_fields, write_result
 from .sampling import CycleSample, sample_cycle
 from .status import Status
+
+GAIN_SOURCES = ("ring", "chain", "riccati")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -113,9 +116,27 @@ class RingResult:
 
     @property
     def gains(self) -> Optional[np.ndarray]:
-        """The default gains (``options["gains"]``), (N, n, n)."""
-        return {"ring": self.gains_ring, "chain": self.gains_chain,
-                "riccati": self.gains_riccati}[self.options.get("gains", "chain")]
+        """The default gains (``options["gains"]``), (N, n, n); None where the result has none."""
+        return getattr(self, f"gains_{self.gain_source()}")
+
+    def gain_source(self, source: str = "default") -> str:
+        """The gain source ``source`` names: one of :data:`GAIN_SOURCES`, ``"default"`` the
+        result's ``options["gains"]``; InputError("gains") for any other name."""
+        name = self.options.get("gains", "chain") if source == "default" else source
+        if name not in GAIN_SOURCES:
+            raise InputError("gains", f"must be 'default', 'ring', 'chain' or 'riccati', got {source!r}")
+        return name
+
+    def gains_from(self, source: str = "default") -> np.ndarray:
+        """The feedback gains (N, n, n) of source ``source`` (:meth:`gain_source`); InputError("gains")
+        where the result has none of that source."""
+        name = self.gain_source(source)
+        K = getattr(self, f"gains_{name}")
+        if K is None:
+            raise InputError("gains", f"the result has no {name!r} gains (the riccati source needs the "
+                                      "noise-floor mode: a result of the exact singular-noise mode has none); "
+                                      "choose 'ring' or 'chain', or solve again with singular_noise='floor'")
+        return K
 
     @property
     def cost_rate(self) -> float:

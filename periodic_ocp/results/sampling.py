@@ -85,12 +85,5 @@ def _mapped_cov(S: np.ndarray, P: np.ndarray, k: int) -> np.ndarray:
 
 def _held_gains(result, source: str, r: np.ndarray, copy: np.ndarray, P: np.ndarray) -> np.ndarray:
     """The gains (K, n, n) of source ``source`` held over each step, in their copies of the orbit."""
-    if source == "default":
-        source = result.options.get("gains", "chain")
-    table = {"ring": result.gains_ring, "chain": result.gains_chain, "riccati": result.gains_riccati}
-    if source not in table:
-        raise InputError("gains", f"must be 'default', 'ring', 'chain' or 'riccati', got {source!r}")
-    G = table[source]
-    if G is None:
-        raise InputError("gains", f"the result has no {source!r} gains; choose another source")
+    G = result.gains_from(source)
     return np.array([linear_power(P, int(k)) @ G[i] @ linear_power(P, -int(k)) for k, i in zip(copy, r)])

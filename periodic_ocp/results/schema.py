@@ -71,6 +71,7 @@ def check_forms(path, meta: dict, history_columns: int) -> None:
     if len(meta["state_names"]) != meta["n"]:
         raise ResultFileError(path, f"metadata 'state_names' has {len(meta['state_names'])} names for "
                                     f"n = {meta['n']} states")
+    # only the names this release knows: a file of another release may hold options it lacks
     known = {f.name for f in dataclasses.fields(Options)}
     try:  # the options' own checks: a forged chain_periods of 10**9 would hang a later riccati pass
         Options.from_mapping({k: v for k, v in meta["options"].items() if k in known})
