@@ -42,6 +42,7 @@ import scipy.sparse.linalg as spla
 
 from .lmdp_grid import GridLMDP, build_lmdp
 from ..errors import InputError
+from ..interrupts import interruptible
 from ..problem.problem import Problem
 
 __all__ = ["LMDPResult", "solve_lmdp"]
@@ -235,7 +236,7 @@ def _perron_pair(A: sp.csr_matrix, h: float, q: np.ndarray):
     # so LU needs no pivoting for stability. The natural (row-major) order is a band of width
     # ~grid + K, and banded LU fills less and runs faster here than COLAMD or minimum degree
     # (201^2 oscillator: 1.6 s and 1.6e7 factor nonzeros vs 3.0 s and 1.8e7 with COLAMD).
-    lu = spla.splu(sp.csc_matrix(A - shift * sp.identity(S, format="csr")), permc_spec="NATURAL")
+    lu = interruptible(spla.splu, sp.csc_matrix(A - shift * sp.identity(S, format="csr")), permc_spec="NATURAL")
     op = spla.LinearOperator((S, S), matvec=lu.solve, dtype=float)
     opT = spla.LinearOperator((S, S), matvec=lambda b: lu.solve(b, trans="T"), dtype=float)
     lam_right, z = _perron(A, shift, op)

@@ -21,6 +21,7 @@ import casadi as ca
 import numpy as np
 
 from .run import TrajectoryRun
+from ..interrupts import watch_interrupts
 from ..results.status import Status
 from ..ring.euler_model import DiscreteModel
 from ..solver.ipopt import IPOPT_STATUS, IterationClock
@@ -71,7 +72,9 @@ def solve_transcription(model: DiscreteModel, N: int, X0, U0=None, *, closure_P=
     build = time.perf_counter() - t_build
     t0 = time.perf_counter()
     clock.t0 = t0
-    sol = solver(x0=w0, lbg=0, ubg=0)
+    with watch_interrupts() as clock.watch:
+        sol = solver(x0=w0, lbg=0, ubg=0)
+    clock.watch.raise_if_interrupted()  # CasADi ended the solve on it and returned as if failed
     elapsed = time.perf_counter() - t0
     stats = solver.stats()
     wopt = np.asarray(sol["x"]).reshape(-1)

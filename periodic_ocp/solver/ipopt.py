@@ -21,6 +21,7 @@ import casadi as ca
 import numpy as np
 
 from ..errors import InputError
+from ..interrupts import InterruptWatch, watch_interrupts
 from ..options import Options
 from ..results.status import Status
 from ..ring.likelihood import Ring
@@ -40,13 +41,16 @@ IPOPT_STATUS = {  # anything else, Solved_To_Acceptable_Level included, is SOLVE
 
 
 class IterationClock(ca.Callback):
-    """An Ipopt ``iteration_callback`` that records the wall time and objective of each iteration."""
+    """An Ipopt ``iteration_callback`` that records the wall time and objective of each iteration,
+    and stops the solve once ``watch`` (an :class:`~periodic_ocp.interrupts.InterruptWatch`) has
+    seen an interrupt."""
 
     def __init__(self, nx: int, ng: int, np_: int):
         ca.Callback.__init__(self)
         self.nx, self.ng, self.np = nx, ng, np_
         self.t0 = time.perf_counter()
         self.records: list = []
+        self.watch = InterruptWatch()
         self.construct("iteration_clock", {})
 
     def get_n_in(self):
@@ -71,7 +75,7 @@ class IterationClock(ca.Callback):
         self.records.append((time.perf_counter() - self.t0, float(arg[ca.nlpsol_out().index("f")])))
         # as the Newton loop's table under -v: progress on long stages (and the first iteration's time)
         log.info("ipopt %4d  %.9e  %.2f s", len(self.records) - 1, self.records[-1][1], self.records[-1][0])
-        return [0]
+        return [1 if self.watch.interrupted else 0]  # non-zero: Ipopt stops (User_Requested_Stop)
 
 
 class _Pattern:
@@ -305,9 +309,12 @@ def ipopt_solve(ring: Ring, X0: np.ndarray, options: Options,
     if ng:
         args.update(lbg=np.zeros(ng), ubg=np.zeros(ng))
     try:
-        sol = solver(**args)
+        with watch_interrupts() as clock.watch:
+            sol = solver(**args)
     except RuntimeError as exc:  # CasADi raises when evaluation fails hard
+        clock.watch.raise_if_interrupted()
         return MeanSolution(Status.NUMERICAL_ERROR, X0.copy(), None, 0, (), f"Ipopt: {exc}")
+    clock.watch.raise_if_interrupted()  # CasADi ended the solve on it and returned as if failed
     elapsed = time.perf_counter() - t0
     stats = solver.stats()
     X = np.asarray(sol["x"]).reshape(ring.N, ring.n)
