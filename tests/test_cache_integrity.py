@@ -165,6 +165,66 @@ def test_case5_a_read_only_cache_evaluates_uncompiled(tmp_path):
     assert "evaluating uncompiled" in err and not list(cache.iterdir())
 
 
+def rewrite_digest(lib: Path) -> None:
+    """Record ``lib``'s present bytes as its digest: damage that the digest check cannot see."""
+    import hashlib
+    lib.with_name(lib.name + ".sha256").write_text(hashlib.sha256(lib.read_bytes()).hexdigest())
+
+
+def test_redteam3_two_libraries_swapped_with_their_digests_are_rebuilt(caches, tmp_path):
+    """Each file holds the other's Function (no symbol of its own name), each digest matches: both
+    are moved aside and compiled anew, and the run after that loads the rebuilt ones quietly.
+    Before, ``casadi.external`` raised ("Could not find any function/symbol"), in every later run."""
+    cache = fresh(caches, tmp_path)
+    a, b = library(cache, "node_value"), library(cache, "node_first")
+    data_a, data_b = a.read_bytes(), b.read_bytes()
+    a.write_bytes(data_b)
+    b.write_bytes(data_a)
+    rewrite_digest(a)
+    rewrite_digest(b)
+    err = solves_correctly(cache, tmp_path)
+    assert "cannot be opened as node_value" in err and "cannot be opened as node_first" in err, err
+    solves_correctly(cache, tmp_path, warning=False)
+
+
+def test_redteam3_bytes_that_are_not_a_library_with_a_matching_digest_are_rebuilt(caches, tmp_path):
+    cache = fresh(caches, tmp_path)
+    lib = library(cache, "node_curvature")
+    lib.write_bytes(b"\x7fELF but not really " * 100)
+    rewrite_digest(lib)
+    err = solves_correctly(cache, tmp_path)
+    assert "cannot be opened as node_curvature" in err, err
+    solves_correctly(cache, tmp_path, warning=False)
+
+
+def test_redteam3_a_file_in_place_of_the_records_directory_is_moved_aside(caches, tmp_path):
+    """Before: ``FileExistsError`` from writing the first provenance record."""
+    cache = fresh(caches, tmp_path)
+    shutil.rmtree(cache / "keys")
+    (cache / "keys").write_text("not a directory")
+    err = solves_correctly(cache, tmp_path)
+    assert "keys is not a directory of provenance records" in err, err
+    assert (cache / "keys").is_dir()
+    solves_correctly(cache, tmp_path, warning=False)
+
+
+def test_redteam4_a_compile_that_fails_for_a_full_disk_falls_back_to_uncompiled(tmp_path):
+    """``--compile on`` where the compiler cannot write its output (a compiler that fails as gcc
+    does on a full disk; a real full file system needs privileges a test does not have): the run
+    solves uncompiled, with a warning naming each library, and nothing half-written is cached.
+    Before: a RuntimeError traceback after the first library."""
+    cc = tmp_path / "fullcc"
+    cc.write_text("#!/bin/sh\necho 'fatal error: cannot write output: No space left on device' >&2\nexit 1\n")
+    cc.chmod(0o755)
+    cache = tmp_path / "cache"
+    rc, payload, err = solve_on_cache(cache, cwd=tmp_path, env=dict(os.environ, CC=str(cc)))
+    assert rc == 0, err
+    assert payload["converged"] and payload["cost"] == pytest.approx(COST, rel=1e-9)
+    assert "runs uncompiled: compiling it failed" in err and "No space left on device" in err, err
+    assert "Traceback" not in err
+    assert not list(cache.glob("*.so")) and not list(cache.glob(".*"))
+
+
 def slow_compiler(tmp_path: Path) -> tuple[Path, Path]:
     """A compiler that records its pid in a marker file and then runs for a minute."""
     marker = tmp_path / "compiler.pid"

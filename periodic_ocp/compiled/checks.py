@@ -3,15 +3,32 @@
 A library found through a provenance record (:func:`periodic_ocp.compiled.codegen.load_recorded`)
 is used only after it passes one of these at a seeded random input: cheap tests that need no
 symbolic build of the costly Function itself (the ring's edge Hessians, the discrete model's
-derivatives).
+derivatives). :func:`open_library` comes first: a library that cannot even be opened as its
+Function is moved aside like one that fails a check.
 """
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Optional
 
 import casadi as ca
 import numpy as np
+
+from .integrity import reject
+
+
+def open_library(name: str, lib: Path) -> Optional[ca.Function]:
+    """The library ``lib`` opened as Function ``name`` (``casadi.external``), or None when it
+    cannot be: not a shared library (bytes whose recorded digest was rewritten to match), or one
+    without that Function's symbols (two libraries swapped, digests and all). It is then moved
+    aside (:func:`~periodic_ocp.compiled.integrity.reject`), to be compiled anew."""
+    try:
+        return ca.external(name, str(lib))
+    except RuntimeError as exc:
+        reason = next((line.strip() for line in str(exc).splitlines() if line.strip()), "")
+        reject(lib, f"cannot be opened as {name} ({reason[:200]})")
+        return None
 
 
 def agrees(f: ca.Function, g: ca.Function, seed: int = 0, outputs: Optional[tuple] = None) -> bool:

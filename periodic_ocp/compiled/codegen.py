@@ -23,13 +23,11 @@ Compiles can run side by side (:func:`start_compile`): the C is generated in the
 thread, the compiler runs in a worker process (:mod:`periodic_ocp.compiled.worker`, up to
 :func:`compile_jobs` at once), and the :func:`compiled` that needs the library waits for it, or
 (``compile="background"``, :mod:`periodic_ocp.ring.background`) the ring polls for it between
-iterations without waiting. A first run of the walker compiles three
-large libraries for three objects it builds one after the other (the Ipopt ring, the floor ring,
-the gains' controlled model); started together they share the cores instead of queueing (on two
-cores 517 s against 713 s one at a time, ``benchmarks/bench_first_run.py``). A process that ends
-with compiles running does not wait for them: their workers run in sessions of their own and
-land their libraries in the cache for the next run (compiles still queued are dropped, and said
-so at exit).
+iterations. Started together, a first walker run's three large libraries share the cores (on two:
+517 s against 713 s one at a time, ``benchmarks/bench_first_run.py``). A process that ends with
+compiles running does not wait: their workers, in sessions of their own, land their libraries
+for the next run (queued compiles are dropped, and said so at exit). One library is compiled by
+one process at a time across processes (the worker's build lock).
 
 A damaged cache never gives a wrong answer (:mod:`periodic_ocp.compiled.integrity`): a library is
 opened only when its bytes have the SHA-256 recorded when it was built, and used only after it
@@ -62,8 +60,8 @@ from typing import Callable, Optional
 import casadi as ca
 
 from . import tmpdirs
-from .checks import agrees
-from .integrity import reject, trusted, usable, write_record
+from .checks import agrees, open_library
+from .integrity import drop_stale_lock, locked_elsewhere, reject, trusted, usable, write_record
 from .keys import (DEFAULT_FLAGS, OPTIMISED_NICE, QUICK_FLAGS, QUICK_MIN_MB, cache_dir, compiler,
                    function_key, record_path, recorded_key, serialised_key)
 from .pool import DaemonPool, compile_jobs
@@ -185,17 +183,18 @@ def _start_worker(name: str, spec: dict, epoch: int) -> subprocess.Popen:
         if epoch != _EPOCH[0]:
             raise RuntimeError(f"compiling {name} was cancelled")
         proc = subprocess.Popen([sys.executable, str(Path(__file__).with_name("worker.py")), json.dumps(spec)],
-                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                                 start_new_session=True)
         _PROCS[proc] = Path(spec["lib"])
     return proc
 
 
-def _wait_worker(name: str, proc: subprocess.Popen, spec: dict, epoch: int) -> None:
-    """Wait for a compile worker; killed at once by an exception here (KeyboardInterrupt) or by
+def _wait_worker(name: str, proc: subprocess.Popen, spec: dict, epoch: int) -> str:
+    """Wait for a compile worker: ``"compiled"``, or ``"reused"`` when another process built the
+    library meanwhile. Killed at once by an exception here (KeyboardInterrupt) or by
     :func:`cancel_compiles`. Raises RuntimeError when it failed or was cancelled."""
     try:
-        _, err = proc.communicate()
+        out, err = proc.communicate()
     except BaseException:
         _kill(proc, Path(spec["lib"]))
         raise
@@ -204,6 +203,7 @@ def _wait_worker(name: str, proc: subprocess.Popen, spec: dict, epoch: int) -> N
             _PROCS.pop(proc, None)
     if proc.returncode != 0 or epoch != _EPOCH[0]:
         raise RuntimeError(f"compiling {name} failed:\n{err[-2000:]}")
+    return out.strip()
 
 
 @atexit.register
@@ -234,6 +234,7 @@ def _kill(proc: subprocess.Popen, lib: Path) -> None:
     staged = lib.parent / f".{lib.name}.{proc.pid}.tmp"
     if staged.exists():
         staged.unlink()
+    drop_stale_lock(lib)
     for entry in Path(tempfile.gettempdir()).glob(f"{TMP_PREFIX}{proc.pid}_*"):
         shutil.rmtree(entry, ignore_errors=True)
 
@@ -253,6 +254,8 @@ def _compile_steps(name: str, tmp: str, src: Path, lib: Path, memo: Optional[Pat
 
     def start() -> subprocess.Popen:
         log.debug("%s %s", compiler(), " ".join(flags))
+        if locked_elsewhere(lib):
+            log.info("%s is being compiled by another process; waiting for its library", name)
         try:
             return _start_worker(name, spec, epoch)
         except BaseException:
@@ -261,20 +264,17 @@ def _compile_steps(name: str, tmp: str, src: Path, lib: Path, memo: Optional[Pat
 
     def finish(proc: subprocess.Popen) -> float:
         try:
-            _wait_worker(name, proc, spec, epoch)
+            outcome = _wait_worker(name, proc, spec, epoch)
         finally:
             _remove(tmp)
         seconds = time.perf_counter() - t0
-        log.info("compiled %s%s in %.1f s", name, " (quick build)" if tuple(flags) == QUICK_FLAGS else "", seconds)
+        quick = " (quick build)" if tuple(flags) == QUICK_FLAGS else ""
+        if outcome == "reused":
+            log.info("%s%s: another process's build landed after %.1f s; using it", name, quick, seconds)
+        else:
+            log.info("compiled %s%s in %.1f s", name, quick, seconds)
         return seconds
     return start, finish
-
-
-def _compile_c(name: str, tmp: str, src: Path, lib: Path, memo: Optional[Path], key: str, flags,
-               epoch: Optional[int] = None) -> float:
-    """Compile ``src`` into ``lib`` here and now (:func:`_compile_steps`); returns the seconds taken."""
-    start, finish = _compile_steps(name, tmp, src, lib, memo, key, flags, epoch)
-    return finish(start())
 
 
 def cancel_compiles() -> int:
@@ -400,9 +400,9 @@ def load_recorded(name: str, provenance: str, check: Callable[[ca.Function], boo
     if key is None:
         return None, None
     lib = directory / f"{name}_{key}.so"
-    if not trusted(lib):  # checked before it is opened
+    g = open_library(name, lib) if trusted(lib) else None  # the digest is checked before it is opened
+    if g is None:
         return None, None
-    g = ca.external(name, str(lib))
     if not check(g):
         # the record or the library is wrong: the record goes; the caller's full key finds out
         del g
@@ -433,8 +433,7 @@ def compiled(f: ca.Function, flags=DEFAULT_FLAGS, directory: Optional[Path] = No
     """
     directory = Path(directory) if directory is not None else cache_dir()
     if not usable(directory):
-        return f, {"key": None, "path": None, "cached": False, "compile_seconds": 0.0, "compiler_seconds": 0.0,
-                   "key_from": None, "background": False, "uncompiled": True}
+        return f, uncompiled_info()
     try:
         return _compiled(f, flags, directory, provenance)
     except KeyboardInterrupt:
@@ -442,12 +441,18 @@ def compiled(f: ca.Function, flags=DEFAULT_FLAGS, directory: Optional[Path] = No
         raise
 
 
+def uncompiled_info() -> dict:
+    """The ``info`` of a Function that runs uncompiled where :func:`compiled` was asked for."""
+    return {"key": None, "path": None, "cached": False, "compile_seconds": 0.0, "compiler_seconds": 0.0,
+            "key_from": None, "background": False, "uncompiled": True}
+
+
 def _cached(f: ca.Function, lib: Path) -> Optional[ca.Function]:
     """The cached library ``lib`` of ``f``, if its digest holds and it agrees with ``f`` (else it is
     moved aside)."""
-    if not trusted(lib):
+    g = open_library(f.name(), lib) if trusted(lib) else None
+    if g is None:
         return None
-    g = ca.external(f.name(), str(lib))
     if agrees(f, g):
         return g
     del g  # closed before a new library is compiled to its path
@@ -482,6 +487,9 @@ def _compiled(f: ca.Function, flags, directory: Path, provenance: Optional[str])
             return g, info
         tmp, src, size_mb = _generate(f, key)
         log.info("compiling %s (%.1f MB of C; once, then cached in %s) ...", f.name(), size_mb, directory)
-        info["compile_seconds"] = info["compiler_seconds"] = _compile_c(f.name(), tmp, src, lib, memo, key,
-                                                                         tuple(flags))
-    return ca.external(f.name(), str(lib)), info
+        start, finish = _compile_steps(f.name(), tmp, src, lib, memo, key, tuple(flags))
+        info["compile_seconds"] = info["compiler_seconds"] = finish(start())
+    g = open_library(f.name(), lib)
+    if g is None:
+        raise RuntimeError(f"compiling {f.name()} failed: its library {lib.name} cannot be opened")
+    return g, info

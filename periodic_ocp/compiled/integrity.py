@@ -6,17 +6,24 @@ into place before the library itself, so a library that exists has its digest. A
 digest is missing or differs (truncated, overwritten, random bytes, text, empty) is never mapped:
 it is renamed to ``NAME_KEY.so.rejected`` and the caller compiles it anew. A cache directory that
 cannot be created or written gives uncompiled evaluation (the caller's choice) and one warning.
+
+One library is built by one process at a time, whatever the number of processes sharing the
+cache: each build holds the library's lock file ``NAME_KEY.so.lock`` (:func:`build_lock`, an
+``flock`` that the kernel releases when its holder dies), and a build that had to wait finds the
+library in place and uses it instead of compiling it again.
 """
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import hashlib
 import logging
 import os
 import shutil
 import threading
 from pathlib import Path
-from typing import Optional
+from typing import Iterator, Optional
 
 log = logging.getLogger("periodic_ocp.codegen")
 
@@ -54,6 +61,8 @@ def write_record(memo: Optional[Path], key: str) -> None:
     """Write the provenance record ``memo`` (a file under the cache's ``keys/`` holding a
     library's key) into place; None writes nothing. A directory in its place is moved aside."""
     if memo is not None:
+        if memo.parent.exists() and not memo.parent.is_dir():
+            reject(memo.parent, "is not a directory of provenance records")
         memo.parent.mkdir(exist_ok=True)
         if memo.is_dir():
             reject(memo, "is a directory, not a provenance record")
@@ -126,3 +135,81 @@ def usable(directory: Path) -> bool:
         log.warning("periodic_ocp cache: %s %s; evaluating uncompiled (set PERIODIC_OCP_CACHE to a "
                     "writable directory)", directory, why)
     return False
+
+
+def lock_path(lib: Path) -> Path:
+    """The lock file that one build of library ``lib`` holds (:func:`build_lock`)."""
+    return lib.with_name(lib.name + ".lock")
+
+
+def _acquire(path: Path, blocking: bool) -> Optional[int]:
+    """An exclusive ``flock`` on the file at ``path`` (created if missing): its descriptor, or None
+    when not ``blocking`` and another process holds it. The lock is taken again when the file was
+    unlinked or replaced while this process waited for it (its holder removes it on release), so
+    that two holders can never hold two different files of one name."""
+    while True:
+        fd = os.open(path, os.O_CREAT | os.O_RDWR, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | (0 if blocking else fcntl.LOCK_NB))
+        except BlockingIOError:
+            os.close(fd)
+            return None
+        except BaseException:
+            os.close(fd)
+            raise
+        try:
+            if os.fstat(fd).st_ino == os.stat(path).st_ino:
+                return fd
+        except FileNotFoundError:
+            pass
+        os.close(fd)
+
+
+def _release(path: Path, fd: int) -> None:
+    try:
+        path.unlink()
+    except OSError:
+        pass
+    os.close(fd)
+
+
+@contextlib.contextmanager
+def build_lock(lib: Path) -> Iterator[None]:
+    """Hold the build lock of library ``lib`` for the block: one compile of a library at a time
+    across every process sharing the cache directory. It waits while another process holds it;
+    the kernel releases the lock of a process that dies (even by ``kill -9``), so a crashed build
+    never blocks the next one. The lock file is removed on release."""
+    path = lock_path(lib)
+    fd = _acquire(path, blocking=True)
+    try:
+        yield
+    finally:
+        _release(path, fd)
+
+
+def locked_elsewhere(lib: Path) -> bool:
+    """Whether another process holds the build lock of ``lib`` now (a look, not a wait)."""
+    path = lock_path(lib)
+    if not path.exists():
+        return False
+    try:
+        fd = _acquire(path, blocking=False)
+    except OSError:
+        return False
+    if fd is None:
+        return True
+    os.close(fd)  # the file stays: unlinking a lock we only looked at would race its next holder
+    return False
+
+
+def drop_stale_lock(lib: Path) -> None:
+    """Remove the build lock file of ``lib`` if no process holds it (left by a worker killed while
+    it held or waited for it)."""
+    path = lock_path(lib)
+    if path.exists():
+        try:
+            fd = _acquire(path, blocking=False)
+        except OSError:
+            return
+        if fd is not None:
+            _release(path, fd)

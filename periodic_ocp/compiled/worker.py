@@ -13,8 +13,11 @@ it runs), ``lib`` (the library's path in the cache), ``memo`` (the provenance re
 null), ``key``, ``compiler``, ``flags``, ``tmp_prefix`` and ``nice`` (a niceness increment for
 this process and its compiler, 0 for none). The compiler runs in the build directory on relative
 names, its own temporary files there too (``TMPDIR``). The library is copied next to its target,
-its digest recorded, and renamed into place, so no one ever sees a half-written library. Exit
-status 0 when the library is in place; otherwise 1, the compiler's message on stderr.
+its digest recorded, and renamed into place, so no one ever sees a half-written library. The build
+holds the library's lock (:func:`periodic_ocp.compiled.integrity.build_lock`): a worker that finds
+another process building the same library waits for it and then uses its library, compiling
+nothing. Exit status 0 when the library is in place, with ``compiled`` or ``reused`` on stdout;
+otherwise 1, the compiler's message on stderr.
 """
 
 from __future__ import annotations
@@ -28,9 +31,9 @@ import tempfile
 from pathlib import Path
 
 if __package__:
-    from .integrity import write_digest, write_record
+    from .integrity import build_lock, trusted, write_digest, write_record
 else:  # run by path, as compiles run it: importing the package first would cost a second or two
-    from integrity import write_digest, write_record
+    from integrity import build_lock, trusted, write_digest, write_record
 
 
 def lower_priority(nice: int) -> None:
@@ -46,39 +49,54 @@ def lower_priority(nice: int) -> None:
         pass
 
 
-def build(spec: dict) -> None:
-    """Compile ``spec["src"]`` into ``spec["lib"]`` and record it (module docstring); raises
-    RuntimeError with the compiler's message when it fails."""
+def build(spec: dict) -> str:
+    """Compile ``spec["src"]`` into ``spec["lib"]`` and record it (module docstring), holding the
+    library's build lock; ``"reused"`` when another process built it while this one waited for
+    the lock (nothing compiled), else ``"compiled"``. Raises RuntimeError with the compiler's
+    message when it fails."""
     src, lib = Path(spec["src"]), Path(spec["lib"])
     if spec.get("nice"):
         lower_priority(int(spec["nice"]))
     tmp = tempfile.mkdtemp(prefix=f"{spec['tmp_prefix']}{os.getpid()}_")
     try:
         os.replace(src, Path(tmp) / src.name)
-        out = Path(tmp) / lib.name
-        cmd = [spec["compiler"], *spec["flags"], src.name, "-o", out.name, "-lm"]
-        proc = subprocess.run(cmd, cwd=tmp, capture_output=True, text=True,
-                              env=dict(os.environ, TMPDIR=os.path.abspath(tmp)))
-        if proc.returncode != 0:
-            raise RuntimeError(proc.stderr[-2000:])
-        staged = lib.parent / f".{lib.name}.{os.getpid()}.tmp"
-        try:
-            shutil.copyfile(out, staged)
-            write_digest(staged, lib)
-            os.replace(staged, lib)
-        finally:
-            if staged.exists():
-                staged.unlink()
-        if spec.get("memo"):
-            write_record(Path(spec["memo"]), spec["key"])
+        with build_lock(lib):
+            if trusted(lib):
+                outcome = "reused"
+            else:
+                _compile(spec, Path(tmp) / src.name, lib)
+                outcome = "compiled"
+            if spec.get("memo"):
+                write_record(Path(spec["memo"]), spec["key"])
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+    return outcome
+
+
+def _compile(spec: dict, src: Path, lib: Path) -> None:
+    """Run the compiler on ``src`` in its directory and install the library at ``lib``: its digest
+    recorded first, then the library renamed into place."""
+    tmp = src.parent
+    out = tmp / lib.name
+    cmd = [spec["compiler"], *spec["flags"], src.name, "-o", out.name, "-lm"]
+    proc = subprocess.run(cmd, cwd=tmp, capture_output=True, text=True,
+                          env=dict(os.environ, TMPDIR=os.path.abspath(tmp)))
+    if proc.returncode != 0:
+        raise RuntimeError(proc.stderr[-2000:])
+    staged = lib.parent / f".{lib.name}.{os.getpid()}.tmp"
+    try:
+        shutil.copyfile(out, staged)
+        write_digest(staged, lib)
+        os.replace(staged, lib)
+    finally:
+        if staged.exists():
+            staged.unlink()
 
 
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     try:
-        build(json.loads(argv[0]))
+        print(build(json.loads(argv[0])))  # the parent reads whether it compiled
     except Exception as exc:  # the parent reads the message; the cache holds nothing of it
         print(exc, file=sys.stderr)
         return 1

@@ -28,7 +28,7 @@ from ..compiled.keys import DEFAULT_FLAGS, QUICK_FLAGS, provenance, source_of
 from ..problem.problem import Problem
 from . import euler_model as discrete, node_derivatives
 from .euler_model import DiscreteModel, checked_step, model_functions
-from .libraries import CompiledEvaluators, node_check, node_provenance
+from .libraries import CompiledEvaluators, library_or_uncompiled, node_check, node_provenance
 from .node_derivatives import NodeFunctions
 
 # compiled (value, derivatives, curvature) of a model, by what they are built from
@@ -60,7 +60,7 @@ def compiled_model(problem: Problem, h: float) -> DiscreteModel:
     if built_from not in LOADED_MODELS:
         loaded = _load_recorded(problem, h, built_from)
         if loaded is None:
-            loaded = [compiled(f, provenance=built_from) for f in model_functions(problem, h, parametric=True)[2:]]
+            loaded = [library_or_uncompiled(f, built_from) for f in model_functions(problem, h, parametric=True)[2:]]
         LOADED_MODELS[built_from] = tuple(f for f, _ in loaded)
         info = tuple(i for _, i in loaded)
     step, stage, _ = model_functions(problem, h, parametric=False, derivatives=False)

@@ -17,13 +17,14 @@ maps them over its nodes. They load from their records with checks by directiona
 
 from __future__ import annotations
 
+import logging
 from typing import Callable
 
 import casadi as ca
 import numpy as np
 
 from ..compiled.checks import agrees, product_agrees, same
-from ..compiled.codegen import compiled, is_cached_or_compiling, load_recorded, start_compile
+from ..compiled.codegen import compiled, is_cached_or_compiling, load_recorded, start_compile, uncompiled_info
 from ..compiled.keys import provenance, source_of
 from ..problem.problem import Problem
 from . import edges, node_derivatives, likelihood as ring, mapped_edges
@@ -32,6 +33,8 @@ from .likelihood import Ring
 from .mapped_edges import Evaluators, resolve_edge_form
 from .node_derivatives import NodeFunctions
 from ..validation import choice, validate_N
+
+log = logging.getLogger("periodic_ocp.codegen")  # the compile notices' logger, shown by the command line
 
 
 def ring_provenance(problem: Problem, hessian: str, singular_noise: str, N: int) -> str:
@@ -155,8 +158,9 @@ class CompiledEvaluators(Evaluators):
 
     def library(self, f: ca.Function, made: str) -> tuple:
         """``(f as its compiled library, info)``, built from ``made``: compiled now (or waited
-        for) unless cached. The one step the background strategy does differently."""
-        return compiled(f, provenance=made)
+        for) unless cached (:func:`library_or_uncompiled`). The one step the background strategy
+        does differently."""
+        return library_or_uncompiled(f, made)
 
     def mapped(self, functions: EdgeFunctions, edge: ca.Function, N: int, hessian: str) -> tuple:
         """``(the compiled map of edge over N edges, info)``."""
@@ -202,6 +206,18 @@ class CompiledEvaluators(Evaluators):
         if g is not None:
             return g, info
         return self.library(functions.function(which), made)
+
+
+def library_or_uncompiled(f: ca.Function, made: str) -> tuple:
+    """``compiled(f, provenance=made)``, or ``(f, uncompiled info)`` with a warning when the compile
+    fails: a full disk under the cache, a compiler that fails, a library that will not open. The
+    answer is the same either way, only slower, as ``compile="background"`` does with a failed
+    compile; an interrupt still ends the run."""
+    try:
+        return compiled(f, provenance=made)
+    except (RuntimeError, OSError) as exc:
+        log.warning("%s runs uncompiled: compiling it failed (%s)", f.name(), " ".join(str(exc).split())[:300])
+        return f, uncompiled_info()
 
 
 def compiled_ring(problem: Problem, N: int, period: float, *, hessian: str = "exact",
