@@ -37,11 +37,15 @@ class InterruptWatch:
 
 
 @contextlib.contextmanager
-def watch_interrupts() -> Iterator[InterruptWatch]:
+def watch_interrupts(defer: bool = False) -> Iterator[InterruptWatch]:
     """Record SIGINT inside the block (the Python handler in place still runs: by default it
-    raises ``KeyboardInterrupt`` where the interpreter next checks for signals). Where Python
-    does not handle SIGINT (another thread than the main one, SIGINT ignored or left to the
-    system), nothing is installed and the watch never fires."""
+    raises ``KeyboardInterrupt`` where the interpreter next checks for signals). ``defer``: only
+    record it; the block raises where it is safe to (:meth:`InterruptWatch.raise_if_interrupted`).
+    Crocoddyl needs that: it calls the Python action models inside its own parallel loops, and a
+    ``KeyboardInterrupt`` raised there ends the process with SIGABRT (seen: exit -6), while its
+    iteration callback runs between iterations. Where Python does not handle SIGINT (another
+    thread than the main one, SIGINT ignored or left to the system), nothing is installed and
+    the watch never fires."""
     watch = InterruptWatch()
     previous = signal.getsignal(signal.SIGINT) if threading.current_thread() is threading.main_thread() else None
     if not callable(previous):
@@ -50,7 +54,8 @@ def watch_interrupts() -> Iterator[InterruptWatch]:
 
     def handler(signum, frame):
         watch.interrupted = True
-        previous(signum, frame)
+        if not defer:
+            previous(signum, frame)
 
     signal.signal(signal.SIGINT, handler)
     try:

@@ -65,3 +65,24 @@ def test_ctrl_c_in_the_grid_lmdp_factorisation_exits_130_within_5_s(tmp_path):
     assert code == 130, err[-3000:]
     assert "Traceback" not in err
     assert seconds < 5.0, seconds
+
+
+COMPARE_DDP = ["compare", "oscillator", "--methods", "ddp", "--periods", 20, "--N", 600, "--out", "cmp"]
+
+
+@pytest.mark.parametrize("args, delay", [
+    # Crocoddyl's DDP over 20 periods of 600 nodes, after the ring's solve (about 2 s here); at 5
+    # and 6 s the signal used to land in Crocoddyl's parallel calc of the Python action models,
+    # and the process aborted (SIGABRT: exit 134, in two of four tries)
+    (COMPARE_DDP, 5.0), (COMPARE_DDP, 6.0),
+    # the receding-horizon policy, an FDDP plan at every step of every rollout
+    (["simulate", "RESULT", "--policy", "receding", "--steps", 20000, "--rollouts", 20], 4.0),
+], ids=["ddp-5s", "ddp-6s", "receding"])
+def test_ctrl_c_in_crocoddyl_exits_130_at_once(tmp_path, oscillator_result, args, delay):
+    oscillator_result.save(tmp_path / "o.npz")
+    args = [tmp_path / "o.npz" if a == "RESULT" else a for a in args]
+    code, seconds, err = interrupt_after(args, delay, tmp_path)
+    print(f"{args[0]}: exit {code} {seconds:.3f} s after SIGINT")
+    assert code == 130, err[-3000:]
+    assert seconds < 3.0, seconds  # DDP: within one of its iterations, up to 1.0 s here; receding 0.02 s
+    assert not (tmp_path / "cmp").exists()

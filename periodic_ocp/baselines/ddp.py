@@ -36,6 +36,7 @@ import numpy as np
 from .run import TrajectoryRun
 from ..compiled.fastcall import BufferedFunction
 from ..errors import InputError
+from ..interrupts import watch_interrupts
 from ..results.status import Status
 from ..ring.euler_model import DiscreteModel
 from ..validation import choice, finite_float, finite_vector, integer, positive_float, validate_guess
@@ -145,8 +146,11 @@ def _recorder_class(crocoddyl):
             self.t0, self.offset, self.on_iteration = t0, offset, on_iteration
             self.running = running
             self.history = []
+            self.watch = None  # an InterruptWatch, set for the solve
 
         def __call__(self, solver):
+            if self.watch is not None:
+                self.watch.raise_if_interrupted()  # between iterations: safe to unwind here
             if self.running is not None:
                 Vx = solver.Vx
                 for t, node in enumerate(self.running):
@@ -215,7 +219,9 @@ class _Horizon:
         solver.setCallbacks([rec])
         if xs_init is None:
             xs_init = problem.rollout(list(us_init))
-        ok = bool(solver.solve(list(xs_init), list(us_init), max_iter, False, 1e-9))
+        with watch_interrupts(defer=True) as rec.watch:  # not inside Crocoddyl's parallel loops
+            ok = bool(solver.solve(list(xs_init), list(us_init), max_iter, False, 1e-9))
+        rec.watch.raise_if_interrupted()
         return solver, ok, rec.history
 
     def final_gains(self, solver) -> None:
