@@ -22,7 +22,7 @@ import casadi as ca
 import numpy as np
 
 from ..compiled.checks import agrees, curvature_agrees
-from ..compiled.codegen import (compile_state, compiled, is_cached, is_cached_or_compiling, load_recorded,
+from ..compiled.codegen import (compile_state, is_cached, is_cached_or_compiling, load_recorded,
                                 start_compile)
 from ..compiled.keys import DEFAULT_FLAGS, QUICK_FLAGS, provenance, source_of
 from ..problem.problem import Problem
@@ -202,7 +202,7 @@ def _node_library(evaluators: CompiledEvaluators, functions: NodeFunctions, made
         if state == "cached":
             g, info = load_recorded(name, made, node_check(functions, name), flags)
         elif state == "landed":
-            g, info = compiled(functions.function(name), flags=flags, provenance=made)
+            g, info = library_or_uncompiled(functions.function(name), made, flags)
         if g is not None:
             return g, info
     return evaluators.nodes(functions, name)

@@ -25,7 +25,7 @@ import numpy as np
 
 from ..compiled.checks import agrees, product_agrees, same
 from ..compiled.codegen import compiled, is_cached_or_compiling, load_recorded, start_compile, uncompiled_info
-from ..compiled.keys import provenance, source_of
+from ..compiled.keys import DEFAULT_FLAGS, provenance, source_of
 from ..problem.problem import Problem
 from . import edges, node_derivatives, likelihood as ring, mapped_edges
 from .edges import EdgeFunctions, has_exact_constraints
@@ -208,13 +208,13 @@ class CompiledEvaluators(Evaluators):
         return self.library(functions.function(which), made)
 
 
-def library_or_uncompiled(f: ca.Function, made: str) -> tuple:
-    """``compiled(f, provenance=made)``, or ``(f, uncompiled info)`` with a warning when the compile
+def library_or_uncompiled(f: ca.Function, made: str, flags=DEFAULT_FLAGS) -> tuple:
+    """``compiled(f, flags, provenance=made)``, or ``(f, uncompiled info)`` with a warning when the compile
     fails: a full disk under the cache, a compiler that fails, a library that will not open. The
     answer is the same either way, only slower, as ``compile="background"`` does with a failed
     compile; an interrupt still ends the run."""
     try:
-        return compiled(f, provenance=made)
+        return compiled(f, flags=flags, provenance=made)
     except (RuntimeError, OSError) as exc:
         log.warning("%s runs uncompiled: compiling it failed (%s)", f.name(), " ".join(str(exc).split())[:300])
         return f, uncompiled_info()
