@@ -12,6 +12,7 @@ from typing import Optional
 
 import numpy as np
 
+from .outputs import make_out_dir, write_atomically
 from .problem.winding import turns_vector, wrap, wrap_state
 
 
@@ -145,25 +146,37 @@ def plot_convergence(result, ax=None):
     return ax
 
 
+RESULT_FIGURES = ("cycle", "controls", "gains", "convergence")
+
+
+def result_figure_names(prefix: str) -> list[str]:
+    """The file names :func:`save_result_figures` writes with ``prefix``."""
+    return [f"{prefix}_{name}.png" for name in RESULT_FIGURES]
+
+
 def save_result_figures(result, out_dir, prefix: Optional[str] = None) -> list[Path]:
-    """Write cycle, controls, gains and convergence PNGs to ``out_dir``; returns the paths."""
+    """Write cycle, controls, gains and convergence PNGs (:func:`result_figure_names`) to
+    ``out_dir``, created with its parents if missing; returns the paths. Each file is written
+    whole or not at all; a file of the same name is replaced, anything else there (a directory,
+    a FIFO) refused before any figure is drawn (InputError("out_dir"),
+    :mod:`periodic_ocp.outputs`); a failed write raises OSError naming the file."""
     import matplotlib
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
 
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
     prefix = prefix or result.problem_name
+    names = result_figure_names(prefix)
+    out_dir = make_out_dir(out_dir, "out_dir", names)
     paths = []
-    for name, fn in (("cycle", plot_cycle), ("controls", plot_controls), ("gains", plot_gains),
-                     ("convergence", plot_convergence)):
+    for name, fn in zip(names, (plot_cycle, plot_controls, plot_gains, plot_convergence)):
         fig, ax = plt.subplots(figsize=(6, 4.5))
-        fn(result, ax=ax)
-        fig.tight_layout()
-        path = out_dir / f"{prefix}_{name}.png"
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
-        paths.append(path)
+        try:
+            fn(result, ax=ax)
+            fig.tight_layout()
+            paths.append(write_atomically(out_dir / name, lambda tmp: fig.savefig(tmp, dpi=110, format="png"),
+                                          "out_dir"))
+        finally:
+            plt.close(fig)
     return paths
 
 

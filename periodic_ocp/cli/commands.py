@@ -7,11 +7,12 @@ import sys
 
 from ..baselines.lmdp import solve_lmdp
 from .common import EXIT_NOT_CONVERGED, EXIT_OK, emit, load_problem_spec
-from ..plotting import save_result_figures
+from ..outputs import check_out_dir, write_failure
+from ..plotting import result_figure_names, save_result_figures
 from ..results.provenance import check_result_source
 from ..results.result import RingResult
 from ..studies.compare import RingNotConverged, compare
-from ..studies.compare_report import write_report
+from ..studies.compare_report import REPORT_FILES, write_report
 
 
 def lmdp_command(args) -> int:
@@ -26,12 +27,19 @@ def lmdp_command(args) -> int:
 
 
 def plot_command(args) -> int:
+    names = result_figure_names(args.file.stem)
+    if args.out_dir is not None:  # before any work
+        check_out_dir(args.out_dir, "--out-dir", names)
     result = RingResult.load(args.file)
     # the figures need no problem; a result of a file problem is still refused unless its file
     # is named and matches, as for every command that reads a result
     check_result_source(result, args.problem)
-    out_dir = args.out_dir or args.file.parent
-    paths = save_result_figures(result, out_dir, prefix=args.file.stem)
+    # the default, the file's own directory, once the file is found: a missing file is the error
+    out_dir = args.out_dir or check_out_dir(args.file.parent, "--out-dir", names)
+    try:
+        paths = save_result_figures(result, out_dir, prefix=args.file.stem)
+    except OSError as exc:
+        raise write_failure("--out-dir", exc) from None
     emit(args, {"figures": [str(p) for p in paths]}, "\n".join(f"wrote {p}" for p in paths))
     return EXIT_OK
 
@@ -42,6 +50,7 @@ _COMPARE_FLAGS = (("periods", "periods"), ("N", "N"), ("period", "period"), ("se
 
 
 def compare_command(args) -> int:
+    check_out_dir(args.out, "--out", REPORT_FILES)  # before any solve: a bad place would waste them
     problem, plan = load_problem_spec(args.problem, dict(args.param))
     # only the flags the user gave: the problem's plan, then compare()'s defaults, fill in the rest
     given = {setting: getattr(args, flag) for flag, setting in _COMPARE_FLAGS if getattr(args, flag) is not None}
@@ -51,7 +60,10 @@ def compare_command(args) -> int:
     except RingNotConverged as exc:
         print(f"periodic-ocp compare: {exc}; no report written", file=sys.stderr)
         return EXIT_NOT_CONVERGED
-    files = write_report(cmp, args.out)
+    try:
+        files = write_report(cmp, args.out)
+    except OSError as exc:
+        raise write_failure("--out", exc) from None
     failed = [k for k, run in cmp.runs.items() if not run.converged]
     payload = dict(cmp.summary(), files=files, not_converged=failed)
     emit(args, payload, f"report: {files['report']}" + (f"; not converged: {', '.join(failed)}" if failed else ""))

@@ -94,7 +94,9 @@ def _add_solve(sub) -> None:
     s.add_argument("--param", type=param_type, action="append", default=[], metavar="NAME=VALUE",
                    help="a parameter of the problem factory (repeatable; default: none)")
     s.add_argument("--out", default=None,
-                   help="result file (.npz) to write, checked before the solve (default: none written)")
+                   help="result file (.npz) to write: a new path or a regular file (replaced whole), never a "
+                        "device, FIFO or directory; its directory must exist. Checked before the solve "
+                        "(default: none written)")
     s.add_argument("--json", action="store_true", help="print one JSON object on stdout (default: text)")
     s.add_argument("-v", "--verbose", action="store_true", help="iteration table on stderr (default: off)")
 
@@ -123,7 +125,9 @@ def _add_simulate(sub) -> None:
     m.add_argument("--states", type=Path, default=None, metavar="PATH.npy",
                    help="write the recorded states, (K, rollouts, n) with K = steps // record-every + 1, "
                         "to this .npy file as the run goes, chunk by chunk (memory: one chunk; the "
-                        "disk's free space is checked first). Default: no states, only the statistics")
+                        "disk's free space is checked first): a new path or a regular file (replaced "
+                        "whole), never a device, FIFO or directory; its directory must exist (default: "
+                        "none, only the statistics)")
     m.add_argument("--record-every", type=int, default=None, metavar="K",
                    help="with --states: record every K-th state (default 1)")
     m.add_argument("--neighbourhood", type=float, default=10.0, metavar="SPREADS",
@@ -177,14 +181,20 @@ def _add_compare(sub) -> None:
                    help="compile the DDP model's Functions to C, cached (default: the plan's, else off)")
     c.add_argument("--param", type=param_type, action="append", default=[], metavar="NAME=VALUE",
                    help="a parameter of the problem factory (repeatable; default: none)")
-    c.add_argument("--out", type=Path, default=Path("compare"), help="report directory (default ./compare)")
+    c.add_argument("--out", type=Path, default=Path("compare"),
+                   help="report directory for report.md, summary.json and four PNG files (replaced whole), "
+                        "checked before any solve; created if missing, but its parent must exist, as a "
+                        "file's directory must (default ./compare)")
     c.add_argument("--json", action="store_true", help="print one JSON object on stdout (default: text)")
 
 
 def _add_plot(sub) -> None:
     f = sub.add_parser("plot", help="write a result's figures as PNG files")
     f.add_argument("file", type=Path, help="a result file (.npz)")
-    f.add_argument("--out-dir", type=Path, default=None, help="where the PNG files go (default: next to the file)")
+    f.add_argument("--out-dir", type=Path, default=None,
+                   help="directory for the four PNG files (replaced whole); created if missing, but its "
+                        "parent must exist, as a file's directory must (default: the result file's "
+                        "directory)")
     f.add_argument("--problem", type=Path, default=None, metavar="PATH",
                    help="as for simulate: the problem file of a result of a file problem (default: none)")
     f.add_argument("--json", action="store_true", help="print one JSON object on stdout (default: text)")

@@ -16,6 +16,7 @@ from typing import Optional
 import numpy as np
 
 from ..errors import InputError
+from ..outputs import check_file_target
 from ..problem.problem import Problem
 
 # forces below this share of the weight draw no arrow: a smoothed contact always carries a trace
@@ -124,6 +125,7 @@ def _checked_path(field: str, path) -> Optional[Path]:
     path = Path(os.fspath(path))
     if not path.parent.is_dir():
         raise InputError(field, f"directory {str(path.parent)!r} does not exist")
+    check_file_target(path, field)  # renaming over a device or a FIFO would replace it
     return path
 
 

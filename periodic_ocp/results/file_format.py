@@ -14,25 +14,30 @@ checked against: the problem's a(x), B(x), q(x) and sigma at a few of the cycle'
 (:func:`periodic_ocp.results.fingerprint.fingerprint_difference`). Files are written to a temporary name
 unique to the writer (``.NAME.<pid>.<random>.tmp`` in the same directory) and renamed over the
 target, so a failed save never leaves a partial file, two concurrent writers never collide, and a
-concurrent reader always loads one complete file or the other. :func:`check_out_path` validates a
-target before any work; :func:`save_with_fallback` keeps a result whose target fails at write time.
+concurrent reader always loads one complete file or the other; a target that is not a regular file
+(a device, a FIFO, a directory) is refused, never replaced (:mod:`periodic_ocp.outputs`, whose
+:func:`check_out_path` validates a target before any work, is the one place these rules live);
+:func:`save_with_fallback` keeps a result whose target fails at write time.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
-import secrets
 import tempfile
+import zipfile
 from pathlib import Path
 from typing import Optional
 
 import numpy as np
 
 from ..errors import InputError, ResultFileError
+from ..memory import memory_shortfall
+from ..outputs import check_out_path, write_atomically
 from ..problem.winding import validate as validate_winding
-from .fingerprint import check_fingerprint
+from .fingerprint import check_fingerprint, check_step
 from .schema import check_forms
 from .status import Status
 
@@ -78,6 +83,7 @@ def _read_archive(path: Path) -> tuple[dict, dict]:
     if not path.is_file():
         raise ResultFileError(path, "no such result file")
     _check_archive(path)
+    _check_member_sizes(path)
     try:
         with np.load(path, allow_pickle=False) as data:
             arrays = {k: data[k] for k in data.files}
@@ -152,7 +158,7 @@ def read_fields(path) -> dict:
 
 def check_result(res, path) -> None:
     """The checks a loaded result must pass beyond its fields' forms: the arrays' shapes, a
-    converged result's covariance, the fingerprint's form."""
+    converged result's covariance, the fingerprint's form, the period against the controls."""
     N, n = res.N, res.n
     expect = {"means": (N, n), "controls": (N, res.m), "cov": (N, n, n), "cov_next": (N, n, n),
               "gains_ring": (N, n, n), "gains_chain": (N, n, n), "gains_riccati": (N, n, n), "closure_P": (n, n), "closure_c": (n,)}
@@ -164,6 +170,7 @@ def check_result(res, path) -> None:
         raise ResultFileError(path, "status is converged but the covariance blocks are missing")
     # optional: files written before the fingerprint existed leave it out ({}: not checked)
     check_fingerprint(path, res.problem_fingerprint, res.N, res.n, res.m)
+    check_step(path, res)
 
 
 ZIP_MAGIC = (b"PK\x03\x04", b"PK\x05\x06")  # an .npz archive: a zip file, with entries or empty
@@ -182,41 +189,65 @@ def _check_archive(path: Path) -> None:
                                     "solve --out or RingResult.save)")
 
 
-def check_out_path(path, field: str = "out") -> Path:
-    """Validate a result file's target before any work: a non-empty path, not a directory, in an
-    existing directory that this process can create files in (checked by creating and removing
-    a probe file there). Returns it as a Path; raises :class:`InputError` naming ``field``."""
-    if path is None or str(path).strip() == "":
-        raise InputError(field, "is empty; give a file path such as result.npz")
-    path = Path(path)
-    if path.is_dir():
-        raise InputError(field, f"{str(path)!r} is a directory; give a file path such as "
-                                f"{str(path / 'result.npz')!r}")
-    parent = path.parent
-    if not parent.is_dir():
-        raise InputError(field, f"the directory {str(parent)!r} does not exist; create it first "
-                                "(mkdir -p) or choose another path")
+def _check_member_sizes(path: Path) -> None:
+    """Refuse, before any array is read, a file whose arrays do not fit in the available memory,
+    or with a member whose .npy header declares more data than the member holds.
+
+    Loading holds every array and, while its checksum is taken, a copy of one (``_digest``): the
+    need is their sum plus the largest. Each size is read without the data: an .npy member's
+    from its header (numpy allocates the declared shape before it reads, so a header cannot be
+    trusted beyond the member's uncompressed size in the zip directory, which bounds what a
+    read yields), any other member's (read whole as bytes) from the directory."""
     try:
-        fd, probe = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".probe", dir=parent)
-    except OSError as exc:
-        raise InputError(field, f"cannot create files in {str(parent)!r} ({exc.strerror or exc}); "
-                                "choose a writable directory") from None
-    os.close(fd)
-    os.unlink(probe)
-    return path
+        with zipfile.ZipFile(path) as archive:
+            sizes = []
+            for info in archive.infolist():
+                with archive.open(info) as fh:
+                    sizes.append(_member_bytes(path, info, fh))
+    except ResultFileError:
+        raise
+    except Exception as exc:  # noqa: BLE001 -- zipfile, zlib or numpy's header parser, as in _read_archive
+        raise ResultFileError(path, "not a readable .npz result file: not a periodic_ocp result file "
+                                    f"(a damaged archive: {exc.__class__.__name__})") from None
+    short = memory_shortfall(sum(sizes) + max(sizes, default=0), f"reading its {len(sizes)} arrays",
+                             "load it on a machine with more memory")
+    if short is not None:
+        raise ResultFileError(path, short)
+
+
+def _member_bytes(path: Path, info: zipfile.ZipInfo, fh) -> int:
+    """The bytes loading member ``info`` (open as ``fh``) allocates; ResultFileError for a header
+    that declares more than the member holds."""
+    try:
+        version = np.lib.format.read_magic(fh)
+    except ValueError:  # not an .npy: numpy reads it whole as bytes
+        return info.file_size
+    readers = {(1, 0): np.lib.format.read_array_header_1_0, (2, 0): np.lib.format.read_array_header_2_0}
+    if version not in readers:
+        raise ResultFileError(path, f"member {info.filename!r} is an .npy of version {version[0]}.{version[1]}, "
+                                    "which result files are not written in: not a periodic_ocp result file")
+    shape, _, dtype = readers[version](fh)
+    declared = math.prod(shape) * dtype.itemsize
+    holds = info.file_size - fh.tell()
+    if declared > holds:
+        raise ResultFileError(path, f"member {info.filename!r} declares {declared} bytes ({dtype} of shape "
+                                    f"{shape}) but holds {holds}: damaged or forged")
+    return declared
 
 
 def save_with_fallback(result, path) -> tuple[Path, Optional[str]]:
     """Save ``result`` to ``path``; if that fails (OSError), save it to a fallback file with a
     unique name, in the current directory or else the temporary directory, so that the work is
     not lost. Returns ``(the path written, None)``, or ``(the fallback path, why path failed)``;
-    raises the first OSError when no fallback can be written either."""
+    raises the first error when no fallback can be written either. A target that has become
+    something other than a regular file since it was checked (:class:`InputError`) falls back too."""
     path = Path(path)
     try:
         return result.save(path), None
+    except InputError as exc:
+        first, why = exc, str(exc)
     except OSError as exc:
-        first = exc
-    why = f"{first.strerror or first} ({first.__class__.__name__})"
+        first, why = exc, f"{exc.strerror or exc} ({exc.__class__.__name__})"
     for folder in (Path.cwd(), Path(tempfile.gettempdir())):
         try:
             fd, name = tempfile.mkstemp(prefix=f"{path.stem or 'result'}.fallback.", suffix=".npz", dir=folder)
@@ -231,16 +262,13 @@ def save_with_fallback(result, path) -> tuple[Path, Optional[str]]:
 
 
 def _atomic_write(path: Path, arrays: dict) -> None:
-    """``np.savez`` to a temporary name unique to this writer in ``path``'s directory, then
-    renamed over ``path``; the temporary file is removed if anything fails."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(6)}.tmp")
-    try:
+    """``np.savez`` through :func:`periodic_ocp.outputs.write_atomically`: a target that is not
+    a regular file is refused (InputError("path")), a failed write leaves no partial file."""
+    def savez(tmp):
         with open(tmp, "xb") as fh:
             np.savez(fh, **arrays)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+
+    write_atomically(path, savez, "path")
 
 
 def metadata_digest(meta: dict) -> str:

@@ -15,6 +15,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..memory import available_bytes, format_bytes, require_memory
+from ..outputs import check_out_path, replace_checked
 from ..validation import integer
 
 StatesCallback = Callable[[int, np.ndarray], None]
@@ -111,7 +112,7 @@ class StateRecorder:
             return self.store, None
         self.fh.close()
         self.fh = None
-        os.replace(self.tmp, self.path)
+        replace_checked(self.tmp, self.path, "states_path")  # on failure close() removes the temporary file
         self.tmp = None
         return np.load(self.path, mmap_mode="r"), str(self.path)
 
@@ -143,15 +144,14 @@ def _state_store(X: np.ndarray, steps: int, record_every: int) -> np.ndarray:
 
 
 def _states_target(path, needed: int) -> Path:
-    """The states file ``path`` (.npy, in an existing directory) after checking that the disk
-    there has ``needed`` bytes free; InputError("states_path") otherwise."""
+    """The states file ``path`` (.npy: new or a regular file, in an existing directory, as
+    :func:`periodic_ocp.outputs.check_out_path` checks) after checking that the disk there has
+    ``needed`` bytes free; InputError("states_path") otherwise."""
     text = str(path).strip() if path is not None else ""
     target = Path(text)
     if not text or target.suffix != ".npy" or target.is_dir():
         raise InputError("states_path", f"must be a file path ending in .npy, got {str(path)!r}")
-    if not target.parent.is_dir():
-        raise InputError("states_path", f"the directory {str(target.parent)!r} does not exist; create "
-                                        "it first or choose another path")
+    check_out_path(target, "states_path")
     free = shutil.disk_usage(target.parent).free
     if needed > free:
         raise InputError("states_path", f"the recorded states need about {format_bytes(needed)} "

@@ -2,23 +2,26 @@
 
 ``write_report(comparison, out_dir)`` writes ``report.md``, ``summary.json`` and
 ``cycles.png``, ``controls.png``, ``gains.png``, ``convergence.png`` into ``out_dir`` (created).
-Each file is written to a temporary name and renamed, so an interrupted run leaves no half-written
-file.
+Each file is written to a temporary name and renamed, so an interrupted run or a full disk leaves
+no half-written file.
 """
 
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 import numpy as np
 
+from ..outputs import make_out_dir, write_atomically
 from ..plotting import wrapped_path
 from ..problem.closure import orbit
 from ..problem.winding import turns_vector
 from ..results.strict_json import strict_json
 from .compare import Comparison
+
+FIGURES = ("cycles.png", "controls.png", "gains.png", "convergence.png")
+REPORT_FILES = FIGURES + ("summary.json", "report.md")  # what write_report writes into its directory
 
 DEFINITIONS = """\
 ## Definitions
@@ -59,15 +62,15 @@ def _fmt(v, spec=".3g"):
 
 
 def _atomic_write(path: Path, text: str):
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    def write(tmp):
+        with open(tmp, "x") as fh:
+            fh.write(text)
+
+    write_atomically(path, write, "out_dir")
 
 
 def _atomic_fig(fig, path: Path):
-    tmp = path.with_name(path.stem + ".tmp.png")
-    fig.savefig(tmp, dpi=110, bbox_inches="tight")
-    os.replace(tmp, path)
+    write_atomically(path, lambda tmp: fig.savefig(tmp, dpi=110, bbox_inches="tight", format="png"), "out_dir")
 
 
 def _projector(cmp: Comparison):
@@ -98,13 +101,15 @@ def figures(cmp: Comparison, out_dir: Path) -> list[Path]:
     import matplotlib.pyplot as plt
 
     out = []
-    for name, size, draw in (("cycles.png", (6, 5), _draw_cycles), ("controls.png", (7, 4), _draw_controls),
-                             ("gains.png", (7, 4), _draw_gains), ("convergence.png", (7, 4), _draw_convergence)):
+    for name, size, draw in zip(FIGURES, ((6, 5), (7, 4), (7, 4), (7, 4)),
+                                (_draw_cycles, _draw_controls, _draw_gains, _draw_convergence)):
         fig, ax = plt.subplots(figsize=size)
-        draw(ax, cmp)
-        path = out_dir / name
-        _atomic_fig(fig, path)
-        plt.close(fig)
+        try:
+            draw(ax, cmp)
+            path = out_dir / name
+            _atomic_fig(fig, path)
+        finally:
+            plt.close(fig)
         out.append(path)
     return out
 
@@ -253,9 +258,11 @@ def markdown(cmp: Comparison) -> str:
 
 
 def write_report(cmp: Comparison, out_dir) -> dict:
-    """Write report.md, summary.json and the figures into ``out_dir``; returns their paths."""
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    """Write report.md, summary.json and the figures (:data:`REPORT_FILES`) into ``out_dir``,
+    created with its parents if missing; returns their paths. What is not a regular file among
+    them is refused before any is written (InputError("out_dir"), :mod:`periodic_ocp.outputs`); a
+    failed write raises OSError naming the file, and leaves the files before it complete."""
+    out_dir = make_out_dir(out_dir, "out_dir", REPORT_FILES)
     figs = figures(cmp, out_dir)
     summary = out_dir / "summary.json"
     _atomic_write(summary, json.dumps(strict_json(cmp.summary()), indent=1, allow_nan=False))
