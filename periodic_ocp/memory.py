@@ -65,13 +65,24 @@ def format_bytes(count: float) -> str:
     return f"{count:.2f} GB"
 
 
+def memory_shortfall(needed: float, what: str, fix: str) -> Optional[str]:
+    """The refusal's message when ``needed`` bytes exceed what is available, else None (also when
+    availability is unknown: nothing to compare with). ``what`` says what needs the memory;
+    ``fix`` says how to need less. For a caller whose refusal is not an ``InputError`` (a result
+    file's is a ``ResultFileError``); the others use :func:`require_memory`."""
+    have = available_bytes()
+    if have is not None and needed > have:
+        return (f"{what} needs about {format_bytes(needed)} ({int(needed)} bytes) but "
+                f"{format_bytes(have)} ({have} bytes) is available; {fix}")
+    return None
+
+
 def require_memory(field: str, needed: float, what: str, fix: str) -> None:
     """Raise ``InputError(field, ...)`` when ``needed`` bytes exceed what is available.
 
     ``what`` says what needs the memory; ``fix`` says how to need less. Unknown availability
     passes (nothing to compare with).
     """
-    have = available_bytes()
-    if have is not None and needed > have:
-        raise InputError(field, f"{what} needs about {format_bytes(needed)} ({int(needed)} bytes) but "
-                                f"{format_bytes(have)} ({have} bytes) is available; {fix}")
+    message = memory_shortfall(needed, what, fix)
+    if message is not None:
+        raise InputError(field, message)

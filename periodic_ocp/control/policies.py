@@ -29,7 +29,11 @@ class Policy(Protocol):
     it applies (the simulator's neighbourhood test measures against its nodes);
     ``running_rows_only``, whether it is given only the running rollouts' rows (a costly policy
     whose rows are independent: a planner) or every row, the ended ones held where they ended (a
-    policy with per-rollout state, such as start nodes); and the call ``(X (R, n), k) -> U (R, m)``."""
+    policy with per-rollout state, such as start nodes); and the call ``(X (R, n), k) -> U (R, m)``.
+
+    Optional: ``row_bytes()``, the memory one call works with per state row, which the simulator
+    adds to its own when it checks a run's memory before it starts
+    (:func:`periodic_ocp.simulation.simulate.rollout_bytes`)."""
 
     name: str
     law: FeedbackLaw
@@ -50,6 +54,12 @@ class ClockPolicy:
     def __init__(self, law: FeedbackLaw, start=0):
         self.law = law
         self.start = start if np.isscalar(start) else np.asarray(start, dtype=int)
+
+    def row_bytes(self) -> int:
+        """Memory a call works with per state row: the node's gain gathered for each row and
+        the products with it, about three n x n (see :func:`_selection_bytes`)."""
+        n = self.law.means.shape[1]
+        return 8 * 3 * n * n
 
     def nodes(self, R: int, k: int) -> np.ndarray:
         """The node (R,) of each of R rollouts at step k."""
@@ -99,6 +109,21 @@ def _wrapped_differences(X: np.ndarray, means: np.ndarray, turns: np.ndarray) ->
     return wrap(X[:, None, :] - means[None], turns)
 
 
+def _selection_bytes(law: FeedbackLaw, per_node: int, per_node_wound: int) -> int:
+    """Memory per state row of a policy that scores every node: ``per_node`` (R, N) arrays live at
+    once, or ``per_node_wound`` (R, N, n) ones with winding coordinates (their differences are
+    taken node by node), plus the clock law's share (:meth:`ClockPolicy.row_bytes`).
+
+    The counts are 1.5 to 2 times what was measured (the slope of the peak resident memory over
+    R = 10^4 to 10^5 rollouts, less the clock law's run): nearest 2.1 (R, N) arrays on the
+    oscillator (N = 150) and 2.7 on four coupled oscillators (N = 150, n = 8), 2.9 (R, N, n) on
+    the rotating pendulum (N = 100, winding); mixture 4.3 and 5.4 (R, N), 3.3 (R, N, n) winding.
+    A count too low would pass a run that then does not fit."""
+    N, n = law.means.shape
+    wound = per_node_wound * N * n if np.any(law.turns) else per_node * N
+    return 8 * (wound + 3 * n * n)
+
+
 def _forms_of(D: np.ndarray, Lam: np.ndarray) -> np.ndarray:
     """``d_ri^T Lam_i d_ri`` for differences D (R, N, n): (R, N)."""
     return np.einsum("rni,nij,rnj->rn", D, Lam, D)
@@ -117,6 +142,10 @@ class NearestMeanPolicy:
         n = law.means.shape[1]
         Lam = law.selection_precisions() if metric == "mahalanobis" else np.broadcast_to(np.eye(n), law.cov.shape)
         self._forms = _quadratic_forms(np.ascontiguousarray(Lam), law.means, law.turns)
+
+    def row_bytes(self) -> int:
+        """Memory a call works with per state row (:func:`_selection_bytes`)."""
+        return _selection_bytes(self.law, 4, 5)
 
     def select(self, X: np.ndarray) -> np.ndarray:
         """Index (R,) of the selected node for each state of X (R, n)."""
@@ -146,6 +175,12 @@ class MixturePolicy:
         self._K = law.gains.reshape(N, n * n)
         # E[x'|x] = (sum_i w_i K_i) x + sum_i w_i b_i with b_i = xbar_{i+1} - K_i xbar_i
         self._b = law.next_means - np.einsum("nij,nj->ni", law.gains, law.means)
+
+    def row_bytes(self) -> int:
+        """Memory a call works with per state row (:func:`_selection_bytes`), the mixed gain
+        (n x n per row) included."""
+        n = self.law.means.shape[1]
+        return _selection_bytes(self.law, 8, 6) + 8 * 2 * n * n
 
     def weights(self, X: np.ndarray) -> np.ndarray:
         """Mixture responsibilities (R, N), rows sum to 1."""

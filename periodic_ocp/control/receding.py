@@ -44,6 +44,7 @@ from ..baselines.ddp import require_crocoddyl, solve_horizon
 from .law import FeedbackLaw
 from .policies import ClockPolicy
 from ..errors import InputError
+from ..memory import require_memory
 from ..problem.closure import linear_power
 from ..problem.problem import Problem
 from ..problem.winding import wrap
@@ -53,6 +54,16 @@ from ..validation import choice, integer
 
 HESSIANS = ("exact", "gauss-newton")
 STARTS = ("cycle", "clock")
+# The plan ends in the ring's infinite-horizon cost-to-go, so steps beyond an orbit or two add
+# only more of the cycle it already values, while every plan costs time and memory in proportion
+# to its steps (each simulation step plans once per rollout): a horizon of more orbits than this
+# is a mistake, refused, not a study.
+MAX_HORIZON_ORBITS = 10
+# Memory of one plan per horizon step: Crocoddyl's per-step models and data, the solver's
+# per-step matrices, our rollouts of the states and controls. Measured (peak resident memory of
+# one plan, horizons 10^3 to 4 x 10^4): 14.6 kB a step on the oscillator (n = 2, m = 1), 25.6 kB
+# on four coupled oscillators (n = 8, m = 4), about 14 kB + 190 n^2 bytes; taken at 1.7 times that.
+PLAN_STEP_BYTES, PLAN_STEP_BYTES_PER_N2 = 24_000, 300
 
 
 def ring_cost_to_go(result, problem: Problem, law: FeedbackLaw, model=None) -> tuple[np.ndarray, np.ndarray]:
@@ -95,6 +106,7 @@ class RecedingHorizonPolicy:
         self.hessian = choice("hessian", hessian, HESSIANS)
         self.start = choice("start", start, STARTS)
         self.law = FeedbackLaw.from_result(result, problem, gains)
+        self._check_horizon()  # before the cost-to-go and the model are built
         self.clock = ClockPolicy(self.law)  # the warm start's loop and the fallback of a failed plan
         self.model = compiled_model(problem, result.h)
         self.V, self.g = ring_cost_to_go(result, problem, self.law, self.model)
@@ -103,6 +115,23 @@ class RecedingHorizonPolicy:
         seam = self.law.next_means[-1] - self.law.means[0]
         self.seam = seam - wrap(seam, self.law.turns)
         self.solves, self.seconds, self.failed = 0, 0.0, 0
+
+    def _check_horizon(self) -> None:
+        """InputError("horizon") for a horizon of more than :data:`MAX_HORIZON_ORBITS` orbits of
+        the law's nodes, or one whose plan does not fit in the available memory."""
+        limit = MAX_HORIZON_ORBITS * self.law.N
+        if self.H > limit:
+            raise InputError("horizon", f"must be at most {limit} steps ({MAX_HORIZON_ORBITS} orbits of the "
+                                        f"{self.law.N} nodes of the cycle; the plan ends in the ring's infinite-horizon "
+                                        f"cost-to-go), got {self.H}")
+        n = self.law.means.shape[1]
+        require_memory("horizon", self.H * (PLAN_STEP_BYTES + PLAN_STEP_BYTES_PER_N2 * n * n),
+                       f"a plan of {self.H} steps", "plan fewer steps ahead")
+
+    def row_bytes(self) -> int:
+        """Memory a call works with per state row (the rows are planned one at a time; a plan's own
+        memory is checked when the policy is built)."""
+        return 8 * (2 * self.law.means.shape[1] + self.U.shape[1])
 
     def reference(self, x: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
         """The horizon's reference from state x (n,) at step k: nodes (H + 1,) and the cycle's states

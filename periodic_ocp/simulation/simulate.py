@@ -37,6 +37,7 @@ import numpy as np
 from ..control.factory import make_policy
 from ..control.policies import Policy
 from ..errors import InputError
+from ..memory import require_memory
 from ..problem.problem import Problem
 from .neighbourhood import DEFAULT_RADIUS, Neighbourhood
 from .recording import StateRecorder, StatesCallback
@@ -64,7 +65,9 @@ def simulate(problem: Problem, policy: Policy, x0: np.ndarray, *, steps: int, h:
             (the drift ``a + B u`` by classical Runge-Kutta), each over ``substeps`` sub-steps of
             ``h / substeps`` with the control held over the step and the noise added at every
             sub-step (``sqrt(h / substeps) sigma B w``); the state cost is averaged over them.
-        rollouts: R (ignored when x0 is (R, n)); seed: noise seed (reproducible runs).
+        rollouts: R (ignored when x0 is (R, n)); the R rollouts' working memory
+            (:func:`rollout_bytes`) is checked against the available memory before the run
+            (InputError ``rollouts`` when it does not fit); seed: noise seed (reproducible runs).
         burn_in: steps excluded from the cost average (the transient from x0).
         record_every: record every this-many states (K = steps // record_every + 1 of them, the
             start first); progress: show a tqdm progress bar.
@@ -112,7 +115,7 @@ def simulate(problem: Problem, policy: Policy, x0: np.ndarray, *, steps: int, h:
         problem, steps=steps, substeps=substeps, integrator=integrator, record_every=record_every, burn_in=burn_in,
         h=h, noise_scale=noise_scale, control_limit=control_limit, neighbourhood=neighbourhood)
     period = problem.period if period is None else positive_float("period", period)
-    X = _start_states(x0, rollouts, problem.n)
+    X = _start_states(x0, rollouts, problem.n, lambda R: rollout_bytes(problem, policy, R, integrator))
     recorder = StateRecorder(X, steps, record_every, keep_states, states_path, on_states, chunk_records)
     try:
         return _run(problem, policy, X, recorder, steps=steps, h=h, seed=seed, burn_in=burn_in,
@@ -121,6 +124,27 @@ def simulate(problem: Problem, policy: Policy, x0: np.ndarray, *, steps: int, h:
                     neighbourhood=neighbourhood, control_limit=control_limit)
     finally:
         recorder.close()  # a run that failed or was interrupted leaves no partial states file
+
+
+def rollout_bytes(problem: Problem, policy, R: int, integrator: str = "euler") -> int:
+    """The memory R rollouts work with at once, the recorded states aside (checked on their own):
+    the simulator's per-rollout arrays, and the policy's working arrays per state row when it
+    says (``policy.row_bytes()``; a policy that does not is counted with none).
+
+    Measured (the slope of the peak resident memory from R = 10^4 to 10^5 rollouts of four
+    steps): the clock law, whose own arrays are a few n x n, 430-545 bytes a rollout on the
+    oscillator and the rotating pendulum (n = 2, m = 1), 1706 on four coupled oscillators
+    (n = 8, m = 4), with rk4 and without the neighbourhood watch alike. The simulator's share
+    below, 8 (48 + 12 n + 6 n m) bytes and 64 for the fates, with the clock law's own
+    (:meth:`~periodic_ocp.control.policies.ClockPolicy.row_bytes`) is 1.5 to 2.5 times that: the
+    per-step copies (rows of the running rollouts, the noise, the problem's a and B and their
+    transposes in the batch evaluator, the integrator's stages) come and go, and the margin
+    keeps the check from passing a run that then does not fit."""
+    n, m = problem.n, problem.m
+    per_row = 48 + 12 * n + 6 * n * m + (8 * n + 2 * n * m if integrator == "rk4" else 0)
+    row_bytes = getattr(policy, "row_bytes", None)
+    policy_row = int(row_bytes()) if callable(row_bytes) else 0
+    return int(R) * (8 * per_row + 64 + policy_row)
 
 
 def _checked_settings(problem: Problem, *, steps, substeps, integrator, record_every, burn_in, h, noise_scale,
@@ -306,15 +330,18 @@ def _rollouts(problem, fates: _Fates, recorder, X, at_burn_in, total, q_total, *
                     fate_stride=stride, fallen=fallen, diverged_why=why, rotation_rate=rates)
 
 
-def _start_states(x0, rollouts: int, n: int) -> np.ndarray:
-    """The rollouts' start (R, n): x0 (n,) repeated ``rollouts`` times, or x0 (R, n) itself (a copy)."""
+def _start_states(x0, rollouts: int, n: int, need) -> np.ndarray:
+    """The rollouts' start (R, n): x0 (n,) repeated ``rollouts`` times, or x0 (R, n) itself (a copy),
+    after checking that ``need(R)`` bytes, the run's working memory, are available (InputError
+    ``rollouts``)."""
     x0 = np.asarray(x0, dtype=float)
+    R = integer("rollouts", rollouts, 1) if x0.ndim == 1 else (x0.shape[0] if x0.ndim == 2 else 1)
+    require_memory("rollouts", need(R), f"simulating {R} rollouts at once",
+                   "run fewer rollouts, or several runs of fewer")
     if x0.ndim == 1:
-        R = integer("rollouts", rollouts, 1)
         X = np.tile(x0, (R, 1))
     else:
         X = x0.copy()
-        R = X.shape[0]
     if X.shape != (R, n) or not np.all(np.isfinite(X)):
         raise InputError("x0", f"must be finite with shape ({n},) or (R, {n}), got {x0.shape}")
     return X

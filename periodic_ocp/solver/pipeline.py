@@ -25,6 +25,7 @@ from typing import Callable, Optional
 import numpy as np
 
 from ..errors import InputError
+from ..memory import require_memory
 from ..options import Options
 from ..problem.plan import SolvePlan
 from ..problem.problem import Problem
@@ -67,9 +68,10 @@ def build_ring(problem: Problem, N: Optional[int] = None, period: Optional[float
     ``Ring(...)`` directly). The ring's Ipopt NLP (``backend="ipopt"``) and, without exact
     constraints, the riccati gains' controlled model at its step are built here too."""
     options = resolve_options(options, plan)
-    problem.check_derivatives()
     N = problem.N if N is None else validate_N(N)
     period = problem.period if period is None else validate_period(period)
+    require_ring_memory(problem, N, options)
+    problem.check_derivatives()
     ring = ring_for(problem, N, period, options)
     ring.hessian_nnz()  # the whole-ring sparsity is part of the one-time build, not of a solve
     if options.backend == "ipopt":
@@ -77,6 +79,37 @@ def build_ring(problem: Problem, N: Optional[int] = None, period: Optional[float
     if not ring.exact_constraints:  # the controlled model of the riccati gains, at the final step
         gains_model(ring, ring.period / ring.N, options)
     return ring
+
+
+def ring_bytes(problem: Problem, N: int, options: Options) -> int:
+    """The memory a ring of N nodes and its solve on ``options.backend`` need: the edge Functions
+    mapped over N (CasADi's work per node), the block-cyclic Hessian (N diagonal and N
+    off-diagonal n x n blocks), its factorisation (Newton) or Ipopt's KKT system, the posterior's
+    blocks and the gains. With exact singular noise each node has its constraints' multipliers
+    too, so it counts n + (n - m) unknowns.
+
+    Measured (the slope of the peak resident memory over N, 3 iterations, or the whole solve where
+    it converged; ``/usr/bin/time -v``): Newton 1470 bytes a node on the oscillator (n = 2,
+    N = 10^4 to 3 x 10^5), 2700 with its posterior (N = 10^4), 2215 with exact singular noise
+    (n + r = 3); 15.3 kB on four coupled oscillators (n = 8, N = 10^4 to 4 x 10^4), 24.3 kB with
+    the posterior (N = 10^3 to 4 x 10^3); 53.5 kB on eight (n = 16); 104 kB on the walker
+    (n = 23, N = 80 to 320). Ipopt 7.5 kB a node on the oscillator (N = 10^4 to 10^5), 45 kB and
+    118 kB on four and eight coupled oscillators (N = 2 x 10^3 to 2 x 10^4), 32.8 kB on the double
+    pendulum with exact noise (n + r = 6, N = 2 x 10^3 to 8 x 10^3), 225 kB on the walker with
+    exact noise (n + r = 40, N = 80 to 320). The figures below are 1.5 to 3 times those where
+    the Hessian's blocks are dense (the coupled oscillators; up to 6 times on the sparse blocks of
+    the walker and with exact noise): a check that passes a ring that then does not fit is
+    worse than none, and the shipped problems at their own N need at most 115 MB by them."""
+    n = problem.n + (max(problem.n - problem.m, 0) if options.singular_noise == "exact" else 0)
+    per_node = 5000 * n + 800 * n * n if options.backend == "ipopt" else 3000 * n + 400 * n * n
+    return int(N) * per_node
+
+
+def require_ring_memory(problem: Problem, N: int, options: Options) -> None:
+    """InputError("N") when a ring of N nodes and its solve (:func:`ring_bytes`) do not fit in the
+    available memory: before anything of N nodes is built, compiled or guessed."""
+    require_memory("N", ring_bytes(problem, N, options), f"a ring of {N} nodes and its solve ({options.backend})",
+                   "choose a smaller N")
 
 
 def solve(problem: Problem, N: Optional[int] = None, period: Optional[float] = None, *,
@@ -145,6 +178,12 @@ def result_from_mean(problem: Problem, options: Options, mean: MeanStage) -> Rin
             gains = compute_gains(problem=ring.problem, means=X, controls=controls, cov=post.cov,
                                   cov_next=post.cov_next, blocks=post.blocks, P=ring.P, h=h,
                                   chain_periods=options.chain_periods, model=model)
+            bad = [name for name in ("ring", "chain", "riccati")
+                   if getattr(gains, name) is not None and not np.all(np.isfinite(getattr(gains, name)))]
+            if bad:  # a usable result has usable gains (a singular Riccati pass gives NaN)
+                status, post, gains = Status.NUMERICAL_ERROR, None, None
+                message = (f"{message}; the {', '.join(bad)} gains are not finite (a singular pass at "
+                           "this mean): no feedback law")
     posterior_seconds = time.perf_counter() - t0
     return _result(problem, options, mean, status, message, controls, post, gains, posterior_seconds)
 

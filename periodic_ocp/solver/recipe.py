@@ -21,7 +21,7 @@ from ..problem.problem import Problem
 from ..results.result import RingResult
 from ..results.status import Status
 from ..ring.build import compile_seconds, start_compiles
-from .pipeline import resolve_options, result_from_mean, solve_mean
+from .pipeline import require_ring_memory, resolve_options, result_from_mean, solve_mean
 from ..validation import validate_N, validate_period
 
 
@@ -106,6 +106,8 @@ def solve_recipe(problem: Problem, plan: SolvePlan, *, N: Optional[int] = None, 
             opts.update(final_options)
         opts.update(every_stage or {})
         stages.append((stage, opts, stage_problem(problem, plan, stage.params)))
+    for _, opts, variant in stages:  # the compiles and the guess below are of N nodes already
+        require_ring_memory(variant, validate_N(variant.N if N is None else N), resolve_options(opts))
     compile_ahead(stages, N, period)
     X, reports, result = X0, [], None
     for k, (stage, opts, variant) in enumerate(stages):
