@@ -146,3 +146,27 @@ def test_unfold_law_over_a_closure_of_order_three():
             np.testing.assert_allclose(n3[j * N + i], _apply(P, c, nxt[i], j), atol=1e-14)
             np.testing.assert_allclose(K3[j * N + i], Pj @ K[i] @ np.linalg.inv(Pj), atol=1e-13)
             np.testing.assert_allclose(S3[j * N + i], Pj @ S[i] @ Pj.T, atol=1e-13)
+
+
+@pytest.mark.parametrize("turns", [0.5, 1.5, -0.5, 1 + 1e-6])
+def test_a_shift_of_part_of_a_turn_is_refused(turns):
+    """The ring closes a winding angle by whole turns: a half turn (or one and a half) of a
+    winding angle would be taken as a closure of order two, the rates then per half cycle."""
+    import casadi as ca
+    from periodic_ocp import problem_from_expressions
+    x = ca.SX.sym("x", 2)
+    fields = dict(sigma=0.5, state_names=("theta", "omega"), N=10, period=2.0, winding={"theta": 2 * np.pi})
+
+    def rotor(c0):
+        return problem_from_expressions("rot", x, ca.vertcat(x[1], -0.3 * x[1]), ca.DM([[0.0], [1.0]]),
+                                        (x[1] - 2) ** 2, closure_c=np.array([c0, 0.0]), **fields)
+
+    with pytest.raises(InputError) as err:
+        rotor(turns * 2 * np.pi)
+    assert err.value.field == "closure_c" and "'theta'" in str(err.value)
+    assert f"{turns:.6g} turns" in str(err.value) and "whole number of turns" in str(err.value)
+    # whole turns, either way round, and rounding far below the tolerance, are closures
+    for k in (1, -1, 2, 0):
+        assert rotor(k * 2 * np.pi * (1 + 1e-13)).winding == {"theta": 2 * np.pi}
+    from periodic_ocp.problem.winding import check_shift
+    check_shift(np.array([4 * np.pi, 0.3]), np.array([2 * np.pi, 0.0]), ("theta", "omega"))  # omega does not wind

@@ -8,6 +8,7 @@ from the code under test."""
 
 import dataclasses
 import math
+import re
 
 import casadi as ca
 import numpy as np
@@ -364,7 +365,40 @@ BAD_SPECS = {
                         "contacts", ["'a'", "'b'"]),
     "joint named pitch": (lambda m, p: build(_biped_spec(_write(p / "pitch.urdf", BIPED_URDF.replace(
         '"left_knee"', '"pitch"')))), "robot", ["'pitch'", "collide"]),
+    # the left shin alone negative: its joint's body (shin and foot) sums to -0.35
+    "negative link mass": (lambda m, p: build(_biped_spec(_urdf_with(p, f'<mass value="{SHIN_MASS}"/>',
+                                                                     '<mass value="-0.4"/>'))),
+                           "robot", ["link 'left_shin'", "-0.4", "finite number >= 0"]),
+    # hidden in a positive body (shin 0.4 + foot -0.3), and NaN, which urdfdom drops silently
+    "negative mass in a positive body": (lambda m, p: build(_biped_spec(_urdf_with(
+        p, f'<mass value="{FOOT_MASS}"/>', '<mass value="-0.3"/>'))), "robot", ["link 'left_foot_link'", "-0.3"]),
+    "nan link mass": (lambda m, p: build(_biped_spec(_urdf_with(p, f'<mass value="{FOOT_MASS}"/>',
+                                                                '<mass value="nan"/>'))),
+                      "robot", ["link 'left_foot_link'", "nan"]),
+    "negative mass in a model": (lambda m, p: build(_solo8_spec(_with_mass(m, "FL_KFE", -0.2))),
+                                 "robot", ["joint 'FL_KFE'", "FL_LOWER_LEG", "-0.2"]),
+    "nan mass in a model": (lambda m, p: build(_solo8_spec(_with_mass(m, "HR_HFE", float("nan")))),
+                            "robot", ["joint 'HR_HFE'", "nan"]),
+    "zero total mass": (lambda m, p: build(_biped_spec(_write(p / "massless.urdf", re.sub(
+        r'<mass value="[^"]*"/>', '<mass value="0"/>', BIPED_URDF)))), "robot", ["total mass is 0", "positive"]),
+    "reversed joint limits": (lambda m, p: build(_biped_spec(_urdf_with(p, 'lower="-1.5" upper="1.5"',
+                                                                        'lower="1.5" upper="-1.5"'))),
+                              "robot", ["joint 'left_hip'", "lower limit 1.5", "upper limit -1.5", "ranges.limits"]),
 }
+
+
+def _urdf_with(path, old, new):
+    """The biped's URDF with the first ``old`` (its left leg's) written ``new``."""
+    assert old in BIPED_URDF
+    return _write(path / "edited.urdf", BIPED_URDF.replace(old, new, 1))
+
+
+def _with_mass(model, joint, mass):
+    """``model`` with the body of ``joint`` given ``mass`` (its centre and rotational inertia kept)."""
+    jid = model.getJointId(joint)
+    Y = model.inertias[jid]
+    model.inertias[jid] = pin.Inertia(mass, Y.lever, Y.inertia)
+    return model
 
 
 def _write(path, text):

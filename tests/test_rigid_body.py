@@ -409,6 +409,16 @@ def test_unknown_frame_raises():
         rb.frame_jacobian(q, 999)
 
 
+@pytest.mark.parametrize("mass", [-1.5, 0.0])
+def test_a_total_mass_that_is_not_positive_is_reported_as_it_is(mass):
+    model = pin.Model()
+    j = model.addJoint(0, pin.JointModelPZ(), pin.SE3.Identity(), "z")
+    model.appendBodyToJoint(j, pin.Inertia(mass, np.zeros(3), np.eye(3)), pin.SE3.Identity())
+    rb = RigidBodyDynamics(model)
+    with pytest.raises(ValueError, match=f"total mass {mass:g}, not a positive one"):
+        rb.center_of_mass(ca.SX.sym("q", rb.nq))
+
+
 def test_mass_solve_shares_one_factorisation_and_solves():
     """mass_solve(q, rhs) = M(q)^-1 rhs for several columns, against pinocchio's crba."""
     model = paper_walker_model()

@@ -279,10 +279,35 @@ def test_the_fingerprint_survives_a_round_trip_and_is_sealed(registered, tmp_pat
     with pytest.raises(ResultFileError, match="metadata fails its checksum"):
         RingResult.load(tampered)
     bad_input(run_cli("simulate", tampered, "--steps", "100", "--rollouts", "1"), "metadata fails its checksum")
-    # resealed (a deliberate forger): well-formed values load, and then fail the check
+    # resealed (a deliberate forger): a drift that the feed-forward controls were not computed
+    # under is refused at load; a cost, which they do not depend on, loads and fails the check
     forged = _reseal(out, tmp_path / "forged.npz", problem_fingerprint=meta["problem_fingerprint"])
-    with pytest.raises(ProblemNotFoundError, match=r"drift at node 0 of the cycle differs"):
+    with pytest.raises(ResultFileError, match=r"feed-forward controls \(at node 0"):
+        RingResult.load(forged)
+    meta["problem_fingerprint"]["drift"][0][1] -= 1.0
+    meta["problem_fingerprint"]["cost"][0] += 1.0
+    forged = _reseal(out, tmp_path / "forged.npz", problem_fingerprint=meta["problem_fingerprint"])
+    with pytest.raises(ProblemNotFoundError, match=r"cost at node 0 of the cycle differs"):
         problem_for_result(RingResult.load(forged))
+
+
+def test_a_period_changed_and_resealed_is_refused(registered, tmp_path):
+    """The red-team's forgery: the period (7.5) rewritten and the metadata resealed, its rate too.
+    The feed-forward controls were computed at the solve's step h = T / N, under the drift and
+    noise the fingerprint records: they give the period away. A period other than the problem's
+    own (a free period's, --period's) is the ring's, and loads; so does rounding of the period."""
+    name, result, out = registered
+    T = 2.11
+    forged = _reseal(out, tmp_path / "forged.npz", period=T, cost_rate=result.cost / T)
+    with pytest.raises(ResultFileError, match=r"period 2\.11 .* step h = 0\.1875, a period of 7\.5"):
+        RingResult.load(forged)
+    bad_input(run_cli("simulate", forged, "--steps", "100", "--rollouts", "1", pythonpath=tmp_path),
+              "forged.npz", "period 2.11", "re-solve")
+    RingResult.load(_reseal(out, tmp_path / "rounded.npz", period=result.period * (1 + 1e-12)))
+    other = solve(load_problem(name), period=6.5, continuation="none")
+    search = {"period": 6.5, "bounds": [6.0, 9.0], "criterion": "closed-loop", "found": True, "evaluations": []}
+    loaded = RingResult.load(dataclasses.replace(other, period_search=search).save(tmp_path / "free.npz"))
+    assert loaded.period == 6.5 and loaded.period_search["found"]
 
 
 @pytest.mark.parametrize("fingerprint, why", [

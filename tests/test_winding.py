@@ -142,6 +142,11 @@ def make_problem(turn=2 * np.pi, name="theta"):
     (["turn=inf"], ["winding:", "finite number > 0"]),
     (["name=phi"], ["winding:", "'phi' is not a state name"]),
     (["name="], ["closure_c:", "declare winding={'theta': 6.283185307179586}"]),
+    # the closure's 2 pi is 6e300 turns of 1e-300: any angle would be a huge number of turns
+    (["turn=1e-300"], ["winding:", "at least 1e-06"]),
+    # the same shift as half a turn of 4 pi, or as one and a half of 4 pi / 3
+    (["turn=12.566370614359172"], ["closure_c:", "whole number of turns", "0.5 turns"]),
+    (["turn=4.1887902047863905"], ["closure_c:", "whole number of turns", "1.5 turns"]),
 ])
 def test_bad_winding_from_a_users_module_exits_2(tmp_path, params, fragments):
     from conftest import bad_input

@@ -24,6 +24,16 @@ def simulate_command(args) -> int:
     record_every = 1 if args.record_every is None else args.record_every
     result = RingResult.load(args.file)
     check_result_source(result, args.problem)  # refuse before any other work
+    search = result.period_search
+    if search and search.get("found") is False:  # its ring is the search's last try, not an answer (first: the
+        # status of that try, collapsed say, would hide why)
+        bounds = search.get("bounds")
+        where = (f" in [{bounds[0]:g}, {bounds[1]:g}]" if isinstance(bounds, list) and len(bounds) == 2
+                 and all(isinstance(b, (int, float)) for b in bounds) else "")
+        raise InputError("file", f"{args.file} holds a free period whose search found no period{where} (no "
+                                 f"ring there had a finite {search.get('criterion', 'criterion')}): "
+                                 "its ring is no cycle to simulate; search another range (solve --period free "
+                                 "--period-bounds LO HI) or solve at a fixed --period")
     if not result.converged:
         raise InputError("file", f"{args.file} holds an unconverged solve (status {result.status.value}): "
                                  "no feedback law to simulate; re-solve first")

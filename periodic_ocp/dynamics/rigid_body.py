@@ -270,8 +270,9 @@ class RigidBodyDynamics:
         return self._dispatch(f"frame_jacobian_{fid}", impl, (q,), (("q", self.nq),))
 
     def _check_mass(self):
-        if self._tree.mass <= 0:
-            raise ValueError("the model's moving bodies have zero total mass; the centre of mass is undefined")
+        if not self._tree.mass > 0:
+            raise ValueError(f"the model's moving bodies have total mass {self._tree.mass:g}, not a positive "
+                             "one; the centre of mass is undefined")
 
     def _mass_average(self, terms) -> ca.SX:
         """``sum_i sum(terms(i, m_i, h_i)) / M`` over the moving bodies of mass m_i > 0 (h_i: the

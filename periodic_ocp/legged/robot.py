@@ -11,8 +11,10 @@ one position per velocity.
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 from pathlib import Path
+from xml.etree import ElementTree
 from typing import Optional
 
 import numpy as np
@@ -117,6 +119,7 @@ def load_model(source, floating: bool = False):
             raise InputError("robot", f"{text!r} is a directory, not a URDF file")
         if not path.is_file():
             raise InputError("robot", f"URDF file {text!r} does not exist")
+        _check_urdf_masses(path)
         try:
             model = pin.buildModelFromUrdf(str(path))
             if floating and not _has_free_flyer(model) and not _is_planar(model):
@@ -134,6 +137,65 @@ def load_model(source, floating: bool = False):
     except Exception as exc:  # erd raises its own error types for an unknown name
         raise InputError("robot", f"{text!r} is not a URDF file nor an example-robot-data robot "
                                   f"({type(exc).__name__}: {exc})") from None
+
+
+def _check_urdf_masses(path: Path) -> None:
+    """InputError("robot") naming the first link of the URDF whose ``<inertial><mass value>`` is
+    not a finite number >= 0. Read from the file, before pinocchio: urdfdom drops an inertial whose
+    mass it cannot parse (NaN), loading the link massless, and pinocchio merges a link fixed to its
+    parent into one body, where a negative mass can hide in a positive sum."""
+    try:
+        root = ElementTree.parse(path).getroot()
+    except (ElementTree.ParseError, OSError):
+        return  # not XML: pinocchio's parser says why
+    for link in root.iter("link"):
+        for mass in link.iterfind("inertial/mass"):
+            text = mass.get("value")
+            try:
+                value = float(text)
+            except (TypeError, ValueError):
+                value = math.nan
+            if not (math.isfinite(value) and value >= 0):
+                raise InputError("robot", f"link {link.get('name')!r} of {str(path)!r} has mass {text!r}: a mass "
+                                          "must be a finite number >= 0 (kg); fix the link's <inertial><mass value=...>")
+
+
+def _check_masses(model) -> None:
+    """InputError("robot") for a body of ``model`` whose mass is not a finite number >= 0 (naming
+    its joint and links), or a total mass that is not positive: the weight and the contacts'
+    compliance are scaled by it."""
+    import pinocchio as pin
+
+    for i in range(1, model.njoints):
+        mass = float(model.inertias[i].mass)
+        if not (math.isfinite(mass) and mass >= 0):
+            links = [f.name for f in model.frames if f.type == pin.FrameType.BODY and f.parentJoint == i]
+            raise InputError("robot", f"the body of joint {model.names[i]!r} (links {links}) has mass {mass!r}: "
+                                      "a mass must be a finite number >= 0 (kg)")
+    total = sum(float(model.inertias[i].mass) for i in range(1, model.njoints))
+    if not total > 0:
+        raise InputError("robot", f"the robot's total mass is {total:g}: it must be positive; give its links "
+                                  "their masses (a URDF's <inertial><mass value=...>)")
+
+
+def _joint_ranges(model, nb: int, joints: tuple, spec_ranges) -> np.ndarray:
+    """(joints, 2): each joint's (lo, hi), the model's (with ``from_model``) overridden by
+    ``ranges.limits``; InputError("robot") for a model range whose lower limit exceeds its upper
+    that is not overridden (the range spring would push every angle out of it)."""
+    ranges = np.full((len(joints), 2), (-np.inf, np.inf))
+    if spec_ranges.from_model:
+        lo, hi = model.lowerPositionLimit[nb:], model.upperPositionLimit[nb:]
+        for j, name in enumerate(joints):
+            if not lo[j] <= hi[j] and name not in spec_ranges.limits:
+                raise InputError("robot", f"joint {name!r} has lower limit {lo[j]:g} and upper limit {hi[j]:g} in "
+                                          "the model (a URDF's <limit>): the lower must be at most the upper; "
+                                          f"fix them, or give ranges.limits[{name!r}] = (lo, hi)")
+        ranges = np.column_stack([np.where(lo < -1e300, -np.inf, lo), np.where(hi > 1e300, np.inf, hi)])
+    for name, (lo, hi) in spec_ranges.limits.items():
+        if name not in joints:
+            raise InputError(f"ranges.limits[{name!r}]", f"no joint {name!r} after the base; joints: {list(joints)}")
+        ranges[joints.index(name)] = (lo, hi)
+    return ranges
 
 
 def _has_free_flyer(model) -> bool:
@@ -280,6 +342,7 @@ def _mirror_permutation(pairs: tuple, joints: tuple) -> tuple:
 def resolve(spec: LeggedSpec) -> Robot:
     """The :class:`Robot` of ``spec``: load, rebuild, lock, add contact frames, check names."""
     raw = load_model(spec.robot, floating=True)
+    _check_masses(raw)
     planar = spec.base.kind == "planar"
     has_ff = _has_free_flyer(raw)
     for name in spec.base.locked:  # before the rebuild: the base's own joints are not lockable
@@ -312,14 +375,7 @@ def resolve(spec: LeggedSpec) -> Robot:
     actuated = tuple(joints.index(n) for n in actuated_names)
     gains = _joint_numbers("actuation.gain", act.gain, joints, actuated)
     taus = _joint_numbers("actuation.tau", act.tau, joints, actuated)
-    ranges = np.full((len(joints), 2), (-np.inf, np.inf))
-    if spec.ranges.from_model:
-        lo, hi = model.lowerPositionLimit[nb:], model.upperPositionLimit[nb:]
-        ranges = np.column_stack([np.where(lo < -1e300, -np.inf, lo), np.where(hi > 1e300, np.inf, hi)])
-    for name, (lo, hi) in spec.ranges.limits.items():
-        if name not in joints:
-            raise InputError(f"ranges.limits[{name!r}]", f"no joint {name!r} after the base; joints: {list(joints)}")
-        ranges[joints.index(name)] = (lo, hi)
+    ranges = _joint_ranges(model, nb, joints, spec.ranges)
     for field, names in (("standing", spec.standing), ("cost.posture", spec.cost.posture)):
         for name in names:
             if name not in joints and not (name == "pitch" and planar):

@@ -13,7 +13,8 @@ The closure must respect the circle: ``P`` may map a winding coordinate only ont
 coordinates of the same turn, with whole-number coefficients (a mirror swapping two winding
 angles, a sign flip), and no non-winding coordinate may depend on a winding one through ``P``
 (its value would depend on which representative of the angle was taken). :func:`check` says
-which entry breaks this.
+which entry breaks this, and :func:`check_shift` which winding coordinate the shift ``c`` moves by
+part of a turn.
 """
 
 from __future__ import annotations
@@ -24,6 +25,14 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from ..errors import InputError
+
+# A difference is taken modulo the turn with an absolute rounding error of about 1e-16 |D|. The
+# solvers' tolerances are absolute at the unit scale of the states (xtol (1 + max|x|), the
+# closure's 1e-12 (1 + max|c|)), so a turn below MIN_TURN leaves the angle within a turn to
+# rounding and turns every difference into a huge number of turns: rescale the coordinate.
+MIN_TURN = 1e-6
+# a shift within this relative distance of a whole number of turns is that number (rounding)
+WHOLE_TURN_RTOL = 1e-9
 
 
 def turns_vector(winding: Mapping[str, float], state_names: Sequence[str]) -> np.ndarray:
@@ -36,7 +45,7 @@ def turns_vector(winding: Mapping[str, float], state_names: Sequence[str]) -> np
 
 def validate(winding, state_names: Sequence[str]) -> dict:
     """``winding`` as ``{name: turn}`` of floats, each name a state name and each turn finite
-    and > 0; InputError("winding") otherwise."""
+    and at least :data:`MIN_TURN`; InputError("winding") otherwise."""
     if winding is None:
         return {}
     if not isinstance(winding, Mapping):
@@ -51,6 +60,10 @@ def validate(winding, state_names: Sequence[str]) -> dict:
         if not (np.isfinite(value) and value > 0):
             raise InputError("winding", f"the turn of {name!r} must be a finite number > 0 (2 pi for an "
                                         f"angle in radians), got {turn!r}")
+        if value < MIN_TURN:
+            raise InputError("winding", f"the turn of {name!r} must be at least {MIN_TURN:g}, got {turn!r}: "
+                                        "smaller, the angle within a turn is lost to rounding; rescale the "
+                                        "coordinate (2 pi for an angle in radians, 1 for a phase)")
         out[str(name)] = value
     return out
 
@@ -90,3 +103,18 @@ def check(P: np.ndarray, turns: np.ndarray, state_names: Sequence[str]) -> None:
                                               f"{turns[j]:g}) onto {name_i!r} (turn {turns[i]:g}); a winding "
                                               "coordinate may go only to one of the same turn, with a "
                                               "whole-number coefficient")
+
+
+def check_shift(c: np.ndarray, turns: np.ndarray, state_names: Sequence[str]) -> None:
+    """InputError("closure_c") when the shift c (n,) moves a winding coordinate (``turns`` (n,) > 0)
+    by anything but a whole number of its turns (within :data:`WHOLE_TURN_RTOL`)."""
+    for j in np.flatnonzero(turns > 0):
+        k = float(c[j] / turns[j])
+        if abs(k - round(k)) > WHOLE_TURN_RTOL * max(1.0, abs(k)):
+            # part of a turn would pass as a closure of higher order (half a turn: order two), and
+            # every rate, turn count and the law's copies would then be per part of a cycle
+            below, above = (float(np.floor(k) * turns[j]) + 0.0, float(np.ceil(k) * turns[j]) + 0.0)
+            raise InputError("closure_c", f"shifts the winding {state_names[j]!r} by {c[j]:g}, {k:.6g} turns "
+                                          f"of {turns[j]:g}: a closure shifts a winding coordinate by a whole "
+                                          f"number of turns; give {below!r} or {above!r}, or "
+                                          "declare the turn that the shift is a whole number of")

@@ -3,7 +3,8 @@ of the cycle's nodes, so that a result is not used with a problem edited since i
 
 :func:`problem_fingerprint` makes it at the solve; :func:`fingerprint_difference` compares a
 rebuilt problem's values with it (:func:`periodic_ocp.results.provenance.check_problem_fingerprint`);
-:func:`check_fingerprint` checks a file's record for its form.
+:func:`check_fingerprint` checks a file's record for its form, and :func:`check_step` that the
+file's period is the one its cycle was solved at.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from typing import Optional
 import numpy as np
 
 from ..errors import ResultFileError
+from ..ring.controls import least_squares_controls
 
 FINGERPRINT_NODES = 8  # nodes of the cycle the fingerprint evaluates the problem at
 FINGERPRINT_KEYS = ("nodes", "drift", "noise", "cost", "sigma")
@@ -31,6 +33,11 @@ FINGERPRINT_KEYS = ("nodes", "drift", "noise", "cost", "sigma")
 # nearly zero, is compared against its quantity's scale, not its own rounding.
 FINGERPRINT_RTOL = 1e-9
 FINGERPRINT_FLOOR = 1e-3
+# How close a file's feed-forward controls must be to the Euler controls recomputed at its step
+# (check_step), relative to the larger of the controls and the drift's share B^+ a. The same
+# numbers through the same least squares, on another machine's LAPACK at most: rounding times the
+# conditioning of B^T B, far below this; a period changed by a thousandth is far above it.
+STEP_RTOL = 1e-6
 
 
 def fingerprint_nodes(N: int, count: int = FINGERPRINT_NODES) -> list[int]:
@@ -128,3 +135,44 @@ def _numbers(v) -> bool:
     if isinstance(v, list):
         return all(_numbers(x) for x in v)
     return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def check_step(path, res) -> None:
+    """ResultFileError unless the result's feed-forward controls at the fingerprint's nodes are
+    the Euler step's at ``h = period / N``, ``u_i = B_i^+ ((x_{i+1} - x_i) / h - a_i)``
+    (:func:`periodic_ocp.ring.controls.feedforward_controls`) under the drift a and noise B the
+    fingerprint records. The period is a scalar of the metadata, which the checksums cannot keep
+    a forger from rewriting and resealing, while the controls were computed from it at the solve:
+    so the period is checked against them, whatever it is (a free period's too). A file without a
+    fingerprint is not checked (it is used unchecked, :mod:`periodic_ocp.results.provenance`)."""
+    fp = res.problem_fingerprint
+    if not fp or res.controls is None:
+        return
+    nodes = fp["nodes"]
+    A, B = np.asarray(fp["drift"], dtype=float), np.asarray(fp["noise"], dtype=float)
+    X, Xn, U = res.means[nodes], res.next_means[nodes], res.controls[nodes]
+    h = res.period / res.N
+    try:
+        with np.errstate(all="ignore"):
+            want = least_squares_controls(A, B, X, Xn, h)
+            drift_share = least_squares_controls(A, B, X, X, 1.0)  # -B^+ a
+    except np.linalg.LinAlgError:
+        raise ResultFileError(path, "'problem_fingerprint' noise is rank-deficient at a node: not a "
+                                    "problem's") from None
+    rows = np.all(np.isfinite(np.concatenate([want, U, drift_share], axis=1)), axis=1)
+    if not rows.any():
+        return
+    scale = max(float(np.max(np.abs(np.concatenate([U[rows], want[rows], drift_share[rows]])))), 1e-300)
+    gap = np.abs(U[rows] - want[rows]).max(axis=1) / scale
+    if gap.max() <= STEP_RTOL:
+        return
+    # the step the controls were computed at: u - (-B^+ a) = B^+ (x_{i+1} - x_i) / h
+    moved = least_squares_controls(np.zeros_like(A[rows]), B[rows], X[rows], Xn[rows], 1.0)
+    inv_h = float(np.sum(moved * (U[rows] - drift_share[rows])) / max(np.sum(moved * moved), 1e-300))
+    fitted = (f"those of a step h = {1 / inv_h:.6g}, a period of {res.N / inv_h:.6g}, not of" if inv_h > 0
+              else "not those of")
+    node = np.asarray(nodes)[rows][int(np.argmax(gap))]
+    raise ResultFileError(path, f"period {res.period:g} does not match its cycle: the feed-forward controls "
+                                f"(at node {node}, a relative {gap.max():.3g} off) are {fitted} the step "
+                                f"T / N = {h:.6g} under the drift and noise of its fingerprint: the period "
+                                "(or the fingerprint) was changed after the solve; re-solve")

@@ -16,6 +16,12 @@ from ..problem.problem import Problem
 def control_from_target(problem: Problem, X: np.ndarray, target: np.ndarray, h: float) -> np.ndarray:
     """``u = B(x)^+ ((target - x)/h - a(x))`` for each row: X, target (R, n) -> (R, m)."""
     A, B, _ = problem.evaluate(X)
+    return least_squares_controls(A, B, X, target, h)
+
+
+def least_squares_controls(A: np.ndarray, B: np.ndarray, X: np.ndarray, target: np.ndarray, h: float) -> np.ndarray:
+    """``u = B^+ ((target - x)/h - a)`` for each row, from the drift A (R, n) and the noise
+    matrix B (R, n, m) at the states X (R, n): targets (R, n) -> (R, m)."""
     rhs = (target - X) / h - A
     # least squares per row: B^+ rhs (B has full column rank)
     BtB = np.einsum("rnm,rnk->rmk", B, B)
