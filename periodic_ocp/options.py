@@ -103,6 +103,10 @@ class Options:
             distance from their centroid falls to ``collapse_tol`` times the start's (a ring
             shrunk onto one state); it is then stopped (Newton: at that iteration) and the
             period continuation runs. In (0, 1).
+        fixed_point: what a ring that converges onto one state is: ``"collapsed"`` (the status
+            of that name: no cycle, so no posterior and no gains, exit 1 with what to try) or
+            ``"accept"`` (a regulator, whose optimum is a point: the result is converged, and
+            its gains are the stationary LQR law there).
     Posterior and policy:
         gains: default source of feedback gains: ``"ring"`` (the ring's own pairwise
             conditional) or ``"chain"`` (the local model unrolled into an open chain; see
@@ -139,6 +143,7 @@ class Options:
     floor_start: float = 1e-1
     floor_ratio: float = 10.0
     collapse_tol: float = 1e-3
+    fixed_point: str = "collapsed"
     gains: str = "chain"
     chain_periods: int = 5
     ipopt: Mapping[str, Any] = dataclasses.field(default_factory=dict)
@@ -179,6 +184,8 @@ class Options:
         if ct >= 1:
             raise InputError("collapse_tol", f"must be in (0, 1), got {ct}")
         object.__setattr__(self, "collapse_tol", ct)
+        if self.fixed_point not in ("collapsed", "accept"):
+            raise InputError("fixed_point", f"must be 'collapsed' or 'accept', got {self.fixed_point!r}")
         object.__setattr__(self, "continuation_start", start)
         object.__setattr__(self, "continuation_ratio", ratio)
         for name in ("noise_floor", "gtol", "xtol", "min_step", "reg_min", "reg_max", "ridge"):

@@ -278,8 +278,10 @@ def make_problem():
 def test_a_staged_recipe_counts_all_its_stages(oscillator):
     """A plan with a staged recipe: the ring's iterations and time in the comparison are the
     whole recipe's, not its last stage's."""
-    plan = SolvePlan(recipe=(("long period", dict(continuation="none", noise_floor=1e-3)),
-                             ("final", dict(continuation="period", noise_floor=1e-6))))
+    # (a first stage without continuation from the random start collapses onto the fixed point,
+    # and the second, warm-started there, stays on it: the comparison then has no cycle)
+    plan = SolvePlan(recipe=(("long period", dict(continuation="period", noise_floor=1e-3)),
+                             ("final", dict(continuation="none", noise_floor=1e-6))))
     lines = []
     cmp = compare(oscillator, ["transcription"], plan=plan, progress=lines.append)
     recipe = cmp.ring_measures["recipe"]

@@ -212,7 +212,8 @@ def test_auto_falls_back_when_the_plain_solve_fails(oscillator, monkeypatch):
 def test_a_converged_plain_minimum_beats_a_worse_continuation(oscillator, monkeypatch, continuation_ends):
     """A plain solve that converged onto the fixed point (as Ipopt's, judged at its end, can) is
     still compared with the continuation: it is kept over a continuation that fails, or that
-    converges to a higher cost (both injected), and reported as stage 0."""
+    converges to a higher cost (both injected), and reported as stage 0, named ``collapsed``:
+    a fixed point is no cycle, whichever attempt found it."""
     from periodic_ocp.solver import mean as mean_module
     calls = []
     fixed_point = np.zeros((150, 2))
@@ -228,7 +229,7 @@ def test_a_converged_plain_minimum_beats_a_worse_continuation(oscillator, monkey
 
     monkeypatch.setattr(mean_module, "solve_stage", injected)
     mean = solve_mean(oscillator, X0=given_start(oscillator, 2), options=Options())
-    assert mean.status is Status.CONVERGED and mean.last_stage == 0 and mean.X is fixed_point
+    assert mean.status is Status.COLLAPSED and mean.last_stage == 0 and mean.X is fixed_point
     assert mean.fallback.startswith("collapsed onto a fixed point")
     assert len(mean.stages) == (2 if continuation_ends == "numerical_error" else 4)
     assert mean.iterations == 5 + (1 if continuation_ends == "numerical_error" else 6)

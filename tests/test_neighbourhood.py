@@ -13,6 +13,7 @@ from periodic_ocp.errors import InputError
 from periodic_ocp.simulation.neighbourhood import Neighbourhood
 from periodic_ocp.control.law import FeedbackLaw
 from periodic_ocp.simulation.simulate import simulate, simulate_result
+from periodic_ocp.results.status import Status
 
 
 def reference_distance(X, means, spreads):
@@ -57,19 +58,36 @@ def test_bad_neighbourhoods_name_the_field(kwargs, field):
     assert err.value.field == field
 
 
-def test_the_spreads_are_the_laws_marginal_standard_deviations(oscillator, oscillator_result):
+def test_the_spreads_are_the_laws_marginal_standard_deviations_up_to_the_cycles_size(oscillator,
+                                                                                    oscillator_result):
+    """Each spread is the marginal standard deviation, lowered to the cycle's size (its largest
+    component's standard deviation over the nodes) where it is wider: along the oscillator's
+    phase, x1's marginal (about 16) is ten times the cycle's size (1.68)."""
     law = FeedbackLaw.from_result(oscillator_result, oscillator)
     nb = Neighbourhood.of_law(law, 10.0, 7)
+    size = max(np.std(law.means[:, j]) for j in range(2))
     for i in (0, 17, 149):
-        assert np.allclose(nb.spreads[i], [np.sqrt(law.cov[i, j, j]) for j in range(2)], rtol=1e-14)
+        want = [min(np.sqrt(law.cov[i, j, j]), size) for j in range(2)]
+        assert np.allclose(nb.spreads[i], want, rtol=1e-14)
+    assert np.sqrt(law.cov[0, 0, 0]) > 5 * size and np.sqrt(law.cov[0, 1, 1]) < size  # both cases met
     assert np.array_equal(nb.means, law.means) and nb.steps == 7
 
 
 @pytest.fixture(scope="module")
 def collapsed(oscillator):
-    """The oscillator's ring at T = 5, N = 100 (h = 0.05): it converges on the fixed point."""
-    from periodic_ocp.solver.pipeline import solve
-    result = solve(oscillator, N=100, period=5.0, seed=0)
+    """The oscillator's ring at T = 5, N = 100 (h = 0.05): it converges on the fixed point, which
+    a solve names ``collapsed`` and gives no law. The watch guards any law that runs away, so it
+    is tested on that ring with its posterior and gains, as a solve that took it for converged
+    (an older file, or a user's own pipeline) would hand it to the simulator."""
+    import dataclasses
+
+    from periodic_ocp.options import Options
+    from periodic_ocp.solver.pipeline import result_from_mean, solve_mean
+    mean = solve_mean(oscillator, N=100, period=5.0, seed=0, options=Options())
+    assert mean.status is Status.COLLAPSED, mean.message
+    taken = dataclasses.replace(mean, solution=dataclasses.replace(mean.solution, status=Status.CONVERGED,
+                                                                   message="taken for converged"))
+    result = result_from_mean(oscillator, Options(), taken)
     assert result.converged, result.message
     assert np.ptp(result.means, axis=0).max() < 0.5  # collapsed: the nodes nearly coincide
     return result
@@ -87,7 +105,8 @@ def test_a_collapsed_ring_is_called_diverged(oscillator, collapsed):
     assert roll.closed_loop_rate == float("inf")
     assert roll.summary()["diverged_why"] == {"state": 0, "control": 0, "neighbourhood": 8}
     law = FeedbackLaw.from_result(collapsed, oscillator)
-    spreads = np.sqrt(np.einsum("nii->ni", law.cov))
+    size = max(np.std(law.means[:, j]) for j in range(2))  # the cycle's size, which caps the spreads
+    spreads = np.minimum(np.sqrt(np.einsum("nii->ni", law.cov)), size)
     for r in range(8):
         k = roll.fate_step[r]
         seen = reference_distance(roll.states[k:k + collapsed.N, r], law.means, spreads)
@@ -164,9 +183,9 @@ def test_simulate_result_refuses_bad_settings(oscillator, oscillator_result):
         assert err.value.field == field
 
 
-def test_the_cli_says_how_rollouts_diverged(tmp_path):
+def test_the_cli_says_how_rollouts_diverged(tmp_path, collapsed):
     out = tmp_path / "osc5.npz"
-    assert run_cli("solve", "oscillator", "--N", "100", "--period", "5", "--out", out).returncode == 0
+    collapsed.save(out)
     proc = run_cli("simulate", out, "--policy", "clock", "--steps", "1000", "--rollouts", "4")
     assert proc.returncode == 1, proc.stderr
     assert "4 by leaving the ring's neighbourhood (farther than 10 marginal spreads for 100 steps)" in proc.stdout

@@ -2,6 +2,7 @@
 CLI's --period free, and the record the result keeps."""
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -9,7 +10,8 @@ from conftest import bad_input, one_json, run_cli
 
 from periodic_ocp import load_problem
 from periodic_ocp.errors import InputError
-from periodic_ocp.studies.period_search import collapsed, coverings, free_period, validate_bounds
+from periodic_ocp.ring.measures import collapsed, rms_spread
+from periodic_ocp.studies.period_search import coverings, free_period, validate_bounds
 from periodic_ocp.results.result import RingResult
 from periodic_ocp.simulation.simulate import simulate_result
 from periodic_ocp import solve
@@ -28,7 +30,8 @@ def test_a_ring_that_goes_round_twice_and_one_that_collapsed_are_recognised():
     once = np.column_stack([np.cos(t), 2 * np.sin(t)])
     twice = np.column_stack([np.cos(2 * t), 2 * np.sin(2 * t)])
     assert coverings(once) == 1 and coverings(twice) == 2 and coverings(np.column_stack([np.cos(3 * t), np.sin(3 * t)])) == 3
-    assert not collapsed(once) and collapsed(np.full((50, 2), 0.3)) and collapsed(0.3 + 1e-9 * once)
+    assert not collapsed(once, rms_spread(once)) and collapsed(np.full((50, 2), 0.3))
+    assert collapsed(0.3 + 1e-9 * once, rms_spread(once)) and not collapsed(0.3 + 1e-5 * once, rms_spread(once))
 
 
 @pytest.fixture(scope="module")
@@ -81,6 +84,20 @@ def test_the_cli_chooses_the_period_and_the_file_keeps_the_search(tmp_path):
     assert loaded.period == pytest.approx(record["period"]) and loaded.period_search["period"] == record["period"]
     assert len(loaded.period_search["evaluations"]) == len(record["evaluations"])
     assert all("criterion" in e and "closed_loop_rate" in e for e in loaded.period_search["evaluations"])
+
+
+def test_simulate_refuses_a_file_whose_search_found_no_period(tmp_path):
+    """At T = 3.5-5.2 no ring is a cycle (the search exits 1 and keeps its last ring, collapsed
+    onto the fixed point): simulating that ring would report the fixed point's rate as the
+    policy's; refused, saying that the search found nothing and where to search instead."""
+    out = tmp_path / "none.npz"
+    proc = run_cli("solve", "oscillator", "--period", "free", "--period-bounds", "3.5", "5.2", "--N", "40",
+                   "--out", out)
+    assert proc.returncode == 1 and out.exists(), proc.stderr
+    loaded = RingResult.load(out)
+    assert loaded.period_search["found"] is False
+    bad_input(run_cli("simulate", out, "--steps", "200", "--rollouts", "2"), "file:", "found no period",
+              "[3.5, 5.2]", "--period-bounds")
 
 
 @pytest.mark.parametrize("args, fragments", [
@@ -201,3 +218,14 @@ def test_a_period_where_a_rollout_fell_does_not_qualify(oscillator):
     assert fell and all(0 < e.fates["fallen"] < 8 and e.fates["diverged"] == 0 for e in fell)
     assert all(e.criterion == float("inf") and e.closed_loop_rate == float("inf") for e in fell)
     assert not s.found
+
+
+def test_a_period_whose_law_runs_away_is_disqualified_and_says_so(search):
+    """T = 6.0, the bracket's low end: a small cycle whose nearest law, under the model's noise,
+    drove the states some 20 cycle sizes away with controls in the hundreds (the cycle's own are
+    about 1): rated 661,206 with every rollout "ok" (a finite criterion). Now its rollouts leave
+    the neighbourhood (spreads capped at the cycle's size) and it does not qualify, visibly."""
+    (low,) = [e for e in search.evaluations if e.period == 6.0]
+    assert low.status == "converged" and low.criterion == float("inf")
+    assert low.fates["diverged"] > 0 and low.fates["ok"] < 4, low.fates
+    assert all(math.isfinite(e.criterion) and e.criterion < 3.0 for e in search.evaluations if e.period > 6.5)

@@ -114,12 +114,11 @@ def test_non_identity_closure_kept():
 def test_a_shift_that_never_returns_says_what_to_declare():
     err = raises_field("closure_c", make_2d, closure_c=[2 * np.pi, 0])
     assert "'p'" in str(err) and f"winding={{'p': {2 * np.pi!r}}}" in str(err)
-    # declared winding, but no whole number of turns within 8 periods: it solves as a ring, and
-    # a time-invariant law refuses to unfold over it
-    from periodic_ocp.problem.closure import closure_order
-    odd = make_2d(closure_c=[1.0, 0], winding={"p": 2 * np.pi})
-    raises_field("closure_P", closure_order, odd.closure_P, odd.closure_c, turns=odd.turns)
-    assert make_2d(closure_c=[np.pi, 0], winding={"p": 2 * np.pi}).N == 10  # half a turn: order 2
+    # declared winding, but shifted by part of a turn (a half turn too): refused, a winding
+    # coordinate closes by whole turns
+    for part in (1.0, np.pi):
+        err = raises_field("closure_c", make_2d, closure_c=[part, 0], winding={"p": 2 * np.pi})
+        assert "whole number of turns" in str(err)
     # two whole turns of a winding angle, and a mirror of a winding angle: both return
     assert make_2d(closure_c=[4 * np.pi, 0], winding={"p": 2 * np.pi}).winding == {"p": 2 * np.pi}
     make_2d(closure_P=[[-1, 0], [0, -1]], winding={"p": 2 * np.pi, "v": 1.0})
@@ -381,10 +380,14 @@ def test_factory_is_pure():
     assert p1.params == p2.params and p1.sigma == p2.sigma
 
 
-def test_default_initial_guess_is_zeros():
+def test_the_default_initial_guess_is_a_seeded_standard_normal():
+    """Not zeros: a ring started with every node at one state never leaves that fixed point."""
     p = make_2d()
     g = p.make_initial_guess(7, 1.0, seed=0)
-    assert g.shape == (7, 2) and not g.any()
+    assert g.shape == (7, 2) and np.array_equal(g, p.make_initial_guess(7, 1.0, seed=0))
+    assert not np.array_equal(g, p.make_initial_guess(7, 1.0, seed=1))
+    big = p.make_initial_guess(4000, 1.0, seed=2)
+    assert abs(big.mean()) < 0.05 and abs(big.std() - 1.0) < 0.05
 
 
 # ---- batch evaluation ------------------------------------------------------------------------

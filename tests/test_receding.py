@@ -27,7 +27,8 @@ def test_on_a_linear_plant_the_first_control_is_the_infinite_horizon_lqr_law():
     problem = problem_from_expressions("lq", x, ca.vertcat(x[1], -x[0] - 0.2 * x[1]), ca.DM([[0.0], [1.0]]),
                                        x[0] ** 2 + 0.5 * x[1] ** 2, sigma=0.8, state_names=("p", "v"), N=20,
                                        period=2.0, initial_guess=lambda N, T, rng: 0.1 * rng.standard_normal((N, 2)))
-    ring = solve(problem, seed=0, chain_periods=25)  # the pass from V = 0 has 500 steps to settle
+    # the pass from V = 0 has 500 steps to settle; a regulator's ring is a point, accepted as one
+    ring = solve(problem, seed=0, chain_periods=25, fixed_point="accept")
     assert ring.converged, ring.message
     np.testing.assert_allclose(ring.means, 0.0, atol=1e-9)
     h = 0.1

@@ -55,7 +55,8 @@ class Problem:
         state_names: n names.
         N: default ring size (>= 3).
         period: default period T (> 0); the Euler step is ``h = T / N``.
-        initial_guess: ``f(N, period, rng) -> (N, n)`` array of node states; None means zeros.
+        initial_guess: ``f(N, period, rng) -> (N, n)`` array of node states; None means the
+            default start (:meth:`make_initial_guess`).
         closure_P: (n, n) matrix and closure_c: (n,) offset, ``x_N = P x_0 + c``.
         noise_perp: optional ``casadi.Function`` x -> (n, n - m) orthonormal basis of the complement
             of range B(x); needed by the exact singular-noise mode only when B depends on x.
@@ -75,7 +76,7 @@ class Problem:
             (:meth:`with_runtime_params`, result files): a value the model cannot take, such as a
             smoothing of 0, is refused by name instead of reaching the compiled code.
         winding: ``{state name: turn}`` of the coordinates that live on a circle (an angle that
-            keeps turning: ``{"theta": 2 * pi}``); a closure may shift them by whole turns, and
+            keeps turning: ``{"theta": 2 * pi}``); a closure may shift them by whole turns only, and
             everything that compares a state with the ring takes their difference modulo the turn
             (:mod:`periodic_ocp.problem.winding`). A closure that never returns otherwise is refused,
             naming the coordinate to declare.
@@ -166,9 +167,11 @@ class Problem:
     def _check_closure_returns(self) -> None:
         """A shift on a coordinate not declared winding, which P leaves alone, never returns: it is
         refused here with what to declare. P must respect the winding coordinates
-        (:func:`periodic_ocp.problem.winding.check`)."""
+        (:func:`periodic_ocp.problem.winding.check`), and c shift them by whole turns
+        (:func:`periodic_ocp.problem.winding.check_shift`)."""
         turns = self.turns
         winding_.check(self.closure_P, turns, self.state_names)
+        winding_.check_shift(self.closure_c, turns, self.state_names)
         if self.has_identity_closure:
             return
         try:
@@ -334,10 +337,19 @@ class Problem:
         return self.evaluate(X)[2]
 
     def make_initial_guess(self, N: int, period: float, seed: int | None = None) -> np.ndarray:
-        """An (N, n) initial guess of the node states from the problem's generator."""
+        """An (N, n) initial guess of the node states from the problem's generator, or without
+        one the default start: every node state drawn from a standard normal with ``seed``, plus
+        ``k / N`` of the closure's shift ``c`` at node k where P is the identity (a start that
+        winds as the closure does). A start with every node at one state (zeros, say) is a fixed
+        point that the ring never leaves; a random one of unit scale finds the paper's oscillator
+        cycle from every seed tried (0 to 5). A problem whose states live on another scale should
+        give its own ``initial_guess``."""
         rng = np.random.default_rng(seed)
         if self.initial_guess is None:
-            return np.zeros((N, self.n))
+            X = rng.standard_normal((N, self.n))
+            if np.array_equal(self.closure_P, np.eye(self.n)):
+                X += np.outer(np.arange(N) / N, self.closure_c)
+            return X
         return np.asarray(self.initial_guess(N, period, rng), dtype=float)
 
     def check_derivatives(self) -> None:

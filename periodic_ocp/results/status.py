@@ -16,6 +16,7 @@ class Status(str, enum.Enum):
     REGULARIZATION_FAILED = "regularization_failed"
     SOLVER_FAILED = "solver_failed"        # the external solver (Ipopt) gave up; see message
     POSTERIOR_FAILED = "posterior_failed"  # a minimum, but its covariance could not be computed reliably
+    COLLAPSED = "collapsed"                # converged onto a fixed point: every node at one state, no cycle
 
     @property
     def converged(self) -> bool:

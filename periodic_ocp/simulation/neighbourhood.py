@@ -30,6 +30,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..problem.winding import wrap
+from ..ring.measures import component_scale
 from ..validation import integer
 
 DEFAULT_RADIUS = 10.0  # marginal spreads: far beyond any noisy excursion of a cycle that holds
@@ -90,10 +91,17 @@ class Neighbourhood:
         """The neighbourhood of a :class:`periodic_ocp.control.law.FeedbackLaw` (its unfolded means and
         marginals). A spread below 1e-9 of the largest is raised to that, so that a coordinate the
         posterior pins down (the noise floor's 1e-6 is the smallest variance in practice) cannot
-        make every state far."""
+        make every state far. A spread above the cycle's own size (the largest of its components'
+        scales over the nodes, :func:`periodic_ocp.ring.measures.component_scale`) is lowered to it:
+        a ring near the end of its cycles has marginals far wider than the cycle (the oscillator
+        at T = 6: spreads up to 29 around a cycle of scale 1.1), and a law whose states wander 20
+        cycle sizes away, at a closed-loop rate of 6.6e5 against 2.1 on the cycle, would count
+        as running on it. On the cycle (T = 7.5) under the full noise the farthest state of 20
+        rollouts is 0.16 of the (uncapped) spreads, well inside either bound."""
         spreads = np.sqrt(np.maximum(np.einsum("nii->ni", np.asarray(law.cov, dtype=float)), 0.0))
         floor = 1e-9 * max(float(spreads.max()), 1e-300)
-        return cls(law.means, np.maximum(spreads, floor), radius, steps, law.turns)
+        size = float(component_scale(law.means).max())
+        return cls(law.means, np.clip(spreads, floor, max(size, floor)), radius, steps, law.turns)
 
     def distance(self, X: np.ndarray) -> np.ndarray:
         """Each state's distance to the ring in marginal spreads: X (R, n) -> (R,), inf for a

@@ -77,7 +77,7 @@ from ..options import Options
 from ..problem.problem import Problem
 from ..results.status import Status
 from ..ring.likelihood import Ring
-from ..ring.measures import rms_spread
+from ..ring.measures import collapsed, rms_spread
 from .ipopt import ipopt_solve
 from .newton import newton_solve
 from .outcome import MeanSolution
@@ -306,7 +306,8 @@ def solve_on_ring(problem: Problem, ring: Ring, period: float, *, X0: Optional[n
     fallback_stages = continuation_stages(period, period_options) if period_options else []
     if len(fallback_stages) < 2:  # not "auto", or an "auto" whose continuation is one plain stage
         run = _run_stages(ring, X, stages, options, callback)
-        return _mean_stage(ring, N, period, run, build_seconds, time.perf_counter() - t0)
+        return _mean_stage(ring, N, period, _named_if_collapsed(ring, run, X, options), build_seconds,
+                           time.perf_counter() - t0)
 
     # "auto": the plain solve first, stopped as soon as it has collapsed (see the module docstring)
     threshold = options.collapse_tol * rms_spread(X)
@@ -321,13 +322,36 @@ def solve_on_ring(problem: Problem, ring: Ring, period: float, *, X0: Optional[n
     plain = _run_stages(ring, X, stages, options, callback, watch=watch)
     why, may_win = _plain_verdict(ring, plain, X, options)
     if not why:
-        return _mean_stage(ring, N, period, plain, build_seconds, time.perf_counter() - t0)
+        return _mean_stage(ring, N, period, _named_if_collapsed(ring, plain, X, options), build_seconds,
+                           time.perf_counter() - t0)
     log.info("continuation auto: the plain solve %s; running the period continuation from the start", why)
     fb = _run_stages(ring, X, fallback_stages, options, callback, first_index=1)
     keep = plain if may_win and _better(plain, fb, ring) else fb
-    run = _Run(keep.solution, plain.stages + fb.stages, keep.last_stage, plain.history + fb.history,
-               plain.iterations + fb.iterations)
+    run = _named_if_collapsed(ring, _Run(keep.solution, plain.stages + fb.stages, keep.last_stage,
+                                   plain.history + fb.history, plain.iterations + fb.iterations), X, options)
     return _mean_stage(ring, N, period, run, build_seconds, time.perf_counter() - t0, fallback=why)
+
+
+def _named_if_collapsed(ring: Ring, run: _Run, X0: np.ndarray, options: Options) -> _Run:
+    """``run``, its converged solution marked ``COLLAPSED`` where every node ended at one state:
+    a fixed point, not a cycle, which no later stage should take for one (its Riccati gains
+    are singular). Collapsed (:func:`periodic_ocp.ring.measures.collapsed`): a spread at most
+    ``collapse_tol**2`` of the start's (a collapse ends at round-off; a cycle smaller than its
+    start by 1e6 is not taken for one), or none where the start had none (every node at one
+    state, which a ring never leaves). A fixed point that is a saddle stays for the posterior
+    stage to name. ``options.fixed_point="accept"`` (a regulator) keeps it converged."""
+    sol = run.solution
+    s0, spread = rms_spread(X0), rms_spread(sol.X)
+    if (options.fixed_point == "accept" or sol.status is not Status.CONVERGED
+            or not collapsed(sol.X, s0, options.collapse_tol ** 2)):
+        return run
+    if is_saddle(ring, sol.X, sol.lam, run.stages[run.last_stage][0], options):
+        return run  # not even a minimum: the posterior stage names the saddle
+    message = (f"the ring collapsed onto a fixed point (the nodes' spread {spread:.2e}, the start's "
+               f"{s0:.2e}): no cycle at this period from this start. Give a start near a cycle (the "
+               "problem's initial_guess, or --seed for the default random start), try another period, "
+               "or search one (--period free)")
+    return dataclasses.replace(run, solution=dataclasses.replace(sol, status=Status.COLLAPSED, message=message))
 
 
 def _mean_stage(ring: Ring, N: int, period: float, run: _Run, build_seconds: float, solve_seconds: float,

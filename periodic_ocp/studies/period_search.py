@@ -13,7 +13,7 @@ step that changes with T (the oscillator's cycle run at T = 15, twice round, rat
 Euler at h = 0.1 against 2.12 at T = 7.5, h = 0.05; under RK4 at h / 4, 2.17 and 2.16). A period
 whose ring did not converge, or whose closed loop lost any rollout (fallen, or diverged: the
 simulator's neighbourhood test catches a law that drives the state away without overflowing),
-or whose ring collapsed onto a fixed point (:func:`collapsed`), or goes round its cycle more
+or whose ring collapsed onto a fixed point (status ``collapsed``), or goes round its cycle more
 than once (:func:`coverings`: a multiple of the cycle's period, the same cycle), has the
 criterion inf. Why not the ring's own numbers: the mean cycle's rate ``l / T`` rewards the
 collapse at short periods (it is lowest where the cycle has shrunk to the fixed point), and the
@@ -45,6 +45,7 @@ import numpy as np
 from ..errors import InputError
 from ..problem.problem import Problem
 from ..results.result import RingResult
+from ..results.status import Status
 from ..ring.build import compile_mode
 from ..simulation.simulate import simulate_result
 from ..solver.pipeline import build_ring, resolve_options, solve
@@ -93,13 +94,6 @@ class PeriodSearch:
         """JSON-able: the period found, the bounds, the criterion's name and every evaluation."""
         return dict(period=self.period, bounds=list(self.bounds), criterion=self.criterion, found=self.found,
                     evaluations=[e.to_dict() for e in self.evaluations])
-
-
-def collapsed(means: np.ndarray) -> bool:
-    """Whether the ring's means (N, n) all sit on one point (to 1e-6 of their size): the fixed
-    point a short period collapses to, no cycle at all."""
-    spread = float(np.ptp(means, axis=0).max())
-    return spread <= 1e-6 * (1.0 + float(np.abs(means).max()))
 
 
 def coverings(means: np.ndarray) -> int:
@@ -155,8 +149,8 @@ class _Search:
         X0 = self.done[min(good, key=lambda t: abs(math.log(t / T)))][1].means if good else None
         result = solve(self.problem, self.N, T, X0=X0, seed=self.seed, options=self.options, ring=self.ring)
         rounds = coverings(result.means) if result.converged else 1
-        flat = result.converged and collapsed(result.means)
-        qualified = result.converged and rounds == 1 and not flat
+        flat = result.status is Status.COLLAPSED
+        qualified = result.converged and rounds == 1
         rate, err, fates = self._closed_loop(result) if qualified and self.criterion == "closed-loop" else (
             math.inf, math.inf, {})
         if rounds > 1:
