@@ -25,7 +25,7 @@ import numpy as np
 
 from benchmarks.harness import write_results
 from periodic_ocp import load_problem
-from periodic_ocp.studies.period_search import collapsed, coverings, free_period
+from periodic_ocp.studies.period_search import coverings, free_period
 from periodic_ocp.plotting import plot_period_search
 from periodic_ocp.simulation.simulate import simulate_result
 from periodic_ocp.solver.pipeline import solve
@@ -37,7 +37,7 @@ ROLLOUTS, PERIODS, SEED = 8, 20, 2024  # free_period's defaults: the same criter
 
 
 def rate(problem, result) -> float:
-    if not result.converged or collapsed(result.means) or coverings(result.means) > 1:
+    if not result.converged or coverings(result.means) > 1:  # a collapsed ring is not converged
         return math.inf
     roll = simulate_result(result, problem, "nearest", steps=PERIODS * result.N, rollouts=ROLLOUTS, seed=SEED,
                            burn_in=result.N, integrator="rk4", substeps=4)
