@@ -145,15 +145,16 @@ def replace_checked(tmp, path, field: str) -> None:
     os.replace(tmp, path)
 
 
-def write_atomically(path, write: Callable[[Path], None], field: str) -> Path:
+def write_atomically(path, write: Callable[[Path], None], field: str, suffix: str = "") -> Path:
     """``write(tmp)`` creates a temporary file beside ``path`` (the name is not reserved: open it
-    with ``"x"``, or let a library create it; it has no meaningful suffix, so name the format),
-    then it is renamed over ``path``. A target that is not a regular file is refused
-    (:class:`InputError` naming ``field``) before and after writing; a failed write removes the
-    temporary file and raises an OSError whose ``filename`` is ``path``. Returns ``path``."""
+    with ``"x"``, or let a library create it; it ends in ``.tmp`` and then ``suffix``, so name
+    the format or give a suffix a writer picks it by: Pillow's GIF writer does), then it is
+    renamed over ``path``. A target that is not a regular file is refused (:class:`InputError`
+    naming ``field``) before and after writing; a failed write removes the temporary file and
+    raises an OSError whose ``filename`` is ``path``. Returns ``path``."""
     path = Path(path)
     check_file_target(path, field)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(6)}.tmp")
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(6)}.tmp{suffix}")
     try:
         write(tmp)
         replace_checked(tmp, path, field)

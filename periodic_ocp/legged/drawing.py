@@ -9,14 +9,13 @@ dots, one colour per chain below the base.
 from __future__ import annotations
 
 import os
-import tempfile
 from pathlib import Path
 from typing import Optional
 
 import numpy as np
 
 from ..errors import InputError
-from ..outputs import check_file_target
+from ..outputs import check_out_path, write_atomically
 from ..problem.problem import Problem
 
 # forces below this share of the weight draw no arrow: a smoothed contact always carries a trace
@@ -119,33 +118,6 @@ def _segments(legged):
     return lines, chains
 
 
-def _checked_path(field: str, path) -> Optional[Path]:
-    if path is None:
-        return None
-    path = Path(os.fspath(path))
-    if not path.parent.is_dir():
-        raise InputError(field, f"directory {str(path.parent)!r} does not exist")
-    check_file_target(path, field)  # renaming over a device or a FIFO would replace it
-    return path
-
-
-def _write_atomically(path: Path, write) -> str:
-    """``write(tmp)`` to a temporary file beside ``path``, then rename it over ``path``: a
-    failure mid-way leaves no half-written file (Pillow picks the format by the suffix, so the
-    temporary file keeps it)."""
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=path.suffix, dir=path.parent)
-    os.close(fd)  # the writers open the path themselves
-    try:
-        write(tmp)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
-    return str(path)
-
-
 def draw_gait(legged, X: np.ndarray, png=None, gif=None, frames: int = 8, cycles: int = 2,
               problem: Optional[Problem] = None, force_scale: Optional[float] = None) -> list:
     """The ring X (N, n) unfolded into ``cycles`` rings (:func:`unfold`) as a PNG strip of
@@ -155,7 +127,8 @@ def draw_gait(legged, X: np.ndarray, png=None, gif=None, frames: int = 8, cycles
     length ``force / force_scale`` (default: the weight per quarter leg length, which for the
     paper's walker, legs 4, is its own drawing's weight per unit length); forces under 2 % of the
     weight draw none. Returns the paths written."""
-    png, gif = _checked_path("png", png), _checked_path("gif", gif)
+    png, gif = (None if path is None else check_out_path(os.fspath(path), field)
+                for field, path in (("png", png), ("gif", gif)))
     if isinstance(frames, bool) or not isinstance(frames, (int, np.integer)) or frames < 1:
         raise InputError("frames", f"must be an integer >= 1, got {frames!r}")
     if force_scale is None:
@@ -244,7 +217,7 @@ def _strip(scene: _Scene, png: Path, frames: int, cycles: int) -> Path:
         scene.frame(ax, f"{scene.legged.spec.name}: {frames} frames over {cycles} cycle{'s' * (cycles != 1)}")
         ax.set_xlim(scene.allx.min() - scene.margin, scene.allx.max() + (frames - 1) * step + scene.margin)
         fig.tight_layout()
-        return _write_atomically(png, lambda tmp: fig.savefig(tmp, dpi=100, format="png"))
+        return str(write_atomically(png, lambda tmp: fig.savefig(tmp, dpi=100, format="png"), "png"))
     finally:
         plt.close(fig)
 
@@ -272,6 +245,6 @@ def _movie(scene: _Scene, gif: Path) -> Path:
                 title.set_text(f"{name}: t = {k * h:.3f}")
                 writer.grab_frame()
     try:
-        return _write_atomically(gif, movie)
+        return str(write_atomically(gif, movie, "gif", suffix=".gif"))  # Pillow picks GIF by the suffix
     finally:
         plt.close(fig)
