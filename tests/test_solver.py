@@ -328,3 +328,22 @@ def test_a_recipe_starts_every_compile_before_its_first_stage(oscillator, tmp_pa
     assert sorted(ahead) == sorted(expected)
     assert not [e for e in events if e.startswith("compiling ") and not e.endswith("background ...")]
     assert sum(e.startswith("compiled ") for e in events) == len(expected)
+
+
+def test_a_recipe_stage_parameter_the_factory_does_not_take_is_refused_by_name():
+    """A homotopy stage rebuilds the problem through the loader's check. Here the problem records
+    a parameter (``note``) that its factory does not take: before, the factory's own TypeError
+    escaped the API (the command line turned any "unexpected keyword" TypeError into exit 2,
+    whatever raised it)."""
+    import dataclasses
+
+    from periodic_ocp.errors import InputError
+    from periodic_ocp.problem.loading import load_factory
+    from periodic_ocp.problem.plan import RecipeStage
+    factory = load_factory("oscillator")
+    problem = factory(c_x=4.0)
+    problem = dataclasses.replace(problem, params={**problem.params, "note": "mine"})
+    plan = SolvePlan(factory=factory, recipe=(RecipeStage("homotopy", params={"c_x": 3.0}), RecipeStage("final")))
+    with pytest.raises(InputError, match="note") as err:
+        solve_recipe(problem, plan, seed=0)
+    assert err.value.field == "param" and "accepts: c_x, sigma2" in str(err.value)

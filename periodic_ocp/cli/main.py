@@ -28,11 +28,6 @@ def main(argv=None) -> int:
     except PeriodicOCPError as exc:
         print(f"periodic-ocp {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    except TypeError as exc:  # a problem factory called with a parameter it does not take
-        if "make_problem" in str(exc) or "unexpected keyword" in str(exc):
-            print(f"periodic-ocp {args.command}: error: param: {exc}", file=sys.stderr)
-            return EXIT_BAD_INPUT
-        raise
     except KeyboardInterrupt:
         cancel_compiles()  # background compilers would otherwise hold the exit until they finish
         print(f"periodic-ocp {args.command}: interrupted", file=sys.stderr)

@@ -16,6 +16,7 @@ from typing import Callable, Optional
 import numpy as np
 
 from ..errors import InputError
+from ..problem.loading import build_problem
 from ..problem.plan import RecipeStage, SolvePlan
 from ..problem.problem import Problem
 from ..results.result import RingResult
@@ -152,7 +153,8 @@ def stage_problem(problem: Problem, plan: SolvePlan, params: dict) -> Problem:
     less those the stage sets."""
     if params and set(params) <= set(problem.runtime_params):
         return problem.with_runtime_params(**params)  # no rebuild: its ring is rebound
-    variant = plan.factory(**{**problem.params, **params}) if params else problem
+    # through the loader's check: a stage parameter the factory does not take is refused by name
+    variant = build_problem(problem.name, plan.factory, {**problem.params, **params}) if params else problem
     if variant is not problem and problem.runtime_params:  # values set on the problem itself
         rest = {k: v for k, v in problem.runtime_params.items() if k not in params}
         variant = variant.with_runtime_params(**rest)
