@@ -283,12 +283,14 @@ def test_usage_errors(workdir, args, fragment):
 RECIPE_PROBLEM = textwrap.dedent('''
     import dataclasses
     from periodic_ocp import SolvePlan, load_problem
+    from periodic_ocp.problem.plan import RecipeStage
 
     def make_problem():
         return dataclasses.replace(load_problem("oscillator"), name="staged")
 
-    def solve_plan():
-        return SolvePlan(recipe=(("coarse", dict(max_iter=3, continuation="none")), ("final", dict())))
+    def solve_plan():  # a budgeted warm start, then the solve
+        return SolvePlan(recipe=(RecipeStage("coarse", dict(max_iter=3, continuation="none"), required=False),
+                                 ("final", dict())))
 ''')
 
 

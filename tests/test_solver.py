@@ -6,6 +6,8 @@ import numpy as np
 import pytest
 
 from periodic_ocp import SolvePlan, load_plan, load_problem
+from periodic_ocp.problem.plan import RecipeStage
+from periodic_ocp.errors import InputError
 from periodic_ocp.solver.recipe import solve_recipe
 from periodic_ocp.results.status import Status
 from periodic_ocp.solver.pipeline import build_ring, solve
@@ -220,7 +222,8 @@ def test_solve_is_the_mean_stage_then_the_rest(oscillator):
 def test_solve_recipe_runs_the_stages_in_turn(oscillator):
     """Two stages: a coarse budget, then the default solve from its means; the user's final
     options reach the last stage only."""
-    plan = SolvePlan(recipe=(("coarse", dict(max_iter=3, continuation="none")), ("final", dict())))
+    plan = SolvePlan(recipe=(RecipeStage("coarse", dict(max_iter=3, continuation="none"), required=False),
+                             ("final", dict())))
     lines = []
     result, stages = solve_recipe(oscillator, plan, seed=0, final_options=dict(gtol=1e-8), log=lines.append)
     assert [s.label for s in stages] == ["coarse", "final"]
@@ -231,7 +234,8 @@ def test_solve_recipe_runs_the_stages_in_turn(oscillator):
 
 
 def test_stage_reports_give_the_rows_of_todays_reports(oscillator):
-    plan = SolvePlan(recipe=(("coarse", dict(max_iter=3, continuation="none")), ("final", dict())))
+    plan = SolvePlan(recipe=(RecipeStage("coarse", dict(max_iter=3, continuation="none"), required=False),
+                             ("final", dict())))
     result, stages = solve_recipe(oscillator, plan, seed=0)
     rows = [s.to_dict() for s in stages]
     assert [list(row) for row in rows] == [["stage", "params", "status", "iterations", "cost", "solve_s",
@@ -347,3 +351,20 @@ def test_a_recipe_stage_parameter_the_factory_does_not_take_is_refused_by_name()
     with pytest.raises(InputError, match="note") as err:
         solve_recipe(problem, plan, seed=0)
     assert err.value.field == "param" and "accepts: c_x, sigma2" in str(err.value)
+
+
+def test_a_required_stage_at_its_iteration_limit_ends_the_recipe_and_is_named(oscillator):
+    """Before, the recipe went on from the unconverged stage and its last stage's "converged" was
+    the recipe's (a quadruped's first user saw a trot through the ground reported so)."""
+    plan = SolvePlan(recipe=(("first", dict(max_iter=3, continuation="none")), ("final", dict())))
+    lines = []
+    result, stages = solve_recipe(oscillator, plan, seed=0, log=lines.append)
+    assert [s.label for s in stages] == ["first"] and len(lines) == 1
+    assert result.status is Status.MAX_ITERATIONS and not result.converged and result.cov is None
+    assert result.message.startswith("stage 1/2 'first' ended max_iterations")
+    assert "the recipe stopped there" in result.message
+
+
+def test_a_recipe_stage_says_whether_it_must_converge():
+    with pytest.raises(InputError, match="required"):
+        RecipeStage("first", required="yes")

@@ -29,11 +29,17 @@ class RecipeStage:
             ``problem.with_runtime_params(**params)`` when every name is a runtime parameter (no
             rebuild), else ``SolvePlan.factory(**{**problem.params, **params})`` (a homotopy in a
             model parameter). Empty: the problem itself.
+        required: whether the stage must converge. A required stage that does not (its iteration
+            limit, a failed line search) ends the recipe with its status and a message naming it:
+            a later stage started from it can converge onto nonsense and call it converged (a
+            quadruped's trot through the ground, 32 body weights on one foot). False for a
+            budgeted warm start (``max_iter`` set low on purpose), whose status is only reported.
     """
 
     label: str
     options: Mapping[str, Any] = dataclasses.field(default_factory=dict)
     params: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    required: bool = True
 
     def __post_init__(self):
         if not isinstance(self.label, str) or not self.label:
@@ -44,6 +50,8 @@ class RecipeStage:
                 raise InputError(f"recipe[{self.label!r}].{field}", f"must be a mapping, got "
                                                                     f"{type(value).__name__}")
             object.__setattr__(self, field, dict(value))
+        if not isinstance(self.required, bool):
+            raise InputError(f"recipe[{self.label!r}].required", f"must be True or False, got {self.required!r}")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -17,6 +17,7 @@ class Status(str, enum.Enum):
     SOLVER_FAILED = "solver_failed"        # the external solver (Ipopt) gave up; see message
     POSTERIOR_FAILED = "posterior_failed"  # a minimum, but its covariance could not be computed reliably
     COLLAPSED = "collapsed"                # converged onto a fixed point: every node at one state, no cycle
+    INFEASIBLE_CYCLE = "infeasible_cycle"  # converged, but the problem's own fall test fires on the cycle
 
     @property
     def converged(self) -> bool:

@@ -170,6 +170,8 @@ def result_from_mean(problem: Problem, options: Options, mean: MeanStage) -> Rin
     t0 = time.perf_counter()
     post, gains = None, None
     if status is Status.CONVERGED:
+        status, message = _checked_against_falls(problem, X, message)
+    if status is Status.CONVERGED:
         post = compute_posterior(ring, X, mean.solution.lam, mean.period, options)
         if isinstance(post, PosteriorFailure):
             status, message, post = post.status, post.message, None
@@ -186,6 +188,23 @@ def result_from_mean(problem: Problem, options: Options, mean: MeanStage) -> Rin
                            "this mean): no feedback law")
     posterior_seconds = time.perf_counter() - t0
     return _result(problem, options, mean, status, message, controls, post, gains, posterior_seconds)
+
+
+def _checked_against_falls(problem: Problem, X: np.ndarray, message: str) -> tuple[Status, str]:
+    """``(CONVERGED, message)``, or ``INFEASIBLE_CYCLE`` with why when the problem's own fall test
+    (:attr:`~periodic_ocp.problem.problem.Problem.fall_test`) fires at a node of the cycle X (N, n):
+    a minimum of the ring that the robot could not run (its base below its floor, a foot deep in
+    the ground), which a soft contact model makes cheap enough to be optimal from a bad start."""
+    if problem.fall_test is None:
+        return Status.CONVERGED, message
+    fallen = np.flatnonzero(np.asarray(problem.fall_test(X), dtype=bool).reshape(-1))
+    if not fallen.size:
+        return Status.CONVERGED, message
+    return Status.INFEASIBLE_CYCLE, (
+        f"{message}; but the cycle fails the problem's own fall test at {fallen.size} of {len(X)} nodes "
+        f"(the first: node {int(fallen[0])}): a minimum the robot cannot run (its base below its floor, "
+        "or a contact point deep in the ground). Start nearer a gait (the problem's initial_guess), or "
+        "try another speed or period")
 
 
 def _result(problem: Problem, options: Options, mean: MeanStage, status: Status, message: str,

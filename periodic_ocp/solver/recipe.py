@@ -85,9 +85,11 @@ def solve_recipe(problem: Problem, plan: SolvePlan, *, N: Optional[int] = None, 
     from the last stage's means (the first from X0 (N, n), default: the problem's generator with
     ``seed``).
 
-    Earlier stages are warm starts: only their means are found (no posterior), and their status
-    does not stop the recipe (an unconverged stage hands on its last iterate) unless their means
-    are non-finite. A stage's options are ``plan.stage_options(stage)``; ``final_options`` (the
+    Earlier stages are warm starts: only their means are found (no posterior). A required stage
+    (:attr:`~periodic_ocp.problem.plan.RecipeStage.required`, the default) that does not converge
+    ends the recipe: its result, not converged, is the recipe's, its message naming the stage; a
+    stage with ``required=False`` hands on its last iterate whatever its status. Non-finite means
+    end it too. A stage's options are ``plan.stage_options(stage)``; ``final_options`` (the
     user's own, e.g. from the command line) apply on top of the *last* stage only, and
     ``every_stage`` (how the Functions are evaluated: ``compile``, ``threads``) on top of every
     stage's. Returns ``(result, reports)``: the last stage's :class:`RingResult` (its status is the recipe's) and
@@ -123,7 +125,7 @@ def solve_recipe(problem: Problem, plan: SolvePlan, *, N: Optional[int] = None, 
                                  result.solve_seconds, result.build_seconds, result.compile_seconds,
                                  result.means, stage_evaluation(mean))
         else:
-            report, result = _warm_start(variant, stage, opts, N, period, X, seed)
+            report, result = _warm_start(variant, stage, opts, N, period, X, seed, f"stage {k + 1}/{len(recipe)}")
         reports.append(report)
         if log is not None:
             log(report.line(k, len(recipe)))
@@ -133,13 +135,20 @@ def solve_recipe(problem: Problem, plan: SolvePlan, *, N: Optional[int] = None, 
     return result, reports
 
 
-def _warm_start(variant: Problem, stage: RecipeStage, opts: dict, N, period, X, seed):
+def _warm_start(variant: Problem, stage: RecipeStage, opts: dict, N, period, X, seed, where: str):
     """A warm-start stage: the mean only, no posterior (its check and covariance cost seconds).
-    Returns its report and, when its means are not finite, the failure as the recipe's result."""
+    Returns its report and, when its means are not finite or a required stage did not converge,
+    the failure as the recipe's result, its message naming the stage (``where``, "stage 2/8")."""
     stage_options = resolve_options(opts)
     mean = solve_mean(variant, N, period, X0=X, seed=seed, options=stage_options)
     result = None
-    if not np.all(np.isfinite(mean.X)):
+    failed = stage.required and mean.status is not Status.CONVERGED
+    if failed or not np.all(np.isfinite(mean.X)):
+        why = f"{where} {stage.label!r} ended {mean.status.value} ({mean.message})"
+        if failed:
+            why += ("; the recipe stopped there: a later stage would start from this unconverged ring. "
+                    "Try a smaller step of the stage's parameter, more iterations (max_iter), or another start")
+        mean = dataclasses.replace(mean, solution=dataclasses.replace(mean.solution, message=why))
         result = result_from_mean(variant, stage_options, mean)  # the failure is the recipe's result
     report = StageReport(stage.label, dict(stage.params), mean.status, mean.iterations,
                          mean.ring.value(mean.X, mean.period), mean.solve_seconds, mean.build_seconds,

@@ -1,0 +1,55 @@
+"""A result says when its cycle is not one the system can run (issue 31, a recipe that knows when
+it failed): a converged ring that the problem's own fall test calls fallen is
+``infeasible_cycle``, not converged, and the command line exits 1."""
+
+import textwrap
+
+import numpy as np
+import pytest
+
+from conftest import one_json, run_cli
+
+from periodic_ocp import load_problem, solve
+from periodic_ocp.results.status import Status
+
+# the paper's oscillator with a "fall test" that its cycle (x2 swinging to about +-2.3) fails:
+# a stand-in for a gait through the ground, at the cost of a one-second solve
+GUARDED = textwrap.dedent('''
+    import casadi as ca
+    import numpy as np
+    from periodic_ocp import problem_from_expressions
+
+    def make_problem(limit: float = 1.5):
+        x = ca.SX.sym("x", 2)
+        drift = ca.vertcat(x[1], -(x[0] ** 3 + x[1] ** 3) / 6)
+        cost = 4 * (1 - ca.exp(-(x[1] - 2) ** 2) - ca.exp(-(x[1] + 2) ** 2))
+        return problem_from_expressions(
+            "guarded", x, drift, ca.DM([[0.0], [1.0]]), cost, sigma=0.5, state_names=("x1", "x2"), N=150,
+            period=7.5, params=dict(limit=limit),
+            fall_test=lambda X: np.abs(np.atleast_2d(X)[:, 1]) > limit)
+''')
+
+
+@pytest.fixture(scope="module")
+def guarded(tmp_path_factory):
+    path = tmp_path_factory.mktemp("guarded") / "guarded.py"
+    path.write_text(GUARDED)
+    return path
+
+
+def test_a_cycle_its_own_fall_test_calls_fallen_is_not_converged(guarded):
+    """Before: status converged, with a posterior and gains, on a cycle that falls at 40 nodes."""
+    result = solve(load_problem(str(guarded)), seed=0)
+    assert result.status is Status.INFEASIBLE_CYCLE and not result.converged
+    assert result.cov is None and result.gains_riccati is None
+    fallen = int(np.sum(np.abs(result.means[:, 1]) > 1.5))
+    assert 0 < fallen < 150
+    assert f"fails the problem's own fall test at {fallen} of 150 nodes" in result.message
+
+
+def test_the_cli_exits_1_on_an_infeasible_cycle_and_0_when_the_cycle_passes(guarded, tmp_path):
+    proc = run_cli("solve", guarded, "--out", tmp_path / "g.npz", "--json")
+    assert proc.returncode == 1, proc.stderr
+    assert one_json(proc)["status"] == "infeasible_cycle"
+    ok = run_cli("solve", guarded, "--param", "limit=3.0", "--json")  # the same cycle passes a looser test
+    assert ok.returncode == 0 and one_json(ok)["status"] == "converged", ok.stderr
