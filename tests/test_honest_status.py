@@ -53,3 +53,32 @@ def test_the_cli_exits_1_on_an_infeasible_cycle_and_0_when_the_cycle_passes(guar
     assert one_json(proc)["status"] == "infeasible_cycle"
     ok = run_cli("solve", guarded, "--param", "limit=3.0", "--json")  # the same cycle passes a looser test
     assert ok.returncode == 0 and one_json(ok)["status"] == "converged", ok.stderr
+
+
+SPEC_LIKE = textwrap.dedent('''
+    import casadi as ca
+    from periodic_ocp import problem_from_expressions
+
+    def make_problem():  # no arguments, and params that are the model's description, as build() gives
+        x = ca.SX.sym("x", 2)
+        drift = ca.vertcat(x[1], -(x[0] ** 3 + x[1] ** 3) / 6)
+        cost = 4 * (1 - ca.exp(-(x[1] - 2) ** 2) - ca.exp(-(x[1] + 2) ** 2))
+        return problem_from_expressions("my_robot", x, drift, ca.DM([[0.0], [1.0]]), cost, sigma=0.5,
+                                        state_names=("x1", "x2"), N=150, period=7.5,
+                                        params=dict(name="my_robot", speed=0.4))
+''')
+
+
+def test_a_factory_without_arguments_round_trips_through_simulate_and_plot(tmp_path):
+    """A spec module's ``make_problem()`` takes no arguments, while its problem records the spec's
+    fields as params. Before, ``simulate --problem`` called it with them: "param: got an
+    unexpected keyword argument 'name'; the factory ... accepts: none"."""
+    path = tmp_path / "my_robot.py"
+    path.write_text(SPEC_LIKE)
+    out = tmp_path / "r.npz"
+    assert run_cli("solve", path, "--out", out).returncode == 0
+    sim = run_cli("simulate", out, "--problem", path, "--steps", 300, "--rollouts", 2)
+    assert sim.returncode == 0, sim.stderr
+    figs = run_cli("plot", out, "--problem", path, "--out-dir", tmp_path / "figs")
+    assert figs.returncode == 0, figs.stderr
+    assert sorted(p.name for p in (tmp_path / "figs").iterdir())

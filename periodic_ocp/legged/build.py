@@ -186,8 +186,10 @@ def build(spec: LeggedSpec, params: Optional[Mapping] = None, speed: Optional[fl
 
     ``speed`` and ``contact_s`` set the runtime parameters' values (default: ``spec.cost.speed``
     and ``spec.ground.smoothing``). ``params``: the JSON-able factory parameters the problem
-    records (default: the spec, :func:`.spec.describe`); a problem module records its own
-    factory's arguments instead, so that ``load_problem(name, **params)`` rebuilds it."""
+    records (default: the spec, :func:`.spec.describe`); a registered problem module records its
+    own factory's arguments instead, so that ``load_problem(name, **params)`` rebuilds it. A
+    user's spec file needs neither: a result's problem is rebuilt from a file with only the
+    params its factory takes, and the fingerprint checks that it is the problem solved."""
     if not isinstance(spec, LeggedSpec):
         raise InputError("spec", f"must be a periodic_ocp.legged.LeggedSpec, got {type(spec).__name__}")
     robot = resolve(spec)

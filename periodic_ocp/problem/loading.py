@@ -173,6 +173,22 @@ def _check_params(spec, fn: Callable, params: dict) -> None:
         raise InputError("param", f"{exc}; the factory for {spec!r} accepts: {accepted}") from None
 
 
+def accepted_params(factory: Callable, params: dict) -> dict:
+    """The entries of ``params`` that ``factory`` takes (all of them where it takes ``**kwargs``
+    or its signature cannot be read). A problem's recorded ``params`` need not be its factory's
+    arguments: a legged spec module's ``make_problem()`` takes none and returns a problem whose
+    params are its spec's fields."""
+    try:
+        sig = inspect.signature(factory)
+    except (TypeError, ValueError):
+        return dict(params)
+    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in sig.parameters.values()):
+        return dict(params)
+    named = {name for name, p in sig.parameters.items()
+             if p.kind in (inspect.Parameter.POSITIONAL_OR_KEYWORD, inspect.Parameter.KEYWORD_ONLY)}
+    return {k: v for k, v in params.items() if k in named}
+
+
 def build_problem(spec, factory: Callable, params: dict) -> Problem:
     _check_params(spec, factory, params)
     problem = factory(**params)

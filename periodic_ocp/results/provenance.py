@@ -20,8 +20,8 @@ from typing import Any
 import numpy as np
 
 from ..errors import ProblemNotFoundError
-from ..problem.loading import (build_problem, load_problem, looks_like_path, module_from_file, source_digest,
-                               split_path_spec)
+from ..problem.loading import (accepted_params, build_problem, load_problem, looks_like_path, module_from_file,
+                               source_digest, split_path_spec)
 from ..problem.problem import Problem
 from .fingerprint import FINGERPRINT_RTOL, fingerprint_difference, fingerprint_values, relative_difference
 
@@ -132,7 +132,8 @@ def problem_for_result(result, problem_path=None) -> Problem:
         factory = getattr(module, attr, None)
         if not callable(factory):
             raise ProblemNotFoundError("problem", f"{str(path)!r} defines no callable {attr!r}")
-        problem = build_problem(str(path), factory, params)
+        # only what the factory takes: the fingerprint below decides whether it is the problem solved
+        problem = build_problem(str(path), factory, accepted_params(factory, params))
         label = f"problem {result.problem_name!r} from {str(path)!r}"
     if result.runtime_params:  # the values it was solved at (its params may not record them)
         problem = problem.with_runtime_params(**result.runtime_params)
