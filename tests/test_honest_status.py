@@ -82,3 +82,22 @@ def test_a_factory_without_arguments_round_trips_through_simulate_and_plot(tmp_p
     figs = run_cli("plot", out, "--problem", path, "--out-dir", tmp_path / "figs")
     assert figs.returncode == 0, figs.stderr
     assert sorted(p.name for p in (tmp_path / "figs").iterdir())
+
+
+def test_simulate_scales_the_noise_and_states_it_in_the_controls_units(tmp_path, oscillator_result):
+    """``--noise-scale`` (issue 31: the Python API had it, the command line did not): 0 is the
+    deterministic closed loop, every rollout the same; the output gives the noise as a standard
+    deviation per control channel and step, S sigma / sqrt(h) (oscillator: sigma 0.5, h 0.05)."""
+    from conftest import bad_input
+    out = tmp_path / "o.npz"
+    oscillator_result.save(out)
+    quiet = one_json(run_cli("simulate", out, "--steps", 400, "--rollouts", 3, "--noise-scale", 0, "--json"))
+    assert quiet["noise_scale"] == 0 and quiet["noise_control_sd"] == 0
+    assert quiet["closed_loop_stderr"] == 0  # three identical rollouts
+    half = run_cli("simulate", out, "--steps", 400, "--rollouts", 3, "--noise-scale", 0.5)
+    assert half.returncode == 0, half.stderr
+    assert "noise: 0.5 x the model's (sigma 0.5), a disturbance of standard deviation 1.118" in half.stdout
+    assert one_json(run_cli("simulate", out, "--steps", 400, "--rollouts", 3, "--noise-scale", 0.5, "--json"))[
+        "noise_control_sd"] == pytest.approx(0.5 * 0.5 / np.sqrt(0.05), rel=1e-12)
+    for bad in ("-1", "nan", "inf"):
+        bad_input(run_cli("simulate", out, "--noise-scale", bad), "--noise-scale", ">= 0")

@@ -116,6 +116,9 @@ def _add_simulate(sub) -> None:
     m.add_argument("--steps", type=int, default=20000, help="control steps per rollout (default 20000)")
     m.add_argument("--rollouts", type=int, default=20, help="rollouts, each with its own noise (default 20)")
     m.add_argument("--seed", type=int, default=0, help="seed of the noise (default 0)")
+    m.add_argument("--noise-scale", type=float, default=1.0, metavar="S",
+                   help="the noise as a multiple of the model's (default 1; 0: none); the output states it "
+                        "as a standard deviation per control channel and step, in the controls' units")
     m.add_argument("--burn-in", type=int, default=None, help="steps left out of the average (default N)")
     m.add_argument("--integrator", choices=("euler", "rk4"), default="euler",
                    help="euler (the ring's own discretisation, the default) or rk4, the control held "

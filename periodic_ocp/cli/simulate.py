@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from .common import EXIT_NOT_CONVERGED, EXIT_OK, emit, result_problem
 from ..errors import InputError
 from ..results.file_format import check_out_path
@@ -40,6 +42,9 @@ def simulate_command(args) -> int:
     if not (math.isfinite(args.neighbourhood) and args.neighbourhood >= 0):
         raise InputError("--neighbourhood", f"must be a finite number of spreads >= 0 (0: not watched), "
                                             f"got {args.neighbourhood!r}")
+    if not (math.isfinite(args.noise_scale) and args.noise_scale >= 0):
+        raise InputError("--noise-scale", f"must be a finite number >= 0 (1: the model's noise, 0: none), "
+                                          f"got {args.noise_scale!r}")
     if args.neighbourhood_steps is not None and args.neighbourhood_steps < 1:
         raise InputError("--neighbourhood-steps", f"must be an integer >= 1, got {args.neighbourhood_steps}")
     if args.neighbourhood == 0 and args.neighbourhood_steps is not None:
@@ -56,16 +61,32 @@ def simulate_command(args) -> int:
                            seed=args.seed, gains=args.gains, burn_in=args.burn_in, progress=args.progress,
                            integrator=args.integrator, substeps=args.substeps, record_every=record_every,
                            states_path=args.states, neighbourhood=args.neighbourhood or None,
-                           neighbourhood_steps=args.neighbourhood_steps, policy_options=options)
+                           neighbourhood_steps=args.neighbourhood_steps, policy_options=options,
+                           noise_scale=args.noise_scale)
     summary = roll.summary()
     summary.pop("h")
     summary.update(gains=args.gains, integrator=args.integrator, substeps=args.substeps,
                    neighbourhood=args.neighbourhood or None,
                    neighbourhood_steps=(args.neighbourhood_steps or result.N) if args.neighbourhood else None)
+    text = _report(args, result, problem, roll, summary, record_every)
+    emit(args, summary, text)
+    return EXIT_NOT_CONVERGED if np.all(roll.fate != "ok") else EXIT_OK
+
+
+def _report(args, result, problem, roll, summary: dict, record_every: int) -> str:
+    """The text of a run (and the summary's states and noise entries): the rate, the winding
+    rates, how rollouts diverged or fell, the noise in the controls' own units."""
+    # the noise sigma S dW enters as B (u dt + ...): per step of h it is a control-channel
+    # disturbance of standard deviation S sigma / sqrt(h), in the controls' own units
+    control_sd = args.noise_scale * problem.sigma / math.sqrt(result.h)
+    summary.update(noise_scale=args.noise_scale, noise_control_sd=control_sd)
     text = (f"{args.policy} policy ({args.gains} gains), {roll.rollouts} rollouts x {roll.steps} steps: "
             f"average cost rate {roll.closed_loop_rate:.5g} +- {roll.closed_loop_stderr:.2g}"
             + (f" ({int(roll.fallen.sum())} fallen, {int(roll.diverged.sum())} diverged)" if roll.fallen.any()
                else f" ({int(roll.diverged.sum())} diverged)"))
+    text += (f"\n  noise: {args.noise_scale:g} x the model's (sigma {problem.sigma:.4g}), a disturbance of "
+             f"standard deviation {control_sd:.4g} per control channel and step of {result.h:.4g} (in the "
+             "controls' own units: newton-metres for a torque)")
     for name, rate in roll.rotation_rate.items():
         turn = problem.winding[name]
         text += f"\n  {name} winds at {rate:.5g} per unit time ({rate / turn:.5g} turns)"
@@ -88,5 +109,4 @@ def simulate_command(args) -> int:
     if lost.all():
         what = "diverged" if roll.diverged.all() else "fell or diverged"
         text += f"\n  every rollout {what}: no average cost rate (exit status 1)"
-    emit(args, summary, text)
-    return EXIT_NOT_CONVERGED if lost.all() else EXIT_OK
+    return text

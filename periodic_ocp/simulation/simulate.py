@@ -374,7 +374,8 @@ def simulate_result(result, problem: Problem, policy: str = "nearest", *, steps:
                     integrator: str = "euler", substeps: int = 1, keep_states: bool = False,
                     states_path=None, on_states: Optional[StatesCallback] = None,
                     chunk_records: Optional[int] = None, neighbourhood: Optional[float] = DEFAULT_RADIUS,
-                    neighbourhood_steps: Optional[int] = None, policy_options: Optional[dict] = None) -> Rollouts:
+                    neighbourhood_steps: Optional[int] = None, policy_options: Optional[dict] = None,
+                    noise_scale: float = 1.0) -> Rollouts:
     """Simulate a converged ring result's policy from its first mean, at the ring's step.
 
     ``policy_options``: the receding policy's options (``horizon``, ``iterations``, ``hessian``,
@@ -387,7 +388,8 @@ def simulate_result(result, problem: Problem, policy: str = "nearest", *, steps:
     neighbourhood: the radius, in marginal spreads, of the ring's neighbourhood
     (:class:`periodic_ocp.simulation.neighbourhood.Neighbourhood` of the policy's law, default 10); a rollout
     outside it for ``neighbourhood_steps`` consecutive steps (default the ring's N, one period) is
-    ``"diverged"``. None does not watch it.
+    ``"diverged"``. None does not watch it. noise_scale: the noise as a multiple of the model's
+    (0: none), as :func:`simulate`.
     """
     if states_path is not None:
         keep_states = True
@@ -405,4 +407,4 @@ def simulate_result(result, problem: Problem, policy: str = "nearest", *, steps:
                     seed=seed, burn_in=burn_in, record_every=record_every, progress=progress,
                     name=pol.name, integrator=integrator, substeps=substeps, keep_states=keep_states,
                     states_path=states_path, on_states=on_states, chunk_records=chunk_records,
-                    period=result.period, neighbourhood=watch)
+                    period=result.period, neighbourhood=watch, noise_scale=noise_scale)
