@@ -101,3 +101,32 @@ def test_simulate_scales_the_noise_and_states_it_in_the_controls_units(tmp_path,
         "noise_control_sd"] == pytest.approx(0.5 * 0.5 / np.sqrt(0.05), rel=1e-12)
     for bad in ("-1", "nan", "inf"):
         bad_input(run_cli("simulate", out, "--noise-scale", bad), "--noise-scale", ">= 0")
+
+
+def test_the_walkers_gait_sunk_through_the_ground_is_an_infeasible_cycle(walker_problem):
+    """The walker's converged gait (``notebooks/data/walker_kkt_means.npz``) passes its own fall
+    test; the same cycle with the base 0.4 deep (10 % of the leg) fails it at every node, and a
+    mean stage that converged there is ``infeasible_cycle`` with no posterior (a soft contact
+    makes such a ring a cheap minimum from a bad start)."""
+    import time
+    from pathlib import Path
+
+    from periodic_ocp.options import Options
+    from periodic_ocp.solver.mean import MeanStage
+    from periodic_ocp.solver.outcome import MeanSolution
+    from periodic_ocp.solver.pipeline import build_ring, result_from_mean
+    path = Path(__file__).resolve().parent.parent / "notebooks" / "data" / "walker_kkt_means.npz"
+    with np.load(path) as data:
+        gait = data["means"]
+    assert not walker_problem.fall_test(gait).any()
+    sunk = gait.copy()
+    sunk[:, 0] -= 0.4  # the base height
+    options = Options(compile="off")
+    t0 = time.perf_counter()
+    ring = build_ring(walker_problem, options=options)
+    mean = MeanStage(ring=ring, solution=MeanSolution(Status.CONVERGED, sunk, None, 0, (), "converged"),
+                     N=ring.N, period=ring.period, stages=((ring.period, 1e-6),), last_stage=0, iterations=0,
+                     history=(), build_seconds=time.perf_counter() - t0, solve_seconds=0.0)
+    result = result_from_mean(walker_problem, options, mean)
+    assert result.status is Status.INFEASIBLE_CYCLE and result.cov is None
+    assert "fall test at 80 of 80 nodes" in result.message
