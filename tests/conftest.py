@@ -121,6 +121,34 @@ def bad_input(proc, *fragments):
     return proc.stderr
 
 
+def user_oscillator_module(signature: str = "", fields: str = "", before: str = "") -> str:
+    """A problem file with the paper's oscillator written as a user would (drift, noise, cost,
+    sigma, N = 150, T = 7.5; no start of its own): ``def make_problem(SIGNATURE)``, the line
+    ``before`` first in its body, and ``fields`` (``", name=value, ..."``) added to the problem."""
+    body = [f"    {before}"] if before else []
+    return "\n".join([
+        "import casadi as ca",
+        "import numpy as np",
+        "from periodic_ocp import problem_from_expressions",
+        "",
+        f"def make_problem({signature}):",
+        *body,
+        "    x = ca.SX.sym('x', 2)",
+        "    drift = ca.vertcat(x[1], -(x[0] ** 3 + x[1] ** 3) / 6)",
+        "    cost = 4 * (1 - ca.exp(-(x[1] - 2) ** 2) - ca.exp(-(x[1] + 2) ** 2))",
+        "    return problem_from_expressions('my_oscillator', x, drift, ca.DM([[0.0], [1.0]]), cost, sigma=0.5,",
+        f"                                    state_names=('x1', 'x2'), N=150, period=7.5{fields})",
+        "",
+    ])
+
+
+def problem_file(tmp_path_factory, name: str, source: str) -> Path:
+    """``source`` written as the problem file ``NAME.py`` in a new temporary directory."""
+    path = tmp_path_factory.mktemp(name) / f"{name}.py"
+    path.write_text(source)
+    return path
+
+
 # a user's problem file with a runtime parameter w (the cost's weight), loaded by path
 RUNTIME_PROBLEM = textwrap.dedent('''
     import casadi as ca

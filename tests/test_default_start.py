@@ -3,38 +3,24 @@ as a user would, with no ``initial_guess``. The default start lets the seed matt
 cycle; a ring that still ends on a fixed point is named ``collapsed`` (exit 1, a hint), with no
 gains to use."""
 
-import textwrap
-
 import numpy as np
 import pytest
 
-from conftest import bad_input, one_json, run_cli
+from conftest import bad_input, one_json, problem_file, run_cli, user_oscillator_module
 
 from periodic_ocp import load_problem, solve
 from periodic_ocp.results.status import Status
 
-USER_OSCILLATOR = textwrap.dedent('''
-    import casadi as ca
-    import numpy as np
-    from periodic_ocp import problem_from_expressions
-
-    def make_problem(start: str = "default"):
-        x = ca.SX.sym("x", 2)
-        drift = ca.vertcat(x[1], -(x[0] ** 3 + x[1] ** 3) / 6)
-        cost = 4 * (1 - ca.exp(-(x[1] - 2) ** 2) - ca.exp(-(x[1] + 2) ** 2))
-        guess = (lambda N, T, rng: np.zeros((N, 2))) if start == "zeros" else None
-        return problem_from_expressions("my_oscillator", x, drift, ca.DM([[0.0], [1.0]]), cost, sigma=0.5,
-                                        state_names=("x1", "x2"), N=150, period=7.5, initial_guess=guess)
-''')
+USER_OSCILLATOR = user_oscillator_module(
+    'start: str = "default"', ", initial_guess=guess",
+    before='guess = (lambda N, T, rng: np.zeros((N, 2))) if start == "zeros" else None')
 CYCLE_RATE = 1.894  # the paper's oscillator at N = 150, T = 7.5 (the registered problem's cycle)
 FIXED_POINT_RATE = 3.8535  # every node at the origin
 
 
 @pytest.fixture(scope="module")
 def user_file(tmp_path_factory):
-    path = tmp_path_factory.mktemp("user") / "my_oscillator.py"
-    path.write_text(USER_OSCILLATOR)
-    return path
+    return problem_file(tmp_path_factory, "my_oscillator", USER_OSCILLATOR)
 
 
 def test_the_default_start_finds_the_cycle_and_the_seed_matters(user_file):

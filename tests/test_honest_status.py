@@ -2,39 +2,23 @@
 it failed): a converged ring that the problem's own fall test calls fallen is
 ``infeasible_cycle``, not converged, and the command line exits 1."""
 
-import textwrap
-
 import numpy as np
 import pytest
 
-from conftest import one_json, run_cli
+from conftest import one_json, problem_file, run_cli, user_oscillator_module
 
 from periodic_ocp import load_problem, solve
 from periodic_ocp.results.status import Status
 
 # the paper's oscillator with a "fall test" that its cycle (x2 swinging to about +-2.3) fails:
 # a stand-in for a gait through the ground, at the cost of a one-second solve
-GUARDED = textwrap.dedent('''
-    import casadi as ca
-    import numpy as np
-    from periodic_ocp import problem_from_expressions
-
-    def make_problem(limit: float = 1.5):
-        x = ca.SX.sym("x", 2)
-        drift = ca.vertcat(x[1], -(x[0] ** 3 + x[1] ** 3) / 6)
-        cost = 4 * (1 - ca.exp(-(x[1] - 2) ** 2) - ca.exp(-(x[1] + 2) ** 2))
-        return problem_from_expressions(
-            "guarded", x, drift, ca.DM([[0.0], [1.0]]), cost, sigma=0.5, state_names=("x1", "x2"), N=150,
-            period=7.5, params=dict(limit=limit),
-            fall_test=lambda X: np.abs(np.atleast_2d(X)[:, 1]) > limit)
-''')
+GUARDED = user_oscillator_module(
+    "limit: float = 1.5", ", params=dict(limit=limit), fall_test=lambda X: np.abs(np.atleast_2d(X)[:, 1]) > limit")
 
 
 @pytest.fixture(scope="module")
 def guarded(tmp_path_factory):
-    path = tmp_path_factory.mktemp("guarded") / "guarded.py"
-    path.write_text(GUARDED)
-    return path
+    return problem_file(tmp_path_factory, "guarded", GUARDED)
 
 
 def test_a_cycle_its_own_fall_test_calls_fallen_is_not_converged(guarded):
@@ -55,18 +39,8 @@ def test_the_cli_exits_1_on_an_infeasible_cycle_and_0_when_the_cycle_passes(guar
     assert ok.returncode == 0 and one_json(ok)["status"] == "converged", ok.stderr
 
 
-SPEC_LIKE = textwrap.dedent('''
-    import casadi as ca
-    from periodic_ocp import problem_from_expressions
-
-    def make_problem():  # no arguments, and params that are the model's description, as build() gives
-        x = ca.SX.sym("x", 2)
-        drift = ca.vertcat(x[1], -(x[0] ** 3 + x[1] ** 3) / 6)
-        cost = 4 * (1 - ca.exp(-(x[1] - 2) ** 2) - ca.exp(-(x[1] + 2) ** 2))
-        return problem_from_expressions("my_robot", x, drift, ca.DM([[0.0], [1.0]]), cost, sigma=0.5,
-                                        state_names=("x1", "x2"), N=150, period=7.5,
-                                        params=dict(name="my_robot", speed=0.4))
-''')
+# no arguments, and params that describe the model, as a legged spec module's build() gives
+SPEC_LIKE = user_oscillator_module("", ", params=dict(name='my_robot', speed=0.4)")
 
 
 def test_a_factory_without_arguments_round_trips_through_simulate_and_plot(tmp_path):
