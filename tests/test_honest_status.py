@@ -104,3 +104,18 @@ def test_the_walkers_gait_sunk_through_the_ground_is_an_infeasible_cycle(walker_
     result = result_from_mean(walker_problem, options, mean)
     assert result.status is Status.INFEASIBLE_CYCLE and result.cov is None
     assert "fall test at 80 of 80 nodes" in result.message
+
+
+def test_solve_prints_a_problems_own_measures_of_its_cycle(tmp_path_factory):
+    """``Problem.metrics`` reaches the command line: its record in the JSON as ``gait``, its
+    summary in the text (here a stand-in whose record has the speed only)."""
+    from periodic_ocp import InputError
+    path = problem_file(tmp_path_factory, "measured", user_oscillator_module(
+        "", ", metrics=lambda problem, X, T: dict(com_speed_mean=float(np.ptp(X[:, 0]) / T))"))
+    payload = one_json(run_cli("solve", path, "--json"))
+    assert payload["status"] == "converged" and payload["gait"]["com_speed_mean"] > 0
+    text = run_cli("solve", path).stdout
+    assert f"speed {payload['gait']['com_speed_mean']:.4g}" in text and "gait (" in text
+    with pytest.raises(InputError, match="metrics"):
+        import dataclasses
+        dataclasses.replace(load_problem(str(path)), metrics=3)

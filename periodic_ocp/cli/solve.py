@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 import sys
 
+from ..legged.metrics import gait_summary
 from .common import EXIT_BAD_INPUT, EXIT_NOT_CONVERGED, EXIT_OK, emit, load_problem_spec, portable_spec
 from ..errors import InputError
 from ..front import Solved, run
@@ -55,7 +56,7 @@ def solve_command(args) -> int:
     result = dataclasses.replace(solved.result, problem_spec=portable_spec(args.problem, source),
                                  problem_source=source)
     summary = result.summary()
-    lines = _strategy_lines(solved, summary)
+    lines = _strategy_lines(solved, summary) + _gait_lines(problem, result, summary)
     written, out_error = (None, None) if args.out is None else save_with_fallback(result, args.out)
     if written is not None:
         summary["out"] = str(written)
@@ -97,3 +98,14 @@ def _strategy_lines(solved: Solved, summary: dict) -> str:
                                             "not a solution")
                  + "\n")
     return text
+
+
+def _gait_lines(problem, result, summary: dict) -> str:
+    """A converged cycle's physical measures (``problem.metrics``: a legged robot's) as text
+    (:func:`periodic_ocp.legged.metrics.gait_summary`), their record added to ``summary`` as
+    ``gait``; nothing for a problem without them or an unconverged result."""
+    if problem.metrics is None or not result.converged:
+        return ""
+    gait = problem.metrics(problem, result.means, result.period)
+    summary["gait"] = gait
+    return gait_summary(gait, problem.runtime_params.get("speed"))

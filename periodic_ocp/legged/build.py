@@ -211,12 +211,18 @@ def build(spec: LeggedSpec, params: Optional[Mapping] = None, speed: Optional[fl
         return np.tile(x0, (N_, 1))
 
     P = robot.mirror_matrix() if spec.mirror else None
+    built: list = []  # the Legged below: the problem's metrics need it, and it holds the problem
+
+    def metrics(problem_, X, period_):
+        return gait_metrics(built[0], X, problem=problem_, period=period_)
+
     problem = problem_from_expressions(
         spec.name, fns.x, fns.drift, fns.noise, fns.cost, theta=fns.theta,
         runtime_params=dict(zip(RUNTIME_PARAMS, (speed, contact_s))),
         runtime_param_bounds=dict(contact_s=(0.0, None)), sigma=spec.actuation.sigma,
         state_names=robot.state_names, N=spec.N, period=spec.period, initial_guess=initial_guess, closure_P=P,
-        params=describe(spec) if params is None else dict(params), fall_test=fall,
+        params=describe(spec) if params is None else dict(params), fall_test=fall, metrics=metrics,
     )
     plan = SolvePlan(options=SOLVER_DEFAULTS, recipe=contact_recipe(contact_s))
-    return Legged(spec, robot, problem, plan, standing, leg, standing_height, fall_frame, fns)
+    built.append(Legged(spec, robot, problem, plan, standing, leg, standing_height, fall_frame, fns))
+    return built[0]

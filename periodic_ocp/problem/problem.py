@@ -85,6 +85,10 @@ class Problem:
             ground); the simulator stops such a rollout at that step (its fate ``"fallen"``,
             :class:`periodic_ocp.simulation.simulate.Rollouts`). Not part of the model: it takes no part in
             equality or in the compiled code (:meth:`compiled_from`).
+        metrics: optional ``f(problem, X (N, n), period) -> dict`` of physical measures of a cycle
+            (a legged robot's: its speed, loaded slide, penetration, peak force, stance and
+            lift per foot; :func:`periodic_ocp.legged.metrics.gait_metrics`), which the command
+            line's ``solve`` prints and puts in its JSON. Not part of the model, like ``fall_test``.
     """
 
     name: str
@@ -104,6 +108,7 @@ class Problem:
     runtime_param_bounds: Mapping[str, tuple] = dataclasses.field(default_factory=dict)
     winding: Mapping[str, float] = dataclasses.field(default_factory=dict)
     fall_test: Optional[Callable[[np.ndarray], np.ndarray]] = dataclasses.field(default=None, compare=False)
+    metrics: Optional[Callable[..., dict]] = dataclasses.field(default=None, compare=False)
     # {field: (Function of (x, theta), the Function of x derived from it)}, filled in
     # __post_init__; an init field only so that dataclasses.replace carries it (see there)
     _parametric: Optional[dict] = dataclasses.field(default=None, repr=False, compare=False)
@@ -159,6 +164,8 @@ class Problem:
                                                f"{self.noise_perp.size_out(0)}")
         if self.initial_guess is not None and not callable(self.initial_guess):
             raise InputError("initial_guess", "must be callable as f(N, period, rng) -> (N, n) array")
+        if self.metrics is not None and not callable(self.metrics):
+            raise InputError("metrics", "must be None or callable as f(problem, X (N, n), period) -> dict")
         if self.fall_test is not None and not callable(self.fall_test):
             raise InputError("fall_test", f"must be None or callable as f(X (R, n)) -> (R,) bool, got "
                                           f"{type(self.fall_test).__name__}")
