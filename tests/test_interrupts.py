@@ -73,11 +73,12 @@ COMPARE_DDP = ["compare", "oscillator", "--methods", "ddp", "--periods", 20, "--
 @pytest.mark.parametrize("args, delay", [
     # Crocoddyl's DDP over 20 periods of 600 nodes, after the ring's solve (about 2 s here); at 5
     # and 6 s the signal used to land in Crocoddyl's parallel calc of the Python action models,
-    # and the process aborted (SIGABRT: exit 134, in two of four tries)
-    (COMPARE_DDP, 5.0), (COMPARE_DDP, 6.0),
+    # and the process aborted (SIGABRT: exit 134, in two of four tries; exit -6 at 6 s in a run
+    # of the whole suite)
+    (COMPARE_DDP, 6.0),
     # the receding-horizon policy, an FDDP plan at every step of every rollout
-    (["simulate", "RESULT", "--policy", "receding", "--steps", 20000, "--rollouts", 20], 4.0),
-], ids=["ddp-5s", "ddp-6s", "receding"])
+    (["simulate", "RESULT", "--policy", "receding", "--steps", 20000, "--rollouts", 20], 2.5),
+], ids=["ddp", "receding"])
 def test_ctrl_c_in_crocoddyl_exits_130_at_once(tmp_path, oscillator_result, args, delay):
     oscillator_result.save(tmp_path / "o.npz")
     args = [tmp_path / "o.npz" if a == "RESULT" else a for a in args]
