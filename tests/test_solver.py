@@ -363,6 +363,11 @@ def test_a_required_stage_at_its_iteration_limit_ends_the_recipe_and_is_named(os
     assert result.status is Status.MAX_ITERATIONS and not result.converged and result.cov is None
     assert result.message.startswith("stage 1/2 'first' ended max_iterations")
     assert "the recipe stopped there" in result.message
+    # through a period continuation: the recipe's stage first, the continuation's named once inside
+    plan = SolvePlan(recipe=(("first", dict(max_iter=3)), ("final", dict())))
+    result, _ = solve_recipe(oscillator, plan, seed=0)
+    assert result.message.startswith("stage 1/2 'first' ended max_iterations (continuation stage")
+    assert result.message.count("continuation stage") == 1
 
 
 def test_a_recipe_stage_says_whether_it_must_converge():

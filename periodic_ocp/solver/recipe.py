@@ -148,8 +148,9 @@ def _warm_start(variant: Problem, stage: RecipeStage, opts: dict, N, period, X, 
         if failed:
             why += ("; the recipe stopped there: a later stage would start from this unconverged ring. "
                     "Try a smaller step of the stage's parameter, more iterations (max_iter), or another start")
-        mean = dataclasses.replace(mean, solution=dataclasses.replace(mean.solution, message=why))
-        result = result_from_mean(variant, stage_options, mean)  # the failure is the recipe's result
+        # the failure is the recipe's result; its message the stage's (mean.message, which already
+        # names the continuation stage, inside)
+        result = dataclasses.replace(result_from_mean(variant, stage_options, mean), message=why)
     report = StageReport(stage.label, dict(stage.params), mean.status, mean.iterations,
                          mean.ring.value(mean.X, mean.period), mean.solve_seconds, mean.build_seconds,
                          compile_seconds(mean.ring), mean.X, stage_evaluation(mean))
