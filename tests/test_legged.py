@@ -707,12 +707,12 @@ def test_the_problem_carries_its_gait_metrics_and_solve_prints_them(biped_solved
     """``Problem.metrics`` of a built robot is the builder's gait metrics at the cycle (what the
     command line's ``solve`` prints and puts in its JSON as ``gait``), and its summary states
     them: speed against the target, slide, penetration, peak force, each foot."""
-    from periodic_ocp.legged.metrics import gait_summary
+    from periodic_ocp.cli.solve import gait_text
     legged, result, _ = biped_solved
     X = np.asarray(result.means)
     gait = legged.problem.metrics(legged.problem, X, result.period)
     assert gait == legged.metrics(X, legged.problem, period=result.period)
-    text = gait_summary(gait, BIPED_SPEED)
+    text = gait_text(gait, BIPED_SPEED)
     assert f"speed {gait['com_speed_mean']:.4g} (target {BIPED_SPEED:g})" in text
     assert f"penetration {gait['max_penetration_over_leg_length']:.2%} of the leg" in text
     for foot in legged.robot.contact_frames:

@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import dataclasses
 import sys
+from typing import Optional
 
-from ..legged.metrics import gait_summary
 from .common import EXIT_BAD_INPUT, EXIT_NOT_CONVERGED, EXIT_OK, emit, load_problem_spec, portable_spec
 from ..errors import InputError
 from ..front import Solved, run
@@ -102,10 +102,34 @@ def _strategy_lines(solved: Solved, summary: dict) -> str:
 
 def _gait_lines(problem, result, summary: dict) -> str:
     """A converged cycle's physical measures (``problem.metrics``: a legged robot's) as text
-    (:func:`periodic_ocp.legged.metrics.gait_summary`), their record added to ``summary`` as
+    (:func:`gait_text`), their record added to ``summary`` as
     ``gait``; nothing for a problem without them or an unconverged result."""
     if problem.metrics is None or not result.converged:
         return ""
     gait = problem.metrics(problem, result.means, result.period)
     summary["gait"] = gait
-    return gait_summary(gait, problem.runtime_params.get("speed"))
+    return gait_text(gait, problem.runtime_params.get("speed"))
+
+
+def gait_text(gait: dict, target_speed: Optional[float] = None) -> str:
+    """The lines ``solve`` prints of a gait record ``gait`` (:func:`periodic_ocp.legged.metrics.gait_metrics`'s):
+    speed against ``target_speed``, the worst loaded slide over the step, the penetration over the
+    leg, the peak force in body weights, the airborne share, and per foot its share of the ring in
+    stance and its highest lift; measures the record lacks are left out. It lives here because
+    importing the legged package would add some 50 ms to every command's start-up."""
+    parts = []
+    if "com_speed_mean" in gait:
+        parts.append(f"speed {gait['com_speed_mean']:.4g}" + (f" (target {target_speed:g})" if target_speed is not None
+                                                               else ""))
+    for key, text in (("worst_loaded_slide_over_step", "worst loaded slide {:.2%} of the step"),
+                      ("max_penetration_over_leg_length", "penetration {:.2%} of the leg"),
+                      ("peak_normal_force_over_weight", "peak force {:.3g} body weights"),
+                      ("airborne_fraction", "airborne {:.0%}")):
+        if key in gait:
+            parts.append(text.format(gait[key]))
+    lines = ["  gait (lengths in the model's units: metres for a URDF robot; one ring, one step of a mirror):",
+             "    " + ", ".join(parts)]
+    if "stance_fraction" in gait and "max_lift" in gait:
+        lines.append("    feet: " + ", ".join(f"{name} {share:.0%} in stance, lift {gait['max_lift'][name]:.3g}"
+                                              for name, share in gait["stance_fraction"].items()))
+    return "\n".join(lines) + "\n"

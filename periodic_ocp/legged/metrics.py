@@ -145,29 +145,6 @@ def gait_metrics(legged, X: np.ndarray, problem: Optional[Problem] = None, perio
     }
 
 
-def gait_summary(gait: dict, target_speed: Optional[float] = None) -> str:
-    """The text lines of :func:`gait_metrics`' record ``gait`` (the command line's ``solve``
-    prints them): speed against ``target_speed``, the worst loaded slide over the step, the
-    penetration over the leg, the peak force in body weights, the airborne share, and per foot
-    its share of the ring in stance and its highest lift. Measures the record lacks are left out."""
-    parts = []
-    if "com_speed_mean" in gait:
-        parts.append(f"speed {gait['com_speed_mean']:.4g}" + (f" (target {target_speed:g})" if target_speed is not None
-                                                               else ""))
-    for key, text in (("worst_loaded_slide_over_step", "worst loaded slide {:.2%} of the step"),
-                      ("max_penetration_over_leg_length", "penetration {:.2%} of the leg"),
-                      ("peak_normal_force_over_weight", "peak force {:.3g} body weights"),
-                      ("airborne_fraction", "airborne {:.0%}")):
-        if key in gait:
-            parts.append(text.format(gait[key]))
-    lines = ["  gait (lengths in the model's units: metres for a URDF robot; one ring, one step of a mirror):",
-             "    " + ", ".join(parts)]
-    if "stance_fraction" in gait and "max_lift" in gait:
-        lines.append("    feet: " + ", ".join(f"{name} {share:.0%} in stance, lift {gait['max_lift'][name]:.3g}"
-                                              for name, share in gait["stance_fraction"].items()))
-    return "\n".join(lines) + "\n"
-
-
 def gait_distance(legged, A: np.ndarray, B: np.ndarray) -> tuple:
     """How far apart two rings A, B (N, n) are as gaits, whatever their phase: the largest state
     difference between A and B shifted by k nodes, minimised over the shifts (with a mirror
