@@ -142,13 +142,19 @@ def lock_path(lib: Path) -> Path:
     return lib.with_name(lib.name + ".lock")
 
 
-def _acquire(path: Path, blocking: bool) -> Optional[int]:
-    """An exclusive ``flock`` on the file at ``path`` (created if missing): its descriptor, or None
-    when not ``blocking`` and another process holds it. The lock is taken again when the file was
-    unlinked or replaced while this process waited for it (its holder removes it on release), so
-    that two holders can never hold two different files of one name."""
+def _acquire(path: Path, blocking: bool, create: bool = True) -> Optional[int]:
+    """An exclusive ``flock`` on the file at ``path`` (created if missing, where ``create``): its
+    descriptor, or None when not ``blocking`` and another process holds it, or when the file is
+    missing and not ``create``. The lock is taken again when the file was unlinked or replaced
+    while this process waited for it (its holder removes it on release), so that two holders can
+    never hold two different files of one name."""
     while True:
-        fd = os.open(path, os.O_CREAT | os.O_RDWR, 0o644)
+        try:
+            fd = os.open(path, os.O_RDWR | (os.O_CREAT if create else 0), 0o644)
+        except FileNotFoundError:
+            if create:
+                raise
+            return None
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | (0 if blocking else fcntl.LOCK_NB))
         except BlockingIOError:
@@ -188,16 +194,15 @@ def build_lock(lib: Path) -> Iterator[None]:
 
 
 def locked_elsewhere(lib: Path) -> bool:
-    """Whether another process holds the build lock of ``lib`` now (a look, not a wait)."""
+    """Whether another process holds the build lock of ``lib`` now (a look, not a wait; a missing
+    lock file is not created, so a look leaves nothing behind)."""
     path = lock_path(lib)
-    if not path.exists():
-        return False
     try:
-        fd = _acquire(path, blocking=False)
+        fd = _acquire(path, blocking=False, create=False)
     except OSError:
         return False
     if fd is None:
-        return True
+        return path.exists()  # held (the file is there) or missing (no build)
     os.close(fd)  # the file stays: unlinking a lock we only looked at would race its next holder
     return False
 
@@ -206,10 +211,9 @@ def drop_stale_lock(lib: Path) -> None:
     """Remove the build lock file of ``lib`` if no process holds it (left by a worker killed while
     it held or waited for it)."""
     path = lock_path(lib)
-    if path.exists():
-        try:
-            fd = _acquire(path, blocking=False)
-        except OSError:
-            return
-        if fd is not None:
-            _release(path, fd)
+    try:
+        fd = _acquire(path, blocking=False, create=False)
+    except OSError:
+        return
+    if fd is not None:
+        _release(path, fd)
