@@ -248,6 +248,48 @@ def _rebuild(model, planar: bool):
     return out
 
 
+# A model's rotation entries within ROUND_OFF of 0 or +-1, and its translations', levers' and
+# inertias' entries within ROUND_OFF of 0 relative to their largest, are set to those values
+# (:func:`_clean_numbers`): a URDF's angles written to 12 digits leave HyQ's hip placements with
+# entries of 5e-12 where 0 belongs, and CasADi drops a product by an exact 0 or 1 only, so they
+# cost HyQ's sagittal model a fifth of its drift's instructions (8285 against 6567) and its every
+# derivative. 1e-10 moves no result by more than that relative.
+ROUND_OFF = 1e-10
+
+
+def _snapped(values, rotation: bool = False) -> np.ndarray:
+    """``values`` with their round-off removed: a rotation's entries within ROUND_OFF of 0 or
+    +-1 set to them, other values' entries within ROUND_OFF of 0 relative to their largest set
+    to 0; every other entry as it is."""
+    out = np.array(values, dtype=float)
+    scale = 1.0 if rotation else (float(np.abs(out).max()) if out.size else 0.0)
+    for target in ((0.0, 1.0) if rotation else (0.0,)):
+        near = np.abs(np.abs(out) - target) < ROUND_OFF * scale
+        out[near] = np.sign(out[near]) * target if target else 0.0  # +0.0, not -0.0: one zero in every serialisation
+    return out
+
+
+def _clean_placement(placement):
+    import pinocchio as pin
+
+    return pin.SE3(_snapped(placement.rotation, rotation=True), _snapped(placement.translation))
+
+
+def _clean_numbers(model):
+    """``model`` (changed in place and returned) with its joint and frame placements and its
+    inertias rounded by :data:`ROUND_OFF`: near-zero and near-unit rotation entries exact, and
+    translation, lever and inertia entries negligible against their largest exactly zero."""
+    import pinocchio as pin
+
+    for i in range(model.njoints):
+        model.jointPlacements[i] = _clean_placement(model.jointPlacements[i])
+        Y = model.inertias[i]
+        model.inertias[i] = pin.Inertia(Y.mass, _snapped(Y.lever), _snapped(Y.inertia))
+    for frame in model.frames:
+        frame.placement = _clean_placement(frame.placement)
+    return model
+
+
 def _locked_model(model, locked: dict, fixed_height: Optional[float]):
     """``model`` with the joints of ``locked`` frozen at their angles, and with ``fixed_height``
     the free-flyer root frozen at that height (upright)."""
@@ -353,7 +395,7 @@ def resolve(spec: LeggedSpec) -> Robot:
         raise InputError("base.kind", "'planar' needs a model with a free-flyer root, or whose first three "
                                       f"joints are prismatic x, prismatic z and revolute y (as {PLANAR_JOINTS})")
     model = _rebuild(raw, planar)
-    model = _locked_model(model, spec.base.locked, None if planar else spec.base.height)
+    model = _clean_numbers(_locked_model(model, spec.base.locked, None if planar else spec.base.height))
     if model.nq != model.nv:
         kinds = sorted({model.joints[i].shortname() for i in range(1, model.njoints) if model.joints[i].nq != model.joints[i].nv})
         raise InputError("robot", f"joints {kinds} have nq != nv; the ring's state needs one position per velocity "

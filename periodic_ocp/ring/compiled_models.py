@@ -137,7 +137,7 @@ LOADED_NODES: dict = {}
 def node_model_names(functions: NodeFunctions) -> tuple:
     """The node Functions :func:`node_model` calls: the ring's (value, first derivatives, the
     curvature's parts) and the cost Hessian."""
-    return ("node_value", "node_first") + functions.curvature_names + ("node_cost_hessian",)
+    return ("node_value", "node_first") + functions.curvature_names + functions.cost_hessian_names
 
 
 def node_model(problem: Problem, h: float) -> DiscreteModel:
@@ -175,22 +175,25 @@ def node_model(problem: Problem, h: float) -> DiscreteModel:
     ell = h * q + h * ca.sumsqr(u) / (2 * sigma2)
     value = ca.Function("step_value", [x, u], [xn, ell], ["x", "u"], ["xnext", "l"])
     a1, J_a, q1, g_q = libs["node_first"](x, theta)
-    H_q = libs["node_cost_hessian"](x, theta)
+    H_q = _parts_sum(libs, functions.cost_hessian_names, x, theta)
     # every output dense, as the symbolic model's (DDP evaluates them through BufferedFunction)
     outs = [ca.densify(o) for o in (x + h * a1 + h * ca.mtimes(B, u), h * q1 + h * ca.sumsqr(u) / (2 * sigma2),
                                     ca.DM.eye(n) + h * J_a, h * B, h * g_q, h * u / sigma2, h * H_q,
                                     ca.DM.eye(m) * (h / sigma2), ca.DM.zeros(n, m))]
     deriv = ca.Function("step_derivatives", [x, u], outs, ["x", "u"],
                         ["xnext", "l", "Fx", "Fu", "Lx", "Lu", "Lxx", "Luu", "Lxu"])
-    parts = []
-    for name in functions.curvature_names:
-        out = libs[name](x, theta, lam)
-        parts.append(out[-1] if isinstance(out, (list, tuple)) else out)
+    # the curvature libraries give the Lagrangian's d2(q + lam^T a): the cost's part taken off
+    H_L = _parts_sum(libs, functions.curvature_names, x, theta, lam)
     curv = ca.Function("step_curvature", [x, u, lam],
-                       [ca.densify(o) for o in (h * sum(parts[1:], parts[0]), ca.DM.zeros(m, m), ca.DM.zeros(n, m))],
+                       [ca.densify(o) for o in (h * (H_L - H_q), ca.DM.zeros(m, m), ca.DM.zeros(n, m))],
                        ["x", "u", "lam"], ["xx", "uu", "xu"])
     step, stage, _ = model_functions(problem, h, parametric=False, derivatives=False)
     return DiscreteModel(problem, h, step, stage, value, deriv, curv, info)
+
+
+def _parts_sum(libs: dict, names: tuple, *args):
+    """The sum of a node Hessian's parts (the libraries ``names``) at ``args``."""
+    return sum((libs[name](*args) for name in names[1:]), libs[names[0]](*args))
 
 
 def _node_library(evaluators: CompiledEvaluators, functions: NodeFunctions, made: str, name: str) -> tuple:

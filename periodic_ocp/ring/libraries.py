@@ -66,23 +66,24 @@ def node_check(functions: NodeFunctions, name: str, seed: int = 0) -> Callable[[
     :func:`periodic_ocp.compiled.checks.agrees` (to its 1e-8), against symbolic Functions
     cheap to build (:meth:`~periodic_ocp.ring.node_derivatives.NodeFunctions.reference`, directional
     derivatives: no Hessian is built): ``node_value`` against itself; ``node_first``'s a, q and
-    its Jacobian and gradient times a random v; ``node_cost_hessian`` and each curvature part:
-    symmetric, zero outside its part, and times a random v supported on its columns equal to
-    the Hessian-vector product there (the first part's cost Hessian times v too). A library of
-    another problem, or another part, fails it."""
+    its Jacobian and gradient times a random v; each part of the curvature and of the cost
+    Hessian (:meth:`~periodic_ocp.ring.node_derivatives.NodeFunctions.part`): symmetric, zero
+    outside its part, and times a random v supported on its columns equal to the Hessian-vector
+    product there. A library of another problem, or another part, fails it."""
     def check(g: ca.Function) -> bool:
         if name == "node_value":
             return agrees(functions.function(name), g)
         n, k = functions.n, functions.k
-        curvature = name in functions.curvature_names or name == "node_cost_hessian"
-        shapes = [(n, 1), (k, 1)] + ([(n, 1)] if name in functions.curvature_names else [])
+        part = functions.part(name)
+        curvature = part is not None and part[1]
+        shapes = [(n, 1), (k, 1)] + ([(n, 1)] if curvature else [])
         if g.n_in() != len(shapes) or any(g.size_in(i) != s for i, s in enumerate(shapes)):
             return False
         rng = np.random.default_rng(seed)
         x, theta, mu = rng.uniform(0.05, 0.5, n), rng.uniform(0.05, 0.5, k), rng.uniform(0.05, 0.5, n)
         v = rng.normal(size=n)
         ref = functions.reference(name)
-        args = [x, theta] + ([mu] if name in functions.curvature_names else [])
+        args = [x, theta] + ([mu] if curvature else [])
         try:
             out = g(*args)
         except RuntimeError:
@@ -94,26 +95,17 @@ def node_check(functions: NodeFunctions, name: str, seed: int = 0) -> Callable[[
             want = [np.asarray(ca.DM(o)).reshape(-1) for o in ref(x, theta, v)]
             got = [out[0].reshape(-1), out[1] @ v, out[2].reshape(-1), np.atleast_1d(out[3].reshape(-1) @ v)]
             return all(same(w, o) for w, o in zip(want, got))
-        if not curvature:
+        if part is None or len(out) != 1 or out[0].shape != (n, n):
             return False
-        H_q_v, H_a = (np.asarray(ca.DM(o)).reshape(-1) for o in ref(x, theta, mu, v))
-        if name == "node_cost_hessian":
-            return len(out) == 1 and out[0].shape == (n, n) and same(H_q_v, out[0] @ v)
-        p = functions.curvature_names.index(name)
-        j0, j1 = functions.columns[p]
-        if len(out) != (2 if p == 0 else 1) or any(o.shape != (n, n) for o in out):
-            return False
-        if p == 0 and not same(H_q_v, out[0] @ v):
-            return False
-        part = out[-1]
-        rows = np.arange(n)
+        (j0, j1), _ = part
+        got, rows = out[0], np.arange(n)
         inside = np.minimum.outer(rows, rows)
         inside = (inside >= j0) & (inside < j1)  # the entries whose lower-triangle column is ours
-        if np.any(part[~inside] != 0) or not np.array_equal(part, part.T):
+        if np.any(got[~inside] != 0) or not np.array_equal(got, got.T):
             return False
         vp = np.where((rows >= j0) & (rows < j1), v, 0.0)
-        want = np.asarray(ca.DM(ref(x, theta, mu, vp)[1])).reshape(-1)
-        return same(np.where(rows >= j0, want, 0.0), part @ vp)
+        want = np.asarray(ca.DM(ref(*args, vp))).reshape(-1)
+        return same(np.where(rows >= j0, want, 0.0), got @ vp)
     return check
 
 

@@ -349,10 +349,9 @@ class MappedEdges:
         if exact_hessian or self.hessian == "exact":
             mu = node_derivatives.multipliers(first, self.noise, lam).T
             outs = [self.node_fast[name](X.T, th, mu) for name in self.nodes.curvature_names]
-            H_q, H_a = node_derivatives.curvature_sum(outs, N, n)
         else:  # Gauss-Newton: no second derivative of the drift
-            H_q, H_a = node_derivatives.node_matrices(self.node_fast["node_cost_hessian"](X.T, th)[0], N, n), None
-        return node_derivatives.hessian_blocks(first, h, W, H_q, H_a)
+            outs = [self.node_fast[name](X.T, th) for name in self.nodes.cost_hessian_names]
+        return node_derivatives.hessian_blocks(first, h, W, node_derivatives.parts_sum(outs, N, n))
 
     def hessian_pattern(self) -> sp.csr_matrix:
         """The structural pattern of the whole ring's Hessian of l: a scipy CSR bool (N n, N n).

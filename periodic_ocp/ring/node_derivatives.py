@@ -20,9 +20,11 @@ with ``W = (sigma^2 B B^T + eps I)^-1 / h`` (the noise floor; ``eps = 0`` in the
 B square) or ``W = B^+T B^+ / (h sigma^2)`` (the exact singular-noise mode), the same numbers
 :func:`periodic_ocp.ring.edges._floor_terms` and :func:`periodic_ocp.ring.edges._exact_terms` build (the
 constant log-determinant dropped as there). The Gauss-Newton kind drops the ``h d2(mu^T a)``
-term. So one set of node Functions (:class:`NodeFunctions`) serves every ring of a problem: both
-singular-noise modes, every N, noise floor, period and Hessian kind, and their compiled libraries
-are keyed by the problem's Functions alone (:func:`periodic_ocp.ring.libraries.node_provenance`).
+term. The curvature is computed as the Hessian of the node's Lagrangian ``d2(q + mu_i^T a)``,
+the Gauss-Newton kind's cost Hessian alone. So one set of node Functions (:class:`NodeFunctions`)
+serves every ring of a problem: both singular-noise modes, every N, noise floor, period and
+Hessian kind, and their compiled libraries are keyed by the problem's Functions alone
+(:func:`periodic_ocp.ring.libraries.node_provenance`).
 
 The functions below take the node Functions' outputs mapped over the N nodes, as CasADi's
 column-major buffers (:class:`periodic_ocp.compiled.fastcall.BufferedFunction`) give them, and return the
@@ -34,6 +36,7 @@ symbolic edge Functions' outputs.
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Optional
 
 import casadi as ca
@@ -43,14 +46,24 @@ from ..errors import InputError
 from ..problem.problem import Problem
 from .edges import has_exact_constraints
 
-# the drift's instructions from which d2(mu^T a) is split into two Functions (two libraries that
-# compile side by side on two cores); below it one Function. gcc's time grows faster than the
-# size of the C: on the walker the whole curvature (410624 instructions, 9.5 MB of C) took 117 s
-# of gcc -O1 and 2.6 GB, its two parts (202682 and 224865 instructions, 4% more in all) 39 s and
-# 40 s and 1.2-1.4 GB each: less even one after the other, half of that side by side on two free
-# cores (the symbolic exact edge_derivs: 575717 instructions, 190 s, 4.0 GB; all measured on the
-# same machine, one compile at a time)
+# the drift's instructions from which the curvature is split into parts (libraries that compile
+# side by side on two cores); below it one Function. gcc's time grows faster than the size of the
+# C: on the walker the whole curvature (410624 instructions, 9.5 MB of C) took 117 s of gcc -O1
+# and 2.6 GB, its two parts (202682 and 224865 instructions, 4% more in all) 39 s and 40 s and
+# 1.2-1.4 GB each: less even one after the other, half of that side by side on two free cores
+# (the symbolic exact edge_derivs: 575717 instructions, 190 s, 4.0 GB; all measured on the same
+# machine, one compile at a time)
 SPLIT_MIN_INSTRUCTIONS = 1000
+# A node Hessian's estimated instructions per part that call for one more part
+# (PART_INSTRUCTIONS), and the estimate: instructions per column of the lower triangle and per
+# instruction of the Function differentiated (HESSIAN_PER_COLUMN; measured 2.5-2.6 on Solo-8's
+# drift and cost, 2.5 on the walker's). Why parts: gcc -O1's time grows much faster than the C
+# (register allocation over one function of all the instructions). Solo-8's first curvature part
+# of two (739770 instructions, 17.1 MB of C) took 419 s of CPU and 5.1 GB, the second (265244,
+# 6.1 MB) 41 s, on the project's 2-core machine under another engineer's compiles (13.8 min on
+# the clock for the first); a part of at most 250000 instructions is under 6 MB of C.
+PART_INSTRUCTIONS = 250_000
+HESSIAN_PER_COLUMN = 2.6
 
 
 def supports(problem: Problem) -> bool:
@@ -82,6 +95,20 @@ class EdgeBlocks:
     constraints: Optional[np.ndarray] = None
     jac_self: Optional[np.ndarray] = None
     jac_next: Optional[np.ndarray] = None
+
+
+def hessian_parts(n: int, instructions: int, minimum: int = 1) -> int:
+    """How many Functions compute the lower triangle of an (n, n) node Hessian of a Function of
+    ``instructions`` CasADi instructions: at least ``minimum``, enough that none is estimated over
+    :data:`PART_INSTRUCTIONS`, at most n (one column each). From the Function's size alone, so
+    that a ring whose libraries are cached builds no Hessian to name them."""
+    estimate = HESSIAN_PER_COLUMN * n * instructions
+    return int(max(1, min(n, max(minimum, math.ceil(estimate / PART_INSTRUCTIONS)))))
+
+
+def part_names(stem: str, parts: int) -> tuple:
+    """``(stem,)`` for one part, else ``(stem_0, stem_1, ...)``."""
+    return (stem,) if parts == 1 else tuple(f"{stem}_{p}" for p in range(parts))
 
 
 def curvature_columns(n: int, parts: int) -> list[tuple[int, int]]:
@@ -118,16 +145,25 @@ class NodeFunctions:
 
     - ``node_value -> (a (n,), q)``: the drift and the state cost;
     - ``node_first -> (a, J_a (n, n) dense, q, grad q (n,))``;
-    - ``node_curvature(x, theta, mu (n,)) -> (hess q (n, n), d2(mu^T a)/dx2 (n, n))``, or, split
-      (:attr:`curvature_names` has two names, :data:`SPLIT_MIN_INSTRUCTIONS`),
-      ``node_curvature_0 -> (hess q, part 0)`` and ``node_curvature_1 -> part 1``: the parts of
-      d2(mu^T a) whose lower-triangle entries lie in the column ranges
-      :func:`curvature_columns`, mirrored, zero elsewhere (they sum to it);
-    - ``node_cost_hessian -> hess q (n, n)`` (the Gauss-Newton kind's only second derivative).
+    - ``node_curvature(x, theta, mu (n,)) -> d2(q + mu^T a)/dx2 (n, n)``, the Hessian of the
+      node's Lagrangian (what the ring's ``H_ss`` takes), or, split (:attr:`curvature_names` has
+      several names), ``node_curvature_p``, its part p of the columns (:attr:`columns`,
+      :func:`curvature_columns`): the entries whose lower-triangle column lies in the part,
+      mirrored, zero elsewhere (the parts sum to the whole);
+    - ``node_cost_hessian -> hess q (n, n)`` (the Gauss-Newton kind's only second derivative),
+      or split the same way (:attr:`cost_hessian_names`, on :attr:`cost_columns`).
 
     None depends on the singular-noise mode, N, the noise floor, the period or the Hessian kind.
-    ``parts``: how many Functions compute d2(mu^T a) (None: two when the drift has at least
-    :data:`SPLIT_MIN_INSTRUCTIONS` instructions, else one).
+    ``parts``: how many Functions compute the curvature (None: one when the drift has fewer than
+    :data:`SPLIT_MIN_INSTRUCTIONS` instructions, else :func:`hessian_parts` of the larger of the
+    drift and the cost, at least two). The cost Hessian has :func:`hessian_parts` of the cost.
+
+    The drift and the cost are differentiated as one graph, and the curvature as the one
+    Lagrangian: a problem's two Functions often share most of their graph (a legged robot's
+    friction work in the cost needs the contact impulses of the drift), and called separately
+    each would carry its own copy into every derivative. On Solo-8 the value was 12993
+    instructions as two copies, 6095 as one, and the curvature's hess q and d2(mu^T a) as two
+    outputs 940888, d2(q + mu^T a) 483137.
     """
 
     def __init__(self, problem: Problem, parts: Optional[int] = None):
@@ -135,27 +171,31 @@ class NodeFunctions:
         self.n = n = problem.n
         self.k = len(problem.theta)
         self.drift, self.cost = problem.parametric("drift"), problem.parametric("cost")
+        drift_size, cost_size = self.drift.n_instructions(), self.cost.n_instructions()
         if parts is None:
-            parts = 2 if (self.drift.n_instructions() >= SPLIT_MIN_INSTRUCTIONS and n >= 2) else 1
-        if parts not in (1, 2):
-            raise InputError("parts", f"must be 1 or 2, got {parts!r}")
+            parts = (hessian_parts(n, max(drift_size, cost_size), minimum=2)
+                     if drift_size >= SPLIT_MIN_INSTRUCTIONS and n >= 2 else 1)
+        if isinstance(parts, bool) or not isinstance(parts, int) or parts < 1:
+            raise InputError("parts", f"must be an integer >= 1, got {parts!r}")
         self.columns = curvature_columns(n, parts)
-        self.curvature_names = (("node_curvature",) if len(self.columns) == 1
-                                else tuple(f"node_curvature_{p}" for p in range(len(self.columns))))
+        self.curvature_names = part_names("node_curvature", len(self.columns))
+        self.cost_columns = curvature_columns(n, hessian_parts(n, cost_size))
+        self.cost_hessian_names = part_names("node_cost_hessian", len(self.cost_columns))
         self._built: dict[str, ca.Function] = {}
         self._sym = None
 
     def names(self, hessian: str) -> tuple:
         """The node Functions a ring with this Hessian kind evaluates (a Gauss-Newton ring's
         exact Hessian, for the posterior, needs the curvature too)."""
-        extra = ("node_cost_hessian",) if hessian == "gauss-newton" else ()
+        extra = self.cost_hessian_names if hessian == "gauss-newton" else ()
         return ("node_value", "node_first") + self.curvature_names + extra
 
     def _symbols(self) -> dict:
         if self._sym is None:
-            x, theta, mu = ca.SX.sym("x", self.n), ca.SX.sym("theta", self.k), ca.SX.sym("mu", self.n)
-            a, q = self.drift(x, theta), self.cost(x, theta)
-            self._sym = dict(x=x, theta=theta, mu=mu, a=a, q=q)
+            n = self.n
+            x, theta, mu = ca.SX.sym("x", n), ca.SX.sym("theta", self.k), ca.SX.sym("mu", n)
+            both = ca.cse(ca.vertcat(self.drift(x, theta), self.cost(x, theta)))  # one graph (see the class)
+            self._sym = dict(x=x, theta=theta, mu=mu, a=both[:n], q=both[n])
         return self._sym
 
     def function(self, name: str) -> ca.Function:
@@ -169,34 +209,39 @@ class NodeFunctions:
         record needs no symbolic build)."""
         return name in self._built
 
+    def part(self, name: str) -> Optional[tuple]:
+        """``(columns [j0, j1), curvature)`` of a Hessian Function ``name``: a curvature part
+        (curvature True) or a cost Hessian part; None for another name."""
+        if name in self.curvature_names:
+            return self.columns[self.curvature_names.index(name)], True
+        if name in self.cost_hessian_names:
+            return self.cost_columns[self.cost_hessian_names.index(name)], False
+        return None
+
     def _build(self, name: str) -> ca.Function:
         s = self._symbols()
         x, theta, mu, a, q = s["x"], s["theta"], s["mu"], s["a"], s["q"]
-        n = self.n
         if name == "node_value":
             return ca.Function(name, [x, theta], [ca.densify(a), ca.densify(q)], ["x", "theta"], ["a", "q"])
         if name == "node_first":
             return ca.Function(name, [x, theta], [ca.densify(a), ca.densify(ca.jacobian(a, x)), ca.densify(q),
                                                   ca.densify(ca.gradient(q, x))],
                                ["x", "theta"], ["a", "J_a", "q", "g_q"])
-        if name == "node_cost_hessian":
-            return ca.Function(name, [x, theta], [_symmetric_columns(ca.gradient(q, x), x, 0, n)],
+        part = self.part(name)
+        if part is None:
+            raise InputError("name", f"no node Function {name!r}; they are {self.names('gauss-newton')}")
+        (j0, j1), curvature = part
+        if not curvature:
+            return ca.Function(name, [x, theta], [_symmetric_columns(ca.gradient(q, x), x, j0, j1)],
                                ["x", "theta"], ["H_q"])
-        if name in self.curvature_names:
-            p = self.curvature_names.index(name)
-            j0, j1 = self.columns[p]
-            part = _symmetric_columns(ca.gradient(ca.dot(mu, a), x), x, j0, j1)
-            if p == 0:
-                return ca.Function(name, [x, theta, mu], [_symmetric_columns(ca.gradient(q, x), x, 0, n), part],
-                                   ["x", "theta", "mu"], ["H_q", "H_a"])
-            return ca.Function(name, [x, theta, mu], [part], ["x", "theta", "mu"], ["H_a"])
-        raise InputError("name", f"no node Function {name!r}; they are {self.names('gauss-newton')}")
+        H_L = _symmetric_columns(ca.gradient(q + ca.dot(mu, a), x), x, j0, j1)
+        return ca.Function(name, [x, theta, mu], [H_L], ["x", "theta", "mu"], ["H_L"])
 
     def reference(self, name: str) -> ca.Function:
         """A cheap symbolic Function to check a library of ``name`` against, by directional
         derivatives (no Hessian built): ``node_first``: ``(x, theta, v) -> (a, J_a v, q, grad q.v)``;
-        the curvature parts and ``node_cost_hessian``: ``(x, theta, mu, v) -> (hess q v,
-        d2(mu^T a) v)``; ``node_value``: itself."""
+        a curvature part: ``(x, theta, mu, v) -> d2(q + mu^T a) v``; a cost Hessian part:
+        ``(x, theta, v) -> hess q v``; ``node_value``: itself."""
         s = self._symbols()
         x, theta, mu, a, q = s["x"], s["theta"], s["mu"], s["a"], s["q"]
         v = ca.SX.sym("v", self.n)
@@ -206,9 +251,12 @@ class NodeFunctions:
             return ca.Function("node_first_times", [x, theta, v],
                                [ca.densify(a), ca.densify(ca.jtimes(a, x, v)), ca.densify(q),
                                 ca.densify(ca.jtimes(q, x, v))])
-        gq, ga = ca.gradient(q, x), ca.gradient(ca.dot(mu, a), x)
+        part = self.part(name)
+        if part is not None and not part[1]:
+            return ca.Function("node_cost_hessian_times", [x, theta, v],
+                               [ca.densify(ca.jtimes(ca.gradient(q, x), x, v))])
         return ca.Function("node_curvature_times", [x, theta, mu, v],
-                           [ca.densify(ca.jtimes(gq, x, v)), ca.densify(ca.jtimes(ga, x, v))])
+                           [ca.densify(ca.jtimes(ca.gradient(q + ca.dot(mu, a), x), x, v))])
 
 
 class ConstantNoise:
@@ -326,25 +374,20 @@ def multipliers(first: FirstOrder, noise: ConstantNoise, lam: Optional[np.ndarra
     return first.Wd
 
 
-def hessian_blocks(first: FirstOrder, h: float, W: np.ndarray, H_q: np.ndarray,
-                   H_a: Optional[np.ndarray]) -> EdgeBlocks:
-    """``first``'s blocks with the edge Hessian: ``H_q`` (N, n, n) the state cost's Hessians,
-    ``H_a`` (N, n, n) ``d2(mu_i^T a)(x_i)`` (None: the Gauss-Newton kind, without it)."""
+def hessian_blocks(first: FirstOrder, h: float, W: np.ndarray, H: np.ndarray) -> EdgeBlocks:
+    """``first``'s blocks with the edge Hessian: ``H`` (N, n, n) the nodes' ``d2(q + mu_i^T a)``
+    (the curvature) or, for the Gauss-Newton kind, ``hess q`` alone (the cost Hessian)."""
     A = first.A
     WA = np.matmul(W, A)
     H_ss = np.matmul(A.transpose(0, 2, 1), WA)
-    H_ss += h * H_q
-    if H_a is not None:
-        H_ss += h * H_a
+    H_ss += h * H
     H_nn = np.broadcast_to(W, A.shape).copy()
     return dataclasses.replace(first.blocks, H_ss=H_ss, H_nn=H_nn, H_ns=-WA)
 
 
-def curvature_sum(outs: list, N: int, n: int) -> tuple:
-    """``(H_q (N, n, n), d2(mu^T a) (N, n, n))`` from the mapped outputs of the curvature parts
-    (the first part's are ``(H_q, part 0)``, the others' ``(part p,)``): the parts summed."""
-    H_q = node_matrices(outs[0][0], N, n).copy()
-    H_a = node_matrices(outs[0][1], N, n).copy()
+def parts_sum(outs: list, N: int, n: int) -> np.ndarray:
+    """(N, n, n): the mapped outputs ``(part,)`` of a Hessian's parts, summed."""
+    total = node_matrices(outs[0][0], N, n).copy()
     for out in outs[1:]:
-        H_a += node_matrices(out[0], N, n)
-    return H_q, H_a
+        total += node_matrices(out[0], N, n)
+    return total
