@@ -92,15 +92,30 @@ def _normal_covariances(result) -> np.ndarray:
     return np.einsum("nij,njk,nlk->nil", Pi, result.cov, Pi)
 
 
-def plot_controls(result, ax=None):
-    """Feed-forward controls against phase."""
+def control_names(problem, x=None) -> tuple:
+    """A name per control: the state it drives where its column of B(x) (at ``x``, default the
+    zero state) has one nonzero entry (a legged robot's ``c_FL_HFE``: the control is that
+    activation's input), else ``u<k>``."""
+    B = problem.eval_noise(np.zeros((1, problem.n)) if x is None else np.atleast_2d(x))[0]
+    names = []
+    for k in range(B.shape[1]):
+        rows = np.flatnonzero(B[:, k])
+        name = problem.state_names[rows[0]] if len(rows) == 1 else f"u{k}"
+        names.append(name if name not in names else f"u{k}")
+    return tuple(names)
+
+
+def plot_controls(result, ax=None, names=None):
+    """Feed-forward controls against phase, labelled by ``names`` (:func:`control_names`;
+    default ``u0``, ``u1``, ...)."""
     ax = _axes(ax)
+    names = [f"u{k}" for k in range(result.m)] if names is None else list(names)
     phase = np.arange(result.N) / result.N
     for k in range(result.m):
-        ax.plot(phase, result.controls[:, k], label=f"u{k}")
+        ax.plot(phase, result.controls[:, k], label=_plain(names[k]))
     ax.set_xlabel("phase (fraction of the period)")
-    ax.set_ylabel("feed-forward control")
-    ax.legend(fontsize=7)
+    ax.set_ylabel("feed-forward control" + ("" if names[0] == "u0" else " (legend: the state it drives)"))
+    ax.legend(fontsize=7, ncol=2 if result.m > 4 else 1)
     return ax
 
 
@@ -129,20 +144,61 @@ def plot_gains(result, ax=None, source: str = "both"):
     return ax
 
 
+# what a history's columns measure, by the solver that wrote them: (key, label, style)
+_TRACES = {"newton": (("grad_inf", "max |gradient| (Newton)", "-", "tab:blue"),
+                      ("step_inf", "max |step| (Newton)", "-", "tab:orange")),
+           "ipopt": (("grad_inf", "dual infeasibility (Ipopt)", "--", "tab:blue"),
+                     ("cons_inf", "constraint violation (Ipopt)", "--", "tab:red"))}
+
+
+def _positive(values) -> np.ndarray:
+    """Values for a log axis: NaN (a gap) where not positive."""
+    v = np.asarray(values, dtype=float)
+    return np.where(v > 0, v, np.nan)
+
+
 def plot_convergence(result, ax=None):
-    """Gradient norm and cost change per iteration (log scale)."""
+    """Every stage of the solve (a recipe's each, :meth:`RingResult.stage_histories`) one after
+    another on a log scale: the gradient measure and the step (Newton) or dual and primal
+    infeasibility (Ipopt), and the cost less the stage's last; the stages shaded and numbered,
+    listed beside the axes with their status. The title says converged only when the result is."""
     ax = _axes(ax)
-    g = result.history_array("grad_inf")
-    ax.semilogy(np.arange(1, len(g) + 1), g, "b.-", label="max |gradient|")
-    c = result.history_array("cost")
-    if len(c) > 1:
-        ax.semilogy(np.arange(1, len(c) + 1), np.maximum(c - c.min(), 1e-16), "g.-", label="cost - final")
-    stages = result.history_array("stage")
-    for k in np.nonzero(np.diff(stages))[0]:
-        ax.axvline(k + 1.5, color="0.7", lw=0.8)
-    ax.set_xlabel("iteration (grey lines: continuation stages)")
-    ax.legend(fontsize=7)
-    ax.set_title(f"convergence: {result.status.value}")
+    stages, start, seen = result.stage_histories(), 0, set()
+    backends = [st.get("backend") or "" for st in result.recipe] or [result.options.get("backend", "newton")]
+    # the solvers' own counts: an Ipopt history has a row for its starting point too
+    counts = [st.get("iterations") for st in result.recipe] or [result.iterations]
+    listing = []
+    for k, ((label, status, history), backend) in enumerate(zip(stages, backends)):
+        it = start + np.arange(1, len(history) + 1)
+        ax.axvspan(start + 0.5, start + len(history) + 0.5, color="0.9" if k % 2 else "0.97", lw=0,
+                   label=f"_stage {k + 1}")
+        ax.text(start + 0.5 + len(history) / 2, 0.98, str(k + 1), transform=ax.get_xaxis_transform(),
+                ha="center", va="top", fontsize=8, fontweight="bold")
+        column = {key: np.array([h.get(key, np.nan) for h in history], dtype=float)
+                  for key in ("grad_inf", "step_inf", "cons_inf", "cost", "stage")}
+        for key, name, style, colour in _TRACES.get(backend, _TRACES["newton"]):
+            ax.semilogy(it, _positive(column[key]), ls=style, color=colour, marker=".", ms=3, lw=1,
+                        label=name if name not in seen else None)
+            seen.add(name)
+        if len(history) > 1:
+            name = "cost - the stage's last"
+            ax.semilogy(it, _positive(column["cost"] - column["cost"][-1]), "g:", lw=1,
+                        label=name if name not in seen else None)
+            seen.add(name)
+        for j in np.nonzero(np.diff(column["stage"]))[0]:  # a continuation inside the stage
+            ax.axvline(start + j + 1.5, color="0.6", lw=0.6, ls=":")
+        listing.append(f"{k + 1}. {label}: {status}, {counts[k]} it.")
+        start += len(history)
+    ax.set_xlim(0.5, start + 0.5)
+    ax.set_xlabel("iteration, stage after stage (dotted: continuation steps inside a stage)")
+    ax.legend(fontsize=7, loc="lower left")
+    ax.text(1.02, 1.0, _plain("stages:\n" + "\n".join(listing)), transform=ax.transAxes, va="top", fontsize=7)
+    last = stages[-1][2][-1] if stages[-1][2] else {}
+    verdict = "converged" if result.converged else f"NOT converged ({result.status.value})"
+    tail = ", ".join(f"{name} {last[key]:.2g}" for key, name in (("grad_inf", "max|gradient|"), ("step_inf", "step"))
+                     if np.isfinite(last.get(key, np.nan)))
+    ax.set_title(_plain(f"{result.problem_name}: {verdict}, {sum(counts)} iterations over {len(stages)} "
+                        f"stage{'s' * (len(stages) != 1)}\n{result.message[:90]}\nlast iteration: {tail or 'none'}"), fontsize=8)
     return ax
 
 
@@ -154,30 +210,40 @@ def result_figure_names(prefix: str) -> list[str]:
     return [f"{prefix}_{name}.png" for name in RESULT_FIGURES]
 
 
-def save_result_figures(result, out_dir, prefix: Optional[str] = None) -> list[Path]:
-    """Write cycle, controls, gains and convergence PNGs (:func:`result_figure_names`) to
-    ``out_dir``, created with its parents if missing; returns the paths. Each file is written
-    whole or not at all; a file of the same name is replaced, anything else there (a directory,
-    a FIFO) refused before any figure is drawn (InputError("out_dir"),
-    :mod:`periodic_ocp.outputs`); a failed write raises OSError naming the file."""
+def save_figures(out_dir, figures) -> list[Path]:
+    """Write PNG files in ``out_dir`` (created with its parents if missing): ``figures`` is a list
+    of ``(file name, (width, height) in inches, draw)``, ``draw(fig)`` drawing into a new figure.
+    Each file is written whole or not at all; a file of the same name is replaced, anything else
+    there (a directory, a FIFO) refused before any figure is drawn (InputError("out_dir"),
+    :mod:`periodic_ocp.outputs`); a failed write raises OSError naming the file. Returns the paths."""
     import matplotlib
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
 
-    prefix = prefix or result.problem_name
-    names = result_figure_names(prefix)
-    out_dir = make_out_dir(out_dir, "out_dir", names)
+    out_dir = make_out_dir(out_dir, "out_dir", [name for name, _, _ in figures])
     paths = []
-    for name, fn in zip(names, (plot_cycle, plot_controls, plot_gains, plot_convergence)):
-        fig, ax = plt.subplots(figsize=(6, 4.5))
+    for name, size, draw in figures:
+        fig = plt.figure(figsize=size)
         try:
-            fn(result, ax=ax)
+            draw(fig)
             fig.tight_layout()
             paths.append(write_atomically(out_dir / name, lambda tmp: fig.savefig(tmp, dpi=110, format="png"),
                                           "out_dir"))
         finally:
             plt.close(fig)
     return paths
+
+
+def save_result_figures(result, out_dir, prefix: Optional[str] = None, names=None) -> list[Path]:
+    """Write cycle, controls (labelled by ``names``, :func:`control_names`), gains and convergence
+    PNGs (:func:`result_figure_names`) to ``out_dir`` (:func:`save_figures`); returns the paths."""
+    files = result_figure_names(prefix or result.problem_name)
+    draw = (lambda fig: plot_cycle(result, ax=fig.add_subplot()),
+            lambda fig: plot_controls(result, ax=fig.add_subplot(), names=names),
+            lambda fig: plot_gains(result, ax=fig.add_subplot()),
+            lambda fig: plot_convergence(result, ax=fig.add_subplot()))
+    sizes = ((6, 4.5), (6, 4.5), (6, 4.5), (9, 4.5))
+    return save_figures(out_dir, list(zip(files, sizes, draw)))
 
 
 def plot_robustness(study, path=None, max_runs: int = 10):

@@ -706,7 +706,8 @@ def test_the_angle_step_includes_the_planar_base_pitch_rate(walker_problem):
 def test_the_problem_carries_its_gait_metrics_and_solve_prints_them(biped_solved):
     """``Problem.metrics`` of a built robot is the builder's gait metrics at the cycle (what the
     command line's ``solve`` prints and puts in its JSON as ``gait``), and its summary states
-    them: speed against the target, slide, penetration, peak force, each foot."""
+    them: speed against the target, slide, penetration, peak force, each foot's duty factor and
+    clearance."""
     from periodic_ocp.cli.solve import gait_text
     legged, result, _ = biped_solved
     X = np.asarray(result.means)
@@ -716,4 +717,4 @@ def test_the_problem_carries_its_gait_metrics_and_solve_prints_them(biped_solved
     assert f"speed {gait['com_speed_mean']:.4g} (target {BIPED_SPEED:g})" in text
     assert f"penetration {gait['max_penetration_over_leg_length']:.2%} of the leg" in text
     for foot in legged.robot.contact_frames:
-        assert f"{foot} {gait['stance_fraction'][foot]:.0%} in stance" in text
+        assert f"{foot} duty {gait['loaded_fraction'][foot]:.0%}, clearance {gait['max_lift'][foot]:.3g}" in text

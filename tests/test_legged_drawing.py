@@ -135,8 +135,11 @@ def test_segments_follow_the_tree_one_colour_per_leg(walker_legged):
         assert (f"{leg}_heel", f"{leg}_toe") in pairs  # the sole
         assert len({c for (a, b), c in pairs.items() if leg in b}) == 1
     assert pairs[("base", "trunk_tip")] == "k"
-    assert [name for name, _ in chains] == ["left_hip", "right_hip"]
-    assert chains[0][1] != chains[1][1]
+    # the legend names the legs and the contact points they carry, not their first joints
+    assert [leg.label for leg in chains] == ["left leg (left_heel, left_toe)", "right leg (right_heel, right_toe)"]
+    assert [leg.root for leg in chains] == ["left_hip", "right_hip"]
+    assert chains[0].colour != chains[1].colour
+    assert {pairs[("left_hip", "left_knee")], pairs[("right_hip", "right_knee")]} == {c.colour for c in chains}
 
 
 def test_draw_gait_writes_a_png_strip_and_an_animated_gif(walker_legged, X, tmp_path):
@@ -151,8 +154,9 @@ def test_draw_gait_writes_a_png_strip_and_an_animated_gif(walker_legged, X, tmp_
     Image = pytest.importorskip("PIL.Image")
     with Image.open(gif) as im:
         assert im.n_frames == 10
-    with Image.open(png) as im:
-        assert im.size == (1200, 350)
+    with Image.open(png) as im:  # five snapshots: two rows of panels
+        width, height = im.size
+        assert width > 1000 and 500 < height < width
     assert drawing.draw_gait(walker_legged, Xc) == []
 
 
@@ -175,10 +179,12 @@ def test_the_strip_draws_the_points_and_the_forces(walker_legged, X, tmp_path, m
     pts = drawing.stick_points(walker_legged, U, 2.0)
     F = walker_legged.contact_forces(U, walker_legged.problem)
     feet = walker_legged.robot.contact_frames
-    (ax,), (ax_plain,) = kept[0].axes, kept[1].axes
-    arrows = [c for c in ax.collections if isinstance(c, Quiver)]
-    assert len(arrows) == 3 and not [c for c in ax_plain.collections if isinstance(c, Quiver)]
-    trunks = [line for line in ax.lines if line.get_linewidth() == 3.0 and line.get_color() == "k"]
+    # one axes per snapshot (and one left blank in the row)
+    panels, plain = [ax for ax in kept[0].axes if ax.lines], [ax for ax in kept[1].axes if ax.lines]
+    assert len(panels) == len(plain) == 3
+    arrows = [c for ax in panels for c in ax.collections if isinstance(c, Quiver)]
+    assert len(arrows) == 3 and not [c for ax in plain for c in ax.collections if isinstance(c, Quiver)]
+    trunks = [line for ax in panels for line in ax.lines if line.get_linewidth() == 3.0 and line.get_color() == "k"]
     for arrow, trunk, k in zip(arrows, trunks, (0, 79, 159)):
         np.testing.assert_allclose(arrow.get_offsets(), [pts[c][k] for c in feet], atol=1e-12)
         expected = np.where(np.hypot(*F[k].T)[:, None] < 0.02 * walker_legged.weight, 0.0, F[k] / 123.0)
@@ -188,7 +194,7 @@ def test_the_strip_draws_the_points_and_the_forces(walker_legged, X, tmp_path, m
     assert any((np.hypot(*F[k].T) < 0.02 * walker_legged.weight).any() for k in (0, 79, 159))
     # the default scale is the weight per quarter leg length: the walker's (legs 4) weight per unit
     assert walker_legged.leg_length == pytest.approx(4.0)
-    default = [c for c in kept[2].axes[0].collections if isinstance(c, Quiver)]
+    default = [c for ax in kept[2].axes for c in ax.collections if isinstance(c, Quiver)]
     for a, b in zip(default, arrows):
         np.testing.assert_allclose(np.column_stack([a.U, a.V]) * walker_legged.weight,
                                    np.column_stack([b.U, b.V]) * 123.0, rtol=1e-9, atol=1e-9)
@@ -206,7 +212,7 @@ def test_gif_frames_are_subsampled_to_about_120(walker_legged, X, tmp_path, monk
     for cycles, stride in ((1, 1), (2, 2), (3, 2)):  # one frame per node, or every other one past 120
         titles.clear()
         drawing.draw_gait(walker_legged, X, gif=tmp_path / "a.gif", cycles=cycles)
-        assert titles == [f"walker: t = {k * h:.3f}" for k in range(0, 80 * cycles, stride)]
+        assert titles == [f"walker: t = {k * h:.3f} s" for k in range(0, 80 * cycles, stride)]
 
 
 @pytest.mark.parametrize("field", ["png", "gif"])
@@ -262,7 +268,9 @@ def test_fixed_base_points_are_pinocchios_and_do_not_move(solo, tmp_path):
     assert drawing.draw_gait(solo, Y, png=png, frames=3, cycles=1) == [str(png)]
     assert png.read_bytes()[:8] == PNG_MAGIC
     lines, chains = drawing._segments(solo)
-    assert [name for name, _ in chains] == ["FL_HFE", "FR_HFE", "HL_HFE", "HR_HFE"]
+    assert [leg.name for leg in chains] == ["FL", "FR", "HL", "HR"]
+    assert [leg.label for leg in chains] == [f"{leg} leg ({leg}_FOOT)" for leg in ("FL", "FR", "HL", "HR")]
+    assert [leg.joints for leg in chains] == [(f"{leg}_HFE", f"{leg}_KFE") for leg in ("FL", "FR", "HL", "HR")]
     assert ("base", "FL_HFE") in {(a, b) for a, b, _, _ in lines}
 
 

@@ -17,6 +17,7 @@ NOTEBOOKS = Path(__file__).resolve().parent.parent / "notebooks"
     ("solo8.ipynb", "converged - gradient"),
     ("compare.ipynb", "ddp-far: cycle distance"),
     ("rotation.ipynb", "free period: T ="),
+    ("legged_figures.ipynb", "anymal: converged"),
 ])
 def test_notebook_executes(name, expected, tmp_path, monkeypatch):
     nb = nbformat.read(NOTEBOOKS / name, as_version=4)
@@ -34,7 +35,8 @@ def test_notebook_executes(name, expected, tmp_path, monkeypatch):
     assert expected in text
 
 
-@pytest.mark.parametrize("name", ["oscillator.ipynb", "walker.ipynb", "solo8.ipynb", "compare.ipynb", "rotation.ipynb"])
+@pytest.mark.parametrize("name", ["oscillator.ipynb", "walker.ipynb", "solo8.ipynb", "compare.ipynb", "rotation.ipynb",
+                                  "legged_figures.ipynb"])
 def test_committed_notebook_carries_its_figures(name):
     """The documentation renders the committed outputs (it executes nothing): each notebook is
     saved executed (``tools/run_notebooks.py``), with its figures and without errors."""

@@ -6,9 +6,10 @@ from __future__ import annotations
 import sys
 
 from ..baselines.lmdp import solve_lmdp
-from .common import EXIT_NOT_CONVERGED, EXIT_OK, emit, load_problem_spec
+from .common import EXIT_NOT_CONVERGED, EXIT_OK, emit, load_problem_spec, result_problem
+from ..errors import PeriodicOCPError
 from ..outputs import check_out_dir, write_failure
-from ..plotting import result_figure_names, save_result_figures
+from ..plotting import control_names, result_figure_names, save_result_figures
 from ..results.provenance import check_result_source
 from ..results.result import RingResult
 from ..studies.compare import RingNotConverged, compare
@@ -31,17 +32,39 @@ def plot_command(args) -> int:
     if args.out_dir is not None:  # before any work
         check_out_dir(args.out_dir, "--out-dir", names)
     result = RingResult.load(args.file)
-    # the figures need no problem; a result of a file problem is still refused unless its file
-    # is named and matches, as for every command that reads a result
+    # a result of a file problem is refused unless its file is named and matches, as for every
+    # command that reads a result
     check_result_source(result, args.problem)
     # the default, the file's own directory, once the file is found: a missing file is the error
     out_dir = args.out_dir or check_out_dir(args.file.parent, "--out-dir", names)
+    problem = _figures_problem(result, args.problem)
     try:
-        paths = save_result_figures(result, out_dir, prefix=args.file.stem)
+        paths = _draw(result, problem, out_dir, args.file.stem)
     except OSError as exc:
         raise write_failure("--out-dir", exc) from None
     emit(args, {"figures": [str(p) for p in paths]}, "\n".join(f"wrote {p}" for p in paths))
     return EXIT_OK
+
+
+def _figures_problem(result, problem_path):
+    """The result's problem for its figures' names and a robot's drawings, or None (with a
+    warning) where it cannot be rebuilt: the generic figures need none."""
+    try:
+        return result_problem(result, problem_path, command="plot")
+    except PeriodicOCPError as exc:
+        print(f"periodic-ocp plot: warning: the figures are drawn without the problem ({exc})", file=sys.stderr)
+        return None
+
+
+def _draw(result, problem, out_dir, prefix: str) -> list:
+    """A legged robot's figures for a problem the legged builder made, else the generic ones."""
+    if problem is not None and problem.metrics is not None:  # gait metrics: perhaps a legged robot
+        from ..legged.figures import legged_of, save_legged_figures  # lazy: pinocchio and the legged package
+        legged = legged_of(problem)
+        if legged is not None:
+            return save_legged_figures(legged, result, problem, out_dir, prefix)
+    names = None if problem is None else control_names(problem, result.means[0])
+    return save_result_figures(result, out_dir, prefix=prefix, names=names)
 
 
 _COMPARE_FLAGS = (("periods", "periods"), ("N", "N"), ("period", "period"), ("seed", "seed"),

@@ -192,10 +192,12 @@ def _add_compare(sub) -> None:
 
 
 def _add_plot(sub) -> None:
-    f = sub.add_parser("plot", help="write a result's figures as PNG files")
+    f = sub.add_parser("plot", help="write a result's figures as PNG files (and a GIF of a legged robot)")
     f.add_argument("file", type=Path, help="a result file (.npz)")
     f.add_argument("--out-dir", type=Path, default=None,
-                   help="directory for the four PNG files (replaced whole); created if missing, but its "
+                   help="directory for the figures (replaced whole: the cycle, controls, gains and "
+                        "convergence; for a legged robot the robot's frames and GIF, its feet, joints, "
+                        "gains and convergence); created if missing, but its "
                         "parent must exist, as a file's directory must (default: the result file's "
                         "directory)")
     f.add_argument("--problem", type=Path, default=None, metavar="PATH",

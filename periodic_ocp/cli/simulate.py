@@ -7,6 +7,7 @@ import math
 import numpy as np
 
 from .common import EXIT_NOT_CONVERGED, EXIT_OK, emit, result_problem
+from .solve import gait_lines
 from ..errors import InputError
 from ..results.file_format import check_out_path
 from ..results.provenance import check_result_source
@@ -69,7 +70,8 @@ def simulate_command(args) -> int:
                    neighbourhood=args.neighbourhood or None,
                    neighbourhood_steps=(args.neighbourhood_steps or result.N) if args.neighbourhood else None)
     text = _report(args, result, problem, roll, summary, record_every)
-    emit(args, summary, text)
+    gait = gait_lines(problem, result, summary, heading="gait of the ring's mean cycle, not of the rollouts")
+    emit(args, summary, text + ("\n" + gait.rstrip("\n") if gait else ""))
     return EXIT_NOT_CONVERGED if np.all(roll.fate != "ok") else EXIT_OK
 
 

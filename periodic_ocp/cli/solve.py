@@ -23,13 +23,14 @@ def _given(args, names: tuple) -> dict:
 
 def _solve_overrides(args) -> dict:
     """The options the user set: the plan's options fill in the rest."""
-    return _given(args, ("backend", "hessian", "singular_noise", "noise_floor", "max_iter", "continuation"))
+    return _given(args, ("backend", "hessian", "singular_noise", "noise_floor", "continuation"))
 
 
 def _every_stage_overrides(args) -> dict:
     """The options the user set that apply to every stage of a recipe: how its Functions are
-    evaluated (compiled or not, threads) is the user's machine's choice, not a stage's."""
-    return _given(args, ("compile", "threads"))
+    evaluated (compiled or not, threads) is the user's machine's choice, not a stage's, and
+    ``--max-iter`` is the user's budget for each stage's solver."""
+    return _given(args, ("compile", "threads", "max_iter"))
 
 
 def _check_flags(args) -> None:
@@ -56,7 +57,7 @@ def solve_command(args) -> int:
     result = dataclasses.replace(solved.result, problem_spec=portable_spec(args.problem, source),
                                  problem_source=source)
     summary = result.summary()
-    lines = _strategy_lines(solved, summary) + _gait_lines(problem, result, summary)
+    lines = _strategy_lines(solved, summary) + gait_lines(problem, result, summary)
     written, out_error = (None, None) if args.out is None else save_with_fallback(result, args.out)
     if written is not None:
         summary["out"] = str(written)
@@ -100,22 +101,22 @@ def _strategy_lines(solved: Solved, summary: dict) -> str:
     return text
 
 
-def _gait_lines(problem, result, summary: dict) -> str:
+def gait_lines(problem, result, summary: dict, heading: str = "gait") -> str:
     """A converged cycle's physical measures (``problem.metrics``: a legged robot's) as text
-    (:func:`gait_text`), their record added to ``summary`` as
-    ``gait``; nothing for a problem without them or an unconverged result."""
+    (:func:`gait_text`, under ``heading``), their record added to ``summary`` as ``gait``;
+    nothing for a problem without them or an unconverged result."""
     if problem.metrics is None or not result.converged:
         return ""
     gait = problem.metrics(problem, result.means, result.period)
     summary["gait"] = gait
-    return gait_text(gait, problem.runtime_params.get("speed"))
+    return gait_text(gait, problem.runtime_params.get("speed"), heading)
 
 
-def gait_text(gait: dict, target_speed: Optional[float] = None) -> str:
+def gait_text(gait: dict, target_speed: Optional[float] = None, heading: str = "gait") -> str:
     """The lines ``solve`` prints of a gait record ``gait`` (:func:`periodic_ocp.legged.metrics.gait_metrics`'s):
     speed against ``target_speed``, the worst loaded slide over the step, the penetration over the
-    leg, the peak force in body weights, the airborne share, and per foot its share of the ring in
-    stance and its highest lift; measures the record lacks are left out. It lives here because
+    leg, the peak force in body weights, the airborne share, and per foot its duty factor (the
+    share of the ring it carries load) and swing clearance (its highest lift); measures the record lacks are left out. It lives here because
     importing the legged package would add some 50 ms to every command's start-up."""
     parts = []
     if "com_speed_mean" in gait:
@@ -127,9 +128,10 @@ def gait_text(gait: dict, target_speed: Optional[float] = None) -> str:
                       ("airborne_fraction", "airborne {:.0%}")):
         if key in gait:
             parts.append(text.format(gait[key]))
-    lines = ["  gait (lengths in the model's units: metres for a URDF robot; one ring, one step of a mirror):",
+    lines = [f"  {heading} (lengths in the model's units: metres for a URDF robot; one ring, one step of a mirror):",
              "    " + ", ".join(parts)]
-    if "stance_fraction" in gait and "max_lift" in gait:
-        lines.append("    feet: " + ", ".join(f"{name} {share:.0%} in stance, lift {gait['max_lift'][name]:.3g}"
-                                              for name, share in gait["stance_fraction"].items()))
+    if "loaded_fraction" in gait and "max_lift" in gait:
+        lines.append("    feet (duty factor: the share of the ring loaded; swing clearance: the highest lift): "
+                     + ", ".join(f"{name} duty {share:.0%}, clearance {gait['max_lift'][name]:.3g}"
+                                 for name, share in gait["loaded_fraction"].items()))
     return "\n".join(lines) + "\n"

@@ -10,6 +10,8 @@ CasADi drift, noise, cost and contact forces), :mod:`.build` (the Problem and it
 
 from .build import FallTest, Legged, build
 from .contact_recipe import CONTACT_HOMOTOPY, contact_recipe
+from .gait import Gait
+from .module import problem_module
 from .expressions import RUNTIME_PARAMS, Terms
 from .robot import Robot, load_model, resolve
 from .spec import (Actuation, Base, Clearance, ContactPoint, Cost, Fall, Ground, Height, LeggedSpec, Ranges,
@@ -18,5 +20,5 @@ from .spec import (Actuation, Base, Clearance, ContactPoint, Cost, Fall, Ground,
 __all__ = [
     "LeggedSpec", "Base", "Actuation", "ContactPoint", "Ground", "Ranges", "Cost", "Height", "Clearance", "Fall",
     "describe", "build", "Legged", "FallTest", "Robot", "resolve", "load_model", "contact_recipe",
-    "CONTACT_HOMOTOPY", "RUNTIME_PARAMS", "Terms",
+    "CONTACT_HOMOTOPY", "RUNTIME_PARAMS", "Terms", "Gait", "problem_module",
 ]

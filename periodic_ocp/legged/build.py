@@ -21,10 +21,11 @@ from ..dynamics import RigidBodyDynamics
 from ..errors import InputError
 from .contact_recipe import SOLVER_DEFAULTS, contact_recipe
 from .drawing import draw_gait
+from .gait_start import gait_start
 from .expressions import RUNTIME_PARAMS, LeggedFunctions, legged_functions
 from .metrics import gait_metrics
 from .robot import Robot, resolve
-from .spec import LeggedSpec, describe
+from .spec import STANDING_TARGET, LeggedSpec, describe
 from ..problem.plan import SolvePlan
 from ..problem.problem import Problem, problem_from_expressions
 
@@ -119,6 +120,18 @@ class Legged:
         return draw_gait(self, X, png=png, gif=gif, **options)
 
 
+class GaitMeasures:
+    """A legged problem's ``metrics`` (``Problem.metrics``): ``(problem, X, period) ->``
+    :func:`periodic_ocp.legged.metrics.gait_metrics` of the :class:`Legged` in ``legged``, which
+    holds the problem (so it is set after the problem is made); figures find the robot there."""
+
+    def __init__(self):
+        self.legged: Optional[Legged] = None
+
+    def __call__(self, problem: Problem, X: np.ndarray, period: float) -> dict:
+        return gait_metrics(self.legged, X, problem=problem, period=period)
+
+
 @functools.lru_cache(maxsize=32)
 def _mapped(f: ca.Function, K: int) -> ca.Function:
     return f.map(K)
@@ -157,6 +170,17 @@ def _standing(robot: Robot, spec: LeggedSpec, fall_frame: str):
     return x, float(leg), height
 
 
+def _standing_targets(robot: Robot, spec: LeggedSpec) -> LeggedSpec:
+    """``spec`` with a height target ``"standing"`` replaced by the frame's standing height."""
+    H = spec.cost.height
+    if H is None or H.target != STANDING_TARGET:
+        return spec
+    x, _, _ = _standing(robot, spec, robot.frame(spec, H.frame))
+    height = float(_frame_heights(robot, robot.configuration(x[:robot.npos]), (robot.frame(spec, H.frame),))[0])
+    cost = dataclasses.replace(spec.cost, height=dataclasses.replace(H, target=height))
+    return dataclasses.replace(spec, cost=cost)
+
+
 def _fall_test(robot: Robot, spec: LeggedSpec, fall_frame: str, standing_height: float, leg: float) -> FallTest:
     rb = RigidBodyDynamics(robot.model)
     qr = ca.SX.sym("qr", robot.npos)
@@ -193,6 +217,7 @@ def build(spec: LeggedSpec, params: Optional[Mapping] = None, speed: Optional[fl
     if not isinstance(spec, LeggedSpec):
         raise InputError("spec", f"must be a periodic_ocp.legged.LeggedSpec, got {type(spec).__name__}")
     robot = resolve(spec)
+    spec = _standing_targets(robot, spec)
     h = spec.period / spec.N
     fns = legged_functions(robot, spec, h)
     fall_frame = robot.frame(spec, spec.fall.frame or (spec.cost.height.frame if spec.cost.height else None)
@@ -202,20 +227,15 @@ def build(spec: LeggedSpec, params: Optional[Mapping] = None, speed: Optional[fl
     speed = spec.cost.speed if speed is None else speed
     contact_s = spec.ground.smoothing if contact_s is None else contact_s
 
+    P = robot.mirror_matrix() if spec.mirror else None
+    weight = float(sum(i.mass for i in robot.model.inertias) * np.linalg.norm(robot.model.gravity.linear))
+
     def initial_guess(N_, period_, rng):
         if spec.guess is not None:
             return spec.guess(N_, period_, rng)
-        x0 = standing.copy()
-        if robot.nb == 3:
-            x0[robot.npos] = speed  # moving at the target speed
-        return np.tile(x0, (N_, 1))
+        return gait_start(robot, spec, standing, leg, weight, N_, period_, speed, P)
 
-    P = robot.mirror_matrix() if spec.mirror else None
-    built: list = []  # the Legged below: the problem's metrics need it, and it holds the problem
-
-    def metrics(problem_, X, period_):
-        return gait_metrics(built[0], X, problem=problem_, period=period_)
-
+    metrics = GaitMeasures()
     problem = problem_from_expressions(
         spec.name, fns.x, fns.drift, fns.noise, fns.cost, theta=fns.theta,
         runtime_params=dict(zip(RUNTIME_PARAMS, (speed, contact_s))),
@@ -224,5 +244,5 @@ def build(spec: LeggedSpec, params: Optional[Mapping] = None, speed: Optional[fl
         params=describe(spec) if params is None else dict(params), fall_test=fall, metrics=metrics,
     )
     plan = SolvePlan(options=SOLVER_DEFAULTS, recipe=contact_recipe(contact_s))
-    built.append(Legged(spec, robot, problem, plan, standing, leg, standing_height, fall_frame, fns))
-    return built[0]
+    metrics.legged = Legged(spec, robot, problem, plan, standing, leg, standing_height, fall_frame, fns)
+    return metrics.legged

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Optional
+from typing import NamedTuple, Optional
 
 import numpy as np
 
@@ -87,29 +87,74 @@ def stick_points(legged, X: np.ndarray, period: float) -> dict:
     return pts
 
 
-def _segments(legged):
-    """The figure's lines (from, to, colour, width) and the chains' (name, colour) for a legend.
-    A chain is named by the first joint after the base it descends from."""
+class Leg(NamedTuple):
+    """A chain of the kinematic tree below the base: ``name`` (what its joints and contact points'
+    names share, ``"FL"`` for FL_HFE, FL_KFE and FL_FOOT; else its first joint's name), its
+    ``colour`` in every figure, its first joint ``root``, its ``joints`` and its ``contacts``."""
+
+    name: str
+    colour: str
+    root: str
+    joints: tuple
+    contacts: tuple
+
+    @property
+    def label(self) -> str:
+        """The legend's name: the leg and the contact points it carries."""
+        return f"{self.name} leg ({', '.join(self.contacts)})" if self.contacts else self.name
+
+
+def _shared_name(names) -> str:
+    """What the names share at their start, without a trailing separator ("" when nothing)."""
+    prefix = os.path.commonprefix(list(names))
+    return prefix.rstrip("_-. ") if len(names) > 1 else ""
+
+
+def legs(legged) -> list:
+    """The chains below the base (:class:`Leg`), in the order of their first joints, each with its
+    colour (one per chain, no green: the forces are green)."""
     robot = legged.robot
     model, nb = robot.model, robot.nb
-    roots, chains = {}, []
 
     def root(j):
         while model.parents[j] > nb:
             j = model.parents[j]
-        if j not in roots:
-            roots[j] = _CHAIN_COLOURS[len(roots) % len(_CHAIN_COLOURS)]
-            chains.append((model.names[j], roots[j]))
-        return roots[j]
+        return j
+
+    chains = {}
+    for name in robot.joint_names:
+        chains.setdefault(root(model.getJointId(name)), ([], []))[0].append(name)
+    for name in robot.contact_frames:
+        j = model.frames[model.getFrameId(name)].parentJoint
+        if j > nb:
+            chains.setdefault(root(j), ([], []))[1].append(name)
+    out = []
+    for k, (j, (joints, contacts)) in enumerate(sorted(chains.items())):
+        out.append(Leg(_shared_name(joints + contacts) or model.names[j], _CHAIN_COLOURS[k % len(_CHAIN_COLOURS)],
+                       model.names[j], tuple(joints), tuple(contacts)))
+    return out
+
+
+def leg_of(legged) -> dict:
+    """Every joint's and contact point's :class:`Leg` (those on the base itself have none)."""
+    return {name: leg for leg in legs(legged) for name in leg.joints + leg.contacts}
+
+
+def _segments(legged):
+    """The figure's lines (from, to, colour, width) and the legs (:func:`legs`) for a legend."""
+    robot = legged.robot
+    model, nb = robot.model, robot.nb
+    chains = legs(legged)
+    colour_of = {name: leg.colour for name, leg in leg_of(legged).items()}
 
     def start(j):
         return "base" if j <= nb else model.names[j]
 
     ids = [model.getJointId(name) for name in robot.joint_names]
-    lines, feet = [(start(model.parents[j]), model.names[j], root(j), 2.0) for j in ids], {}
+    lines, feet = [(start(model.parents[j]), model.names[j], colour_of[model.names[j]], 2.0) for j in ids], {}
     for name in dict.fromkeys(robot.contact_frames + (legged.fall_frame,)):
         j = model.frames[model.getFrameId(name)].parentJoint
-        colour = "k" if j <= nb else root(j)
+        colour = "k" if j <= nb else colour_of[model.names[j]]
         lines.append((start(j), name, colour, 3.0 if j <= nb else 1.0))
         if name in robot.contact_frames:
             feet.setdefault(j, []).append((name, colour))
@@ -119,9 +164,11 @@ def _segments(legged):
 
 
 def draw_gait(legged, X: np.ndarray, png=None, gif=None, frames: int = 8, cycles: int = 2,
-              problem: Optional[Problem] = None, force_scale: Optional[float] = None) -> list:
+              problem: Optional[Problem] = None, force_scale: Optional[float] = None,
+              period: Optional[float] = None) -> list:
     """The ring X (N, n) unfolded into ``cycles`` rings (:func:`unfold`) as a PNG strip of
-    ``frames`` snapshots and an animated GIF (one frame per node, at most about 120).
+    ``frames`` snapshots and an animated GIF (one frame per node, at most about 120). ``period``:
+    the ring's (default the problem's), for the clock and the base's forward travel.
 
     With ``problem`` the contact forces at its runtime parameters are drawn as green arrows,
     length ``force / force_scale`` (default: the weight per quarter leg length, which for the
@@ -138,7 +185,7 @@ def draw_gait(legged, X: np.ndarray, png=None, gif=None, frames: int = 8, cycles
     Xs = unfold(legged, X, cycles)
     if png is None and gif is None:
         return []
-    scene = _Scene(legged, Xs, cycles, problem, force_scale)
+    scene = _Scene(legged, Xs, cycles, problem, force_scale, legged.problem.period if period is None else period)
     import matplotlib  # lazy: matplotlib's start-up is not for those who only solve
     matplotlib.use("Agg", force=False)
     written = []
@@ -153,10 +200,11 @@ class _Scene:
     """A drawing's content: the stick figure's points over the unfolded nodes, its segments and
     chains, the contact forces, and the view's extent."""
 
-    def __init__(self, legged, Xs: np.ndarray, cycles: int, problem: Optional[Problem], force_scale: float):
+    def __init__(self, legged, Xs: np.ndarray, cycles: int, problem: Optional[Problem], force_scale: float,
+                 period: float):
         self.legged, self.force_scale = legged, force_scale
         self.K = Xs.shape[0]
-        self.period = legged.problem.period * cycles
+        self.period = float(period) * cycles
         self.pts = stick_points(legged, Xs, self.period)
         self.lines, self.chains = _segments(legged)
         self.forces = None if problem is None else legged.contact_forces(Xs, problem)  # (K, ncontacts, 2)
@@ -193,30 +241,62 @@ class _Scene:
         return pose
 
     def frame(self, ax, title: str):
-        """The ground, the vertical extent, the legend and the title on ``ax``; the title's artist."""
-        from matplotlib.lines import Line2D
+        """The ground (a line, hatched below), the vertical extent, the axes' labels in metres and
+        the title on ``ax``; the title's artist."""
         ax.axhline(self.ground, color="0.3", lw=1)
+        ax.axhspan(self.z_lo - self.size, self.ground, facecolor="0.92", lw=0)
         ax.set_ylim(self.z_lo, self.z_hi)
         ax.set_aspect("equal")
-        handles = [Line2D([], [], color=c, lw=2, label=name) for name, c in self.chains]
+        ax.set_xlabel("x (m), forward", fontsize=8)
+        ax.set_ylabel("z (m), up", fontsize=8)
+        ax.tick_params(labelsize=7)
+        return ax.set_title(title, fontsize=9)
+
+    def legend_handles(self) -> list:
+        """The legend's entries: the legs by name with the contact points they carry, the base,
+        and the forces' scale."""
+        from matplotlib.lines import Line2D
+        handles = [Line2D([], [], color=leg.colour, lw=2, label=leg.label) for leg in self.chains]
+        if any(colour == "k" and np.abs(self.pts[a] - self.pts[b]).max() > 1e-9 * self.size
+               for a, b, colour, _ in self.lines):  # a segment of the base's own that shows
+            handles.append(Line2D([], [], color="k", lw=3, label="base"))
         if self.forces is not None:
-            handles.append(Line2D([], [], color="tab:green", lw=1.2, label="contact force"))
-        ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7, frameon=False)
-        return ax.set_title(title)
+            per_weight = self.legged.weight / self.force_scale
+            handles.append(Line2D([], [], color="tab:green", lw=1.2,
+                                  label=f"contact force\n(arrow {per_weight:.3g} m = 1 body weight)"))
+        return handles
+
+
+_STRIP_COLUMNS = 4  # snapshots per row of the strip
 
 
 def _strip(scene: _Scene, png: Path, frames: int, cycles: int) -> Path:
-    """The PNG strip of ``frames`` snapshots; its path."""
+    """The PNG strip: ``frames`` snapshots in rows of four, each on its own axes in world metres
+    around the base (one axes would pile the snapshots of a body longer than its stride on each
+    other), the same height scale throughout; its path."""
     import matplotlib.pyplot as plt
-    # a fixed base stays put: its snapshots side by side, else they would all overlap
-    step = 1.3 * scene.size if scene.legged.robot.nb == 0 else 0.0
-    fig, ax = plt.subplots(figsize=(12, 3.5))
+    base, h = scene.pts["base"][:, 0], scene.period / scene.K
+    reach = float(np.abs(scene.allx - base[:, None]).max()) + scene.margin
+    cols = min(frames, _STRIP_COLUMNS)
+    rows = -(-frames // cols)
+    panel = 2.4  # inches of a panel's height; its width keeps the aspect equal
+    width = panel * 2 * reach / (scene.z_hi - scene.z_lo)
+    fig, axes = plt.subplots(rows, cols, figsize=(cols * (width + 0.5) + 2.6, rows * (panel + 0.7) + 0.5),
+                             squeeze=False)
     try:
-        for j, k in enumerate(np.linspace(0, scene.K - 1, frames).astype(int)):
-            scene.artists(ax, alpha=0.35 + 0.65 * j / max(frames - 1, 1))(k, dx=j * step)
-        scene.frame(ax, f"{scene.legged.spec.name}: {frames} frames over {cycles} cycle{'s' * (cycles != 1)}")
-        ax.set_xlim(scene.allx.min() - scene.margin, scene.allx.max() + (frames - 1) * step + scene.margin)
-        fig.tight_layout()
+        for j, ax in enumerate(axes.flat):
+            if j >= frames:
+                ax.set_axis_off()
+                continue
+            k = int(np.linspace(0, scene.K - 1, frames).astype(int)[j])
+            scene.artists(ax)(k)
+            scene.frame(ax, f"t = {k * h:.3f} s")
+            ax.set_xlim(base[k] - reach, base[k] + reach)
+        rings = f"{cycles} ring{'s' * (cycles != 1)}" + (", mirrored: the legs swap each ring"
+                                                         if scene.legged.spec.mirror else "")
+        fig.suptitle(f"{scene.legged.spec.name}: {frames} frames over {rings} (side view)", fontsize=10)
+        fig.legend(handles=scene.legend_handles(), loc="center right", fontsize=8, frameon=False)
+        fig.tight_layout(rect=(0, 0, 1 - 2.4 / fig.get_figwidth(), 1))
         return str(write_atomically(png, lambda tmp: fig.savefig(tmp, dpi=100, format="png"), "png"))
     finally:
         plt.close(fig)
@@ -230,10 +310,12 @@ def _movie(scene: _Scene, gif: Path) -> Path:
     base, h = scene.pts["base"][:, 0], scene.period / K
     reach = float(np.abs(scene.allx - base[:, None]).max()) + scene.margin
     stride = -(-K // _GIF_FRAMES)  # ceil
-    fig, ax = plt.subplots(figsize=(6, 4))
+    fig, ax = plt.subplots(figsize=(7.5, 4))
 
     def movie(tmp):
-        pose, title = scene.artists(ax), scene.frame(ax, f"{name}: t = 0.000")
+        pose, title = scene.artists(ax), scene.frame(ax, f"{name}: t = 0.000 s")
+        ax.legend(handles=scene.legend_handles(), loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=7,
+                  frameon=False)
         ax.set_xlim(base[0] - reach, base[0] + reach)
         fig.tight_layout()  # once: a layout per frame would make the axes jitter
         # the writer by hand, not FuncAnimation: that draws every frame twice
@@ -242,7 +324,7 @@ def _movie(scene: _Scene, gif: Path) -> Path:
             for k in range(0, K, stride):
                 pose(k)
                 ax.set_xlim(base[k] - reach, base[k] + reach)
-                title.set_text(f"{name}: t = {k * h:.3f}")
+                title.set_text(f"{name}: t = {k * h:.3f} s")
                 writer.grab_frame()
     try:
         return str(write_atomically(gif, movie, "gif", suffix=".gif"))  # Pillow picks GIF by the suffix

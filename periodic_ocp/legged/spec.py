@@ -18,9 +18,12 @@ from numbers import Real
 from typing import Any, Callable, Mapping, Optional
 
 from ..errors import InputError
+from .gait import Gait
 
 BASES = ("planar", "fixed")
 COUPLINGS = ("newton", "decoupled")
+# Height.target: the frame's own standing height
+STANDING_TARGET = "standing"
 
 
 def _number(field: str, value, lo: float = -math.inf, hi: float = math.inf, lo_open: bool = False,
@@ -250,11 +253,12 @@ class Height:
 
     With ``target`` None it is eq. 11's reward ``-weight h``, saturated smoothly above ``cap``
     (``h - width softplus((h - cap) / width)``; without a cap an optimiser can ride an infeasible
-    direction upwards, docs/walker.md). With a ``target`` it is ``weight (h - target)^2``."""
+    direction upwards, docs/walker.md). With a ``target`` it is ``weight (h - target)^2``;
+    ``target="standing"`` is the frame's height in the standing pose."""
 
     frame: str
     weight: float = 0.1
-    target: Optional[float] = None
+    target: Any = None
     cap: Optional[float] = None
     width: float = 0.1
 
@@ -262,9 +266,10 @@ class Height:
         if not isinstance(self.frame, str) or not self.frame:
             raise InputError("cost.height.frame", f"must be a frame name, got {self.frame!r}")
         _number("cost.height.weight", self.weight, 0.0)
-        for field in ("target", "cap"):
-            if getattr(self, field) is not None:
-                _number(f"cost.height.{field}", getattr(self, field))
+        if self.target is not None and self.target != STANDING_TARGET:
+            _number("cost.height.target", self.target, allow=f" or {STANDING_TARGET!r}")
+        if self.cap is not None:
+            _number("cost.height.cap", self.cap)
         _number("cost.height.width", self.width, 0.0, math.inf, True)
 
 
@@ -381,8 +386,10 @@ class LeggedSpec:
         leg_length: the length that penetration is measured against (None: the base's height
             above the lowest contact point in the standing pose).
         N, period: the ring's nodes and period (one step with a mirror closure).
-        guess: ``f(N, period, rng) -> (N, n)`` initial guess (None: standing still at the pose
-            ``standing``, moving forward at the target speed).
+        gait: the :class:`.gait.Gait` of the start (a footfall pattern; the default: a trot for
+            four legs, a walk for two).
+        guess: ``f(N, period, rng) -> (N, n)`` initial guess (None: the gait start of
+            :mod:`.gait_start`, from ``gait``, the standing pose and the target speed).
     """
 
     name: str
@@ -399,13 +406,14 @@ class LeggedSpec:
     leg_length: Optional[float] = None
     N: int = 80
     period: float = 1.0
+    gait: Gait = Gait()
     guess: Optional[Callable] = None
 
     def __post_init__(self):
         if not isinstance(self.name, str) or not self.name:
             raise InputError("name", f"must be a non-empty string, got {self.name!r}")
         for field, kind in (("base", Base), ("actuation", Actuation), ("ground", Ground), ("ranges", Ranges),
-                            ("cost", Cost), ("fall", Fall)):
+                            ("cost", Cost), ("fall", Fall), ("gait", Gait)):
             if not isinstance(getattr(self, field), kind):
                 raise InputError(field, f"must be a periodic_ocp.legged.{kind.__name__}, got {getattr(self, field)!r}")
         contacts = tuple(self.contacts) if not isinstance(self.contacts, ContactPoint) else (self.contacts,)

@@ -11,7 +11,10 @@ rebuilt by :func:`periodic_ocp.results.provenance.problem_for_result`. ``problem
 files written before it existed leave it out, and load with ``{}``) is what that rebuild is
 checked against: the problem's a(x), B(x), q(x) and sigma at a few of the cycle's nodes
 (:func:`periodic_ocp.results.fingerprint.problem_fingerprint`), so that a result is not used with a problem edited since its solve
-(:func:`periodic_ocp.results.fingerprint.fingerprint_difference`). Files are written to a temporary name
+(:func:`periodic_ocp.results.fingerprint.fingerprint_difference`). A staged solve's file holds its
+stages too (optional): ``recipe`` in the metadata, a row per stage (:data:`RECIPE_KEYS` and
+``history_rows``), and the array ``recipe_history``, their iterations one after another, so that
+the convergence of every stage can be drawn from the file. Files are written to a temporary name
 unique to the writer (``.NAME.<pid>.<random>.tmp`` in the same directory) and renamed over the
 target, so a failed save never leaves a partial file, two concurrent writers never collide, and a
 concurrent reader always loads one complete file or the other; a target that is not a regular file
@@ -50,6 +53,9 @@ SCALAR_FIELDS = ("message", "iterations", "cost", "mean_cycle_rate", "N", "perio
                  "problem_params", "state_names", "options", "continuation_periods", "continuation_floors",
                  "problem_spec", "hessian_nnz", "hessian_shape", "build_seconds", "solve_seconds",
                  "posterior_seconds", "compile_seconds", "ridge_shift")
+# a recipe stage's entries in the metadata (periodic_ocp.solver.recipe.StageReport.record, less its history)
+RECIPE_KEYS = ("stage", "params", "status", "iterations", "cost", "solve_s", "build_s", "compile_s", "evaluation",
+               "backend")
 # a field whose key in the metadata is another name: the format keeps the key a file was written with
 METADATA_KEYS = {"mean_cycle_rate": "cost_rate"}
 
@@ -59,10 +65,12 @@ def write_result(result, path) -> Path:
     Atomic: all or nothing."""
     path = Path(path)
     arrays = {k: getattr(result, k) for k in ARRAY_FIELDS if getattr(result, k) is not None}
-    hist = np.array([[float(h.get(k, np.nan)) for k in HISTORY_KEYS] for h in result.history],
-                    dtype=float).reshape(len(result.history), len(HISTORY_KEYS))
-    arrays["history"] = hist
+    arrays["history"] = _history_array(result.history)
     meta = {METADATA_KEYS.get(k, k): _jsonable(getattr(result, k)) for k in SCALAR_FIELDS}
+    if result.recipe:  # the stages' rows in the metadata, their histories one array in stage order
+        meta["recipe"] = [dict({k: _jsonable(st.get(k)) for k in RECIPE_KEYS}, history_rows=len(st["history"]))
+                          for st in result.recipe]
+        arrays["recipe_history"] = _history_array([h for st in result.recipe for h in st["history"]])
     meta["runtime_params"] = {k: float(v) for k, v in result.runtime_params.items()}
     meta["problem_source"] = _jsonable(dict(result.problem_source))
     meta["problem_fingerprint"] = _jsonable(dict(result.problem_fingerprint))
@@ -75,6 +83,32 @@ def write_result(result, path) -> Path:
     arrays["metadata"] = np.array(json.dumps(meta))
     _atomic_write(path, arrays)
     return path
+
+
+def _history_array(history) -> np.ndarray:
+    """Iteration records as an array (iterations, len(HISTORY_KEYS)), NaN where a key is missing."""
+    return np.array([[float(h.get(k, np.nan)) for k in HISTORY_KEYS] for h in history],
+                    dtype=float).reshape(len(history), len(HISTORY_KEYS))
+
+
+def _recipe(path: Path, meta: dict, arrays: dict, keys: list) -> tuple:
+    """The metadata's ``recipe`` rows with their histories (the rows of ``recipe_history`` in
+    stage order, ``history_rows`` each), checked; () for a file without one."""
+    rows, hist = meta.get("recipe", []), arrays.pop("recipe_history", np.zeros((0, len(keys))))
+    counts = [r.get("history_rows") if isinstance(r, dict) else None for r in rows] if isinstance(rows, list) else None
+    if counts is None or not all(isinstance(c, int) and not isinstance(c, bool) and c >= 0 for c in counts) \
+            or not all(isinstance(r.get("stage"), str) and isinstance(r.get("status"), str) for r in rows):
+        raise ResultFileError(path, "metadata 'recipe' must be a list of stages, each with a 'stage' label, a "
+                                    "'status' and its 'history_rows' count")
+    if hist.ndim != 2 or hist.shape != (sum(counts), len(keys)):
+        raise ResultFileError(path, f"array 'recipe_history' has shape {hist.shape}, the recipe's stages "
+                                    f"record {sum(counts)} iterations of {len(keys)} columns")
+    out, start = [], 0
+    for row, count in zip(rows, counts):
+        history = tuple(dict(zip(keys, (float(v) for v in r))) for r in hist[start:start + count])
+        out.append(dict({k: v for k, v in row.items() if k != "history_rows"}, history=history))
+        start += count
+    return tuple(out)
 
 
 def _read_archive(path: Path) -> tuple[dict, dict]:
@@ -133,6 +167,7 @@ def read_fields(path) -> dict:
     check_forms(path, meta, hist.shape[1] if hist.ndim == 2 else -1)
     keys = meta.get("history_keys", list(HISTORY_KEYS))
     history = tuple(dict(zip(keys, (float(v) for v in row))) for row in hist)
+    recipe = _recipe(path, meta, arrays, keys)
     fields = {k: meta[METADATA_KEYS.get(k, k)] for k in SCALAR_FIELDS}
     # optional: a file of a problem without runtime parameters may leave the entry out
     runtime = meta.get("runtime_params", {})
@@ -153,7 +188,7 @@ def read_fields(path) -> dict:
     fields["continuation_periods"] = tuple(fields["continuation_periods"])
     fields["continuation_floors"] = tuple(fields["continuation_floors"])
     fields.update({k: arrays.get(k) for k in ARRAY_FIELDS})
-    return dict(status=status, history=history, **fields)
+    return dict(status=status, history=history, recipe=recipe, **fields)
 
 
 def check_result(res, path) -> None:

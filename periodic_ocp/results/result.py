@@ -29,7 +29,8 @@ class RingResult:
     N's coordinates are node 0's, before the closure). gains_ring, gains_chain: (N, n, n) feedback
     gains (ring conditional / unrolled chain), already mapped through the closure. These four are
     None unless converged. multipliers: (N, r) in the exact singular-noise mode, else None.
-    history: one dict per Newton/Ipopt iteration (keys ``HISTORY_KEYS``).
+    history: one dict per Newton/Ipopt iteration (keys ``HISTORY_KEYS``); of a recipe's last stage
+    only, each stage's own in ``recipe`` (:meth:`stage_histories`).
     cost: l at the means; mean_cycle_rate: ``cost / period``, the mean cycle's deterministic rate
     (*not* the stochastic average cost of the closed loop, ``Rollouts.closed_loop_rate`` from
     :mod:`periodic_ocp.simulation.simulate`; ``cost_rate`` is its old name, kept for one release).
@@ -78,6 +79,9 @@ class RingResult:
     period_search: dict = dataclasses.field(default_factory=dict)
     # the problem's winding coordinates {name: turn} (Problem.winding), for plots; {}: none
     winding: dict = dataclasses.field(default_factory=dict)
+    # a staged solve's stages, one dict each (StageReport.record: label "stage", params, status,
+    # iterations, cost, times, and its iteration records "history"); (): not a recipe's result
+    recipe: tuple = ()
     multipliers: Optional[np.ndarray] = None
     cov: Optional[np.ndarray] = None
     cov_next: Optional[np.ndarray] = None
@@ -94,6 +98,7 @@ class RingResult:
                 a.setflags(write=False)
                 object.__setattr__(self, name, a)
         object.__setattr__(self, "state_names", tuple(self.state_names))
+        object.__setattr__(self, "recipe", tuple(self.recipe))
         object.__setattr__(self, "hessian_shape", tuple(int(s) for s in self.hessian_shape))
         object.__setattr__(self, "continuation_periods", tuple(float(t) for t in self.continuation_periods))
         object.__setattr__(self, "continuation_floors", tuple(float(t) for t in self.continuation_floors))
@@ -161,6 +166,13 @@ class RingResult:
     def history_array(self, key: str) -> np.ndarray:
         """One history column over iterations: (iterations,)."""
         return np.array([h[key] for h in self.history], dtype=float)
+
+    def stage_histories(self) -> list[tuple[str, str, tuple]]:
+        """``(label, status, history)`` per stage of the solve: a recipe's every stage, else one
+        (the problem's name, the result's status, :attr:`history`)."""
+        if self.recipe:
+            return [(st["stage"], st["status"], tuple(st["history"])) for st in self.recipe]
+        return [(self.problem_name, self.status.value, self.history)]
 
     def summary(self) -> dict[str, Any]:
         """JSON-able scalars, as ``periodic-ocp solve --json`` prints them."""

@@ -34,7 +34,9 @@ class StageReport:
     outcome (cost: l at its means). solve_seconds, build_seconds, compile_seconds: its times.
     means: (N, n) its last means (the next stage's start). evaluation: how its ring's Functions
     ran (:func:`stage_evaluation`: ``"compiled"``, ``"virtual machine"``, or the libraries that
-    landed during the stage and the iteration each took over from).
+    landed during the stage and the iteration each took over from). history: its iteration
+    records (the keys of :data:`periodic_ocp.results.file_format.HISTORY_KEYS`); backend: its
+    mean's solver (``"newton"`` or ``"ipopt"``: what its ``grad_inf`` measures).
     """
 
     label: str
@@ -47,6 +49,8 @@ class StageReport:
     compile_seconds: float
     means: np.ndarray
     evaluation: str = ""
+    history: tuple = ()
+    backend: str = ""
 
     def to_dict(self) -> dict:
         """A JSON-ready row: ``stage`` (the label), ``params``, ``status`` (its value),
@@ -55,6 +59,13 @@ class StageReport:
                     iterations=self.iterations, cost=self.cost, solve_s=self.solve_seconds,
                     build_s=self.build_seconds, compile_s=self.compile_seconds, evaluation=self.evaluation,
                     means=self.means)
+
+    def record(self) -> dict:
+        """What a result keeps of the stage (:attr:`RingResult.recipe`): :meth:`to_dict` without
+        the means, with ``history``."""
+        row = self.to_dict()
+        del row["means"]
+        return dict(row, backend=self.backend, history=tuple(dict(h) for h in self.history))
 
     def line(self, k: int, total: int) -> str:
         """The progress line of stage k (0-based) of ``total``."""
@@ -123,7 +134,7 @@ def solve_recipe(problem: Problem, plan: SolvePlan, *, N: Optional[int] = None, 
             result = result_from_mean(variant, options, mean)
             report = StageReport(stage.label, dict(stage.params), result.status, result.iterations, result.cost,
                                  result.solve_seconds, result.build_seconds, result.compile_seconds,
-                                 result.means, stage_evaluation(mean))
+                                 result.means, stage_evaluation(mean), result.history, options.backend)
         else:
             report, result = _warm_start(variant, stage, opts, N, period, X, seed, f"stage {k + 1}/{len(recipe)}")
         reports.append(report)
@@ -132,6 +143,10 @@ def solve_recipe(problem: Problem, plan: SolvePlan, *, N: Optional[int] = None, 
         if result is not None:
             break
         X = report.means
+    # the stages' own records, so that a saved result shows the whole recipe, not its last stage
+    result = dataclasses.replace(result, recipe=tuple(r.record() for r in reports))
+    if len(reports) == len(recipe):  # the last stage's means are the result's (replace copied them)
+        reports[-1] = dataclasses.replace(reports[-1], means=result.means)
     return result, reports
 
 
@@ -153,7 +168,8 @@ def _warm_start(variant: Problem, stage: RecipeStage, opts: dict, N, period, X, 
         result = dataclasses.replace(result_from_mean(variant, stage_options, mean), message=why)
     report = StageReport(stage.label, dict(stage.params), mean.status, mean.iterations,
                          mean.ring.value(mean.X, mean.period), mean.solve_seconds, mean.build_seconds,
-                         compile_seconds(mean.ring), mean.X, stage_evaluation(mean))
+                         compile_seconds(mean.ring), mean.X, stage_evaluation(mean), tuple(mean.history),
+                         stage_options.backend)
     return report, result
 
 
