@@ -79,11 +79,12 @@ def test_a_file_problem_runs_only_when_named_and_matching(solved, evil, tmp_path
     with pytest.raises(ProblemNotFoundError, match="SHA-256"):
         problem_for_result(RingResult.load(out), other)
     assert not marker.exists() and not other.with_name("marker.txt").exists()
-    # plot with the matching file checks it and draws, running nothing
-    proc = run_cli("plot", out, "--out-dir", tmp_path, "--problem", evil, "--json")
+    # the matching file, named explicitly, is the user's own choice: it runs, for plot (which
+    # draws a robot from its model) as for simulate
+    proc = run_cli("plot", out, "--out-dir", tmp_path / "figures", "--problem", evil, "--json")
     assert proc.returncode == 0, proc.stderr
-    assert not marker.exists()
-    # the matching file, named explicitly, is the user's own choice: it runs
+    assert marker.read_text() == "ran"
+    marker.unlink()
     proc = run_cli("simulate", out, "--steps", "100", "--rollouts", "1", "--json", "--problem", evil)
     assert proc.returncode == 0, proc.stderr
     assert marker.read_text() == "ran"
