@@ -231,3 +231,19 @@ def test_a_standing_height_target_is_the_frames_height_in_the_standing_pose():
     with pytest.raises(InputError) as err:
         Height("base_link", target="sitting")
     assert err.value.field == "cost.height.target" and "'standing'" in str(err.value)
+
+
+def test_the_duty_factor_is_over_a_stride_the_ring_and_its_mirror_image(trot):
+    """A mirror ring is half a stride: a foot's duty factor is its loaded share of the ring and of
+    its mirror image's (the foot it becomes in the next ring)."""
+    legged, X = trot
+    gait = legged.metrics(X)
+    loaded = gait["loaded_fraction"]
+    for a, b in (("FL_FOOT", "FR_FOOT"), ("HL_FOOT", "HR_FOOT")):
+        for foot in (a, b):
+            assert gait["duty_factor"][foot] == pytest.approx((loaded[a] + loaded[b]) / 2, abs=1e-12)
+    assert 0.3 < gait["duty_factor"]["FL_FOOT"] < 0.7 and loaded["FL_FOOT"] > 0.9  # the start: duty 0.5
+    lift = gait["max_lift"]
+    for a, b in (("FL_FOOT", "FR_FOOT"), ("HL_FOOT", "HR_FOOT")):  # the stride's highest: either ring's
+        assert gait["swing_clearance"][a] == pytest.approx(max(lift[a], lift[b]), abs=1e-12)
+    assert gait["swing_clearance"]["FL_FOOT"] == pytest.approx(0.15 * legged.leg_length, rel=0.02)

@@ -717,4 +717,4 @@ def test_the_problem_carries_its_gait_metrics_and_solve_prints_them(biped_solved
     assert f"speed {gait['com_speed_mean']:.4g} (target {BIPED_SPEED:g})" in text
     assert f"penetration {gait['max_penetration_over_leg_length']:.2%} of the leg" in text
     for foot in legged.robot.contact_frames:
-        assert f"{foot} duty {gait['loaded_fraction'][foot]:.0%}, clearance {gait['max_lift'][foot]:.3g}" in text
+        assert f"{foot} duty {gait['duty_factor'][foot]:.0%}, clearance {gait['swing_clearance'][foot]:.3g}" in text

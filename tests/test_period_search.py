@@ -74,8 +74,9 @@ def test_a_search_with_no_cycle_says_so():
 
 def test_the_cli_chooses_the_period_and_the_file_keeps_the_search(tmp_path):
     out = tmp_path / "free.npz"
-    proc = run_cli("solve", "oscillator", "--period", "free", "--period-bounds", "6.5", "9", "--json", "--out", out,
-                   timeout=600)
+    # N = 100 (not the problem's 150): the command's path through the search, in two thirds of the time
+    proc = run_cli("solve", "oscillator", "--period", "free", "--period-bounds", "6.5", "9", "--N", "100", "--json",
+                   "--out", out, timeout=600)
     assert proc.returncode == 0, proc.stderr
     summary = one_json(proc)
     record = summary["period_search"]
@@ -118,7 +119,7 @@ def test_a_recipe_problem_refuses_a_free_period(tmp_path):
 
 def test_solve_takes_period_free():
     problem = load_problem("oscillator")
-    r = solve(problem, 150, "free", period_bounds=(7.0, 8.5))
+    r = solve(problem, 100, "free", period_bounds=(7.0, 8.5))
     assert r.converged and r.period_search["found"] and r.period == pytest.approx(r.period_search["period"])
     assert 7.0 <= r.period <= 8.5 and len(r.period_search["evaluations"]) <= 15
     for kwargs, field in ((dict(period="fixed"), "period"), (dict(period=7.5, period_bounds=(6, 9)), "period_bounds"),

@@ -116,7 +116,8 @@ def gait_text(gait: dict, target_speed: Optional[float] = None, heading: str = "
     """The lines ``solve`` prints of a gait record ``gait`` (:func:`periodic_ocp.legged.metrics.gait_metrics`'s):
     speed against ``target_speed``, the worst loaded slide over the step, the penetration over the
     leg, the peak force in body weights, the airborne share, and per foot its duty factor (the
-    share of the ring it carries load) and swing clearance (its highest lift); measures the record lacks are left out. It lives here because
+    share of a stride it carries load) and swing clearance (its highest lift); measures the
+    record lacks are left out. It lives here because
     importing the legged package would add some 50 ms to every command's start-up."""
     parts = []
     if "com_speed_mean" in gait:
@@ -130,8 +131,8 @@ def gait_text(gait: dict, target_speed: Optional[float] = None, heading: str = "
             parts.append(text.format(gait[key]))
     lines = [f"  {heading} (lengths in the model's units: metres for a URDF robot; one ring, one step of a mirror):",
              "    " + ", ".join(parts)]
-    if "loaded_fraction" in gait and "max_lift" in gait:
-        lines.append("    feet (duty factor: the share of the ring loaded; swing clearance: the highest lift): "
-                     + ", ".join(f"{name} duty {share:.0%}, clearance {gait['max_lift'][name]:.3g}"
-                                 for name, share in gait["loaded_fraction"].items()))
+    if "duty_factor" in gait and "swing_clearance" in gait:
+        lines.append("    feet (over a stride: duty factor, the share loaded; swing clearance, the highest lift): "
+                     + ", ".join(f"{name} duty {share:.0%}, clearance {gait['swing_clearance'][name]:.3g}"
+                                 for name, share in gait["duty_factor"].items()))
     return "\n".join(lines) + "\n"

@@ -70,6 +70,17 @@ def _range_excess(robot, X: np.ndarray) -> float:
     return max(float(excess.max()) if excess.size else 0.0, 0.0)
 
 
+def _over_a_stride(legged, X: np.ndarray, problem: Problem, loaded: np.ndarray, gap: np.ndarray,
+                   threshold: float) -> tuple:
+    """The ring's ``loaded`` (N, nc) and ``gap`` (N, nc) over a whole stride: a mirror ring is
+    half a stride, a foot's stride its own ring then its image's (2N, nc); else the ring's."""
+    if not legged.spec.mirror:
+        return loaded, gap
+    image = unfold(legged, X, 2)[len(X):]
+    return (np.vstack([loaded, legged.contact_forces(image, problem)[:, :, 1] >= threshold]),
+            np.vstack([gap, kinematics(legged, image)["z"] - legged.spec.ground.height]))
+
+
 def gait_metrics(legged, X: np.ndarray, problem: Optional[Problem] = None, period: Optional[float] = None,
                  contact_height: float = 0.01, load_fraction: float = 0.1, loaded_share: float = LOADED_SHARE) -> dict:
     """Physical measures of a cycle X (N, n) of ``legged``'s ring (one ring: one step with a
@@ -87,7 +98,9 @@ def gait_metrics(legged, X: np.ndarray, problem: Optional[Problem] = None, perio
         - ``max_angle_step``: h times the largest pitch or joint rate; ``max_range_excess``: how
           far a joint goes beyond its range. Steps of radians exploit the Euler step's error;
         - from the contact model's forces: per point the fraction of the cycle it carries at least
-          ``load_fraction`` of the weight and its slip while so loaded, peak normal forces over
+          ``load_fraction`` of the weight (``loaded_fraction``; ``duty_factor`` the same over a
+          whole stride, the ring and its mirror image; ``swing_clearance`` the highest lift over
+          the stride) and its slip while so loaded, peak normal forces over
           the weight (one point, and all together), ``airborne_fraction`` (all together below
           ``load_fraction`` of the weight), the largest force on a point above
           ``contact_height`` (the smoothing's force at a distance);
@@ -115,6 +128,7 @@ def gait_metrics(legged, X: np.ndarray, problem: Optional[Problem] = None, perio
     total = Fn.sum(axis=1)
     loaded = Fn >= load_fraction * weight
     slide, _ = loaded_slide(Fn, vx, h, loaded_share)
+    stride_loaded, stride_gap = _over_a_stride(legged, X, problem, loaded, gap, load_fraction * weight)
     rates = X[:, robot.npos + (2 if robot.nb == 3 else 0):robot.npos + robot.model.nv]
 
     def per_point(values):
@@ -133,6 +147,8 @@ def gait_metrics(legged, X: np.ndarray, problem: Optional[Problem] = None, perio
         "max_angle_step": float(h * np.abs(rates).max()) if rates.size else 0.0,
         "max_range_excess": _range_excess(robot, X),
         "loaded_fraction": per_point(loaded.mean(axis=0)),
+        "duty_factor": per_point(stride_loaded.mean(axis=0)),
+        "swing_clearance": per_point(stride_gap.max(axis=0)),
         "loaded_slip_over_step_length": per_point(np.sum(np.abs(vx) * loaded, axis=0) * h / denominator),
         "peak_normal_force_over_weight": float(Fn.max() / weight),
         "peak_total_normal_force_over_weight": float(total.max() / weight),
