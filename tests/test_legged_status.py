@@ -83,6 +83,8 @@ def test_solve_simulate_and_plot_a_spec_file_by_path(tmp_path_factory):
     assert runs.returncode == 0, runs.stderr
     # without noise the law runs the ring's own cycle: its cost rate is the mean cycle's
     assert one_json(runs)["closed_loop_rate"] == pytest.approx(solved["mean_cycle_rate"], rel=1e-3)
-    figures = run_cli("plot", out, "--problem", path, "--out-dir", path.parent / "figures")
+    figures = run_cli("plot", out, "--problem", path, "--out-dir", path.parent / "figures", "--no-gif")
     assert figures.returncode == 0, figures.stderr
-    assert "wrote" in figures.stdout
+    written = sorted(p.name for p in (path.parent / "figures").iterdir())
+    assert written == ["gait_convergence.png", "gait_feet.png", "gait_gains.png", "gait_joints.png",
+                       "gait_robot.png"]  # the robot's figures, without its GIF (--no-gif)

@@ -39,7 +39,7 @@ def plot_command(args) -> int:
     out_dir = args.out_dir or check_out_dir(args.file.parent, "--out-dir", names)
     problem = _figures_problem(result, args.problem)
     try:
-        paths = _draw(result, problem, out_dir, args.file.stem)
+        paths = _draw(result, problem, out_dir, args.file.stem, gif=not args.no_gif)
     except OSError as exc:
         raise write_failure("--out-dir", exc) from None
     emit(args, {"figures": [str(p) for p in paths]}, "\n".join(f"wrote {p}" for p in paths))
@@ -56,13 +56,14 @@ def _figures_problem(result, problem_path):
         return None
 
 
-def _draw(result, problem, out_dir, prefix: str) -> list:
-    """A legged robot's figures for a problem the legged builder made, else the generic ones."""
+def _draw(result, problem, out_dir, prefix: str, gif: bool = True) -> list:
+    """A legged robot's figures for a problem the legged builder made (its GIF with ``gif``),
+    else the generic ones."""
     if problem is not None and problem.metrics is not None:  # gait metrics: perhaps a legged robot
         from ..legged.figures import legged_of, save_legged_figures  # lazy: pinocchio and the legged package
         legged = legged_of(problem)
         if legged is not None:
-            return save_legged_figures(legged, result, problem, out_dir, prefix)
+            return save_legged_figures(legged, result, problem, out_dir, prefix, gif=gif)
     names = None if problem is None else control_names(problem, result.means[0])
     return save_result_figures(result, out_dir, prefix=prefix, names=names)
 

@@ -200,6 +200,9 @@ def _add_plot(sub) -> None:
                         "gains and convergence); created if missing, but its "
                         "parent must exist, as a file's directory must (default: the result file's "
                         "directory)")
+    f.add_argument("--no-gif", action="store_true",
+                   help="a legged robot's figures without its GIF (most of a robot's plot time: about 12 s "
+                        "for a 30-state robot; default: with it)")
     f.add_argument("--problem", type=Path, default=None, metavar="PATH",
                    help="as for simulate: the problem file of a result of a file problem (default: none)")
     f.add_argument("--json", action="store_true", help="print one JSON object on stdout (default: text)")
