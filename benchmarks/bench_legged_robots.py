@@ -77,8 +77,7 @@ def gait_checks(spec: Path, result_path: str) -> dict:
                   loaded_slide=stride["worst_loaded_slide_over_step"] * rings,
                   lowest_base=lowest, peak_force=stride["peak_normal_force_over_weight"])
     passed = {k: bool(v >= BARS[k]) if k == "lowest_base" else bool(v <= BARS[k]) for k, v in checks.items()}
-    return dict(status=result.status.value, iterations=sum(s["iterations"] for s in result.recipe)
-                if getattr(result, "recipe", ()) else len(result.history), cost=result.cost, target_speed=target,
+    return dict(status=result.status.value, iterations=sum(s["iterations"] for s in result.recipe), cost=result.cost, target_speed=target,
                 checks=checks, passed=passed, all_passed=all(passed.values()),
                 speed=stride["com_speed_mean"], duty=ring["loaded_fraction"], clearance=ring["max_lift"],
                 max_angle_step=stride["max_angle_step"], max_range_excess=stride["max_range_excess"])

@@ -99,8 +99,7 @@ class Legged:
     @property
     def weight(self) -> float:
         """The robot's total weight (N): its masses times ``|g|``."""
-        m = self.robot.model
-        return float(sum(i.mass for i in m.inertias) * np.linalg.norm(m.gravity.linear))
+        return self.robot.weight
 
     def contact_forces(self, X: np.ndarray, problem: Optional[Problem] = None) -> np.ndarray:
         """(K, ncontacts, 2): per state of X (K, n) and contact point its (tangential, normal)
@@ -145,26 +144,19 @@ def _pose(robot: Robot, spec: LeggedSpec) -> np.ndarray:
     return positions
 
 
-def _frame_heights(robot: Robot, q: np.ndarray, frames) -> np.ndarray:
-    import pinocchio as pin
-    data = robot.model.createData()
-    pin.framesForwardKinematics(robot.model, data, q)
-    return np.array([data.oMf[robot.model.getFrameId(f)].translation[2] for f in frames])
-
-
 def _standing(robot: Robot, spec: LeggedSpec, fall_frame: str):
     """The standing state (n,), the leg length and the fall frame's standing height."""
     positions = _pose(robot, spec)
-    low = _frame_heights(robot, robot.configuration(positions), robot.contact_frames).min()
+    low = robot.frame_positions(robot.configuration(positions), robot.contact_frames)[:, 2].min()
     if robot.nb == 3:  # the base at height 0 here: lift it until the lowest contact point is on the ground
         positions[0] = spec.ground.height - low
         leg = -low
     else:  # the base's body where the model (or the locked root) puts it
-        leg = _frame_heights(robot, robot.configuration(positions), (_base_frame(robot),))[0] - low
+        leg = robot.frame_positions(robot.configuration(positions), (_base_frame(robot),))[0, 2] - low
     leg = spec.leg_length if spec.leg_length is not None else float(leg)
     if not leg > 0:
         raise InputError("leg_length", f"the base is not above the contact points standing ({leg:g}); give leg_length")
-    height = float(_frame_heights(robot, robot.configuration(positions), (fall_frame,))[0])
+    height = float(robot.frame_positions(robot.configuration(positions), (fall_frame,))[0, 2])
     x = np.zeros(len(robot.state_names))
     x[:robot.npos] = positions
     return x, float(leg), height
@@ -175,8 +167,7 @@ def _standing_targets(robot: Robot, spec: LeggedSpec) -> LeggedSpec:
     H = spec.cost.height
     if H is None or H.target != STANDING_TARGET:
         return spec
-    x, _, _ = _standing(robot, spec, robot.frame(spec, H.frame))
-    height = float(_frame_heights(robot, robot.configuration(x[:robot.npos]), (robot.frame(spec, H.frame),))[0])
+    _, _, height = _standing(robot, spec, robot.frame(spec, H.frame))  # the frame's standing height
     cost = dataclasses.replace(spec.cost, height=dataclasses.replace(H, target=height))
     return dataclasses.replace(spec, cost=cost)
 
@@ -228,12 +219,11 @@ def build(spec: LeggedSpec, params: Optional[Mapping] = None, speed: Optional[fl
     contact_s = spec.ground.smoothing if contact_s is None else contact_s
 
     P = robot.mirror_matrix() if spec.mirror else None
-    weight = float(sum(i.mass for i in robot.model.inertias) * np.linalg.norm(robot.model.gravity.linear))
 
     def initial_guess(N_, period_, rng):
         if spec.guess is not None:
             return spec.guess(N_, period_, rng)
-        return gait_start(robot, spec, standing, leg, weight, N_, period_, speed, P)
+        return gait_start(robot, spec, standing, leg, N_, period_, speed, P)
 
     metrics = GaitMeasures()
     problem = problem_from_expressions(

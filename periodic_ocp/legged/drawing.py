@@ -110,10 +110,10 @@ def _shared_name(names) -> str:
     return prefix.rstrip("_-. ") if len(names) > 1 else ""
 
 
-def legs(legged) -> list:
-    """The chains below the base (:class:`Leg`), in the order of their first joints, each with its
-    colour (one per chain, no green: the forces are green)."""
-    robot = legged.robot
+def legs(robot) -> list:
+    """The chains below the base of a :class:`~periodic_ocp.legged.robot.Robot` (:class:`Leg`),
+    in the order of their first joints, each with its colour (one per chain, no green: the
+    forces are green)."""
     model, nb = robot.model, robot.nb
 
     def root(j):
@@ -135,17 +135,17 @@ def legs(legged) -> list:
     return out
 
 
-def leg_of(legged) -> dict:
+def leg_of(robot) -> dict:
     """Every joint's and contact point's :class:`Leg` (those on the base itself have none)."""
-    return {name: leg for leg in legs(legged) for name in leg.joints + leg.contacts}
+    return {name: leg for leg in legs(robot) for name in leg.joints + leg.contacts}
 
 
 def _segments(legged):
     """The figure's lines (from, to, colour, width) and the legs (:func:`legs`) for a legend."""
     robot = legged.robot
     model, nb = robot.model, robot.nb
-    chains = legs(legged)
-    colour_of = {name: leg.colour for name, leg in leg_of(legged).items()}
+    chains = legs(robot)
+    colour_of = {name: leg.colour for name, leg in leg_of(robot).items()}
 
     def start(j):
         return "base" if j <= nb else model.names[j]

@@ -23,12 +23,9 @@ from ..problem.problem import Problem
 from ..ring.controls import control_from_target
 from .build import Legged
 from .drawing import leg_of, legs, unfold
-from .metrics import kinematics
+from .metrics import LOAD_FRACTION, kinematics
 
 LEGGED_FIGURES = ("robot.png", "robot.gif", "feet.png", "joints.png", "gains.png", "convergence.png")
-# a contact point carrying at least this share of the weight is "loaded" in the footfall diagram
-# (gait_metrics' load_fraction, its loaded_fraction)
-LOAD_FRACTION = 0.1
 _JOINT_STYLES = ("-", "--", ":", "-.")
 
 
@@ -53,7 +50,7 @@ def stride(legged: Legged, result) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _colour(legged: Legged) -> dict:
-    return {name: leg.colour for name, leg in leg_of(legged).items()}
+    return {name: leg.colour for name, leg in leg_of(legged.robot).items()}
 
 
 def _mark_rings(ax, legged: Legged, result) -> None:
@@ -112,7 +109,7 @@ def _joint_columns(legged: Legged) -> tuple[int, int]:
 def _joint_style(legged: Legged) -> dict:
     """Per joint its (colour, line style): the leg's colour, a style per joint along the leg."""
     out = {}
-    for leg in legs(legged):
+    for leg in legs(legged.robot):
         for k, joint in enumerate(leg.joints):
             out[joint] = (leg.colour, _JOINT_STYLES[k % len(_JOINT_STYLES)])
     return out
@@ -176,7 +173,7 @@ def gain_groups(legged: Legged) -> list[tuple[str, np.ndarray]]:
     act = robot.npos + robot.model.nv
     joints = list(robot.joint_names)
     groups = [("base pose", np.arange(first)), ("base velocity", np.arange(robot.npos, rate))]
-    for leg in legs(legged):
+    for leg in legs(legged.robot):
         j = np.array([joints.index(name) for name in leg.joints], dtype=int)
         a = np.array([act + k for k, i in enumerate(robot.actuated) if joints[i] in leg.joints], dtype=int)
         groups += [(f"{leg.name} angles", first + j), (f"{leg.name} rates", rate + j), (f"{leg.name} activations", a)]

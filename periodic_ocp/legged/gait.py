@@ -57,7 +57,7 @@ class Gait:
         pattern: ``"trot"``, ``"pace"``, ``"bound"``, ``"pronk"`` or ``"walk"`` for four legs;
             ``"walk"`` or ``"run"`` for two; ``"hop"`` for one; ``"stand"``: standing still in the
             pose ``standing``, moving at the target speed. None: the trot, the walk or the hop by
-            the number of legs (a leg: the contact points on one joint's body).
+            the number of legs (a leg: a chain of joints below the base that carries contact points).
         phases: ``{contact name: phase}`` in [0, 1) of the stride, for any other pattern (or to
             override one); a contact not named takes the phase of a contact on its leg.
         duty: the stance's share of the stride, in (0, 1) (None: the pattern's).

@@ -28,7 +28,9 @@ from typing import Optional
 import numpy as np
 
 from ..errors import InputError
-from .gait import DEFAULT_PATTERN, PATTERNS, STAND, Gait
+from ..problem.closure import predecessors, successors
+from .drawing import legs
+from .gait import DEFAULT_PATTERN, PATTERNS, STAND
 from .robot import Robot
 from .spec import LeggedSpec
 
@@ -42,53 +44,41 @@ REACH_TOLERANCE = 0.02
 
 
 @dataclasses.dataclass(frozen=True)
-class Leg:
-    """The contact points carried by one joint's body: ``contacts`` indices into the robot's
-    contact frames, ``place`` ("LF", "RF", "LH", "RH"; "L", "R"; "A"), ``joint`` the index into
-    ``robot.joint_names`` of the joint they hang on."""
+class PlacedLeg:
+    """A leg (:func:`periodic_ocp.legged.drawing.legs`: a chain below the base) that carries
+    contact points: ``contacts`` indices into the robot's contact frames, ``place`` ("LF", "RF",
+    "LH", "RH"; "L", "R"; "A"), ``joint`` the index into ``robot.joint_names`` of its first joint."""
 
     contacts: tuple
     place: str
     joint: int
 
 
-def _frame_points(robot: Robot, q: np.ndarray, frames) -> np.ndarray:
-    """(len(frames), 3) world positions of ``frames`` at the configuration q."""
-    import pinocchio as pin
-    data = robot.model.createData()
-    pin.framesForwardKinematics(robot.model, data, q)
-    return np.array([data.oMf[robot.model.getFrameId(f)].translation for f in frames])
-
-
 def find_legs(robot: Robot, q_standing: np.ndarray) -> list:
-    """The robot's legs (:class:`Leg`): the contact points grouped by the joint they hang on
-    (points on the base's own body are not a leg), placed by their standing positions relative
-    to the base: front and hind by x, left and right by y (ties by the contacts' order)."""
-    model = robot.model
-    groups: dict = {}
-    for k, frame in enumerate(robot.contact_frames):
-        joint = model.frames[model.getFrameId(frame)].parentJoint
-        if joint > robot.nb:
-            groups.setdefault(joint, []).append(k)
-    points = _frame_points(robot, q_standing, robot.contact_frames)
-    joints = list(groups)
-    centre = {j: points[groups[j]].mean(axis=0) for j in joints}
+    """The robot's legs that carry contact points (:class:`PlacedLeg`; points on the base's own
+    body are on none), placed by their points' standing positions relative to the base: front
+    and hind by x, left and right by y (ties by the legs' order)."""
+    index = {frame: k for k, frame in enumerate(robot.contact_frames)}
+    chains = [leg for leg in legs(robot) if leg.contacts]
+    points = robot.frame_positions(q_standing, robot.contact_frames)
+    centre = [points[[index[c] for c in leg.contacts]].mean(axis=0) for leg in chains]
 
-    def left_first(pair):  # larger y first; a stable sort keeps the contacts' order on a tie
-        return sorted(pair, key=lambda j: -round(centre[j][1], 9))
+    def left_first(which):  # larger y first; a stable sort keeps the legs' order on a tie
+        return sorted(which, key=lambda i: -round(centre[i][1], 9))
 
-    if len(joints) == 4:
-        by_x = sorted(joints, key=lambda j: -centre[j][0])
+    if len(chains) == 4:
+        by_x = sorted(range(4), key=lambda i: -centre[i][0])
         places = dict(zip(left_first(by_x[:2]), ("LF", "RF")))
         places.update(zip(left_first(by_x[2:]), ("LH", "RH")))
-    elif len(joints) == 2:
-        places = dict(zip(left_first(joints), ("L", "R")))
+    elif len(chains) == 2:
+        places = dict(zip(left_first(range(2)), ("L", "R")))
     else:
-        places = {j: f"leg{i}" for i, j in enumerate(joints)}
-    return [Leg(tuple(groups[j]), places[j], j - 1 - robot.nb) for j in joints]
+        places = {i: f"leg{i}" for i in range(len(chains))}
+    return [PlacedLeg(tuple(index[c] for c in leg.contacts), places[i], robot.joint_names.index(leg.root))
+            for i, leg in enumerate(chains)]
 
 
-def contact_phases(robot: Robot, spec: LeggedSpec, legs: list) -> tuple:
+def contact_phases(robot: Robot, spec: LeggedSpec, placed: list) -> tuple:
     """(phases (K,) per contact point, duty): the gait's phase of each contact point (NaN for a
     point on the base) and the stance share. Errors name the field: a pattern for another number
     of legs, a contact without a phase, a mirror closure the phases break."""
@@ -97,15 +87,15 @@ def contact_phases(robot: Robot, spec: LeggedSpec, legs: list) -> tuple:
     unknown = sorted(set(gait.phases) - set(names))
     if unknown:
         raise InputError("gait.phases", f"names no contact point: {unknown}; the contacts: {names}")
-    table = PATTERNS.get(len(legs), {})
-    pattern = gait.pattern or (None if gait.phases else DEFAULT_PATTERN.get(len(legs)))
+    table = PATTERNS.get(len(placed), {})
+    pattern = gait.pattern or (None if gait.phases else DEFAULT_PATTERN.get(len(placed)))
     if pattern is not None and pattern not in table:
-        raise InputError("gait.pattern", f"{pattern!r} is not a gait of {len(legs)} legs (the contact points on "
-                                         f"{len(legs)} bodies); patterns for it: {sorted(table) or 'none'}; "
+        raise InputError("gait.pattern", f"{pattern!r} is not a gait of {len(placed)} legs (the chains below "
+                                         f"the base that carry contact points); patterns for it: {sorted(table) or 'none'}; "
                                          "give gait.phases per contact instead")
     by_place, duty = table[pattern] if pattern is not None else ({}, 0.5)
     phases = np.full(len(names), np.nan)
-    for leg in legs:
+    for leg in placed:
         given = [gait.phases[names[k]] for k in leg.contacts if names[k] in gait.phases]
         for k in leg.contacts:
             phase = gait.phases.get(names[k], given[0] if given else by_place.get(leg.place))
@@ -114,15 +104,15 @@ def contact_phases(robot: Robot, spec: LeggedSpec, legs: list) -> tuple:
                                                 f"point of its leg); give one for every leg")
             phases[k] = phase
     if spec.mirror:
-        _check_mirror(robot, legs, phases, names, pattern)
+        _check_mirror(robot, placed, phases, names, pattern)
     return phases, gait.duty if gait.duty is not None else duty
 
 
-def _check_mirror(robot: Robot, legs: list, phases: np.ndarray, names: list, pattern) -> None:
+def _check_mirror(robot: Robot, placed: list, phases: np.ndarray, names: list, pattern) -> None:
     """A ring with a mirror closure is half a stride: each leg's mirror image must be half a
     stride behind it."""
-    by_joint = {leg.joint: leg for leg in legs}
-    for leg in legs:
+    by_joint = {leg.joint: leg for leg in placed}
+    for leg in placed:
         image = by_joint.get(robot.mirror[leg.joint])
         gap = None if image is None else (phases[image.contacts[0]] - phases[leg.contacts[0]]) % 1.0
         if gap is None or abs(gap - 0.5) > 1e-9:
@@ -167,9 +157,13 @@ def inverse_kinematics(robot: Robot, q: np.ndarray, targets: np.ndarray, active:
     cols = np.arange(robot.nb, model.nv)
     lo, hi = robot.ranges[:, 0], robot.ranges[:, 1]
     q = q.copy()
-    for _ in range(iterations):
+
+    def residual():
         pin.framesForwardKinematics(model, data, q)
-        err = np.concatenate([t - data.oMf[f].translation[[0, 2]] for f, t in zip(frames, targets)])
+        return np.concatenate([t - data.oMf[f].translation[[0, 2]] for f, t in zip(frames, targets)])
+
+    for _ in range(iterations):
+        err = residual()
         if np.abs(err).max() < 1e-9:
             break
         J = np.vstack([pin.computeFrameJacobian(model, data, q, f, pin.LOCAL_WORLD_ALIGNED)[[0, 2]][:, cols]
@@ -177,21 +171,17 @@ def inverse_kinematics(robot: Robot, q: np.ndarray, targets: np.ndarray, active:
         dq = J.T @ np.linalg.solve(J @ J.T + IK_DAMPING ** 2 * np.eye(len(err)), err)
         dq *= min(1.0, IK_MAX_STEP / max(np.abs(dq).max(), 1e-300))
         q[cols] = np.clip(q[cols] + dq, lo, hi)
-    pin.framesForwardKinematics(model, data, q)
-    err = np.concatenate([t - data.oMf[f].translation[[0, 2]] for f, t in zip(frames, targets)])
-    return q, float(np.abs(err).max())
+    return q, float(np.abs(residual()).max())
 
 
 def ring_rates(Z: np.ndarray, P: Optional[np.ndarray], h: float) -> np.ndarray:
     """Central differences (N, n) of the ring Z (N, n) through the closure ``x_N = P x_0``."""
-    P = np.eye(Z.shape[1]) if P is None else P
-    nxt = np.vstack([Z[1:], (P @ Z[0])[None]])
-    prv = np.vstack([(P.T @ Z[-1])[None], Z[:-1]])
-    return (nxt - prv) / (2 * h)
+    P, c = (np.eye(Z.shape[1]) if P is None else P), np.zeros(Z.shape[1])
+    return (successors(Z, P, c) - predecessors(Z, P, c)) / (2 * h)
 
 
 def activations(robot: Robot, spec: LeggedSpec, Q: np.ndarray, V: np.ndarray, A: np.ndarray,
-                stance: np.ndarray, weight: float) -> np.ndarray:
+                stance: np.ndarray) -> np.ndarray:
     """(N, m) activations from inverse dynamics: per node ``rnea(q, v, a) + damping v`` (the
     joints' rows) equals ``S^T gain c`` plus the stance points' (x, z) forces through their
     Jacobians, the least-norm solution in (c, forces in body weights)."""
@@ -207,31 +197,29 @@ def activations(robot: Robot, spec: LeggedSpec, Q: np.ndarray, V: np.ndarray, A:
         rhs[nb:] += spec.actuation.damping * v[nb:]
         pin.computeJointJacobians(model, data, q)
         pin.updateFramePlacements(model, data)
-        J = [pin.getFrameJacobian(model, data, frames[i], pin.LOCAL_WORLD_ALIGNED)[[0, 2]].T * weight
+        J = [pin.getFrameJacobian(model, data, frames[i], pin.LOCAL_WORLD_ALIGNED)[[0, 2]].T * robot.weight
              for i in np.flatnonzero(stance[k])]
         y = np.linalg.lstsq(np.hstack([S] + J), rhs, rcond=None)[0]
         out[k] = y[:S.shape[1]]
     return out
 
 
-def gait_start(robot: Robot, spec: LeggedSpec, standing: np.ndarray, leg_length: float, weight: float,
+def gait_start(robot: Robot, spec: LeggedSpec, standing: np.ndarray, leg_length: float,
                N: int, period: float, speed: float, P: Optional[np.ndarray]) -> np.ndarray:
     """The start (N, n) of the ring (the module docstring has what it is)."""
-    gait = spec.gait if isinstance(spec.gait, Gait) else Gait()
-    npos = robot.npos
-    x0 = standing.copy()
+    gait, npos, nv = spec.gait, robot.npos, robot.model.nv
     if gait.pattern == STAND:
+        x0 = standing.copy()
         if robot.nb == 3:
             x0[npos] = speed
         return np.tile(x0, (N, 1))
     q_stand = robot.configuration(standing[:npos])
-    legs = find_legs(robot, q_stand)
-    phases, duty = contact_phases(robot, spec, legs)
+    phases, duty = contact_phases(robot, spec, find_legs(robot, q_stand))
     stride = period * (2 if spec.mirror else 1)
     step = speed * duty * stride
     lift = gait.lift if gait.lift is not None else 0.15 * leg_length
     times = np.arange(N) * period / N
-    base_points = _frame_points(robot, q_stand, robot.contact_frames)[:, [0, 2]]
+    base_points = robot.frame_positions(q_stand, robot.contact_frames)[:, [0, 2]]
     paths = foot_paths(base_points, phases, duty, step, lift, times, stride)
     active = np.flatnonzero(~np.isnan(phases))
     Q = np.zeros((N, robot.model.nq))
@@ -246,11 +234,9 @@ def gait_start(robot: Robot, spec: LeggedSpec, standing: np.ndarray, leg_length:
         Q[k] = q
     X = np.zeros((N, len(robot.state_names)))
     X[:, :npos] = Q[:, 1:] if robot.nb == 3 else Q
-    X[:, npos:npos + robot.model.nv] = ring_rates(X, P, period / N)[:, :npos] if robot.nb == 0 else \
-        np.column_stack([np.full(N, speed), ring_rates(X, P, period / N)[:, :npos]])
-    nv = robot.model.nv
+    rates = ring_rates(X, P, period / N)[:, :npos]  # the positions' (a planar base's x is not one)
+    X[:, npos:npos + nv] = rates if robot.nb == 0 else np.column_stack([np.full(N, speed), rates])
     V = X[:, npos:npos + nv]
     A = ring_rates(X, P, period / N)[:, npos:npos + nv]
-    mask = stance_mask(phases, duty, times, stride)
-    X[:, npos + nv:] = activations(robot, spec, Q, V, A, mask, weight)
+    X[:, npos + nv:] = activations(robot, spec, Q, V, A, stance_mask(phases, duty, times, stride))
     return X

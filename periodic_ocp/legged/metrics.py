@@ -21,6 +21,9 @@ from ..problem.problem import Problem
 # normal force (issue 20's definition). The mean total normal force is the weight when the
 # robot never leaves the ground, so this is 2 % of the weight for a walk.
 LOADED_SHARE = 0.02
+# A contact point carrying at least this share of the weight is "loaded" for the stance and duty
+# measures (gait_metrics' load_fraction) and the footfall diagram
+LOAD_FRACTION = 0.1
 
 
 def kinematics(legged, X: np.ndarray) -> dict:
@@ -82,7 +85,8 @@ def _over_a_stride(legged, X: np.ndarray, problem: Problem, loaded: np.ndarray, 
 
 
 def gait_metrics(legged, X: np.ndarray, problem: Optional[Problem] = None, period: Optional[float] = None,
-                 contact_height: float = 0.01, load_fraction: float = 0.1, loaded_share: float = LOADED_SHARE) -> dict:
+                 contact_height: float = 0.01, load_fraction: float = LOAD_FRACTION,
+                 loaded_share: float = LOADED_SHARE) -> dict:
     """Physical measures of a cycle X (N, n) of ``legged``'s ring (one ring: one step with a
     mirror closure), at the runtime parameters of ``problem`` (default ``legged.problem``) and
     over ``period`` (default the problem's).

@@ -72,6 +72,19 @@ class Robot:
         positions = np.asarray(positions, dtype=float)
         return np.concatenate([[x], positions]) if self.nb == 3 else positions.copy()
 
+    @property
+    def weight(self) -> float:
+        """The robot's total weight (N): its masses times ``|g|``."""
+        m = self.model
+        return float(sum(i.mass for i in m.inertias) * np.linalg.norm(m.gravity.linear))
+
+    def frame_positions(self, q: np.ndarray, frames) -> np.ndarray:
+        """(len(frames), 3) the world positions of the model's ``frames`` at configuration q (nq,)."""
+        import pinocchio as pin
+        data = self.model.createData()
+        pin.framesForwardKinematics(self.model, data, q)
+        return np.array([data.oMf[self.model.getFrameId(f)].translation for f in frames])
+
     def frame(self, spec: LeggedSpec, name: str) -> str:
         """The model frame of ``name``: a frame of the model, or a contact point's name."""
         for c, frame in zip(spec.contacts, self.contact_frames):
