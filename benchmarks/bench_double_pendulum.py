@@ -4,10 +4,13 @@
 angles wind; solved by its plan: Ipopt on the exact singular-noise ring). Measured:
 
 1. **Seeded starts**: ``solve(problem, seed=k, plan=plan)`` for k = 0..9 (the problem's guess
-   generator with the rng); the cycles found, grouped by cost (relative 1e-6) and by the
-   phase-aligned distance of their means (winding angles modulo the turn, the best cyclic shift
-   of the nodes, below ``SAME``), each with its pattern (the elbow folded, |q2| > pi / 2 on the cycle, or
-   straight; the elbow's net turns per period).
+   generator with the rng); the cycles found, grouped by
+   :func:`periodic_ocp.studies.cycles.distinct_cycles` (the phase-aligned distance of their
+   means: winding angles modulo the turn, the best shift of the nodes through the closure, in
+   spreads of each component along the cycle, within its default tol), numbered in the order
+   the seeds first found them, each with its pattern (the elbow folded, |q2| > pi / 2 on the
+   cycle, or straight; the elbow's net turns per period). ``cycle_distances``: the same
+   distance between the cycles (in spreads).
 2. **Noise**: for each cycle found, the nearest (the default), clock and mixture laws under the
    model's noise, 20 rollouts of ``STEPS`` steps from the cycle's first mean, Euler at the ring's
    step and RK4 at h / 4; fates, rotation rates and cost rates (first period left out). The
@@ -35,6 +38,7 @@ import numpy as np
 
 from benchmarks.harness import measure, write_results
 from periodic_ocp import load_plan, load_problem, solve
+from periodic_ocp.studies.cycles import aligned_distance, distinct_cycles
 from periodic_ocp.studies.robustness import perturbation_study
 from periodic_ocp.simulation.simulate import simulate_result
 from periodic_ocp.problem.winding import wrap
@@ -44,17 +48,6 @@ SEEDS = range(10)
 LAWS = ("nearest", "clock", "mixture")
 INTEGRATORS = (("euler", 1), ("rk4", 4))
 MAGNITUDES = (0.1, 0.3, 1.0, 2.0, 4.0)
-# two rings are one cycle when their costs agree to 1e-6 (relative) and their means, aligned by
-# the best whole-node shift, to 0.5 in every component (rad, rad/s, N m): the same cycle solved
-# from two seeds may sit a fraction of a node apart along itself (the phase direction), measured
-# 0.026 to 0.3 here (a steep part of v1 and the motor torque), against 3.1 between the folded and the straight cycle
-SAME = 0.5
-
-
-def aligned_distance(A: np.ndarray, B: np.ndarray, turns: np.ndarray) -> float:
-    """The largest component difference (angles modulo the turn) between two rings' means
-    (N, n), at the best cyclic shift of B's nodes."""
-    return float(min(np.abs(wrap(A - np.roll(B, s, axis=0), turns)).max() for s in range(len(B))))
 
 
 def pattern(result) -> dict:
@@ -69,22 +62,23 @@ def pattern(result) -> dict:
 
 
 def seeded_starts(problem, plan, label=""):
-    rows, cycles = [], []
+    rows, results = [], []
     for k in SEEDS:
         t0 = time.perf_counter()
         r = solve(problem, seed=k, plan=plan)
-        row = dict(seed=k, status=r.status.value, iterations=r.iterations, cost=r.cost,
-                   seconds=time.perf_counter() - t0)
-        if r.converged:
-            for c, (ref, _) in enumerate(cycles):
-                if abs(r.cost / ref.cost - 1) < 1e-6 and aligned_distance(r.means, ref.means, problem.turns) < SAME:
-                    row["cycle"] = c
-                    break
-            else:
-                row["cycle"] = len(cycles)
-                cycles.append((r, k))
-        rows.append(row)
-        print(f"{label}seed {k}: {row}", flush=True)
+        results.append(r)
+        rows.append(dict(seed=k, status=r.status.value, iterations=r.iterations, cost=r.cost,
+                         seconds=time.perf_counter() - t0))
+        print(f"{label}seed {k}: {rows[-1]}", flush=True)
+    # numbered by the first seed that found each (the first seed's cycle is cycle 0), each
+    # represented by that seed's ring, as the tables and figures label them
+    groups = sorted(distinct_cycles(results, problem), key=lambda g: g.members[0])
+    cycles = []
+    for c, group in enumerate(groups):
+        for i in group.members:
+            rows[i]["cycle"] = c
+        cycles.append((results[group.members[0]], SEEDS[group.members[0]]))
+        print(f"{label}cycle {c}: {group.to_dict()}", flush=True)
     return rows, cycles
 
 
@@ -226,7 +220,7 @@ def main(argv=None) -> dict:
     for c in out["cycles"]:
         print("cycle", c, flush=True)
     if len(cycles) > 1:
-        out["cycle_distances"] = [[aligned_distance(a.means, b.means, problem.turns) for b, _ in cycles]
+        out["cycle_distances"] = [[aligned_distance(a.means, b.means, problem)[0] for b, _ in cycles]
                                   for a, _ in cycles]
 
     out["noise"] = []

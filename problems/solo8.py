@@ -241,7 +241,8 @@ def solve_plan(**params) -> SolvePlan:
         raise InputError("param", f"{exc}; solve_plan takes make_problem's parameters") from None
     contact_s = bound.arguments.get("contact_s", 0.3)
     contact_s = positive_float("contact_s", contact_s)
-    return SolvePlan(options=SOLVER_DEFAULTS, recipe=contact_recipe(contact_s, first_s=FIRST_S), factory=make_problem)
+    return SolvePlan(options=SOLVER_DEFAULTS, recipe=contact_recipe(contact_s, first_s=FIRST_S),
+                     warm_recipe=contact_recipe(contact_s, homotopy=False), factory=make_problem)
 
 
 def legged_of(problem: Problem = None) -> Legged:

@@ -11,11 +11,13 @@ from .common import EXIT_BAD_INPUT, EXIT_INTERRUPTED
 from .parser import build_parser
 from .simulate import simulate_command
 from .solve import solve_command
+from .studies import multistart_command, sweep_command
 from ..compiled.codegen import cancel_compiles
 from ..errors import PeriodicOCPError
 
 COMMANDS = {"solve": solve_command, "simulate": simulate_command, "lmdp": lmdp_command,
-            "plot": plot_command, "compare": compare_command}
+            "plot": plot_command, "compare": compare_command, "sweep": sweep_command,
+            "multistart": multistart_command}
 
 
 def main(argv=None) -> int:

@@ -8,6 +8,8 @@ import argparse
 import json
 from pathlib import Path
 
+import numpy as np
+
 from ..control.factory import POLICIES
 from ..problem.loading import available_problems
 from ..studies.period_search import CRITERIA as PERIOD_CRITERIA
@@ -39,12 +41,69 @@ def period_type(text: str):
         raise argparse.ArgumentTypeError(f"--period must be a number or 'free', got {text!r}") from None
 
 
+def swept_values(text: str):
+    """``--param NAME=LO:HI:K`` (K values from LO to HI) or ``NAME=V1,V2,...``: ``(name, values)``;
+    ``NAME=VALUE``: ``(name, value)``, a factory parameter fixed for the study."""
+    name, sep, value = text.partition("=")
+    if not sep or not name.isidentifier():
+        raise argparse.ArgumentTypeError(f"--param must be NAME=LO:HI:K, NAME=V1,V2,... or NAME=VALUE, got {text!r}")
+    try:
+        if ":" in value:
+            lo, hi, k = value.split(":")
+            count = int(k)
+            if count < 1:
+                raise argparse.ArgumentTypeError(f"--param {name}: K must be >= 1 (the number of values), got {k}")
+            return name, [float(v) for v in np.linspace(float(lo), float(hi), count)]
+        if "," in value:
+            return name, [float(v) for v in value.split(",") if v.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--param {name}: {value!r} is not LO:HI:K or V1,V2,... of numbers") from None
+    return param_type(text)
+
+
+def seeds_type(text: str):
+    """``--seeds S`` (seeds 0 .. S-1) or ``--seeds 3,7,11``."""
+    try:
+        if "," in text:
+            return [int(v) for v in text.split(",") if v.strip()]
+        count = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--seeds must be a count S or a list like 0,3,7, got {text!r}") from None
+    if count < 1:
+        raise argparse.ArgumentTypeError(f"--seeds must be >= 1, got {count}")
+    return list(range(count))
+
+
+def add_engine_flags(p) -> None:
+    """``--workers`` and ``--scheduler``: where a study's tasks run."""
+    p.add_argument("--workers", type=int, default=None, metavar="W",
+                   help="tasks run at once on a local Dask cluster of W worker processes (default: one a "
+                        "core; 1: in this process, without Dask)")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="a running Dask cluster's scheduler, tcp://host:8786 (default: a local cluster)")
+
+
+def add_study_flags(p, kind: str) -> None:
+    p.add_argument("problem", help="a registered problem or path/to/problem.py[:factory]")
+    p.add_argument("--N", type=int, default=None, help="ring size (default: the problem's)")
+    p.add_argument("--period", type=float, default=None, help="period T (default: the problem's)")
+    add_engine_flags(p)
+    p.add_argument("--out", type=Path, default=None,
+                   help=f"the study's directory: new or empty, or a stopped study's with --resume; created if "
+                        f"missing, its parent must exist (default ./PROBLEM-{kind})")
+    p.add_argument("--resume", action="store_true",
+                   help="complete the study in --out (same settings), recomputing no finished task")
+    p.add_argument("--no-figure", action="store_true", help="write no figure (default: one PNG in --out)")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout (default: text)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr (default: one)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``periodic-ocp`` parser: one subcommand per command."""
     p = argparse.ArgumentParser(prog="periodic-ocp", description=(
         "Optimal limit-cycle control as Gaussian inference on a ring (Tassa, Erez and Todorov)."))
     sub = p.add_subparsers(dest="command", required=True)
-    for add in (_add_solve, _add_simulate, _add_lmdp, _add_compare, _add_plot):
+    for add in (_add_solve, _add_simulate, _add_sweep, _add_multistart, _add_lmdp, _add_compare, _add_plot):
         add(sub)
     return p
 
@@ -206,3 +265,29 @@ def _add_plot(sub) -> None:
     f.add_argument("--problem", type=Path, default=None, metavar="PATH",
                    help="as for simulate: the problem file of a result of a file problem (default: none)")
     f.add_argument("--json", action="store_true", help="print one JSON object on stdout (default: text)")
+
+
+def _add_sweep(sub) -> None:
+    w = sub.add_parser("sweep", help="solve over a grid of runtime parameters (and seeds), each point of a chain "
+                                     "from its neighbour, on Dask workers: a table and a figure")
+    w.add_argument("--param", type=swept_values, action="append", default=[], metavar="NAME=LO:HI:K",
+                   help="a swept runtime parameter, K values from LO to HI (or NAME=V1,V2,...); NAME=VALUE "
+                        "sets a factory parameter for the whole study (repeatable)")
+    w.add_argument("--chain", default=None, metavar="NAME",
+                   help="along this swept parameter each point starts from its converged neighbour "
+                        "(default: none, every point from the problem's guess)")
+    w.add_argument("--anchor", type=float, action="append", default=None, metavar="VALUE",
+                   help="with --chain: a value where a chain starts from the guess (repeatable; default: the "
+                        "value nearest the problem's own)")
+    w.add_argument("--seeds", type=seeds_type, default=[0], metavar="S",
+                   help="the guess's seeds: S (0 .. S-1) or a list 0,3,7; every point for each (default 0)")
+    add_study_flags(w, "sweep")
+
+
+def _add_multistart(sub) -> None:
+    m = sub.add_parser("multistart", help="solve from K seeded starts on Dask workers, then the distinct cycles "
+                                          "they reached, their counts and stability")
+    m.add_argument("--starts", type=int, default=16, metavar="K", help="seeded starts 0 .. K-1 (default 16)")
+    m.add_argument("--param", type=param_type, action="append", default=[], metavar="NAME=VALUE",
+                   help="a parameter of the problem factory (repeatable; default: none)")
+    add_study_flags(m, "multistart")

@@ -10,7 +10,9 @@ cannot be created or written gives uncompiled evaluation (the caller's choice) a
 One library is built by one process at a time, whatever the number of processes sharing the
 cache: each build holds the library's lock file ``NAME_KEY.so.lock`` (:func:`build_lock`, an
 ``flock`` that the kernel releases when its holder dies), and a build that had to wait finds the
-library in place and uses it instead of compiling it again.
+library in place and uses it instead of compiling it again. Every compile that lands appends a
+line to the cache's ``compile-log.jsonl`` (:func:`log_compile`: library, host, process, time),
+so how often each library was compiled, by whom, can be counted afterwards (:func:`compile_log`).
 """
 
 from __future__ import annotations
@@ -18,16 +20,40 @@ from __future__ import annotations
 import contextlib
 import fcntl
 import hashlib
+import json
 import logging
 import os
 import shutil
+import socket
 import threading
+import time
 from pathlib import Path
 from typing import Iterator, Optional
 
 log = logging.getLogger("periodic_ocp.codegen")
 
 _WARNED: set = set()  # the unusable cache directories already warned about in this process
+COMPILE_LOG = "compile-log.jsonl"
+
+
+def log_compile(lib: Path) -> None:
+    """Append the compile of ``lib`` to its cache directory's :data:`COMPILE_LOG`: one JSON line
+    (``library``, ``host``, ``pid``, ``time``), written with one append, which the kernel does
+    not interleave with another process's."""
+    line = json.dumps(dict(library=lib.name, host=socket.gethostname(), pid=os.getpid(), time=time.time())) + "\n"
+    try:
+        with open(lib.parent / COMPILE_LOG, "a", encoding="utf-8") as fh:
+            fh.write(line)
+    except OSError as exc:  # the count is a record, not the cache: the library stands without it
+        log.warning("could not record the compile of %s in %s (%s)", lib.name, COMPILE_LOG, exc)
+
+
+def compile_log(directory: Path) -> list:
+    """The compiles recorded in cache ``directory`` (:func:`log_compile`), oldest first; [] when none."""
+    path = Path(directory) / COMPILE_LOG
+    if not path.is_file():
+        return []
+    return [json.loads(line) for line in path.read_text(encoding="utf-8").splitlines() if line.strip()]
 
 
 def digest_path(lib: Path) -> Path:

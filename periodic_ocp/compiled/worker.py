@@ -31,9 +31,9 @@ import tempfile
 from pathlib import Path
 
 if __package__:
-    from .integrity import build_lock, trusted, write_digest, write_record
+    from .integrity import build_lock, log_compile, trusted, write_digest, write_record
 else:  # run by path, as compiles run it: importing the package first would cost a second or two
-    from integrity import build_lock, trusted, write_digest, write_record
+    from integrity import build_lock, log_compile, trusted, write_digest, write_record
 
 
 def lower_priority(nice: int) -> None:
@@ -65,6 +65,7 @@ def build(spec: dict) -> str:
                 outcome = "reused"
             else:
                 _compile(spec, Path(tmp) / src.name, lib)
+                log_compile(lib)
                 outcome = "compiled"
             if spec.get("memo"):
                 write_record(Path(spec["memo"]), spec["key"])

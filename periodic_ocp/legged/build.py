@@ -233,6 +233,7 @@ def build(spec: LeggedSpec, params: Optional[Mapping] = None, speed: Optional[fl
         state_names=robot.state_names, N=spec.N, period=spec.period, initial_guess=initial_guess, closure_P=P,
         params=describe(spec) if params is None else dict(params), fall_test=fall, metrics=metrics,
     )
-    plan = SolvePlan(options=SOLVER_DEFAULTS, recipe=contact_recipe(contact_s))
+    plan = SolvePlan(options=SOLVER_DEFAULTS, recipe=contact_recipe(contact_s),
+                     warm_recipe=contact_recipe(contact_s, homotopy=False))
     metrics.legged = Legged(spec, robot, problem, plan, standing, leg, standing_height, fall_frame, fns)
     return metrics.legged

@@ -9,6 +9,7 @@ their only (optional) arguments, and builds the robot once for the two.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from typing import Callable, Optional
 
@@ -40,7 +41,7 @@ def problem_module(spec: LeggedSpec) -> tuple[Callable[..., Problem], Callable[.
     def solve_plan(speed: Optional[float] = None, contact_s: Optional[float] = None) -> SolvePlan:
         """The legged builder's plan for ``make_problem(speed, contact_s)``."""
         plan = legged(*checked(speed, contact_s)).plan
-        return SolvePlan(options=plan.options, recipe=plan.recipe, compare=plan.compare, factory=make_problem)
+        return dataclasses.replace(plan, factory=make_problem)
 
     legged(None, None)  # a wrong spec fails when the file is loaded, naming the field
     return make_problem, solve_plan

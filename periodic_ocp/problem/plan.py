@@ -63,6 +63,9 @@ class SolvePlan:
     recipe: the stages of a staged solve (:class:`RecipeStage`, or ``(label, options)`` /
         ``(label, options, params)`` tuples, converted), for problems one continuation cannot
         carry. The last stage must solve the problem itself (no params). Empty: one solve.
+    warm_recipe: the stages of a solve that starts from a converged cycle of a neighbouring
+        problem (a sweep's warm start, :mod:`periodic_ocp.studies.sweep`), as ``recipe``. Empty:
+        the recipe's last stage alone (a plan without a recipe: one solve).
     compare: defaults of :func:`periodic_ocp.studies.compare.compare`'s keyword settings (a setting the
         caller gives wins).
     factory: the problem's factory ``factory(**params) -> Problem``, needed by recipe stages
@@ -71,6 +74,7 @@ class SolvePlan:
 
     options: Mapping[str, Any] = dataclasses.field(default_factory=dict)
     recipe: tuple = ()
+    warm_recipe: tuple = ()
     compare: Mapping[str, Any] = dataclasses.field(default_factory=dict)
     factory: Optional[Callable[..., Problem]] = dataclasses.field(default=None, repr=False, compare=False)
 
@@ -84,18 +88,30 @@ class SolvePlan:
         object.__setattr__(self, "compare", dict(self.compare))
         if self.factory is not None and not callable(self.factory):
             raise InputError("factory", "must be callable as factory(**params) -> Problem")
-        if isinstance(self.recipe, (str, bytes, Mapping)) or not hasattr(self.recipe, "__iter__"):
-            raise InputError("recipe", "must be a sequence of stages")
-        stages = tuple(_as_stage(k, stage) for k, stage in enumerate(self.recipe))
+        for field in ("recipe", "warm_recipe"):
+            object.__setattr__(self, field, self._checked_stages(field))
+
+    def _checked_stages(self, field: str) -> tuple:
+        """``recipe`` or ``warm_recipe`` as a tuple of :class:`RecipeStage`, validated."""
+        value = getattr(self, field)
+        if isinstance(value, (str, bytes, Mapping)) or not hasattr(value, "__iter__"):
+            raise InputError(field, "must be a sequence of stages")
+        stages = tuple(_as_stage(k, stage) for k, stage in enumerate(value))
         for k, stage in enumerate(stages):
             try:
                 Options.from_mapping(self.stage_options(stage))
             except InputError as e:
-                raise InputError("recipe", f"stage {k} ({stage.label!r}): {e}") from None
+                raise InputError(field, f"stage {k} ({stage.label!r}): {e}") from None
         if stages and stages[-1].params:
-            raise InputError("recipe", f"the last stage ({stages[-1].label!r}) must solve the problem "
-                                       "itself, not a variant with other params")
-        object.__setattr__(self, "recipe", stages)
+            raise InputError(field, f"the last stage ({stages[-1].label!r}) must solve the problem "
+                                    "itself, not a variant with other params")
+        return stages
+
+    def warm_plan(self) -> "SolvePlan":
+        """The plan of a solve from a neighbouring problem's converged cycle: this plan with
+        ``warm_recipe`` as its recipe, or the recipe's last stage alone when there is none."""
+        stages = self.warm_recipe or self.recipe[-1:]
+        return dataclasses.replace(self, recipe=stages, warm_recipe=())
 
     def stage_options(self, stage: RecipeStage) -> dict:
         """The option values of ``stage``: ``{**self.options, **stage.options}``."""

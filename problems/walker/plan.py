@@ -65,5 +65,5 @@ def solve_plan(**params) -> SolvePlan:
         raise InputError("param", f"{exc}; solve_plan takes make_problem's parameters") from None
     contact_s = bound.arguments.get("contact_s")
     contact_s = positive_float("contact_s", 0.3 if contact_s is None else contact_s)
-    return SolvePlan(options=SOLVER_DEFAULTS, recipe=gait_recipe(contact_s), compare=COMPARE_SETTINGS,
-                     factory=make_problem)
+    return SolvePlan(options=SOLVER_DEFAULTS, recipe=gait_recipe(contact_s), warm_recipe=gait_recipe(contact_s, homotopy=False),
+                     compare=COMPARE_SETTINGS, factory=make_problem)
