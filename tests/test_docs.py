@@ -26,7 +26,7 @@ NOTEBOOKS = ("oscillator", "walker", "solo8", "legged_figures", "rotation", "com
 # the index's four toctree captions and the pages each lists
 PARTS = {
     "Tutorial": ("tutorial",) + tuple(f"notebooks/{name}" for name in NOTEBOOKS),
-    "How-to guides": ("write-a-problem", "runtime-parameters", "legged", "winding", "free-period", "recipes",
+    "How-to guides": ("write-a-problem", "runtime-parameters", "legged", "winding", "free-period", "studies", "recipes",
                       "compile-cache", "comparisons", "result-files"),
     "Reference": ("api", "cli", "options", "result-format", "statuses", "problems", "architecture", "results"),
     "Explanation": ("method", "gains", "policies", "singular-noise"),

@@ -138,11 +138,11 @@ def _stable(frame: pd.DataFrame) -> pd.DataFrame:
 
 def test_ctrl_c_then_resume_gives_the_undisturbed_table_recomputing_nothing_done(problem_file, tmp_path):
     whole = tmp_path / "whole"
-    run = run_cli("sweep", problem_file, "--param", "c_x=3.0:4.5:7", "--chain", "c_x",
+    run = run_cli("sweep", problem_file, "--param", "c_x=3.0:4.5:25", "--chain", "c_x",
                   "--workers", "1", "--out", whole, "--no-figure", "--no-progress")
     assert run.returncode == 0, run.stderr
     stopped = tmp_path / "stopped"
-    args = [sys.executable, "-m", "periodic_ocp.cli", "sweep", str(problem_file), "--param", "c_x=3.0:4.5:7",
+    args = [sys.executable, "-m", "periodic_ocp.cli", "sweep", str(problem_file), "--param", "c_x=3.0:4.5:25",
             "--chain", "c_x", "--workers", "1", "--out", str(stopped), "--no-figure",
             "--no-progress"]
     proc = subprocess.Popen(args, env=source_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -153,11 +153,11 @@ def test_ctrl_c_then_resume_gives_the_undisturbed_table_recomputing_nothing_done
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
     done = len(list((stopped / "tasks").glob("*.json")))
-    assert 2 <= done < 7
-    resumed = run_cli("sweep", problem_file, "--param", "c_x=3.0:4.5:7", "--chain", "c_x",
+    assert 2 <= done < 25
+    resumed = run_cli("sweep", problem_file, "--param", "c_x=3.0:4.5:25", "--chain", "c_x",
                       "--workers", "1", "--out", stopped, "--resume", "--no-figure", "--no-progress")
     assert resumed.returncode == 0, resumed.stderr
-    assert study_progress(stopped) == dict(tasks=7, computed=7 - done, reused=done)
+    assert study_progress(stopped) == dict(tasks=25, computed=25 - done, reused=done)
     pd.testing.assert_frame_equal(_stable(read_table(stopped)), _stable(read_table(whole)))
 
 

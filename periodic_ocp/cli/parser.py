@@ -92,7 +92,8 @@ def add_study_flags(p, kind: str) -> None:
                    help=f"the study's directory: new or empty, or a stopped study's with --resume; created if "
                         f"missing, its parent must exist (default ./PROBLEM-{kind})")
     p.add_argument("--resume", action="store_true",
-                   help="complete the study in --out (same settings), recomputing no finished task")
+                   help="complete the study in --out (same settings), recomputing no finished task (default: "
+                        "a new study)")
     p.add_argument("--no-figure", action="store_true", help="write no figure (default: one PNG in --out)")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout (default: text)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr (default: one)")
@@ -272,7 +273,8 @@ def _add_sweep(sub) -> None:
                                      "from its neighbour, on Dask workers: a table and a figure")
     w.add_argument("--param", type=swept_values, action="append", default=[], metavar="NAME=LO:HI:K",
                    help="a swept runtime parameter, K values from LO to HI (or NAME=V1,V2,...); NAME=VALUE "
-                        "sets a factory parameter for the whole study (repeatable)")
+                        "sets a factory parameter for the whole study (repeatable; default: none, give one "
+                        "swept parameter at least)")
     w.add_argument("--chain", default=None, metavar="NAME",
                    help="along this swept parameter each point starts from its converged neighbour "
                         "(default: none, every point from the problem's guess)")
