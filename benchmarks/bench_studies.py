@@ -6,7 +6,11 @@ Cases (``python -m benchmarks.bench_studies [oscillator|pendulum|walker ...]``, 
 1. ``oscillator``: a 32-start multistart of the paper's oscillator;
 2. ``pendulum``: the double pendulum's 16-start multistart (its distinct cycles and counts);
 3. ``walker``: a 9-point speed sweep 1.6 to 2.4 m/s, chained, with one anchor (2.0, the
-   problem's own speed: one chain each way) and with two (1.8 and 2.2: four chains).
+   problem's own speed: one chain each way) and with two (1.8 and 2.2: four chains);
+4. ``receding``: 20 rollouts of the walker's receding-horizon policy (a plan every step of every
+   rollout), sharded over the workers;
+5. ``memory``: 100,000 rollouts of the oscillator on two workers, the resident memory of every
+   process (this one, the workers, the nannies) sampled every 0.1 s, its peak summed over them.
 
 Each parallel run is on a running two-worker ``LocalCluster`` (the study given its scheduler's
 address) after a warm-up study there, as the serial runs follow a warm-up in this process, so
@@ -19,13 +23,19 @@ to 1e-12 relative, status, iterations and start the same. Writes
 
 from __future__ import annotations
 
+import json
 import sys
+import threading
 import time
+
+import numpy as np
 
 from distributed import Client, LocalCluster
 
-from benchmarks.harness import measure, write_results
+from benchmarks.harness import RESULTS_DIR, measure, write_results
+from periodic_ocp import load_plan, load_problem, simulate_result, solve
 from periodic_ocp.studies.multistart import multistart
+from periodic_ocp.studies.rollout_batches import simulate_rollouts
 from periodic_ocp.studies.sweep import sweep
 
 SPEEDS = [round(1.6 + 0.1 * k, 10) for k in range(9)]
@@ -75,8 +85,76 @@ def compare(label: str, study, address: str, repeat: int, serial_repeat: int, wa
     return out
 
 
+def same_rollouts(a, b) -> bool:
+    return (np.array_equal(a.per_rollout, b.per_rollout) and np.array_equal(a.fate, b.fate)
+            and a.closed_loop_rate == b.closed_loop_rate and a.closed_loop_stderr == b.closed_loop_stderr)
+
+
+def receding(address: str, steps: int = 100, rollouts: int = 20) -> dict:
+    """The walker's receding-horizon policy, ``rollouts`` rollouts of ``steps`` steps: the serial
+    path (one run in this process, one thread, as a worker runs) against the shards on the
+    cluster at ``address``."""
+    problem, plan = load_problem("walker"), load_plan("walker")
+    from periodic_ocp.solver.recipe import solve_recipe
+    result, _ = solve_recipe(problem, plan)
+    # 3 % of the model's noise: where the receding policy kept 10 of 10 walking (docs/solo8.md);
+    # under the model's own noise every rollout falls within a few steps
+    settings = dict(steps=steps, seed=3, noise_scale=0.03, policy_options=dict(horizon=20, iterations=3))
+    t0 = time.perf_counter()
+    one = simulate_rollouts(result, problem, "receding", rollouts=rollouts, workers=1, progress=False,
+                            **settings).extra["rollouts"]
+    serial_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    study = simulate_rollouts(result, problem, "receding", rollouts=rollouts, scheduler=address, progress=False,
+                              shard=rollouts // 4, **settings)
+    parallel_s = time.perf_counter() - t0
+    out = dict(steps=steps, rollouts=rollouts, serial_s=serial_s, parallel_s=parallel_s, speedup=serial_s / parallel_s,
+               identical=same_rollouts(one, study.extra["rollouts"]), fates=one.summary()["fates"],
+               closed_loop_rate=one.closed_loop_rate)
+    print(f"walker receding: {out['speedup']:.2f}x ({serial_s:.1f} s against {parallel_s:.1f} s); "
+          f"identical {out['identical']}", flush=True)
+    return out
+
+
+def memory(rollouts: int = 100_000, steps: int = 500) -> dict:
+    """Peak resident memory, summed over every process of the study, of ``rollouts`` oscillator
+    rollouts on two workers (shards of at most 5,000)."""
+    import psutil
+
+    problem = load_problem("oscillator")
+    result = solve(problem, seed=0, plan=load_plan("oscillator"))
+    me, peak, done = psutil.Process(), [0], threading.Event()
+
+    def sample():
+        while not done.is_set():
+            total = 0
+            for p in [me, *me.children(recursive=True)]:
+                try:
+                    total += p.memory_info().rss
+                except psutil.Error:  # a process that ended between the listing and the reading
+                    pass
+            peak[0] = max(peak[0], total)
+            time.sleep(0.1)
+
+    watcher = threading.Thread(target=sample, daemon=True)
+    watcher.start()
+    t0 = time.perf_counter()
+    study = simulate_rollouts(result, problem, "nearest", rollouts=rollouts, steps=steps, seed=1, workers=2,
+                              progress=False, log=lambda s: None)
+    seconds = time.perf_counter() - t0
+    done.set()
+    watcher.join()
+    roll = study.extra["rollouts"]
+    out = dict(rollouts=rollouts, steps=steps, shards=len(study.rows), seconds=seconds, peak_rss_bytes=peak[0],
+               peak_rss_gb=peak[0] / 1e9, fates=roll.summary()["fates"], closed_loop_rate=roll.closed_loop_rate,
+               closed_loop_stderr=roll.closed_loop_stderr)
+    print(f"100k rollouts: peak {out['peak_rss_gb']:.3f} GB over all processes, {seconds:.1f} s", flush=True)
+    return out
+
+
 def main(cases) -> None:
-    results = {}
+    path = RESULTS_DIR / "studies.json"
+    results = json.loads(path.read_text())["results"] if path.exists() else {}  # the cases not rerun stay
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0") as cluster, \
             Client(cluster):
         address = cluster.scheduler_address
@@ -96,9 +174,13 @@ def main(cases) -> None:
                     lambda a=anchors, **kw: sweep("walker", {"speed": SPEEDS}, chain="speed", anchors=a,
                                                   progress=False, log=lambda s: None, **kw),
                     address, repeat=1, serial_repeat=1, warmup=0, own_cluster=False)
+        if "receding" in cases:
+            results["walker_receding_20_rollouts"] = receding(address)
+    if "memory" in cases:
+        results["oscillator_100k_rollouts_memory"] = memory()
     path = write_results("studies", results)
     print(f"wrote {path}")
 
 
 if __name__ == "__main__":
-    main(sys.argv[1:] or ["oscillator", "pendulum", "walker"])
+    main(sys.argv[1:] or ["oscillator", "pendulum", "walker", "receding", "memory"])

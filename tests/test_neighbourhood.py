@@ -146,7 +146,9 @@ def test_a_control_that_blows_up_ends_its_rollout_at_the_state_that_made_it():
     def policy(X, k):
         U = np.zeros((X.shape[0], 1))
         if k == 5:
-            U[0] = 1e9
+            # beyond the default control limit (1e8), within the looser one; the state it makes,
+            # h u = 5e7, stays below the state's limit (1e8) whatever the noise draws
+            U[0] = 5e8
         if k == 7:
             U[1] = np.nan
         return U

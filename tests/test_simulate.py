@@ -22,8 +22,9 @@ def zero_policy(X, k):
 def test_one_step_is_euler_maruyama():
     p = ou_problem()
     roll = simulate(p, zero_policy, np.array([0.5]), steps=1, h=0.1, rollouts=3, seed=7)
-    w = np.random.default_rng(7).standard_normal((3, 1))
-    expect = 0.5 + 0.1 * (-0.5) + np.sqrt(0.1) * 0.8 * w[:, 0]
+    # rollout r's noise is its own stream (periodic_ocp.simulation.noise)
+    w = np.array([np.random.default_rng(np.random.SeedSequence(7, spawn_key=(r,))).standard_normal() for r in range(3)])
+    expect = 0.5 + 0.1 * (-0.5) + np.sqrt(0.1) * 0.8 * w
     assert np.allclose(roll.states[1, :, 0], expect)
 
 

@@ -89,12 +89,11 @@ def test_the_rotor_keeps_turning_and_the_turns_are_counted(rotor_pair, policy):
     advance = (roll.states[-1, :, 0] - roll.states[100, :, 0]) / (2900 * result.h)
     assert roll.rotation_rate["theta"] == pytest.approx(advance.mean(), rel=1e-12)
     assert roll.states[-1, :, 0].min() > 60 * TURN  # unwrapped: the turns add up
-    if policy != "clock":
-        assert roll.rotation_rate["theta"] == pytest.approx(TURN / result.period, rel=0.03)
-    else:  # the clock's error is modulo the turn: a rollout may slip whole turns, never part of one
-        node = result.means[3000 % result.N, 0]
-        offset = (roll.states[-1, :, 0] - node) / TURN
-        assert np.all(np.abs(offset - np.round(offset)) < 0.25), offset
+    # one turn per period on average. The clock law does not lock the rotor's phase under the
+    # model's noise: the lag behind the clock's node, averaged over the last period, diffuses
+    # (seeds 0-9, 60 rollouts of 3000 steps: up to 0.36 of a turn, 0.42 with the former single
+    # noise stream), so its rate scatters more (1 to 3 %) and no bound on the lag is claimed
+    assert roll.rotation_rate["theta"] == pytest.approx(TURN / result.period, rel=0.03)
 
 
 def test_the_cli_simulates_a_winding_result(tmp_path):

@@ -205,6 +205,19 @@ def _add_simulate(sub) -> None:
                    help="the problem file that a result of a file problem was solved with (checked "
                         "against the SHA-256 the result records); results of registered problems need none "
                         "(default: none)")
+    m.add_argument("--workers", type=int, default=None, metavar="W",
+                   help="shard the rollouts over a local Dask cluster of W worker processes (the same numbers "
+                        "to the last digit; default: this process, one run)")
+    m.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="shard the rollouts over a running Dask cluster, tcp://host:8786 (default: none)")
+    m.add_argument("--shard", type=int, default=None, metavar="R",
+                   help="with workers: rollouts a task (default: one shard a worker, at most 5000)")
+    m.add_argument("--out", type=Path, default=None, metavar="DIR",
+                   help="a study directory for the shards' records and the table (new or empty; default: "
+                        "none, kept in memory)")
+    m.add_argument("--resume", action="store_true",
+                   help="with --out: complete a stopped simulation there, recomputing no finished shard "
+                        "(default: a new one)")
 
 
 def _add_lmdp(sub) -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import sys
 
 import numpy as np
 
@@ -13,6 +14,7 @@ from ..results.file_format import check_out_path
 from ..results.provenance import check_result_source
 from ..results.result import RingResult
 from ..simulation.simulate import simulate_result
+from ..studies.rollout_batches import simulate_rollouts
 from ..validation import validate_seed
 
 
@@ -58,13 +60,12 @@ def simulate_command(args) -> int:
         flag = "--horizon" if args.horizon is not None else "--plan-iterations"
         raise InputError(flag, f"only applies with --policy receding (the {args.policy} policy does not plan)")
     problem = result_problem(result, args.problem)
-    roll = simulate_result(result, problem, args.policy, steps=args.steps, rollouts=args.rollouts,
-                           seed=args.seed, gains=args.gains, burn_in=args.burn_in, progress=args.progress,
-                           integrator=args.integrator, substeps=args.substeps, record_every=record_every,
-                           states_path=args.states, neighbourhood=args.neighbourhood or None,
-                           neighbourhood_steps=args.neighbourhood_steps, policy_options=options,
-                           noise_scale=args.noise_scale)
+    roll, study = _rollouts(args, result, problem, options, record_every)
     summary = roll.summary()
+    if study is not None:
+        summary.update(study=dict(directory=str(study.directory) if study.directory else None, files=list(study.table),
+                                  shards=len(study.rows), computed=study.computed, reused=study.reused,
+                                  engine=study.engine, workers=study.workers))
     summary.pop("h")
     summary.update(gains=args.gains, integrator=args.integrator, substeps=args.substeps,
                    neighbourhood=args.neighbourhood or None,
@@ -73,6 +74,30 @@ def simulate_command(args) -> int:
     gait = gait_lines(problem, result, summary, heading="gait of the ring's mean cycle, not of the rollouts")
     emit(args, summary, text + ("\n" + gait.rstrip("\n") if gait else ""))
     return EXIT_NOT_CONVERGED if np.all(roll.fate != "ok") else EXIT_OK
+
+
+def _rollouts(args, result, problem, options: dict, record_every: int):
+    """``(Rollouts, None)`` of one run in this process, or with ``--workers``, ``--scheduler`` or
+    ``--out`` ``(Rollouts, StudyResult)`` of the rollouts sharded over workers
+    (:func:`periodic_ocp.studies.rollout_batches.simulate_rollouts`: the same numbers)."""
+    settings = dict(steps=args.steps, seed=args.seed, gains=args.gains, burn_in=args.burn_in,
+                    integrator=args.integrator, substeps=args.substeps, neighbourhood=args.neighbourhood or None,
+                    neighbourhood_steps=args.neighbourhood_steps, policy_options=options, noise_scale=args.noise_scale)
+    sharded = args.workers is not None or args.scheduler is not None or args.out is not None
+    if not sharded:
+        if args.resume or args.shard is not None:
+            raise InputError("--resume" if args.resume else "--shard", "applies to a sharded simulation: give --out "
+                                                                       "DIR (and --workers or --scheduler)")
+        return simulate_result(result, problem, args.policy, rollouts=args.rollouts, progress=args.progress,
+                               record_every=record_every, states_path=args.states, **settings), None
+    if args.states is not None:
+        raise InputError("--states", "is not gathered across workers: simulate in one process (no --workers, "
+                                     "--scheduler or --out) to write the states")
+    study = simulate_rollouts(result, problem, args.policy, rollouts=args.rollouts, shard=args.shard,
+                              problem_path=args.problem, out=args.out, resume=args.resume,
+                              workers=args.workers, scheduler=args.scheduler, progress=args.progress,
+                              log=lambda line: print(line, file=sys.stderr, flush=True), **settings)
+    return study.extra["rollouts"], study
 
 
 def _report(args, result, problem, roll, summary: dict, record_every: int) -> str:

@@ -91,47 +91,50 @@ class Graph:
 
 class Engine:
     """Runs a :class:`Graph`. ``workers``: how many tasks can run at once; ``kind``: ``"in
-    process"``, ``"local cluster"`` or ``"cluster"``; ``address``: the scheduler's, else ""."""
+    process"``, ``"local cluster"`` or ``"cluster"``; ``address``: the scheduler's, else "";
+    ``task_threads``: the threads a task may use for the ring's own threaded evaluation (the
+    ``threads`` option): 0 (automatic, one a core) in process, where a task has the machine to
+    itself, 1 on a Dask worker, which is one core of a machine that runs others beside it."""
 
     workers: int = 1
     kind: str = "in process"
     address: str = ""
+    task_threads: int = 0
 
     def share(self, value):
         """A handle for a value many tasks take (a problem's source, a ring result): sent to
         the workers once, not with every task. Pass the handle as a task argument."""
         return value
 
-    def run(self, graph: Graph, known: Mapping[str, Any], on_done: Callable[[str, Any], None],
-            progress: Optional[Callable[[], None]] = None) -> dict:
+    def run(self, graph: Graph, known: Mapping[str, Any], on_done: Callable[[str, Any], None]) -> dict:
         """Run every task of ``graph`` whose key is not in ``known`` (results of an earlier run,
         given to the tasks that need them); ``on_done(key, result)`` in this process as each
-        task finishes, then ``progress()``. Returns ``{key: result}`` of every task. A task
-        that raises stops the run (the tasks not yet finished are cancelled) with its error."""
+        task finishes. Returns ``{key: result}`` of every task. A task that raises stops the run
+        (the tasks not yet finished are cancelled) with its error."""
         raise NotImplementedError
 
 
 class InProcess(Engine):
     """The tasks one after another in this process, in the graph's order (``workers=1``)."""
 
-    def run(self, graph, known, on_done, progress=None) -> dict:
+    def run(self, graph, known, on_done) -> dict:
         from threadpoolctl import threadpool_limits  # lazy: it scans the loaded libraries
 
         results = dict(known)
-        for task in graph:
-            if task.key in results:
-                continue
-            with threadpool_limits(limits=1):  # as a Dask worker runs: one thread (module docstring)
+        with threadpool_limits(limits=1):  # as a Dask worker runs: one thread (module docstring)
+            for task in graph:
+                if task.key in results:
+                    continue
                 value = task.fn(*(results[k] for k in task.needs), *task.args, **task.kwargs)
-            results[task.key] = value
-            on_done(task.key, value)
-            if progress is not None:
-                progress()
+                results[task.key] = value
+                on_done(task.key, value)
         return results
 
 
 class DaskEngine(Engine):
     """The tasks on a Dask cluster through ``client``; results come back as they finish."""
+
+    task_threads = 1
 
     def __init__(self, client, kind: str, address: str):
         self.client, self.kind, self.address = client, kind, address
@@ -140,7 +143,7 @@ class DaskEngine(Engine):
     def share(self, value):
         return self.client.scatter(value, broadcast=True, hash=False)
 
-    def run(self, graph, known, on_done, progress=None) -> dict:
+    def run(self, graph, known, on_done) -> dict:
         from distributed import as_completed
 
         run_id = secrets.token_hex(4)  # a rerun of the same study must not meet the old keys
@@ -158,8 +161,6 @@ class DaskEngine(Engine):
                 key = keys[future.key]
                 results[key] = value
                 on_done(key, value)
-                if progress is not None:
-                    progress()
         finally:
             self.client.cancel([f for f in futures.values() if not f.done()])
         return results

@@ -93,13 +93,24 @@ def _quadratic_forms(Lam: np.ndarray, means: np.ndarray, turns=None):
     N, n = means.shape
     if turns is not None and np.any(turns):
         return lambda X: _forms_of(_wrapped_differences(X, means, turns), Lam)
-    quad = Lam.reshape(N, n * n).T                      # (n^2, N)
-    lin = -2 * np.einsum("nij,nj->ni", Lam, means).T    # (n, N)
+    iu, ju = np.triu_indices(n)
+    # the form's coefficients of x_i x_j (i <= j, the symmetric part counted twice off the
+    # diagonal), of x_i, and its constant, stacked: (n (n + 1) / 2 + n + 1, N)
+    quad = (Lam + np.swapaxes(Lam, 1, 2))[:, iu, ju] / np.where(iu == ju, 2.0, 1.0)
+    lin = -2 * np.einsum("nij,nj->ni", Lam, means)
     const = np.einsum("ni,nij,nj->n", means, Lam, means)
+    coef = np.ascontiguousarray(np.concatenate([quad, lin, const[:, None]], axis=1).T)
 
     def forms(X: np.ndarray) -> np.ndarray:
-        XX = np.einsum("ri,rj->rij", X, X).reshape(X.shape[0], n * n)
-        return XX @ quad + X @ lin + const[None, :]     # (R, N)
+        R = X.shape[0]
+        terms = np.empty((R, coef.shape[0]))
+        terms[:, :iu.size] = X[:, iu] * X[:, ju]
+        terms[:, iu.size:iu.size + n] = X
+        terms[:, -1] = 1.0
+        # a product per row (a stack of vector-matrix products), not one matrix product: BLAS
+        # sums a row's terms in an order that depends on the number of rows, and a rollout's
+        # control must not depend on which rollouts share its batch
+        return np.matmul(terms[:, None, :], coef)[:, 0]  # (R, N)
 
     return forms
 
@@ -202,9 +213,9 @@ class MixturePolicy:
             step = self.law.next_means - self.law.means
             parts = step[None] + np.einsum("nij,rnj->rni", self.law.gains, D) - D
             return self.law.controls(X, X + np.einsum("rn,rni->ri", W, parts))
-        W = self.weights(X)
-        Kbar = (W @ self._K).reshape(R, n, n)
-        target = np.einsum("rij,rj->ri", Kbar, X) + W @ self._b
+        W = self.weights(X)[:, None, :]  # (R, 1, N): a product per row, as in _quadratic_forms
+        Kbar = np.matmul(W, self._K)[:, 0].reshape(R, n, n)
+        target = np.einsum("rij,rj->ri", Kbar, X) + np.matmul(W, self._b)[:, 0]
         return self.law.controls(X, target)
 
 

@@ -6,9 +6,11 @@ from __future__ import annotations
 
 import dataclasses
 import warnings
-from typing import Optional
+from typing import Optional, Sequence
 
 import numpy as np
+
+from ..errors import InputError
 
 
 @dataclasses.dataclass(frozen=True)
@@ -39,6 +41,16 @@ class Rollouts:
     steps >= burn_in, averaged over the ``"ok"`` rollouts (nan when none): the states are kept
     unwrapped, so turns add up. Neither adds to the cost sums after that step, each has
     ``per_rollout`` inf, and the rates average the ``"ok"`` rollouts only (inf when there are none).
+
+    seed: the seed of the rollouts' noise streams (:mod:`periodic_ocp.simulation.noise`; a run
+    given none records the fresh entropy it drew, an int, which reproduces it); first_rollout:
+    the global index of the first of these rollouts (rollout r's noise is stream
+    ``first_rollout + r``: a shard of a larger batch). The per-rollout quantities that the rates
+    are reduced from, so that shards combine (:func:`combine_rollouts`) to the numbers of one run:
+    ``per_rollout``; state_per_rollout: (R,) each rollout's state-cost rate, inf for a fallen or
+    diverged one; rotation_per_rollout: ``{name: (R,)}`` each rollout's advance per unit time of
+    each winding coordinate, nan for a fallen or diverged one. Both None in a Rollouts built by
+    hand without them (it does not combine).
     """
 
     policy: str
@@ -61,6 +73,9 @@ class Rollouts:
     fallen: Optional[np.ndarray] = None
     diverged_why: Optional[np.ndarray] = None
     rotation_rate: Optional[dict] = None
+    first_rollout: int = 0
+    state_per_rollout: Optional[np.ndarray] = None
+    rotation_per_rollout: Optional[dict] = None
 
     def __post_init__(self):
         # built without fates (only diverged known): every other rollout ran to the end
@@ -108,15 +123,106 @@ class Rollouts:
                     fallen=int(self.fallen.sum()), fates=fates, diverged_why=why, rotation_rate=rates)
 
 
-def rollout_rates(total: np.ndarray, q_total: np.ndarray, alive: np.ndarray, count: int):
-    """``(per_rollout (R,), rate, stderr, state rate)`` from the summed costs (R,) over ``count``
-    steps; a fallen or diverged rollout's own rate is inf, and with none alive the rates are inf."""
-    per = total / count
-    per = np.where(alive, per, np.inf)  # a fallen or diverged rollout has no finite average cost
+
+def per_rollout_rates(total: np.ndarray, q_total: np.ndarray, alive: np.ndarray, count: int):
+    """Each rollout's cost rate and state-cost rate ``(per (R,), state_per (R,))`` from its summed
+    costs (R,) over ``count`` steps; inf for a fallen or diverged rollout (not ``alive``), which has
+    no finite average cost."""
+    per = np.where(alive, total / count, np.inf)
+    state_per = np.where(alive, q_total / count, np.inf)
+    return per, state_per
+
+
+def rollouts_from(*, policy: str, steps: int, h: float, burn_in: int, seed, first_rollout: int, states,
+                  states_path, per_rollout: np.ndarray, state_per_rollout: np.ndarray, rotation_per_rollout: dict,
+                  fate: np.ndarray, fate_step: np.ndarray, fate_stride: np.ndarray,
+                  diverged_why: np.ndarray) -> Rollouts:
+    """The :class:`Rollouts` of the per-rollout quantities (each (R,), ``rotation_per_rollout``
+    ``{name: (R,)}``), its rates reduced from them over the ``"ok"`` rollouts: the mean of
+    ``per_rollout`` and its standard error across rollouts, the mean state-cost rate, the control
+    cost rate their difference, each winding coordinate's mean advance; inf rates (nan standard
+    error and rotation rates) when none is ``"ok"``, a nan standard error with one. Both a run
+    (:func:`periodic_ocp.simulation.simulate.simulate`) and :func:`combine_rollouts` end here, so
+    combined shards reduce exactly as one run of all their rollouts does."""
+    alive = fate == "ok"
     if alive.any():
-        rate = float(per[alive].mean())
-        stderr = float(per[alive].std(ddof=1) / np.sqrt(alive.sum())) if alive.sum() > 1 else float("nan")
-        qrate = float((q_total / count)[alive].mean())
+        per = per_rollout[alive]
+        rate = float(per.mean())
+        stderr = float(per.std(ddof=1) / np.sqrt(alive.sum())) if alive.sum() > 1 else float("nan")
+        qrate = float(state_per_rollout[alive].mean())
+        control = rate - qrate
     else:  # nothing survived: no cost rate to report
-        rate, stderr, qrate = float("inf"), float("nan"), float("inf")
-    return per, rate, stderr, qrate
+        rate, stderr, qrate, control = float("inf"), float("nan"), float("inf"), float("inf")
+    rotation = {name: float(adv[alive].mean()) if alive.any() else float("nan")
+                for name, adv in rotation_per_rollout.items()}
+    return Rollouts(policy=policy, steps=steps, rollouts=int(fate.shape[0]), h=h, burn_in=int(burn_in), seed=seed,
+                    states=states, closed_loop_rate=rate, closed_loop_stderr=stderr, state_cost_rate=qrate,
+                    control_cost_rate=control, per_rollout=per_rollout, diverged=fate == "diverged",
+                    states_path=states_path, fate=fate, fate_step=fate_step, fate_stride=fate_stride,
+                    fallen=fate == "fallen", diverged_why=diverged_why, rotation_rate=rotation,
+                    first_rollout=int(first_rollout), state_per_rollout=state_per_rollout,
+                    rotation_per_rollout=rotation_per_rollout)
+
+
+def combine_rollouts(parts: Sequence[Rollouts]) -> Rollouts:
+    """The one :class:`Rollouts` of all the rollouts of shards ``parts``: runs of one simulation
+    over consecutive ranges of global rollouts (``simulate(..., first_rollout=...)``), in any
+    order, which together cover ``min first_rollout ..`` without gap or overlap.
+
+    The per-rollout arrays are concatenated in rollout order and the rates reduced from them as
+    one run of all the rollouts reduces its own (:func:`rollouts_from`): the same numbers, to the
+    last digit. States kept in memory concatenate along the rollout axis (every part must have
+    them, or none). InputError ``parts`` for shards of different runs (policy, steps, h, burn_in,
+    seed, winding coordinates), ranges that leave a gap or overlap, or a Rollouts without its
+    per-rollout state costs; ``states_path`` for states written to a file (they stay in the
+    shards' files); ``states`` for states kept by some parts only.
+    """
+    parts = sorted(parts, key=lambda p: p.first_rollout)
+    if not parts:
+        raise InputError("parts", "is empty: give the Rollouts of at least one shard")
+    first = parts[0]
+    _check_shards(parts)
+    states = None
+    if any(p.states_path is not None for p in parts):
+        raise InputError("states_path", "is set in a shard: states written to files stay in each shard's file "
+                                        "and are not combined; run the shards with keep_states in memory, or none")
+    kept = [p.states is not None for p in parts]
+    if any(kept):
+        if not all(kept):
+            raise InputError("states", f"are kept by {sum(kept)} of the {len(parts)} shards: keep them in all or none")
+        states = np.concatenate([np.asarray(p.states) for p in parts], axis=1)
+
+    def joined(field: str) -> np.ndarray:
+        return np.concatenate([getattr(p, field) for p in parts])
+
+    rotation = {name: np.concatenate([p.rotation_per_rollout[name] for p in parts])
+                for name in first.rotation_per_rollout}
+    return rollouts_from(policy=first.policy, steps=first.steps, h=first.h, burn_in=first.burn_in, seed=first.seed,
+                         first_rollout=first.first_rollout, states=states, states_path=None,
+                         per_rollout=joined("per_rollout"), state_per_rollout=joined("state_per_rollout"),
+                         rotation_per_rollout=rotation, fate=joined("fate"), fate_step=joined("fate_step"),
+                         fate_stride=joined("fate_stride"), diverged_why=joined("diverged_why"))
+
+
+def _check_shards(parts: list) -> None:
+    """InputError("parts") unless the shards (sorted by first rollout) are of one run and tile a
+    range of rollouts."""
+    first = parts[0]
+    for p in parts:
+        if p.state_per_rollout is None or p.rotation_per_rollout is None:
+            raise InputError("parts", "holds a Rollouts without its per-rollout state costs and advances "
+                                      "(built by hand, not by simulate): it cannot be combined")
+        for field in ("policy", "steps", "h", "burn_in", "seed"):
+            if getattr(p, field) != getattr(first, field):
+                raise InputError("parts", f"are not shards of one run: {field} {getattr(first, field)!r} in the "
+                                          f"shard from rollout {first.first_rollout}, {getattr(p, field)!r} in the "
+                                          f"one from rollout {p.first_rollout} (a run without a seed draws its own "
+                                          "entropy: give the shards one seed)")
+        if sorted(p.rotation_per_rollout) != sorted(first.rotation_per_rollout):
+            raise InputError("parts", "are not shards of one run: their winding coordinates differ")
+    for a, b in zip(parts, parts[1:]):
+        end = a.first_rollout + a.rollouts
+        if b.first_rollout != end:
+            what = "overlaps" if b.first_rollout < end else "leaves a gap before"
+            raise InputError("parts", f"do not tile one range of rollouts: the shard of rollouts {a.first_rollout} .. "
+                                      f"{end - 1} {what} the one from rollout {b.first_rollout}")

@@ -1,7 +1,11 @@
 """Closed-loop Euler-Maruyama rollouts and their average cost rate.
 
 ``x_{k+1} = x_k + h (a(x_k) + B(x_k) u_k) + sqrt(h) sigma B(x_k) w_k``, ``w_k ~ N(0, I_m)``, the
-same discretisation as the ring, vectorised over rollouts. The reported rate is the time average of
+same discretisation as the ring, vectorised over rollouts. Each rollout draws its ``w_k`` from a
+stream of its own, seeded by the run's seed and the rollout's global index
+(:mod:`periodic_ocp.simulation.noise`), so a batch of rollouts cut into shards
+(``first_rollout``) and combined (:func:`periodic_ocp.simulation.rollouts.combine_rollouts`) gives
+the numbers of one run of them all, to the last digit. The reported rate is the time average of
 ``q(x_k) + |u_k|^2 / (2 sigma^2)`` over steps ``k >= burn_in`` and all rollouts: the stochastic
 average cost that compares with the grid optimum (method notes 8), unlike the mean cycle's
 ``l / T``.
@@ -18,8 +22,16 @@ any number overflowed. :func:`simulate_result` watches the ring's neighbourhood 
 :func:`simulate` only when given one. A fallen rollout is stopped at the step its fall is
 detected, so a fall never goes on to become a blow-up.
 
-Memory. The statistics are running sums: without stored states a run's memory does not depend on
-``steps``. Recorded states (every ``record_every``-th) are kept only when asked, in one of three
+Falls: with ``problem.fall_test`` set, it is evaluated on the start and after every step on the
+rollouts still running; a rollout it flags is ``"fallen"`` at that step and frozen there (the
+recorded states hold the fallen state from then on). A fall test that raises or does not return
+(R,) booleans is an InputError naming ``fall_test``. Divergence (a non-finite state, or a
+component beyond 1e8) is checked first: it is a numerical blow-up, ``"diverged"``, whatever the
+fall test would say.
+
+Memory. The statistics are running sums and the noise is drawn ahead in blocks of at most 64
+steps (:mod:`periodic_ocp.simulation.noise`): without stored states a run's memory does not depend
+on ``steps``. Recorded states (every ``record_every``-th) are kept only when asked, in one of three
 places: in memory (``keep_states=True``, the default of :func:`simulate`: one (K, R, n) array whose
 size is checked against the available memory before the run starts), on disk
 (``states_path="run.npy"``: written chunk by chunk to an ``.npy`` file, the memory held being one
@@ -40,8 +52,9 @@ from ..errors import InputError
 from ..memory import require_memory
 from ..problem.problem import Problem
 from .neighbourhood import DEFAULT_RADIUS, Neighbourhood
+from .noise import STREAM_BYTES, RolloutNoise, run_seed
 from .recording import StateRecorder, StatesCallback
-from .rollouts import Rollouts, rollout_rates
+from .rollouts import Rollouts, per_rollout_rates, rollouts_from
 from ..validation import integer, positive_float
 
 
@@ -51,7 +64,7 @@ def simulate(problem: Problem, policy: Policy, x0: np.ndarray, *, steps: int, h:
              integrator: str = "euler", substeps: int = 1, noise_scale: float = 1.0,
              keep_states: bool = True, states_path=None, on_states: Optional[StatesCallback] = None,
              chunk_records: Optional[int] = None, period: Optional[float] = None,
-             neighbourhood=None, control_limit: float = 1e8) -> Rollouts:
+             neighbourhood=None, control_limit: float = 1e8, first_rollout: int = 0) -> Rollouts:
     """Roll the closed loop ``u_k = policy(x_k, k)`` forward.
 
     The policy gets every rollout's row (R, n), the ended ones held where they ended, unless it
@@ -65,9 +78,13 @@ def simulate(problem: Problem, policy: Policy, x0: np.ndarray, *, steps: int, h:
             (the drift ``a + B u`` by classical Runge-Kutta), each over ``substeps`` sub-steps of
             ``h / substeps`` with the control held over the step and the noise added at every
             sub-step (``sqrt(h / substeps) sigma B w``); the state cost is averaged over them.
-        rollouts: R (ignored when x0 is (R, n)); the R rollouts' working memory
-            (:func:`rollout_bytes`) is checked against the available memory before the run
-            (InputError ``rollouts`` when it does not fit); seed: noise seed (reproducible runs).
+        rollouts: R (ignored when x0 is (R, n)); their working memory (:func:`rollout_bytes`) is
+            checked against the available memory first (InputError ``rollouts`` if it does not fit).
+        seed: the noise seed, an integer >= 0 (None: fresh entropy, recorded as ``Rollouts.seed``);
+            rollout r's noise is its stream ``first_rollout + r`` (:mod:`periodic_ocp.simulation.noise`).
+        first_rollout: the global index of the first rollout: the R rollouts are a shard of a
+            batch (``x0`` (R, n) and a policy's per-rollout start nodes are the shard's rows), and
+            shards of one seed combine into one run (:func:`~periodic_ocp.simulation.rollouts.combine_rollouts`).
         burn_in: steps excluded from the cost average (the transient from x0).
         record_every: record every this-many states (K = steps // record_every + 1 of them, the
             start first); progress: show a tqdm progress bar.
@@ -91,7 +108,7 @@ def simulate(problem: Problem, policy: Policy, x0: np.ndarray, *, steps: int, h:
             least 1; checked against the available memory, InputError ``chunk_records``); outside
             memory only one chunk is held.
         noise_scale: multiplies the noise (0: deterministic closed loop, as in perturbation
-            studies; 1: the model's noise).
+            studies, and nothing is drawn; 1: the model's noise).
         period: the period ``Rollouts.fate_stride`` counts in (default ``problem.period``; a
             ring result's own period when it was solved at another).
         neighbourhood: a :class:`periodic_ocp.simulation.neighbourhood.Neighbourhood` (None: not watched):
@@ -100,28 +117,22 @@ def simulate(problem: Problem, policy: Policy, x0: np.ndarray, *, steps: int, h:
         control_limit: a control with a component beyond this, or non-finite, makes its rollout
             ``"diverged"`` (why ``"control"``) at the state that produced it.
 
-    Falls: with ``problem.fall_test`` set, it is evaluated on the start and after every step on
-    the rollouts still running; a rollout it flags is ``"fallen"`` at that step and frozen there
-    (the recorded states hold the fallen state from then on). A fall test that raises or does not
-    return (R,) booleans is an InputError naming ``fall_test``. Divergence (a non-finite state, or
-    a component beyond 1e8) is checked first: it is a numerical blow-up, ``"diverged"``, whatever
-    the fall test would say.
-
-    Rates average the ``"ok"`` rollouts (those that neither fell nor diverged); a fallen or
-    diverged rollout's own rate is inf, and when every rollout fell or diverged the rates are inf
-    (the CLI then exits with status 1).
+    Falls and divergence: see the module docstring. Rates average the ``"ok"`` rollouts (those
+    that neither fell nor diverged); a fallen or diverged rollout's own rate is inf, and when
+    every rollout fell or diverged the rates are inf (the CLI then exits with status 1).
     """
     steps, substeps, record_every, h, noise_scale, control_limit = _checked_settings(
         problem, steps=steps, substeps=substeps, integrator=integrator, record_every=record_every, burn_in=burn_in,
         h=h, noise_scale=noise_scale, control_limit=control_limit, neighbourhood=neighbourhood)
     period = problem.period if period is None else positive_float("period", period)
+    first_rollout, seed = integer("first_rollout", first_rollout, 0), run_seed(seed)
     X = _start_states(x0, rollouts, problem.n, lambda R: rollout_bytes(problem, policy, R, integrator))
     recorder = StateRecorder(X, steps, record_every, keep_states, states_path, on_states, chunk_records)
     try:
         return _run(problem, policy, X, recorder, steps=steps, h=h, seed=seed, burn_in=burn_in,
                     record_every=record_every, progress=progress, name=name, integrator=integrator,
                     substeps=substeps, noise_scale=noise_scale, period=period,
-                    neighbourhood=neighbourhood, control_limit=control_limit)
+                    neighbourhood=neighbourhood, control_limit=control_limit, first_rollout=first_rollout)
     finally:
         recorder.close()  # a run that failed or was interrupted leaves no partial states file
 
@@ -139,12 +150,14 @@ def rollout_bytes(problem: Problem, policy, R: int, integrator: str = "euler") -
     (:meth:`~periodic_ocp.control.policies.ClockPolicy.row_bytes`) is 1.5 to 2.5 times that: the
     per-step copies (rows of the running rollouts, the noise, the problem's a and B and their
     transposes in the batch evaluator, the integrator's stages) come and go, and the margin
-    keeps the check from passing a run that then does not fit."""
+    keeps the check from passing a run that then does not fit. Each rollout's noise stream
+    (:data:`periodic_ocp.simulation.noise.STREAM_BYTES`) comes on top; the block of noise drawn
+    ahead is bounded on its own (:data:`periodic_ocp.simulation.noise.NOISE_BLOCK_BYTES`)."""
     n, m = problem.n, problem.m
     per_row = 48 + 12 * n + 6 * n * m + (8 * n + 2 * n * m if integrator == "rk4" else 0)
     row_bytes = getattr(policy, "row_bytes", None)
     policy_row = int(row_bytes()) if callable(row_bytes) else 0
-    return int(R) * (8 * per_row + 64 + policy_row)
+    return int(R) * (8 * per_row + 64 + STREAM_BYTES + policy_row)
 
 
 def _checked_settings(problem: Problem, *, steps, substeps, integrator, record_every, burn_in, h, noise_scale,
@@ -240,12 +253,12 @@ class _Fates:
 
 
 def _run(problem, policy, X, recorder, *, steps, h, seed, burn_in, record_every, progress, name,
-         integrator, substeps, noise_scale, period, neighbourhood, control_limit) -> Rollouts:
+         integrator, substeps, noise_scale, period, neighbourhood, control_limit, first_rollout) -> Rollouts:
     """The rollouts' loop of :func:`simulate` (arguments validated), recording through ``recorder``."""
     R, m, sigma = X.shape[0], problem.m, problem.sigma
     # a policy whose rows are independent and costly may ask for the running rollouts' rows only
     running_rows = bool(getattr(policy, "running_rows_only", False))
-    rng = np.random.default_rng(seed)
+    noise = RolloutNoise(seed, first_rollout, R, m, substeps, steps, zero=noise_scale == 0)
     last = X.copy()  # the last recorded state: where a diverged rollout is frozen
     total, q_total = np.zeros(R), np.zeros(R)
     fates = _Fates(X, problem.fall_test)
@@ -266,10 +279,10 @@ def _run(problem, policy, X, recorder, *, steps, h, seed, burn_in, record_every,
         alive = fates.alive
         run = np.flatnonzero(alive)  # only the running rollouts are integrated
         q_step = np.zeros(R)
-        for _ in range(substeps):
-            W = rng.standard_normal((R, m))  # drawn for every rollout: a rollout's noise is its own
+        W = noise.draws(k, alive)  # (R, substeps, m), each running rollout's from its own stream
+        for s in range(substeps):
             if run.size:
-                X[run], q = _substep(problem, X[run], U[run], W[run], dt, noise_scale * np.sqrt(dt) * sigma,
+                X[run], q = _substep(problem, X[run], U[run], W[run, s], dt, noise_scale * np.sqrt(dt) * sigma,
                                      integrator)
                 q_step[run] += q / substeps
         if k >= burn_in:
@@ -292,7 +305,7 @@ def _run(problem, policy, X, recorder, *, steps, h, seed, burn_in, record_every,
                 recorder.record(j, X)
             break
     return _rollouts(problem, fates, recorder, X, at_burn_in, total, q_total, name=name, steps=steps, h=h,
-                     burn_in=burn_in, seed=seed, period=period)
+                     burn_in=burn_in, seed=seed, period=period, first_rollout=first_rollout)
 
 
 def _controls(policy, X: np.ndarray, k: int, m: int, running: Optional[np.ndarray]) -> np.ndarray:
@@ -309,25 +322,24 @@ def _controls(policy, X: np.ndarray, k: int, m: int, running: Optional[np.ndarra
 
 
 def _rollouts(problem, fates: _Fates, recorder, X, at_burn_in, total, q_total, *, name, steps, h, burn_in, seed,
-              period) -> Rollouts:
-    """The :class:`Rollouts` of a finished run."""
-    alive, fallen, R = fates.alive, fates.fallen, X.shape[0]
+              period, first_rollout) -> Rollouts:
+    """The :class:`Rollouts` of a finished run: its per-rollout quantities, reduced to rates by
+    :func:`periodic_ocp.simulation.rollouts.rollouts_from` (as combined shards are)."""
+    alive, fallen = fates.alive, fates.fallen
     states, path = recorder.finish()
-    per, rate, stderr, qrate = rollout_rates(total, q_total, alive, steps - burn_in)
+    per, state_per = per_rollout_rates(total, q_total, alive, steps - burn_in)
     diverged = ~alive & ~fallen
     fate = np.where(fallen, "fallen", np.where(diverged, "diverged", "ok")).astype("<U8")
-    why = np.where(diverged, fates.why, "")
-    rates = {}
+    advance = {}
     for coord in problem.winding:  # alive rollouts ran every step: their advance over the counted ones
         j = problem.state_names.index(coord)
-        advance = (X[alive, j] - at_burn_in[alive, j]) / ((steps - burn_in) * h)
-        rates[coord] = float(advance.mean()) if alive.any() else float("nan")
-    stride = np.where(alive, np.nan, fates.step * h / period)
-    return Rollouts(policy=name, steps=steps, rollouts=R, h=h, burn_in=int(burn_in), seed=seed,
-                    states=states, closed_loop_rate=rate, closed_loop_stderr=stderr, state_cost_rate=qrate,
-                    control_cost_rate=(rate - qrate) if alive.any() else float("inf"), per_rollout=per,
-                    diverged=diverged, states_path=path, fate=fate, fate_step=fates.step,
-                    fate_stride=stride, fallen=fallen, diverged_why=why, rotation_rate=rates)
+        with np.errstate(invalid="ignore", over="ignore"):  # an ended rollout's advance is not kept
+            advance[coord] = np.where(alive, (X[:, j] - at_burn_in[:, j]) / ((steps - burn_in) * h), np.nan)
+    return rollouts_from(policy=name, steps=steps, h=h, burn_in=burn_in, seed=seed, first_rollout=first_rollout,
+                         states=states, states_path=path, per_rollout=per, state_per_rollout=state_per,
+                         rotation_per_rollout=advance, fate=fate, fate_step=fates.step,
+                         fate_stride=np.where(alive, np.nan, fates.step * h / period),
+                         diverged_why=np.where(diverged, fates.why, ""))
 
 
 def _start_states(x0, rollouts: int, n: int, need) -> np.ndarray:
@@ -375,7 +387,7 @@ def simulate_result(result, problem: Problem, policy: str = "nearest", *, steps:
                     states_path=None, on_states: Optional[StatesCallback] = None,
                     chunk_records: Optional[int] = None, neighbourhood: Optional[float] = DEFAULT_RADIUS,
                     neighbourhood_steps: Optional[int] = None, policy_options: Optional[dict] = None,
-                    noise_scale: float = 1.0) -> Rollouts:
+                    noise_scale: float = 1.0, first_rollout: int = 0) -> Rollouts:
     """Simulate a converged ring result's policy from its first mean, at the ring's step.
 
     ``policy_options``: the receding policy's options (``horizon``, ``iterations``, ``hessian``,
@@ -389,7 +401,9 @@ def simulate_result(result, problem: Problem, policy: str = "nearest", *, steps:
     (:class:`periodic_ocp.simulation.neighbourhood.Neighbourhood` of the policy's law, default 10); a rollout
     outside it for ``neighbourhood_steps`` consecutive steps (default the ring's N, one period) is
     ``"diverged"``. None does not watch it. noise_scale: the noise as a multiple of the model's
-    (0: none), as :func:`simulate`.
+    (0: none), as :func:`simulate`. seed and first_rollout: the noise streams, as :func:`simulate`
+    (rollouts ``first_rollout ..`` of a batch cut into shards; every rollout starts from the first
+    mean, so a shard needs nothing else of the batch).
     """
     if states_path is not None:
         keep_states = True
@@ -407,4 +421,5 @@ def simulate_result(result, problem: Problem, policy: str = "nearest", *, steps:
                     seed=seed, burn_in=burn_in, record_every=record_every, progress=progress,
                     name=pol.name, integrator=integrator, substeps=substeps, keep_states=keep_states,
                     states_path=states_path, on_states=on_states, chunk_records=chunk_records,
-                    period=result.period, neighbourhood=watch, noise_scale=noise_scale)
+                    period=result.period, neighbourhood=watch, noise_scale=noise_scale,
+                    first_rollout=first_rollout)

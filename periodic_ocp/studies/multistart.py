@@ -6,10 +6,16 @@ closure and winding (:func:`periodic_ocp.studies.cycles.distinct_cycles`), each 
 many starts reached it, its cost rate and its closed-loop Floquet multipliers (one task a cycle,
 :func:`periodic_ocp.studies.cycles.cycle_stability`). The table has a row per start (its cycle
 among them) and ``cycles.parquet`` / ``cycles.csv`` a row per cycle.
+
+The starts go to the workers in batches, a few a worker (:func:`batches`): a start of the
+oscillator takes 0.1 s, about what Dask's scheduling and the result's transport cost a task on a
+two-core machine. Batches change nothing in the results (each start is solved alone), and a
+resumed study batches only the starts not yet done.
 """
 
 from __future__ import annotations
 
+import math
 import time
 from typing import Optional, Sequence
 
@@ -19,16 +25,37 @@ from ..errors import InputError
 from ..problem.plan import SolvePlan
 from ..validation import integer
 from .cycles import DEFAULT_TOL, cycle_stability, distinct_cycles
-from .study import COMPLETE, INCOMPLETE, Recorder, StudyResult, run_graph, source_of
-from .sweep import PointOutcome, checked_seeds, cycle_measures, load_point, save_point, solve_from, solve_row, table_paths
+from .study import COMPLETE, INCOMPLETE, Batch, Recorder, StudyResult, run_graph, source_of
+from .sweep import (PointOutcome, checked_seeds, cycle_measures, load_point, save_point, solve_from, solve_row,
+                    table_paths, task_options)
+
+# batches a worker: enough that a slow start does not leave the other workers idle at the end
+BATCHES_PER_WORKER = 4
 
 
-def multistart_start(source, *, seed: int, N, period, options: dict) -> PointOutcome:
-    """One start of :func:`multistart`: the plan's recipe (or one solve) from the guess of ``seed``."""
+def start_key(seed: int) -> str:
+    return f"start{seed:04d}"
+
+
+def multistart_starts(source, *, seeds: list, N, period, options: dict, every_stage: dict) -> Batch:
+    """Starts of :func:`multistart`, one after another: for each seed the plan's recipe (or one
+    solve) from the guess of that seed. A start's result does not depend on the others."""
     problem, plan = source.load()
-    t0 = time.perf_counter()
-    result = solve_from(problem, plan, None, N=N, period=period, seed=seed, options=options)
-    return PointOutcome(result, None, "", "", cycle_measures(problem, result), time.perf_counter() - t0)
+    done = Batch()
+    for seed in seeds:
+        t0 = time.perf_counter()
+        result = solve_from(problem, plan, None, N=N, period=period, seed=seed, options=options,
+                            every_stage=every_stage)
+        done[start_key(seed)] = PointOutcome(result, None, "", "", cycle_measures(problem, result),
+                                             time.perf_counter() - t0)
+    return done
+
+
+def batches(seeds: list, workers: int) -> list:
+    """The seeds cut into :data:`BATCHES_PER_WORKER` batches a worker (one seed each at least),
+    in order: few enough that Dask's cost a task is small beside a batch, enough to balance."""
+    size = max(1, math.ceil(len(seeds) / (BATCHES_PER_WORKER * max(1, workers))))
+    return [seeds[i:i + size] for i in range(0, len(seeds), size)]
 
 
 def multistart_stability(outcome: PointOutcome, source) -> dict:
@@ -70,14 +97,18 @@ def multistart(problem, starts: int = 16, *, seeds: Optional[Sequence[int]] = No
         if directory is not None:
             directory.open()
         shared = engine.share(source)
-        graph = Graph()
-        for seed in seeds:
-            graph.add(f"start{seed:04d}", multistart_start, source=shared, seed=seed, N=N, period=period,
-                      options=dict(options or {}))
-        seed_of = {f"start{s:04d}": s for s in seeds}
-        outcomes = run_graph(engine, graph, recorder, lambda k, o: solve_row(k, o, dict(seed=seed_of[k])),
-                             "multistart", progress)
-        keys = list(graph.tasks)
+        keys = [start_key(s) for s in seeds]
+        seed_of = dict(zip(keys, seeds))
+
+        def build(known: dict) -> Graph:
+            graph = Graph()
+            for batch in batches([s for s in seeds if start_key(s) not in known], engine.workers):
+                graph.add(f"batch{batch[0]:04d}", multistart_starts, source=shared, seeds=batch, N=N,
+                          period=period, options=dict(options or {}), every_stage=task_options(engine, options))
+            return graph
+
+        outcomes = run_graph(engine, Graph(), recorder, lambda k, o: solve_row(k, o, dict(seed=seed_of[k])),
+                             "multistart", progress, items=keys, build=build)
         cycles = distinct_cycles([outcomes[k].result for k in keys], base, tol=tol)
         stabilities = cycle_stabilities(engine, cycles, keys, outcomes, shared, directory) if stability else {}
     rows = [dict(recorder.rows[k], cycle=-1) for k in keys]

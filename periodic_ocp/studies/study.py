@@ -27,6 +27,7 @@ from ..errors import InputError
 from ..problem.loading import load, problem_source
 from ..problem.plan import SolvePlan
 from ..problem.problem import Problem
+from ..results.provenance import problem_for_result
 
 COMPLETE, INCOMPLETE = "complete", "incomplete"
 
@@ -57,6 +58,34 @@ class ProblemObject:
 
     def to_dict(self) -> dict:
         return dict(problem=self.problem.name, factory_params=dict(self.problem.params))
+
+
+@dataclasses.dataclass(frozen=True)
+class ResultProblem:
+    """The problem a ring result was solved for, rebuilt where it is used
+    (:func:`periodic_ocp.results.provenance.problem_for_result`: by registered name, or from the
+    file at ``problem_path``, checked against the result's digest and fingerprint)."""
+
+    spec: str
+    params_json: str
+    runtime_json: str
+    problem_path: Optional[str]
+    result: Any = dataclasses.field(compare=False, hash=False, repr=False)
+
+    @classmethod
+    def of(cls, result, problem_path=None) -> "ResultProblem":
+        text = lambda value: json.dumps(value, sort_keys=True, default=str)  # noqa: E731
+        return cls(str(result.problem_spec or result.problem_name), text(dict(result.problem_params)),
+                   text(dict(result.runtime_params)), None if problem_path is None else str(problem_path), result)
+
+    def load(self) -> tuple[Problem, SolvePlan]:
+        return _for_result(self), SolvePlan()
+
+
+@functools.lru_cache(maxsize=8)
+def _for_result(source: ResultProblem) -> Problem:
+    """A result's problem, once per process and problem (its spec, parameters and file)."""
+    return problem_for_result(source.result, source.problem_path)
 
 
 @functools.lru_cache(maxsize=8)
@@ -145,15 +174,16 @@ class Recorder:
         self.rows: dict[str, dict] = {}
         self.computed = self.reused = 0
 
-    def known(self, graph: Graph) -> dict:
-        """The results of the tasks an earlier run finished (``{key: result}``), their rows kept."""
+    def known(self, keys) -> dict:
+        """The results of the items an earlier run finished (``{key: result}``, in ``keys``'
+        order, each loader given those before it), their rows kept."""
         if self.directory is None:
             return {}
         found = {}
-        for task in graph:
-            if self.directory.done(task.key):
-                self.rows[task.key] = self.directory.row(task.key)
-                found[task.key] = self.load_files(self.directory, task.key, self.rows[task.key], found)
+        for key in keys:
+            if self.directory.done(key):
+                self.rows[key] = self.directory.row(key)
+                found[key] = self.load_files(self.directory, key, self.rows[key], found)
                 self.reused += 1
         return found
 
@@ -166,27 +196,48 @@ class Recorder:
         self.computed += 1
 
 
+class Batch(dict):
+    """What a task returns for several items of a study at once (``{item key: result}``): each
+    recorded as its own task. A study batches items whose results do not depend on the batch (a
+    multistart's starts), so that a task is worth its cost of scheduling and transport."""
+
+
 def run_graph(engine: Engine, graph: Graph, recorder: Recorder, row: Callable[[str, Any], dict],
               label: str, progress: bool = True, stem: Optional[str] = "study",
-              order: Optional[Callable[[dict], Any]] = None) -> dict:
-    """Run ``graph`` on ``engine``, the finished tasks of an earlier run taken from the recorder
-    and each new one recorded (its row ``row(key, result)``) as it lands; a tqdm bar over tasks
-    when ``progress``. Returns ``{key: result}``; the table ``STEM.parquet`` / ``.csv`` is
-    written even when the run stops (Ctrl-C, a task's error), so the directory always shows what
-    was done (``stem`` None: no table), its rows in graph order or sorted by ``order(row)``."""
-    known = recorder.known(graph)
+              order: Optional[Callable[[dict], Any]] = None, items: Optional[list] = None,
+              build: Optional[Callable[[dict], Graph]] = None) -> dict:
+    """Run a study's tasks on ``engine``: the items an earlier run finished taken from the
+    recorder, each new one recorded (its row ``row(key, result)``) as it lands; a tqdm bar over
+    the items when ``progress``. The items are the graph's tasks, or ``items`` (keys) whose tasks
+    ``build(known)`` makes once the finished ones are known (tasks that return a :class:`Batch`
+    of items). Returns ``{item key: result}``. The table ``STEM.parquet`` / ``.csv`` is written
+    even when the run stops (Ctrl-C, a task's error), so the directory always shows what was done
+    (``stem`` None: no table), its rows in item order or sorted by ``order(row)``."""
+    items = list(graph.tasks) if items is None else list(items)
+    known = recorder.known(items)
+    if build is not None:
+        graph = build(known)
+    results = dict(known)
     bar = None
     if progress:
         from tqdm.auto import tqdm
 
-        bar = tqdm(total=len(graph), initial=len(known), desc=label, unit="task", leave=False)
+        bar = tqdm(total=len(items), initial=len(known), desc=label, unit="task", leave=False)
+
+    def finished(key, value):
+        for k, v in (value.items() if isinstance(value, Batch) else ((key, value),)):
+            recorder.done(k, v, row(k, v))
+            results[k] = v
+            if bar is not None:
+                bar.update()
+
     try:
-        return engine.run(graph, known, lambda key, value: recorder.done(key, value, row(key, value)),
-                          bar.update if bar is not None else None)
+        engine.run(graph, known, finished)
+        return {k: results[k] for k in items}
     finally:
         if bar is not None:
             bar.close()
         if recorder.directory is not None and recorder.rows and stem is not None:
-            rows = [recorder.rows[t.key] for t in graph if t.key in recorder.rows]
+            rows = [recorder.rows[k] for k in items if k in recorder.rows]
             recorder.directory.write_table(rows if order is None else sorted(rows, key=order), recorder.computed,
                                            recorder.reused, stem)

@@ -53,7 +53,7 @@ class PointOutcome:
 
 
 def sweep_point(*start: PointOutcome, source, point: str, values: dict, seed: int, N, period,
-                options: dict) -> PointOutcome:
+                options: dict, every_stage: dict) -> PointOutcome:
     """Solve the point ``values`` (runtime parameters) of the problem from ``source``: cold (the
     plan's recipe, the guess of ``seed``) without ``start``, else from ``start``'s carried means
     (the plan's :meth:`~periodic_ocp.problem.plan.SolvePlan.warm_plan`). A task of :func:`sweep`."""
@@ -61,7 +61,7 @@ def sweep_point(*start: PointOutcome, source, point: str, values: dict, seed: in
     problem = problem.with_runtime_params(**values) if values else problem
     carry = start[0].carry if start else None
     t0 = time.perf_counter()
-    result = solve_from(problem, plan, carry, N=N, period=period, seed=seed, options=options)
+    result = solve_from(problem, plan, carry, N=N, period=period, seed=seed, options=options, every_stage=every_stage)
     seconds = time.perf_counter() - t0
     if result.converged:
         carried, carried_from = result.means, point
@@ -71,14 +71,18 @@ def sweep_point(*start: PointOutcome, source, point: str, values: dict, seed: in
                         cycle_measures(problem, result), seconds)
 
 
-def solve_from(problem, plan: SolvePlan, X0: Optional[np.ndarray], *, N, period, seed, options) -> RingResult:
-    """The plan's whole recipe from the problem's guess (``X0`` None), or its warm plan from X0."""
+def solve_from(problem, plan: SolvePlan, X0: Optional[np.ndarray], *, N, period, seed, options,
+               every_stage: Optional[dict] = None) -> RingResult:
+    """The plan's whole recipe from the problem's guess (``X0`` None), or its warm plan from X0;
+    ``options`` over the last stage's, ``every_stage`` (how the Functions run: ``threads``) over
+    every stage's."""
     if X0 is not None:
         plan = plan.warm_plan()
     if plan.recipe:
-        result, _ = solve_recipe(problem, plan, N=N, period=period, X0=X0, seed=seed, final_options=options)
+        result, _ = solve_recipe(problem, plan, N=N, period=period, X0=X0, seed=seed, final_options=options,
+                                 every_stage=every_stage)
         return result
-    return pipeline.solve(problem, N, period, X0=X0, seed=seed, options=options, plan=plan)
+    return pipeline.solve(problem, N, period, X0=X0, seed=seed, options={**options, **(every_stage or {})}, plan=plan)
 
 
 def cycle_measures(problem, result: RingResult) -> dict:
@@ -169,7 +173,7 @@ def sweep(problem, params: Mapping[str, Sequence[float]], *, seeds: Sequence[int
             points.append(point)
             graph.add(key, sweep_point, needs=tuple(f"point{j:04d}" for j in needs), source=shared, point=key,
                       values={k: point[k] for k in names}, seed=point["seed"], N=N, period=period,
-                      options=dict(options or {}))
+                      options=dict(options or {}), every_stage=task_options(engine, options))
         recorder = Recorder(directory, save_point, load_point)
         rows = dict(zip(graph.tasks, points))
         outcomes = run_graph(engine, graph, recorder, lambda k, o: solve_row(k, o, rows[k]), "sweep", progress,
@@ -180,6 +184,15 @@ def sweep(problem, params: Mapping[str, Sequence[float]], *, seeds: Sequence[int
     return StudyResult("sweep", status, ordered, results, directory.path if directory else None,
                        table_paths(directory), recorder.computed, recorder.reused, engine.kind, engine.workers,
                        dict(swept=names, chain=chain))
+
+
+def task_options(engine, options: Optional[dict]) -> dict:
+    """Options every stage of a task's solve takes on ``engine``: one evaluation thread on a
+    Dask worker (a worker is one core; the ring's automatic threads would take every core of
+    the machine in every worker), unless the user set ``threads``. The numbers do not change."""
+    if engine.task_threads and "threads" not in (options or {}):
+        return dict(threads=engine.task_threads)
+    return {}
 
 
 def grid_order(row: dict) -> int:
