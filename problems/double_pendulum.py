@@ -33,7 +33,7 @@ benchmarks.bench_double_pendulum``, ``docs/rotation.md``):
 - ``actuated = ("joint1", "joint2")``: a fully actuated double pendulum, noise of rank 2.
   ``("joint2",)`` is the acrobot (the first joint passive and noiseless): at these defaults its
   rings converge (93-248 iterations) on violent cycles (v1 from -49 to 162 rad/s, cost 868-900
-  per period, 80 times the fully actuated one's) whose nearest law loses 12 of 20 rollouts
+  per period, 80 times the fully actuated one's) whose nearest law loses 14 of 20 rollouts
   within 2,000 steps, and slower targets (one turn or half a turn a second) do no better
   (``docs/rotation.md``): it is offered, not tuned.
 - ``damping``: the URDF's own joint damping, 0.05 N m s/rad on each joint (``model.damping``):

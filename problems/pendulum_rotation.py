@@ -16,8 +16,9 @@ oscillator. Defaults and their reasons:
   the best: the grid optimum on the cylinder turns at 1.78 rad/s (the rate error costs less than
   the torque against gravity and damping), and the ring at a period of one turn at that rate
   is where its law comes closest to the grid (measured, nearest law with the riccati gains, 20 x
-  20,000 steps, against the 201-node cylinder at the same step: T = 3.3: +2.3 %, 3.53: +0.8 %,
-  3.8: +3.5 %; at pi, +5.9 % against the 301-node grid). ``docs/rotation.md`` has the table.
+  20,000 steps, against the 201-node cylinder at the same step, with the former single noise
+  stream of all rollouts: T = 3.3: +2.3 %, 3.53: +0.8 %, 3.8: +3.5 %; at pi, +5.9 % against the
+  301-node grid). ``docs/rotation.md`` has the table.
 - ``sigma2 = 0.25`` (sigma 0.5) and ``weight = 1``: the oscillator's noise, and a rate error of
   1 rad/s costing as much as a control of ``sigma sqrt(2)``.
 """

@@ -22,7 +22,7 @@ pytest.importorskip("furo")
 
 ROOT = Path(__file__).resolve().parent.parent
 DOCS = ROOT / "docs"
-NOTEBOOKS = ("oscillator", "walker", "solo8", "legged_figures", "rotation", "compare")
+NOTEBOOKS = ("oscillator", "walker", "solo8", "legged_figures", "rotation", "compare", "studies")
 # the index's four toctree captions and the pages each lists
 PARTS = {
     "Tutorial": ("tutorial",) + tuple(f"notebooks/{name}" for name in NOTEBOOKS),

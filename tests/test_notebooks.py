@@ -18,6 +18,7 @@ NOTEBOOKS = Path(__file__).resolve().parent.parent / "notebooks"
     ("compare.ipynb", "ddp-far: cycle distance"),
     ("rotation.ipynb", "free period: T ="),
     ("legged_figures.ipynb", "anymal: converged"),
+    ("studies.ipynb", "cycle 1: 13 of 16 starts"),
 ])
 def test_notebook_executes(name, expected, tmp_path, monkeypatch):
     nb = nbformat.read(NOTEBOOKS / name, as_version=4)
@@ -36,7 +37,7 @@ def test_notebook_executes(name, expected, tmp_path, monkeypatch):
 
 
 @pytest.mark.parametrize("name", ["oscillator.ipynb", "walker.ipynb", "solo8.ipynb", "compare.ipynb", "rotation.ipynb",
-                                  "legged_figures.ipynb"])
+                                  "legged_figures.ipynb", "studies.ipynb"])
 def test_committed_notebook_carries_its_figures(name):
     """The documentation renders the committed outputs (it executes nothing): each notebook is
     saved executed (``tools/run_notebooks.py``), with its figures and without errors."""

@@ -10,7 +10,8 @@ precisely than each rate), ``rollouts`` rollouts of ``periods`` periods from the
 mean, the first period left out. The control is held over the ring's step h and the system is
 integrated by RK4 at h / 4: at the ring's own Euler step the rate would carry the O(h) error of a
 step that changes with T (the oscillator's cycle run at T = 15, twice round, rated 1.99 under
-Euler at h = 0.1 against 2.12 at T = 7.5, h = 0.05; under RK4 at h / 4, 2.17 and 2.16). A period
+Euler at h = 0.1 against 2.12 at T = 7.5, h = 0.05; under RK4 at h / 4, 2.17 and 2.16; measured
+with the former single noise stream of all rollouts). A period
 whose ring did not converge, or whose closed loop lost any rollout (fallen, or diverged: the
 simulator's neighbourhood test catches a law that drives the state away without overflowing),
 or whose ring collapsed onto a fixed point (status ``collapsed``), or goes round its cycle more
@@ -24,7 +25,7 @@ compares, and measuring it costs a simulation of a few seconds per period.
 qualified rings (converged, not collapsed, once round), with no simulation: the period of the
 best deterministic cycle at N nodes, what a deterministic periodic planner would choose. It is a
 cheap reference beside the closed-loop choice, not a substitute for it: the rotating pendulum's
-best deterministic period is 3.583 and its closed loop's 3.540, the oscillator's 7.582 and 7.647
+best deterministic period is 3.583 and its closed loop's 3.488, the oscillator's 7.582 and 7.615
 (``docs/rotation.md``).
 
 The search, within ``max_solves`` ring solves: a coarse pass of ``coarse`` periods spaced

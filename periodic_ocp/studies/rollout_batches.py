@@ -24,11 +24,12 @@ from ..cluster.engine import Graph, checked_workers, open_engine
 from ..cluster.store import StudyDirectory
 from ..errors import InputError
 from ..outputs import write_atomically
+from ..problem.plan import SolvePlan
 from ..results.result import RingResult
 from ..simulation.rollouts import Rollouts, combine_rollouts, rollouts_from
 from ..simulation.simulate import simulate_result
 from ..validation import integer
-from .study import COMPLETE, INCOMPLETE, Recorder, ResultProblem, StudyResult, run_graph
+from .study import COMPLETE, INCOMPLETE, ProblemObject, Recorder, ResultProblem, StudyResult, run_graph
 from .sweep import table_paths
 
 # shards a study on a running cluster, whose size is not known before it connects
@@ -103,9 +104,9 @@ def simulate_rollouts(result: RingResult, problem=None, policy: str = "nearest",
                       workers: Optional[int] = None, scheduler: Optional[str] = None, progress: bool = True,
                       log=print, **settings) -> StudyResult:
     """:func:`periodic_ocp.simulation.simulate.simulate_result` of ``rollouts`` rollouts, sharded
-    over workers (module docstring). ``problem``: the result's problem in this process (None:
-    rebuilt from the result, as each worker rebuilds it: by registered name, or from
-    ``problem_path`` for a file problem); ``shard``: rollouts a task (default: one shard a worker,
+    over workers (module docstring). ``problem``: the result's problem, used as it is in this
+    process (None: rebuilt from the result); Dask workers rebuild it from the result (by
+    registered name, or from ``problem_path`` for a file problem); ``shard``: rollouts a task (default: one shard a worker,
     at most 5,000 rollouts; the study's directory records it, and a resumed study must have the
     same); ``settings``: simulate_result's (steps, seed, gains, burn_in, integrator,
     substeps, neighbourhood, neighbourhood_steps, policy_options, noise_scale). Without
@@ -123,7 +124,10 @@ def simulate_rollouts(result: RingResult, problem=None, policy: str = "nearest",
     rollouts = integer("rollouts", rollouts, 1)
     workers, scheduler = checked_workers(1 if workers is None and scheduler is None else workers, scheduler)
     shard = shard_size(rollouts, None if shard is None else integer("shard", shard, 1), workers, scheduler)
-    source = ResultProblem.of(result, problem_path)
+    if problem is not None and workers == 1 and scheduler is None:
+        source = ProblemObject(problem, SolvePlan())  # this process: the caller's problem itself
+    else:  # each worker rebuilds it (a problem's CasADi expressions do not pickle)
+        source = ResultProblem.of(result, problem_path)
     local = problem if problem is not None else source.load()[0]
     simulate_result(result, local, policy, rollouts=1, **{**settings, "steps": 1})  # bad settings fail here
     settings_json = json.loads(json.dumps(settings, default=str))
