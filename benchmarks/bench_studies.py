@@ -33,7 +33,7 @@ import numpy as np
 from distributed import Client, LocalCluster
 
 from benchmarks.harness import RESULTS_DIR, measure, write_results
-from periodic_ocp import load_plan, load_problem, simulate_result, solve
+from periodic_ocp import RingResult, load_plan, load_problem, solve
 from periodic_ocp.studies.multistart import multistart
 from periodic_ocp.studies.rollout_batches import simulate_rollouts
 from periodic_ocp.studies.sweep import sweep
@@ -86,27 +86,34 @@ def compare(label: str, study, address: str, repeat: int, serial_repeat: int, wa
 
 
 def same_rollouts(a, b) -> bool:
+    """Every per-rollout number and rate equal (nan equal to nan: a standard error of one rollout)."""
     return (np.array_equal(a.per_rollout, b.per_rollout) and np.array_equal(a.fate, b.fate)
-            and a.closed_loop_rate == b.closed_loop_rate and a.closed_loop_stderr == b.closed_loop_stderr)
+            and np.array_equal(a.fate_step, b.fate_step)
+            and np.array_equal([a.closed_loop_rate, a.closed_loop_stderr], [b.closed_loop_rate, b.closed_loop_stderr],
+                               equal_nan=True))
 
 
 def receding(address: str, steps: int = 100, rollouts: int = 20) -> dict:
     """The walker's receding-horizon policy, ``rollouts`` rollouts of ``steps`` steps: the serial
     path (one run in this process, one thread, as a worker runs) against the shards on the
     cluster at ``address``."""
-    problem, plan = load_problem("walker"), load_plan("walker")
-    from periodic_ocp.solver.recipe import solve_recipe
-    result, _ = solve_recipe(problem, plan)
-    # 3 % of the model's noise: where the receding policy kept 10 of 10 walking (docs/solo8.md);
-    # under the model's own noise every rollout falls within a few steps
-    settings = dict(steps=steps, seed=3, noise_scale=0.03, policy_options=dict(horizon=20, iterations=3))
+    problem = load_problem("walker")
+    gait = RESULTS_DIR / "walker_gait.npz"  # bench_receding's gait (bench_walker writes it)
+    if not gait.exists():
+        from periodic_ocp.solver.recipe import solve_recipe
+        solve_recipe(problem, load_plan("walker"))[0].save(gait)
+    result = RingResult.load(gait)
+    # 3 % of the model's noise and no neighbourhood watch, as bench_receding runs it (the receding
+    # policy kept 10 of 10 walking there); under the model's own noise every rollout falls at once
+    settings = dict(steps=steps, seed=3, noise_scale=0.03, neighbourhood=None,
+                    policy_options=dict(horizon=20, iterations=3))
     t0 = time.perf_counter()
     one = simulate_rollouts(result, problem, "receding", rollouts=rollouts, workers=1, progress=False,
                             **settings).extra["rollouts"]
     serial_s = time.perf_counter() - t0
     t0 = time.perf_counter()
     study = simulate_rollouts(result, problem, "receding", rollouts=rollouts, scheduler=address, progress=False,
-                              shard=rollouts // 4, **settings)
+                              shard=rollouts // 2, **settings)  # a shard a worker, as simulate's default
     parallel_s = time.perf_counter() - t0
     out = dict(steps=steps, rollouts=rollouts, serial_s=serial_s, parallel_s=parallel_s, speedup=serial_s / parallel_s,
                identical=same_rollouts(one, study.extra["rollouts"]), fates=one.summary()["fates"],
