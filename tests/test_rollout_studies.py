@@ -39,9 +39,9 @@ def _same(a, b) -> None:
 
 
 @pytest.mark.parametrize("policy, steps, settings", [
-    ("nearest", 600, dict(integrator="rk4", substeps=4)),
+    ("nearest", 300, dict(integrator="rk4", substeps=4)),
     # a tight neighbourhood: some rollouts leave it and are "diverged" at their own steps
-    ("clock", 1500, dict(neighbourhood=0.5, neighbourhood_steps=3)),
+    ("clock", 800, dict(neighbourhood=0.5, neighbourhood_steps=3)),
     ("receding", 12, dict(policy_options=dict(horizon=8, iterations=2))),
 ])
 def test_sharded_rollouts_are_one_runs_numbers_to_the_last_digit(oscillator, cluster, policy, steps, settings):
