@@ -24,6 +24,18 @@ from periodic_ocp import load_problem, problem_from_expressions
 needs_permissions = pytest.mark.skipif(os.geteuid() == 0, reason="root writes into a read-only directory")
 
 
+def ou_problem(sigma=0.8):
+    """The scalar Ornstein-Uhlenbeck problem dx = -x dt + sigma dw, q = x^2 (N 10, period 1)."""
+    x = ca.SX.sym("x", 1)
+    return problem_from_expressions("ou", x, -x, ca.DM([[1.0]]), x ** 2, sigma=sigma, state_names=("x",),
+                                    N=10, period=1.0)
+
+
+def zero_policy(X, k):
+    """No control: (R, 1) zeros."""
+    return np.zeros((X.shape[0], 1))
+
+
 def read_only_dir(parent: Path) -> Path:
     """A new empty directory ``parent / "ro"`` no file can be created in (mode 500; for anyone
     but root: mark the test ``needs_permissions``). Left so: empty, it is removed with ``parent``."""

@@ -5,11 +5,11 @@
 import dataclasses
 import json
 
-import casadi as ca
 import numpy as np
 import pytest
 
-from periodic_ocp import load_problem, problem_from_expressions
+from conftest import ou_problem, zero_policy
+from periodic_ocp import load_problem
 from periodic_ocp.errors import InputError
 from periodic_ocp.simulation.noise import RolloutNoise, rollout_stream
 from periodic_ocp.simulation.rollouts import Rollouts, combine_rollouts
@@ -89,16 +89,6 @@ def check_shards(run, **kw) -> Rollouts:
         parts = [run(rollouts=b - a, first_rollout=a, **kw) for a, b in cut]
         assert_bitwise(one, combine_rollouts(parts[::-1]))
     return one
-
-
-def ou_problem(sigma=0.8):
-    x = ca.SX.sym("x", 1)
-    return problem_from_expressions("ou", x, -x, ca.DM([[1.0]]), x ** 2, sigma=sigma, state_names=("x",),
-                                    N=10, period=1.0)
-
-
-def zero_policy(X, k):
-    return np.zeros((X.shape[0], 1))
 
 
 def test_a_generator_draws_the_same_numbers_in_blocks_as_at_once():

@@ -4,19 +4,10 @@ import casadi as ca
 import numpy as np
 import pytest
 
+from conftest import ou_problem, zero_policy
 from periodic_ocp import problem_from_expressions
 from periodic_ocp.errors import InputError
 from periodic_ocp.simulation.simulate import simulate
-
-
-def ou_problem(sigma=0.8):
-    x = ca.SX.sym("x", 1)
-    return problem_from_expressions("ou", x, -x, ca.DM([[1.0]]), x ** 2, sigma=sigma, state_names=("x",),
-                                    N=10, period=1.0)
-
-
-def zero_policy(X, k):
-    return np.zeros((X.shape[0], 1))
 
 
 def test_one_step_is_euler_maruyama():

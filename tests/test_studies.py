@@ -11,7 +11,6 @@ once; bad input is refused before any work, with nothing written.
 """
 
 import json
-import os
 import signal
 import subprocess
 import sys
