@@ -28,7 +28,7 @@ from .problem.problem import Problem
 from .results.result import RingResult
 from .ring.likelihood import Ring
 from .solver import pipeline
-from .solver.recipe import StageReport, solve_recipe
+from .solver.recipe import StageReport, solve_planned
 from .studies.period_search import PeriodSearch, free_period, require_runtime_step
 
 FREE = "free"
@@ -131,10 +131,6 @@ def run(problem: Problem, plan: Optional[SolvePlan] = None, *, N: Optional[int] 
         return Solved(search.result, "free period", search=search)
     if period_bounds is not None:
         raise InputError("period_bounds", "applies only with a free period")
-    if use_recipe:
-        plan.check_for(problem)
-        result, reports = solve_recipe(problem, plan, N=N, period=period, seed=seed, final_options=options,
-                                       every_stage=every_stage, log=log)
-        return Solved(result, "recipe", stages=tuple(reports))
-    result = pipeline.solve(problem, N, period, seed=seed, options={**options, **every_stage}, plan=plan)
-    return Solved(result, "one period")
+    result, reports = solve_planned(problem, plan, recipe=use_recipe, N=N, period=period, seed=seed,
+                                    options=options, every_stage=every_stage, log=log)
+    return Solved(result, "recipe" if use_recipe else "one period", stages=tuple(reports))

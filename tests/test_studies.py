@@ -54,7 +54,6 @@ GAIN_OSCILLATOR = textwrap.dedent('''
                                         N=N, period=7.5, initial_guess=guess)
 ''')
 VALUES = [3.0, 3.5, 4.0, 4.5, 5.0, 5.5]
-VOLATILE = ("seconds",)
 
 
 @pytest.fixture(scope="module")
@@ -131,10 +130,6 @@ def test_the_double_pendulums_multistart_finds_its_two_cycles(cluster, tmp_path)
         assert serial.rows[seed]["cost"] == study.rows[seed]["cost"]
 
 
-def _stable(frame: pd.DataFrame) -> pd.DataFrame:
-    return frame.drop(columns=[c for c in VOLATILE if c in frame.columns])
-
-
 def test_ctrl_c_then_resume_gives_the_undisturbed_table_recomputing_nothing_done(problem_file, tmp_path):
     whole = tmp_path / "whole"
     run = run_cli("sweep", problem_file, "--param", "c_x=3.0:4.5:25", "--chain", "c_x",
@@ -157,7 +152,7 @@ def test_ctrl_c_then_resume_gives_the_undisturbed_table_recomputing_nothing_done
                       "--workers", "1", "--out", stopped, "--resume", "--no-figure", "--no-progress")
     assert resumed.returncode == 0, resumed.stderr
     assert study_progress(stopped) == dict(tasks=25, computed=25 - done, reused=done)
-    pd.testing.assert_frame_equal(_stable(read_table(stopped)), _stable(read_table(whole)))
+    pd.testing.assert_frame_equal(read_table(stopped), read_table(whole))  # every column: no clock time in it
 
 
 def _worker_processes():

@@ -88,6 +88,10 @@ class StudyDirectory:
         self._write_json(self.row_path(key), row)
 
     # ---- the study's table -------------------------------------------------------------------
+    def table_paths(self, stem: str = TABLE_STEM) -> tuple[Path, Path]:
+        """Where :meth:`write_table` writes table ``stem``: its Parquet and CSV files."""
+        return self.path / f"{stem}.parquet", self.path / f"{stem}.csv"
+
     def write_table(self, rows: list[dict], computed: int, reused: int, stem: str = TABLE_STEM) -> tuple[Path, Path]:
         """The table of ``rows`` as ``STEM.parquet`` and ``STEM.csv`` (nested values as JSON
         text), and for the study's own table ``progress.json`` (``computed``, ``reused``: this
@@ -95,9 +99,9 @@ class StudyDirectory:
         import pandas as pd  # lazy: 0.5 s to import, only the end of a study needs it
 
         frame = pd.DataFrame([{k: _cell(v) for k, v in row.items()} for row in rows])
-        parquet = write_atomically(self.path / f"{stem}.parquet", lambda tmp: frame.to_parquet(tmp, index=False),
-                                   self.field)
-        csv = write_atomically(self.path / f"{stem}.csv", lambda tmp: frame.to_csv(tmp, index=False), self.field)
+        parquet, csv = self.table_paths(stem)
+        write_atomically(parquet, lambda tmp: frame.to_parquet(tmp, index=False), self.field)
+        write_atomically(csv, lambda tmp: frame.to_csv(tmp, index=False), self.field)
         if stem == TABLE_STEM:
             self._write_json(self.path / PROGRESS, dict(tasks=len(rows), computed=computed, reused=reused))
         return parquet, csv

@@ -22,6 +22,7 @@ from ..problem.problem import Problem
 from ..results.result import RingResult
 from ..results.status import Status
 from ..ring.build import compile_seconds, start_compiles
+from . import pipeline
 from .pipeline import require_ring_memory, resolve_options, result_from_mean, solve_mean
 from ..validation import validate_N, validate_period
 
@@ -148,6 +149,22 @@ def solve_recipe(problem: Problem, plan: SolvePlan, *, N: Optional[int] = None, 
     if len(reports) == len(recipe):  # the last stage's means are the result's (replace copied them)
         reports[-1] = dataclasses.replace(reports[-1], means=result.means)
     return result, reports
+
+
+def solve_planned(problem: Problem, plan: SolvePlan, *, recipe: bool = True, N: Optional[int] = None,
+                  period: Optional[float] = None, X0: Optional[np.ndarray] = None, seed: Optional[int] = None,
+                  options: Optional[dict] = None, every_stage: Optional[dict] = None,
+                  log: Optional[Callable[[str], None]] = None) -> tuple[RingResult, list[StageReport]]:
+    """The plan's recipe (:func:`solve_recipe`) when it has one and ``recipe`` is true, else one
+    solve (:func:`periodic_ocp.solver.pipeline.solve`) with the plan's options: ``(result,
+    stage reports)``, no reports for one solve. ``options`` are the caller's own (over the last
+    stage's), ``every_stage`` apply to every stage (how the Functions run: ``compile``,
+    ``threads``); X0 (N, n) the start (default: the problem's guess of ``seed``)."""
+    options, every_stage = dict(options or {}), dict(every_stage or {})
+    if plan.recipe and recipe:
+        return solve_recipe(problem, plan, N=N, period=period, X0=X0, seed=seed, final_options=options,
+                            every_stage=every_stage, log=log)
+    return pipeline.solve(problem, N, period, X0=X0, seed=seed, options={**options, **every_stage}, plan=plan), []
 
 
 def _warm_start(variant: Problem, stage: RecipeStage, opts: dict, N, period, X, seed, where: str):

@@ -16,18 +16,18 @@ resumed study batches only the starts not yet done.
 from __future__ import annotations
 
 import math
-import time
 from typing import Optional, Sequence
 
-from ..cluster.engine import Graph, open_engine
+from ..cluster.engine import Graph
 from ..cluster.store import StudyDirectory
 from ..errors import InputError
 from ..problem.plan import SolvePlan
 from ..validation import integer
 from .cycles import DEFAULT_TOL, cycle_stability, distinct_cycles
-from .study import COMPLETE, INCOMPLETE, Batch, Recorder, StudyResult, run_graph, source_of
-from .sweep import (PointOutcome, checked_seeds, cycle_measures, load_point, save_point, solve_from, solve_row,
-                    table_paths, task_options)
+from ..solver.recipe import solve_planned
+from .study import (COMPLETE, INCOMPLETE, Batch, Recorder, StudyResult, run_graph, source_of, study_directory,
+                    study_engine, study_result)
+from .sweep import PointOutcome, checked_seeds, cycle_measures, load_point, save_point, solve_row, task_options
 
 # batches a worker: enough that a slow start does not leave the other workers idle at the end
 BATCHES_PER_WORKER = 4
@@ -43,11 +43,9 @@ def multistart_starts(source, *, seeds: list, N, period, options: dict, every_st
     problem, plan = source.load()
     done = Batch()
     for seed in seeds:
-        t0 = time.perf_counter()
-        result = solve_from(problem, plan, None, N=N, period=period, seed=seed, options=options,
-                            every_stage=every_stage)
-        done[start_key(seed)] = PointOutcome(result, None, "", "", cycle_measures(problem, result),
-                                             time.perf_counter() - t0)
+        result, _ = solve_planned(problem, plan, N=N, period=period, seed=seed, options=options,
+                                  every_stage=every_stage)
+        done[start_key(seed)] = PointOutcome(result, None, "", "", cycle_measures(problem, result))
     return done
 
 
@@ -91,11 +89,9 @@ def multistart(problem, starts: int = 16, *, seeds: Optional[Sequence[int]] = No
     base, _ = source.load()
     settings = dict(kind="multistart", **source.to_dict(), seeds=seeds, N=N, period=period,
                     options=dict(options or {}), tol=float(tol), stability=bool(stability))
-    directory = StudyDirectory(out, settings, resume) if out is not None else None
+    directory = study_directory(out, settings, resume)
     recorder = Recorder(directory, save_point, load_point)
-    with open_engine(workers, scheduler, log=log) as engine:
-        if directory is not None:
-            directory.open()
+    with study_engine(directory, workers, scheduler, log) as engine:
         shared = engine.share(source)
         keys = [start_key(s) for s in seeds]
         seed_of = dict(zip(keys, seeds))
@@ -124,9 +120,8 @@ def multistart(problem, starts: int = 16, *, seeds: Optional[Sequence[int]] = No
         directory.write_table(rows, recorder.computed, recorder.reused)
         directory.write_table(cycle_rows, recorder.computed, recorder.reused, stem="cycles")
     status = COMPLETE if not cycles.unconverged else INCOMPLETE
-    return StudyResult("multistart", status, rows, {k: outcomes[k].result for k in keys},
-                       directory.path if directory else None, table_paths(directory), recorder.computed,
-                       recorder.reused, engine.kind, engine.workers, dict(cycles=cycle_rows, groups=cycles))
+    return study_result("multistart", status, rows, {k: outcomes[k].result for k in keys}, recorder, engine,
+                        dict(cycles=cycle_rows, groups=cycles))
 
 
 def cycle_stabilities(engine, cycles, keys, outcomes, shared, directory: Optional[StudyDirectory]) -> dict:

@@ -20,7 +20,7 @@ from typing import Optional
 
 import numpy as np
 
-from ..cluster.engine import Graph, checked_workers, open_engine
+from ..cluster.engine import Graph, checked_workers
 from ..cluster.store import StudyDirectory
 from ..errors import InputError
 from ..outputs import write_atomically
@@ -29,8 +29,8 @@ from ..results.result import RingResult
 from ..simulation.rollouts import Rollouts, combine_rollouts, rollouts_from
 from ..simulation.simulate import simulate_result
 from ..validation import integer
-from .study import COMPLETE, INCOMPLETE, ProblemObject, Recorder, ResultProblem, StudyResult, run_graph
-from .sweep import table_paths
+from .study import (COMPLETE, INCOMPLETE, ProblemObject, Recorder, ResultProblem, StudyResult, run_graph,
+                    study_directory, study_engine, study_result)
 
 # shards a study on a running cluster, whose size is not known before it connects
 CLUSTER_SHARDS = 8
@@ -133,11 +133,9 @@ def simulate_rollouts(result: RingResult, problem=None, policy: str = "nearest",
     settings_json = json.loads(json.dumps(settings, default=str))
     study = dict(kind="simulate", problem=result.problem_name, policy=policy, rollouts=rollouts, shard=shard,
                  settings=settings_json, result_cost=float(result.cost))
-    directory = StudyDirectory(out, study, resume) if out is not None else None
+    directory = study_directory(out, study, resume)
     recorder = Recorder(directory, save_shard, load_shard)
-    with open_engine(workers, scheduler, log=log) as engine:
-        if directory is not None:
-            directory.open()
+    with study_engine(directory, workers, scheduler, log) as engine:
         shared, shared_result = engine.share(source), engine.share(result)
         graph = Graph()
         for first, count in shards(rollouts, shard):
@@ -147,5 +145,4 @@ def simulate_rollouts(result: RingResult, problem=None, policy: str = "nearest",
     combined = combine_rollouts(list(parts.values()))
     rows = [recorder.rows[k] for k in graph.tasks]
     status = COMPLETE if np.any(combined.fate == "ok") else INCOMPLETE
-    return StudyResult("simulate", status, rows, {}, directory.path if directory else None, table_paths(directory),
-                       recorder.computed, recorder.reused, engine.kind, engine.workers, dict(rollouts=combined))
+    return study_result("simulate", status, rows, {}, recorder, engine, dict(rollouts=combined))

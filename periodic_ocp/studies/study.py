@@ -15,13 +15,14 @@ returns: its rows (the table), its status, and how many tasks it computed and re
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import json
 from pathlib import Path
-from typing import Any, Callable, Optional
+from typing import Any, Callable, Iterator, Optional
 
-from ..cluster.engine import Engine, Graph
+from ..cluster.engine import Engine, Graph, open_engine
 from ..cluster.store import StudyDirectory
 from ..errors import InputError
 from ..problem.loading import load, problem_source
@@ -99,15 +100,15 @@ def source_of(problem, plan: Optional[SolvePlan], params: Optional[dict], worker
     ``params``), or a :class:`Problem` (with ``plan``); a Problem that does not pickle cannot go
     to Dask workers (InputError ``problem``)."""
     if isinstance(problem, (str, Path)):
+        if plan is not None:
+            raise InputError("plan", "goes with a Problem object; a problem given by name uses its module's "
+                                     "solve_plan")
         spec = str(problem)
         if problem_source(spec)["kind"] == "file":  # the workers may run elsewhere than here
             path, sep, factory = spec.partition(":")
             spec = str(Path(path).resolve()) + sep + factory
         source = ProblemSource(spec, tuple(sorted((params or {}).items())))
         source.load()  # a bad name, file or parameter fails here, before any work
-        if plan is not None:
-            raise InputError("plan", "goes with a Problem object; a problem given by name uses its module's "
-                                     "solve_plan")
         return source
     if not isinstance(problem, Problem):
         raise InputError("problem", f"must be a problem name, a path to a problem file or a Problem, "
@@ -164,6 +165,30 @@ class StudyResult:
         import pandas as pd
 
         return pd.DataFrame(self.rows)
+
+
+def study_directory(out, settings: dict, resume: bool) -> Optional[StudyDirectory]:
+    """The study's directory at ``out`` (checked, not yet created), None without one."""
+    return StudyDirectory(out, settings, resume) if out is not None else None
+
+
+@contextlib.contextmanager
+def study_engine(directory: Optional[StudyDirectory], workers, scheduler, log) -> Iterator[Engine]:
+    """The study's engine (:func:`periodic_ocp.cluster.engine.open_engine`), and only once it is
+    up the directory created: a scheduler that does not answer leaves nothing behind."""
+    with open_engine(workers, scheduler, log=log) as engine:
+        if directory is not None:
+            directory.open()
+        yield engine
+
+
+def study_result(kind: str, status: str, rows: list, results: dict, recorder: "Recorder", engine: Engine,
+                 extra: Optional[dict] = None) -> StudyResult:
+    """The :class:`StudyResult` of a study recorded by ``recorder`` and run on ``engine``."""
+    directory = recorder.directory
+    return StudyResult(kind, status, rows, results, directory.path if directory else None,
+                       tuple(str(p) for p in directory.table_paths()) if directory else (), recorder.computed,
+                       recorder.reused, engine.kind, engine.workers, dict(extra or {}))
 
 
 class Recorder:

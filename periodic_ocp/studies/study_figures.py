@@ -20,7 +20,7 @@ MEASURE_PANELS = 4
 PREFERRED_MEASURES = ("com_speed_mean", "worst_loaded_slide_over_step", "height_ratio",
                       "peak_normal_force_over_weight")
 NOT_MEASURES = {"key", "seed", "grid_index", "start", "status", "converged", "period", "result_file",
-                "carry_from", "seconds", *SWEEP_QUANTITIES}
+                "carry_from", *SWEEP_QUANTITIES}
 
 
 def save_sweep_figure(study, path, chain: Optional[str] = None) -> Path:

@@ -20,20 +20,19 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
-import time
 from typing import Mapping, Optional, Sequence
 
 import numpy as np
 
-from ..cluster.engine import Graph, open_engine
+from ..cluster.engine import Graph
 from ..cluster.store import StudyDirectory
 from ..errors import InputError
 from ..problem.plan import SolvePlan
 from ..results.result import RingResult
-from ..solver import pipeline
-from ..solver.recipe import solve_recipe
+from ..solver.recipe import solve_planned
 from ..validation import finite_float, integer
-from .study import COMPLETE, INCOMPLETE, Recorder, StudyResult, run_graph, source_of
+from .study import (COMPLETE, INCOMPLETE, Recorder, StudyResult, run_graph, source_of, study_directory, study_engine,
+                    study_result)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -42,14 +41,13 @@ class PointOutcome:
     from (its own when it converged, else those it was given; None: nothing converged yet), and
     ``carry_from``, the key of the point those means are from; ``start``, the key of the point
     it started from ("" when cold); ``measures``, the problem's physical measures of the cycle
-    (``problem.metrics``, a legged robot's speed and slides), {} without; ``seconds``: wall time."""
+    (``problem.metrics``, a legged robot's speed and slides), {} without."""
 
     result: RingResult
     carry: Optional[np.ndarray]
     carry_from: str
     start: str
     measures: dict
-    seconds: float
 
 
 def sweep_point(*start: PointOutcome, source, point: str, values: dict, seed: int, N, period,
@@ -60,29 +58,14 @@ def sweep_point(*start: PointOutcome, source, point: str, values: dict, seed: in
     problem, plan = source.load()
     problem = problem.with_runtime_params(**values) if values else problem
     carry = start[0].carry if start else None
-    t0 = time.perf_counter()
-    result = solve_from(problem, plan, carry, N=N, period=period, seed=seed, options=options, every_stage=every_stage)
-    seconds = time.perf_counter() - t0
+    result, _ = solve_planned(problem, plan if carry is None else plan.warm_plan(), N=N, period=period, X0=carry,
+                              seed=seed, options=options, every_stage=every_stage)
     if result.converged:
         carried, carried_from = result.means, point
     else:
         carried, carried_from = carry, (start[0].carry_from if start else "")
     return PointOutcome(result, carried, carried_from, start[0].carry_from if carry is not None else "",
-                        cycle_measures(problem, result), seconds)
-
-
-def solve_from(problem, plan: SolvePlan, X0: Optional[np.ndarray], *, N, period, seed, options,
-               every_stage: Optional[dict] = None) -> RingResult:
-    """The plan's whole recipe from the problem's guess (``X0`` None), or its warm plan from X0;
-    ``options`` over the last stage's, ``every_stage`` (how the Functions run: ``threads``) over
-    every stage's."""
-    if X0 is not None:
-        plan = plan.warm_plan()
-    if plan.recipe:
-        result, _ = solve_recipe(problem, plan, N=N, period=period, X0=X0, seed=seed, final_options=options,
-                                 every_stage=every_stage)
-        return result
-    return pipeline.solve(problem, N, period, X0=X0, seed=seed, options={**options, **(every_stage or {})}, plan=plan)
+                        cycle_measures(problem, result))
 
 
 def cycle_measures(problem, result: RingResult) -> dict:
@@ -124,7 +107,7 @@ def load_point(directory: StudyDirectory, key: str, row: dict, found: dict) -> P
     origin = row.get("carry_from", "")
     carry = result.means if origin == key else (found[origin].result.means if origin else None)
     start = "" if row.get("start", "cold") == "cold" else row["start"]
-    return PointOutcome(result, carry, origin, start, {}, float(row.get("seconds", 0.0)))
+    return PointOutcome(result, carry, origin, start, {})
 
 
 def sweep(problem, params: Mapping[str, Sequence[float]], *, seeds: Sequence[int] = (0,),
@@ -163,10 +146,8 @@ def sweep(problem, params: Mapping[str, Sequence[float]], *, seeds: Sequence[int
                     anchors=[grid[chain][j] for j in sorted(starts) if starts[j] is None] if chain else [],
                     seeds=seeds, N=N, period=period, options=dict(options or {}))
     points, graph = [], Graph()
-    directory = StudyDirectory(out, settings, resume) if out is not None else None
-    with open_engine(workers, scheduler, log=log) as engine:
-        if directory is not None:
-            directory.open()
+    directory = study_directory(out, settings, resume)
+    with study_engine(directory, workers, scheduler, log) as engine:
         shared = engine.share(source)
         for point, needs in sweep_points(grid, names, chain, seeds, starts):
             key = f"point{len(points):04d}"
@@ -181,9 +162,7 @@ def sweep(problem, params: Mapping[str, Sequence[float]], *, seeds: Sequence[int
     results = {k: o.result for k, o in outcomes.items()}
     ordered = sorted((recorder.rows[k] for k in graph.tasks), key=grid_order)
     status = COMPLETE if all(r.converged for r in results.values()) else INCOMPLETE
-    return StudyResult("sweep", status, ordered, results, directory.path if directory else None,
-                       table_paths(directory), recorder.computed, recorder.reused, engine.kind, engine.workers,
-                       dict(swept=names, chain=chain))
+    return study_result("sweep", status, ordered, results, recorder, engine, dict(swept=names, chain=chain))
 
 
 def task_options(engine, options: Optional[dict]) -> dict:
@@ -198,12 +177,6 @@ def task_options(engine, options: Optional[dict]) -> dict:
 def grid_order(row: dict) -> int:
     """A row's place in the grid's own order (the table's), whatever order the tasks ran in."""
     return row["grid_index"]
-
-
-def table_paths(directory: Optional[StudyDirectory]) -> tuple:
-    if directory is None:
-        return ()
-    return tuple(str(directory.path / f"study.{suffix}") for suffix in ("parquet", "csv"))
 
 
 def checked_grid(problem, params, chain) -> tuple[dict, list]:
